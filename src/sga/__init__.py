@@ -1,0 +1,1 @@
+"""sga: 3D scene graph alignment."""

@@ -1,0 +1,108 @@
+"""Pairs of scene graphs as PyG data. B: pairs, M/N: nodes of graph 0/1, D: features."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import torch
+from torch_geometric.data import Batch, Data
+
+TASKS = ("f2s", "s2s")
+GROUPS = ("self", "cross", "open_vocab", "subscan")
+FOLLOW_BATCH = ["pos0", "pos1"]
+
+
+class GraphPair(Data):
+    """Two scene graphs and their ground-truth node correspondences.
+
+    Fields (graph 0 = query/frame, graph 1 = map/scan):
+        pos0 `[M, 3]`, vl0 `[M, Dv]`, text0 `[M, Dt]`, size0 `[M, 3]`,
+        edge_index0 `[2, E0]` (source j -> centre i); the same with suffix 1.
+        matches0 `[M]` long: index into graph 1 of the *same pair* or -1 for no
+        match. Several nodes of graph 0 may point at one node of graph 1
+        (many-to-one). matches0 is deliberately not offset when batching: -1 must
+        stay -1 and the dense helpers index per pair; use :func:`flat_matches0`
+        for indices into the concatenated graph-1 nodes of a batch.
+        Metadata: task (`f2s`/`s2s`), group (`self`/`cross`/`open_vocab`/
+        `subscan`), scene0, scene1, frame_id (str), overlap_ratio (float).
+
+    Batch with ``Batch.from_data_list(pairs, follow_batch=FOLLOW_BATCH)`` (the
+    DataModule's loaders do this): it adds ``pos0_batch`` and ``pos1_batch``.
+    """
+
+    def __inc__(self, key: str, value: Any, *args, **kwargs) -> Any:
+        if key == "edge_index0":
+            return self.pos0.size(0)
+        if key == "edge_index1":
+            return self.pos1.size(0)
+        if key == "matches0":
+            return 0
+        return super().__inc__(key, value, *args, **kwargs)
+
+    def __cat_dim__(self, key: str, value: Any, *args, **kwargs) -> Any:
+        if key in ("edge_index0", "edge_index1"):
+            return -1
+        return super().__cat_dim__(key, value, *args, **kwargs)
+
+    @property
+    def num_nodes(self) -> int | None:  # graph 0 drives PyG's node count
+        if "pos0" in self._store:
+            return int(self.pos0.size(0))
+        return super().num_nodes
+
+    @num_nodes.setter
+    def num_nodes(self, n: int | None) -> None:
+        self._store.num_nodes = n
+
+
+def collate(pairs: list[GraphPair]) -> Batch:
+    """Batch pairs with `follow_batch` for both graphs (adds `pos0_batch`, ...)."""
+    return Batch.from_data_list(pairs, follow_batch=FOLLOW_BATCH)
+
+
+def _counts(batch: Batch, side: int) -> torch.Tensor:
+    """Nodes per pair `[B]` of one side."""
+    ptr = batch[f"pos{side}_ptr"]
+    return ptr[1:] - ptr[:-1]
+
+
+def flat_matches0(batch: Batch) -> torch.Tensor:
+    """matches0 as indices into the concatenated graph-1 nodes (-1 stays -1)."""
+    m = batch.matches0
+    off = batch.pos1_ptr[:-1][batch.pos0_batch]
+    return torch.where(m >= 0, m + off, m)
+
+
+def to_dense(
+    x: torch.Tensor, index: torch.Tensor, ptr: torch.Tensor, fill: float = 0.0
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """Scatter flat node rows `[sum N, *]` into `[B, Nmax, *]` plus a bool mask `[B, Nmax]`."""
+    b = ptr.numel() - 1
+    counts = ptr[1:] - ptr[:-1]
+    nmax = int(counts.max()) if b > 0 and counts.numel() else 0
+    local = torch.arange(x.shape[0], device=x.device) - ptr[index]
+    out = x.new_full((b, nmax, *x.shape[1:]), fill)
+    out[index, local] = x
+    mask = torch.zeros(b, nmax, dtype=torch.bool, device=x.device)
+    mask[index, local] = True
+    return out, mask
+
+
+def dense_batch(batch: Batch, keys: tuple[str, ...] = ("pos", "vl", "text", "size")
+                ) -> dict[str, torch.Tensor]:
+    """Pad a batch of pairs to dense tensors.
+
+    Returns `{key}0 [B, M, D]`, `{key}1 [B, N, D]` for each present key,
+    `mask0 [B, M]`, `mask1 [B, N]` (True = real node) and `matches0 [B, M]`
+    (-1 for no match and for padding).
+    """
+    out: dict[str, torch.Tensor] = {}
+    for side in (0, 1):
+        index, ptr = batch[f"pos{side}_batch"], batch[f"pos{side}_ptr"]
+        for key in keys:
+            name = f"{key}{side}"
+            if name in batch and batch[name] is not None:
+                out[name], out[f"mask{side}"] = to_dense(batch[name], index, ptr)
+    m, _ = to_dense(batch.matches0, batch.pos0_batch, batch.pos0_ptr, fill=-1)
+    out["matches0"] = m
+    return out
