@@ -1,0 +1,386 @@
+"""File formats: ScanNet-SG topology maps (JSON), released pair pickles, safe loading.
+
+N: nodes, Dv: vision-language dim, Dt: text dim.
+"""
+
+from __future__ import annotations
+
+import io as _io
+import json
+import os
+import pickle
+import tempfile
+from collections.abc import Iterator
+from contextlib import contextmanager
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from sga.data.errors import DataError
+from sga.data.scene_graph import SceneGraph
+
+# ---------------------------------------------------------------------------
+# atomic writes
+
+
+@contextmanager
+def atomic_write(path: str | os.PathLike, mode: str = "wb") -> Iterator[Any]:
+    """Open a temporary file beside `path`; rename it over `path` only on success.
+
+    An interrupted job therefore never leaves a half-written file under the real
+    name: either the old file (or nothing) or the complete new one is there.
+    """
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, mode) as f:
+            yield f
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        try:
+            os.unlink(tmp)
+        except FileNotFoundError:
+            pass
+        raise
+
+
+# ---------------------------------------------------------------------------
+# topology_map.json
+
+
+def _req(d: dict, key: str, path: Path, sample: str | None = None) -> Any:
+    if not isinstance(d, dict) or key not in d:
+        raise DataError("missing", path=path, sample=sample, field=key)
+    return d[key]
+
+
+def _vec(x: Any, n: int | None, path: Path, sample: str, field: str) -> np.ndarray:
+    try:
+        a = np.asarray(x, dtype=np.float64)
+    except (TypeError, ValueError) as e:
+        raise DataError(f"not a list of numbers ({e})", path=path, sample=sample,
+                        field=field) from None
+    if a.ndim != 1 or (n is not None and a.shape[0] != n):
+        want = "a vector" if n is None else f"{n} numbers"
+        raise DataError(f"shape {list(a.shape)}, expected {want}", path=path,
+                        sample=sample, field=field)
+    if not np.isfinite(a).all():
+        raise DataError("contains NaN or Inf", path=path, sample=sample, field=field)
+    return a
+
+
+def read_topology_map(path: str | os.PathLike) -> SceneGraph:
+    """Read a ScanNet-SG `topology_map.json` into a :class:`SceneGraph`.
+
+    Node order follows the file. Edges of the default hypothesis become
+    `edge_index` (row 0 = `source_id`, row 1 = `target_id`) and their attributes
+    are kept in `edge_attrs`, so :func:`write_topology_map` reproduces the file.
+    Features are kept in float64 so the round trip is exact.
+    """
+    path = Path(path)
+    try:
+        doc = json.loads(path.read_text())
+    except (OSError, UnicodeDecodeError) as e:
+        raise DataError(f"cannot read ({e})", path=path) from None
+    except json.JSONDecodeError as e:
+        raise DataError(f"not valid JSON ({e})", path=path) from None
+    nodes = _req(_req(doc, "object_nodes", path), "nodes", path)
+    if not isinstance(nodes, dict):
+        raise DataError("must be a dict id -> node", path=path, field="nodes")
+    ids, names, pos, vl, text, size, rot = [], [], [], [], [], [], []
+    for key, node in nodes.items():
+        nid = str(_req(node, "id", path, key))
+        if nid != str(key):
+            raise DataError(f"id '{nid}' differs from its key", path=path,
+                            sample=key, field="id")
+        ids.append(nid)
+        names.append(str(_req(node, "name", path, key)))
+        pos.append(_vec(_req(node, "position", path, key), 3, path, key, "position"))
+        vl.append(_vec(_req(node, "visual_embedding", path, key), None, path, key,
+                       "visual_embedding"))
+        text.append(_vec(_req(node, "text_embedding", path, key), None, path, key,
+                         "text_embedding"))
+        shape = _req(node, "shape", path, key)
+        size.append(_vec([_req(shape, k, path, key) for k in ("length", "width",
+                                                                "height")],
+                         3, path, key, "shape"))
+        o = _req(shape, "orientation", path, key)
+        rot.append(_vec([_req(o, k, path, key) for k in "xyzw"], 4, path, key,
+                        "shape.orientation"))
+    for name, rows in (("visual_embedding", vl), ("text_embedding", text)):
+        dims = {r.shape[0] for r in rows}
+        if len(dims) > 1:
+            raise DataError(f"nodes have different dimensions {sorted(dims)}",
+                            path=path, field=name)
+    hyps = doc.get("edge_hypotheses", {})
+    hyp_name = next(iter(hyps), "default_hypothesis") if hyps else None
+    hyp = hyps.get(hyp_name, {}) if hyp_name else {}
+    edges = hyp.get("edges", {}) if isinstance(hyp, dict) else {}
+    index = {nid: i for i, nid in enumerate(ids)}
+    src, dst, attrs = [], [], []
+    for ekey, e in edges.items():
+        s, t = str(_req(e, "source_id", path, ekey)), str(_req(e, "target_id", path,
+                                                               ekey))
+        for end, name in ((s, "source_id"), (t, "target_id")):
+            if end not in index:
+                raise DataError(f"unknown node id '{end}'", path=path, sample=ekey,
+                                field=name)
+        src.append(index[s])
+        dst.append(index[t])
+        attrs.append({"_key": ekey, **e})
+    n = len(ids)
+
+    def stack(rows: list[np.ndarray], d: int) -> np.ndarray:
+        return np.stack(rows) if rows else np.zeros((0, d))
+
+    meta = {
+        "source": str(path),
+        "free_space_nodes": doc.get("free_space_nodes", {"nodes": {}}),
+        "hypothesis": {k: v for k, v in hyp.items() if k != "edges"}
+        if isinstance(hyp, dict) else {},
+        "hypothesis_name": hyp_name,
+    }
+    return SceneGraph(
+        ids=ids,
+        names=names,
+        pos=stack(pos, 3),
+        vl=stack(vl, 0) if n else None,
+        text=stack(text, 0) if n else None,
+        size=stack(size, 3),
+        rot=stack(rot, 4),
+        edge_index=torch.tensor([src, dst], dtype=torch.long).reshape(2, -1),
+        edge_attrs=attrs,
+        meta=meta,
+    )
+
+
+def write_topology_map(graph: SceneGraph, path: str | os.PathLike) -> None:
+    """Write a :class:`SceneGraph` as a ScanNet-SG `topology_map.json` (atomically).
+
+    Edges: the graph's `edge_attrs` when present (as read), otherwise one edge per
+    undirected pair of `edge_index` with distance, unit direction and "next to".
+    Missing features are written as empty lists.
+    """
+    n = graph.num_nodes
+    pos = graph.pos.double().tolist()
+    vl = graph.vl.double().tolist() if graph.vl is not None else [[]] * n
+    text = graph.text.double().tolist() if graph.text is not None else [[]] * n
+    size = graph.size.double().tolist()
+    rot = graph.rot.double().tolist()
+    nodes = {}
+    for i, nid in enumerate(graph.ids):
+        nodes[nid] = {
+            "id": nid,
+            "position": pos[i],
+            "name": graph.names[i],
+            "visual_embedding": vl[i],
+            "text_embedding": text[i],
+            "shape": {
+                "length": size[i][0],
+                "width": size[i][1],
+                "height": size[i][2],
+                "orientation": dict(zip("xyzw", rot[i])),
+            },
+        }
+    edges: dict[str, dict] = {}
+    if graph.edge_attrs is not None:
+        for a in graph.edge_attrs:
+            a = dict(a)
+            key = a.pop("_key", f"{a['source_id']}-{a['target_id']}")
+            edges[key] = a
+    elif graph.edge_index is not None:
+        seen = set()
+        p = graph.pos.double()
+        for s, t in graph.edge_index.t().tolist():
+            pair = (min(s, t), max(s, t))
+            if s == t or pair in seen:
+                continue
+            seen.add(pair)
+            a, b = pair
+            d = p[b] - p[a]
+            dist = float(d.norm())
+            direction = (d / dist).tolist() if dist > 0 else [0.0, 0.0, 0.0]
+            sid, tid = graph.ids[a], graph.ids[b]
+            edges[f"{sid}-{tid}"] = {"source_id": sid, "target_id": tid,
+                                     "distance": dist, "direction": direction,
+                                     "description": "next to"}
+    hyp_name = graph.meta.get("hypothesis_name") or "default_hypothesis"
+    hyp_meta = graph.meta.get("hypothesis") or {"id": hyp_name, "confidence": 1.0}
+    doc = {
+        "object_nodes": {"nodes": nodes},
+        "free_space_nodes": graph.meta.get("free_space_nodes", {"nodes": {}}),
+        "edge_hypotheses": {hyp_name: {"edges": edges, **hyp_meta}},
+    }
+    with atomic_write(path, "w") as f:
+        f.write(json.dumps(doc, indent=4))
+
+
+# ---------------------------------------------------------------------------
+# safe pickles
+
+_NUMPY_ALLOWED = {
+    ("numpy", "ndarray"),
+    ("numpy", "dtype"),
+    ("numpy.core.multiarray", "_reconstruct"),
+    ("numpy._core.multiarray", "_reconstruct"),
+    ("numpy.core.multiarray", "scalar"),
+    ("numpy._core.multiarray", "scalar"),
+    ("numpy.core.numeric", "_frombuffer"),
+    ("numpy._core.numeric", "_frombuffer"),
+    ("_codecs", "encode"),  # protocol-2 pickles store array bytes as latin-1 text
+    ("builtins", "set"),
+    ("builtins", "frozenset"),
+    ("builtins", "complex"),
+    ("builtins", "bytearray"),
+    ("collections", "OrderedDict"),
+}
+
+
+class _PlainUnpickler(pickle.Unpickler):
+    """Unpickler admitting only plain data: containers, numbers, strings, numpy arrays."""
+
+    def find_class(self, module: str, name: str) -> Any:
+        if (module, name) in _NUMPY_ALLOWED:
+            if module.startswith("numpy.core."):
+                module = "numpy._core." + module[len("numpy.core."):]
+            mod = __import__(module, fromlist=[name])
+            return getattr(mod, name)
+        if module.startswith("numpy") and name.endswith("DType"):
+            mod = __import__(module, fromlist=[name])  # numpy 2 dtype classes
+            return getattr(mod, name)
+        raise pickle.UnpicklingError(f"refusing to load {module}.{name}")
+
+
+def load_plain_pickle(path: str | os.PathLike) -> Any:
+    """Load a pickle that may hold only plain data (no code execution).
+
+    Raises:
+        DataError: naming the file, if it references anything but numpy arrays,
+            dtypes and Python containers/scalars, or cannot be read.
+    """
+    path = Path(path)
+    try:
+        raw = path.read_bytes()
+    except OSError as e:
+        raise DataError(f"cannot read ({e})", path=path) from None
+    try:
+        return _PlainUnpickler(_io.BytesIO(raw)).load()
+    except pickle.UnpicklingError as e:
+        raise DataError(f"unsafe or corrupt pickle: {e}", path=path) from None
+    except (EOFError, ValueError, TypeError, AttributeError, IndexError,
+            KeyError, ImportError) as e:
+        raise DataError(f"corrupt pickle ({type(e).__name__}: {e})",
+                        path=path) from None
+
+
+def load_scannet_sg_pickle(path: str | os.PathLike) -> list[dict]:
+    """Load a released ScanNet-SG pair pickle (a list of plain dicts), safely."""
+    data = load_plain_pickle(path)
+    if not isinstance(data, list):
+        raise DataError(f"expected a list of samples, got {type(data).__name__}",
+                        path=path)
+    for i, s in enumerate(data):
+        if not isinstance(s, dict):
+            raise DataError(f"expected a dict, got {type(s).__name__}", path=path,
+                            sample=i)
+    return data
+
+
+# ---------------------------------------------------------------------------
+# validation of one released sample
+
+PAIR_KEYS = ("keypoints", "descriptors", "text_embedding", "bbox")
+
+
+def read_meta_data(root: str | os.PathLike) -> dict:
+    """Read `meta_data/meta_data.json`; adds `scale` (metres per unit) when absent."""
+    path = Path(root) / "meta_data" / "meta_data.json"
+    try:
+        meta = json.loads(path.read_text())
+    except OSError:
+        return {"scale": 1.0}
+    except json.JSONDecodeError as e:
+        raise DataError(f"not valid JSON ({e})", path=path) from None
+    if "scale" not in meta:
+        try:
+            meta["scale"] = float(max(meta[a][1] - meta[a][0] for a in "xyz"))
+        except (KeyError, TypeError, IndexError) as e:
+            raise DataError(f"needs x/y/z ranges or scale ({e})", path=path,
+                            field="x") from None
+    if not np.isfinite(meta["scale"]) or meta["scale"] <= 0:
+        raise DataError("scale must be positive", path=path, field="scale")
+    return meta
+
+
+def check_sample(s: dict, path: str | os.PathLike, i: int) -> dict[str, np.ndarray]:
+    """Validate one released pair dict; return its arrays (float32/int64).
+
+    Raises:
+        DataError: naming file, sample and field, for missing fields, wrong
+            dimensions, NaN/Inf, empty graphs or matches outside graph 1.
+    """
+    out: dict[str, np.ndarray] = {}
+    for side in "01":
+        n = None
+        for key in PAIR_KEYS:
+            field = f"{key}{side}"
+            if field not in s:
+                raise DataError("missing", path=path, sample=i, field=field)
+            try:
+                a = np.asarray(s[field], dtype=np.float32)
+            except (TypeError, ValueError) as e:
+                raise DataError(f"not numeric ({e})", path=path, sample=i,
+                                field=field) from None
+            if a.ndim != 2 or (key in ("keypoints", "bbox") and a.shape[1] != 3):
+                raise DataError(f"shape {list(a.shape)}, expected [N, "
+                                f"{3 if key in ('keypoints', 'bbox') else 'D'}]",
+                                path=path, sample=i, field=field)
+            if n is None:
+                n = a.shape[0]
+                if n == 0:
+                    raise DataError("graph has no nodes", path=path, sample=i,
+                                    field=field)
+            elif a.shape[0] != n:
+                raise DataError(f"{a.shape[0]} rows, but keypoints{side} has {n}",
+                                path=path, sample=i, field=field)
+            if not np.isfinite(a).all():
+                raise DataError("contains NaN or Inf", path=path, sample=i,
+                                field=field)
+            out[field] = a
+    for key in ("descriptors", "text_embedding"):
+        d0, d1 = out[f"{key}0"].shape[1], out[f"{key}1"].shape[1]
+        if d0 != d1:
+            raise DataError(f"dimension {d0} vs {d1} in graph 1", path=path,
+                            sample=i, field=f"{key}0")
+    if "matches0" not in s:
+        raise DataError("missing", path=path, sample=i, field="matches0")
+    m = np.asarray(s["matches0"])
+    if m.dtype.kind not in "iu" and not (m.dtype.kind == "f" and m.size and
+                                         np.all(m == np.round(m))):
+        if m.size:
+            raise DataError(f"must be integers, got {m.dtype}", path=path, sample=i,
+                            field="matches0")
+    m = m.astype(np.int64).reshape(-1)
+    n0, n1 = out["keypoints0"].shape[0], out["keypoints1"].shape[0]
+    if m.shape[0] != n0:
+        raise DataError(f"{m.shape[0]} entries for {n0} nodes of graph 0",
+                        path=path, sample=i, field="matches0")
+    if m.size and (m.min() < -1 or m.max() >= n1):
+        raise DataError(f"points outside graph 1 (values {m.min()}..{m.max()}, "
+                        f"graph 1 has {n1} nodes)", path=path, sample=i,
+                        field="matches0")
+    out["matches0"] = m
+    if "overlap_ratio" in s:
+        try:
+            r = float(s["overlap_ratio"])
+        except (TypeError, ValueError):
+            raise DataError("not a number", path=path, sample=i,
+                            field="overlap_ratio") from None
+        if not np.isfinite(r):
+            raise DataError("not finite", path=path, sample=i, field="overlap_ratio")
+    return out
