@@ -1,0 +1,307 @@
+"""Native pair cache: released pickles converted once into memory-mapped shards.
+
+P: pairs, G: unique graphs, T: nodes of all unique graphs, E: edges, B: batch.
+
+One shard per source pickle (`<cache>/<shard>/`): the unique graphs of that file
+(a scan graph shared by thousands of frame pairs is stored once), their kNN edges,
+and the pairs as graph ids + ground truth. Each shard is written to a temporary
+folder and renamed when complete, so an interrupted conversion resumes where it
+stopped and never leaves a half-written shard. Loading a batch is numpy fancy
+indexing on memory-mapped arrays, with no per-pair Python objects.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import shutil
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+from torch_geometric.data import Batch
+
+from sga.data.errors import DataError
+from sga.data.io import atomic_write, check_sample, load_scannet_sg_pickle
+from sga.data.pair import GraphPair
+from sga.data.scene_graph import knn_edges
+
+CACHE_VERSION = 1
+FEATURE_DTYPE = np.float16  # vl / text features: halves the cache, ample precision
+NODE_ARRAYS = ("pos", "vl", "text", "size")
+
+
+@dataclass(frozen=True)
+class SourceFile:
+    """One released pickle and what its pairs are."""
+
+    path: Path
+    task: str  # f2s | s2s
+    group: str  # self | cross | open_vocab | subscan
+
+
+def _ranges(starts: np.ndarray, counts: np.ndarray) -> np.ndarray:
+    """Concatenate `arange(s, s + c)` for every (s, c), vectorised."""
+    total = int(counts.sum())
+    if total == 0:
+        return np.zeros(0, dtype=np.int64)
+    offsets = np.cumsum(counts) - counts
+    return np.repeat(starts - offsets, counts) + np.arange(total)
+
+
+def _shard_name(src: SourceFile, params: dict) -> str:
+    st = src.path.stat()
+    key = json.dumps([str(src.path.resolve()), st.st_size, int(st.st_mtime),
+                      src.task, src.group, params, CACHE_VERSION])
+    return f"{src.path.stem}-{hashlib.sha1(key.encode()).hexdigest()[:12]}"
+
+
+def convert_file(src: SourceFile, shard_dir: Path, scale: float, k: int,
+                 max_dist: float | None) -> None:
+    """Convert one released pickle into a shard folder (atomically)."""
+    samples = load_scannet_sg_pickle(src.path)
+    graphs: dict[bytes, int] = {}
+    nodes: dict[str, list[np.ndarray]] = {a: [] for a in NODE_ARRAYS}
+    graph_n: list[int] = []
+    edges: list[np.ndarray] = []
+    g0, g1, matches, overlap = [], [], [], []
+    strings: dict[str, list[str]] = {"frame_id": [], "scene0": [], "scene1": []}
+    dims: set[tuple[int, int]] = set()
+
+    def add_graph(arr: dict[str, np.ndarray], side: str) -> int:
+        pos = arr[f"keypoints{side}"].astype(np.float64) * scale
+        feats = (pos.astype(np.float32), arr[f"descriptors{side}"],
+                 arr[f"text_embedding{side}"],
+                 (arr[f"bbox{side}"].astype(np.float64) * scale).astype(np.float32))
+        h = hashlib.sha1()
+        for f in feats:
+            h.update(np.ascontiguousarray(f).tobytes())
+        key = h.digest()
+        if key in graphs:
+            return graphs[key]
+        gid = len(graph_n)
+        graphs[key] = gid
+        nodes["pos"].append(feats[0])
+        nodes["vl"].append(feats[1].astype(FEATURE_DTYPE))
+        nodes["text"].append(feats[2].astype(FEATURE_DTYPE))
+        nodes["size"].append(feats[3])
+        graph_n.append(pos.shape[0])
+        e = knn_edges(torch.from_numpy(pos), k=k, max_dist=max_dist)
+        edges.append(e.numpy().astype(np.int32))
+        return gid
+
+    for i, s in enumerate(samples):
+        arr = check_sample(s, src.path, i)
+        dims.add((arr["descriptors0"].shape[1], arr["text_embedding0"].shape[1]))
+        if len(dims) > 1:
+            raise DataError(f"feature dimensions differ between samples: {dims}",
+                            path=src.path, sample=i, field="descriptors0")
+        g0.append(add_graph(arr, "0"))
+        g1.append(add_graph(arr, "1"))
+        matches.append(arr["matches0"])
+        overlap.append(float(s.get("overlap_ratio", float("nan"))))
+        strings["frame_id"].append(str(s.get("frame_id", s.get("subscan_id0", ""))))
+        strings["scene0"].append(str(s.get("frame_scene", "")))
+        strings["scene1"].append(str(s.get("scene_graph_id", s.get("subscan_id1", ""))))
+
+    vl_dim, text_dim = dims.pop() if dims else (0, 0)
+    tmp = shard_dir.with_name(shard_dir.name + ".tmp")
+    shutil.rmtree(tmp, ignore_errors=True)
+    tmp.mkdir(parents=True)
+    empty = {"pos": (0, 3), "vl": (0, vl_dim), "text": (0, text_dim), "size": (0, 3)}
+    for a in NODE_ARRAYS:
+        data = (np.concatenate(nodes[a]) if nodes[a]
+                else np.zeros(empty[a], dtype=np.float32))
+        np.save(tmp / f"{a}.npy", data)
+    gn = np.asarray(graph_n, dtype=np.int64)
+    np.save(tmp / "graph_ptr.npy", np.concatenate([[0], np.cumsum(gn)]))
+    en = np.asarray([e.shape[1] for e in edges], dtype=np.int64)
+    np.save(tmp / "edge_ptr.npy", np.concatenate([[0], np.cumsum(en)]))
+    np.save(tmp / "edges.npy", np.concatenate(edges, axis=1) if edges
+            else np.zeros((2, 0), dtype=np.int32))
+    np.save(tmp / "g0.npy", np.asarray(g0, dtype=np.int64))
+    np.save(tmp / "g1.npy", np.asarray(g1, dtype=np.int64))
+    m = np.concatenate(matches) if matches else np.zeros(0, dtype=np.int64)
+    np.save(tmp / "matches.npy", m)
+    np.save(tmp / "overlap.npy", np.asarray(overlap, dtype=np.float32))
+    info = {"source": str(src.path), "task": src.task, "group": src.group,
+            "pairs": len(g0), "graphs": len(graph_n), "vl_dim": vl_dim,
+            "text_dim": text_dim, **strings}
+    (tmp / "info.json").write_text(json.dumps(info))
+    shutil.rmtree(shard_dir, ignore_errors=True)
+    os.replace(tmp, shard_dir)
+
+
+class Shard:
+    """One converted pickle, memory-mapped."""
+
+    def __init__(self, path: Path) -> None:
+        self.path = path
+        self.info = json.loads((path / "info.json").read_text())
+        load = lambda n: np.load(path / f"{n}.npy", mmap_mode="r")  # noqa: E731
+        self.nodes = {a: load(a) for a in NODE_ARRAYS}
+        self.graph_ptr = np.asarray(load("graph_ptr"))
+        self.edge_ptr = np.asarray(load("edge_ptr"))
+        self.edges = load("edges")
+        self.g0 = np.asarray(load("g0"))
+        self.g1 = np.asarray(load("g1"))
+        self.matches = load("matches")
+        n0 = self.graph_ptr[self.g0 + 1] - self.graph_ptr[self.g0]
+        self.match_ptr = np.concatenate([[0], np.cumsum(n0)])
+        self.overlap = np.asarray(load("overlap"))
+
+    def __len__(self) -> int:
+        return int(self.g0.shape[0])
+
+
+class PairCache:
+    """The pairs of several shards, addressed by one global index.
+
+    Args:
+        shard_dirs: converted shard folders (see :func:`build_cache`).
+    """
+
+    def __init__(self, shard_dirs: Sequence[Path]) -> None:
+        self.shards = [Shard(Path(p)) for p in shard_dirs]
+        sizes = np.asarray([len(s) for s in self.shards], dtype=np.int64)
+        self.offsets = np.concatenate([[0], np.cumsum(sizes)])
+        dims = {(s.info["vl_dim"], s.info["text_dim"]) for s in self.shards
+                if len(s)}
+        if len(dims) > 1:
+            raise DataError(f"shards have different feature dimensions {dims}",
+                            path=str(self.shards[0].path.parent))
+        self.vl_dim, self.text_dim = dims.pop() if dims else (0, 0)
+
+    def __len__(self) -> int:
+        return int(self.offsets[-1])
+
+    def locate(self, index: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Global pair indices -> (shard id, local index)."""
+        sid = np.searchsorted(self.offsets, index, side="right") - 1
+        return sid, index - self.offsets[sid]
+
+    def get(self, i: int) -> GraphPair:
+        """One pair as a :class:`GraphPair`."""
+        return self.batch([i]).get_example(0)
+
+    def batch(self, index: Sequence[int] | np.ndarray) -> Batch:
+        """Collate pairs `index` straight from the arrays into a GraphPair batch.
+
+        Equivalent to ``collate([self.get(i) for i in index])`` but without
+        building per-pair objects.
+        """
+        index = np.asarray(index, dtype=np.int64).reshape(-1)
+        if index.size and (index.min() < 0 or index.max() >= len(self)):
+            raise IndexError(f"pair index out of range 0..{len(self) - 1}")
+        sid, local = self.locate(index)
+        parts: dict[str, list[np.ndarray]] = {}
+        meta: dict[str, list] = {"task": [], "group": [], "frame_id": [],
+                                 "scene0": [], "scene1": []}
+        # keep the requested order: process runs of equal shard id in sequence
+        run_starts = np.flatnonzero(np.diff(sid, prepend=-1) != 0)
+        run_ends = np.append(run_starts[1:], sid.size)
+        for a, b in zip(run_starts, run_ends):
+            shard = self.shards[int(sid[a])]
+            loc = local[a:b]
+            for side, g in (("0", shard.g0[loc]), ("1", shard.g1[loc])):
+                starts, counts = shard.graph_ptr[g], shard.graph_ptr[g + 1] - \
+                    shard.graph_ptr[g]
+                rows = _ranges(starts, counts)
+                for name in NODE_ARRAYS:
+                    parts.setdefault(name + side, []).append(shard.nodes[name][rows])
+                parts.setdefault("count" + side, []).append(counts)
+                es, ec = shard.edge_ptr[g], shard.edge_ptr[g + 1] - shard.edge_ptr[g]
+                parts.setdefault("edges" + side, []).append(
+                    shard.edges[:, _ranges(es, ec)].astype(np.int64))
+                parts.setdefault("ecount" + side, []).append(ec)
+            ms, mc = shard.match_ptr[loc], shard.match_ptr[loc + 1] - shard.match_ptr[loc]
+            parts.setdefault("matches0", []).append(shard.matches[_ranges(ms, mc)])
+            parts.setdefault("overlap", []).append(shard.overlap[loc])
+            info = shard.info
+            meta["task"] += [info["task"]] * len(loc)
+            meta["group"] += [info["group"]] * len(loc)
+            for key in ("frame_id", "scene0", "scene1"):
+                vals = info[key]
+                meta[key] += [vals[j] for j in loc.tolist()]
+        return _assemble(parts, meta, len(index), self.vl_dim, self.text_dim)
+
+
+def _cat(parts: dict[str, list[np.ndarray]], key: str, empty: tuple[int, ...],
+         dtype: np.dtype = np.float32) -> np.ndarray:
+    xs = parts.get(key)
+    if not xs:
+        return np.zeros(empty, dtype=dtype)
+    return np.concatenate(xs, axis=-1 if key.startswith("edges") else 0)
+
+
+def _assemble(parts: dict[str, list[np.ndarray]], meta: dict[str, list], b: int,
+              vl_dim: int, text_dim: int) -> Batch:
+    out = Batch(_base_cls=GraphPair)
+    slice_dict: dict[str, torch.Tensor] = {}
+    inc_dict: dict[str, torch.Tensor] = {}
+    for side in "01":
+        counts = torch.from_numpy(_cat(parts, "count" + side, (0,), np.int64))
+        ptr = torch.zeros(b + 1, dtype=torch.long)
+        ptr[1:] = torch.cumsum(counts, 0)
+        for name, d in (("pos", 3), ("vl", vl_dim), ("text", text_dim), ("size", 3)):
+            x = _cat(parts, name + side, (0, d))
+            out[name + side] = torch.from_numpy(np.ascontiguousarray(x, np.float32))
+            slice_dict[name + side] = ptr
+            inc_dict[name + side] = torch.zeros(b, dtype=torch.long)
+        ecounts = torch.from_numpy(_cat(parts, "ecount" + side, (0,), np.int64))
+        eptr = torch.zeros(b + 1, dtype=torch.long)
+        eptr[1:] = torch.cumsum(ecounts, 0)
+        edges = torch.from_numpy(_cat(parts, "edges" + side, (2, 0), np.int64))
+        node_off = ptr[:-1].repeat_interleave(ecounts)
+        out["edge_index" + side] = edges + node_off
+        slice_dict["edge_index" + side] = eptr
+        inc_dict["edge_index" + side] = ptr[:-1]
+        out[f"pos{side}_batch"] = torch.arange(b).repeat_interleave(counts)
+        out[f"pos{side}_ptr"] = ptr
+    out.matches0 = torch.from_numpy(_cat(parts, "matches0", (0,), np.int64)).long()
+    slice_dict["matches0"] = out.pos0_ptr
+    inc_dict["matches0"] = torch.zeros(b, dtype=torch.long)
+    out.overlap_ratio = torch.from_numpy(_cat(parts, "overlap", (0,)))
+    slice_dict["overlap_ratio"] = torch.arange(b + 1)
+    inc_dict["overlap_ratio"] = torch.zeros(b, dtype=torch.long)
+    for key, vals in meta.items():
+        out[key] = vals
+        slice_dict[key] = torch.arange(b + 1)
+        inc_dict[key] = torch.zeros(b, dtype=torch.long)
+    out._num_graphs = b
+    out._slice_dict = slice_dict
+    out._inc_dict = inc_dict
+    return out
+
+
+def build_cache(sources: Sequence[SourceFile], cache_dir: str | os.PathLike,
+                scale: float, k: int = 4, max_dist: float | None = 3.0,
+                progress: bool = True) -> list[Path]:
+    """Convert `sources` into shards under `cache_dir`; reuse shards already built.
+
+    Returns the shard folders in the order of `sources`. A conversion that was
+    interrupted resumes: finished shards are kept, the unfinished one is redone.
+    """
+    cache_dir = Path(cache_dir)
+    cache_dir.mkdir(parents=True, exist_ok=True)
+    params = {"scale": scale, "k": k, "max_dist": max_dist}
+    dirs, todo = [], []
+    for src in sources:
+        d = cache_dir / _shard_name(src, params)
+        dirs.append(d)
+        if not (d / "info.json").exists():
+            todo.append((src, d))
+    if todo:
+        from tqdm import tqdm
+
+        for src, d in tqdm(todo, desc=f"caching {cache_dir.name}", unit="file",
+                           disable=not progress, leave=False):
+            convert_file(src, d, scale, k, max_dist)
+    with atomic_write(cache_dir / "index.json", "w") as f:
+        json.dump({"version": CACHE_VERSION, "params": params,
+                   "shards": [d.name for d in dirs],
+                   "sources": [str(s.path) for s in sources]}, f, indent=1)
+    return dirs
