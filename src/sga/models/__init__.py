@@ -1,0 +1,29 @@
+"""Models: node encoders (FFN, T-GNN, DGSA), matchers (cosine, LightGlue3D), scene
+embedding. Plain torch modules, no Lightning."""
+
+from sga.models.encoders import DGSAEncoder, FFNEncoder, NodeEncoder, TGNNEncoder
+from sga.models.matchers import (
+    LOG_ZERO,
+    CosineMatcher,
+    LightGlue3D,
+    assignment_with_dustbins,
+    dual_softmax_with_dustbin,
+    normalize_positions,
+    sigmoid_log_double_softmax,
+)
+from sga.models.scene_embedding import SceneEmbedding
+
+__all__ = [
+    "LOG_ZERO",
+    "CosineMatcher",
+    "DGSAEncoder",
+    "FFNEncoder",
+    "LightGlue3D",
+    "NodeEncoder",
+    "SceneEmbedding",
+    "TGNNEncoder",
+    "assignment_with_dustbins",
+    "dual_softmax_with_dustbin",
+    "normalize_positions",
+    "sigmoid_log_double_softmax",
+]

@@ -1,0 +1,233 @@
+"""Node encoders of one graph side. N: nodes, E: edges, Dv/Dt: vl/text dims, W: width,
+D: output dim."""
+
+from __future__ import annotations
+
+import torch
+from torch import Tensor, nn
+
+from sga.nn.dgsa import DGSAConv, neighbour_pairs
+from sga.nn.triplet import TripletConv, anticlockwise_triplets
+
+
+class NodeEncoder(nn.Module):
+    """Base: initial node features `c_i = [FFN(size) || vl || text]` -> width W.
+
+    Each feature source is switchable (the paper's feature ablation); the size
+    FFN has one hidden layer. Subclasses add context and an output head.
+
+    Args:
+        vl_dim: vision-language feature width Dv (256 for GroundingDINO).
+        text_dim: text feature width Dt (384 SBERT; 768 in the JSON maps).
+        use_vl: use the vision-language features.
+        use_text: use the text features.
+        use_size: use the bounding-box size through the size FFN.
+        width: internal width W.
+        out_dim: descriptor width D.
+        size_hidden: hidden and output width of the size FFN.
+    """
+
+    def __init__(
+        self,
+        vl_dim: int = 256,
+        text_dim: int = 384,
+        use_vl: bool = True,
+        use_text: bool = True,
+        use_size: bool = True,
+        width: int = 512,
+        out_dim: int = 512,
+        size_hidden: int = 64,
+    ):
+        super().__init__()
+        if not (use_vl or use_text or use_size):
+            raise ValueError("at least one of use_vl, use_text, use_size is needed")
+        self.vl_dim, self.text_dim = vl_dim, text_dim
+        self.use_vl, self.use_text, self.use_size = use_vl, use_text, use_size
+        self.width, self.out_dim = width, out_dim
+        self.size_ffn = (
+            nn.Sequential(
+                nn.Linear(3, size_hidden),
+                nn.ReLU(),
+                nn.Linear(size_hidden, size_hidden),
+            )
+            if use_size
+            else None
+        )
+        in_dim = use_size * size_hidden + use_vl * vl_dim + use_text * text_dim
+        self.input_proj = nn.Sequential(nn.Linear(in_dim, width), nn.LayerNorm(width))
+
+    def initial_features(
+        self, vl: Tensor | None, text: Tensor | None, size: Tensor | None
+    ) -> Tensor:
+        """`c_i` projected to width `[N, W]`; raises if an enabled feature is None."""
+        parts: list[Tensor] = []
+        for flag, name, t, dim in (
+            (self.use_size, "size", size, 3),
+            (self.use_vl, "vl", vl, self.vl_dim),
+            (self.use_text, "text", text, self.text_dim),
+        ):
+            if not flag:
+                continue
+            if t is None:
+                raise ValueError(f"{type(self).__name__} uses {name} but got None")
+            if t.shape[-1] != dim:
+                raise ValueError(f"{name} has width {t.shape[-1]}, expected {dim}")
+            parts.append(self.size_ffn(t) if name == "size" else t)
+        return self.input_proj(torch.cat(parts, dim=-1))
+
+    def forward(
+        self,
+        pos: Tensor,
+        edge_index: Tensor,
+        vl: Tensor | None = None,
+        text: Tensor | None = None,
+        size: Tensor | None = None,
+    ) -> Tensor:
+        """Node descriptors `[N, D]` of a flat batch of graphs.
+
+        Args:
+            pos: positions `[N, 3]`.
+            edge_index: `[2, E]` (row 0 = neighbour j, row 1 = centre i); edges never
+                cross graphs.
+            vl: vision-language features `[N, Dv]` or None.
+            text: text features `[N, Dt]` or None.
+            size: box sizes `[N, 3]` or None.
+        """
+        raise NotImplementedError
+
+
+def _head(width_in: int, width: int, out_dim: int, dropout: float) -> nn.Sequential:
+    """Projection FFN with one hidden layer."""
+    return nn.Sequential(
+        nn.Linear(width_in, width),
+        nn.ReLU(),
+        nn.Dropout(dropout),
+        nn.Linear(width, out_dim),
+    )
+
+
+class FFNEncoder(NodeEncoder):
+    """No context: an FFN of the initial node features (the paper's "H FFN").
+
+    Args:
+        layers: hidden layers of the FFN (>= 1).
+        dropout: dropout between layers.
+        **kwargs: :class:`NodeEncoder` arguments.
+    """
+
+    def __init__(self, layers: int = 2, dropout: float = 0.1, **kwargs):
+        super().__init__(**kwargs)
+        blocks: list[nn.Module] = []
+        for _ in range(max(layers, 1) - 1):
+            blocks += [
+                nn.Linear(self.width, self.width),
+                nn.ReLU(),
+                nn.Dropout(dropout),
+            ]
+        self.mlp = nn.Sequential(
+            *blocks, _head(self.width, self.width, self.out_dim, dropout)
+        )
+
+    def forward(
+        self,
+        pos: Tensor,
+        edge_index: Tensor,
+        vl: Tensor | None = None,
+        text: Tensor | None = None,
+        size: Tensor | None = None,
+    ) -> Tensor:
+        """Node descriptors `[N, D]` (positions and edges are ignored)."""
+        return self.mlp(self.initial_features(vl, text, size))
+
+
+class DGSAEncoder(NodeEncoder):
+    """Distance-gated spatial attention encoder (the paper's "DGSA").
+
+    `layers` :class:`~sga.nn.DGSAConv` layers, then `FFN([c~ || c])`. Invariant
+    to rigid motions of `pos` (it sees only distances).
+
+    Args:
+        heads: attention heads per layer.
+        layers: DGSAConv layers.
+        dropout: attention and head dropout.
+        pe_dim: distance encoding width.
+        pe_scale: distance scale before the sinusoidal encoding.
+        **kwargs: :class:`NodeEncoder` arguments.
+    """
+
+    def __init__(
+        self,
+        heads: int = 8,
+        layers: int = 4,
+        dropout: float = 0.1,
+        pe_dim: int = 32,
+        pe_scale: float = 10.0,
+        **kwargs,
+    ):
+        super().__init__(**kwargs)
+        self.convs = nn.ModuleList(
+            DGSAConv(self.width, heads, dropout, pe_dim=pe_dim, pe_scale=pe_scale)
+            for _ in range(layers)
+        )
+        self.head = _head(2 * self.width, self.width, self.out_dim, dropout)
+
+    def forward(
+        self,
+        pos: Tensor,
+        edge_index: Tensor,
+        vl: Tensor | None = None,
+        text: Tensor | None = None,
+        size: Tensor | None = None,
+    ) -> Tensor:
+        """Node descriptors `[N, D]` (see :meth:`NodeEncoder.forward`)."""
+        c0 = self.initial_features(vl, text, size)
+        pairs = neighbour_pairs(edge_index, c0.shape[0])
+        c = c0
+        for conv in self.convs:
+            c = conv(c, pos, edge_index, pairs)
+        return self.head(torch.cat([c, c0], dim=-1))
+
+
+class TGNNEncoder(NodeEncoder):
+    """Triplet GNN after SG-Reg (the paper's "T-GNN"): yaw-invariant only.
+
+    Args:
+        heads: attention heads per layer.
+        layers: :class:`~sga.nn.triplet.TripletConv` layers.
+        dropout: attention and head dropout.
+        pe_dim: distance / angle encoding width.
+        pe_scale: distance scale before the sinusoidal encoding.
+        **kwargs: :class:`NodeEncoder` arguments.
+    """
+
+    def __init__(
+        self,
+        heads: int = 8,
+        layers: int = 4,
+        dropout: float = 0.1,
+        pe_dim: int = 32,
+        pe_scale: float = 10.0,
+        **kwargs,
+    ):
+        super().__init__(**kwargs)
+        self.convs = nn.ModuleList(
+            TripletConv(self.width, heads, dropout, pe_dim=pe_dim, pe_scale=pe_scale)
+            for _ in range(layers)
+        )
+        self.head = _head(2 * self.width, self.width, self.out_dim, dropout)
+
+    def forward(
+        self,
+        pos: Tensor,
+        edge_index: Tensor,
+        vl: Tensor | None = None,
+        text: Tensor | None = None,
+        size: Tensor | None = None,
+    ) -> Tensor:
+        """Node descriptors `[N, D]` (see :meth:`NodeEncoder.forward`)."""
+        c0 = self.initial_features(vl, text, size)
+        triplets = anticlockwise_triplets(pos, edge_index, c0.shape[0])
+        c = c0
+        for conv in self.convs:
+            c = conv(c, pos, edge_index, triplets)
+        return self.head(torch.cat([c, c0], dim=-1))

@@ -1,0 +1,393 @@
+"""Matchers: node descriptors of two graphs -> log-assignment with dustbins.
+B: pairs, M/N: nodes of graph 0/1 (padded), D: width, L: layers.
+
+Assignment contract (both matchers): ``log_assignment`` `[B, M+1, N+1]`, last row /
+column = dustbin. For every real row i, ``exp`` of row i of the `M x (N+1)` part
+sums to 1; for every real column j, ``exp`` of column j of the `(M+1) x N` part sums
+to 1. Entries of padded rows/columns and the corner are :data:`LOG_ZERO` (exp = 0).
+The interior is a product of two softmaxes (row-wise and column-wise), whose row
+and column sums are at most 1; the dustbins take exactly the missing mass
+(:func:`assignment_with_dustbins`). LightGlue's sigmoid log double softmax only
+bounds the sums by 1; ours adds its deficit to the dustbin (same interior).
+"""
+
+from __future__ import annotations
+
+import math
+
+import torch
+import torch.nn.functional as F
+from torch import Tensor, nn
+
+from sga.nn.attention import CrossBlock, SelfBlock, key_mask
+from sga.nn.positional import LearnableFourierPositionalEncoding
+
+LOG_ZERO = -1e9  # "log 0" for padded entries: finite, exp() == 0
+
+
+def _masks(
+    x0: Tensor, x1: Tensor, mask0: Tensor | None, mask1: Tensor | None
+) -> tuple[Tensor, Tensor]:
+    """Default all-true masks `[B, M]`, `[B, N]`."""
+    if mask0 is None:
+        mask0 = torch.ones(x0.shape[:2], dtype=torch.bool, device=x0.device)
+    if mask1 is None:
+        mask1 = torch.ones(x1.shape[:2], dtype=torch.bool, device=x1.device)
+    return mask0.bool(), mask1.bool()
+
+
+def assignment_with_dustbins(interior: Tensor, mask0: Tensor, mask1: Tensor) -> Tensor:
+    """Append complement dustbins to log-probabilities `[B, M, N]` -> `[B, M+1, N+1]`.
+
+    `interior` must have row sums and column sums (after exp) at most 1. The row
+    dustbin is `log(1 - sum_j p_ij)`, the column dustbin `log(1 - sum_i p_ij)`.
+    """
+    b, m, n = interior.shape
+    valid = mask0.unsqueeze(-1) & mask1.unsqueeze(-2)
+    interior = interior.masked_fill(~valid, LOG_ZERO)
+    p = interior.exp()
+    one = 1.0 - torch.finfo(interior.dtype).eps
+    dust0 = torch.log1p(-p.sum(2).clamp(min=0.0, max=one)).masked_fill(~mask0, LOG_ZERO)
+    dust1 = torch.log1p(-p.sum(1).clamp(min=0.0, max=one)).masked_fill(~mask1, LOG_ZERO)
+    corner = interior.new_full((b, 1), LOG_ZERO)
+    top = torch.cat([interior, dust0.unsqueeze(-1)], dim=2)  # [B, M, N+1]
+    bottom = torch.cat([dust1, corner], dim=1).unsqueeze(1)  # [B, 1, N+1]
+    return torch.cat([top, bottom], dim=1)
+
+
+def sigmoid_log_double_softmax(
+    sim: Tensor, z0: Tensor, z1: Tensor, mask0: Tensor, mask1: Tensor
+) -> Tensor:
+    """LightGlue's assignment with masks and complement dustbins.
+
+    Interior `log softmax_j(s) + log softmax_i(s) + log sig(z0_i) + log sig(z1_j)`
+    over the real entries of `sim` `[B, M, N]`; `z0 [B, M]`, `z1 [B, N]` are
+    matchability logits. Returns `[B, M+1, N+1]` (module docstring contract).
+    """
+    valid = mask0.unsqueeze(-1) & mask1.unsqueeze(-2)
+    s = sim.masked_fill(~valid, LOG_ZERO)
+    interior = (
+        F.log_softmax(s, 2)
+        + F.log_softmax(s, 1)
+        + F.logsigmoid(z0).unsqueeze(-1)
+        + F.logsigmoid(z1).unsqueeze(-2)
+    )
+    return assignment_with_dustbins(interior, mask0, mask1)
+
+
+def dual_softmax_with_dustbin(
+    sim: Tensor, bin0: Tensor, bin1: Tensor, mask0: Tensor, mask1: Tensor
+) -> Tensor:
+    """Dual softmax where each row (column) softmax also sees a dustbin logit.
+
+    Interior `log softmax_j([s_i, bin0])_j + log softmax_i([s_j; bin1])_i` over real
+    entries of `sim` `[B, M, N]`; `bin0`, `bin1` are scalars or `[B]`. Returns
+    `[B, M+1, N+1]` (module docstring contract).
+    """
+    b, m, n = sim.shape
+    valid = mask0.unsqueeze(-1) & mask1.unsqueeze(-2)
+    s = sim.masked_fill(~valid, LOG_ZERO)
+    col = bin0.expand(b).view(b, 1, 1).expand(b, m, 1).to(s.dtype)
+    row = bin1.expand(b).view(b, 1, 1).expand(b, 1, n).to(s.dtype)
+    lp0 = F.log_softmax(torch.cat([s, col], 2), 2)[:, :, :n]
+    lp1 = F.log_softmax(torch.cat([s, row], 1), 1)[:, :m, :]
+    return assignment_with_dustbins(lp0 + lp1, mask0, mask1)
+
+
+def _matchability(log_assignment: Tensor) -> tuple[Tensor, Tensor]:
+    """Probability that a node is matched: `1 - exp(dustbin)`, `[B, M]`, `[B, N]`."""
+    return -torch.expm1(log_assignment[:, :-1, -1]), -torch.expm1(
+        log_assignment[:, -1, :-1]
+    )
+
+
+class CosineMatcher(nn.Module):
+    """Efficient matcher "L": scaled cosine similarity with learnable dustbins.
+
+    `sim = exp(s) * cos(desc0_i, desc1_j)` with a learnable log-scale `s` (CLIP's
+    temperature, initialised to `1 / temperature`, capped at `max_scale`); the
+    dustbin logits are `exp(s) * b0`, `exp(s) * b1` with learnable cosine-unit
+    thresholds `b0`, `b1` (:func:`dual_softmax_with_dustbin`).
+
+    Args:
+        dim: descriptor width D (only checked).
+        temperature: initial temperature.
+        learn_temperature: make the scale learnable.
+        max_scale: upper bound of `exp(s)`.
+        dustbin: initial dustbin threshold in cosine units.
+    """
+
+    def __init__(
+        self,
+        dim: int = 512,
+        temperature: float = 0.07,
+        learn_temperature: bool = True,
+        max_scale: float = 100.0,
+        dustbin: float = 0.5,
+    ):
+        super().__init__()
+        self.dim, self.max_scale = dim, max_scale
+        log_scale = torch.tensor(math.log(1.0 / temperature))
+        if learn_temperature:
+            self.log_scale = nn.Parameter(log_scale)
+        else:
+            self.register_buffer("log_scale", log_scale)
+        self.dustbin = nn.Parameter(torch.full((2,), float(dustbin)))
+
+    @property
+    def scale(self) -> Tensor:
+        """Current similarity scale `exp(s)` (a 0-d tensor)."""
+        return self.log_scale.exp().clamp(max=self.max_scale)
+
+    def forward(
+        self,
+        desc0: Tensor,
+        desc1: Tensor,
+        pos0: Tensor | None = None,
+        pos1: Tensor | None = None,
+        mask0: Tensor | None = None,
+        mask1: Tensor | None = None,
+    ) -> dict[str, Tensor]:
+        """Match two padded descriptor sets.
+
+        Args:
+            desc0: `[B, M, D]`; desc1: `[B, N, D]`.
+            pos0: `[B, M, 3]`, pos1: `[B, N, 3]`, unused (interface of matchers).
+            mask0: `[B, M]` bool, True = real node (None = all real); mask1 `[B, N]`.
+
+        Returns:
+            ``log_assignment`` `[B, M+1, N+1]`, ``sim`` `[B, M, N]` (scaled cosine,
+            padded entries 0), ``matchability0`` `[B, M]`, ``matchability1`` `[B, N]`.
+        """
+        if desc0.shape[-1] != self.dim or desc1.shape[-1] != self.dim:
+            raise ValueError(f"descriptors must have width {self.dim}")
+        mask0, mask1 = _masks(desc0, desc1, mask0, mask1)
+        d0 = F.normalize(desc0.masked_fill(~mask0.unsqueeze(-1), 0.0), dim=-1)
+        d1 = F.normalize(desc1.masked_fill(~mask1.unsqueeze(-1), 0.0), dim=-1)
+        scale = self.scale
+        sim = scale * torch.einsum("bmd,bnd->bmn", d0, d1)
+        la = dual_softmax_with_dustbin(
+            sim, scale * self.dustbin[0], scale * self.dustbin[1], mask0, mask1
+        )
+        p0, p1 = _matchability(la)
+        return {
+            "log_assignment": la,
+            "sim": sim,
+            "matchability0": p0 * mask0,
+            "matchability1": p1 * mask1,
+        }
+
+
+def normalize_positions(
+    pos0: Tensor, pos1: Tensor, mask0: Tensor, mask1: Tensor
+) -> tuple[Tensor, Tensor]:
+    """Centre each graph on its masked mean; divide both by one scale per pair.
+
+    The scale is the largest distance of a real node to its graph's centre over
+    both graphs, so the metric ratio between the graphs is kept. Padded rows -> 0.
+    """
+
+    def centre(p: Tensor, m: Tensor) -> tuple[Tensor, Tensor]:
+        w = m.unsqueeze(-1).to(p.dtype)
+        c = (p * w).sum(1, keepdim=True) / w.sum(1, keepdim=True).clamp(min=1.0)
+        q = (p - c) * w
+        return q, q.norm(dim=-1).amax(-1) if q.shape[1] else q.new_zeros(q.shape[0])
+
+    q0, r0 = centre(pos0.masked_fill(~mask0.unsqueeze(-1), 0.0), mask0)
+    q1, r1 = centre(pos1.masked_fill(~mask1.unsqueeze(-1), 0.0), mask1)
+    scale = torch.maximum(r0, r1)
+    scale = torch.where(scale > 1e-6, scale, torch.ones_like(scale)).view(-1, 1, 1)
+    return q0 / scale, q1 / scale
+
+
+class MatchAssignment(nn.Module):
+    """LightGlue's per-layer head: similarity + matchability logits."""
+
+    def __init__(self, dim: int):
+        super().__init__()
+        self.final_proj = nn.Linear(dim, dim)
+        self.matchability = nn.Linear(dim, 1)
+
+    def forward(
+        self, desc0: Tensor, desc1: Tensor, mask0: Tensor, mask1: Tensor
+    ) -> tuple[Tensor, Tensor, Tensor, Tensor]:
+        """`(log_assignment [B, M+1, N+1], sim [B, M, N], z0 [B, M], z1 [B, N])`."""
+        d = desc0.shape[-1]
+        m0 = self.final_proj(desc0) / d**0.25
+        m1 = self.final_proj(desc1) / d**0.25
+        sim = torch.einsum("bmd,bnd->bmn", m0, m1)
+        z0 = self.matchability(desc0).squeeze(-1)
+        z1 = self.matchability(desc1).squeeze(-1)
+        return sigmoid_log_double_softmax(sim, z0, z1, mask0, mask1), sim, z0, z1
+
+
+class TokenConfidence(nn.Module):
+    """LightGlue's token confidence head (on detached descriptors)."""
+
+    def __init__(self, dim: int):
+        super().__init__()
+        self.token = nn.Linear(dim, 1)
+
+    def forward(self, desc0: Tensor, desc1: Tensor) -> tuple[Tensor, Tensor]:
+        """Confidence logits `[B, M]`, `[B, N]`."""
+        return (
+            self.token(desc0.detach()).squeeze(-1),
+            self.token(desc1.detach()).squeeze(-1),
+        )
+
+
+class LightGlue3D(nn.Module):
+    """LightGlue lifted to 3D (matcher "H").
+
+    Positions are normalised per pair (:func:`normalize_positions`) and enter the
+    self-attention through a learnable Fourier rotary encoding over 3D; each of
+    the `layers` layers is a self block then a cross block. Every layer has a
+    :class:`MatchAssignment` head; heads of earlier layers are evaluated for deep
+    supervision (training, or ``return_layers=True``). With ``adaptive_depth``,
+    inference stops after a layer once the fraction of confident real tokens
+    exceeds ``depth_confidence`` (LightGlue's rule); when off it changes nothing.
+
+    Args:
+        dim: width D.
+        layers: transformer layers L.
+        heads: attention heads.
+        input_dim: descriptor width if different from `dim` (adds a projection).
+        adaptive_depth: enable early stopping at inference.
+        depth_confidence: fraction of confident tokens to stop.
+        pos_gamma: initial frequency spread of the positional encoding.
+    """
+
+    def __init__(
+        self,
+        dim: int = 512,
+        layers: int = 9,
+        heads: int = 4,
+        input_dim: int | None = None,
+        adaptive_depth: bool = False,
+        depth_confidence: float = 0.95,
+        pos_gamma: float = 1.0,
+    ):
+        super().__init__()
+        if dim % heads or (dim // heads) % 2:
+            raise ValueError(f"dim / heads must be an even integer ({dim}/{heads})")
+        self.dim, self.n_layers, self.heads = dim, layers, heads
+        self.adaptive_depth, self.depth_confidence = adaptive_depth, depth_confidence
+        in_dim = input_dim or dim
+        self.input_proj = nn.Linear(in_dim, dim) if in_dim != dim else nn.Identity()
+        self.posenc = LearnableFourierPositionalEncoding(3, dim // heads, pos_gamma)
+        self.self_blocks = nn.ModuleList(SelfBlock(dim, heads) for _ in range(layers))
+        self.cross_blocks = nn.ModuleList(CrossBlock(dim, heads) for _ in range(layers))
+        self.log_assignment = nn.ModuleList(MatchAssignment(dim) for _ in range(layers))
+        self.token_confidence = nn.ModuleList(
+            TokenConfidence(dim) for _ in range(layers - 1)
+        )
+
+    def confidence_threshold(self, layer: int) -> float:
+        """LightGlue's per-layer token confidence threshold."""
+        return min(max(0.8 + 0.1 * math.exp(-4.0 * layer / self.n_layers), 0.0), 1.0)
+
+    def forward(
+        self,
+        desc0: Tensor,
+        desc1: Tensor,
+        pos0: Tensor,
+        pos1: Tensor,
+        mask0: Tensor | None = None,
+        mask1: Tensor | None = None,
+        return_layers: bool | None = None,
+    ) -> dict:
+        """Match two padded graphs.
+
+        Args:
+            desc0: `[B, M, Din]`; desc1: `[B, N, Din]`.
+            pos0: `[B, M, 3]`; pos1: `[B, N, 3]`.
+            mask0: `[B, M]` bool (None = all real); mask1: `[B, N]`.
+            return_layers: compute every layer's assignment (default: training).
+
+        Returns:
+            ``log_assignment`` `[B, M+1, N+1]`, ``sim`` `[B, M, N]`,
+            ``matchability0`` `[B, M]`, ``matchability1`` `[B, N]` (sigmoid of the
+            matchability logits, 0 on padding), ``stop_layer`` (int, layers run),
+            ``desc0``/``desc1`` (final descriptors); with layers also
+            ``log_assignment_layers`` (list of L `[B, M+1, N+1]`, last = final) and
+            in training ``confidence_loss`` `[B]` (token confidence BCE).
+        """
+        mask0, mask1 = _masks(desc0, desc1, mask0, mask1)
+        if return_layers is None:
+            return_layers = self.training
+        x0 = self.input_proj(desc0.masked_fill(~mask0.unsqueeze(-1), 0.0))
+        x1 = self.input_proj(desc1.masked_fill(~mask1.unsqueeze(-1), 0.0))
+        p0, p1 = normalize_positions(pos0, pos1, mask0, mask1)
+        enc0, enc1 = self.posenc(p0.to(x0.dtype)), self.posenc(p1.to(x1.dtype))
+        full = bool(mask0.all()) and bool(mask1.all())
+        am0, has0 = key_mask(None if full else mask0)
+        am1, has1 = key_mask(None if full else mask1)
+        m, n = x0.shape[1], x1.shape[1]
+        num_real = int(mask0.sum() + mask1.sum())
+        layers_la: list[Tensor] = []
+        conf_logits: list[tuple[Tensor, Tensor]] = []
+        stop = self.n_layers
+        for i in range(self.n_layers):
+            if m and n:
+                x0, x1 = self.self_blocks[i](x0, x1, enc0, enc1, am0, am1)
+                x0, x1 = self.cross_blocks[i](x0, x1, am0, am1, has0, has1)
+            elif m or n:  # one graph empty: self-attention only
+                x0, x1 = self.self_blocks[i](x0, x1, enc0, enc1, am0, am1)
+            if i == self.n_layers - 1:
+                break
+            if return_layers:
+                layers_la.append(self.log_assignment[i](x0, x1, mask0, mask1)[0])
+                if self.training:
+                    conf_logits.append(self.token_confidence[i](x0, x1))
+            if self.adaptive_depth and not self.training and num_real:
+                c0, c1 = self.token_confidence[i](x0, x1)
+                conf = torch.cat([c0.sigmoid()[mask0], c1.sigmoid()[mask1]])
+                ratio = (
+                    1.0 - (conf < self.confidence_threshold(i)).float().sum() / num_real
+                )
+                if ratio > self.depth_confidence:
+                    stop = i + 1
+                    break
+        la, sim, z0, z1 = self.log_assignment[stop - 1](x0, x1, mask0, mask1)
+        out: dict = {
+            "log_assignment": la,
+            "sim": sim.masked_fill(~(mask0.unsqueeze(-1) & mask1.unsqueeze(-2)), 0.0),
+            "matchability0": torch.sigmoid(z0) * mask0,
+            "matchability1": torch.sigmoid(z1) * mask1,
+            "stop_layer": stop,
+            "desc0": x0,
+            "desc1": x1,
+        }
+        if return_layers:
+            out["log_assignment_layers"] = layers_la + [la]
+            if self.training:
+                out["confidence_loss"] = self._confidence_loss(
+                    conf_logits, layers_la, la, mask0, mask1
+                )
+        return out
+
+    @staticmethod
+    def _confidence_loss(
+        logits: list[tuple[Tensor, Tensor]],
+        layers_la: list[Tensor],
+        final: Tensor,
+        mask0: Tensor,
+        mask1: Tensor,
+    ) -> Tensor:
+        """BCE of each layer's token confidence vs "same argmax as the final layer"."""
+        b = final.shape[0]
+        total = final.new_zeros(b)
+        if not logits:
+            return total
+        final = final.detach()
+        f0, f1 = final[:, :-1, :].argmax(-1), final[:, :, :-1].argmax(-2)
+        w0, w1 = mask0.to(final.dtype), mask1.to(final.dtype)
+        cnt = (w0.sum(-1) + w1.sum(-1)).clamp(min=1.0)
+        for (l0, l1), la in zip(logits, layers_la, strict=True):
+            la = la.detach()
+            t0 = (la[:, :-1, :].argmax(-1) == f0).to(final.dtype)
+            t1 = (la[:, :, :-1].argmax(-2) == f1).to(final.dtype)
+            bce0 = F.binary_cross_entropy_with_logits(l0, t0, reduction="none")
+            bce1 = F.binary_cross_entropy_with_logits(l1, t1, reduction="none")
+            total = total + ((bce0 * w0).sum(-1) + (bce1 * w1).sum(-1)) / cnt
+        return total / len(logits)

@@ -1,0 +1,145 @@
+"""LightGlue attention blocks with padding masks. B: batch, M/N: nodes of graph 0/1,
+D: width, H: heads, Dh: head dim."""
+
+from __future__ import annotations
+
+import torch
+import torch.nn.functional as F
+from torch import Tensor, nn
+
+from sga.nn.positional import apply_rotary
+
+
+def key_mask(mask: Tensor | None) -> tuple[Tensor | None, Tensor | None]:
+    """SDPA mask `[B, 1, 1, N]` from a key mask `[B, N]`, and `[B]` "has a key".
+
+    A sample without any valid key may attend to everything (keeps softmax
+    finite); its messages must then be zeroed with the returned `[B]` flag.
+    Returns `(None, None)` when there is no mask.
+    """
+    if mask is None:
+        return None, None
+    has = mask.any(-1)  # [B]
+    allowed = mask | ~has.unsqueeze(-1)
+    return allowed[:, None, None, :], has
+
+
+def _ffn(dim: int) -> nn.Sequential:
+    """LightGlue's update MLP on `[x || message]`."""
+    return nn.Sequential(
+        nn.Linear(2 * dim, 2 * dim),
+        nn.LayerNorm(2 * dim, elementwise_affine=True),
+        nn.GELU(),
+        nn.Linear(2 * dim, dim),
+    )
+
+
+def _cat_tokens(x0: Tensor, x1: Tensor) -> Tensor:
+    """Flatten two `[B, *, D]` token sets into one `[B*M + B*N, D]` matrix."""
+    return torch.cat([x0.reshape(-1, x0.shape[-1]), x1.reshape(-1, x1.shape[-1])])
+
+
+def _split_tokens(x: Tensor, b: int, m: int, n: int) -> tuple[Tensor, Tensor]:
+    """Inverse of :func:`_cat_tokens`."""
+    d = x.shape[-1]
+    return x[: b * m].view(b, m, d), x[b * m :].view(b, n, d)
+
+
+class SelfBlock(nn.Module):
+    """Self-attention with rotary positions + MLP update (weights shared by 0/1).
+
+    Position-wise layers run on the tokens of both graphs at once; only the
+    attention itself is computed per graph.
+
+    Args:
+        dim: width D.
+        heads: attention heads.
+    """
+
+    def __init__(self, dim: int, heads: int):
+        super().__init__()
+        if dim % heads:
+            raise ValueError(f"dim={dim} not divisible by heads={heads}")
+        self.heads = heads
+        self.Wqkv = nn.Linear(dim, 3 * dim)
+        self.out_proj = nn.Linear(dim, dim)
+        self.ffn = _ffn(dim)
+
+    def _attend(self, qkv: Tensor, enc: Tensor, mask: Tensor | None) -> Tensor:
+        """`[B, N, 3D]` -> context `[B, N, D]`."""
+        qkv = qkv.unflatten(-1, (self.heads, -1, 3)).transpose(1, 2)  # [B,H,N,Dh,3]
+        q, k, v = qkv[..., 0], qkv[..., 1], qkv[..., 2]
+        q, k = apply_rotary(enc, q), apply_rotary(enc, k)
+        ctx = F.scaled_dot_product_attention(q, k, v, attn_mask=mask)
+        return ctx.transpose(1, 2).flatten(start_dim=-2)
+
+    def forward(
+        self,
+        x0: Tensor,
+        x1: Tensor,
+        enc0: Tensor,
+        enc1: Tensor,
+        mask0: Tensor | None = None,
+        mask1: Tensor | None = None,
+    ) -> tuple[Tensor, Tensor]:
+        """Update `x0 [B, M, D]`, `x1 [B, N, D]` (rotary tables `[2, B, 1, *, Dh]`,
+        SDPA masks from :func:`key_mask`)."""
+        b, m, n = x0.shape[0], x0.shape[1], x1.shape[1]
+        x = _cat_tokens(x0, x1)
+        qkv0, qkv1 = _split_tokens(self.Wqkv(x), b, m, n)
+        ctx = _cat_tokens(
+            self._attend(qkv0, enc0, mask0), self._attend(qkv1, enc1, mask1)
+        )
+        x = x + self.ffn(torch.cat([x, self.out_proj(ctx)], -1))
+        return _split_tokens(x, b, m, n)
+
+
+class CrossBlock(nn.Module):
+    """LightGlue's bidirectional cross-attention (shared query/key) + MLP update.
+
+    Args:
+        dim: width D.
+        heads: attention heads.
+    """
+
+    def __init__(self, dim: int, heads: int):
+        super().__init__()
+        if dim % heads:
+            raise ValueError(f"dim={dim} not divisible by heads={heads}")
+        self.heads = heads
+        self.to_qk = nn.Linear(dim, dim)
+        self.to_v = nn.Linear(dim, dim)
+        self.to_out = nn.Linear(dim, dim)
+        self.ffn = _ffn(dim)
+
+    def forward(
+        self,
+        x0: Tensor,
+        x1: Tensor,
+        mask0: Tensor | None = None,
+        mask1: Tensor | None = None,
+        has0: Tensor | None = None,
+        has1: Tensor | None = None,
+    ) -> tuple[Tensor, Tensor]:
+        """Update `x0 [B, M, D]`, `x1 [B, N, D]`; masks/flags from :func:`key_mask`."""
+        b, m, n = x0.shape[0], x0.shape[1], x1.shape[1]
+        x = _cat_tokens(x0, x1)
+        qkv = torch.cat([self.to_qk(x), self.to_v(x)], -1)
+        qkv0, qkv1 = _split_tokens(qkv, b, m, n)
+
+        def heads(t: Tensor) -> Tensor:
+            return t.unflatten(-1, (self.heads, -1)).transpose(1, 2)  # [B, H, *, Dh]
+
+        qk0, v0 = heads(qkv0[..., : x.shape[-1]]), heads(qkv0[..., x.shape[-1] :])
+        qk1, v1 = heads(qkv1[..., : x.shape[-1]]), heads(qkv1[..., x.shape[-1] :])
+        m0 = F.scaled_dot_product_attention(qk0, qk1, v1, attn_mask=mask1)
+        m1 = F.scaled_dot_product_attention(qk1, qk0, v0, attn_mask=mask0)
+        m0 = m0.transpose(1, 2).flatten(start_dim=-2)  # [B, M, D]
+        m1 = m1.transpose(1, 2).flatten(start_dim=-2)
+        if has1 is not None:  # graph 1 empty: no message to graph 0
+            m0 = m0 * has1.view(-1, 1, 1).to(m0.dtype)
+        if has0 is not None:
+            m1 = m1 * has0.view(-1, 1, 1).to(m1.dtype)
+        msg = self.to_out(_cat_tokens(m0, m1))
+        x = x + self.ffn(torch.cat([x, msg], -1))
+        return _split_tokens(x, b, m, n)
