@@ -1,0 +1,8 @@
+# Overlay: one batch of train/val/test, no loggers or checkpoints (smoke test).
+trainer:
+  fast_dev_run: true
+  accelerator: cpu
+  devices: 1
+data:
+  batch_size: 4
+  synth_preset: tiny

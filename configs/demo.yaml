@@ -1,0 +1,39 @@
+# The `make demo` run: Ours H DGSA + MCF, narrowed to fit a few minutes on two
+# CPU cores (width 256, 4 matcher layers, 3 epochs on the default synthetic set).
+# The full-size model is h_dgsa.yaml.
+seed_everything: 0
+trainer:
+  max_epochs: 3
+  accelerator: auto
+  devices: 1
+  log_every_n_steps: 10
+  gradient_clip_val: 1.0
+  logger:
+    - class_path: lightning.pytorch.loggers.CSVLogger
+      init_args: {save_dir: runs, name: demo}
+    - class_path: sga.lit.loggers.WandbLogger
+      init_args: {project: sga, save_dir: runs, name: demo}
+  callbacks:
+    - class_path: lightning.pytorch.callbacks.RichProgressBar
+    - class_path: lightning.pytorch.callbacks.ModelCheckpoint
+      init_args: {monitor: val/f1, mode: max, save_last: true, filename: "best-{epoch:02d}"}
+    - class_path: sga.lit.callbacks.AllocatorCallback
+      init_args: {allocators: [mcf]}
+model:
+  class_path: sga.lit.AlignmentModule
+  init_args:
+    encoder:
+      class_path: sga.models.DGSAEncoder
+      init_args: {heads: 8, layers: 2, dropout: 0.1, width: 256, out_dim: 256}
+    matcher:
+      class_path: sga.models.LightGlue3D
+      init_args: {layers: 4, heads: 4}
+    loss:
+      class_path: sga.losses.AssignmentNLLLoss
+    optimizer:
+      class_path: torch.optim.AdamW
+      init_args: {lr: 5.0e-4, weight_decay: 0.01}
+    mnn_threshold: 0.2
+data:
+  task: f2s
+  batch_size: 32

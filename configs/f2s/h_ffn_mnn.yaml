@@ -1,0 +1,22 @@
+# Ours H FFN + MNN on F2S (paper Table "Ablation Variants").
+# Matcher H (LightGlue3D); the validation logs MNN (val/<group>/...) and MCF (val/mcf/<group>/...).
+seed_everything: 0
+trainer: ../_base/trainer.yaml
+model:
+  class_path: sga.lit.AlignmentModule
+  init_args:
+    encoder:
+      class_path: sga.models.FFNEncoder
+      init_args: {dropout: 0.1, width: 512, out_dim: 512}
+    matcher:
+      class_path: sga.models.LightGlue3D
+      init_args: {layers: 9, heads: 4}
+    loss:
+      class_path: sga.losses.AssignmentNLLLoss
+    optimizer:
+      class_path: torch.optim.AdamW
+      init_args: {lr: 2.0e-4, weight_decay: 0.01}
+    mnn_threshold: 0.2
+data:
+  task: f2s
+  batch_size: 64

@@ -1,0 +1,21 @@
+# Ours L DGSA + MNN on F2S (paper Table "Ablation Variants").
+# Matcher L (cosine + dustbin); the validation logs MNN (val/<group>/...) and MCF (val/mcf/<group>/...).
+seed_everything: 0
+trainer: ../_base/trainer.yaml
+model:
+  class_path: sga.lit.AlignmentModule
+  init_args:
+    encoder:
+      class_path: sga.models.DGSAEncoder
+      init_args: {heads: 8, layers: 4, dropout: 0.1, width: 512, out_dim: 512}
+    matcher:
+      class_path: sga.models.CosineMatcher
+    loss:
+      class_path: sga.losses.InfoNCELoss
+    optimizer:
+      class_path: torch.optim.AdamW
+      init_args: {lr: 2.0e-4, weight_decay: 0.01}
+    mnn_threshold: 0.1
+data:
+  task: f2s
+  batch_size: 64

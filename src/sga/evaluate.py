@@ -1,0 +1,236 @@
+"""`python -m sga.evaluate`: checkpoints + zero-shot baselines on the test groups.
+
+Writes `results.md` (the paper's Acc/Pr/Re/F1 tables per test group, best in
+bold), `results.json` (every number, with the thresholds used) and, for S2S,
+`s2s_overlap.png` (accuracy and F1 over 10 overlap-ratio bins).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from sga.data.datamodule import ScanNetSGDataModule
+from sga.data.io import atomic_write
+from sga.data.pair import dense_batch
+from sga.metrics import MatchingMetrics
+from sga.metrics.matching import matching_metrics_per_sample
+
+GROUP_TITLES = {
+    "self": "F2S Self Scan Group (Simple)",
+    "cross": "F2S Cross Scan Group (Medium)",
+    "open_vocab": "F2S Open-Vocabulary Group (Difficult)",
+    "subscan": "Subscan-to-subscan (S2S)",
+}
+BASELINES = {"vlm": "VLM CosSim", "bert": "Bert CosSim", "vlm_bert": "VLM+Bert CosSim",
+             "roman": "ROMAN-style"}
+DEFAULT_THRESHOLDS = {"vlm": 0.9, "bert": 0.6, "vlm_bert": 0.8, "roman": 0.8}
+COLUMNS = (("accuracy", "Acc"), ("precision", "Pr"), ("recall", "Re"), ("f1", "F1"))
+
+Method = Callable[[Any, dict[str, torch.Tensor]], torch.Tensor]
+
+
+def baseline_method(name: str, **params: Any) -> Method:
+    """A zero-shot baseline as `(batch, dense) -> matches0 [B, M]`."""
+    from sga.baselines import run_baseline
+
+    return lambda batch, dense: run_baseline(name, dense, **params)
+
+
+def model_methods(ckpt: str, allocators: list[str]) -> dict[str, Method]:
+    """A checkpoint's model with each allocator, sharing one forward per batch."""
+    from sga.aligner import Aligner
+    from sga.allocators import mcf, mnn
+
+    aligner = Aligner.load(ckpt)
+    model = aligner.model
+    cache: dict[int, tuple] = {}
+
+    def scores(batch: Any) -> tuple:
+        key = id(batch)
+        if key not in cache:
+            cache.clear()
+            with torch.no_grad():
+                out, dense = model(batch)
+            cache[key] = (out["log_assignment"].exp(), dense)
+        return cache[key]
+
+    def make(alloc: str) -> Method:
+        def run(batch: Any, _dense: dict) -> torch.Tensor:
+            s, d = scores(batch)
+            if alloc == "mcf":
+                return mcf(s, d["pos0"], d["pos1"], mask0=d["mask0"],
+                           mask1=d["mask1"])
+            return mnn(s, aligner.mnn_threshold, d["mask0"], d["mask1"])
+        return run
+
+    name = Path(ckpt).parent.parent.name if Path(ckpt).parent.name == "checkpoints" \
+        else Path(ckpt).stem
+    return {f"{name} + {a.upper()}": make(a) for a in allocators}
+
+
+def evaluate_loader(methods: dict[str, Method], loader: Any) -> dict[str, dict]:
+    """Metrics, per-sample F1/accuracy (with overlap ratio) and time per method."""
+    metrics = {name: MatchingMetrics() for name in methods}
+    per_sample: dict[str, dict[str, list]] = {n: {"f1": [], "accuracy": [],
+                                                  "overlap": []} for n in methods}
+    elapsed = dict.fromkeys(methods, 0.0)
+    n_pairs = 0
+    for batch in loader:
+        dense = dense_batch(batch)
+        n_pairs += batch.num_graphs
+        for name, fn in methods.items():
+            t = time.perf_counter()
+            pred = fn(batch, dense)
+            elapsed[name] += time.perf_counter() - t
+            metrics[name].update(pred, dense["matches0"], dense["mask0"])
+            ps = matching_metrics_per_sample(pred, dense["matches0"], dense["mask0"])
+            per_sample[name]["f1"] += ps["f1"].tolist()
+            per_sample[name]["accuracy"] += ps["accuracy"].tolist()
+            per_sample[name]["overlap"] += batch.overlap_ratio.tolist()
+    out = {}
+    for name in methods:
+        vals = {k: float(v) for k, v in metrics[name].compute().items()}
+        vals["ms_per_pair"] = 1e3 * elapsed[name] / max(n_pairs, 1)
+        out[name] = {"metrics": vals, "per_sample": per_sample[name]}
+    return out
+
+
+def tune_threshold(name: str, loader: Any, n_trials: int, study_dir: Path) -> float:
+    """Optuna search of a baseline's threshold for F1 on validation (saved study)."""
+    import optuna
+
+    optuna.logging.set_verbosity(optuna.logging.WARNING)
+    batches = list(loader)
+    study_dir.mkdir(parents=True, exist_ok=True)
+    storage = f"sqlite:///{study_dir / 'optuna.db'}"
+    study = optuna.create_study(study_name=f"baseline-{name}", direction="maximize",
+                                storage=storage, load_if_exists=True,
+                                sampler=optuna.samplers.TPESampler(seed=0))
+
+    def objective(trial: optuna.Trial) -> float:
+        thr = trial.suggest_float("threshold", 0.0, 1.0)
+        res = evaluate_loader({name: baseline_method(name, threshold=thr)}, batches)
+        return res[name]["metrics"]["f1"]
+
+    remaining = max(n_trials - len(study.trials), 0)
+    if remaining:
+        study.optimize(objective, n_trials=remaining)
+    return float(study.best_params["threshold"])
+
+
+def markdown(results: dict[str, dict[str, dict]]) -> str:
+    """The paper's tables: one per test group, best value per column in bold."""
+    lines = []
+    for group, methods in results.items():
+        lines += [f"### {GROUP_TITLES.get(group, group)}", "",
+                  "| Method | Acc ↑ | Pr ↑ | Re ↑ | F1 ↑ | ms/pair ↓ |",
+                  "|---|---|---|---|---|---|"]
+        best = {k: max(m["metrics"][k] for m in methods.values()) for k, _ in COLUMNS}
+        for name, m in methods.items():
+            cells = []
+            for k, _ in COLUMNS:
+                v = m["metrics"][k]
+                cells.append(f"**{v:.3f}**" if np.isclose(v, best[k]) else f"{v:.3f}")
+            lines.append(f"| {name} | " + " | ".join(cells) +
+                         f" | {m['metrics']['ms_per_pair']:.2f} |")
+        lines.append("")
+    return "\n".join(lines)
+
+
+def overlap_plot(methods: dict[str, dict], path: Path) -> None:
+    """Accuracy and F1 over 10 overlap-ratio bins (the paper's S2S line plot)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    edges = np.linspace(0, 1, 11)
+    centres = (edges[:-1] + edges[1:]) / 2
+    fig, axes = plt.subplots(1, 2, figsize=(10, 4))
+    for name, m in methods.items():
+        ov = np.asarray(m["per_sample"]["overlap"])
+        for ax, key in zip(axes, ("accuracy", "f1")):
+            v = np.asarray(m["per_sample"][key])
+            b = np.clip(np.digitize(ov, edges) - 1, 0, 9)
+            ys = [v[b == i].mean() if (b == i).any() else np.nan for i in range(10)]
+            ax.plot(centres, ys, marker="o", label=name)
+            ax.set_xlabel("overlap ratio")
+            ax.set_ylabel(key)
+    axes[1].legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def main(argv: list[str] | None = None) -> dict:
+    """Evaluate checkpoints and baselines; write results.md/json into --out."""
+    p = argparse.ArgumentParser(prog="python -m sga.evaluate", description=__doc__)
+    p.add_argument("--ckpt", action="append", default=[], help="checkpoint (repeat)")
+    p.add_argument("--data-root", default=None,
+                   help="dataset root (default: the synthetic default set)")
+    p.add_argument("--task", default="f2s", choices=["f2s", "s2s", "all"])
+    p.add_argument("--baselines", nargs="*", default=list(BASELINES))
+    p.add_argument("--allocators", nargs="*", default=["mnn", "mcf"])
+    p.add_argument("--tune-trials", type=int, default=20,
+                   help="Optuna trials per baseline threshold on validation (0: "
+                        "use defaults)")
+    p.add_argument("--max-pairs", type=int, default=None,
+                   help="evaluate only the first N pairs of each group")
+    p.add_argument("--batch-size", type=int, default=64)
+    p.add_argument("--out", default="runs/eval")
+    args = p.parse_args(argv)
+    torch.set_grad_enabled(False)
+
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    dm = ScanNetSGDataModule(root=args.data_root, task=args.task,
+                             batch_size=args.batch_size,
+                             max_eval_pairs=args.max_pairs)
+    dm.prepare_data()
+    dm.setup("test")
+    thresholds = {}
+    val_loaders = dm.val_dataloader()
+    for b in args.baselines:
+        thresholds[b] = (tune_threshold(b, _chain(val_loaders), args.tune_trials,
+                                        out / "studies")
+                         if args.tune_trials > 0 else DEFAULT_THRESHOLDS[b])
+    methods: dict[str, Method] = {
+        BASELINES[b]: baseline_method(b, threshold=thresholds[b])
+        for b in args.baselines}
+    for ckpt in args.ckpt:
+        methods.update(model_methods(ckpt, args.allocators))
+    results = {}
+    for name, loader in zip(dm.group_names("test"), dm.test_dataloader()):
+        results[name] = evaluate_loader(methods, loader)
+        print(f"evaluated {name}: {len(loader.dataset)} pairs", flush=True)
+    md = markdown(results)
+    header = (f"# Evaluation\n\ncommand: `python -m sga.evaluate "
+              f"{' '.join(argv if argv is not None else [])}`\n\n"
+              f"data: {dm.data_root}\n\nbaseline thresholds (Optuna on validation):"
+              f" {json.dumps({k: round(v, 3) for k, v in thresholds.items()})}\n\n")
+    with atomic_write(out / "results.md", "w") as f:
+        f.write(header + md)
+    summary = {g: {n: m["metrics"] for n, m in ms.items()} for g, ms in results.items()}
+    with atomic_write(out / "results.json", "w") as f:
+        json.dump({"thresholds": thresholds, "results": summary,
+                   "data_root": str(dm.data_root)}, f, indent=1)
+    if "subscan" in results:
+        overlap_plot(results["subscan"], out / "s2s_overlap.png")
+    print(md)
+    return summary
+
+
+def _chain(loaders: list) -> list:
+    return [b for loader in loaders for b in loader]
+
+
+if __name__ == "__main__":
+    main()

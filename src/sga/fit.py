@@ -1,0 +1,77 @@
+"""`python -m sga.fit {fit,validate,test,predict} --config CONFIG.yaml` (LightningCLI).
+
+A bare config name (``--config h_dgsa.yaml``) that is not a path from the current
+folder resolves against the repository's ``configs/`` folder. Overlays stack:
+``--config h_dgsa.yaml --config debug/fast_dev_run.yaml``.
+"""
+
+from __future__ import annotations
+
+import os
+import sys
+from pathlib import Path
+
+from lightning.pytorch.cli import LightningCLI
+
+from sga.data.datamodule import ScanNetSGDataModule
+
+CONFIG_DIRS = (Path.cwd() / "configs", Path(__file__).resolve().parents[2] / "configs")
+
+
+def resolve_config(name: str) -> str:
+    """A config path as given if it exists, else the same name under `configs/`."""
+    if Path(name).exists():
+        return name
+    for d in CONFIG_DIRS:
+        for cand in (d / name, d / f"{name}.yaml"):
+            if cand.exists():
+                return str(cand)
+    return name  # let jsonargparse report the missing file
+
+
+def resolve_config_args(argv: list[str]) -> list[str]:
+    """Rewrite every `--config X` / `--config=X` / `-c X` in `argv` with resolve_config."""
+    out: list[str] = []
+    i = 0
+    while i < len(argv):
+        a = argv[i]
+        if a in ("--config", "-c") and i + 1 < len(argv):
+            out += [a, resolve_config(argv[i + 1])]
+            i += 2
+            continue
+        if a.startswith("--config="):
+            a = "--config=" + resolve_config(a.split("=", 1)[1])
+        out.append(a)
+        i += 1
+    return out
+
+
+class SGACLI(LightningCLI):
+    """LightningCLI with the data dimensions linked into the model."""
+
+    def add_arguments_to_parser(self, parser) -> None:  # noqa: ANN001
+        parser.link_arguments("data.vl_dim", "model.init_args.encoder.init_args.vl_dim")
+        parser.link_arguments("data.text_dim",
+                              "model.init_args.encoder.init_args.text_dim")
+        parser.link_arguments("model.init_args.encoder.init_args.out_dim",
+                              "model.init_args.matcher.init_args.dim")
+
+
+def main(argv: list[str] | None = None, run: bool = True) -> SGACLI:
+    """Entry point of `python -m sga.fit`."""
+    os.environ.setdefault("HF_HUB_OFFLINE", "1")
+    os.environ.setdefault("TRANSFORMERS_OFFLINE", "1")
+    os.environ.setdefault("WANDB_SILENT", "true")
+    argv = resolve_config_args(sys.argv[1:] if argv is None else list(argv))
+    return SGACLI(
+        datamodule_class=ScanNetSGDataModule,
+        subclass_mode_model=True,
+        save_config_kwargs={"overwrite": True},
+        args=argv,
+        run=run,
+        auto_configure_optimizers=False,
+    )
+
+
+if __name__ == "__main__":
+    main()

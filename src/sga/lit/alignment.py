@@ -1,0 +1,231 @@
+"""Thin LightningModules around the plain models. B: pairs, M/N: nodes of graph 0/1."""
+
+from __future__ import annotations
+
+import time
+from typing import Any
+
+import lightning as L
+import torch
+from lightning.pytorch.cli import LRSchedulerCallable, OptimizerCallable
+from torch import Tensor, nn
+from torch_geometric.data import Batch
+
+from sga.allocators import mnn
+from sga.data.pair import dense_batch, to_dense
+from sga.metrics import MatchingMetrics
+
+
+def _is_plain(v: Any) -> bool:
+    """True for JSON-like data (what weights_only checkpoints may hold)."""
+    if v is None or isinstance(v, (bool, int, float, str)):
+        return True
+    if isinstance(v, (list, tuple)):
+        return all(_is_plain(x) for x in v)
+    if isinstance(v, dict):
+        return all(isinstance(k, str) and _is_plain(x) for k, x in v.items())
+    return False
+
+
+def _adamw(params: Any) -> torch.optim.Optimizer:
+    return torch.optim.AdamW(params, lr=2e-4)
+
+
+class PairModel(nn.Module):
+    """Encoder (shared by both graphs) + matcher: a batch of pairs -> scores.
+
+    The plain-torch model behind :class:`AlignmentModule` and
+    :class:`sga.Aligner`; it never imports Lightning.
+
+    Args:
+        encoder: a :class:`sga.models.encoders.NodeEncoder`.
+        matcher: :class:`sga.models.CosineMatcher` or :class:`sga.models.LightGlue3D`.
+    """
+
+    def __init__(self, encoder: nn.Module, matcher: nn.Module) -> None:
+        super().__init__()
+        self.encoder = encoder
+        self.matcher = matcher
+
+    def forward(self, batch: Batch) -> tuple[dict[str, Tensor], dict[str, Tensor]]:
+        """Returns the matcher output (`log_assignment [B, M+1, N+1]`, ...) and the
+        dense batch (`pos0 [B, M, 3]`, `mask0 [B, M]`, `matches0 [B, M]`, ...)."""
+        dense = dense_batch(batch, keys=("pos",))
+        for side in "01":
+            desc = self.encoder(
+                batch[f"pos{side}"], batch[f"edge_index{side}"],
+                vl=batch.get(f"vl{side}"), text=batch.get(f"text{side}"),
+                size=batch.get(f"size{side}"))
+            dense[f"desc{side}"], _ = to_dense(desc, batch[f"pos{side}_batch"],
+                                               batch[f"pos{side}_ptr"])
+        out = self.matcher(dense["desc0"], dense["desc1"], dense["pos0"],
+                           dense["pos1"], dense["mask0"], dense["mask1"])
+        return out, dense
+
+
+def probabilities(out: dict[str, Tensor]) -> Tensor:
+    """Assignment probabilities `[B, M+1, N+1]` (dustbin last) from a matcher output."""
+    return out["log_assignment"].exp()
+
+
+class AlignmentModule(L.LightningModule):
+    """Node matching: encoder + matcher trained with a matching loss.
+
+    Validation and test report matching metrics per data group (self, cross,
+    open_vocab, subscan) with the MNN allocator; more allocators are added by
+    :class:`sga.lit.callbacks.AllocatorCallback`.
+
+    Args:
+        encoder: node encoder (FFN, T-GNN, DGSA).
+        matcher: CosineMatcher (L) or LightGlue3D (H).
+        loss: InfoNCELoss (L) or AssignmentNLLLoss (H).
+        optimizer: optimizer factory (default AdamW, lr 2e-4).
+        scheduler: optional LR scheduler factory.
+        mnn_threshold: score threshold of the MNN allocator (paper: 0.2 for H,
+            0.1 for L).
+    """
+
+    def __init__(
+        self,
+        encoder: nn.Module,
+        matcher: nn.Module,
+        loss: nn.Module,
+        optimizer: OptimizerCallable = _adamw,
+        scheduler: LRSchedulerCallable | None = None,
+        mnn_threshold: float = 0.2,
+    ) -> None:
+        super().__init__()
+        # Under LightningCLI the hyper-parameters are the plain config (class_path
+        # dicts); objects passed directly are dropped so that checkpoints hold
+        # plain data only and load with weights_only=True.
+        self.save_hyperparameters(logger=False)
+        for key in [k for k, v in self.hparams.items() if not _is_plain(v)]:
+            del self.hparams[key]
+        self.model = PairModel(encoder, matcher)
+        self.loss = loss
+        self.optimizer_factory = optimizer
+        self.scheduler_factory = scheduler
+        self.mnn_threshold = mnn_threshold
+        self.metrics = nn.ModuleDict()
+        self._group_names: dict[str, list[str]] = {}
+        self._epoch_start = 0.0
+
+    # -- helpers ------------------------------------------------------------
+    def forward(self, batch: Batch) -> tuple[dict[str, Tensor], dict[str, Tensor]]:
+        return self.model(batch)
+
+    def _loss(self, out: dict[str, Tensor], dense: dict[str, Tensor]
+              ) -> dict[str, Tensor]:
+        return self.loss(out, dense["matches0"], dense["mask0"], dense["mask1"])
+
+    def group_name(self, stage: str, dataloader_idx: int) -> str:
+        """Name of a val/test loader (its data group), e.g. "cross"."""
+        names = self._group_names.get(stage)
+        if names is None:
+            dm = getattr(self.trainer, "datamodule", None)
+            split = {"val": "validation", "test": "test"}[stage]
+            try:
+                names = dm.group_names(split) if dm is not None else []
+            except Exception:  # noqa: BLE001 (loaders given without a datamodule)
+                names = []
+            self._group_names[stage] = names
+        return names[dataloader_idx] if dataloader_idx < len(names) \
+            else f"set{dataloader_idx}"
+
+    def metric(self, stage: str, group: str, allocator: str = "mnn"
+               ) -> MatchingMetrics:
+        """The metric object of one stage/group/allocator (created on first use)."""
+        key = f"{stage}__{allocator}__{group}"
+        if key not in self.metrics:
+            self.metrics[key] = MatchingMetrics().to(self.device)
+        return self.metrics[key]
+
+    # -- steps --------------------------------------------------------------
+    def training_step(self, batch: Batch, batch_idx: int) -> Tensor:
+        out, dense = self(batch)
+        losses = self._loss(out, dense)
+        b = batch.num_graphs
+        for k, v in losses.items():
+            self.log(f"train/loss/{k}" if k != "total" else "train/loss", v.mean(),
+                     batch_size=b, prog_bar=k == "total", sync_dist=False)
+        return losses["total"].mean()
+
+    def _eval_step(self, stage: str, batch: Batch, dataloader_idx: int
+                   ) -> dict[str, Any]:
+        t0 = time.perf_counter()
+        out, dense = self(batch)
+        scores = probabilities(out)
+        pred = mnn(scores, self.mnn_threshold, dense["mask0"], dense["mask1"])
+        elapsed = time.perf_counter() - t0
+        group = self.group_name(stage, dataloader_idx)
+        losses = self._loss(out, dense)
+        b = batch.num_graphs
+        self.log(f"{stage}/{group}/loss", losses["total"].mean(), batch_size=b,
+                 add_dataloader_idx=False, sync_dist=True)
+        self.metric(stage, group).update(pred, dense["matches0"], dense["mask0"])
+        return {"scores": scores.detach(), "pos0": dense["pos0"],
+                "pos1": dense["pos1"], "mask0": dense["mask0"],
+                "mask1": dense["mask1"], "matches0": dense["matches0"],
+                "pred_mnn": pred, "group": group, "time_s": elapsed,
+                "overlap_ratio": batch.overlap_ratio}
+
+    def validation_step(self, batch: Batch, batch_idx: int,
+                        dataloader_idx: int = 0) -> dict[str, Any]:
+        return self._eval_step("val", batch, dataloader_idx)
+
+    def test_step(self, batch: Batch, batch_idx: int,
+                  dataloader_idx: int = 0) -> dict[str, Any]:
+        return self._eval_step("test", batch, dataloader_idx)
+
+    def predict_step(self, batch: Batch, batch_idx: int,
+                     dataloader_idx: int = 0) -> dict[str, Any]:
+        out, dense = self(batch)
+        scores = probabilities(out)
+        pred = mnn(scores, self.mnn_threshold, dense["mask0"], dense["mask1"])
+        return {"scores": scores, "matches0": pred, "mask0": dense["mask0"]}
+
+    def _log_metrics(self, stage: str) -> None:
+        f1s: dict[str, list[Tensor]] = {}
+        for key in list(self.metrics.keys()):
+            st, alloc, group = key.split("__")
+            m = self.metrics[key]
+            if st != stage or not m.update_called:
+                continue
+            values = m.compute()
+            prefix = f"{stage}/{group}" if alloc == "mnn" else f"{stage}/{alloc}/{group}"
+            for name, v in values.items():
+                self.log(f"{prefix}/{name}", v, sync_dist=False)
+            f1s.setdefault(alloc, []).append(values["f1"])
+            m.reset()
+        for alloc, vals in f1s.items():
+            name = f"{stage}/f1" if alloc == "mnn" else f"{stage}/{alloc}/f1"
+            self.log(name, torch.stack(vals).mean(), prog_bar=True)
+
+    def on_validation_epoch_end(self) -> None:
+        self._log_metrics("val")
+
+    def on_test_epoch_end(self) -> None:
+        self._log_metrics("test")
+
+    def on_train_epoch_start(self) -> None:
+        self._epoch_start = time.perf_counter()
+
+    def on_train_epoch_end(self) -> None:
+        self.log("train/epoch_time_s", time.perf_counter() - self._epoch_start)
+
+    def on_save_checkpoint(self, checkpoint: dict[str, Any]) -> None:
+        """Store the plain model config so :meth:`sga.Aligner.load` can rebuild it."""
+        hp = self.hparams
+        if "encoder" in hp and "matcher" in hp:
+            dm = getattr(self.trainer, "datamodule", None)
+            data = {k: getattr(dm, k) for k in ("vl_dim", "text_dim", "k", "max_dist")
+                    if dm is not None and hasattr(dm, k)}
+            checkpoint["sga_model_config"] = {
+                "encoder": hp["encoder"], "matcher": hp["matcher"],
+                "mnn_threshold": self.mnn_threshold, "data": data}
+
+    def configure_optimizers(self) -> Any:
+        opt = self.optimizer_factory(self.parameters())
+        if self.scheduler_factory is None:
+            return opt
+        return {"optimizer": opt, "lr_scheduler": self.scheduler_factory(opt)}
