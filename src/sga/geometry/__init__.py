@@ -1,5 +1,6 @@
 """Geometry: point clouds, PCA boxes, scan and frame graphs, fusion, registration."""
 
+from sga.geometry.association import associate_instances, iou_matrix
 from sga.geometry.graph import (
     graph_from_instances,
     graph_from_labelled_points,
@@ -8,9 +9,27 @@ from sga.geometry.graph import (
 )
 from sga.geometry.labels import NYU40_NAMES, instance_names, nyu40_name
 from sga.geometry.pointcloud import OrientedBox, clean_instance, pca_obb, voxel_iou
+from sga.geometry.registration import (
+    Registration,
+    evaluate_registration,
+    register,
+    register_with_instances,
+    registration_metrics,
+    rre_deg,
+    rte_m,
+)
 from sga.geometry.scannet import Scan, load_scan
 
 __all__ = [
+    "Registration",
+    "associate_instances",
+    "evaluate_registration",
+    "iou_matrix",
+    "register",
+    "register_with_instances",
+    "registration_metrics",
+    "rre_deg",
+    "rte_m",
     "NYU40_NAMES",
     "OrientedBox",
     "Scan",
