@@ -1,0 +1,205 @@
+"""Matchers: assignment sums, masking, empty graphs, invariances, adaptive depth."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+import torch.nn.functional as F
+
+from sga.models import (
+    LOG_ZERO,
+    CosineMatcher,
+    LightGlue3D,
+    normalize_positions,
+    sigmoid_log_double_softmax,
+)
+
+D = 16
+
+
+def make(kind: str) -> torch.nn.Module:
+    torch.manual_seed(0)
+    if kind == "cosine":
+        return CosineMatcher(D).double().eval()
+    return LightGlue3D(D, layers=3, heads=2).double().eval()
+
+
+def batch(b=3, m=5, n=7, seed=0):
+    gen = torch.Generator().manual_seed(seed)
+    g = dict(generator=gen, dtype=torch.float64)
+    d0, d1 = torch.randn(b, m, D, **g), torch.randn(b, n, D, **g)
+    p0, p1 = torch.randn(b, m, 3, **g), torch.randn(b, n, 3, **g)
+    c0 = torch.tensor([m, 2, 0][:b])
+    c1 = torch.tensor([n, 4, 3][:b])
+    mask0 = torch.arange(m) < c0.view(-1, 1)
+    mask1 = torch.arange(n) < c1.view(-1, 1)
+    return d0, d1, p0, p1, mask0, mask1
+
+
+KINDS = ["cosine", "lightglue"]
+
+
+def check_contract(la, mask0, mask1, atol=1e-9):
+    """Row/column sums of real rows/columns are 1; padding is log 0."""
+    p = la.exp()
+    rows = p[:, :-1, :].sum(-1)  # [B, M] over N+1
+    cols = p[:, :, :-1].sum(-2)  # [B, N] over M+1
+    torch.testing.assert_close(
+        rows[mask0], torch.ones_like(rows[mask0]), atol=atol, rtol=0
+    )
+    torch.testing.assert_close(
+        cols[mask1], torch.ones_like(cols[mask1]), atol=atol, rtol=0
+    )
+    assert (la[:, :-1, :][~mask0] == LOG_ZERO).all()
+    assert (la[:, :, :-1].transpose(1, 2)[~mask1] == LOG_ZERO).all()
+    assert (la[:, -1, -1] == LOG_ZERO).all()
+    assert torch.isfinite(la).all() and (la <= 1e-12).all()
+
+
+@pytest.mark.parametrize("kind", KINDS)
+def test_rows_and_columns_sum_to_one(kind):
+    d0, d1, p0, p1, mask0, mask1 = batch()
+    out = make(kind)(d0, d1, p0, p1, mask0, mask1)
+    assert out["log_assignment"].shape == (3, 6, 8)
+    check_contract(out["log_assignment"], mask0, mask1)
+    assert (out["matchability0"][~mask0] == 0).all()
+    assert (out["matchability1"][~mask1] == 0).all()
+
+
+@pytest.mark.parametrize("kind", KINDS)
+def test_padding_never_leaks(kind):
+    model = make(kind)
+    d0, d1, p0, p1, mask0, mask1 = batch()
+    out = model(d0, d1, p0, p1, mask0, mask1)["log_assignment"]
+    junk = lambda t, m: torch.where(m.unsqueeze(-1), t, torch.randn_like(t) * 1e3)  # noqa: E731
+    out2 = model(
+        junk(d0, mask0), junk(d1, mask1), junk(p0, mask0), junk(p1, mask1), mask0, mask1
+    )["log_assignment"]
+    torch.testing.assert_close(out2, out, atol=1e-9, rtol=0)
+    # every pair alone, unpadded, gives the same real block and dustbins
+    for b in range(d0.shape[0]):
+        m, n = int(mask0[b].sum()), int(mask1[b].sum())
+        alone = model(
+            d0[b : b + 1, :m], d1[b : b + 1, :n], p0[b : b + 1, :m], p1[b : b + 1, :n]
+        )["log_assignment"][0]
+        rows = list(range(m)) + [out.shape[1] - 1]
+        cols = list(range(n)) + [out.shape[2] - 1]
+        torch.testing.assert_close(out[b][rows][:, cols], alone, atol=1e-7, rtol=0)
+
+
+@pytest.mark.parametrize("kind", KINDS)
+@pytest.mark.parametrize("m,n", [(0, 4), (4, 0), (0, 0), (1, 1)])
+def test_empty_and_one_node_graphs(kind, m, n):
+    model = make(kind).train()
+    d0, d1, p0, p1, _, _ = batch(2, max(m, 1), max(n, 1))
+    d0 = d0[:, :m].requires_grad_(True)
+    d1 = d1[:, :n].requires_grad_(True)
+    out = model(d0, d1, p0[:, :m], p1[:, :n])
+    la = out["log_assignment"]
+    assert la.shape == (2, m + 1, n + 1)
+    mask0, mask1 = (
+        torch.ones(2, m, dtype=torch.bool),
+        torch.ones(2, n, dtype=torch.bool),
+    )
+    check_contract(la, mask0, mask1)
+    if m and not n:  # nothing to match: every row goes to the dustbin
+        torch.testing.assert_close(la[:, :-1, -1], torch.zeros(2, m, dtype=la.dtype))
+    loss = la.clamp(min=-50).sum()
+    for t in out.get("log_assignment_layers", []):
+        loss = loss + t.clamp(min=-50).sum()
+    loss.backward()
+    for t in (d0, d1):
+        assert t.grad is None or torch.isfinite(t.grad).all()
+
+
+@pytest.mark.parametrize("kind", KINDS)
+def test_permutation_equivariant(kind):
+    model = make(kind)
+    d0, d1, p0, p1, _, _ = batch(1)
+    out = model(d0, d1, p0, p1)["log_assignment"]
+    pi, pj = torch.randperm(5), torch.randperm(7)
+    out2 = model(d0[:, pi], d1[:, pj], p0[:, pi], p1[:, pj])["log_assignment"]
+    ri = torch.cat([pi, torch.tensor([5])])
+    rj = torch.cat([pj, torch.tensor([7])])
+    torch.testing.assert_close(out2, out[:, ri][:, :, rj], atol=1e-9, rtol=0)
+
+
+def test_lightglue3d_translation_and_scale_invariant():
+    model = make("lightglue")
+    d0, d1, p0, p1, mask0, mask1 = batch()
+    out = model(d0, d1, p0, p1, mask0, mask1)["log_assignment"]
+    t0, t1 = (
+        torch.randn(3, 1, 3, dtype=torch.float64),
+        torch.randn(3, 1, 3, dtype=torch.float64),
+    )
+    moved = model(d0, d1, 3 * p0 + t0, 3 * p1 + t1, mask0, mask1)["log_assignment"]
+    torch.testing.assert_close(moved, out, atol=1e-8, rtol=0)
+    q0, q1 = normalize_positions(p0, p1, mask0, mask1)
+    r = torch.maximum(q0.norm(dim=-1).amax(-1), q1.norm(dim=-1).amax(-1))
+    torch.testing.assert_close(r[:2], torch.ones(2, dtype=r.dtype))  # pair scale = 1
+
+
+def test_lightglue3d_layers_and_adaptive_depth():
+    model = make("lightglue")
+    d0, d1, p0, p1, mask0, mask1 = batch()
+    base = model(d0, d1, p0, p1, mask0, mask1)
+    assert "log_assignment_layers" not in base and base["stop_layer"] == 3
+    deep = model(d0, d1, p0, p1, mask0, mask1, return_layers=True)
+    assert len(deep["log_assignment_layers"]) == 3
+    torch.testing.assert_close(
+        deep["log_assignment_layers"][-1], base["log_assignment"]
+    )
+    for la in deep["log_assignment_layers"]:
+        check_contract(la, mask0, mask1)
+    model.adaptive_depth, model.depth_confidence = True, 1.0  # can never stop
+    same = model(d0, d1, p0, p1, mask0, mask1)
+    assert same["stop_layer"] == 3
+    torch.testing.assert_close(
+        same["log_assignment"], base["log_assignment"], atol=0, rtol=0
+    )
+    model.depth_confidence = -1e-3  # always stops after the first layer
+    early = model(d0, d1, p0, p1, mask0, mask1)
+    assert early["stop_layer"] == 1
+    torch.testing.assert_close(
+        early["log_assignment"], deep["log_assignment_layers"][0]
+    )
+    model.train()
+    tr = model(d0, d1, p0, p1, mask0, mask1)
+    assert tr["stop_layer"] == 3 and tr["confidence_loss"].shape == (3,)
+
+
+def test_sigmoid_double_softmax_interior_is_lightglue():
+    gen = torch.Generator().manual_seed(0)
+    sim = torch.randn(2, 4, 6, generator=gen, dtype=torch.float64) * 3
+    z0 = torch.randn(2, 4, generator=gen, dtype=torch.float64)
+    z1 = torch.randn(2, 6, generator=gen, dtype=torch.float64)
+    ones0, ones1 = (
+        torch.ones(2, 4, dtype=torch.bool),
+        torch.ones(2, 6, dtype=torch.bool),
+    )
+    la = sigmoid_log_double_softmax(sim, z0, z1, ones0, ones1)
+    lg = (
+        F.log_softmax(sim, 2)
+        + F.log_softmax(sim, 1)
+        + F.logsigmoid(z0)[..., None]
+        + F.logsigmoid(z1)[:, None]
+    )
+    torch.testing.assert_close(la[:, :-1, :-1], lg)
+    # our dustbins hold LightGlue's mass plus the deficit: never less
+    assert (la[:, :-1, -1] >= F.logsigmoid(-z0) - 1e-12).all()
+    assert (la[:, -1, :-1] >= F.logsigmoid(-z1) - 1e-12).all()
+    check_contract(la, ones0, ones1)
+
+
+def test_cosine_matcher_sim_and_temperature():
+    model = make("cosine").train()
+    d0, d1, p0, p1, mask0, mask1 = batch()
+    out = model(d0, d1, None, None, mask0, mask1)
+    cos = F.normalize(d0, dim=-1) @ F.normalize(d1, dim=-1).transpose(1, 2)
+    valid = mask0[..., None] & mask1[:, None]
+    torch.testing.assert_close(out["sim"][valid], (model.scale * cos)[valid])
+    torch.testing.assert_close(model.scale, torch.tensor(1 / 0.07, dtype=torch.float64))
+    out["log_assignment"][:, :-1, :-1].clamp(min=-30).sum().backward()
+    assert model.log_scale.grad is not None and model.dustbin.grad is not None
+    with pytest.raises(ValueError):
+        model(d0[..., :3], d1[..., :3])
