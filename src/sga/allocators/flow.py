@@ -1,0 +1,330 @@
+"""Iterative min-cost-flow allocator (fast, exact). B: pairs, M/N: nodes of graph 0/1.
+
+The problem (paper Sec. 4.1, "Allocator"): each node i of graph 0 sends one unit of
+flow, either along a candidate edge (i, j) to node j of graph 1 or straight to the
+sink at cost ``c_unmatched``; node j of graph 1 forwards at most ``cap_max`` units
+(None = unlimited, i.e. many-to-one). Candidates are
+``C = {(i, j) : P[i, j] >= tau and j in Top-K(i)}`` with cost
+``-log P[i, j] + lam * pen(i, j)``, where
+``pen(i, j) = max_{(k, l) in M_prev, k != i} |d0(i, k) - d1(j, l)|`` (0 when that set
+is empty, in particular in the first iteration). The problem is re-solved with the
+penalty of the previous matches until they stop changing or ``max_iter`` solves.
+
+The problem is defined on integers so that this solver and the networkx reference
+(:func:`sga.allocators.mcf_networkx`, which needs integer costs) solve *the same*
+problem and the optimum is reproducible:
+
+* costs are rounded to ``round(cost * COST_SCALE)`` (half to even) for the candidate
+  edges and for the unmatched edge alike; differences below ``1 / COST_SCALE`` are
+  ties;
+* exact ties are broken lexicographically: among the flows of minimal rounded cost
+  the one with the smallest sum of the fixed priorities ``r[i, j]``
+  (:func:`tiebreak_priority`; 0 for the unmatched edge, >= 1 for candidate edges) is
+  taken. On ties the unmatched edge wins, then the lower column index of graph 1;
+  the small pseudo-random part of ``r`` breaks the "swap" ties of the capacitated
+  case (two rows trading two columns at equal cost), which a priority linear in
+  (i, j) would leave tied. With unlimited capacity the tie-broken optimum is always
+  unique; with finite capacity it is unique unless two optimal flows also have equal
+  priority sums (rare; the equivalence test then checks equal objectives).
+
+Ordering of Top-K ties: the K largest entries with a stable sort, so equal scores
+prefer the lower column index. Scores are probabilities: ``-log`` is taken of
+``clip(P, 1e-12, 1)``.
+"""
+
+from __future__ import annotations
+
+import functools
+
+import numpy as np
+import torch
+from scipy.optimize import linear_sum_assignment
+
+COST_SCALE = 2**16  # integer cost grid (networkx needs integer weights)
+P_EPS = 1e-12  # scores are clipped to [P_EPS, 1] before -log
+TIE_SPAN = 256  # pseudo-random part of the tie-break priority, in [0, TIE_SPAN)
+_EXACT = 2**52  # float64 integers below this are exact, sums included
+_CHUNK = 2**22  # batch chunks keep the [C, max(M, N)] work arrays below this size
+
+
+def tiebreak_priority(m: int, n: int) -> np.ndarray:
+    """Fixed tie-break priorities `[m, n]` int64: ``1 + TIE_SPAN * j + h(i, j)``.
+
+    ``h`` is a 32-bit integer hash of (i, j) reduced to ``[0, TIE_SPAN)``; the priority
+    depends on (i, j) only, never on padding or problem size, and is distinct within a
+    row (the ``TIE_SPAN * j`` part dominates).
+    """
+    return _tiebreak_cached(int(m), int(n)).astype(np.int64)
+
+
+@functools.lru_cache(maxsize=64)
+def _tiebreak_cached(m: int, n: int) -> np.ndarray:
+    """Read-only float64 priorities `[m, n]` (exact integers), cached per shape."""
+    mask = np.uint64(0xFFFFFFFF)
+    i = np.arange(m, dtype=np.uint64)[:, None]
+    j = np.arange(n, dtype=np.uint64)[None, :]
+    x = (
+        i * np.uint64(0x9E3779B1) + j * np.uint64(0x85EBCA6B) + np.uint64(0x165667B1)
+    ) & mask
+    x ^= x >> np.uint64(15)
+    x = (x * np.uint64(0x2C1B3C6D)) & mask
+    x ^= x >> np.uint64(12)
+    x = (x * np.uint64(0x297A2D39)) & mask
+    x ^= x >> np.uint64(15)
+    h = (x % np.uint64(TIE_SPAN)).astype(np.int64)
+    out = (1 + TIE_SPAN * np.arange(n, dtype=np.int64)[None, :] + h).astype(np.float64)
+    out.flags.writeable = False
+    return out
+
+
+def _check_params(tau: float, k: int, max_iter: int, cap_max: int | None) -> None:
+    """Validate the scalar parameters shared by all MCF entry points."""
+    if max_iter < 1:
+        raise ValueError(f"max_iter must be >= 1, got {max_iter}")
+    if k < 0:
+        raise ValueError(f"k must be >= 0, got {k}")
+    if cap_max is not None and cap_max < 0:
+        raise ValueError(f"cap_max must be None or >= 0, got {cap_max}")
+    if not np.isfinite(tau):
+        raise ValueError(f"tau must be finite, got {tau}")
+
+
+def _assign_capped_one(
+    chat: np.ndarray, ok: np.ndarray, r: np.ndarray, cunm: float, cap: int
+) -> np.ndarray:
+    """Exact capacitated optimum `[M]` of one problem via an assignment solver.
+
+    The columns are ``cap`` copies of each node of graph 1 (fewer when fewer rows
+    can use it) plus one private sink column per row; `linear_sum_assignment` then
+    solves exactly the flow problem (an integral min-cost flow on this bipartite
+    network is an assignment). Costs are ``chat * W + r`` with
+    ``W > rows * max(r)`` so the priority sum only breaks ties of the rounded cost;
+    all values stay integers below 2**52, where float64 arithmetic is exact.
+    """
+    m, n = chat.shape
+    out = np.full(m, -1, dtype=np.int64)
+    rows = np.flatnonzero(ok.any(axis=1))
+    if rows.size == 0 or cap == 0:
+        return out
+    okr = ok[rows]  # [R, N]
+    cols = np.flatnonzero(okr.any(axis=0))
+    copies = np.minimum(cap, okr[:, cols].sum(axis=0))
+    col_of = np.repeat(cols, copies)  # [T] node of graph 1 for each copy column
+    nr = rows.size
+    w = float(nr * int(r[rows][okr].max()) + 1)
+    if nr * (cunm * w + float(r.max())) >= _EXACT:  # huge problems: exact ints
+        from sga.allocators.flow_reference import solve_flow_networkx
+
+        cand = {(int(i), int(j)): int(chat[i, j]) for i, j in np.argwhere(ok)}
+        return solve_flow_networkx(m, n, cand, r, int(cunm), cap)
+    cost_r = chat[rows] * w + r[rows]  # [R, N]
+    big = np.where(okr, cost_r, np.inf)[:, col_of]  # [R, T]
+    sink = np.full((nr, nr), np.inf)
+    np.fill_diagonal(sink, cunm * w)
+    ri, ci = linear_sum_assignment(np.concatenate([big, sink], axis=1))
+    t = col_of.size
+    out[rows[ri]] = np.where(ci < t, col_of[np.minimum(ci, t - 1)], -1)
+    return out
+
+
+def _has_overflow(matches0: np.ndarray, n: int, cap_max: int) -> bool:
+    """Whether some node of graph 1 receives more than `cap_max` of `matches0` `[M]`."""
+    hit = matches0[matches0 >= 0]
+    return hit.size > cap_max and int(np.bincount(hit, minlength=n).max()) > cap_max
+
+
+def _mcf_core(
+    p: np.ndarray,
+    pos0: np.ndarray,
+    pos1: np.ndarray,
+    mask0: np.ndarray,
+    mask1: np.ndarray,
+    tau: float,
+    k: int,
+    c_unmatched: float,
+    lam: float,
+    max_iter: int,
+    cap_max: int | None,
+) -> np.ndarray:
+    """Batched core on float64 arrays (`p` `[B, M, N]`); returns matches0 `[B, M]`.
+
+    Works on the flat list of candidate edges of the whole batch (C <= B*M*K), so the
+    cost of an iteration is a few numpy calls on arrays of C*M entries. Samples that
+    have converged are solved again with the others: their penalty is unchanged, so
+    they return the same matches, which equals stopping each sample on its own.
+    """
+    _check_params(tau, k, max_iter, cap_max)
+    b, m, n = p.shape
+    prev = np.full((b, m), -1, dtype=np.int64)
+    if m == 0 or n == 0 or k == 0:
+        return prev
+    per_sample = m * min(k, n) * max(m, n) * 3
+    if b > 1 and b * per_sample > _CHUNK:  # samples are independent: split the batch
+        step = max(1, _CHUNK // per_sample)
+        args = (tau, k, c_unmatched, lam, max_iter, cap_max)
+        for s in range(0, b, step):
+            sl = slice(s, s + step)
+            prev[sl] = _mcf_core(p[sl], pos0[sl], pos1[sl], mask0[sl], mask1[sl], *args)
+        return prev
+    valid = mask0[:, :, None] & mask1[:, None, :]
+    pm = np.where(valid, p, -np.inf)
+    if not np.isfinite(pm[valid]).all():
+        raise ValueError("mcf: scores of real nodes must be finite")
+    # C = {(i, j) : P[i, j] >= tau and j in Top-K(i)}; stable: ties -> lower j
+    kk = min(k, n)
+    top = np.argsort(-pm, axis=2, kind="stable")[:, :, :kk]  # [B, M, K]
+    cb = np.repeat(np.arange(b), m * kk)
+    ci = np.tile(np.repeat(np.arange(m), kk), b)
+    cj = top.ravel()
+    pc = pm[cb, ci, cj]
+    keep = pc >= tau  # padding is -inf
+    if not keep.any():
+        return prev
+    cb, ci, cj, pc = cb[keep], ci[keep], cj[keep], pc[keep]  # [C]
+    nl = -np.log(np.clip(pc, P_EPS, 1.0))
+    r = _tiebreak_cached(m, n)
+    rc = r[ci, cj]
+    span = float(r.max()) + 1.0
+    cunm = float(np.rint(c_unmatched * COST_SCALE))
+    p0, p1 = pos0[cb], pos1[cb]  # [C, M, 3], [C, N, 3]
+    diff0 = p0 - pos0[cb, ci][:, None, :]
+    d0c = np.sqrt((diff0 * diff0).sum(-1))  # [C, M] = d0[b, i, :]
+    diff1 = p1 - pos1[cb, cj][:, None, :]
+    d1c = np.sqrt((diff1 * diff1).sum(-1))  # [C, N] = d1[b, j, :]
+    notself = np.arange(m)[None, :] != ci[:, None]  # [C, M]
+    crange = np.arange(ci.size)[:, None]
+    for _ in range(max_iter):
+        prevc = prev[cb]  # [C, M]
+        has = prevc >= 0
+        if has.any():
+            d1l = d1c[crange, np.where(has, prevc, 0)]  # [C, M] = d1[b, j, prev[k]]
+            pen = np.where(has & notself, np.abs(d0c - d1l), 0.0).max(axis=1)
+            chat = np.rint((nl + lam * pen) * COST_SCALE)
+        else:  # pen = 0 without previous matches
+            chat = np.rint(nl * COST_SCALE)
+        okc = chat < cunm  # a candidate tied with the sink loses (priority 0 < r)
+        # Unlimited capacity: the rows share no constraint, so the flow LP splits
+        # into one problem per row, "send my unit along my cheapest option (an edge
+        # or the sink)": its optimum is every row's own cheapest option, unique with
+        # priorities distinct within a row. Key = lexicographic (cost, priority).
+        key = np.full((b, m, n), np.inf)
+        key[cb[okc], ci[okc], cj[okc]] = chat[okc] * span + rc[okc]
+        best = key.argmin(axis=2)  # [B, M]
+        new = np.where(np.isfinite(key.min(axis=2)), best, -1)
+        if cap_max is not None:
+            # the row-wise optimum solves a relaxation; where it is feasible it is
+            # also the (unique) capacitated optimum, elsewhere solve exactly
+            for s in range(b):
+                if _has_overflow(new[s], n, cap_max):
+                    sel = cb == s
+                    chat_d = np.zeros((m, n))
+                    ok_d = np.zeros((m, n), dtype=bool)
+                    chat_d[ci[sel], cj[sel]] = chat[sel]
+                    ok_d[ci[sel], cj[sel]] = okc[sel]
+                    new[s] = _assign_capped_one(chat_d, ok_d, r, cunm, cap_max)
+        if np.array_equal(new, prev):
+            break
+        prev = new
+    return prev
+
+
+def mcf_single(
+    P: np.ndarray,
+    pos0: np.ndarray,
+    pos1: np.ndarray,
+    tau: float = 0.3,
+    k: int = 5,
+    c_unmatched: float = 2.0,
+    lam: float = 1.0,
+    max_iter: int = 5,
+    cap_max: int | None = None,
+) -> np.ndarray:
+    """Iterative min-cost-flow matches of one problem (see the module docstring).
+
+    Args:
+        P: match probabilities `[M, N]` (no dustbin).
+        pos0: positions of graph 0 `[M, 3]`.
+        pos1: positions of graph 1 `[N, 3]`.
+        tau: minimal score of a candidate edge.
+        k: candidate edges per row (Top-K of the row).
+        c_unmatched: cost of leaving a node of graph 0 unmatched.
+        lam: weight of the geometry penalty.
+        max_iter: maximal number of flow solves.
+        cap_max: units a node of graph 1 can take; None = unlimited.
+
+    Returns:
+        matches0 `[M]` int64: index into graph 1 or -1.
+    """
+    p = np.asarray(P, dtype=np.float64)
+    if p.ndim != 2:
+        raise ValueError(f"P must be [M, N], got shape {p.shape}")
+    m, n = p.shape
+    a = np.asarray(pos0, dtype=np.float64).reshape(1, m, 3)
+    c = np.asarray(pos1, dtype=np.float64).reshape(1, n, 3)
+    ones0, ones1 = np.ones((1, m), dtype=bool), np.ones((1, n), dtype=bool)
+    out = _mcf_core(
+        p[None], a, c, ones0, ones1, tau, k, c_unmatched, lam, max_iter, cap_max
+    )
+    return out[0]
+
+
+@torch.no_grad()
+def mcf(
+    scores: torch.Tensor,
+    pos0: torch.Tensor,
+    pos1: torch.Tensor,
+    tau: float = 0.3,
+    k: int = 5,
+    c_unmatched: float = 2.0,
+    lam: float = 1.0,
+    max_iter: int = 5,
+    cap_max: int | None = None,
+    mask0: torch.Tensor | None = None,
+    mask1: torch.Tensor | None = None,
+    dustbin: bool = True,
+) -> torch.Tensor:
+    """Iterative min-cost-flow allocation of a padded batch (exact, CPU).
+
+    Args:
+        scores: match probabilities `[B, M+1, N+1]` with dustbin (``dustbin=True``;
+            the dustbin row/column are ignored, ``c_unmatched`` plays their part) or
+            `[B, M, N]` (``dustbin=False``).
+        pos0: positions of graph 0 `[B, M, 3]`.
+        pos1: positions of graph 1 `[B, N, 3]`.
+        tau: minimal score of a candidate edge (paper: 0.3).
+        k: candidate edges per row, Top-K of the row (paper: 5).
+        c_unmatched: cost of leaving a node of graph 0 unmatched (paper: 2.0).
+        lam: weight of the geometry penalty (paper: 1.0).
+        max_iter: maximal number of flow solves (paper: 5).
+        cap_max: units a node of graph 1 can take; None = unlimited (paper).
+        mask0: `[B, M]` bool, True = real node; None = all real.
+        mask1: `[B, N]` bool, True = real node; None = all real.
+        dustbin: whether `scores` carries the dustbin row and column.
+
+    Returns:
+        matches0 `[B, M]` long on the device of `scores`: index into graph 1, -1 for
+        unmatched and for padding.
+    """
+    s = scores[:, :-1, :-1] if dustbin else scores
+    b, m, n = s.shape
+    if pos0.shape[:2] != (b, m) or pos1.shape[:2] != (b, n):
+        raise ValueError(
+            f"pos0 {tuple(pos0.shape)} / pos1 {tuple(pos1.shape)} do not fit "
+            f"scores {tuple(scores.shape)} (dustbin={dustbin})"
+        )
+    m0 = torch.ones(b, m, dtype=torch.bool) if mask0 is None else mask0.bool().cpu()
+    m1 = torch.ones(b, n, dtype=torch.bool) if mask1 is None else mask1.bool().cpu()
+    out = _mcf_core(
+        s.detach().cpu().double().numpy(),
+        pos0.detach().cpu().double().numpy(),
+        pos1.detach().cpu().double().numpy(),
+        m0.numpy(),
+        m1.numpy(),
+        tau,
+        k,
+        c_unmatched,
+        lam,
+        max_iter,
+        cap_max,
+    )
+    return torch.from_numpy(out).to(scores.device)
