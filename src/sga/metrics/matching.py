@@ -1,0 +1,190 @@
+"""Node-matching metrics of the paper. B: pairs, M: nodes of graph 0.
+
+Per sample, over the real nodes of graph 0, with prediction p_i and ground truth g_i
+(index into graph 1, -1 = no match):
+
+* TP: p_i = g_i != -1; FP: p_i != -1 and p_i != g_i (a wrong match is a FP, not a
+  FN); FN: g_i != -1 and p_i = -1; TN: p_i = g_i = -1.
+* accuracy = (TP + TN) / N0, precision = TP / (TP + FP), recall = TP / (TP + FN),
+  f1 = 2 P R / (P + R), recall_strict = TP / #(g_i != -1) (SuperGlue-style recall:
+  wrong matches count as misses).
+
+Then each metric is averaged over samples (paper Sec. 5.1). With every node matched
+accuracy equals precision, as in the paper's tables.
+
+Empty denominators (``zero_division``, default 1): precision is 1 when a sample
+predicts no match (no false claim was made), recall and recall_strict are 1 when it
+has nothing to find, and f1 is 0 when P + R = 0. So a sample whose ground truth and
+prediction are both empty scores 1 everywhere (like its accuracy), a sample that
+predicts nothing but has matches to find scores P = 1, R = 0, F1 = 0. Samples without
+real nodes are skipped (NaN per sample, not counted in ``n_samples``).
+
+The many-to-one subset (``m2o_*``): nodes of graph 0 whose ground-truth target is
+shared with another real node of graph 0 of the same sample; the same metrics over
+that subset, averaged over the samples where it is not empty (``m2o_n_samples``).
+"""
+
+from __future__ import annotations
+
+import torch
+from torchmetrics import Metric
+
+METRICS = ("accuracy", "precision", "recall", "f1", "recall_strict")
+COUNTS = ("tp", "fp", "fn", "tn")
+
+
+def _ratio(num: torch.Tensor, den: torch.Tensor, empty: float) -> torch.Tensor:
+    """num / den per sample, `empty` where den = 0."""
+    return torch.where(den > 0, num / den.clamp(min=1), torch.full_like(num, empty))
+
+
+def _scores(
+    tp: torch.Tensor,
+    fp: torch.Tensor,
+    fn: torch.Tensor,
+    tn: torch.Tensor,
+    n_gt: torch.Tensor,
+    zero_division: float,
+) -> dict[str, torch.Tensor]:
+    """The five metrics `[B]` from per-sample counts (float64); NaN where no node."""
+    n = tp + fp + fn + tn
+    p = _ratio(tp, tp + fp, zero_division)
+    r = _ratio(tp, tp + fn, zero_division)
+    f1 = torch.where(p + r > 0, 2 * p * r / (p + r).clamp(min=1e-300), 0.0 * p)
+    out = {
+        "accuracy": _ratio(tp + tn, n, 0.0),
+        "precision": p,
+        "recall": r,
+        "f1": f1,
+        "recall_strict": _ratio(tp, n_gt, zero_division),
+    }
+    nan = torch.full_like(p, float("nan"))
+    return {k: torch.where(n > 0, v, nan) for k, v in out.items()}
+
+
+def many_to_one_mask(
+    gt0: torch.Tensor, mask0: torch.Tensor | None = None
+) -> torch.Tensor:
+    """Nodes `[B, M]` whose gt target is shared with another real node of graph 0."""
+    valid = torch.ones_like(gt0, dtype=torch.bool) if mask0 is None else mask0.bool()
+    has = valid & (gt0 >= 0)
+    m = gt0.shape[1]
+    same = gt0[:, :, None] == gt0[:, None, :]  # [B, M, M]
+    same &= has[:, :, None] & has[:, None, :]
+    same &= ~torch.eye(m, dtype=torch.bool, device=gt0.device)
+    return same.any(dim=2)
+
+
+@torch.no_grad()
+def matching_metrics_per_sample(
+    pred0: torch.Tensor,
+    gt0: torch.Tensor,
+    mask0: torch.Tensor | None = None,
+    zero_division: float = 1.0,
+) -> dict[str, torch.Tensor]:
+    """Per-sample matching metrics (see the module docstring).
+
+    Args:
+        pred0: predicted matches `[B, M]` long, -1 = none.
+        gt0: ground-truth matches `[B, M]` long, -1 = none.
+        mask0: `[B, M]` bool, True = real node; None = all real (padding must then
+            be masked out by the caller: a padded -1/-1 would count as a TN).
+        zero_division: value of a ratio with an empty denominator.
+
+    Returns:
+        dict of `[B]` tensors: ``accuracy``, ``precision``, ``recall``, ``f1``,
+        ``recall_strict`` (float64, NaN for a sample without real nodes), the same
+        with prefix ``m2o_`` over the many-to-one subset (NaN where it is empty),
+        counts ``tp``, ``fp``, ``fn``, ``tn``, ``n_nodes``, ``n_m2o`` (long).
+    """
+    if pred0.shape != gt0.shape or pred0.dim() != 2:
+        raise ValueError(
+            f"pred0 {tuple(pred0.shape)} and gt0 {tuple(gt0.shape)} must be [B, M]"
+        )
+    valid = torch.ones_like(gt0, dtype=torch.bool) if mask0 is None else mask0.bool()
+    if valid.shape != gt0.shape:
+        raise ValueError(f"mask0 {tuple(valid.shape)} must be {tuple(gt0.shape)}")
+    pred0, gt0 = pred0.long(), gt0.long()
+    flags = {
+        "tp": (pred0 == gt0) & (gt0 >= 0),
+        "fp": (pred0 >= 0) & (pred0 != gt0),
+        "fn": (gt0 >= 0) & (pred0 < 0),
+        "tn": (pred0 < 0) & (gt0 < 0),
+    }
+    m2o = many_to_one_mask(gt0, valid)
+    out: dict[str, torch.Tensor] = {}
+    for prefix, sel in (("", valid), ("m2o_", valid & m2o)):
+        c = {k: (v & sel).sum(1).double() for k, v in flags.items()}
+        n_gt = ((gt0 >= 0) & sel).sum(1).double()
+        for k, v in _scores(
+            c["tp"], c["fp"], c["fn"], c["tn"], n_gt, zero_division
+        ).items():
+            out[prefix + k] = v
+        if not prefix:
+            out.update({k: v.long() for k, v in c.items()})
+    out["n_nodes"] = valid.sum(1)
+    out["n_m2o"] = (valid & m2o).sum(1)
+    return out
+
+
+class MatchingMetrics(Metric):
+    """Paper metrics averaged over samples, DDP-correct (sums of per-sample values).
+
+    ``compute()`` returns ``accuracy``, ``precision``, ``recall``, ``f1``,
+    ``recall_strict``, their ``m2o_`` versions, ``n_samples``, ``m2o_n_samples`` and
+    the total counts ``tp``, ``fp``, ``fn``, ``tn`` (NaN means when no sample was
+    seen). Definitions and the empty-denominator convention: module docstring.
+
+    Args:
+        zero_division: value of a per-sample ratio with an empty denominator.
+        kwargs: passed to :class:`torchmetrics.Metric`.
+    """
+
+    is_differentiable = False
+    higher_is_better = True
+    full_state_update = False
+
+    def __init__(self, zero_division: float = 1.0, **kwargs) -> None:
+        super().__init__(**kwargs)
+        self.zero_division = zero_division
+        for prefix in ("", "m2o_"):
+            for name in METRICS:
+                self.add_state(
+                    f"sum_{prefix}{name}",
+                    torch.tensor(0.0, dtype=torch.float64),
+                    dist_reduce_fx="sum",
+                )
+            self.add_state(f"{prefix}n_samples", torch.tensor(0), dist_reduce_fx="sum")
+        for name in COUNTS:
+            self.add_state(f"total_{name}", torch.tensor(0), dist_reduce_fx="sum")
+
+    def update(
+        self, pred0: torch.Tensor, gt0: torch.Tensor, mask0: torch.Tensor | None = None
+    ) -> None:
+        """Add a batch: `pred0`, `gt0` `[B, M]` long (-1 = none), `mask0` `[B, M]`."""
+        per = matching_metrics_per_sample(pred0, gt0, mask0, self.zero_division)
+        for prefix, ok in (("", per["n_nodes"] > 0), ("m2o_", per["n_m2o"] > 0)):
+            for name in METRICS:
+                key = f"sum_{prefix}{name}"
+                value = per[prefix + name][ok].sum().to(getattr(self, key))
+                setattr(self, key, getattr(self, key) + value)
+            key = f"{prefix}n_samples"
+            setattr(self, key, getattr(self, key) + ok.sum().to(getattr(self, key)))
+        for name in COUNTS:
+            key = f"total_{name}"
+            setattr(
+                self, key, getattr(self, key) + per[name].sum().to(getattr(self, key))
+            )
+
+    def compute(self) -> dict[str, torch.Tensor]:
+        """Sample averages and counts."""
+        out: dict[str, torch.Tensor] = {}
+        for prefix in ("", "m2o_"):
+            n = getattr(self, f"{prefix}n_samples")
+            for name in METRICS:
+                total = getattr(self, f"sum_{prefix}{name}")
+                out[prefix + name] = total / n if n > 0 else total * float("nan")
+            out[f"{prefix}n_samples"] = n
+        for name in COUNTS:
+            out[name] = getattr(self, f"total_{name}")
+        return out
