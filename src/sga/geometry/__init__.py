@@ -1,6 +1,8 @@
 """Geometry: point clouds, PCA boxes, scan and frame graphs, fusion, registration."""
 
 from sga.geometry.association import associate_instances, iou_matrix
+from sga.geometry.frames import CameraFrame, frame_graph, load_posed_frames
+from sga.geometry.fusion import FusionConfig, Instance, fuse_instances, fused_graph
 from sga.geometry.graph import (
     graph_from_instances,
     graph_from_labelled_points,
@@ -21,6 +23,13 @@ from sga.geometry.registration import (
 from sga.geometry.scannet import Scan, load_scan
 
 __all__ = [
+    "CameraFrame",
+    "FusionConfig",
+    "Instance",
+    "frame_graph",
+    "fuse_instances",
+    "fused_graph",
+    "load_posed_frames",
     "Registration",
     "associate_instances",
     "evaluate_registration",
