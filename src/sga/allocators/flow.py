@@ -148,17 +148,22 @@ def _mcf_core(
 ) -> np.ndarray:
     """Batched core on float64 arrays (`p` `[B, M, N]`); returns matches0 `[B, M]`.
 
-    Works on the flat list of candidate edges of the whole batch (C <= B*M*K), so the
-    cost of an iteration is a few numpy calls on arrays of C*M entries. Samples that
-    have converged are solved again with the others: their penalty is unchanged, so
-    they return the same matches, which equals stopping each sample on its own.
+    Works on the flat list of candidate edges of the whole batch (C <= B*M*K): an
+    iteration is a few numpy calls. The penalty terms |d0(i, k) - d1(j, l)| of every
+    candidate, k and l are tabulated once (`[C, M, N+1]`, when that fits in
+    ``_CHUNK`` entries; else gathered per iteration). Samples that have converged
+    are solved again with the others: their penalty is unchanged, so they return the
+    same matches, which equals stopping each sample on its own.
     """
     _check_params(tau, k, max_iter, cap_max)
+    if not np.isfinite(lam):
+        raise ValueError(f"lam must be finite, got {lam}")
     b, m, n = p.shape
     prev = np.full((b, m), -1, dtype=np.int64)
     if m == 0 or n == 0 or k == 0:
         return prev
-    per_sample = m * min(k, n) * max(m, n) * 3
+    kk = min(k, n)
+    per_sample = m * kk * m * (n + 1)  # entries of the penalty table
     if b > 1 and b * per_sample > _CHUNK:  # samples are independent: split the batch
         step = max(1, _CHUNK // per_sample)
         args = (tau, k, c_unmatched, lam, max_iter, cap_max)
@@ -171,7 +176,6 @@ def _mcf_core(
     if not np.isfinite(pm[valid]).all():
         raise ValueError("mcf: scores of real nodes must be finite")
     # C = {(i, j) : P[i, j] >= tau and j in Top-K(i)}; stable: ties -> lower j
-    kk = min(k, n)
     top = np.argsort(-pm, axis=2, kind="stable")[:, :, :kk]  # [B, M, K]
     cb = np.repeat(np.arange(b), m * kk)
     ci = np.tile(np.repeat(np.arange(m), kk), b)
@@ -186,31 +190,44 @@ def _mcf_core(
     rc = r[ci, cj]
     span = float(r.max()) + 1.0
     cunm = float(np.rint(c_unmatched * COST_SCALE))
+    if abs(cunm) * span >= _EXACT:
+        raise ValueError(f"c_unmatched={c_unmatched} is too large")
     p0, p1 = pos0[cb], pos1[cb]  # [C, M, 3], [C, N, 3]
     diff0 = p0 - pos0[cb, ci][:, None, :]
     d0c = np.sqrt((diff0 * diff0).sum(-1))  # [C, M] = d0[b, i, :]
     diff1 = p1 - pos1[cb, cj][:, None, :]
     d1c = np.sqrt((diff1 * diff1).sum(-1))  # [C, N] = d1[b, j, :]
-    notself = np.arange(m)[None, :] != ci[:, None]  # [C, M]
     crange = np.arange(ci.size)[:, None]
+    table = None
+    if b * per_sample <= _CHUNK:
+        table = np.zeros((ci.size, m, n + 1))  # l = N: "k is unmatched", term 0
+        table[:, :, :n] = np.abs(d0c[:, :, None] - d1c[:, None, :])  # [C, M, N]
+        table[crange[:, 0], ci, :] = 0.0  # k = i is excluded; 0 is neutral in a max
+        qrange = np.arange(m)[None, :]
+    else:
+        notself = np.arange(m)[None, :] != ci[:, None]  # [C, M]
+    # Unlimited capacity: the rows share no constraint, so the flow LP splits into
+    # one problem per row, "send my unit along my cheapest option (an edge or the
+    # sink)": its optimum is every row's own cheapest option, unique with priorities
+    # distinct within a row. Key = lexicographic (cost, priority), the sink last
+    # column with priority 0: it wins ties, and every candidate not strictly cheaper.
+    lin = (cb * m + ci) * (n + 1) + cj  # flat index into key [B, M, N+1]
+    template = np.full((b, m, n + 1), np.inf)
+    template[:, :, n] = cunm * span
     for _ in range(max_iter):
-        prevc = prev[cb]  # [C, M]
-        has = prevc >= 0
-        if has.any():
+        prevn = np.where(prev < 0, n, prev)  # [B, M]
+        if table is not None:
+            pen = table[crange, qrange, prevn[cb]].max(axis=1)  # [C]
+        else:
+            prevc = prevn[cb]  # [C, M]
+            has = prevc < n
             d1l = d1c[crange, np.where(has, prevc, 0)]  # [C, M] = d1[b, j, prev[k]]
             pen = np.where(has & notself, np.abs(d0c - d1l), 0.0).max(axis=1)
-            chat = np.rint((nl + lam * pen) * COST_SCALE)
-        else:  # pen = 0 without previous matches
-            chat = np.rint(nl * COST_SCALE)
-        okc = chat < cunm  # a candidate tied with the sink loses (priority 0 < r)
-        # Unlimited capacity: the rows share no constraint, so the flow LP splits
-        # into one problem per row, "send my unit along my cheapest option (an edge
-        # or the sink)": its optimum is every row's own cheapest option, unique with
-        # priorities distinct within a row. Key = lexicographic (cost, priority).
-        key = np.full((b, m, n), np.inf)
-        key[cb[okc], ci[okc], cj[okc]] = chat[okc] * span + rc[okc]
+        chat = np.rint((nl + lam * pen) * COST_SCALE)  # pen = 0 without matches
+        key = template.copy()
+        key.reshape(-1)[lin] = chat * span + rc
         best = key.argmin(axis=2)  # [B, M]
-        new = np.where(np.isfinite(key.min(axis=2)), best, -1)
+        new = np.where(best == n, -1, best)
         if cap_max is not None:
             # the row-wise optimum solves a relaxation; where it is feasible it is
             # also the (unique) capacitated optimum, elsewhere solve exactly
@@ -220,7 +237,7 @@ def _mcf_core(
                     chat_d = np.zeros((m, n))
                     ok_d = np.zeros((m, n), dtype=bool)
                     chat_d[ci[sel], cj[sel]] = chat[sel]
-                    ok_d[ci[sel], cj[sel]] = okc[sel]
+                    ok_d[ci[sel], cj[sel]] = chat[sel] < cunm
                     new[s] = _assign_capped_one(chat_d, ok_d, r, cunm, cap_max)
         if np.array_equal(new, prev):
             break
