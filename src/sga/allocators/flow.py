@@ -190,7 +190,7 @@ def _mcf_core(
     rc = r[ci, cj]
     span = float(r.max()) + 1.0
     cunm = float(np.rint(c_unmatched * COST_SCALE))
-    if abs(cunm) * span >= _EXACT:
+    if abs(cunm) * span >= 2**52:  # keys must stay exact float64 integers
         raise ValueError(f"c_unmatched={c_unmatched} is too large")
     p0, p1 = pos0[cb], pos1[cb]  # [C, M, 3], [C, N, 3]
     diff0 = p0 - pos0[cb, ci][:, None, :]
