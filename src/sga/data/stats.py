@@ -1,0 +1,350 @@
+"""Dataset statistics of a ScanNet-SG layout (real or synthetic) beside the paper's.
+
+N: nodes of a graph, D: VL feature dim.
+
+Usage: ``python -m sga.data.stats DIR [--max-files K] [--max-maps K]`` prints
+Markdown tables: per split and group the pair counts, node counts of graph 0 and
+graph 1, the many-to-one ratio, the S2S overlap-ratio histogram, the matched-pair VL
+cosine; per split the distinct labels and VL cosine statistics of the scan graphs
+(topology maps), next to the paper's numbers and the real ScanNet-SG graph's.
+"""
+
+from __future__ import annotations
+
+import argparse
+import re
+from collections.abc import Iterable, Sequence
+from pathlib import Path
+
+import numpy as np
+
+REAL_GRAPH = (
+    Path(__file__).resolve().parents[3].parent
+    / "shared"
+    / "data"
+    / "scannet-sg"
+    / "scene0000_00"
+    / "topology_map.json"
+)
+# Table 1, Sec. 5 and the appendix of the paper; VL cosines measured on REAL_GRAPH
+PAPER = {
+    "frame_nodes": 4.5,
+    "scan_nodes": 22.2,
+    "scan_nodes_range": (3, 66),
+    "subscan_nodes": 17.3,
+    "m2o_509": 3.2,
+    "m2o_gpt": 5.0,
+    "m2o_s2s": 0.0,
+    "train_f2s": 557.0e3,
+    "test_f2s": 118.6e3,
+    "train_gpt": 87.9e3,
+    "test_gpt": 26.9e3,
+    "train_s2s": 13.4e3,
+    "test_s2s": 3.4e3,
+    "labels_509": 509,
+    "labels_gpt": 3195,
+    "label_ratio_gpt": 6.3,
+    "vl_same": (0.958, 0.028),
+    "vl_diff": (0.815, 0.069),
+    "cossim_f1": {"self": 0.811, "cross": 0.620, "open_vocab": 0.381, "subscan": 0.502},
+}
+_NAME = re.compile(r"data_list_(?P<kind>[a-z_]+?)_matching_(?P<a>\d+)_(?P<b>\d+)\.pkl$")
+SPLIT_NAMES = ("training", "validation", "test")
+
+
+def vl_cosine_stats(graphs: Iterable[tuple[np.ndarray, Sequence[str]]]) -> dict:
+    """Cosine of VL features between nodes of one graph, same vs different label.
+
+    Args:
+        graphs: (vl `[N, D]`, names) per graph; pairs are taken within each graph
+            and pooled over graphs.
+
+    Returns:
+        dict with same_mean, same_std, n_same, diff_mean, diff_std, diff_max, n_diff
+        (NaN where there are no such pairs).
+    """
+    same, diff = [], []
+    for vl, names in graphs:
+        vl = np.asarray(vl, dtype=np.float64)
+        if vl.shape[0] < 2:
+            continue
+        u = vl / np.linalg.norm(vl, axis=1, keepdims=True).clip(1e-12)
+        c = u @ u.T
+        iu = np.triu_indices(len(names), 1)
+        lab = np.asarray(names, dtype=object)
+        eq = lab[iu[0]] == lab[iu[1]]
+        same.append(c[iu][eq])
+        diff.append(c[iu][~eq])
+    s = np.concatenate(same) if same else np.zeros(0)
+    d = np.concatenate(diff) if diff else np.zeros(0)
+
+    def m(x: np.ndarray, f) -> float:  # noqa: ANN001
+        return float(f(x)) if x.size else float("nan")
+
+    return {
+        "same_mean": m(s, np.mean),
+        "same_std": m(s, np.std),
+        "n_same": int(s.size),
+        "diff_mean": m(d, np.mean),
+        "diff_std": m(d, np.std),
+        "diff_max": m(d, np.max),
+        "n_diff": int(d.size),
+    }
+
+
+def many_to_one_ratio(matches: Iterable[np.ndarray]) -> float:
+    """Percent of matched graph-0 nodes whose target is shared with another node."""
+    shared = total = 0
+    for m in matches:
+        m = np.asarray(m).reshape(-1)
+        m = m[m >= 0]
+        if m.size == 0:
+            continue
+        _, inv, cnt = np.unique(m, return_inverse=True, return_counts=True)
+        shared += int((cnt[inv] > 1).sum())
+        total += int(m.size)
+    return 100.0 * shared / total if total else float("nan")
+
+
+def find_pickles(root: str | Path) -> dict[tuple[str, str], list[Path]]:
+    """Pair pickles by (split, group); a flat `pkl/` gets split "all".
+
+    Groups: self, cross, subscan, and open_vocab_self / open_vocab_cross for the
+    `pkl_open_vocab/` folder.
+    """
+    root = Path(root)
+    out: dict[tuple[str, str], list[Path]] = {}
+    for folder, prefix in (("pkl", ""), ("pkl_open_vocab", "open_vocab_")):
+        base = root / folder
+        if not base.is_dir():
+            continue
+        split_dirs = [d for d in sorted(base.iterdir()) if d.is_dir()]
+        files = [(d.name, p) for d in split_dirs for p in sorted(d.glob("*.pkl"))]
+        files += [("all", p) for p in sorted(base.glob("*.pkl"))]
+        for split, p in files:
+            m = _NAME.search(p.name)
+            if m is None:
+                continue
+            out.setdefault((split, prefix + m["kind"]), []).append(p)
+    return out
+
+
+def pair_stats(samples: Sequence[dict]) -> dict:
+    """Counts, node counts, many-to-one ratio, overlap histogram of pair samples."""
+    n0 = np.array([len(s["keypoints0"]) for s in samples])
+    n1 = np.array([len(s["keypoints1"]) for s in samples])
+    out = {"pairs": len(samples)}
+    for k, n in (("n0", n0), ("n1", n1)):
+        out[k] = (float(n.mean()), int(n.min()), int(n.max())) if n.size else None
+    ms = [np.asarray(s["matches0"]) for s in samples]
+    out["m2o"] = many_to_one_ratio(ms)
+    matched = sum(int((m >= 0).sum()) for m in ms)
+    out["matched_frac0"] = matched / max(int(n0.sum()), 1)
+    cos = []
+    for s, m in zip(samples, ms, strict=True):
+        ok = m >= 0
+        if ok.any():
+            a = np.asarray(s["descriptors0"], dtype=np.float64)[ok]
+            b = np.asarray(s["descriptors1"], dtype=np.float64)[m[ok]]
+            cos.append(
+                (a * b).sum(1)
+                / (np.linalg.norm(a, axis=1) * np.linalg.norm(b, axis=1)).clip(1e-12)
+            )
+    c = np.concatenate(cos) if cos else np.zeros(0)
+    out["match_cos"] = (float(c.mean()), float(c.std())) if c.size else None
+    ratios = [float(s["overlap_ratio"]) for s in samples if "overlap_ratio" in s]
+    if ratios:
+        hist, _ = np.histogram(ratios, bins=10, range=(0, 1))
+        out["overlap_hist"] = hist.tolist()
+        out["overlap_mean"] = float(np.mean(ratios))
+    return out
+
+
+def _load(path: Path) -> list[dict]:
+    from sga.data.io import load_scannet_sg_pickle
+
+    return load_scannet_sg_pickle(path)
+
+
+def map_stats(root: str | Path, max_maps: int | None = None) -> dict[str, dict]:
+    """Per scan folder (`<split>/scans`, `test_open_vocab/scans`): labels, nodes, VL."""
+    from sga.data.io import read_topology_map
+
+    root = Path(root)
+    out = {}
+    for d in sorted(p for p in root.glob("*/scans") if p.is_dir()):
+        files = sorted(d.glob("*/topology_map.json"))
+        if max_maps is not None and len(files) > max_maps:
+            idx = np.linspace(0, len(files) - 1, max_maps).round().astype(int)
+            files = [files[i] for i in np.unique(idx)]
+        graphs = [read_topology_map(f) for f in files]
+        if not graphs:
+            continue
+        names = [n for g in graphs for n in g.names]
+        sizes = np.array([g.num_nodes for g in graphs])
+        out[d.parent.name] = {
+            "maps": len(graphs),
+            "labels": len(set(names)),
+            "nodes": (float(sizes.mean()), int(sizes.min()), int(sizes.max())),
+            "vl": vl_cosine_stats(
+                (g.vl.numpy(), g.names)
+                for g in graphs
+                if g.vl is not None and g.vl.shape[1]
+            ),
+        }
+    return out
+
+
+def real_graph_stats(path: Path = REAL_GRAPH) -> dict | None:
+    """VL cosine statistics of the real ScanNet-SG graph (None when absent)."""
+    if not Path(path).exists():
+        return None
+    from sga.data.io import read_topology_map
+
+    g = read_topology_map(path)
+    return vl_cosine_stats([(g.vl.numpy(), g.names)])
+
+
+def dataset_stats(
+    root: str | Path, max_files: int | None = None, max_maps: int | None = 400
+) -> dict:
+    """All statistics of a dataset root (see the module docstring)."""
+    root = Path(root)
+    groups = {}
+    for key, files in sorted(find_pickles(root).items()):
+        if max_files is not None:
+            files = files[:max_files]
+        samples = [s for f in files for s in _load(f)]
+        groups[key] = pair_stats(samples) | {"files": len(files)}
+    return {
+        "root": str(root),
+        "groups": groups,
+        "maps": map_stats(root, max_maps),
+        "real": real_graph_stats(),
+    }
+
+
+def _fmt_n(x: tuple | None) -> str:
+    return "-" if x is None else f"{x[0]:.1f} ({x[1]}-{x[2]})"
+
+
+def _paper_nodes(group: str) -> str:
+    if group == "subscan":
+        return f"{PAPER['subscan_nodes']} / {PAPER['subscan_nodes']}"
+    return f"{PAPER['frame_nodes']} / {PAPER['scan_nodes']} (3-66)"
+
+
+def to_markdown(st: dict) -> str:
+    """Format :func:`dataset_stats` output as Markdown tables."""
+    lines = [
+        f"# Dataset statistics: `{st['root']}`",
+        "",
+        "## Pairs (graph 0 = frame or subscan, graph 1 = scan or subscan)",
+        "",
+        "| split | group | pairs | nodes g0 mean (min-max) | nodes g1 mean "
+        "(min-max) | paper g0 / g1 | M2O % | paper M2O % | matched g0 % "
+        "| matched-pair VL cos |",
+        "|---|---|---:|---|---|---|---:|---:|---:|---|",
+    ]
+    for (split, group), g in st["groups"].items():
+        pm = {"subscan": PAPER["m2o_s2s"]}.get(
+            group, PAPER["m2o_gpt"] if "open_vocab" in group else PAPER["m2o_509"]
+        )
+        mc = (
+            "-"
+            if g["match_cos"] is None
+            else f"{g['match_cos'][0]:.3f} ± {g['match_cos'][1]:.3f}"
+        )
+        lines.append(
+            f"| {split} | {group} | {g['pairs']} | {_fmt_n(g['n0'])} | "
+            f"{_fmt_n(g['n1'])} | {_paper_nodes(group)} | {g['m2o']:.2f} | {pm} | "
+            f"{100 * g['matched_frac0']:.1f} | {mc} |"
+        )
+    lines += [
+        "",
+        f"Paper sizes: F2S {PAPER['train_f2s'] / 1e3:.1f}k training / "
+        f"{PAPER['test_f2s'] / 1e3:.1f}k test pairs (ScanNet-SG-509), "
+        f"{PAPER['train_gpt'] / 1e3:.1f}k / {PAPER['test_gpt'] / 1e3:.1f}k "
+        f"(GPT), S2S {PAPER['train_s2s'] / 1e3:.1f}k / "
+        f"{PAPER['test_s2s'] / 1e3:.1f}k.",
+    ]
+    hists = [(k, g) for k, g in st["groups"].items() if "overlap_hist" in g]
+    if hists:
+        lines += [
+            "",
+            "## S2S node-overlap ratio (10 bins over [0, 1])",
+            "",
+            "| split | mean | histogram |",
+            "|---|---:|---|",
+        ]
+        for (split, _), g in hists:
+            lines.append(
+                f"| {split} | {g['overlap_mean']:.3f} | "
+                f"{' '.join(map(str, g['overlap_hist']))} |"
+            )
+    lines += [
+        "",
+        "## Scan graphs (topology maps)",
+        "",
+        "| folder | maps | nodes mean (min-max) | distinct labels | VL cos same "
+        "label | VL cos different label (max) |",
+        "|---|---:|---|---:|---|---|",
+    ]
+
+    def vl(v: dict) -> tuple[str, str]:
+        return (
+            f"{v['same_mean']:.3f} ± {v['same_std']:.3f} (n={v['n_same']})",
+            f"{v['diff_mean']:.3f} ± {v['diff_std']:.3f} ({v['diff_max']:.3f})",
+        )
+
+    for name, m in st["maps"].items():
+        a, b = vl(m["vl"])
+        lines.append(
+            f"| {name} | {m['maps']} | {_fmt_n(m['nodes'])} | "
+            f"{m['labels']} | {a} | {b} |"
+        )
+    if st.get("real"):
+        a, b = vl(st["real"])
+        lines.append(f"| real scene0000_00 (measured) | 1 | 48 | 31 | {a} | {b} |")
+    s, d = PAPER["vl_same"], PAPER["vl_diff"]
+    lines.append(
+        f"| paper / data README | - | {PAPER['scan_nodes']} (3-66) | "
+        f"{PAPER['labels_509']} (GPT {PAPER['labels_gpt']}) | "
+        f"{s[0]} ± {s[1]} | {d[0]} ± {d[1]} |"
+    )
+    if "test" in st["maps"] and "test_open_vocab" in st["maps"]:
+        r = st["maps"]["test_open_vocab"]["labels"] / max(
+            st["maps"]["test"]["labels"], 1
+        )
+        lines += [
+            "",
+            f"Open-vocabulary label ratio (test): {r:.1f}x "
+            f"(paper {PAPER['label_ratio_gpt']}x).",
+        ]
+    return "\n".join(lines) + "\n"
+
+
+def main(argv: list[str] | None = None) -> None:
+    """Command line entry point."""
+    p = argparse.ArgumentParser(
+        prog="python -m sga.data.stats", description="ScanNet-SG dataset statistics"
+    )
+    p.add_argument("root", type=Path)
+    p.add_argument(
+        "--max-files",
+        type=int,
+        default=None,
+        help="read at most this many pkl files per group",
+    )
+    p.add_argument(
+        "--max-maps",
+        type=int,
+        default=400,
+        help="read at most this many topology maps per folder",
+    )
+    a = p.parse_args(argv)
+    print(to_markdown(dataset_stats(a.root, a.max_files, a.max_maps)), end="")
+
+
+if __name__ == "__main__":
+    main()

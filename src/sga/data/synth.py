@@ -1,0 +1,546 @@
+"""Synthetic ScanNet-SG in the released layout (F2S self/cross/open-vocab, S2S).
+
+N: nodes of a graph, D: VL feature dim (256), Dt: text dim (384), L: label strings.
+
+Usage::
+
+    python -m sga.data.synth --out DIR --seed 0 [--preset default|paper|tiny]
+        [--workers N] [--scenes TRAIN VAL TEST] [--set key=value ...]
+
+Phase 1 (parent) furnishes every room and lists every label text; SBERT embeds them
+once; phase 2 renders each scene in a worker process (trajectories, visibility,
+fused scan graphs, frames, subscans) and writes its files. Output bytes depend only
+on (seed, preset, overrides), not on the number of workers; the dataset appears
+under `out` only when complete (built in a temporary folder, then renamed).
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import hashlib
+import json
+import multiprocessing as mp
+import os
+import pickle
+import shutil
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from sga.data.synth_config import PRESETS, SPLITS, SynthConfig, make_config
+from sga.data.synth_render import VL_DIM, Features, Node, SceneRenderer, box_quat
+from sga.data.synth_room import Room, make_room, scene_rng
+
+GENERATOR_VERSION = 1
+OPEN_VOCAB_SCANS = "test_open_vocab"
+
+
+def scan_id(index: int, scan: int) -> str:
+    """ScanNet-style scan name, e.g. `scene0012_01`."""
+    return f"scene{index:04d}_{scan:02d}"
+
+
+def make_rooms(cfg: SynthConfig, seed: int) -> list[Room]:
+    """Phase 1: all rooms of the dataset, scene indices running over the splits."""
+    rooms, index = [], 0
+    n_ov = cfg.n_test if cfg.n_open_vocab < 0 else min(cfg.n_open_vocab, cfg.n_test)
+    for split, n in zip(SPLITS, (cfg.n_train, cfg.n_val, cfg.n_test), strict=True):
+        for k in range(n):
+            ov = split == "test" and k < n_ov
+            rooms.append(make_room(index, split, seed, cfg, ov))
+            index += 1
+    return rooms
+
+
+def label_features(strings: list[str], seed: int, cfg: SynthConfig) -> Features:
+    """SBERT text vectors and VL label prototypes for every label string.
+
+    A prototype mixes a fixed random projection of the label's SBERT vector
+    (weight `vl_label_text`: close labels get close VL features) with a random
+    direction seeded by the label text itself (stable across workers and runs).
+    """
+    from sga.data.text import embed_texts
+
+    text = embed_texts(strings) if strings else np.zeros((0, 384), np.float32)
+    rng = np.random.default_rng(np.random.SeedSequence([seed, 99]))
+    # real GroundingDINO features are low rank (about 10 effective dimensions):
+    # every random direction below is drawn through this decaying spectrum
+    q, _ = np.linalg.qr(rng.standard_normal((VL_DIM, VL_DIM)))
+    basis = q * np.exp(-np.arange(VL_DIM) / (2 * cfg.vl_rank))  # [D, D]
+    M = rng.standard_normal((VL_DIM, text.shape[1])) / np.sqrt(text.shape[1])
+    glob = rng.standard_normal(VL_DIM)
+    glob /= np.linalg.norm(glob)
+    proj = (text.astype(np.float64) @ M.T) @ basis.T
+    proj /= np.linalg.norm(proj, axis=1, keepdims=True).clip(1e-12)
+    own = [_string_vector(s, seed) for s in strings]
+    own_v = np.stack([o[0] for o in own]) @ basis.T if own else proj
+    own_v /= np.linalg.norm(own_v, axis=1, keepdims=True)
+    a = cfg.vl_label_text
+    proto = a * proj + np.sqrt(max(1 - a * a, 0.0)) * own_v
+    proto /= np.linalg.norm(proto, axis=1, keepdims=True)
+    weight = cfg.vl_label * np.exp(
+        cfg.vl_label_spread
+        * np.array([o[1] for o in own], dtype=np.float64).reshape(-1)
+    )
+    return Features(
+        {s: i for i, s in enumerate(strings)},
+        text,
+        proto * weight[:, None],
+        glob,
+        basis,
+    )
+
+
+def _string_vector(s: str, seed: int) -> tuple[np.ndarray, float]:
+    """A random vector `[D]` and a standard normal number fixed by a string."""
+    h = hashlib.sha256(s.encode()).digest()
+    key = [int.from_bytes(h[i : i + 4], "little") for i in range(0, 16, 4)]
+    r = np.random.default_rng(np.random.SeedSequence([seed, 98, *key]))
+    return r.standard_normal(VL_DIM), float(r.standard_normal())
+
+
+class _Writer:
+    """Turns nodes into released-layout arrays and writes one scene's files."""
+
+    def __init__(
+        self, root: Path, cfg: SynthConfig, feats: Features, rng: np.random.Generator
+    ) -> None:
+        self.root, self.cfg, self.feats, self.rng = root, cfg, feats, rng
+        b = cfg.bound * 1.1
+        self.lo, self.scale = -b, 2 * b
+
+    def arrays(self, nodes: list[Node], T: np.ndarray) -> dict[str, np.ndarray]:
+        """Positions/boxes moved by the rigid `T` (room -> output frame)."""
+        n = len(nodes)
+        R, t = T[:3, :3], T[:3, 3]
+        pos = np.array([R @ nd.center + t for nd in nodes]).reshape(n, 3)
+        sizes, quats = [], []
+        for nd in nodes:
+            sz, q = box_quat(nd.size, R @ nd.rot)
+            sizes.append(sz)
+            quats.append(q)
+        vl = np.array([nd.vl for nd in nodes]).reshape(n, VL_DIM)
+        vl /= np.linalg.norm(vl, axis=1, keepdims=True)
+        vl *= self.cfg.vl_norm * np.exp(0.01 * self.rng.standard_normal((n, 1)))
+        text = self.feats.text[[self.feats.index[nd.label] for nd in nodes]]
+        text = text.reshape(n, self.feats.text.shape[1])
+        return {
+            "pos": pos,
+            "size": np.array(sizes).reshape(n, 3),
+            "rot": np.array(quats).reshape(n, 4),
+            "vl": vl,
+            "text": text.astype(np.float32),
+            "names": [nd.label for nd in nodes],
+        }
+
+    def side(self, a: dict[str, np.ndarray], k: str) -> dict[str, np.ndarray]:
+        """The four per-graph arrays of a pair sample, suffix k."""
+        kp = (a["pos"] - self.lo) / self.scale
+        if kp.size and (kp.min() < 0 or kp.max() > 1):
+            raise RuntimeError("synthetic position outside the declared range")
+        return {
+            f"keypoints{k}": kp.astype(np.float64),
+            f"descriptors{k}": a["vl"].astype(np.float64),
+            f"bbox{k}": np.clip(a["size"] / self.scale, 0, 1).astype(np.float64),
+            f"text_embedding{k}": a["text"].astype(np.float32),
+        }
+
+    def topology_map(
+        self, a: dict[str, np.ndarray], ids: list[str], path: Path
+    ) -> None:
+        """Write a scan graph as `topology_map.json`."""
+        from sga.data.io import write_topology_map
+        from sga.data.scene_graph import SceneGraph
+
+        g = SceneGraph(
+            ids=ids,
+            names=a["names"],
+            pos=a["pos"],
+            vl=a["vl"],
+            text=a["text"].astype(np.float64),
+            size=a["size"],
+            rot=a["rot"],
+        )
+        g.knn_edges()
+        write_topology_map(g, path)
+
+    def pickles(
+        self, samples: list[dict], folder: str, kind: str, index: int
+    ) -> list[str]:
+        """Write samples in chunks `data_list_<kind>_matching_<index>_<c>.pkl`."""
+        from sga.data.io import atomic_write
+
+        names = []
+        for c in range(0, len(samples), self.cfg.chunk):
+            name = (
+                f"{folder}/data_list_{kind}_matching_{index}_{c // self.cfg.chunk}.pkl"
+            )
+            with atomic_write(self.root / name) as f:
+                pickle.dump(samples[c : c + self.cfg.chunk], f, protocol=4)
+            names.append(name)
+        return names
+
+
+def render_scene(
+    room: Room, feats: Features, cfg: SynthConfig, seed: int, root: Path
+) -> dict:
+    """Phase 2 for one scene: write its scan graphs and pair pickles under root.
+
+    Returns:
+        counts of written samples per group and the files written.
+    """
+    rnd = SceneRenderer(room, feats, cfg, seed)
+    rng = scene_rng(seed, room.index, 4)
+    wr = _Writer(root, cfg, feats, rng)
+    summary: dict = {"scene": room.index, "split": room.split, "counts": {}}
+
+    for ov in [False, True] if room.open_vocab else [False]:
+        n_self, n_cross = _f2s_group(rnd, room, cfg, wr, rng, ov)
+        tag = "open_vocab_" if ov else ""
+        summary["counts"][f"{tag}self"] = n_self
+        summary["counts"][f"{tag}cross"] = n_cross
+
+    subs = _subscans(rnd, room, cfg, rng)
+    samples = []
+    for (s0, a0, b0), (s1, a1, b1) in subs:
+        n0 = rnd.map_nodes(s0, np.arange(a0, b0), False, fuse=False)
+        n1 = rnd.map_nodes(s1, np.arange(a1, b1), False, fuse=False)
+        n0 = [n0[i] for i in rng.permutation(len(n0))]
+        n1 = [n1[i] for i in rng.permutation(len(n1))]
+        idx1 = {nd.members[0]: k for k, nd in enumerate(n1)}
+        m = np.array([idx1.get(nd.members[0], -1) for nd in n0], dtype=np.int64)
+        ratio = float((m >= 0).sum() / min(len(n0), len(n1)))
+        samples.append(
+            {
+                **wr.side(wr.arrays(n0, room.world_from_room[s0]), "0"),
+                **wr.side(wr.arrays(n1, room.world_from_room[s1]), "1"),
+                "matches0": m,
+                "overlap_ratio": ratio,
+                "subscan_id0": f"{a0 * 3}_{b0 * 3 - 1}",
+                "subscan_id1": f"{a1 * 3}_{b1 * 3 - 1}",
+                "frame_scene": scan_id(room.index, s0),
+                "scene_graph_id": scan_id(room.index, s1),
+            }
+        )
+    wr.pickles(samples, f"pkl/{room.split}", "subscan", room.index)
+    summary["counts"]["subscan"] = len(samples)
+    return summary
+
+
+def _f2s_group(
+    rnd: SceneRenderer,
+    room: Room,
+    cfg: SynthConfig,
+    wr: _Writer,
+    rng: np.random.Generator,
+    ov: bool,
+) -> tuple[int, int]:
+    """Scan graphs and self/cross F2S pairs of one scene (ScanNet or open labels)."""
+    S, Tn, root = room.num_scans, cfg.traj_len, wr.root
+    all_poses = np.arange(Tn)
+    maps, node_of, arrays = [], [], []
+    for s in range(S):
+        nodes = rnd.map_nodes(s, all_poses, ov, fuse=True)
+        nodes = [nodes[i] for i in rng.permutation(len(nodes))]
+        idx = {o: k for k, nd in enumerate(nodes) for o in nd.members}
+        a = wr.arrays(nodes, room.world_from_room[s])
+        ids = [str(min(nd.members) + 1) for nd in nodes]
+        folder = OPEN_VOCAB_SCANS if ov else room.split
+        wr.topology_map(
+            a,
+            ids,
+            root / folder / "scans" / scan_id(room.index, s) / "topology_map.json",
+        )
+        maps.append(nodes)
+        node_of.append(idx)
+        arrays.append(wr.side(a, "1"))
+    frame_cache: dict[tuple[int, int], tuple[list[Node], dict]] = {}
+
+    def frame(s: int, t: int) -> tuple[list[Node], dict]:
+        if (s, t) not in frame_cache:
+            nodes = rnd.frame_nodes(s, t, ov)
+            nodes = [nodes[i] for i in rng.permutation(len(nodes))]
+            R, cam = rnd.traj[s][0][t], rnd.traj[s][1][t]
+            T = np.eye(4)
+            T[:3, :3], T[:3, 3] = R.T, -R.T @ cam  # room -> camera (OpenCV)
+            frame_cache[s, t] = (nodes, wr.side(wr.arrays(nodes, T), "0"))
+        return frame_cache[s, t]
+
+    def pairs(s_frame: int, s_map: int, n: int) -> list[dict]:
+        out = []
+        for t in rng.permutation(Tn):
+            if len(out) == n:
+                break
+            nodes, side0 = frame(s_frame, int(t))
+            if len(nodes) < 2:
+                continue
+            m = np.array(
+                [
+                    node_of[s_map].get(nd.members[0], -1) if nd.members else -1
+                    for nd in nodes
+                ],
+                dtype=np.int64,
+            )
+            if (m >= 0).sum() == 0:
+                continue
+            out.append(
+                {
+                    **side0,
+                    **arrays[s_map],
+                    "matches0": m,
+                    "frame_id": str(int(t)),
+                    "frame_scene": scan_id(room.index, s_frame),
+                    "scene_graph_id": scan_id(room.index, s_map),
+                }
+            )
+        return out
+
+    self_s = [p for s in range(S) for p in pairs(s, s, cfg.frames_per_scan)]
+    n_cross = max(cfg.frames_per_scan // max(S - 1, 1), 1)
+    cross_s = [
+        p for s in range(S) for s2 in range(S) if s2 != s for p in pairs(s, s2, n_cross)
+    ]
+    folder = "pkl_open_vocab/test" if ov else f"pkl/{room.split}"
+    wr.pickles(self_s, folder, "self", room.index)
+    wr.pickles(cross_s, folder, "cross", room.index)
+    return len(self_s), len(cross_s)
+
+
+def _subscans(
+    rnd: SceneRenderer, room: Room, cfg: SynthConfig, rng: np.random.Generator
+) -> list[tuple[tuple[int, int, int], ...]]:
+    """Subscan pairs (scan, first pose, end pose), overlap ratios spread over (0, 1]."""
+    Tn, out = cfg.traj_len, []
+    for s0 in range(room.num_scans):
+        for s1 in range(s0 + 1, room.num_scans):
+            cands: list[list] = [[] for _ in range(5)]
+            for _ in range(12 * cfg.subscans_per_pair):
+                piece = []
+                for s in (s0, s1):
+                    L = int(round(rng.uniform(*cfg.piece) * Tn))
+                    a = int(rng.integers(0, Tn - L + 1))
+                    piece.append((s, a, a + L))
+                seen = [
+                    (rnd.det[s][a:b].sum(0) >= 2)
+                    & room.states[s].present
+                    & ~room.ov_only
+                    for s, a, b in piece
+                ]
+                n0, n1 = seen[0].sum(), seen[1].sum()
+                if min(n0, n1) < 3:
+                    continue
+                r = (seen[0] & seen[1]).sum() / min(n0, n1)
+                if r <= 0:
+                    continue
+                cands[min(int(r * 5 - 1e-9), 4)].append(tuple(piece))
+            got, k = [], 0
+            while len(got) < cfg.subscans_per_pair and any(cands):
+                b = cands[k % 5]
+                if b:
+                    got.append(b.pop(0))
+                k += 1
+            out += got
+    return out
+
+
+# ---------------------------------------------------------------------------
+# parallel driver
+
+_STATE: dict = {}
+
+
+def _init_worker(feats: Features, cfg: SynthConfig, seed: int, root: str) -> None:
+    _STATE.update(feats=feats, cfg=cfg, seed=seed, root=Path(root))
+
+
+def _work(room: Room) -> dict:
+    st = _STATE
+    with _one_blas_thread():
+        return render_scene(room, st["feats"], st["cfg"], st["seed"], st["root"])
+
+
+def _one_blas_thread() -> contextlib.AbstractContextManager:
+    """Small matrix products: BLAS threads only contend (one core per scene)."""
+    try:
+        from threadpoolctl import threadpool_limits
+    except ImportError:  # optional
+        return contextlib.nullcontext()
+    return threadpool_limits(1)
+
+
+def _description(cfg: SynthConfig, seed: int, preset: str) -> dict:
+    return {
+        "generator": "sga.data.synth",
+        "version": GENERATOR_VERSION,
+        "seed": seed,
+        "preset": preset,
+        "config": cfg.to_dict(),
+    }
+
+
+def generate(
+    out: str | os.PathLike,
+    seed: int = 0,
+    preset: str = "default",
+    workers: int = 1,
+    progress: bool = True,
+    overwrite: bool = False,
+    **overrides: object,
+) -> Path:
+    """Generate a synthetic ScanNet-SG dataset in the released layout.
+
+    Args:
+        out: dataset root to create. If it already holds the same dataset (same
+            seed, preset and parameters) nothing is done.
+        seed: dataset seed; per-scene seeds derive from (seed, scene index).
+        preset: "tiny", "default" (CI size, < 1 min on one core) or "paper".
+        workers: processes rendering scenes in parallel (bytes do not depend on it).
+        progress: show a tqdm bar on stderr.
+        overwrite: replace an existing different dataset at `out`.
+        **overrides: any :class:`~sga.data.synth_config.SynthConfig` field.
+
+    Returns:
+        The dataset root `out`.
+
+    Raises:
+        FileExistsError: `out` exists, is not empty and holds another dataset.
+    """
+    cfg = make_config(preset, **overrides)
+    out = Path(out)
+    desc = _description(cfg, seed, preset)
+    marker = out / "meta_data" / "generator.json"
+    if out.exists():
+        if marker.exists() and json.loads(marker.read_text()) == desc:
+            return out
+        if any(out.iterdir()) and not overwrite:
+            raise FileExistsError(
+                f"{out} exists and holds another dataset "
+                "(pass overwrite=True / --overwrite)"
+            )
+    out.parent.mkdir(parents=True, exist_ok=True)
+    tmp = out.parent / f".{out.name}.tmp-{os.getpid()}"
+    if tmp.exists():
+        shutil.rmtree(tmp)
+    tmp.mkdir()
+    try:
+        rooms = make_rooms(cfg, seed)
+        strings = sorted(set().union(*(r.strings() for r in rooms)))
+        feats = label_features(strings, seed, cfg)
+        _run(rooms, feats, cfg, seed, tmp, workers, progress)
+        b = cfg.bound * 1.1
+        meta = {
+            "x": [-b, b],
+            "y": [-b, b],
+            "z": [-b, b],
+            "feature_dim": VL_DIM,
+            "scale": 2 * b,
+        }
+        (tmp / "meta_data").mkdir(exist_ok=True)
+        (tmp / "meta_data" / "meta_data.json").write_text(json.dumps(meta) + "\n")
+        (tmp / "meta_data" / "generator.json").write_text(
+            json.dumps(desc, indent=1, sort_keys=True) + "\n"
+        )
+        if out.exists():
+            shutil.rmtree(out)
+        os.replace(tmp, out)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    return out
+
+
+def _run(
+    rooms: list[Room],
+    feats: Features,
+    cfg: SynthConfig,
+    seed: int,
+    root: Path,
+    workers: int,
+    progress: bool,
+) -> list[dict]:
+    from tqdm import tqdm
+
+    bar = tqdm(
+        total=len(rooms),
+        desc="synthetic ScanNet-SG",
+        unit="scene",
+        file=sys.stderr,
+        disable=not progress,
+    )
+    results = []
+    try:
+        if workers <= 1:
+            with _one_blas_thread():
+                for room in rooms:
+                    results.append(render_scene(room, feats, cfg, seed, root))
+                    bar.update()
+        else:
+            ctx = mp.get_context("spawn")
+            with ctx.Pool(
+                workers,
+                initializer=_init_worker,
+                initargs=(feats, cfg, seed, str(root)),
+            ) as pool:
+                for r in pool.imap_unordered(_work, rooms):
+                    results.append(r)
+                    bar.update()
+    finally:
+        bar.close()
+    return sorted(results, key=lambda r: r["scene"])
+
+
+def _parse_value(v: str) -> object:
+    try:
+        return json.loads(v)
+    except json.JSONDecodeError:
+        return v
+
+
+def main(argv: list[str] | None = None) -> None:
+    """Command line entry point (see the module docstring)."""
+    p = argparse.ArgumentParser(
+        prog="python -m sga.data.synth", description=__doc__.split("\n\n")[0]
+    )
+    p.add_argument("--out", required=True, type=Path, help="dataset root to create")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--preset", default="default", choices=sorted(PRESETS))
+    p.add_argument("--workers", type=int, default=1)
+    p.add_argument(
+        "--scenes",
+        type=int,
+        nargs=3,
+        metavar=("TRAIN", "VAL", "TEST"),
+        help="number of scenes per split (overrides the preset)",
+    )
+    p.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="override a generator parameter (JSON value)",
+    )
+    p.add_argument("--overwrite", action="store_true")
+    p.add_argument("--no-progress", action="store_true")
+    a = p.parse_args(argv)
+    overrides: dict = {}
+    if a.scenes:
+        overrides.update(n_train=a.scenes[0], n_val=a.scenes[1], n_test=a.scenes[2])
+    for kv in a.set:
+        k, _, v = kv.partition("=")
+        overrides[k] = _parse_value(v)
+    root = generate(
+        a.out,
+        seed=a.seed,
+        preset=a.preset,
+        workers=a.workers,
+        progress=not a.no_progress,
+        overwrite=a.overwrite,
+        **overrides,
+    )
+    print(root)
+
+
+if __name__ == "__main__":
+    main()
