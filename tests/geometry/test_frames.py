@@ -99,3 +99,26 @@ def test_real_posed_frames_match_scan_graph() -> None:
         _, uv = project(scan.xyz[vis], f)
         px = img[uv[:, 1].astype(int), uv[:, 0].astype(int)].mean(1)
         assert np.corrcoef(px, scan.rgb[vis].mean(1))[0, 1] > 0.5
+
+
+def test_load_posed_frames_skips_non_finite_poses(tmp_path: Path) -> None:
+    import pickle
+
+    bad = np.eye(4)
+    bad[1, 1] = np.inf
+    info = {
+        "point_cloud": {"lidar_idx": "scene0001_00"},
+        "intrinsics": np.eye(4) * 500,
+        "extrinsics": [np.eye(4), bad],
+        "img_paths": ["a/00000.jpg", "a/00005.jpg"],
+        "annos": {"axis_align_matrix": np.eye(4)},
+    }
+    info["intrinsics"][2, 2] = info["intrinsics"][3, 3] = 1.0
+    p = tmp_path / "infos.pkl"
+    p.write_bytes(pickle.dumps([info]))
+    frames, skipped = load_posed_frames(p)
+    assert [f.frame_id for f in frames] == ["00000"]
+    assert skipped[0]["frame_id"] == "00005" and "finite" in skipped[0]["reason"]
+    p.write_bytes(pickle.dumps([{"point_cloud": {"lidar_idx": "x"}}]))
+    with pytest.raises(DataError, match="missing field"):
+        load_posed_frames(p)

@@ -106,7 +106,9 @@ def load_posed_frames(
         for pose, p in zip(poses, paths, strict=True):
             fid = Path(str(p)).stem
             try:
-                frames.append(CameraFrame(fid, sid, K, A @ np.asarray(pose, float)))
+                P = np.asarray(pose, dtype=np.float64)
+                P = A @ P if np.isfinite(P).all() and P.shape == (4, 4) else P
+                frames.append(CameraFrame(fid, sid, K, P))
             except DataError as e:
                 skipped.append({"scene_id": sid, "frame_id": fid, "reason": str(e)})
     return frames, skipped
