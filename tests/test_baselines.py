@@ -157,3 +157,38 @@ def test_empty_graphs() -> None:
         f1, torch.zeros(2, 0, 4), torch.zeros(2, 3, 3), torch.zeros(2, 0, 3)
     )
     assert out.tolist() == [[-1] * 3] * 2
+
+
+def test_roman_beats_cosine_on_real_confusable_instances(real_topology_map) -> None:
+    """Real ScanNet-SG graph: query nodes wear the VLM feature of another instance of
+    their label (same-label instances look alike); only geometry can tell them apart.
+    """
+    from sga.data.io import read_topology_map
+
+    g = read_topology_map(real_topology_map)
+    vl, pos = g.vl.float(), g.pos.float()
+    by_name: dict[str, list[int]] = {}
+    for i, name in enumerate(g.names):
+        by_name.setdefault(name, []).append(i)
+    gen = torch.Generator().manual_seed(0)
+    f1 = {"cos": [], "roman": []}
+    for _ in range(40):
+        centre = pos[torch.randint(0, len(g.ids), (1,), generator=gen)]
+        idx = (pos - centre).norm(dim=1).argsort()[:8]  # a frame: 8 nearby objects
+        src = idx.clone()
+        for q, i in enumerate(idx.tolist()):
+            others = [o for o in by_name[g.names[i]] if o != i]
+            if others:
+                src[q] = others[int(torch.randint(0, len(others), (1,), generator=gen))]
+        angle = float(torch.rand(1, generator=gen)) * 360.0
+        pos0 = pos[idx] @ _rot_z(angle).T + 3.0
+        feat0 = vl[src]
+        cos = cosine_baseline(feat0[None], vl[None], threshold=0.9)
+        rom = roman_baseline(
+            feat0[None], vl[None], pos0[None], pos[None], sim_threshold=0.9, eps=0.2
+        )
+        f1["cos"].append(matching_metrics_per_sample(cos, idx[None])["f1"].item())
+        f1["roman"].append(matching_metrics_per_sample(rom, idx[None])["f1"].item())
+    mean = {k: sum(v) / len(v) for k, v in f1.items()}
+    assert mean["roman"] >= 0.85  # measured 0.92
+    assert mean["roman"] >= mean["cos"] + 0.15  # cosine measured 0.68
