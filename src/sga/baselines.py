@@ -108,7 +108,7 @@ def _pdist(pos: torch.Tensor) -> torch.Tensor:
 
 
 def _size_similarity(size0: torch.Tensor, size1: torch.Tensor) -> torch.Tensor:
-    """ROMAN-like shape similarity `[B, M, N]`: mean log-ratio of sorted extents."""
+    """Shape similarity `[B, M, N]`: geometric mean of sorted-extent ratios."""
     a = size0.float().abs().sort(dim=-1).values.clamp(min=1e-6)[:, :, None, :]
     c = size1.float().abs().sort(dim=-1).values.clamp(min=1e-6)[:, None, :, :]
     return (torch.minimum(a, c) / torch.maximum(a, c)).log().mean(-1).exp()
@@ -219,7 +219,8 @@ def run_baseline(
         batch_dense: output of :func:`sga.data.pair.dense_batch` (``vl0``, ``text0``,
             ``pos0``, ``size0``, ``mask0`` and the same with suffix 1).
         params: keyword arguments of the baseline; missing ones come from
-            ``DEFAULT_PARAMS``. ``roman`` also takes ``feature`` (``"vl"``,
+            ``DEFAULT_PARAMS``. For ``roman``, ``threshold`` is accepted as an
+            alias of ``sim_threshold``; it also takes ``feature`` (``"vl"``,
             ``"text"`` or ``"vl_text"``, default ``"vl"``) and uses ``size0/1``
             when ``size_weight`` is set.
 
@@ -229,6 +230,9 @@ def run_baseline(
     if name not in BASELINES:
         raise ValueError(f"unknown baseline {name!r}; choose from {BASELINES}")
     d = batch_dense
+    if name == "roman" and "threshold" in params:  # one name for every baseline
+        params = {**params, "sim_threshold": params["threshold"]}
+        del params["threshold"]
     kw = {**DEFAULT_PARAMS[name], **params}
 
     def need(key: str) -> torch.Tensor:
