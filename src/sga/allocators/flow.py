@@ -97,7 +97,10 @@ def _assign_capped_one(
     The columns are ``cap`` copies of each node of graph 1 (fewer when fewer rows
     can use it) plus one private sink column per row; `linear_sum_assignment` then
     solves exactly the flow problem (an integral min-cost flow on this bipartite
-    network is an assignment). Costs are ``chat * W + r`` with
+    network is an assignment). Only candidates strictly cheaper than the sink are
+    kept (`ok`): an edge at least as expensive as the sink is never optimal, since
+    sending that row to its sink instead costs less (ties: priority 0 < r) and frees
+    capacity. Costs are ``chat * W + r`` with
     ``W > rows * max(r)`` so the priority sum only breaks ties of the rounded cost;
     all values stay integers below 2**52, where float64 arithmetic is exact.
     """
