@@ -106,6 +106,36 @@ def many_to_one_ratio(matches: Iterable[np.ndarray]) -> float:
     return 100.0 * shared / total if total else float("nan")
 
 
+def _unit_rows(x: np.ndarray) -> np.ndarray:
+    x = np.asarray(x, dtype=np.float64)
+    return x / np.linalg.norm(x, axis=1, keepdims=True).clip(1e-12)
+
+
+def cosine_f1(samples: Sequence[dict], thresholds: Sequence[float]) -> np.ndarray:
+    """Zero-shot "VLM CosSim" F1 per threshold `[K]`, averaged over samples.
+
+    Each graph-0 node takes the graph-1 node of highest VL cosine if that cosine
+    exceeds the threshold. Per sample (as `sga.metrics`, zero_division = 1):
+    TP = p = g != -1, FP = p != -1 and p != g, FN = g != -1 and p = -1,
+    P = TP / (TP + FP) (1 if nothing predicted), R = TP / (TP + FN) (1 if nothing
+    to find), F1 = 2PR / (P + R) (0 if P + R = 0).
+    """
+    th = np.asarray(thresholds, dtype=np.float64)[:, None]  # [K, 1]
+    f1 = np.zeros(th.shape[0])
+    for s in samples:
+        c = _unit_rows(s["descriptors0"]) @ _unit_rows(s["descriptors1"]).T
+        best, arg = c.max(1), c.argmax(1)
+        g = np.asarray(s["matches0"]).reshape(-1)
+        pred = np.where(best[None] > th, arg[None], -1)  # [K, M]
+        tp = ((pred == g) & (g >= 0)).sum(1)
+        fp = ((pred >= 0) & (pred != g)).sum(1)
+        fn = ((g >= 0) & (pred < 0)).sum(1)
+        p = np.where(tp + fp > 0, tp / np.maximum(tp + fp, 1), 1.0)
+        r = np.where(tp + fn > 0, tp / np.maximum(tp + fn, 1), 1.0)
+        f1 += np.where(p + r > 0, 2 * p * r / np.maximum(p + r, 1e-12), 0.0)
+    return f1 / max(len(samples), 1)
+
+
 def find_pickles(root: str | Path) -> dict[tuple[str, str], list[Path]]:
     """Pair pickles by (split, group); a flat `pkl/` gets split "all".
 

@@ -1,0 +1,247 @@
+"""Synthetic ScanNet-SG: determinism, layout, geometry and statistics."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from sga.data.io import load_scannet_sg_pickle, read_meta_data, read_topology_map
+from sga.data.stats import dataset_stats, find_pickles
+from sga.data.synth import generate
+from sga.data.synth_config import make_config
+from sga.data.synth_render import rot_z, trajectory, visibility
+from sga.data.synth_room import load_vocabulary, make_room
+
+SAMPLE_KEYS = {
+    "keypoints0",
+    "descriptors0",
+    "bbox0",
+    "text_embedding0",
+    "keypoints1",
+    "descriptors1",
+    "text_embedding1",
+    "bbox1",
+    "matches0",
+}
+
+
+def _files(root: Path) -> dict[str, bytes]:
+    return {
+        str(p.relative_to(root)): p.read_bytes()
+        for p in sorted(root.rglob("*"))
+        if p.is_file()
+    }
+
+
+@pytest.fixture(scope="module")
+def tiny(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    return generate(
+        tmp_path_factory.mktemp("synth") / "tiny", seed=3, preset="tiny", progress=False
+    )
+
+
+def test_deterministic_and_independent_of_workers(tiny: Path, tmp_path: Path):
+    again = generate(tmp_path / "w2", seed=3, preset="tiny", workers=2, progress=False)
+    a, b = _files(tiny), _files(again)
+    assert a.keys() == b.keys()
+    assert all(a[k] == b[k] for k in a)
+    other = generate(tmp_path / "s4", seed=4, preset="tiny", progress=False)
+    c = _files(other)
+    assert any(a[k] != c.get(k) for k in a if k.endswith(".pkl"))
+
+
+def test_generate_is_idempotent_and_refuses_foreign_folders(tiny: Path):
+    stamp = {k: v for k, v in _files(tiny).items()}
+    assert generate(tiny, seed=3, preset="tiny", progress=False) == tiny
+    assert _files(tiny) == stamp
+    with pytest.raises(FileExistsError):
+        generate(tiny, seed=5, preset="tiny", progress=False)
+    assert not list(tiny.parent.glob(".tiny.tmp-*"))  # no partial folder left over
+
+
+def test_layout_keys_and_ranges(tiny: Path):
+    meta = json.loads((tiny / "meta_data" / "meta_data.json").read_text())
+    assert meta["feature_dim"] == 256
+    R = read_meta_data(tiny)["scale"]
+    assert R == pytest.approx(max(meta[a][1] - meta[a][0] for a in "xyz"))
+    groups = find_pickles(tiny)
+    for split in ("training", "validation", "test"):
+        for kind in ("self", "cross", "subscan"):
+            assert (split, kind) in groups, (split, kind)
+        assert list((tiny / split / "scans").glob("scene*_0*/topology_map.json"))
+    assert ("test", "open_vocab_self") in groups
+    assert ("test", "open_vocab_cross") in groups
+    for (_, kind), files in groups.items():
+        for f in files:
+            assert f.name.startswith(f"data_list_{kind.replace('open_vocab_', '')}_")
+            for s in load_scannet_sg_pickle(f):
+                assert SAMPLE_KEYS <= s.keys()
+                for k in "01":
+                    n = len(s[f"keypoints{k}"])
+                    assert s[f"keypoints{k}"].dtype == np.float64
+                    assert s[f"descriptors{k}"].shape == (n, 256)
+                    assert s[f"text_embedding{k}"].shape == (n, 384)
+                    assert s[f"text_embedding{k}"].dtype == np.float32
+                    assert (
+                        0 <= s[f"keypoints{k}"].min() <= s[f"keypoints{k}"].max() <= 1
+                    )
+                    assert (s[f"bbox{k}"] > 0).all() and (s[f"bbox{k}"] <= 1).all()
+                m = s["matches0"]
+                assert m.dtype == np.int64 and m.shape == (len(s["keypoints0"]),)
+                assert m.min() >= -1 and m.max() < len(s["keypoints1"])
+                if kind == "subscan":
+                    hit = m[m >= 0]
+                    assert len(np.unique(hit)) == len(hit)  # no many-to-one
+                    assert 0 < s["overlap_ratio"] <= 1
+                    assert isinstance(s["overlap_ratio"], float)
+                    assert s["overlap_ratio"] == pytest.approx(
+                        len(hit) / min(len(m), len(s["keypoints1"]))
+                    )
+                    assert {"subscan_id0", "subscan_id1"} <= s.keys()
+                    assert s["frame_scene"] != s["scene_graph_id"]
+                else:
+                    assert (m >= 0).any() and len(m) >= 2
+                    assert isinstance(s["frame_id"], str)
+                    same = s["frame_scene"] == s["scene_graph_id"]
+                    assert same == (kind.endswith("self"))
+
+
+def test_scan_graphs_match_pickles_and_sbert(tiny: Path):
+    from sga.data.text import embed_texts
+
+    f = find_pickles(tiny)["training", "self"][0]
+    s = load_scannet_sg_pickle(f)[0]
+    g = read_topology_map(
+        tiny / "training" / "scans" / s["scene_graph_id"] / "topology_map.json"
+    )
+    lo = read_meta_data(tiny)["x"][0]
+    R = read_meta_data(tiny)["scale"]
+    np.testing.assert_allclose(g.pos.numpy(), s["keypoints1"] * R + lo, atol=1e-9)
+    np.testing.assert_allclose(g.vl.numpy(), s["descriptors1"], atol=1e-12)
+    np.testing.assert_allclose(
+        embed_texts(g.names[:3]), s["text_embedding1"][:3], atol=1e-6
+    )
+    assert g.edge_index is not None and g.edge_index.shape[1] > 0
+
+
+def test_frame_is_a_rigid_view_of_the_scan(tiny: Path):
+    """Matched frame nodes keep their pairwise distances (camera vs world frame)."""
+    ok = 0
+    for f in find_pickles(tiny)["training", "self"]:
+        for s in load_scannet_sg_pickle(f):
+            m = s["matches0"]
+            idx = np.flatnonzero(m >= 0)
+            if len(idx) < 3 or len(np.unique(m[idx])) < len(idx):
+                continue
+            p0, p1 = s["keypoints0"][idx], s["keypoints1"][m[idx]]
+            d0 = np.linalg.norm(p0[:, None] - p0[None], axis=-1)
+            d1 = np.linalg.norm(p1[:, None] - p1[None], axis=-1)
+            iu = np.triu_indices(len(idx), 1)
+            ok += np.corrcoef(d0[iu], d1[iu])[0, 1] > 0.5
+            # but not the same coordinates: the frame is in the camera frame
+            assert np.abs(p0 - p1).max() > 1e-3
+    assert ok >= 5
+
+
+def test_visibility_occlusion_by_a_box_in_front():
+    cfg = make_config("tiny")
+    # OpenCV camera looking along +x: columns right = -y, down = -z, forward = +x
+    R = np.stack([[0, -1.0, 0], [0, 0, -1.0], [1.0, 0, 0]], 1)
+    centre = np.array([[4.0, 0, 1.5], [2.0, 0, 1.5], [4.0, 3.0, 1.5]])
+    size = np.array([[0.5, 0.5, 0.5], [0.3, 1.5, 1.5], [0.5, 0.5, 0.5]])
+    rot = rot_z(np.zeros(3))
+    frac, lo, hi = visibility(
+        centre, rot, size, np.ones(3, bool), R, np.array([0.0, 0, 1.5]), cfg
+    )
+    assert frac[0] == 0  # hidden behind the wall-like box 1
+    assert frac[1] == 1  # fully in view
+    assert frac[2] == 0  # outside the field of view
+    frac, _, _ = visibility(
+        centre,
+        rot,
+        size,
+        np.array([True, False, True]),
+        R,
+        np.array([0.0, 0, 1.5]),
+        cfg,
+    )
+    assert frac[0] == 1  # the occluder is absent in this scan
+    np.testing.assert_allclose(hi[1], 0.45)
+
+
+def test_trajectory_has_pitch_and_roll():
+    cfg = make_config("default")
+    room = make_room(0, "training", 0, cfg, False)
+    R, cam = trajectory(room, cfg, np.random.default_rng(0))
+    np.testing.assert_allclose(
+        R.transpose(0, 2, 1) @ R, np.broadcast_to(np.eye(3), R.shape), atol=1e-9
+    )
+    np.testing.assert_allclose(np.linalg.det(R), 1.0, atol=1e-9)
+    forward_z = R[:, 2, 2]  # z component of the optical axis: pitch
+    right_z = R[:, 2, 0]  # z component of the x axis: roll
+    assert forward_z.min() < -0.3 and np.abs(right_z).max() > 0.05
+    assert (np.abs(cam[:, :2]) < room.dims[:2] / 2).all()
+
+
+def test_rooms_use_the_vocabulary_with_repeats():
+    cfg = make_config("default")
+    vocab = load_vocabulary()
+    counts = []
+    for i in range(20):
+        room = make_room(i, "training", 0, cfg, False)
+        assert set(room.labels) <= set(vocab.names)
+        _, c = np.unique(room.labels, return_counts=True)
+        counts.append(c.max())
+        half = room.dims / 2
+        st = room.states[0]
+        assert (np.abs(st.center[:, :2]) <= half[:2] + 1e-6).all()
+        assert (st.center[:, 2] > 0).all() and (st.center[:, 2] < room.dims[2]).all()
+        assert 2 <= room.num_scans <= 3
+    assert np.mean(counts) >= 3  # common labels have many instances
+
+
+def _check_paper_statistics(
+    root: Path, tol_nodes: float, tol_vl: float, m2o: tuple[float, float]
+) -> None:
+    st = dataset_stats(root)
+    for (split, kind), g in st["groups"].items():
+        if kind in ("self", "cross") and split == "training":
+            assert g["n0"][0] == pytest.approx(4.5, rel=tol_nodes), (split, kind)
+            assert g["n1"][0] == pytest.approx(22.2, rel=tol_nodes), (split, kind)
+            assert m2o[0] <= g["m2o"] <= m2o[1], (split, kind, g["m2o"])
+        if kind == "subscan" and split == "training":
+            mean = (g["n0"][0] + g["n1"][0]) / 2
+            assert mean == pytest.approx(17.3, rel=tol_nodes)
+            assert g["m2o"] == 0
+            assert sum(g["overlap_hist"][:5]) > 0.1 * g["pairs"]  # spread over (0,1]
+    vl = st["maps"]["training"]["vl"]
+    assert vl["same_mean"] == pytest.approx(0.958, abs=tol_vl)
+    assert vl["diff_mean"] == pytest.approx(0.815, abs=tol_vl)
+    assert vl["same_std"] == pytest.approx(0.028, abs=tol_vl)
+    assert vl["diff_std"] == pytest.approx(0.069, abs=tol_vl)
+    labels = st["maps"]
+    assert labels["test_open_vocab"]["labels"] >= 3 * labels["test"]["labels"]
+
+
+def test_statistics_of_a_small_set(tmp_path: Path):
+    """Same generator parameters as the default, fewer scenes: looser tolerances."""
+    root = generate(
+        tmp_path / "small",
+        seed=0,
+        progress=False,
+        n_train=12,
+        n_val=1,
+        n_test=2,
+        frames_per_scan=10,
+        subscans_per_pair=4,
+    )
+    _check_paper_statistics(root, tol_nodes=0.25, tol_vl=0.04, m2o=(1.0, 8.0))
+
+
+@pytest.mark.slow
+def test_statistics_of_the_default_preset(tmp_path: Path):
+    root = generate(tmp_path / "default", seed=0, progress=False)
+    _check_paper_statistics(root, tol_nodes=0.15, tol_vl=0.03, m2o=(3.0, 5.0))
