@@ -232,7 +232,10 @@ def real_graph_stats(path: Path = REAL_GRAPH) -> dict | None:
     from sga.data.io import read_topology_map
 
     g = read_topology_map(path)
-    return vl_cosine_stats([(g.vl.numpy(), g.names)])
+    return vl_cosine_stats([(g.vl.numpy(), g.names)]) | {
+        "nodes": g.num_nodes,
+        "labels": len(set(g.names)),
+    }
 
 
 def dataset_stats(
@@ -335,7 +338,11 @@ def to_markdown(st: dict) -> str:
         )
     if st.get("real"):
         a, b = vl(st["real"])
-        lines.append(f"| real scene0000_00 (measured) | 1 | 48 | 31 | {a} | {b} |")
+        r = st["real"]
+        lines.append(
+            f"| real scene0000_00 (measured) | 1 | {r['nodes']} | "
+            f"{r['labels']} | {a} | {b} |"
+        )
     s, d = PAPER["vl_same"], PAPER["vl_diff"]
     lines.append(
         f"| paper / data README | - | {PAPER['scan_nodes']} (3-66) | "
