@@ -13,7 +13,6 @@ import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from common import median_time, save  # noqa: E402
-
 from sga.data.datamodule import ScanNetSGDataModule  # noqa: E402
 
 
@@ -34,8 +33,13 @@ def main() -> None:
 
         t = median_time(run, repeats=5)
         pairs = sum(len(x) for x in batches)
-        rows.append({"batch": b, "pairs/s (1 core)": f"{pairs / t:,.0f}",
-                     "ms/batch": f"{1e3 * t / len(batches):.2f}"})
+        rows.append(
+            {
+                "batch": b,
+                "pairs/s (1 core)": f"{pairs / t:,.0f}",
+                "ms/batch": f"{1e3 * t / len(batches):.2f}",
+            }
+        )
 
     loader = dm.train_dataloader()
 
@@ -44,9 +48,13 @@ def main() -> None:
             pass
 
     t = median_time(epoch, repeats=3)
-    rows.append({"batch": "DataLoader epoch (64, shuffle, 0 workers)",
-                 "pairs/s (1 core)": f"{len(ds) / t:,.0f}",
-                 "ms/batch": f"{1e3 * t / len(loader):.2f}"})
+    rows.append(
+        {
+            "batch": "DataLoader epoch (64, shuffle, 0 workers)",
+            "pairs/s (1 core)": f"{len(ds) / t:,.0f}",
+            "ms/batch": f"{1e3 * t / len(loader):.2f}",
+        }
+    )
     save("loader", rows, "python bench/bench_loader.py")
 
 

@@ -26,9 +26,14 @@ def machine() -> dict[str, str | int]:
                 break
     except OSError:
         pass
-    return {"cpu": cpu, "cores": os.cpu_count() or 0, "python": sys.version.split()[0],
-            "torch": torch.__version__, "threads": torch.get_num_threads(),
-            "cuda": torch.cuda.get_device_name(0) if torch.cuda.is_available() else ""}
+    return {
+        "cpu": cpu,
+        "cores": os.cpu_count() or 0,
+        "python": sys.version.split()[0],
+        "torch": torch.__version__,
+        "threads": torch.get_num_threads(),
+        "cuda": torch.cuda.get_device_name(0) if torch.cuda.is_available() else "",
+    }
 
 
 def median_time(fn: Callable[[], object], repeats: int = 5, warmup: int = 1) -> float:
@@ -46,8 +51,13 @@ def median_time(fn: Callable[[], object], repeats: int = 5, warmup: int = 1) -> 
 def save(topic: str, rows: list[dict], command: str) -> None:
     """Write `results/<topic>.json` and print the rows as a Markdown table."""
     RESULTS.mkdir(parents=True, exist_ok=True)
-    doc = {"topic": topic, "command": command, "machine": machine(), "rows": rows,
-           "date": time.strftime("%Y-%m-%d")}
+    doc = {
+        "topic": topic,
+        "command": command,
+        "machine": machine(),
+        "rows": rows,
+        "date": time.strftime("%Y-%m-%d"),
+    }
     (RESULTS / f"{topic}.json").write_text(json.dumps(doc, indent=1))
     if rows:
         keys = list(rows[0])

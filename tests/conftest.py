@@ -2,9 +2,12 @@
 
 from __future__ import annotations
 
+import json
 import os
+import pickle
 from pathlib import Path
 
+import numpy as np
 import pytest
 import torch
 
@@ -48,3 +51,68 @@ def _one_thread():
     torch.set_num_threads(1)
     yield
     torch.set_num_threads(n)
+
+
+def fake_sample(rng: np.random.Generator, n0: int, n1: int, m2o: bool = False) -> dict:
+    match = np.full(n0, -1, dtype=np.int64)
+    k = min(n0, n1)
+    match[:k] = rng.choice(n1, size=k, replace=False)
+    match[rng.random(n0) < 0.2] = -1
+    if m2o and n0 >= 2:
+        match[1] = match[0] = 0
+    s = {
+        "matches0": match,
+        "frame_id": str(rng.integers(1000)),
+        "frame_scene": "scene0001_00",
+        "scene_graph_id": "scene0001_01",
+    }
+    for side, n in (("0", n0), ("1", n1)):
+        s[f"keypoints{side}"] = rng.random((n, 3))
+        s[f"descriptors{side}"] = rng.standard_normal((n, 16))
+        s[f"text_embedding{side}"] = rng.standard_normal((n, 8)).astype(np.float32)
+        s[f"bbox{side}"] = rng.random((n, 3)) * 0.1
+    return s
+
+
+def write_fake_dataset(root: Path, seed: int = 0, per_file: int = 20) -> Path:
+    rng = np.random.default_rng(seed)
+    (root / "meta_data").mkdir(parents=True)
+    (root / "meta_data" / "meta_data.json").write_text(
+        json.dumps(
+            {"x": [-1.0, 9.0], "y": [0.0, 8.0], "z": [0.0, 3.0], "feature_dim": 16}
+        )
+    )
+    for split, kinds in (
+        ("training", ("self", "cross", "subscan")),
+        ("validation", ("self", "cross", "subscan")),
+        ("test", ("self", "cross", "subscan")),
+    ):
+        d = root / "pkl" / split
+        d.mkdir(parents=True)
+        for j, kind in enumerate(kinds):
+            samples = []
+            for _ in range(per_file):
+                n0, n1 = (
+                    (int(rng.integers(2, 8)), 15)
+                    if kind != "subscan"
+                    else (int(rng.integers(6, 15)), int(rng.integers(6, 15)))
+                )
+                s = fake_sample(rng, n0, min(n1, 15), m2o=kind != "subscan")
+                if kind == "subscan":
+                    s["overlap_ratio"] = float(rng.random())
+                samples.append(s)
+            # a scan graph shared by all pairs of a file, as in the release
+            for s in samples[1:]:
+                for k in ("keypoints1", "descriptors1", "text_embedding1", "bbox1"):
+                    if kind != "subscan":
+                        s[k] = samples[0][k]
+            (d / f"data_list_{kind}_matching_{j}_0.pkl").write_bytes(
+                pickle.dumps(samples)
+            )
+    return root
+
+
+@pytest.fixture
+def fake_root(tmp_path) -> Path:
+    """A small random dataset in the released layout (16-d vl, 8-d text)."""
+    return write_fake_dataset(tmp_path / "ds")

@@ -18,7 +18,6 @@ logger:
       save_dir: runs
 callbacks:
   - class_path: lightning.pytorch.callbacks.RichProgressBar
-  - class_path: lightning.pytorch.callbacks.LearningRateMonitor
   - class_path: lightning.pytorch.callbacks.ModelCheckpoint
     init_args:
       monitor: val/f1

@@ -10,6 +10,7 @@ trainer:
   enable_checkpointing: false
   callbacks:
     - class_path: lightning.pytorch.callbacks.RichProgressBar
+    - class_path: sga.lit.callbacks.LossHistory
 model:
   init_args:
     optimizer:

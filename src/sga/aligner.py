@@ -62,9 +62,14 @@ class Aligner:
         mnn_threshold: default MNN threshold.
     """
 
-    def __init__(self, model: nn.Module, config: dict[str, Any] | None = None,
-                 k: int = 4, max_dist: float | None = 3.0,
-                 mnn_threshold: float = 0.2) -> None:
+    def __init__(
+        self,
+        model: nn.Module,
+        config: dict[str, Any] | None = None,
+        k: int = 4,
+        max_dist: float | None = 3.0,
+        mnn_threshold: float = 0.2,
+    ) -> None:
         self.model = model.eval()
         self.config = config or {}
         self.k, self.max_dist = k, max_dist
@@ -72,28 +77,42 @@ class Aligner:
 
     # -- construction -------------------------------------------------------
     @classmethod
-    def from_model_config(cls, model_cfg: dict[str, Any], data_cfg: dict | None = None
-                          ) -> Aligner:
+    def from_model_config(
+        cls, model_cfg: dict[str, Any], data_cfg: dict | None = None
+    ) -> Aligner:
         """Build (untrained) from the `model` section of a config."""
         from sga.lit.alignment import PairModel
 
         init = dict(model_cfg.get("init_args", model_cfg))
         data_cfg = data_cfg or {}
-        enc = {"class_path": init["encoder"]["class_path"],
-               "init_args": dict(init["encoder"].get("init_args") or {})}
+        enc = {
+            "class_path": init["encoder"]["class_path"],
+            "init_args": dict(init["encoder"].get("init_args") or {}),
+        }
         for dim in ("vl_dim", "text_dim"):
             if dim in data_cfg:
                 enc["init_args"][dim] = data_cfg[dim]
-        mat = {"class_path": init["matcher"]["class_path"],
-               "init_args": dict(init["matcher"].get("init_args") or {})}
+        mat = {
+            "class_path": init["matcher"]["class_path"],
+            "init_args": dict(init["matcher"].get("init_args") or {}),
+        }
         if "out_dim" in enc["init_args"]:
             mat["init_args"]["dim"] = enc["init_args"]["out_dim"]
         model = PairModel(instantiate(enc), instantiate(mat))
-        cfg = {"encoder": enc, "matcher": mat,
-               "mnn_threshold": init.get("mnn_threshold", 0.2),
-               "k": data_cfg.get("k", 4), "max_dist": data_cfg.get("max_dist", 3.0)}
-        return cls(model, cfg, k=cfg["k"], max_dist=cfg["max_dist"],
-                   mnn_threshold=cfg["mnn_threshold"])
+        cfg = {
+            "encoder": enc,
+            "matcher": mat,
+            "mnn_threshold": init.get("mnn_threshold", 0.2),
+            "k": data_cfg.get("k", 4),
+            "max_dist": data_cfg.get("max_dist", 3.0),
+        }
+        return cls(
+            model,
+            cfg,
+            k=cfg["k"],
+            max_dist=cfg["max_dist"],
+            mnn_threshold=cfg["mnn_threshold"],
+        )
 
     @classmethod
     def from_config(cls, path: str | os.PathLike, **data_overrides: Any) -> Aligner:
@@ -102,8 +121,9 @@ class Aligner:
 
         doc = _load_yaml(Path(resolve_config(str(path))))
         if "model" not in doc:
-            raise DataError("config has no model section", path=str(path),
-                            field="model")
+            raise DataError(
+                "config has no model section", path=str(path), field="model"
+            )
         data = {**(doc.get("data") or {}), **data_overrides}
         return cls.from_model_config(doc["model"], data)
 
@@ -116,15 +136,22 @@ class Aligner:
         except FileNotFoundError:
             raise DataError("checkpoint not found", path=str(path)) from None
         except Exception as e:  # noqa: BLE001 (torch raises many kinds here)
-            raise DataError(f"not a loadable checkpoint ({type(e).__name__}: {e})",
-                            path=str(path)) from None
+            raise DataError(
+                f"not a loadable checkpoint ({type(e).__name__}: {e})", path=str(path)
+            ) from None
         cfg = ckpt.get("sga_model_config")
         if cfg is None:
-            raise DataError("checkpoint carries no sga model config (was it written "
-                            "by sga.fit?)", path=str(path), field="sga_model_config")
+            raise DataError(
+                "checkpoint carries no sga model config (was it written by sga.fit?)",
+                path=str(path),
+                field="sga_model_config",
+            )
         aligner = cls.from_model_config({"init_args": cfg}, cfg.get("data", {}))
-        state = {k[len("model."):]: v for k, v in ckpt["state_dict"].items()
-                 if k.startswith("model.")}
+        state = {
+            k[len("model.") :]: v
+            for k, v in ckpt["state_dict"].items()
+            if k.startswith("model.")
+        }
         aligner.model.load_state_dict(state)
         return aligner
 
@@ -143,28 +170,39 @@ class Aligner:
                 x = getattr(g, field)
                 if x is None or x.shape[1] != dim:
                     got = None if x is None else x.shape[1]
-                    raise DataError(f"{name} has {field} dimension {got}, the model "
-                                    f"expects {dim}", field=field,
-                                    path=g.meta.get("source"))
+                    raise DataError(
+                        f"{name} has {field} dimension {got}, the model expects {dim}",
+                        field=field,
+                        path=g.meta.get("source"),
+                    )
 
         def side(g: SceneGraph) -> dict[str, Tensor]:
             from sga.data.scene_graph import knn_edges
 
             pos = g.pos.float()
-            return {"pos": pos, "vl": g.vl.float(), "text": g.text.float(),
-                    "size": g.size.float(),
-                    "edge_index": knn_edges(pos, self.k, self.max_dist)}
+            return {
+                "pos": pos,
+                "vl": g.vl.float(),
+                "text": g.text.float(),
+                "size": g.size.float(),
+                "edge_index": knn_edges(pos, self.k, self.max_dist),
+            }
 
         a, b = side(graph0), side(graph1)
-        return GraphPair(**{f"{k}0": v for k, v in a.items()},
-                         **{f"{k}1": v for k, v in b.items()},
-                         matches0=torch.full((graph0.num_nodes,), -1,
-                                             dtype=torch.long))
+        return GraphPair(
+            **{f"{k}0": v for k, v in a.items()},
+            **{f"{k}1": v for k, v in b.items()},
+            matches0=torch.full((graph0.num_nodes,), -1, dtype=torch.long),
+        )
 
     @torch.no_grad()
-    def match(self, graph0: SceneGraph, graph1: SceneGraph,
-              allocator: Literal["mnn", "mcf"] = "mcf", **params: Any
-              ) -> dict[str, Tensor]:
+    def match(
+        self,
+        graph0: SceneGraph,
+        graph1: SceneGraph,
+        allocator: Literal["mnn", "mcf"] = "mcf",
+        **params: Any,
+    ) -> dict[str, Tensor]:
         """Match the nodes of `graph0` to those of `graph1`.
 
         Returns:
@@ -175,11 +213,21 @@ class Aligner:
         out, dense = self.model(batch)
         scores = out["log_assignment"].exp()
         if allocator == "mnn":
-            pred = mnn(scores, params.get("threshold", self.mnn_threshold),
-                       dense["mask0"], dense["mask1"])
+            pred = mnn(
+                scores,
+                params.get("threshold", self.mnn_threshold),
+                dense["mask0"],
+                dense["mask1"],
+            )
         elif allocator == "mcf":
-            pred = mcf(scores, dense["pos0"], dense["pos1"], mask0=dense["mask0"],
-                       mask1=dense["mask1"], **params)
+            pred = mcf(
+                scores,
+                dense["pos0"],
+                dense["pos1"],
+                mask0=dense["mask0"],
+                mask1=dense["mask1"],
+                **params,
+            )
         else:
             raise ValueError(f"unknown allocator {allocator!r} (use 'mnn' or 'mcf')")
         return {"matches0": pred[0], "scores": scores[0]}

@@ -34,18 +34,25 @@ def main(argv: list[str] | None = None) -> None:
     if args.max_epochs is not None:
         fit_args.append(f"--trainer.max_epochs={args.max_epochs}")
     cli = fit_main(fit_args)
-    ckpt = cli.trainer.checkpoint_callback.best_model_path or \
-        cli.trainer.checkpoint_callback.last_model_path
+    ckpt = (
+        cli.trainer.checkpoint_callback.best_model_path
+        or cli.trainer.checkpoint_callback.last_model_path
+    )
     print(f"      checkpoint: {ckpt}", flush=True)
 
-    print("[4/4] evaluation: checkpoint + zero-shot baselines on the test groups",
-          flush=True)
+    print(
+        "[4/4] evaluation: checkpoint + zero-shot baselines on the test groups",
+        flush=True,
+    )
     from sga.evaluate import main as eval_main
 
     out = Path(args.out)
     eval_main(["--ckpt", ckpt, "--out", str(out)])
-    print(f"\ncheckpoint: {ckpt}\nresults:    {out / 'results.md'} "
-          f"(+ results.json, plots)", flush=True)
+    print(
+        f"\ncheckpoint: {ckpt}\nresults:    {out / 'results.md'} "
+        f"(+ results.json, plots)",
+        flush=True,
+    )
 
 
 if __name__ == "__main__":

@@ -29,8 +29,12 @@ GROUP_TITLES = {
     "open_vocab": "F2S Open-Vocabulary Group (Difficult)",
     "subscan": "Subscan-to-subscan (S2S)",
 }
-BASELINES = {"vlm": "VLM CosSim", "bert": "Bert CosSim", "vlm_bert": "VLM+Bert CosSim",
-             "roman": "ROMAN-style"}
+BASELINES = {
+    "vlm": "VLM CosSim",
+    "bert": "Bert CosSim",
+    "vlm_bert": "VLM+Bert CosSim",
+    "roman": "ROMAN-style",
+}
 DEFAULT_THRESHOLDS = {"vlm": 0.9, "bert": 0.6, "vlm_bert": 0.8, "roman": 0.8}
 COLUMNS = (("accuracy", "Acc"), ("precision", "Pr"), ("recall", "Re"), ("f1", "F1"))
 
@@ -66,21 +70,25 @@ def model_methods(ckpt: str, allocators: list[str]) -> dict[str, Method]:
         def run(batch: Any, _dense: dict) -> torch.Tensor:
             s, d = scores(batch)
             if alloc == "mcf":
-                return mcf(s, d["pos0"], d["pos1"], mask0=d["mask0"],
-                           mask1=d["mask1"])
+                return mcf(s, d["pos0"], d["pos1"], mask0=d["mask0"], mask1=d["mask1"])
             return mnn(s, aligner.mnn_threshold, d["mask0"], d["mask1"])
+
         return run
 
-    name = Path(ckpt).parent.parent.name if Path(ckpt).parent.name == "checkpoints" \
+    name = (
+        Path(ckpt).parent.parent.name
+        if Path(ckpt).parent.name == "checkpoints"
         else Path(ckpt).stem
+    )
     return {f"{name} + {a.upper()}": make(a) for a in allocators}
 
 
 def evaluate_loader(methods: dict[str, Method], loader: Any) -> dict[str, dict]:
     """Metrics, per-sample F1/accuracy (with overlap ratio) and time per method."""
     metrics = {name: MatchingMetrics() for name in methods}
-    per_sample: dict[str, dict[str, list]] = {n: {"f1": [], "accuracy": [],
-                                                  "overlap": []} for n in methods}
+    per_sample: dict[str, dict[str, list]] = {
+        n: {"f1": [], "accuracy": [], "overlap": []} for n in methods
+    }
     elapsed = dict.fromkeys(methods, 0.0)
     n_pairs = 0
     for batch in loader:
@@ -111,9 +119,13 @@ def tune_threshold(name: str, loader: Any, n_trials: int, study_dir: Path) -> fl
     batches = list(loader)
     study_dir.mkdir(parents=True, exist_ok=True)
     storage = f"sqlite:///{study_dir / 'optuna.db'}"
-    study = optuna.create_study(study_name=f"baseline-{name}", direction="maximize",
-                                storage=storage, load_if_exists=True,
-                                sampler=optuna.samplers.TPESampler(seed=0))
+    study = optuna.create_study(
+        study_name=f"baseline-{name}",
+        direction="maximize",
+        storage=storage,
+        load_if_exists=True,
+        sampler=optuna.samplers.TPESampler(seed=0),
+    )
 
     def objective(trial: optuna.Trial) -> float:
         thr = trial.suggest_float("threshold", 0.0, 1.0)
@@ -130,17 +142,23 @@ def markdown(results: dict[str, dict[str, dict]]) -> str:
     """The paper's tables: one per test group, best value per column in bold."""
     lines = []
     for group, methods in results.items():
-        lines += [f"### {GROUP_TITLES.get(group, group)}", "",
-                  "| Method | Acc ↑ | Pr ↑ | Re ↑ | F1 ↑ | ms/pair ↓ |",
-                  "|---|---|---|---|---|---|"]
+        lines += [
+            f"### {GROUP_TITLES.get(group, group)}",
+            "",
+            "| Method | Acc ↑ | Pr ↑ | Re ↑ | F1 ↑ | ms/pair ↓ |",
+            "|---|---|---|---|---|---|",
+        ]
         best = {k: max(m["metrics"][k] for m in methods.values()) for k, _ in COLUMNS}
         for name, m in methods.items():
             cells = []
             for k, _ in COLUMNS:
                 v = m["metrics"][k]
                 cells.append(f"**{v:.3f}**" if np.isclose(v, best[k]) else f"{v:.3f}")
-            lines.append(f"| {name} | " + " | ".join(cells) +
-                         f" | {m['metrics']['ms_per_pair']:.2f} |")
+            lines.append(
+                f"| {name} | "
+                + " | ".join(cells)
+                + f" | {m['metrics']['ms_per_pair']:.2f} |"
+            )
         lines.append("")
     return "\n".join(lines)
 
@@ -174,16 +192,26 @@ def main(argv: list[str] | None = None) -> dict:
     """Evaluate checkpoints and baselines; write results.md/json into --out."""
     p = argparse.ArgumentParser(prog="python -m sga.evaluate", description=__doc__)
     p.add_argument("--ckpt", action="append", default=[], help="checkpoint (repeat)")
-    p.add_argument("--data-root", default=None,
-                   help="dataset root (default: the synthetic default set)")
+    p.add_argument(
+        "--data-root",
+        default=None,
+        help="dataset root (default: the synthetic default set)",
+    )
     p.add_argument("--task", default="f2s", choices=["f2s", "s2s", "all"])
     p.add_argument("--baselines", nargs="*", default=list(BASELINES))
     p.add_argument("--allocators", nargs="*", default=["mnn", "mcf"])
-    p.add_argument("--tune-trials", type=int, default=20,
-                   help="Optuna trials per baseline threshold on validation (0: "
-                        "use defaults)")
-    p.add_argument("--max-pairs", type=int, default=None,
-                   help="evaluate only the first N pairs of each group")
+    p.add_argument(
+        "--tune-trials",
+        type=int,
+        default=20,
+        help="Optuna trials per baseline threshold on validation (0: use defaults)",
+    )
+    p.add_argument(
+        "--max-pairs",
+        type=int,
+        default=None,
+        help="evaluate only the first N pairs of each group",
+    )
     p.add_argument("--batch-size", type=int, default=64)
     p.add_argument("--out", default="runs/eval")
     args = p.parse_args(argv)
@@ -191,20 +219,26 @@ def main(argv: list[str] | None = None) -> dict:
 
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    dm = ScanNetSGDataModule(root=args.data_root, task=args.task,
-                             batch_size=args.batch_size,
-                             max_eval_pairs=args.max_pairs)
+    dm = ScanNetSGDataModule(
+        root=args.data_root,
+        task=args.task,
+        batch_size=args.batch_size,
+        max_eval_pairs=args.max_pairs,
+    )
     dm.prepare_data()
     dm.setup("test")
     thresholds = {}
     val_loaders = dm.val_dataloader()
     for b in args.baselines:
-        thresholds[b] = (tune_threshold(b, _chain(val_loaders), args.tune_trials,
-                                        out / "studies")
-                         if args.tune_trials > 0 else DEFAULT_THRESHOLDS[b])
+        thresholds[b] = (
+            tune_threshold(b, _chain(val_loaders), args.tune_trials, out / "studies")
+            if args.tune_trials > 0
+            else DEFAULT_THRESHOLDS[b]
+        )
     methods: dict[str, Method] = {
         BASELINES[b]: baseline_method(b, threshold=thresholds[b])
-        for b in args.baselines}
+        for b in args.baselines
+    }
     for ckpt in args.ckpt:
         methods.update(model_methods(ckpt, args.allocators))
     results = {}
@@ -212,16 +246,25 @@ def main(argv: list[str] | None = None) -> dict:
         results[name] = evaluate_loader(methods, loader)
         print(f"evaluated {name}: {len(loader.dataset)} pairs", flush=True)
     md = markdown(results)
-    header = (f"# Evaluation\n\ncommand: `python -m sga.evaluate "
-              f"{' '.join(argv if argv is not None else [])}`\n\n"
-              f"data: {dm.data_root}\n\nbaseline thresholds (Optuna on validation):"
-              f" {json.dumps({k: round(v, 3) for k, v in thresholds.items()})}\n\n")
+    header = (
+        f"# Evaluation\n\ncommand: `python -m sga.evaluate "
+        f"{' '.join(argv if argv is not None else [])}`\n\n"
+        f"data: {dm.data_root}\n\nbaseline thresholds (Optuna on validation):"
+        f" {json.dumps({k: round(v, 3) for k, v in thresholds.items()})}\n\n"
+    )
     with atomic_write(out / "results.md", "w") as f:
         f.write(header + md)
     summary = {g: {n: m["metrics"] for n, m in ms.items()} for g, ms in results.items()}
     with atomic_write(out / "results.json", "w") as f:
-        json.dump({"thresholds": thresholds, "results": summary,
-                   "data_root": str(dm.data_root)}, f, indent=1)
+        json.dump(
+            {
+                "thresholds": thresholds,
+                "results": summary,
+                "data_root": str(dm.data_root),
+            },
+            f,
+            indent=1,
+        )
     if "subscan" in results:
         overlap_plot(results["subscan"], out / "s2s_overlap.png")
     print(md)

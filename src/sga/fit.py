@@ -30,7 +30,7 @@ def resolve_config(name: str) -> str:
 
 
 def resolve_config_args(argv: list[str]) -> list[str]:
-    """Rewrite every `--config X` / `--config=X` / `-c X` in `argv` with resolve_config."""
+    """Apply resolve_config to every `--config X`, `--config=X`, `-c X` of `argv`."""
     out: list[str] = []
     i = 0
     while i < len(argv):
@@ -51,10 +51,13 @@ class SGACLI(LightningCLI):
 
     def add_arguments_to_parser(self, parser) -> None:  # noqa: ANN001
         parser.link_arguments("data.vl_dim", "model.init_args.encoder.init_args.vl_dim")
-        parser.link_arguments("data.text_dim",
-                              "model.init_args.encoder.init_args.text_dim")
-        parser.link_arguments("model.init_args.encoder.init_args.out_dim",
-                              "model.init_args.matcher.init_args.dim")
+        parser.link_arguments(
+            "data.text_dim", "model.init_args.encoder.init_args.text_dim"
+        )
+        parser.link_arguments(
+            "model.init_args.encoder.init_args.out_dim",
+            "model.init_args.matcher.init_args.dim",
+        )
 
 
 def main(argv: list[str] | None = None, run: bool = True) -> SGACLI:

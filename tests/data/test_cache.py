@@ -2,9 +2,7 @@
 
 from __future__ import annotations
 
-import json
 import pickle
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -16,58 +14,6 @@ from sga.data.datamodule import ScanNetSGDataModule, discover
 from sga.data.pair import collate, dense_batch, flat_matches0
 
 
-def fake_sample(rng: np.random.Generator, n0: int, n1: int, m2o: bool = False
-                ) -> dict:
-    match = np.full(n0, -1, dtype=np.int64)
-    k = min(n0, n1)
-    match[:k] = rng.choice(n1, size=k, replace=False)
-    match[rng.random(n0) < 0.2] = -1
-    if m2o and n0 >= 2:
-        match[1] = match[0] = 0
-    s = {"matches0": match, "frame_id": str(rng.integers(1000)),
-         "frame_scene": "scene0001_00", "scene_graph_id": "scene0001_01"}
-    for side, n in (("0", n0), ("1", n1)):
-        s[f"keypoints{side}"] = rng.random((n, 3))
-        s[f"descriptors{side}"] = rng.standard_normal((n, 16))
-        s[f"text_embedding{side}"] = rng.standard_normal((n, 8)).astype(np.float32)
-        s[f"bbox{side}"] = rng.random((n, 3)) * 0.1
-    return s
-
-
-def write_fake_dataset(root: Path, seed: int = 0, per_file: int = 20) -> Path:
-    rng = np.random.default_rng(seed)
-    (root / "meta_data").mkdir(parents=True)
-    (root / "meta_data" / "meta_data.json").write_text(json.dumps(
-        {"x": [-1.0, 9.0], "y": [0.0, 8.0], "z": [0.0, 3.0], "feature_dim": 16}))
-    for split, kinds in (("training", ("self", "cross", "subscan")),
-                         ("validation", ("self", "cross", "subscan")),
-                         ("test", ("self", "cross", "subscan"))):
-        d = root / "pkl" / split
-        d.mkdir(parents=True)
-        for j, kind in enumerate(kinds):
-            samples = []
-            for _ in range(per_file):
-                n0, n1 = (int(rng.integers(2, 8)), 15) if kind != "subscan" else \
-                    (int(rng.integers(6, 15)), int(rng.integers(6, 15)))
-                s = fake_sample(rng, n0, min(n1, 15), m2o=kind != "subscan")
-                if kind == "subscan":
-                    s["overlap_ratio"] = float(rng.random())
-                samples.append(s)
-            # a scan graph shared by all pairs of a file, as in the release
-            for s in samples[1:]:
-                for k in ("keypoints1", "descriptors1", "text_embedding1", "bbox1"):
-                    if kind != "subscan":
-                        s[k] = samples[0][k]
-            (d / f"data_list_{kind}_matching_{j}_0.pkl").write_bytes(
-                pickle.dumps(samples))
-    return root
-
-
-@pytest.fixture
-def fake_root(tmp_path) -> Path:
-    return write_fake_dataset(tmp_path / "ds")
-
-
 def test_batch_equals_collate_of_single_pairs(fake_root, tmp_path):
     srcs = discover(fake_root)["training"]
     cache = PairCache(build_cache(srcs, tmp_path / "c", scale=10.0, progress=False))
@@ -75,8 +21,20 @@ def test_batch_equals_collate_of_single_pairs(fake_root, tmp_path):
     idx = [5, 44, 0, 21, 59, 5]
     fast = cache.batch(idx)
     ref = collate([cache.get(i) for i in idx])
-    for key in ("pos0", "pos1", "vl0", "vl1", "text0", "size1", "edge_index0",
-                "edge_index1", "matches0", "pos0_batch", "pos1_batch", "pos0_ptr"):
+    for key in (
+        "pos0",
+        "pos1",
+        "vl0",
+        "vl1",
+        "text0",
+        "size1",
+        "edge_index0",
+        "edge_index1",
+        "matches0",
+        "pos0_batch",
+        "pos1_batch",
+        "pos0_ptr",
+    ):
         assert torch.equal(fast[key], ref[key]), key
     assert fast.group == ["cross", "subscan", "cross", "self", "subscan", "cross"]
     assert fast.num_graphs == 6
@@ -100,8 +58,11 @@ def test_values_and_scale_follow_the_pickles(fake_root, tmp_path):
 
 
 def test_many_to_one_survives_batching_with_offsets(fake_root, tmp_path):
-    cache = PairCache(build_cache(discover(fake_root)["training"], tmp_path / "c",
-                                  scale=1.0, progress=False))
+    cache = PairCache(
+        build_cache(
+            discover(fake_root)["training"], tmp_path / "c", scale=1.0, progress=False
+        )
+    )
     b = cache.batch([3, 4])
     d = dense_batch(b)
     for row in range(2):
@@ -134,9 +95,11 @@ def test_conversion_resumes_after_interruption(fake_root, tmp_path, monkeypatch)
     assert len(done) == 1 and not done[0].name.endswith(".tmp")
     monkeypatch.setattr(cache_mod, "convert_file", real)
     calls.clear()
-    monkeypatch.setattr(cache_mod, "convert_file",
-                        lambda src, d, *a: (calls.append(src.path.name),
-                                            real(src, d, *a)))
+    monkeypatch.setattr(
+        cache_mod,
+        "convert_file",
+        lambda src, d, *a: (calls.append(src.path.name), real(src, d, *a)),
+    )
     dirs = build_cache(srcs, tmp_path / "c", scale=1.0, progress=False)
     assert len(calls) == 2 and len(PairCache(dirs)) == 60
 
@@ -147,15 +110,24 @@ def test_bad_pickle_fails_at_conversion_naming_sample(fake_root, tmp_path):
     samples[4]["matches0"] = samples[4]["matches0"] + 99
     p.write_bytes(pickle.dumps(samples))
     with pytest.raises(DataError, match=r"sample 4.*matches0"):
-        build_cache(discover(fake_root)["training"], tmp_path / "c", 1.0,
-                    progress=False)
-    assert not any(d.name.endswith(".tmp") and d.exists()
-                   for d in (tmp_path / "c").iterdir() if "self" in d.name)
+        build_cache(
+            discover(fake_root)["training"], tmp_path / "c", 1.0, progress=False
+        )
+    assert not any(
+        d.name.endswith(".tmp") and d.exists()
+        for d in (tmp_path / "c").iterdir()
+        if "self" in d.name
+    )
 
 
 def test_datamodule_reads_released_layout(fake_root, tmp_path):
-    dm = ScanNetSGDataModule(root=str(fake_root), batch_size=8, vl_dim=16,
-                             text_dim=8, cache_dir=str(tmp_path / "cache"))
+    dm = ScanNetSGDataModule(
+        root=str(fake_root),
+        batch_size=8,
+        vl_dim=16,
+        text_dim=8,
+        cache_dir=str(tmp_path / "cache"),
+    )
     dm.prepare_data()
     dm.setup("fit")
     assert dm.group_names("validation") == ["self", "cross"]
@@ -163,8 +135,14 @@ def test_datamodule_reads_released_layout(fake_root, tmp_path):
     batch = next(iter(dm.train_dataloader()))
     assert batch.num_graphs == 8 and set(batch.group) <= {"self", "cross"}
     assert sum(len(loader.dataset) for loader in dm.val_dataloader()) == 40
-    s2s = ScanNetSGDataModule(root=str(fake_root), task="s2s", batch_size=4,
-                              vl_dim=16, text_dim=8, cache_dir=str(tmp_path / "cache"))
+    s2s = ScanNetSGDataModule(
+        root=str(fake_root),
+        task="s2s",
+        batch_size=4,
+        vl_dim=16,
+        text_dim=8,
+        cache_dir=str(tmp_path / "cache"),
+    )
     s2s.setup("test")
     assert s2s.group_names("test") == ["subscan"]
     b = next(iter(s2s.test_dataloader()[0]))
@@ -181,6 +159,7 @@ def test_shared_example_layout_discovers(pkl_example, tmp_path):
     srcs = discover(pkl_example)
     groups = sorted(s.group for v in srcs.values() for s in v)
     assert groups == ["self", "subscan"]
-    dirs = build_cache([s for v in srcs.values() for s in v], tmp_path / "c", 1.0,
-                       progress=False)
+    dirs = build_cache(
+        [s for v in srcs.values() for s in v], tmp_path / "c", 1.0, progress=False
+    )
     assert len(PairCache(dirs)) == 9

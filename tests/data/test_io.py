@@ -57,18 +57,26 @@ def _corrupt(src: Path, dst: Path, fn) -> Path:
     ("edit", "field"),
     [
         (lambda d: d["object_nodes"]["nodes"]["1"].pop("position"), "position"),
-        (lambda d: d["object_nodes"]["nodes"]["1"].__setitem__("position", [1, 2]),
-         "position"),
-        (lambda d: d["object_nodes"]["nodes"]["1"]["visual_embedding"].pop(),
-         "visual_embedding"),
-        (lambda d: next(iter(d["edge_hypotheses"]["default_hypothesis"]["edges"]
-                             .values())).__setitem__("source_id", "nope"),
-         "source_id"),
+        (
+            lambda d: d["object_nodes"]["nodes"]["1"].__setitem__("position", [1, 2]),
+            "position",
+        ),
+        (
+            lambda d: d["object_nodes"]["nodes"]["1"]["visual_embedding"].pop(),
+            "visual_embedding",
+        ),
+        (
+            lambda d: next(
+                iter(d["edge_hypotheses"]["default_hypothesis"]["edges"].values())
+            ).__setitem__("source_id", "nope"),
+            "source_id",
+        ),
         (lambda d: d.pop("object_nodes"), "object_nodes"),
     ],
 )
-def test_bad_topology_maps_name_file_and_field(real_topology_map, tmp_path, edit,
-                                               field):
+def test_bad_topology_maps_name_file_and_field(
+    real_topology_map, tmp_path, edit, field
+):
     bad = _corrupt(real_topology_map, tmp_path / "bad.json", edit)
     with pytest.raises(DataError, match=field) as e:
         read_topology_map(bad)
@@ -101,8 +109,7 @@ class _Evil:
         return (os.system, ("echo pwned",))
 
 
-@pytest.mark.parametrize("payload", [[{"a": _Evil()}], _Evil(),
-                                     [{"x": Path("/etc")}]])
+@pytest.mark.parametrize("payload", [[{"a": _Evil()}], _Evil(), [{"x": Path("/etc")}]])
 def test_malicious_pickles_are_refused(tmp_path, payload):
     p = tmp_path / "evil.pkl"
     p.write_bytes(pickle.dumps(payload))
@@ -129,19 +136,39 @@ def sample(pkl_example):
     ("edit", "field", "msg"),
     [
         (lambda s: s.pop("descriptors1"), "descriptors1", "missing"),
-        (lambda s: s.__setitem__("keypoints0", s["keypoints0"][:, :2]), "keypoints0",
-         "shape"),
-        (lambda s: s.__setitem__("descriptors1", s["descriptors1"][:, :100]),
-         "descriptors0", "dimension"),
-        (lambda s: s["text_embedding0"].__setitem__((0, 0), np.nan),
-         "text_embedding0", "NaN"),
-        (lambda s: s.__setitem__("matches0", s["matches0"] + 1000), "matches0",
-         "outside graph 1"),
-        (lambda s: s.__setitem__("matches0", s["matches0"][:-1]), "matches0",
-         "entries"),
-        (lambda s: [s.__setitem__(k + "0", s[k + "0"][:0]) for k in
-                    ("keypoints", "descriptors", "text_embedding", "bbox")],
-         "keypoints0", "no nodes"),
+        (
+            lambda s: s.__setitem__("keypoints0", s["keypoints0"][:, :2]),
+            "keypoints0",
+            "shape",
+        ),
+        (
+            lambda s: s.__setitem__("descriptors1", s["descriptors1"][:, :100]),
+            "descriptors0",
+            "dimension",
+        ),
+        (
+            lambda s: s["text_embedding0"].__setitem__((0, 0), np.nan),
+            "text_embedding0",
+            "NaN",
+        ),
+        (
+            lambda s: s.__setitem__("matches0", s["matches0"] + 1000),
+            "matches0",
+            "outside graph 1",
+        ),
+        (
+            lambda s: s.__setitem__("matches0", s["matches0"][:-1]),
+            "matches0",
+            "entries",
+        ),
+        (
+            lambda s: [
+                s.__setitem__(k + "0", s[k + "0"][:0])
+                for k in ("keypoints", "descriptors", "text_embedding", "bbox")
+            ],
+            "keypoints0",
+            "no nodes",
+        ),
         (lambda s: s.__setitem__("bbox1", s["bbox1"][:-1]), "bbox1", "rows"),
     ],
 )

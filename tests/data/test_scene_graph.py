@@ -22,10 +22,13 @@ def random_rotation(gen: torch.Generator) -> torch.Tensor:
 def make_graph(n: int = 6, seed: int = 0) -> SceneGraph:
     g = torch.Generator().manual_seed(seed)
     return SceneGraph(
-        ids=[str(i) for i in range(n)], names=["chair"] * n,
+        ids=[str(i) for i in range(n)],
+        names=["chair"] * n,
         pos=torch.rand(n, 3, generator=g, dtype=torch.float64) * 4,
-        vl=torch.randn(n, 8, generator=g), text=torch.randn(n, 5, generator=g),
-        size=torch.rand(n, 3, generator=g))
+        vl=torch.randn(n, 8, generator=g),
+        text=torch.randn(n, 5, generator=g),
+        size=torch.rand(n, 3, generator=g),
+    )
 
 
 def test_knn_edges_match_brute_force():
@@ -56,8 +59,9 @@ def test_transform_moves_positions_and_boxes():
     T[:3, :3], T[:3, 3] = R, torch.tensor([1.0, 2.0, 3.0])
     m = g.transform(T)
     assert torch.allclose(m.pos, g.pos @ R.T + T[:3, 3], atol=1e-12)
-    assert torch.allclose(quat_to_matrix(m.rot.double()),
-                          R @ quat_to_matrix(g.rot.double()), atol=1e-9)
+    assert torch.allclose(
+        quat_to_matrix(m.rot.double()), R @ quat_to_matrix(g.rot.double()), atol=1e-9
+    )
     back = torch.linalg.inv(T)
     assert torch.allclose(m.transform(back).pos, g.pos, atol=1e-9)
     with pytest.raises(DataError, match="orthonormal"):
@@ -73,8 +77,11 @@ def test_quaternion_helpers_round_trip():
     ident = torch.tensor([0.0, 0, 0, 1], dtype=torch.float64)
     assert torch.allclose(quat_multiply(ident, q), q)
     half = torch.tensor([0, 0, math.sin(math.pi / 4), math.cos(math.pi / 4)])
-    assert torch.allclose(quat_to_matrix(quat_multiply(half, half)),
-                          torch.diag(torch.tensor([-1.0, -1, 1])), atol=1e-6)
+    assert torch.allclose(
+        quat_to_matrix(quat_multiply(half, half)),
+        torch.diag(torch.tensor([-1.0, -1, 1])),
+        atol=1e-6,
+    )
 
 
 def test_subgraph_keeps_induced_edges():

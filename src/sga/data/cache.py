@@ -54,13 +54,23 @@ def _ranges(starts: np.ndarray, counts: np.ndarray) -> np.ndarray:
 
 def _shard_name(src: SourceFile, params: dict) -> str:
     st = src.path.stat()
-    key = json.dumps([str(src.path.resolve()), st.st_size, int(st.st_mtime),
-                      src.task, src.group, params, CACHE_VERSION])
+    key = json.dumps(
+        [
+            str(src.path.resolve()),
+            st.st_size,
+            int(st.st_mtime),
+            src.task,
+            src.group,
+            params,
+            CACHE_VERSION,
+        ]
+    )
     return f"{src.path.stem}-{hashlib.sha1(key.encode()).hexdigest()[:12]}"
 
 
-def convert_file(src: SourceFile, shard_dir: Path, scale: float, k: int,
-                 max_dist: float | None) -> None:
+def convert_file(
+    src: SourceFile, shard_dir: Path, scale: float, k: int, max_dist: float | None
+) -> None:
     """Convert one released pickle into a shard folder (atomically)."""
     samples = load_scannet_sg_pickle(src.path)
     graphs: dict[bytes, int] = {}
@@ -73,9 +83,12 @@ def convert_file(src: SourceFile, shard_dir: Path, scale: float, k: int,
 
     def add_graph(arr: dict[str, np.ndarray], side: str) -> int:
         pos = arr[f"keypoints{side}"].astype(np.float64) * scale
-        feats = (pos.astype(np.float32), arr[f"descriptors{side}"],
-                 arr[f"text_embedding{side}"],
-                 (arr[f"bbox{side}"].astype(np.float64) * scale).astype(np.float32))
+        feats = (
+            pos.astype(np.float32),
+            arr[f"descriptors{side}"],
+            arr[f"text_embedding{side}"],
+            (arr[f"bbox{side}"].astype(np.float64) * scale).astype(np.float32),
+        )
         h = hashlib.sha1()
         for f in feats:
             h.update(np.ascontiguousarray(f).tobytes())
@@ -97,8 +110,12 @@ def convert_file(src: SourceFile, shard_dir: Path, scale: float, k: int,
         arr = check_sample(s, src.path, i)
         dims.add((arr["descriptors0"].shape[1], arr["text_embedding0"].shape[1]))
         if len(dims) > 1:
-            raise DataError(f"feature dimensions differ between samples: {dims}",
-                            path=src.path, sample=i, field="descriptors0")
+            raise DataError(
+                f"feature dimensions differ between samples: {dims}",
+                path=src.path,
+                sample=i,
+                field="descriptors0",
+            )
         g0.append(add_graph(arr, "0"))
         g1.append(add_graph(arr, "1"))
         matches.append(arr["matches0"])
@@ -113,23 +130,35 @@ def convert_file(src: SourceFile, shard_dir: Path, scale: float, k: int,
     tmp.mkdir(parents=True)
     empty = {"pos": (0, 3), "vl": (0, vl_dim), "text": (0, text_dim), "size": (0, 3)}
     for a in NODE_ARRAYS:
-        data = (np.concatenate(nodes[a]) if nodes[a]
-                else np.zeros(empty[a], dtype=np.float32))
+        data = (
+            np.concatenate(nodes[a])
+            if nodes[a]
+            else np.zeros(empty[a], dtype=np.float32)
+        )
         np.save(tmp / f"{a}.npy", data)
     gn = np.asarray(graph_n, dtype=np.int64)
     np.save(tmp / "graph_ptr.npy", np.concatenate([[0], np.cumsum(gn)]))
     en = np.asarray([e.shape[1] for e in edges], dtype=np.int64)
     np.save(tmp / "edge_ptr.npy", np.concatenate([[0], np.cumsum(en)]))
-    np.save(tmp / "edges.npy", np.concatenate(edges, axis=1) if edges
-            else np.zeros((2, 0), dtype=np.int32))
+    np.save(
+        tmp / "edges.npy",
+        np.concatenate(edges, axis=1) if edges else np.zeros((2, 0), dtype=np.int32),
+    )
     np.save(tmp / "g0.npy", np.asarray(g0, dtype=np.int64))
     np.save(tmp / "g1.npy", np.asarray(g1, dtype=np.int64))
     m = np.concatenate(matches) if matches else np.zeros(0, dtype=np.int64)
     np.save(tmp / "matches.npy", m)
     np.save(tmp / "overlap.npy", np.asarray(overlap, dtype=np.float32))
-    info = {"source": str(src.path), "task": src.task, "group": src.group,
-            "pairs": len(g0), "graphs": len(graph_n), "vl_dim": vl_dim,
-            "text_dim": text_dim, **strings}
+    info = {
+        "source": str(src.path),
+        "task": src.task,
+        "group": src.group,
+        "pairs": len(g0),
+        "graphs": len(graph_n),
+        "vl_dim": vl_dim,
+        "text_dim": text_dim,
+        **strings,
+    }
     (tmp / "info.json").write_text(json.dumps(info))
     shutil.rmtree(shard_dir, ignore_errors=True)
     os.replace(tmp, shard_dir)
@@ -168,11 +197,12 @@ class PairCache:
         self.shards = [Shard(Path(p)) for p in shard_dirs]
         sizes = np.asarray([len(s) for s in self.shards], dtype=np.int64)
         self.offsets = np.concatenate([[0], np.cumsum(sizes)])
-        dims = {(s.info["vl_dim"], s.info["text_dim"]) for s in self.shards
-                if len(s)}
+        dims = {(s.info["vl_dim"], s.info["text_dim"]) for s in self.shards if len(s)}
         if len(dims) > 1:
-            raise DataError(f"shards have different feature dimensions {dims}",
-                            path=str(self.shards[0].path.parent))
+            raise DataError(
+                f"shards have different feature dimensions {dims}",
+                path=str(self.shards[0].path.parent),
+            )
         self.vl_dim, self.text_dim = dims.pop() if dims else (0, 0)
 
     def __len__(self) -> int:
@@ -198,8 +228,13 @@ class PairCache:
             raise IndexError(f"pair index out of range 0..{len(self) - 1}")
         sid, local = self.locate(index)
         parts: dict[str, list[np.ndarray]] = {}
-        meta: dict[str, list] = {"task": [], "group": [], "frame_id": [],
-                                 "scene0": [], "scene1": []}
+        meta: dict[str, list] = {
+            "task": [],
+            "group": [],
+            "frame_id": [],
+            "scene0": [],
+            "scene1": [],
+        }
         # keep the requested order: process runs of equal shard id in sequence
         run_starts = np.flatnonzero(np.diff(sid, prepend=-1) != 0)
         run_ends = np.append(run_starts[1:], sid.size)
@@ -207,17 +242,23 @@ class PairCache:
             shard = self.shards[int(sid[a])]
             loc = local[a:b]
             for side, g in (("0", shard.g0[loc]), ("1", shard.g1[loc])):
-                starts, counts = shard.graph_ptr[g], shard.graph_ptr[g + 1] - \
-                    shard.graph_ptr[g]
+                starts, counts = (
+                    shard.graph_ptr[g],
+                    shard.graph_ptr[g + 1] - shard.graph_ptr[g],
+                )
                 rows = _ranges(starts, counts)
                 for name in NODE_ARRAYS:
                     parts.setdefault(name + side, []).append(shard.nodes[name][rows])
                 parts.setdefault("count" + side, []).append(counts)
                 es, ec = shard.edge_ptr[g], shard.edge_ptr[g + 1] - shard.edge_ptr[g]
                 parts.setdefault("edges" + side, []).append(
-                    shard.edges[:, _ranges(es, ec)].astype(np.int64))
+                    shard.edges[:, _ranges(es, ec)].astype(np.int64)
+                )
                 parts.setdefault("ecount" + side, []).append(ec)
-            ms, mc = shard.match_ptr[loc], shard.match_ptr[loc + 1] - shard.match_ptr[loc]
+            ms, mc = (
+                shard.match_ptr[loc],
+                shard.match_ptr[loc + 1] - shard.match_ptr[loc],
+            )
             parts.setdefault("matches0", []).append(shard.matches[_ranges(ms, mc)])
             parts.setdefault("overlap", []).append(shard.overlap[loc])
             info = shard.info
@@ -229,16 +270,25 @@ class PairCache:
         return _assemble(parts, meta, len(index), self.vl_dim, self.text_dim)
 
 
-def _cat(parts: dict[str, list[np.ndarray]], key: str, empty: tuple[int, ...],
-         dtype: np.dtype = np.float32) -> np.ndarray:
+def _cat(
+    parts: dict[str, list[np.ndarray]],
+    key: str,
+    empty: tuple[int, ...],
+    dtype: np.dtype = np.float32,
+) -> np.ndarray:
     xs = parts.get(key)
     if not xs:
         return np.zeros(empty, dtype=dtype)
     return np.concatenate(xs, axis=-1 if key.startswith("edges") else 0)
 
 
-def _assemble(parts: dict[str, list[np.ndarray]], meta: dict[str, list], b: int,
-              vl_dim: int, text_dim: int) -> Batch:
+def _assemble(
+    parts: dict[str, list[np.ndarray]],
+    meta: dict[str, list],
+    b: int,
+    vl_dim: int,
+    text_dim: int,
+) -> Batch:
     out = Batch(_base_cls=GraphPair)
     slice_dict: dict[str, torch.Tensor] = {}
     inc_dict: dict[str, torch.Tensor] = {}
@@ -277,9 +327,14 @@ def _assemble(parts: dict[str, list[np.ndarray]], meta: dict[str, list], b: int,
     return out
 
 
-def build_cache(sources: Sequence[SourceFile], cache_dir: str | os.PathLike,
-                scale: float, k: int = 4, max_dist: float | None = 3.0,
-                progress: bool = True) -> list[Path]:
+def build_cache(
+    sources: Sequence[SourceFile],
+    cache_dir: str | os.PathLike,
+    scale: float,
+    k: int = 4,
+    max_dist: float | None = 3.0,
+    progress: bool = True,
+) -> list[Path]:
     """Convert `sources` into shards under `cache_dir`; reuse shards already built.
 
     Returns the shard folders in the order of `sources`. A conversion that was
@@ -297,11 +352,23 @@ def build_cache(sources: Sequence[SourceFile], cache_dir: str | os.PathLike,
     if todo:
         from tqdm import tqdm
 
-        for src, d in tqdm(todo, desc=f"caching {cache_dir.name}", unit="file",
-                           disable=not progress, leave=False):
+        for src, d in tqdm(
+            todo,
+            desc=f"caching {cache_dir.name}",
+            unit="file",
+            disable=not progress,
+            leave=False,
+        ):
             convert_file(src, d, scale, k, max_dist)
     with atomic_write(cache_dir / "index.json", "w") as f:
-        json.dump({"version": CACHE_VERSION, "params": params,
-                   "shards": [d.name for d in dirs],
-                   "sources": [str(s.path) for s in sources]}, f, indent=1)
+        json.dump(
+            {
+                "version": CACHE_VERSION,
+                "params": params,
+                "shards": [d.name for d in dirs],
+                "sources": [str(s.path) for s in sources],
+            },
+            f,
+            indent=1,
+        )
     return dirs

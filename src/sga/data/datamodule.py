@@ -11,7 +11,8 @@ from typing import Literal
 
 import lightning as L
 import numpy as np
-from torch.utils.data import DataLoader, Dataset
+import torch
+from torch.utils.data import DataLoader, Dataset, Sampler
 
 from sga.data.cache import PairCache, SourceFile, build_cache
 from sga.data.errors import DataError
@@ -19,8 +20,11 @@ from sga.data.io import read_meta_data
 
 SPLITS = ("training", "validation", "test")
 _NAME = re.compile(r"data_list_(?P<kind>[a-z]+)_matching_(?P<a>\d+)_(?P<b>\d+)\.pkl$")
-_KIND = {"self": ("f2s", "self"), "cross": ("f2s", "cross"),
-         "subscan": ("s2s", "subscan")}
+_KIND = {
+    "self": ("f2s", "self"),
+    "cross": ("f2s", "cross"),
+    "subscan": ("s2s", "subscan"),
+}
 TEST_SCENE_START = 600  # paper: scenes 0-599 train, 600-705 test
 
 
@@ -29,8 +33,9 @@ def default_cache_dir() -> Path:
     return Path(os.environ.get("SGA_CACHE_DIR", Path.cwd() / ".cache" / "sga"))
 
 
-def discover(root: str | os.PathLike, val_fraction: float = 0.1
-             ) -> dict[str, list[SourceFile]]:
+def discover(
+    root: str | os.PathLike, val_fraction: float = 0.1
+) -> dict[str, list[SourceFile]]:
     """Find the released pair pickles under `root`, by split.
 
     Layout: `pkl/<split>/data_list_<kind>_matching_<A>_<B>.pkl` with split in
@@ -47,13 +52,19 @@ def discover(root: str | os.PathLike, val_fraction: float = 0.1
         if not folder.is_dir():
             continue
         split_dirs = [folder / s for s in SPLITS if (folder / s).is_dir()]
-        files = ([(d.name, p) for d in split_dirs for p in sorted(d.glob("*.pkl"))]
-                 if split_dirs else [(None, p) for p in sorted(folder.glob("*.pkl"))])
+        files = (
+            [(d.name, p) for d in split_dirs for p in sorted(d.glob("*.pkl"))]
+            if split_dirs
+            else [(None, p) for p in sorted(folder.glob("*.pkl"))]
+        )
         for split, p in files:
             m = _NAME.search(p.name)
             if m is None or m["kind"] not in _KIND:
-                raise DataError("unexpected file name (want data_list_<self|cross|"
-                                "subscan>_matching_<A>_<B>.pkl)", path=p)
+                raise DataError(
+                    "unexpected file name (want data_list_<self|cross|"
+                    "subscan>_matching_<A>_<B>.pkl)",
+                    path=p,
+                )
             task, group = _KIND[m["kind"]]
             if open_vocab:
                 group = "open_vocab"
@@ -63,10 +74,30 @@ def discover(root: str | os.PathLike, val_fraction: float = 0.1
                     split = "test"
                 else:
                     h = int(hashlib.sha1(str(scene).encode()).hexdigest(), 16)
-                    split = "validation" if (h % 1000) < val_fraction * 1000 \
-                        else "training"
+                    split = (
+                        "validation" if (h % 1000) < val_fraction * 1000 else "training"
+                    )
             out[split].append(SourceFile(p, task, group))
     return out
+
+
+class EpochShuffle(Sampler[int]):
+    """Random order that depends only on (seed, epoch), so a resumed run sees the
+    same order as an uninterrupted one. Lightning calls `set_epoch` each epoch."""
+
+    def __init__(self, n: int, seed: int = 0) -> None:
+        self.n, self.seed, self.epoch = n, seed, 0
+
+    def set_epoch(self, epoch: int) -> None:
+        self.epoch = epoch
+
+    def __len__(self) -> int:
+        return self.n
+
+    def __iter__(self):  # noqa: ANN204
+        g = torch.Generator()
+        g.manual_seed(self.seed * 1_000_003 + self.epoch)
+        return iter(torch.randperm(self.n, generator=g).tolist())
 
 
 def _unwrap(batch):  # noqa: ANN001, ANN202 (module level: picklable for workers)
@@ -166,8 +197,10 @@ class ScanNetSGDataModule(L.LightningDataModule):
     def _groups(self, split: str) -> list[tuple[str, str]]:
         tasks = {"f2s": ("f2s",), "s2s": ("s2s",), "all": ("f2s", "s2s")}[self.task]
         order = {"self": 0, "cross": 1, "open_vocab": 2, "subscan": 3}
-        found = sorted({(s.task, s.group) for s in self._sources[split]
-                        if s.task in tasks}, key=lambda tg: order[tg[1]])
+        found = sorted(
+            {(s.task, s.group) for s in self._sources[split] if s.task in tasks},
+            key=lambda tg: order[tg[1]],
+        )
         if split == "training":
             return [("+".join(g for _, g in found), "train")] if found else []
         return found
@@ -190,9 +223,11 @@ class ScanNetSGDataModule(L.LightningDataModule):
         scale = float(read_meta_data(root)["scale"])
         tag = hashlib.sha1(str(root.resolve()).encode()).hexdigest()[:8]
         shard_root = self.cache_dir / "shards" / f"{root.name}-{tag}"
-        return {split: build_cache(srcs, shard_root / split, scale, self.k,
-                                   self.max_dist)
-                for split, srcs in self._sources.items() if srcs}
+        return {
+            split: build_cache(srcs, shard_root / split, scale, self.k, self.max_dist)
+            for split, srcs in self._sources.items()
+            if srcs
+        }
 
     def setup(self, stage: str | None = None) -> None:
         """Open the converted shards (prepare_data must have run, on rank 0)."""
@@ -200,15 +235,21 @@ class ScanNetSGDataModule(L.LightningDataModule):
         for split in SPLITS:
             dirs = shard_dirs.get(split, [])
             items = []
-            for (task, group) in self._groups(split):
+            for task, group in self._groups(split):
                 if split == "training":
-                    keep = [d for d, s in zip(dirs, self._sources[split])
-                            if s.task in ({"f2s", "s2s"} if self.task == "all"
-                                          else {self.task})]
+                    keep = [
+                        d
+                        for d, s in zip(dirs, self._sources[split])
+                        if s.task
+                        in ({"f2s", "s2s"} if self.task == "all" else {self.task})
+                    ]
                     name = "train"
                 else:
-                    keep = [d for d, s in zip(dirs, self._sources[split])
-                            if (s.task, s.group) == (task, group)]
+                    keep = [
+                        d
+                        for d, s in zip(dirs, self._sources[split])
+                        if (s.task, s.group) == (task, group)
+                    ]
                     name = group
                 if not keep:
                     continue
@@ -218,28 +259,35 @@ class ScanNetSGDataModule(L.LightningDataModule):
             self.datasets[split] = items
 
     def _check_dims(self, cache: PairCache) -> None:
-        if len(cache) and (cache.vl_dim, cache.text_dim) != (self.vl_dim,
-                                                              self.text_dim):
+        if len(cache) and (cache.vl_dim, cache.text_dim) != (
+            self.vl_dim,
+            self.text_dim,
+        ):
             raise DataError(
                 f"data has vl_dim={cache.vl_dim}, text_dim={cache.text_dim} but the "
                 f"data module was configured with vl_dim={self.vl_dim}, "
                 f"text_dim={self.text_dim} (set --data.vl_dim/--data.text_dim)",
-                path=str(self.data_root))
+                path=str(self.data_root),
+            )
 
     # -- loaders -------------------------------------------------------------
-    def _loader(self, ds: PairDataset, shuffle: bool, limit: int | None
-                ) -> DataLoader:
-        import torch
-
+    def _loader(self, ds: PairDataset, shuffle: bool, limit: int | None) -> DataLoader:
         if limit is not None and limit < len(ds):
             ds = _Limited(ds, limit)
+        # a generator on every loader keeps the global RNG (dropout) untouched by
+        # data loading, which makes resumed runs repeat uninterrupted ones
         g = torch.Generator()
         g.manual_seed(self.seed)
         return DataLoader(
-            ds, batch_size=self.batch_size, shuffle=shuffle,
-            num_workers=self.num_workers, persistent_workers=self.persistent_workers,
-            pin_memory=self.pin_memory, collate_fn=_unwrap,
-            generator=g if shuffle else None, drop_last=False,
+            ds,
+            batch_size=self.batch_size,
+            sampler=EpochShuffle(len(ds), self.seed) if shuffle else None,
+            num_workers=self.num_workers,
+            persistent_workers=self.persistent_workers,
+            pin_memory=self.pin_memory,
+            collate_fn=_unwrap,
+            generator=g,
+            drop_last=False,
         )
 
     def _need(self, split: str) -> list[PairDataset]:
@@ -247,20 +295,22 @@ class ScanNetSGDataModule(L.LightningDataModule):
             self.setup()
         items = self.datasets.get(split, [])
         if not items:
-            raise DataError(f"no {split} pairs for task {self.task}",
-                            path=str(self.data_root))
+            raise DataError(
+                f"no {split} pairs for task {self.task}", path=str(self.data_root)
+            )
         return items
 
     def train_dataloader(self) -> DataLoader:
         return self._loader(self._need("training")[0], True, self.max_train_pairs)
 
     def val_dataloader(self) -> list[DataLoader]:
-        return [self._loader(d, False, self.max_eval_pairs)
-                for d in self._need("validation")]
+        return [
+            self._loader(d, False, self.max_eval_pairs)
+            for d in self._need("validation")
+        ]
 
     def test_dataloader(self) -> list[DataLoader]:
-        return [self._loader(d, False, self.max_eval_pairs)
-                for d in self._need("test")]
+        return [self._loader(d, False, self.max_eval_pairs) for d in self._need("test")]
 
     def predict_dataloader(self) -> list[DataLoader]:
         return self.test_dataloader()

@@ -63,12 +63,17 @@ def _vec(x: Any, n: int | None, path: Path, sample: str, field: str) -> np.ndarr
     try:
         a = np.asarray(x, dtype=np.float64)
     except (TypeError, ValueError) as e:
-        raise DataError(f"not a list of numbers ({e})", path=path, sample=sample,
-                        field=field) from None
+        raise DataError(
+            f"not a list of numbers ({e})", path=path, sample=sample, field=field
+        ) from None
     if a.ndim != 1 or (n is not None and a.shape[0] != n):
         want = "a vector" if n is None else f"{n} numbers"
-        raise DataError(f"shape {list(a.shape)}, expected {want}", path=path,
-                        sample=sample, field=field)
+        raise DataError(
+            f"shape {list(a.shape)}, expected {want}",
+            path=path,
+            sample=sample,
+            field=field,
+        )
     if not np.isfinite(a).all():
         raise DataError("contains NaN or Inf", path=path, sample=sample, field=field)
     return a
@@ -96,27 +101,56 @@ def read_topology_map(path: str | os.PathLike) -> SceneGraph:
     for key, node in nodes.items():
         nid = str(_req(node, "id", path, key))
         if nid != str(key):
-            raise DataError(f"id '{nid}' differs from its key", path=path,
-                            sample=key, field="id")
+            raise DataError(
+                f"id '{nid}' differs from its key", path=path, sample=key, field="id"
+            )
         ids.append(nid)
         names.append(str(_req(node, "name", path, key)))
         pos.append(_vec(_req(node, "position", path, key), 3, path, key, "position"))
-        vl.append(_vec(_req(node, "visual_embedding", path, key), None, path, key,
-                       "visual_embedding"))
-        text.append(_vec(_req(node, "text_embedding", path, key), None, path, key,
-                         "text_embedding"))
+        vl.append(
+            _vec(
+                _req(node, "visual_embedding", path, key),
+                None,
+                path,
+                key,
+                "visual_embedding",
+            )
+        )
+        text.append(
+            _vec(
+                _req(node, "text_embedding", path, key),
+                None,
+                path,
+                key,
+                "text_embedding",
+            )
+        )
         shape = _req(node, "shape", path, key)
-        size.append(_vec([_req(shape, k, path, key) for k in ("length", "width",
-                                                                "height")],
-                         3, path, key, "shape"))
+        size.append(
+            _vec(
+                [_req(shape, k, path, key) for k in ("length", "width", "height")],
+                3,
+                path,
+                key,
+                "shape",
+            )
+        )
         o = _req(shape, "orientation", path, key)
-        rot.append(_vec([_req(o, k, path, key) for k in "xyzw"], 4, path, key,
-                        "shape.orientation"))
+        rot.append(
+            _vec(
+                [_req(o, k, path, key) for k in "xyzw"],
+                4,
+                path,
+                key,
+                "shape.orientation",
+            )
+        )
     for name, rows in (("visual_embedding", vl), ("text_embedding", text)):
         dims = {r.shape[0] for r in rows}
         if len(dims) > 1:
-            raise DataError(f"nodes have different dimensions {sorted(dims)}",
-                            path=path, field=name)
+            raise DataError(
+                f"nodes have different dimensions {sorted(dims)}", path=path, field=name
+            )
     hyps = doc.get("edge_hypotheses", {})
     hyp_name = next(iter(hyps), "default_hypothesis") if hyps else None
     hyp = hyps.get(hyp_name, {}) if hyp_name else {}
@@ -124,12 +158,15 @@ def read_topology_map(path: str | os.PathLike) -> SceneGraph:
     index = {nid: i for i, nid in enumerate(ids)}
     src, dst, attrs = [], [], []
     for ekey, e in edges.items():
-        s, t = str(_req(e, "source_id", path, ekey)), str(_req(e, "target_id", path,
-                                                               ekey))
+        s, t = (
+            str(_req(e, "source_id", path, ekey)),
+            str(_req(e, "target_id", path, ekey)),
+        )
         for end, name in ((s, "source_id"), (t, "target_id")):
             if end not in index:
-                raise DataError(f"unknown node id '{end}'", path=path, sample=ekey,
-                                field=name)
+                raise DataError(
+                    f"unknown node id '{end}'", path=path, sample=ekey, field=name
+                )
         src.append(index[s])
         dst.append(index[t])
         attrs.append({"_key": ekey, **e})
@@ -142,7 +179,8 @@ def read_topology_map(path: str | os.PathLike) -> SceneGraph:
         "source": str(path),
         "free_space_nodes": doc.get("free_space_nodes", {"nodes": {}}),
         "hypothesis": {k: v for k, v in hyp.items() if k != "edges"}
-        if isinstance(hyp, dict) else {},
+        if isinstance(hyp, dict)
+        else {},
         "hypothesis_name": hyp_name,
     }
     return SceneGraph(
@@ -206,9 +244,13 @@ def write_topology_map(graph: SceneGraph, path: str | os.PathLike) -> None:
             dist = float(d.norm())
             direction = (d / dist).tolist() if dist > 0 else [0.0, 0.0, 0.0]
             sid, tid = graph.ids[a], graph.ids[b]
-            edges[f"{sid}-{tid}"] = {"source_id": sid, "target_id": tid,
-                                     "distance": dist, "direction": direction,
-                                     "description": "next to"}
+            edges[f"{sid}-{tid}"] = {
+                "source_id": sid,
+                "target_id": tid,
+                "distance": dist,
+                "direction": direction,
+                "description": "next to",
+            }
     hyp_name = graph.meta.get("hypothesis_name") or "default_hypothesis"
     hyp_meta = graph.meta.get("hypothesis") or {"id": hyp_name, "confidence": 1.0}
     doc = {
@@ -242,12 +284,12 @@ _NUMPY_ALLOWED = {
 
 
 class _PlainUnpickler(pickle.Unpickler):
-    """Unpickler admitting only plain data: containers, numbers, strings, numpy arrays."""
+    """Unpickler admitting plain data only: containers, numbers, strings, arrays."""
 
     def find_class(self, module: str, name: str) -> Any:
         if (module, name) in _NUMPY_ALLOWED:
             if module.startswith("numpy.core."):
-                module = "numpy._core." + module[len("numpy.core."):]
+                module = "numpy._core." + module[len("numpy.core.") :]
             mod = __import__(module, fromlist=[name])
             return getattr(mod, name)
         if module.startswith("numpy") and name.endswith("DType"):
@@ -272,22 +314,32 @@ def load_plain_pickle(path: str | os.PathLike) -> Any:
         return _PlainUnpickler(_io.BytesIO(raw)).load()
     except pickle.UnpicklingError as e:
         raise DataError(f"unsafe or corrupt pickle: {e}", path=path) from None
-    except (EOFError, ValueError, TypeError, AttributeError, IndexError,
-            KeyError, ImportError) as e:
-        raise DataError(f"corrupt pickle ({type(e).__name__}: {e})",
-                        path=path) from None
+    except (
+        EOFError,
+        ValueError,
+        TypeError,
+        AttributeError,
+        IndexError,
+        KeyError,
+        ImportError,
+    ) as e:
+        raise DataError(
+            f"corrupt pickle ({type(e).__name__}: {e})", path=path
+        ) from None
 
 
 def load_scannet_sg_pickle(path: str | os.PathLike) -> list[dict]:
     """Load a released ScanNet-SG pair pickle (a list of plain dicts), safely."""
     data = load_plain_pickle(path)
     if not isinstance(data, list):
-        raise DataError(f"expected a list of samples, got {type(data).__name__}",
-                        path=path)
+        raise DataError(
+            f"expected a list of samples, got {type(data).__name__}", path=path
+        )
     for i, s in enumerate(data):
         if not isinstance(s, dict):
-            raise DataError(f"expected a dict, got {type(s).__name__}", path=path,
-                            sample=i)
+            raise DataError(
+                f"expected a dict, got {type(s).__name__}", path=path, sample=i
+            )
     return data
 
 
@@ -310,8 +362,9 @@ def read_meta_data(root: str | os.PathLike) -> dict:
         try:
             meta["scale"] = float(max(meta[a][1] - meta[a][0] for a in "xyz"))
         except (KeyError, TypeError, IndexError) as e:
-            raise DataError(f"needs x/y/z ranges or scale ({e})", path=path,
-                            field="x") from None
+            raise DataError(
+                f"needs x/y/z ranges or scale ({e})", path=path, field="x"
+            ) from None
     if not np.isfinite(meta["scale"]) or meta["scale"] <= 0:
         raise DataError("scale must be positive", path=path, field="scale")
     return meta
@@ -334,53 +387,80 @@ def check_sample(s: dict, path: str | os.PathLike, i: int) -> dict[str, np.ndarr
             try:
                 a = np.asarray(s[field], dtype=np.float32)
             except (TypeError, ValueError) as e:
-                raise DataError(f"not numeric ({e})", path=path, sample=i,
-                                field=field) from None
+                raise DataError(
+                    f"not numeric ({e})", path=path, sample=i, field=field
+                ) from None
             if a.ndim != 2 or (key in ("keypoints", "bbox") and a.shape[1] != 3):
-                raise DataError(f"shape {list(a.shape)}, expected [N, "
-                                f"{3 if key in ('keypoints', 'bbox') else 'D'}]",
-                                path=path, sample=i, field=field)
+                raise DataError(
+                    f"shape {list(a.shape)}, expected [N, "
+                    f"{3 if key in ('keypoints', 'bbox') else 'D'}]",
+                    path=path,
+                    sample=i,
+                    field=field,
+                )
             if n is None:
                 n = a.shape[0]
                 if n == 0:
-                    raise DataError("graph has no nodes", path=path, sample=i,
-                                    field=field)
+                    raise DataError(
+                        "graph has no nodes", path=path, sample=i, field=field
+                    )
             elif a.shape[0] != n:
-                raise DataError(f"{a.shape[0]} rows, but keypoints{side} has {n}",
-                                path=path, sample=i, field=field)
+                raise DataError(
+                    f"{a.shape[0]} rows, but keypoints{side} has {n}",
+                    path=path,
+                    sample=i,
+                    field=field,
+                )
             if not np.isfinite(a).all():
-                raise DataError("contains NaN or Inf", path=path, sample=i,
-                                field=field)
+                raise DataError("contains NaN or Inf", path=path, sample=i, field=field)
             out[field] = a
     for key in ("descriptors", "text_embedding"):
         d0, d1 = out[f"{key}0"].shape[1], out[f"{key}1"].shape[1]
         if d0 != d1:
-            raise DataError(f"dimension {d0} vs {d1} in graph 1", path=path,
-                            sample=i, field=f"{key}0")
+            raise DataError(
+                f"dimension {d0} vs {d1} in graph 1",
+                path=path,
+                sample=i,
+                field=f"{key}0",
+            )
     if "matches0" not in s:
         raise DataError("missing", path=path, sample=i, field="matches0")
     m = np.asarray(s["matches0"])
-    if m.dtype.kind not in "iu" and not (m.dtype.kind == "f" and m.size and
-                                         np.all(m == np.round(m))):
+    if m.dtype.kind not in "iu" and not (
+        m.dtype.kind == "f" and m.size and np.all(m == np.round(m))
+    ):
         if m.size:
-            raise DataError(f"must be integers, got {m.dtype}", path=path, sample=i,
-                            field="matches0")
+            raise DataError(
+                f"must be integers, got {m.dtype}",
+                path=path,
+                sample=i,
+                field="matches0",
+            )
     m = m.astype(np.int64).reshape(-1)
     n0, n1 = out["keypoints0"].shape[0], out["keypoints1"].shape[0]
     if m.shape[0] != n0:
-        raise DataError(f"{m.shape[0]} entries for {n0} nodes of graph 0",
-                        path=path, sample=i, field="matches0")
+        raise DataError(
+            f"{m.shape[0]} entries for {n0} nodes of graph 0",
+            path=path,
+            sample=i,
+            field="matches0",
+        )
     if m.size and (m.min() < -1 or m.max() >= n1):
-        raise DataError(f"points outside graph 1 (values {m.min()}..{m.max()}, "
-                        f"graph 1 has {n1} nodes)", path=path, sample=i,
-                        field="matches0")
+        raise DataError(
+            f"points outside graph 1 (values {m.min()}..{m.max()}, "
+            f"graph 1 has {n1} nodes)",
+            path=path,
+            sample=i,
+            field="matches0",
+        )
     out["matches0"] = m
     if "overlap_ratio" in s:
         try:
             r = float(s["overlap_ratio"])
         except (TypeError, ValueError):
-            raise DataError("not a number", path=path, sample=i,
-                            field="overlap_ratio") from None
+            raise DataError(
+                "not a number", path=path, sample=i, field="overlap_ratio"
+            ) from None
         if not np.isfinite(r):
             raise DataError("not finite", path=path, sample=i, field="overlap_ratio")
     return out

@@ -76,7 +76,7 @@ def flat_matches0(batch: Batch) -> torch.Tensor:
 def to_dense(
     x: torch.Tensor, index: torch.Tensor, ptr: torch.Tensor, fill: float = 0.0
 ) -> tuple[torch.Tensor, torch.Tensor]:
-    """Scatter flat node rows `[sum N, *]` into `[B, Nmax, *]` plus a bool mask `[B, Nmax]`."""
+    """Scatter flat rows `[sum N, *]` into `[B, Nmax, *]` + bool mask `[B, Nmax]`."""
     b = ptr.numel() - 1
     counts = ptr[1:] - ptr[:-1]
     nmax = int(counts.max()) if b > 0 and counts.numel() else 0
@@ -88,8 +88,9 @@ def to_dense(
     return out, mask
 
 
-def dense_batch(batch: Batch, keys: tuple[str, ...] = ("pos", "vl", "text", "size")
-                ) -> dict[str, torch.Tensor]:
+def dense_batch(
+    batch: Batch, keys: tuple[str, ...] = ("pos", "vl", "text", "size")
+) -> dict[str, torch.Tensor]:
     """Pad a batch of pairs to dense tensors.
 
     Returns `{key}0 [B, M, D]`, `{key}1 [B, N, D]` for each present key,

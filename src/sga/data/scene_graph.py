@@ -14,7 +14,7 @@ from sga.data.errors import DataError
 def knn_edges(
     pos: torch.Tensor, k: int = 4, max_dist: float | None = 3.0
 ) -> torch.Tensor:
-    """Directed kNN edges `[2, E]` (row 0 source = neighbour j, row 1 target = centre i).
+    """Directed kNN edges `[2, E]`: row 0 = neighbour j (source), row 1 = centre i.
 
     Each node i receives edges from its (at most) `k` nearest other nodes that are
     closer than `max_dist` (None = no limit). Built with `torch.cdist` + `topk`, so
@@ -93,8 +93,9 @@ class SceneGraph:
                     f"shape {tuple(ei.shape)}, expected [2, E]", field="edge_index"
                 )
             if ei.numel() and (ei.min() < 0 or ei.max() >= n):
-                raise DataError("edge points at a node that does not exist",
-                                field="edge_index")
+                raise DataError(
+                    "edge points at a node that does not exist", field="edge_index"
+                )
             self.edge_index = ei
 
     @property
@@ -130,8 +131,7 @@ class SceneGraph:
                     d = torch.tensor(a["direction"], dtype=torch.float64) @ R.T
                     a["direction"] = d.tolist()
                 attrs.append(a)
-        return replace(self, pos=pos, rot=rot, edge_attrs=attrs,
-                       meta=dict(self.meta))
+        return replace(self, pos=pos, rot=rot, edge_attrs=attrs, meta=dict(self.meta))
 
     def subgraph(self, index: Sequence[int] | torch.Tensor) -> SceneGraph:
         """Return the graph induced by the nodes `index` (in that order)."""
@@ -184,20 +184,44 @@ def matrix_to_quat(R: torch.Tensor) -> torch.Tensor:
     tr = m.trace()
     if tr > 0:
         s = torch.sqrt(tr + 1.0) * 2
-        q = torch.stack([(m[2, 1] - m[1, 2]) / s, (m[0, 2] - m[2, 0]) / s,
-                         (m[1, 0] - m[0, 1]) / s, 0.25 * s])
+        q = torch.stack(
+            [
+                (m[2, 1] - m[1, 2]) / s,
+                (m[0, 2] - m[2, 0]) / s,
+                (m[1, 0] - m[0, 1]) / s,
+                0.25 * s,
+            ]
+        )
     elif m[0, 0] > m[1, 1] and m[0, 0] > m[2, 2]:
         s = torch.sqrt(1.0 + m[0, 0] - m[1, 1] - m[2, 2]) * 2
-        q = torch.stack([0.25 * s, (m[0, 1] + m[1, 0]) / s,
-                         (m[0, 2] + m[2, 0]) / s, (m[2, 1] - m[1, 2]) / s])
+        q = torch.stack(
+            [
+                0.25 * s,
+                (m[0, 1] + m[1, 0]) / s,
+                (m[0, 2] + m[2, 0]) / s,
+                (m[2, 1] - m[1, 2]) / s,
+            ]
+        )
     elif m[1, 1] > m[2, 2]:
         s = torch.sqrt(1.0 + m[1, 1] - m[0, 0] - m[2, 2]) * 2
-        q = torch.stack([(m[0, 1] + m[1, 0]) / s, 0.25 * s,
-                         (m[1, 2] + m[2, 1]) / s, (m[0, 2] - m[2, 0]) / s])
+        q = torch.stack(
+            [
+                (m[0, 1] + m[1, 0]) / s,
+                0.25 * s,
+                (m[1, 2] + m[2, 1]) / s,
+                (m[0, 2] - m[2, 0]) / s,
+            ]
+        )
     else:
         s = torch.sqrt(1.0 + m[2, 2] - m[0, 0] - m[1, 1]) * 2
-        q = torch.stack([(m[0, 2] + m[2, 0]) / s, (m[1, 2] + m[2, 1]) / s,
-                         0.25 * s, (m[1, 0] - m[0, 1]) / s])
+        q = torch.stack(
+            [
+                (m[0, 2] + m[2, 0]) / s,
+                (m[1, 2] + m[2, 1]) / s,
+                0.25 * s,
+                (m[1, 0] - m[0, 1]) / s,
+            ]
+        )
     return q / q.norm()
 
 
@@ -205,20 +229,32 @@ def quat_to_matrix(q: torch.Tensor) -> torch.Tensor:
     """Quaternions `[..., 4]` (x, y, z, w) -> rotation matrices `[..., 3, 3]`."""
     q = q / q.norm(dim=-1, keepdim=True).clamp_min(1e-12)
     x, y, z, w = q.unbind(-1)
-    return torch.stack([
-        1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w),
-        2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w),
-        2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y),
-    ], dim=-1).reshape(*q.shape[:-1], 3, 3)
+    return torch.stack(
+        [
+            1 - 2 * (y * y + z * z),
+            2 * (x * y - z * w),
+            2 * (x * z + y * w),
+            2 * (x * y + z * w),
+            1 - 2 * (x * x + z * z),
+            2 * (y * z - x * w),
+            2 * (x * z - y * w),
+            2 * (y * z + x * w),
+            1 - 2 * (x * x + y * y),
+        ],
+        dim=-1,
+    ).reshape(*q.shape[:-1], 3, 3)
 
 
 def quat_multiply(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
     """Hamilton product `a * b` of quaternions `[..., 4]` (x, y, z, w)."""
     ax, ay, az, aw = a.unbind(-1)
     bx, by, bz, bw = b.unbind(-1)
-    return torch.stack([
-        aw * bx + ax * bw + ay * bz - az * by,
-        aw * by - ax * bz + ay * bw + az * bx,
-        aw * bz + ax * by - ay * bx + az * bw,
-        aw * bw - ax * bx - ay * by - az * bz,
-    ], dim=-1)
+    return torch.stack(
+        [
+            aw * bx + ax * bw + ay * bz - az * by,
+            aw * by - ax * bz + ay * bw + az * bx,
+            aw * bz + ax * by - ay * bx + az * bw,
+            aw * bw - ax * bx - ay * by - az * bz,
+        ],
+        dim=-1,
+    )

@@ -27,8 +27,13 @@ def embed_texts(texts: list[str]) -> np.ndarray:
     """L2-normalised SBERT embeddings `[len(texts), 384]` float32; cached per string."""
     todo = sorted({t for t in texts if t not in _CACHE})
     if todo:
-        vecs = _model().encode(todo, batch_size=64, normalize_embeddings=True,
-                               convert_to_numpy=True, show_progress_bar=False)
+        vecs = _model().encode(
+            todo,
+            batch_size=64,
+            normalize_embeddings=True,
+            convert_to_numpy=True,
+            show_progress_bar=False,
+        )
         for t, v in zip(todo, vecs):
             _CACHE[t] = v.astype(np.float32)
     if not texts:

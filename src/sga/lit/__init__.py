@@ -1,4 +1,4 @@
-"""LightningModules and callbacks (the only place besides sga.fit that imports Lightning)."""
+"""LightningModules, callbacks and loggers (models never import Lightning)."""
 
 from sga.lit.alignment import AlignmentModule, PairModel
 

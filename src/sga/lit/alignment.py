@@ -15,6 +15,16 @@ from sga.allocators import mnn
 from sga.data.pair import dense_batch, to_dense
 from sga.metrics import MatchingMetrics
 
+LOGGED_METRICS = (
+    "accuracy",
+    "precision",
+    "recall",
+    "f1",
+    "recall_strict",
+    "m2o_recall",
+    "m2o_f1",
+)
+
 
 def _is_plain(v: Any) -> bool:
     """True for JSON-like data (what weights_only checkpoints may hold)."""
@@ -53,13 +63,23 @@ class PairModel(nn.Module):
         dense = dense_batch(batch, keys=("pos",))
         for side in "01":
             desc = self.encoder(
-                batch[f"pos{side}"], batch[f"edge_index{side}"],
-                vl=batch.get(f"vl{side}"), text=batch.get(f"text{side}"),
-                size=batch.get(f"size{side}"))
-            dense[f"desc{side}"], _ = to_dense(desc, batch[f"pos{side}_batch"],
-                                               batch[f"pos{side}_ptr"])
-        out = self.matcher(dense["desc0"], dense["desc1"], dense["pos0"],
-                           dense["pos1"], dense["mask0"], dense["mask1"])
+                batch[f"pos{side}"],
+                batch[f"edge_index{side}"],
+                vl=batch.get(f"vl{side}"),
+                text=batch.get(f"text{side}"),
+                size=batch.get(f"size{side}"),
+            )
+            dense[f"desc{side}"], _ = to_dense(
+                desc, batch[f"pos{side}_batch"], batch[f"pos{side}_ptr"]
+            )
+        out = self.matcher(
+            dense["desc0"],
+            dense["desc1"],
+            dense["pos0"],
+            dense["pos1"],
+            dense["mask0"],
+            dense["mask1"],
+        )
         return out, dense
 
 
@@ -114,8 +134,9 @@ class AlignmentModule(L.LightningModule):
     def forward(self, batch: Batch) -> tuple[dict[str, Tensor], dict[str, Tensor]]:
         return self.model(batch)
 
-    def _loss(self, out: dict[str, Tensor], dense: dict[str, Tensor]
-              ) -> dict[str, Tensor]:
+    def _loss(
+        self, out: dict[str, Tensor], dense: dict[str, Tensor]
+    ) -> dict[str, Tensor]:
         return self.loss(out, dense["matches0"], dense["mask0"], dense["mask1"])
 
     def group_name(self, stage: str, dataloader_idx: int) -> str:
@@ -129,11 +150,13 @@ class AlignmentModule(L.LightningModule):
             except Exception:  # noqa: BLE001 (loaders given without a datamodule)
                 names = []
             self._group_names[stage] = names
-        return names[dataloader_idx] if dataloader_idx < len(names) \
+        return (
+            names[dataloader_idx]
+            if dataloader_idx < len(names)
             else f"set{dataloader_idx}"
+        )
 
-    def metric(self, stage: str, group: str, allocator: str = "mnn"
-               ) -> MatchingMetrics:
+    def metric(self, stage: str, group: str, allocator: str = "mnn") -> MatchingMetrics:
         """The metric object of one stage/group/allocator (created on first use)."""
         key = f"{stage}__{allocator}__{group}"
         if key not in self.metrics:
@@ -146,12 +169,25 @@ class AlignmentModule(L.LightningModule):
         losses = self._loss(out, dense)
         b = batch.num_graphs
         for k, v in losses.items():
-            self.log(f"train/loss/{k}" if k != "total" else "train/loss", v.mean(),
-                     batch_size=b, prog_bar=k == "total", sync_dist=False)
+            self.log(
+                f"train/loss/{k}" if k != "total" else "train/loss",
+                v.mean(),
+                batch_size=b,
+                prog_bar=k == "total",
+                sync_dist=False,
+            )
+        opt = (
+            self.trainer.optimizers[0]
+            if self._trainer is not None and self.trainer.optimizers
+            else None
+        )
+        if opt is not None:
+            self.log("train/lr", opt.param_groups[0]["lr"], batch_size=b)
         return losses["total"].mean()
 
-    def _eval_step(self, stage: str, batch: Batch, dataloader_idx: int
-                   ) -> dict[str, Any]:
+    def _eval_step(
+        self, stage: str, batch: Batch, dataloader_idx: int
+    ) -> dict[str, Any]:
         t0 = time.perf_counter()
         out, dense = self(batch)
         scores = probabilities(out)
@@ -160,25 +196,40 @@ class AlignmentModule(L.LightningModule):
         group = self.group_name(stage, dataloader_idx)
         losses = self._loss(out, dense)
         b = batch.num_graphs
-        self.log(f"{stage}/{group}/loss", losses["total"].mean(), batch_size=b,
-                 add_dataloader_idx=False, sync_dist=True)
+        self.log(
+            f"{stage}/{group}/loss",
+            losses["total"].mean(),
+            batch_size=b,
+            add_dataloader_idx=False,
+            sync_dist=True,
+        )
         self.metric(stage, group).update(pred, dense["matches0"], dense["mask0"])
-        return {"scores": scores.detach(), "pos0": dense["pos0"],
-                "pos1": dense["pos1"], "mask0": dense["mask0"],
-                "mask1": dense["mask1"], "matches0": dense["matches0"],
-                "pred_mnn": pred, "group": group, "time_s": elapsed,
-                "overlap_ratio": batch.overlap_ratio}
+        return {
+            "scores": scores.detach(),
+            "pos0": dense["pos0"],
+            "pos1": dense["pos1"],
+            "mask0": dense["mask0"],
+            "mask1": dense["mask1"],
+            "matches0": dense["matches0"],
+            "pred_mnn": pred,
+            "group": group,
+            "time_s": elapsed,
+            "overlap_ratio": batch.overlap_ratio,
+        }
 
-    def validation_step(self, batch: Batch, batch_idx: int,
-                        dataloader_idx: int = 0) -> dict[str, Any]:
+    def validation_step(
+        self, batch: Batch, batch_idx: int, dataloader_idx: int = 0
+    ) -> dict[str, Any]:
         return self._eval_step("val", batch, dataloader_idx)
 
-    def test_step(self, batch: Batch, batch_idx: int,
-                  dataloader_idx: int = 0) -> dict[str, Any]:
+    def test_step(
+        self, batch: Batch, batch_idx: int, dataloader_idx: int = 0
+    ) -> dict[str, Any]:
         return self._eval_step("test", batch, dataloader_idx)
 
-    def predict_step(self, batch: Batch, batch_idx: int,
-                     dataloader_idx: int = 0) -> dict[str, Any]:
+    def predict_step(
+        self, batch: Batch, batch_idx: int, dataloader_idx: int = 0
+    ) -> dict[str, Any]:
         out, dense = self(batch)
         scores = probabilities(out)
         pred = mnn(scores, self.mnn_threshold, dense["mask0"], dense["mask1"])
@@ -192,14 +243,17 @@ class AlignmentModule(L.LightningModule):
             if st != stage or not m.update_called:
                 continue
             values = m.compute()
-            prefix = f"{stage}/{group}" if alloc == "mnn" else f"{stage}/{alloc}/{group}"
-            for name, v in values.items():
-                self.log(f"{prefix}/{name}", v, sync_dist=False)
+            prefix = (
+                f"{stage}/{group}" if alloc == "mnn" else f"{stage}/{alloc}/{group}"
+            )
+            for name in LOGGED_METRICS:
+                if name in values:
+                    self.log(f"{prefix}/{name}", values[name].float(), sync_dist=False)
             f1s.setdefault(alloc, []).append(values["f1"])
             m.reset()
         for alloc, vals in f1s.items():
             name = f"{stage}/f1" if alloc == "mnn" else f"{stage}/{alloc}/f1"
-            self.log(name, torch.stack(vals).mean(), prog_bar=True)
+            self.log(name, torch.stack(vals).float().mean(), prog_bar=True)
 
     def on_validation_epoch_end(self) -> None:
         self._log_metrics("val")
@@ -214,15 +268,32 @@ class AlignmentModule(L.LightningModule):
         self.log("train/epoch_time_s", time.perf_counter() - self._epoch_start)
 
     def on_save_checkpoint(self, checkpoint: dict[str, Any]) -> None:
-        """Store the plain model config so :meth:`sga.Aligner.load` can rebuild it."""
+        """Store the plain model config (for :meth:`sga.Aligner.load`) and the torch
+        RNG state (so a resumed run draws the same dropout masks)."""
+        checkpoint["sga_rng"] = {"cpu": torch.get_rng_state()}
+        if torch.cuda.is_available():
+            checkpoint["sga_rng"]["cuda"] = torch.cuda.get_rng_state_all()
         hp = self.hparams
         if "encoder" in hp and "matcher" in hp:
             dm = getattr(self.trainer, "datamodule", None)
-            data = {k: getattr(dm, k) for k in ("vl_dim", "text_dim", "k", "max_dist")
-                    if dm is not None and hasattr(dm, k)}
+            data = {
+                k: getattr(dm, k)
+                for k in ("vl_dim", "text_dim", "k", "max_dist")
+                if dm is not None and hasattr(dm, k)
+            }
             checkpoint["sga_model_config"] = {
-                "encoder": hp["encoder"], "matcher": hp["matcher"],
-                "mnn_threshold": self.mnn_threshold, "data": data}
+                "encoder": hp["encoder"],
+                "matcher": hp["matcher"],
+                "mnn_threshold": self.mnn_threshold,
+                "data": data,
+            }
+
+    def on_load_checkpoint(self, checkpoint: dict[str, Any]) -> None:
+        rng = checkpoint.get("sga_rng")
+        if rng is not None:
+            torch.set_rng_state(rng["cpu"])
+            if "cuda" in rng and torch.cuda.is_available():
+                torch.cuda.set_rng_state_all(rng["cuda"])
 
     def configure_optimizers(self) -> Any:
         opt = self.optimizer_factory(self.parameters())

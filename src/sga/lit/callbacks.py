@@ -13,11 +13,18 @@ from sga.allocators import mcf, mnn
 def run_allocator(name: str, out: dict[str, Any], **params: Any):  # noqa: ANN201
     """Apply allocator `name` ("mnn" or "mcf") to a validation step's outputs."""
     if name == "mcf":
-        return mcf(out["scores"], out["pos0"], out["pos1"], mask0=out["mask0"],
-                   mask1=out["mask1"], **params)
+        return mcf(
+            out["scores"],
+            out["pos0"],
+            out["pos1"],
+            mask0=out["mask0"],
+            mask1=out["mask1"],
+            **params,
+        )
     if name == "mnn":
-        return mnn(out["scores"], params.get("threshold", 0.2), out["mask0"],
-                   out["mask1"])
+        return mnn(
+            out["scores"], params.get("threshold", 0.2), out["mask0"], out["mask1"]
+        )
     raise ValueError(f"unknown allocator {name!r} (use 'mnn' or 'mcf')")
 
 
@@ -34,9 +41,12 @@ class AllocatorCallback(Callback):
         stages: where to run ("val", "test").
     """
 
-    def __init__(self, allocators: list[str] | None = None,
-                 params: dict[str, dict[str, Any]] | None = None,
-                 stages: list[str] | None = None) -> None:
+    def __init__(
+        self,
+        allocators: list[str] | None = None,
+        params: dict[str, dict[str, Any]] | None = None,
+        stages: list[str] | None = None,
+    ) -> None:
         self.allocators = list(allocators or ["mcf"])
         self.params = dict(params or {})
         self.stages = list(stages or ["val", "test"])
@@ -44,8 +54,9 @@ class AllocatorCallback(Callback):
             if a not in ("mnn", "mcf"):
                 raise ValueError(f"unknown allocator {a!r} (use 'mnn' or 'mcf')")
 
-    def _batch_end(self, stage: str, pl_module: L.LightningModule,
-                   outputs: Any) -> None:
+    def _batch_end(
+        self, stage: str, pl_module: L.LightningModule, outputs: Any
+    ) -> None:
         if stage not in self.stages or not isinstance(outputs, dict):
             return
         for name in self.allocators:
@@ -53,10 +64,24 @@ class AllocatorCallback(Callback):
             metric = pl_module.metric(stage, outputs["group"], allocator=name)
             metric.update(pred, outputs["matches0"], outputs["mask0"])
 
-    def on_validation_batch_end(self, trainer, pl_module, outputs, batch, batch_idx,
-                                dataloader_idx=0) -> None:  # noqa: ANN001
+    def on_validation_batch_end(
+        self, trainer, pl_module, outputs, batch, batch_idx, dataloader_idx=0
+    ) -> None:  # noqa: ANN001
         self._batch_end("val", pl_module, outputs)
 
-    def on_test_batch_end(self, trainer, pl_module, outputs, batch, batch_idx,
-                          dataloader_idx=0) -> None:  # noqa: ANN001
+    def on_test_batch_end(
+        self, trainer, pl_module, outputs, batch, batch_idx, dataloader_idx=0
+    ) -> None:  # noqa: ANN001
         self._batch_end("test", pl_module, outputs)
+
+
+class LossHistory(Callback):
+    """Keep the training loss of every step (`.losses`), e.g. for overfit checks."""
+
+    def __init__(self) -> None:
+        self.losses: list[float] = []
+
+    def on_train_batch_end(self, trainer, pl_module, outputs, batch, batch_idx) -> None:  # noqa: ANN001
+        loss = outputs["loss"] if isinstance(outputs, dict) else outputs
+        if loss is not None:
+            self.losses.append(float(loss.detach()))

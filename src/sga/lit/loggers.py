@@ -34,12 +34,16 @@ class WandbLogger(_WandbLogger):
         **kwargs: passed to :class:`lightning.pytorch.loggers.WandbLogger`.
     """
 
-    def __init__(self, project: str = "sga", save_dir: str = "runs",
-                 offline: bool | None = None, **kwargs: Any) -> None:
+    def __init__(
+        self,
+        project: str = "sga",
+        save_dir: str = "runs",
+        offline: bool | None = None,
+        **kwargs: Any,
+    ) -> None:
         mode = os.environ.get("WANDB_MODE", "")
         if offline is None:
             offline = mode in ("offline", "disabled", "dryrun") or not wandb_logged_in()
         os.environ.setdefault("WANDB_SILENT", "true")
         Path(save_dir).mkdir(parents=True, exist_ok=True)
-        super().__init__(project=project, save_dir=save_dir, offline=offline,
-                         **kwargs)
+        super().__init__(project=project, save_dir=save_dir, offline=offline, **kwargs)

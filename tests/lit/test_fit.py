@@ -1,0 +1,217 @@
+"""The training entry point: configs, overfitting, DDP, resume, checkpoints."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+import torch
+
+from sga.fit import main, resolve_config, resolve_config_args
+
+REPO = Path(__file__).resolve().parents[2]
+CONFIGS = sorted(
+    p.relative_to(REPO / "configs").as_posix()
+    for p in (REPO / "configs").rglob("*.yaml")
+    if p.parts[-2] not in ("_base", "debug")
+)
+SMALL = [  # keeps CPU tests quick; the architecture is the config's own
+    "--model.init_args.encoder.init_args.width=64",
+    "--model.init_args.encoder.init_args.out_dim=64",
+]
+
+
+@pytest.fixture(scope="module")
+def workdir(tmp_path_factory) -> Path:
+    """One cache (synthetic tiny set generated once) for every run of this module."""
+    d = tmp_path_factory.mktemp("fit")
+    os.environ["SGA_CACHE_DIR"] = str(d / "cache")
+    return d
+
+
+@pytest.fixture
+def in_workdir(workdir, monkeypatch):
+    monkeypatch.chdir(workdir)
+    return workdir
+
+
+def test_bare_config_names_resolve_against_configs():
+    assert resolve_config("h_dgsa.yaml") == str(REPO / "configs" / "h_dgsa.yaml")
+    assert resolve_config("f2s/l_dgsa_mcf") == str(
+        REPO / "configs" / "f2s" / "l_dgsa_mcf.yaml"
+    )
+    args = resolve_config_args(
+        [
+            "fit",
+            "--config",
+            "h_dgsa.yaml",
+            "--config=debug/overfit.yaml",
+            "-c",
+            "x.yaml",
+        ]
+    )
+    assert args[2].endswith("configs/h_dgsa.yaml")
+    assert args[3].endswith("configs/debug/overfit.yaml")
+    assert args[5] == "x.yaml"  # unknown names are left for jsonargparse to report
+
+
+def test_every_variant_of_the_paper_has_a_config():
+    for task in ("f2s", "s2s"):
+        for v in (
+            "l_tgnn_mnn",
+            "l_dgsa_mnn",
+            "l_dgsa_mcf",
+            "h_ffn_mnn",
+            "h_tgnn_mnn",
+            "h_dgsa_mnn",
+            "h_dgsa_mcf",
+        ):
+            assert f"{task}/{v}.yaml" in CONFIGS
+
+
+@pytest.mark.parametrize("config", CONFIGS)
+def test_config_runs_fast_dev_run_on_cpu(config, in_workdir):
+    cli = main(["fit", "--config", config, "--config", "debug/fast_dev_run.yaml"])
+    assert cli.trainer.state.finished
+    assert torch.isfinite(cli.trainer.callback_metrics["train/loss"])
+    assert "val/f1" in cli.trainer.callback_metrics
+
+
+def test_h_dgsa_default_sizes_are_the_papers(in_workdir):
+    cli = main(["--config", "h_dgsa.yaml"], run=False)
+    enc, matcher = cli.model.model.encoder, cli.model.model.matcher
+    assert type(enc).__name__ == "DGSAEncoder" and len(enc.convs) == 4
+    assert enc.convs[0].heads == 8 and enc.out_dim == 512
+    assert type(matcher).__name__ == "LightGlue3D"
+    assert matcher.dim == 512 and matcher.n_layers == 9
+    assert cli.datamodule.batch_size == 64 and cli.trainer.max_epochs == 10
+    assert (cli.datamodule.vl_dim, cli.datamodule.text_dim) == (
+        enc.vl_dim,
+        enc.text_dim,
+    )
+    opt = cli.model.configure_optimizers()
+    assert isinstance(opt, torch.optim.AdamW) and opt.defaults["lr"] == 2e-4
+
+
+def test_overfit_drives_loss_below_ten_percent(in_workdir):
+    cli = main(
+        [
+            "fit",
+            "--config",
+            "f2s/l_dgsa_mnn.yaml",
+            "--config",
+            "debug/overfit.yaml",
+            *SMALL,
+        ]
+    )
+    (hist,) = [c for c in cli.trainer.callbacks if type(c).__name__ == "LossHistory"]
+    first, last = hist.losses[0], min(hist.losses[-5:])
+    assert last < 0.1 * first, (first, last)
+
+
+def _run(args: list[str], workdir: Path) -> dict:
+    cli = main(
+        [
+            "fit",
+            "--config",
+            "f2s/l_dgsa_mnn.yaml",
+            *SMALL,
+            "--trainer.accelerator=cpu",
+            "--trainer.devices=1",
+            "--trainer.deterministic=true",
+            "--trainer.logger=false",
+            "--data.synth_preset=tiny",
+            "--data.batch_size=8",
+            f"--trainer.default_root_dir={workdir}",
+            *args,
+        ]
+    )
+    m = cli.trainer.callback_metrics
+    state = {k: v.clone() for k, v in cli.model.state_dict().items()}
+    return {
+        "val/f1": float(m["val/f1"]),
+        "val/loss": float(m["val/cross/loss"]),
+        "state": state,
+    }
+
+
+def test_resume_continues_like_the_uninterrupted_run(in_workdir):
+    ckpt_cb: list[str] = []  # the config's ModelCheckpoint saves last.ckpt
+    full = _run(["--trainer.max_epochs=2", "--seed_everything=3"], in_workdir / "full")
+    _run(
+        ["--trainer.max_epochs=1", "--seed_everything=3", *ckpt_cb], in_workdir / "part"
+    )
+    last = next((in_workdir / "part").rglob("last.ckpt"))
+    resumed = _run(
+        [
+            "--trainer.max_epochs=2",
+            "--seed_everything=3",
+            *ckpt_cb,
+            f"--ckpt_path={last}",
+        ],
+        in_workdir / "part2",
+    )
+    assert resumed["val/loss"] == pytest.approx(full["val/loss"], abs=1e-6)
+    assert resumed["val/f1"] == pytest.approx(full["val/f1"], abs=1e-9)
+    for k, v in full["state"].items():
+        assert torch.allclose(v, resumed["state"][k], atol=1e-6), k
+
+
+def test_checkpoint_loads_with_weights_only(in_workdir):
+    from sga.aligner import Aligner
+
+    main(
+        [
+            "fit",
+            "--config",
+            "f2s/l_dgsa_mnn.yaml",
+            *SMALL,
+            "--trainer.max_epochs=1",
+            "--trainer.limit_train_batches=2",
+            "--trainer.limit_val_batches=1",
+            "--trainer.logger=false",
+            "--data.synth_preset=tiny",
+            "--data.batch_size=4",
+            f"--trainer.default_root_dir={in_workdir / 'w'}",
+        ]
+    )
+    last = next((in_workdir / "w").rglob("last.ckpt"))
+    ckpt = torch.load(last, weights_only=True)
+    assert "sga_model_config" in ckpt
+    aligner = Aligner.load(last)
+    assert aligner.dims == (256, 384)
+
+
+def test_two_process_ddp_fit_on_cpu(workdir):
+    """A real 2-process gloo DDP fit, in a subprocess so pytest is not relaunched."""
+    env = {
+        **os.environ,
+        "SGA_CACHE_DIR": os.environ["SGA_CACHE_DIR"],
+        "OMP_NUM_THREADS": "1",
+    }
+    cmd = [
+        sys.executable,
+        "-m",
+        "sga.fit",
+        "fit",
+        "--config",
+        "f2s/l_dgsa_mnn.yaml",
+        "--config",
+        "debug/fast_dev_run.yaml",
+        *SMALL,
+        "--trainer.fast_dev_run=false",
+        "--trainer.max_epochs=1",
+        "--trainer.limit_train_batches=2",
+        "--trainer.limit_val_batches=2",
+        "--trainer.devices=2",
+        "--trainer.strategy=ddp",
+        "--trainer.logger=false",
+    ]
+    r = subprocess.run(
+        cmd, cwd=workdir, env=env, capture_output=True, text=True, timeout=600
+    )
+    assert r.returncode == 0, r.stderr[-3000:]
+    assert "distributed_backend=gloo" in r.stderr + r.stdout
