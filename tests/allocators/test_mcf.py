@@ -201,6 +201,13 @@ def test_networkx_fallback_of_the_capacitated_solver(monkeypatch) -> None:
         assert _check_equal_or_tied(prob)
 
 
+def test_gathered_penalty_equals_networkx(monkeypatch) -> None:
+    monkeypatch.setattr(flow, "_TABLE_MAX", 0)  # large-problem penalty path
+    rng = np.random.default_rng(5)
+    for _ in range(500):
+        assert _check_equal_or_tied(_random_problem(rng))
+
+
 def test_batched_equals_single_with_padding_and_dustbin() -> None:
     rng = np.random.default_rng(4)
     for cap in (None, 1):
@@ -226,14 +233,15 @@ def test_batched_equals_single_with_padding_and_dustbin() -> None:
             ref = mcf_networkx(pr["P"], pos0[s, :m].numpy(), pos1[s, :n].numpy(), **kw)
             assert out[s, :m].tolist() == ref.tolist()
             assert (out[s, m:] == -1).all()
-        # the chunked path gives the same answer
-        small = flow._CHUNK
-        try:
-            flow._CHUNK = 1
-            out2 = mcf(scores, pos0, pos1, mask0=mask0, mask1=mask1, **kw)
-        finally:
-            flow._CHUNK = small
-        assert torch.equal(out, out2)
+        # the chunked path and the gathered (untabulated) penalty agree
+        for name in ("_CHUNK", "_TABLE_MAX"):
+            saved = getattr(flow, name)
+            try:
+                setattr(flow, name, 1)
+                out2 = mcf(scores, pos0, pos1, mask0=mask0, mask1=mask1, **kw)
+            finally:
+                setattr(flow, name, saved)
+            assert torch.equal(out, out2)
 
 
 def test_without_dustbin_and_empty_inputs() -> None:

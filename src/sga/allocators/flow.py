@@ -44,7 +44,8 @@ COST_SCALE = 2**16  # integer cost grid (networkx needs integer weights)
 P_EPS = 1e-12  # scores are clipped to [P_EPS, 1] before -log
 TIE_SPAN = 256  # pseudo-random part of the tie-break priority, in [0, TIE_SPAN)
 _EXACT = 2**52  # float64 integers below this are exact, sums included
-_CHUNK = 2**22  # batch chunks keep the [C, max(M, N)] work arrays below this size
+_CHUNK = 2**22  # batch chunks keep the work arrays below this many entries
+_TABLE_MAX = 2**15  # tabulate the penalty terms up to this many entries
 
 
 def tiebreak_priority(m: int, n: int) -> np.ndarray:
@@ -130,6 +131,12 @@ def _assign_capped_one(
     return out
 
 
+def _pairwise_dist(pos: np.ndarray) -> np.ndarray:
+    """Distances `[B, N, N]` of `[B, N, 3]` as sqrt((dx*dx + dy*dy) + dz*dz)."""
+    d = [pos[:, :, None, c] - pos[:, None, :, c] for c in range(3)]
+    return np.sqrt(d[0] * d[0] + d[1] * d[1] + d[2] * d[2])
+
+
 def _has_overflow(matches0: np.ndarray, n: int, cap_max: int) -> bool:
     """Whether some node of graph 1 receives more than `cap_max` of `matches0` `[M]`."""
     hit = matches0[matches0 >= 0]
@@ -152,11 +159,12 @@ def _mcf_core(
     """Batched core on float64 arrays (`p` `[B, M, N]`); returns matches0 `[B, M]`.
 
     Works on the flat list of candidate edges of the whole batch (C <= B*M*K): an
-    iteration is a few numpy calls. The penalty terms |d0(i, k) - d1(j, l)| of every
-    candidate, k and l are tabulated once (`[C, M, N+1]`, when that fits in
-    ``_CHUNK`` entries; else gathered per iteration). Samples that have converged
-    are solved again with the others: their penalty is unchanged, so they return the
-    same matches, which equals stopping each sample on its own.
+    iteration is a few numpy calls, on the samples that have not converged yet (a
+    converged sample would return the same matches again, so dropping it equals
+    stopping each sample on its own). For small problems the penalty terms
+    |d0(i, k) - d1(j, l)| of every candidate, k and l are tabulated once
+    (`[C, M, N+1]`, up to ``_TABLE_MAX`` entries: fewer calls per iteration); else
+    they are gathered per iteration (`[C, M]`).
     """
     _check_params(tau, k, max_iter, cap_max)
     if not np.isfinite(lam):
@@ -166,7 +174,7 @@ def _mcf_core(
     if m == 0 or n == 0 or k == 0:
         return prev
     kk = min(k, n)
-    per_sample = m * kk * m * (n + 1)  # entries of the penalty table
+    per_sample = 8 * max(m, n) ** 2 + m * kk * max(m, n)  # work array entries
     if b > 1 and b * per_sample > _CHUNK:  # samples are independent: split the batch
         step = max(1, _CHUNK // per_sample)
         args = (tau, k, c_unmatched, lam, max_iter, cap_max)
@@ -195,56 +203,61 @@ def _mcf_core(
     cunm = float(np.rint(c_unmatched * COST_SCALE))
     if abs(cunm) * span >= 2**52:  # keys must stay exact float64 integers
         raise ValueError(f"c_unmatched={c_unmatched} is too large")
-    p0, p1 = pos0[cb], pos1[cb]  # [C, M, 3], [C, N, 3]
-    diff0 = p0 - pos0[cb, ci][:, None, :]
-    d0c = np.sqrt((diff0 * diff0).sum(-1))  # [C, M] = d0[b, i, :]
-    diff1 = p1 - pos1[cb, cj][:, None, :]
-    d1c = np.sqrt((diff1 * diff1).sum(-1))  # [C, N] = d1[b, j, :]
-    crange = np.arange(ci.size)[:, None]
+    d0c = _pairwise_dist(pos0)[cb, ci]  # [C, M] = d0[b, i, :]
+    d1c = _pairwise_dist(pos1)[cb, cj]  # [C, N] = d1[b, j, :]
     table = None
-    if b * per_sample <= _CHUNK:
+    qrange = np.arange(m)[None, :]
+    if ci.size * m * (n + 1) <= _TABLE_MAX:
         table = np.zeros((ci.size, m, n + 1))  # l = N: "k is unmatched", term 0
         table[:, :, :n] = np.abs(d0c[:, :, None] - d1c[:, None, :])  # [C, M, N]
-        table[crange[:, 0], ci, :] = 0.0  # k = i is excluded; 0 is neutral in a max
-        qrange = np.arange(m)[None, :]
-    else:
-        notself = np.arange(m)[None, :] != ci[:, None]  # [C, M]
+        table[np.arange(ci.size), ci, :] = 0.0  # k = i is excluded; 0 is neutral
     # Unlimited capacity: the rows share no constraint, so the flow LP splits into
     # one problem per row, "send my unit along my cheapest option (an edge or the
     # sink)": its optimum is every row's own cheapest option, unique with priorities
     # distinct within a row. Key = lexicographic (cost, priority), the sink last
     # column with priority 0: it wins ties, and every candidate not strictly cheaper.
-    lin = (cb * m + ci) * (n + 1) + cj  # flat index into key [B, M, N+1]
-    template = np.full((b, m, n + 1), np.inf)
-    template[:, :, n] = cunm * span
+    sidx = np.arange(b)  # samples still iterating (S); lb: local sample of each edge
+    lb = cb
     for _ in range(max_iter):
-        prevn = np.where(prev < 0, n, prev)  # [B, M]
+        cur = prev[sidx]  # [S, M]
+        prevc = np.where(cur < 0, n, cur)[lb]  # [C, M]
+        crange = np.arange(ci.size)[:, None]
         if table is not None:
-            pen = table[crange, qrange, prevn[cb]].max(axis=1)  # [C]
+            pen = table[crange, qrange, prevc].max(axis=1)  # [C]
         else:
-            prevc = prevn[cb]  # [C, M]
             has = prevc < n
             d1l = d1c[crange, np.where(has, prevc, 0)]  # [C, M] = d1[b, j, prev[k]]
-            pen = np.where(has & notself, np.abs(d0c - d1l), 0.0).max(axis=1)
+            use = has & (qrange != ci[:, None])
+            pen = np.where(use, np.abs(d0c - d1l), 0.0).max(axis=1)
         chat = np.rint((nl + lam * pen) * COST_SCALE)  # pen = 0 without matches
-        key = template.copy()
-        key.reshape(-1)[lin] = chat * span + rc
-        best = key.argmin(axis=2)  # [B, M]
+        key = np.full((sidx.size, m, n + 1), np.inf)
+        key[:, :, n] = cunm * span
+        key.reshape(-1)[(lb * m + ci) * (n + 1) + cj] = chat * span + rc
+        best = key.argmin(axis=2)  # [S, M]
         new = np.where(best == n, -1, best)
         if cap_max is not None:
             # the row-wise optimum solves a relaxation; where it is feasible it is
             # also the (unique) capacitated optimum, elsewhere solve exactly
-            for s in range(b):
+            for s in range(sidx.size):
                 if _has_overflow(new[s], n, cap_max):
-                    sel = cb == s
+                    sel = lb == s
                     chat_d = np.zeros((m, n))
                     ok_d = np.zeros((m, n), dtype=bool)
                     chat_d[ci[sel], cj[sel]] = chat[sel]
                     ok_d[ci[sel], cj[sel]] = chat[sel] < cunm
                     new[s] = _assign_capped_one(chat_d, ok_d, r, cunm, cap_max)
-        if np.array_equal(new, prev):
+        changed = (new != cur).any(axis=1)  # [S]
+        prev[sidx] = new
+        if not changed.any():
             break
-        prev = new
+        if not changed.all():  # converged samples are final: drop their edges
+            keep_c = changed[lb]
+            lb = (np.cumsum(changed) - 1)[lb[keep_c]]
+            sidx = sidx[changed]
+            ci, cj, nl, rc = ci[keep_c], cj[keep_c], nl[keep_c], rc[keep_c]
+            d0c, d1c = d0c[keep_c], d1c[keep_c]
+            if table is not None:
+                table = table[keep_c]
     return prev
 
 
