@@ -11,7 +11,10 @@ model:
     matcher:
       class_path: sga.models.CosineMatcher
     loss:
+      # InfoNCE as in the paper; the small assignment-NLL term is what trains the
+      # learnable dustbin scores (InfoNCE alone never sees them).
       class_path: sga.losses.InfoNCELoss
+      init_args: {assignment_weight: 0.1}
     optimizer:
       class_path: torch.optim.AdamW
       init_args: {lr: 2.0e-4, weight_decay: 0.01}
