@@ -39,6 +39,7 @@ import functools
 import numpy as np
 import torch
 from scipy.optimize import linear_sum_assignment
+from scipy.spatial.distance import cdist
 
 COST_SCALE = 2**16  # integer cost grid (networkx needs integer weights)
 P_EPS = 1e-12  # scores are clipped to [P_EPS, 1] before -log
@@ -188,23 +189,27 @@ def _mcf_core(
         raise ValueError("mcf: scores of real nodes must be finite")
     # C = {(i, j) : P[i, j] >= tau and j in Top-K(i)}; stable: ties -> lower j
     top = np.argsort(-pm, axis=2, kind="stable")[:, :, :kk]  # [B, M, K]
-    cb = np.repeat(np.arange(b), m * kk)
-    ci = np.tile(np.repeat(np.arange(m), kk), b)
+    flat = np.arange(b * m * kk)
+    cb, ci = flat // (m * kk), flat // kk % m
     cj = top.ravel()
     pc = pm[cb, ci, cj]
     keep = pc >= tau  # padding is -inf
     if not keep.any():
         return prev
     cb, ci, cj, pc = cb[keep], ci[keep], cj[keep], pc[keep]  # [C]
-    nl = -np.log(np.clip(pc, P_EPS, 1.0))
+    nl = -np.log(np.minimum(np.maximum(pc, P_EPS), 1.0))
     r = _tiebreak_cached(m, n)
     rc = r[ci, cj]
     span = float(r.max()) + 1.0
     cunm = float(np.rint(c_unmatched * COST_SCALE))
     if abs(cunm) * span >= 2**52:  # keys must stay exact float64 integers
         raise ValueError(f"c_unmatched={c_unmatched} is too large")
-    d0c = _pairwise_dist(pos0)[cb, ci]  # [C, M] = d0[b, i, :]
-    d1c = _pairwise_dist(pos1)[cb, cj]  # [C, N] = d1[b, j, :]
+    if b == 1:  # same arithmetic, one call
+        d0c = cdist(pos0[0, ci], pos0[0])  # [C, M] = d0[b, i, :]
+        d1c = cdist(pos1[0, cj], pos1[0])  # [C, N] = d1[b, j, :]
+    else:
+        d0c = _pairwise_dist(pos0)[cb, ci]
+        d1c = _pairwise_dist(pos1)[cb, cj]
     table = None
     qrange = np.arange(m)[None, :]
     if ci.size * m * (n + 1) <= _TABLE_MAX:
@@ -218,6 +223,9 @@ def _mcf_core(
     # column with priority 0: it wins ties, and every candidate not strictly cheaper.
     sidx = np.arange(b)  # samples still iterating (S); lb: local sample of each edge
     lb = cb
+    lin = (lb * m + ci) * (n + 1) + cj  # flat index of each edge into key [S, M, N+1]
+    template = np.full((b, m, n + 1), np.inf)
+    template[:, :, n] = cunm * span
     for _ in range(max_iter):
         cur = prev[sidx]  # [S, M]
         prevc = np.where(cur < 0, n, cur)[lb]  # [C, M]
@@ -230,9 +238,8 @@ def _mcf_core(
             use = has & (qrange != ci[:, None])
             pen = np.where(use, np.abs(d0c - d1l), 0.0).max(axis=1)
         chat = np.rint((nl + lam * pen) * COST_SCALE)  # pen = 0 without matches
-        key = np.full((sidx.size, m, n + 1), np.inf)
-        key[:, :, n] = cunm * span
-        key.reshape(-1)[(lb * m + ci) * (n + 1) + cj] = chat * span + rc
+        key = template[: sidx.size].copy()
+        key.reshape(-1)[lin] = chat * span + rc
         best = key.argmin(axis=2)  # [S, M]
         new = np.where(best == n, -1, best)
         if cap_max is not None:
@@ -253,6 +260,7 @@ def _mcf_core(
         if not changed.all():  # converged samples are final: drop their edges
             keep_c = changed[lb]
             lb = (np.cumsum(changed) - 1)[lb[keep_c]]
+            lin = (lb * m + ci[keep_c]) * (n + 1) + cj[keep_c]
             sidx = sidx[changed]
             ci, cj, nl, rc = ci[keep_c], cj[keep_c], nl[keep_c], rc[keep_c]
             d0c, d1c = d0c[keep_c], d1c[keep_c]
