@@ -59,6 +59,17 @@ def calibrate(root: Path) -> dict:
             "f1": float(cosine_f1(_load(fs), [t])[0]),
             "paper": PAPER["cossim_f1"][PAPER_KEY[g]],
         }
+    ov = [g for g in ("open_vocab_self", "open_vocab_cross") if g in out]
+    if ov:  # the paper reports one open-vocabulary number: pool both groups
+        f1s, n = 0.0, 0
+        for g in ov:
+            k = len(_load(files["test", g]))
+            f1s, n = f1s + out[g]["f1"] * k, n + k
+        out["open_vocab"] = {
+            "threshold": float("nan"),
+            "f1": f1s / max(n, 1),
+            "paper": PAPER["cossim_f1"]["open_vocab"],
+        }
     return out
 
 

@@ -56,7 +56,9 @@ class SynthConfig:
             spread across objects.
         vl_scan: per (object, scan) offset (lighting, fusion in another scan).
         vl_view: per observation noise; vl_occlusion: extra noise times the
-            occluded fraction; max_views: views averaged into a map node.
+            occluded fraction; vl_open_vocab: factor on the view noise of the
+            open-vocabulary group (free-form prompts); max_views: views averaged
+            into a map node.
         vl_norm: norm of the written features.
 
     Open vocabulary:
@@ -110,16 +112,17 @@ class SynthConfig:
     vl_label_spread: float = 0.3
     vl_label_text: float = 0.8
     vl_rank: float = 6.0
-    vl_instance: float = 0.1
+    vl_instance: float = 0.07
     vl_instance_spread: float = 0.7
-    vl_scan: float = 0.12
-    vl_view: float = 0.22
+    vl_scan: float = 0.05
+    vl_view: float = 0.38
     vl_occlusion: float = 0.15
+    vl_open_vocab: float = 1.3
     max_views: int = 12
     vl_norm: float = 5.3
 
     n_aliases: tuple[int, int] = (2, 4)
-    p_primary: float = 0.45
+    p_primary: float = 0.4
     p_attribute: float = 0.6
     extra_rate: float = 0.6
 

@@ -208,16 +208,21 @@ class SceneRenderer:
         self.fuse = rng.random((S, max(len(room.adjacent), 1))) < cfg.p_fuse
 
     # -- features --------------------------------------------------------------
-    def view_vl(self, o: int, s: int, t: int, label: str) -> np.ndarray:
+    def view_vl(
+        self, o: int, s: int, t: int, label: str, open_vocab: bool = False
+    ) -> np.ndarray:
         """VL feature `[D]` of object o seen by pose t of scan s, prompted by label."""
         c = self.cfg
         occl = 1.0 - self.frac[s, t, o]
+        view = (c.vl_view + c.vl_occlusion * occl) * (
+            c.vl_open_vocab if open_vocab else 1.0
+        )
         return (
             c.vl_global * self.feats.glob
             + self.feats.proto[self.feats.index[label]]
             + self.inst_w[o] * self.inst[o]
             + c.vl_scan * self.scan_off[s, o]
-            + (c.vl_view + c.vl_occlusion * occl) * self.noise[s, t, o]
+            + view * self.noise[s, t, o]
         )
 
     def view_label(self, o: int, s: int, t: int, open_vocab: bool) -> str:
@@ -242,7 +247,7 @@ class SceneRenderer:
                 if self.det[s, t, o]:
                     lab = self.view_label(o, s, t, open_vocab)
                     counts[lab] = counts.get(lab, 0) + 1
-                    acc += self.view_vl(o, s, t, lab)
+                    acc += self.view_vl(o, s, t, lab, open_vocab)
                     n += 1
         label = max(counts.items(), key=lambda kv: (kv[1], kv[0]))[0]
         return acc / max(n, 1), label
@@ -326,7 +331,7 @@ class SceneRenderer:
                 a_hi[ax], b_lo[ax] = mid, mid
                 parts = [(lo, a_hi), (b_lo, hi)]
             label = self.view_label(o, s, t, open_vocab)
-            base = self.view_vl(o, s, t, label)
+            base = self.view_vl(o, s, t, label, open_vocab)
             for k, (a, b) in enumerate(parts):
                 local = (a + b) / 2 * room.size[o]
                 center = st.center[o] + self.rot[s][o] @ local
