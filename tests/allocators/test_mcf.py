@@ -214,7 +214,8 @@ def test_batched_equals_single_with_padding_and_dustbin() -> None:
         probs = [_random_problem(rng, 6, 7) for _ in range(16)]
         b, mm, nn = 16, 6, 7
         scores = torch.rand(b, mm + 1, nn + 1, dtype=torch.float64)  # junk padding
-        pos0, pos1 = torch.randn(b, mm, 3), torch.randn(b, nn, 3)
+        pos0 = torch.full((b, mm, 3), float("nan"))  # padding may hold anything
+        pos1 = torch.full((b, nn, 3), float("nan"))
         mask0 = torch.zeros(b, mm, dtype=torch.bool)
         mask1 = torch.zeros(b, nn, dtype=torch.bool)
         for s, pr in enumerate(probs):

@@ -355,10 +355,13 @@ def mcf(
         )
     m0 = torch.ones(b, m, dtype=torch.bool) if mask0 is None else mask0.bool().cpu()
     m1 = torch.ones(b, n, dtype=torch.bool) if mask1 is None else mask1.bool().cpu()
+    zero = torch.zeros((), dtype=torch.float64)
+    p0 = torch.where(m0[:, :, None], pos0.detach().cpu().double(), zero)  # padding
+    p1 = torch.where(m1[:, :, None], pos1.detach().cpu().double(), zero)  # may be NaN
     out = _mcf_core(
         s.detach().cpu().double().numpy(),
-        pos0.detach().cpu().double().numpy(),
-        pos1.detach().cpu().double().numpy(),
+        p0.numpy(),
+        p1.numpy(),
         m0.numpy(),
         m1.numpy(),
         tau,
