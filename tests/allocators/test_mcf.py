@@ -249,6 +249,8 @@ def test_without_dustbin_and_empty_inputs() -> None:
     s = torch.tensor([[[0.9, 0.1], [0.2, 0.8]]])
     pos = torch.zeros(1, 2, 3)
     assert mcf(s, pos, pos, dustbin=False).tolist() == [[0, 1]]
+    g = s.clone().requires_grad_(True)  # no grad needed, float32 accepted
+    assert mcf(g, pos, pos, dustbin=False).tolist() == [[0, 1]]
     assert mcf(
         torch.rand(2, 1, 4), torch.zeros(2, 0, 3), torch.zeros(2, 3, 3)
     ).shape == (2, 0)

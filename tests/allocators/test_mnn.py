@@ -30,8 +30,8 @@ def test_hand_made_mutual_and_threshold() -> None:
     s = torch.tensor(
         [
             [0.9, 0.1, 0.0],  # 0 <-> 0 mutual
-            [0.8, 0.3, 0.0],  # best 0, but 0 prefers row 0 -> not mutual
-            [0.0, 0.2, 0.15],  # 1 is best for 2 and 2 is best for col 1? col1: .3 > .2
+            [0.8, 0.3, 0.0],  # best col 0, but col 0 prefers row 0 -> none
+            [0.0, 0.2, 0.15],  # best col 1, but col 1 prefers row 1 (.3) -> none
             [0.0, 0.0, 0.25],  # 3 <-> 2 mutual, .25
         ]
     )[None]
