@@ -203,3 +203,18 @@ def test_cosine_matcher_sim_and_temperature():
     assert model.log_scale.grad is not None and model.dustbin.grad is not None
     with pytest.raises(ValueError):
         model(d0[..., :3], d1[..., :3])
+
+
+def test_inference_fusion_equals_training_path():
+    model = make("lightglue")
+    d0, d1, p0, p1, mask0, mask1 = batch()
+    ref = model(d0, d1, p0, p1, mask0, mask1)["log_assignment"]  # autograd path
+    with torch.no_grad():
+        fused = model(d0, d1, p0, p1, mask0, mask1)["log_assignment"]
+    torch.testing.assert_close(fused, ref, atol=1e-9, rtol=0)
+    with torch.no_grad():  # a weight update invalidates the folded weights
+        model.self_blocks[0].out_proj.weight.add_(0.5)
+        changed = model(d0, d1, p0, p1, mask0, mask1)["log_assignment"]
+    ref2 = model(d0, d1, p0, p1, mask0, mask1)["log_assignment"]
+    assert (changed - ref).abs().max() > 1e-6
+    torch.testing.assert_close(changed, ref2, atol=1e-9, rtol=0)

@@ -185,3 +185,18 @@ def test_anticlockwise_triplets_order():
     conv = TripletConv(8, heads=2, pe_dim=4).eval()
     out = conv(torch.randn(4, 8), pos, ei)
     assert out.shape == (4, 8) and torch.isfinite(out).all()
+
+
+def test_dense_reference_on_full_knn_graph_and_duplicate_edges(setup):
+    from sga.data import knn_edges
+
+    _, conv, x, pos, _ = setup
+    ei = knn_edges(pos, k=4, max_dist=None)  # every centre has 4 neighbours
+    assert torch.bincount(ei[1]).min() == 4
+    torch.testing.assert_close(
+        conv(x, pos, ei), dense_reference(conv, x, pos, ei), atol=1e-6, rtol=0
+    )
+    dup = torch.cat([ei, ei[:, :1]], dim=1)  # one edge twice
+    torch.testing.assert_close(
+        conv(x, pos, dup), dense_reference(conv, x, pos, dup), atol=1e-6, rtol=0
+    )

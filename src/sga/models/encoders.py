@@ -6,7 +6,7 @@ from __future__ import annotations
 import torch
 from torch import Tensor, nn
 
-from sga.nn.dgsa import DGSAConv, neighbour_pairs
+from sga.nn.dgsa import DGSAConv, neighbour_table
 from sga.nn.triplet import TripletConv, anticlockwise_triplets
 
 
@@ -181,10 +181,10 @@ class DGSAEncoder(NodeEncoder):
     ) -> Tensor:
         """Node descriptors `[N, D]` (see :meth:`NodeEncoder.forward`)."""
         c0 = self.initial_features(vl, text, size)
-        pairs = neighbour_pairs(edge_index, c0.shape[0])
+        table = neighbour_table(edge_index, c0.shape[0])
         c = c0
         for conv in self.convs:
-            c = conv(c, pos, edge_index, pairs)
+            c = conv(c, pos, edge_index, table)
         return self.head(torch.cat([c, c0], dim=-1))
 
 

@@ -19,7 +19,7 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
-from sga.nn.attention import CrossBlock, SelfBlock, key_mask
+from sga.nn.attention import CrossBlock, Linear, SelfBlock, key_mask
 from sga.nn.positional import LearnableFourierPositionalEncoding
 
 LOG_ZERO = -1e9  # "log 0" for padded entries: finite, exp() == 0
@@ -205,7 +205,7 @@ class MatchAssignment(nn.Module):
 
     def __init__(self, dim: int):
         super().__init__()
-        self.final_proj = nn.Linear(dim, dim)
+        self.final_proj = Linear(dim, dim)
         self.matchability = nn.Linear(dim, 1)
 
     def forward(
@@ -273,7 +273,7 @@ class LightGlue3D(nn.Module):
         self.dim, self.n_layers, self.heads = dim, layers, heads
         self.adaptive_depth, self.depth_confidence = adaptive_depth, depth_confidence
         in_dim = input_dim or dim
-        self.input_proj = nn.Linear(in_dim, dim) if in_dim != dim else nn.Identity()
+        self.input_proj = Linear(in_dim, dim) if in_dim != dim else nn.Identity()
         self.posenc = LearnableFourierPositionalEncoding(3, dim // heads, pos_gamma)
         self.self_blocks = nn.ModuleList(SelfBlock(dim, heads) for _ in range(layers))
         self.cross_blocks = nn.ModuleList(CrossBlock(dim, heads) for _ in range(layers))

@@ -1,7 +1,13 @@
 """Layers: distance-gated spatial attention, LightGlue attention blocks, encodings."""
 
-from sga.nn.attention import CrossBlock, SelfBlock, key_mask
-from sga.nn.dgsa import DGSAConv, DistanceGate, neighbour_pairs
+from sga.nn.attention import CrossBlock, Linear, SelfBlock, key_mask
+from sga.nn.dgsa import (
+    DGSAConv,
+    DistanceGate,
+    NeighbourTable,
+    neighbour_pairs,
+    neighbour_table,
+)
 from sga.nn.positional import (
     LearnableFourierPositionalEncoding,
     SinusoidalEncoding,
@@ -14,10 +20,13 @@ __all__ = [
     "DGSAConv",
     "DistanceGate",
     "LearnableFourierPositionalEncoding",
+    "Linear",
+    "NeighbourTable",
     "SelfBlock",
     "SinusoidalEncoding",
     "apply_rotary",
     "key_mask",
     "neighbour_pairs",
+    "neighbour_table",
     "sinusoidal_encoding",
 ]

@@ -3,6 +3,8 @@ D: width, H: heads, Dh: head dim."""
 
 from __future__ import annotations
 
+import math
+
 import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
@@ -24,14 +26,83 @@ def key_mask(mask: Tensor | None) -> tuple[Tensor | None, Tensor | None]:
     return allowed[:, None, None, :], has
 
 
+class Linear(nn.Module):
+    """`nn.Linear` with its weight stored transposed, `[in, out]`.
+
+    Same maths and initialisation as `nn.Linear`; ``x @ W + b`` with a contiguous
+    `[in, out]` weight is up to 2x faster on CPU for the few-row inputs of
+    batch-1 matching (MKL packs a transposed weight on every call).
+
+    Args:
+        in_features: input width.
+        out_features: output width.
+        bias: add a bias.
+    """
+
+    def __init__(self, in_features: int, out_features: int, bias: bool = True):
+        super().__init__()
+        self.in_features, self.out_features = in_features, out_features
+        self.weight = nn.Parameter(torch.empty(in_features, out_features))
+        self.bias = nn.Parameter(torch.empty(out_features)) if bias else None
+        self.reset_parameters()
+
+    def reset_parameters(self) -> None:
+        bound = 1.0 / math.sqrt(self.in_features) if self.in_features else 0.0
+        nn.init.uniform_(self.weight, -bound, bound)  # = nn.Linear's kaiming(a=5**.5)
+        if self.bias is not None:
+            nn.init.uniform_(self.bias, -bound, bound)
+
+    def forward(self, x: Tensor) -> Tensor:
+        """`[*, in]` -> `[*, out]`."""
+        x2 = x.reshape(-1, self.in_features)
+        if self.bias is None:
+            y = x2 @ self.weight
+        else:
+            y = torch.addmm(self.bias, x2, self.weight)
+        return y.view(*x.shape[:-1], self.out_features)
+
+    def extra_repr(self) -> str:
+        return f"in_features={self.in_features}, out_features={self.out_features}"
+
+
 def _ffn(dim: int) -> nn.Sequential:
     """LightGlue's update MLP on `[x || message]`."""
     return nn.Sequential(
-        nn.Linear(2 * dim, 2 * dim),
+        Linear(2 * dim, 2 * dim),
         nn.LayerNorm(2 * dim, elementwise_affine=True),
         nn.GELU(),
-        nn.Linear(2 * dim, dim),
+        Linear(2 * dim, dim),
     )
+
+
+class _FusedUpdate:
+    """Mixin: the update `x + FFN([x || W_o ctx + b_o])` of a LightGlue block.
+
+    Without autograd (inference) the output projection is folded into the first
+    FFN layer, `[x || ctx] @ [W1x ; W_o W1m] + (b1 + b_o W1m)`: the same function
+    with about 10% fewer FLOPs and weight bytes per layer. The folded weights are
+    cached and recomputed whenever a parameter changes (version counters).
+    """
+
+    ffn: nn.Sequential
+    _fuse_cache: tuple | None = None
+
+    def _update(self, x: Tensor, ctx: Tensor, out: Linear) -> Tensor:
+        """`x`, `ctx` `[T, D]` -> updated `x` `[T, D]`."""
+        if torch.is_grad_enabled():
+            return x + self.ffn(torch.cat([x, out(ctx)], -1))
+        first = self.ffn[0]
+        params = (first.weight, first.bias, out.weight, out.bias)
+        key = tuple((id(t), t._version) for t in params)
+        if self._fuse_cache is None or self._fuse_cache[0] != key:
+            d = out.weight.shape[0]
+            w1x, w1m = first.weight[:d], first.weight[d:]
+            w = torch.cat([w1x, out.weight @ w1m])  # [2D, 2D]
+            b = first.bias + out.bias @ w1m
+            self._fuse_cache = (key, w, b)
+        _, w, b = self._fuse_cache
+        h = torch.addmm(b, torch.cat([x, ctx], -1), w)
+        return x + self.ffn[1:](h)
 
 
 def _cat_tokens(x0: Tensor, x1: Tensor) -> Tensor:
@@ -45,7 +116,7 @@ def _split_tokens(x: Tensor, b: int, m: int, n: int) -> tuple[Tensor, Tensor]:
     return x[: b * m].view(b, m, d), x[b * m :].view(b, n, d)
 
 
-class SelfBlock(nn.Module):
+class SelfBlock(_FusedUpdate, nn.Module):
     """Self-attention with rotary positions + MLP update (weights shared by 0/1).
 
     Position-wise layers run on the tokens of both graphs at once; only the
@@ -61,8 +132,8 @@ class SelfBlock(nn.Module):
         if dim % heads:
             raise ValueError(f"dim={dim} not divisible by heads={heads}")
         self.heads = heads
-        self.Wqkv = nn.Linear(dim, 3 * dim)
-        self.out_proj = nn.Linear(dim, dim)
+        self.Wqkv = Linear(dim, 3 * dim)
+        self.out_proj = Linear(dim, dim)
         self.ffn = _ffn(dim)
 
     def _attend(self, qkv: Tensor, enc: Tensor, mask: Tensor | None) -> Tensor:
@@ -90,11 +161,11 @@ class SelfBlock(nn.Module):
         ctx = _cat_tokens(
             self._attend(qkv0, enc0, mask0), self._attend(qkv1, enc1, mask1)
         )
-        x = x + self.ffn(torch.cat([x, self.out_proj(ctx)], -1))
+        x = self._update(x, ctx, self.out_proj)
         return _split_tokens(x, b, m, n)
 
 
-class CrossBlock(nn.Module):
+class CrossBlock(_FusedUpdate, nn.Module):
     """LightGlue's bidirectional cross-attention (shared query/key) + MLP update.
 
     Args:
@@ -107,9 +178,9 @@ class CrossBlock(nn.Module):
         if dim % heads:
             raise ValueError(f"dim={dim} not divisible by heads={heads}")
         self.heads = heads
-        self.to_qk = nn.Linear(dim, dim)
-        self.to_v = nn.Linear(dim, dim)
-        self.to_out = nn.Linear(dim, dim)
+        self.to_qk = Linear(dim, dim)
+        self.to_v = Linear(dim, dim)
+        self.to_out = Linear(dim, dim)
         self.ffn = _ffn(dim)
 
     def forward(
@@ -140,6 +211,5 @@ class CrossBlock(nn.Module):
             m0 = m0 * has1.view(-1, 1, 1).to(m0.dtype)
         if has0 is not None:
             m1 = m1 * has0.view(-1, 1, 1).to(m1.dtype)
-        msg = self.to_out(_cat_tokens(m0, m1))
-        x = x + self.ffn(torch.cat([x, msg], -1))
+        x = self._update(x, _cat_tokens(m0, m1), self.to_out)
         return _split_tokens(x, b, m, n)

@@ -4,12 +4,13 @@ C: channels, H: heads, Dh: head dim, P: distance-encoding dim."""
 from __future__ import annotations
 
 import math
+from typing import NamedTuple
 
 import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 from torch_geometric.nn import MessagePassing
-from torch_geometric.utils import scatter, softmax
+from torch_geometric.utils import softmax
 
 from sga.nn.positional import sinusoidal_encoding
 
@@ -20,6 +21,9 @@ def neighbour_pairs(edge_index: Tensor, num_nodes: int) -> tuple[Tensor, Tensor]
     For every centre i and every ordered pair (j, k), j != k, of its neighbours this
     returns the edge ids of j -> i and k -> i. Built without a Python loop over
     nodes: edges are grouped by centre and each edge is paired with its group.
+    This is the explicit triplet list (for inspection and tests); DGSAConv works
+    on the equivalent padded :func:`neighbour_table`, which needs no `[T, C]`
+    gathers.
 
     Args:
         edge_index: `[2, E]`, row 0 = neighbour j, row 1 = centre i.
@@ -46,6 +50,31 @@ def neighbour_pairs(edge_index: Tensor, num_nodes: int) -> tuple[Tensor, Tensor]
     pos2 = start[dst_s[pos1]] + offs
     keep = (pos1 != pos2) & (src_s[pos1] != src_s[pos2])
     return perm[pos1[keep]], perm[pos2[keep]]
+
+
+class NeighbourTable(NamedTuple):
+    """Edges grouped by centre: `perm [E]` sorts the edges by centre (stable),
+    `slot [E]` is the sorted edge's place `i * K + r` in a padded `[N, K]` table of
+    neighbour slots, `k` = K, the largest in-degree."""
+
+    perm: Tensor
+    slot: Tensor
+    k: int
+
+
+def neighbour_table(edge_index: Tensor, num_nodes: int) -> NeighbourTable:
+    """Vectorised neighbour-slot table of `edge_index` `[2, E]` (see
+    :class:`NeighbourTable`); the neighbour pairs of a centre are the ordered
+    pairs of its slots."""
+    dst = edge_index[1]
+    e = dst.numel()
+    perm = torch.argsort(dst, stable=True)
+    dst_s = dst[perm]
+    deg = torch.bincount(dst, minlength=num_nodes)
+    k = int(deg.max()) if e else 0
+    start = torch.cumsum(deg, 0) - deg
+    local = torch.arange(e, device=dst.device) - start[dst_s]
+    return NeighbourTable(perm, dst_s * k + local, k)
 
 
 class DistanceGate(nn.Module):
@@ -99,7 +128,7 @@ class DGSAConv(MessagePassing):
 
     Shapes:
         - input: x `[N, C]`, pos `[N, 3]`, edge_index `[2, E]` (row 0 = neighbour j,
-          row 1 = centre i), optional precomputed :func:`neighbour_pairs`.
+          row 1 = centre i), optional precomputed :func:`neighbour_table`.
         - output: `[N, C]`.
     """
 
@@ -153,68 +182,96 @@ class DGSAConv(MessagePassing):
         x: Tensor,
         pos: Tensor,
         edge_index: Tensor,
-        pairs: tuple[Tensor, Tensor] | None = None,
+        table: NeighbourTable | None = None,
     ) -> Tensor:
-        """Update node features `[N, C]` from their neighbourhoods (see class doc)."""
-        n, c, h, dh, p = (
-            x.shape[0],
-            self.channels,
-            self.heads,
-            self.head_dim,
-            self.pe_dim,
-        )
-        src, dst = edge_index[0], edge_index[1]
-        if pairs is None:
-            pairs = neighbour_pairs(edge_index, n)
-        e_ij, e_ik = pairs
+        """Update node features `[N, C]` from their neighbourhoods (see class doc).
 
-        # one matmul for every node-side projection: q (c->n) and the c_j parts
-        lins = (
-            self.lin_key,
-            self.lin_value,
-            self.lin_query_nn,
-            self.lin_key_nn,
-            self.lin_value_nn,
-        )
-        w_node = torch.cat([self.lin_query.weight] + [m.weight[:, p:] for m in lins])
-        b_node = torch.cat([self.lin_query.bias] + [m.bias for m in lins])
-        node = F.linear(x, w_node, b_node).view(n, 6, h, dh)  # [N, 6, H, Dh]
+        `table` is :func:`neighbour_table` of `edge_index` (computed when None;
+        pass it to share it between layers).
+        """
+        n, c, h, dh = x.shape[0], self.channels, self.heads, self.head_dim
+        p = self.pe_dim
+        if table is None:
+            table = neighbour_table(edge_index, n)
+        perm, slot, k = table
+        src, dst = edge_index[0, perm], edge_index[1, perm]  # sorted by centre
+        e = src.numel()
 
+        # node-side parts of every projection (c_j part of W [PE || c_j]) and
+        # per-edge PE parts; separate matmuls keep the backward free of big cats
+        def node_part(m: nn.Linear) -> Tensor:
+            return F.linear(x, m.weight[:, p:], m.bias)
+
+        q = self.lin_query(x).view(n, h, dh)
+        kc, vc = node_part(self.lin_key).view(n, h, dh), node_part(self.lin_value)
+        vc = vc.view(n, h, dh)
         d_ij = (pos[src] - pos[dst]).norm(dim=-1)  # [E]
         pe = sinusoidal_encoding(d_ij, p, self.pe_scale, self.pe_max_period)  # [E, P]
-        w_pe = torch.cat([m.weight[:, :p] for m in lins])  # [5C, P]
-        edge = F.linear(pe, w_pe).view(-1, 5, h, dh)  # [E, 5, H, Dh]
-        g_ij = self.gate(d_ij)
+        pe_k = F.linear(pe, self.lin_key.weight[:, :p]).view(e, h, dh)
+        pe_v = F.linear(pe, self.lin_value.weight[:, :p]).view(e, h, dh)
 
         # centre -> neighbour attention through MessagePassing
         o_cn = self.propagate(
-            edge_index,
-            q=node[:, 0],
-            kc=node[:, 1],
-            vc=node[:, 2],
-            pe_k=edge[:, 0],
-            pe_v=edge[:, 1],
-            gate=g_ij,
+            torch.stack([src, dst]),
+            q=q,
+            kc=kc,
+            vc=vc,
+            pe_k=pe_k,
+            pe_v=pe_v,
+            gate=self.gate(d_ij),
             size=(n, n),
         )  # [N, H, Dh]
+        out = o_cn.reshape(n, c)
+        if k >= 2:
+            hv = [  # W' h_ij = W'^c c_j + W'^pe PE(d_ij), [E, C] each for q, k, v
+                node_part(m).index_select(0, src) + F.linear(pe, m.weight[:, :p])
+                for m in (self.lin_query_nn, self.lin_key_nn, self.lin_value_nn)
+            ]
+            out = out + self._neighbour_to_neighbour(hv, pos, src, slot, k)
+        return self.norm(x + self.lin_out(out))
 
-        # neighbour -> neighbour attention over pairs (j, k) of each centre
-        q_nn = node[src, 3] + edge[:, 2]  # [E, H, Dh] = W'_q h_ij
-        k_nn = node[src, 4] + edge[:, 3]
-        v_nn = node[src, 5] + edge[:, 4]
-        d_jk = (pos[src[e_ij]] - pos[src[e_ik]]).norm(dim=-1)  # [T]
-        beta = (q_nn[e_ij] * k_nn[e_ik]).sum(-1) / math.sqrt(dh)  # [T, H]
-        beta = beta * self.gate(d_jk).unsqueeze(-1)
-        beta = softmax(beta, e_ij, num_nodes=edge_index.shape[1])  # over k, per (i, j)
-        beta = F.dropout(beta, p=self.dropout, training=self.training)
-        o_pair = scatter(
-            v_nn[e_ik] * beta.unsqueeze(-1), e_ij, 0, dim_size=edge_index.shape[1]
-        )  # [E, H, Dh]
-        deg = torch.bincount(dst, minlength=n).clamp(min=1).to(x.dtype)
-        o_nn = scatter(o_pair, dst, 0, dim_size=n) / deg.view(n, 1, 1)  # [N, H, Dh]
+    def _neighbour_to_neighbour(
+        self, hv: list[Tensor], pos: Tensor, src: Tensor, slot: Tensor, k: int
+    ) -> Tensor:
+        """o^nn `[N, C]` from per-edge `W'_q h_ij`, `W'_k h_ij`, `W'_v h_ij` `[E, C]`.
 
-        out = self.lin_out((o_cn + o_nn).reshape(n, c))
-        return self.norm(x + out)
+        The edges (sorted by centre) are laid out in a padded table `[N, K]` of
+        neighbour slots; slot j attends to the slots `(j + r) mod K`, `r = 1..K-1`,
+        i.e. every other neighbour k != j, so all ordered pairs are K-1 shifted
+        elementwise products (no gather of `[T, C]` pair tensors). Padding and
+        duplicate sources are masked.
+        """
+        c, h, dh = self.channels, self.heads, self.head_dim
+        n = pos.shape[0]
+        if slot.numel() == n * k:  # every centre has K neighbours: a reshape
+            qry, key, val = (t.view(n, k, h, dh) for t in hv)
+            src_pad = src
+        else:
+            qry, key, val = (
+                t.new_zeros(n * k, c).index_copy(0, slot, t).view(n, k, h, dh)
+                for t in hv
+            )
+            src_pad = src.new_full((n * k,), -1).index_copy(0, slot, src)
+        sp = src_pad.view(n, k)
+        p_src = pos.new_zeros(n * k, 3).index_copy(0, slot, pos[src]).view(n, k, 3)
+        scores, dists, allowed = [], [], []
+        for r in range(1, k):
+            scores.append((qry * key.roll(-r, dims=1)).sum(-1))  # [N, K, H]
+            dists.append((p_src - p_src.roll(-r, dims=1)).norm(dim=-1))  # [N, K]
+            spr = sp.roll(-r, dims=1)
+            allowed.append((sp >= 0) & (spr >= 0) & (sp != spr))
+        beta = torch.stack(scores, 2) / math.sqrt(dh)  # [N, K, K-1, H]
+        beta = beta * self.gate(torch.stack(dists, 2)).unsqueeze(-1)
+        ok = torch.stack(allowed, 2)  # [N, K, K-1]
+        beta = beta.masked_fill(~ok.unsqueeze(-1), -1e9)
+        attn = torch.softmax(beta, dim=2)  # over k, per (i, j)
+        attn = attn * ok.any(2, keepdim=True).unsqueeze(-1).to(attn.dtype)
+        attn = F.dropout(attn, p=self.dropout, training=self.training)
+        # sum_j sum_k a_jk v_k = sum_k (sum_j a_jk) v_k: pool the weights first
+        w = sum(attn[:, :, r - 1].roll(r, dims=1) for r in range(1, k))  # [N, K, H]
+        o = (w.unsqueeze(-1) * val).sum(1)  # [N, H, Dh]
+        deg = (sp >= 0).sum(-1).clamp(min=1).to(o.dtype)
+        return (o / deg.view(n, 1, 1)).reshape(n, c)
 
     def message(
         self,
