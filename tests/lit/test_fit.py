@@ -77,7 +77,8 @@ def test_config_runs_fast_dev_run_on_cpu(config, in_workdir):
     cli = main(["fit", "--config", config, "--config", "debug/fast_dev_run.yaml"])
     assert cli.trainer.state.finished
     assert torch.isfinite(cli.trainer.callback_metrics["train/loss"])
-    assert "val/f1" in cli.trainer.callback_metrics
+    val = "val/recall@1" if config.startswith("retrieval") else "val/f1"
+    assert val in cli.trainer.callback_metrics
 
 
 def test_h_dgsa_default_sizes_are_the_papers(in_workdir):

@@ -41,6 +41,20 @@ def _adamw(params: Any) -> torch.optim.Optimizer:
     return torch.optim.AdamW(params, lr=2e-4)
 
 
+def load_prefixed_state(
+    path: str, prefixes: tuple[str, ...] = ("model.",)
+) -> dict[str, Tensor]:
+    """The tensors of a checkpoint's state_dict under the first prefix that has any,
+    with the prefix stripped (read with weights_only=True)."""
+    ckpt = torch.load(path, map_location="cpu", weights_only=True)
+    state = ckpt.get("state_dict", ckpt)
+    for prefix in prefixes:
+        out = {k[len(prefix) :]: v for k, v in state.items() if k.startswith(prefix)}
+        if out:
+            return out
+    raise KeyError(f"{path}: no state_dict keys start with any of {prefixes}")
+
+
 class PairModel(nn.Module):
     """Encoder (shared by both graphs) + matcher: a batch of pairs -> scores.
 
@@ -103,6 +117,9 @@ class AlignmentModule(L.LightningModule):
         scheduler: optional LR scheduler factory.
         mnn_threshold: score threshold of the MNN allocator (paper: 0.2 for H,
             0.1 for L).
+        init_from: path of a trained AlignmentModule checkpoint whose weights
+            (`model.*`, strict) start this model, read with weights_only=True
+            (fine-tuning; `--ckpt_path` instead resumes a run).
     """
 
     def __init__(
@@ -113,6 +130,7 @@ class AlignmentModule(L.LightningModule):
         optimizer: OptimizerCallable = _adamw,
         scheduler: LRSchedulerCallable | None = None,
         mnn_threshold: float = 0.2,
+        init_from: str | None = None,
     ) -> None:
         super().__init__()
         # Under LightningCLI the hyper-parameters are the plain config (class_path
@@ -122,6 +140,8 @@ class AlignmentModule(L.LightningModule):
         for key in [k for k, v in self.hparams.items() if not _is_plain(v)]:
             del self.hparams[key]
         self.model = PairModel(encoder, matcher)
+        if init_from is not None:  # e.g. fine-tune an F2S model on S2S
+            self.model.load_state_dict(load_prefixed_state(init_from, ("model.",)))
         self.loss = loss
         self.optimizer_factory = optimizer
         self.scheduler_factory = scheduler
