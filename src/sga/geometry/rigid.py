@@ -1,0 +1,150 @@
+"""Rigid fits of point correspondences: Kabsch/Umeyama and RANSAC. C: correspondences.
+
+All transforms map source onto target: `x_target = R @ x_source + t`, returned as
+4x4 float64 matrices `T = [[R, t], [0, 1]]`. Pure numpy (no open3d), so the
+alignment of two scene graphs' node centres stays cheap.
+"""
+
+from __future__ import annotations
+
+import itertools
+from dataclasses import dataclass
+
+import numpy as np
+
+from sga.data.errors import DataError
+
+
+def kabsch(
+    source: np.ndarray, target: np.ndarray, weights: np.ndarray | None = None
+) -> np.ndarray:
+    """Least-squares rigid transform `[4, 4]` taking `source` `[C, 3]` to `target`.
+
+    Minimises `sum_c w_c |R s_c + t - t_c|^2` over rotations (det R = +1, the
+    reflection case of the SVD is corrected) and translations (Kabsch 1976,
+    Umeyama 1991 without scale). Needs at least 3 non-collinear points for a
+    unique rotation; with fewer (or collinear ones) some minimiser is returned.
+    """
+    s = np.asarray(source, dtype=np.float64).reshape(-1, 3)
+    t = np.asarray(target, dtype=np.float64).reshape(-1, 3)
+    if s.shape != t.shape:
+        raise DataError(f"{len(s)} source vs {len(t)} target points", field="target")
+    T = np.eye(4)
+    if len(s) == 0:
+        return T
+    w = np.ones(len(s)) if weights is None else np.asarray(weights, np.float64)
+    w = w / max(w.sum(), 1e-300)
+    cs, ct = w @ s, w @ t
+    H = (s - cs).T @ ((t - ct) * w[:, None])  # [3, 3]
+    U, _, Vt = np.linalg.svd(H)
+    d = np.sign(np.linalg.det(Vt.T @ U.T)) or 1.0
+    R = Vt.T @ np.diag([1.0, 1.0, d]) @ U.T
+    T[:3, :3] = R
+    T[:3, 3] = ct - R @ cs
+    return T
+
+
+def apply(T: np.ndarray, points: np.ndarray) -> np.ndarray:
+    """Points `[P, 3]` moved by the 4x4 transform `T`."""
+    p = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+    return p @ T[:3, :3].T + T[:3, 3]
+
+
+@dataclass
+class RigidFit:
+    """Result of :func:`ransac_rigid`.
+
+    Attributes:
+        transformation: `[4, 4]` float64, maps source onto target.
+        inliers: `[C]` bool, correspondences within the threshold after the refit.
+        num_inliers: `inliers.sum()`.
+        rmse: root mean square residual of the inliers (NaN when there are none).
+        iterations: minimal samples drawn.
+    """
+
+    transformation: np.ndarray
+    inliers: np.ndarray
+    num_inliers: int
+    rmse: float
+    iterations: int
+
+
+def _residuals(T: np.ndarray, s: np.ndarray, t: np.ndarray) -> np.ndarray:
+    return np.linalg.norm(apply(T, s) - t, axis=1)
+
+
+def _score(T: np.ndarray, s: np.ndarray, t: np.ndarray, thr: float):
+    """(inlier count, MSAC cost) of a hypothesis; larger count then lower cost wins."""
+    r = _residuals(T, s, t)
+    ok = r < thr
+    return int(ok.sum()), float((np.minimum(r, thr) ** 2).sum()), ok
+
+
+def ransac_rigid(
+    source: np.ndarray,
+    target: np.ndarray,
+    threshold: float = 0.2,
+    iterations: int = 1000,
+    seed: int = 0,
+    refits: int = 3,
+    min_spread: float = 1e-3,
+) -> RigidFit:
+    """Robust rigid fit: RANSAC over minimal 3-point sets + Kabsch refit on inliers.
+
+    Each iteration fits :func:`kabsch` to 3 distinct correspondences (skipping
+    near-collinear triples whose triangle area is below `min_spread` m^2) and
+    counts the correspondences whose residual is below `threshold`; the
+    hypothesis with most inliers (ties: lowest truncated squared residual, MSAC)
+    is refitted by least squares on its inliers `refits` times. With fewer than 3
+    correspondences, the identity is returned with no inliers.
+
+    Args:
+        source: `[C, 3]` points (e.g. matched node centres of graph A).
+        target: `[C, 3]` their putative partners (graph B).
+        threshold: inlier distance (units of the points, metres for scene graphs).
+        iterations: minimal samples drawn (all triples when there are fewer).
+        seed: seed of the sampling.
+        refits: least-squares refits on the growing inlier set.
+        min_spread: smallest triangle area of a minimal sample.
+
+    Returns:
+        A :class:`RigidFit`.
+    """
+    s = np.asarray(source, dtype=np.float64).reshape(-1, 3)
+    t = np.asarray(target, dtype=np.float64).reshape(-1, 3)
+    if s.shape != t.shape:
+        raise DataError(f"{len(s)} source vs {len(t)} target points", field="target")
+    c = len(s)
+    if c < 3:
+        return RigidFit(np.eye(4), np.zeros(c, dtype=bool), 0, float("nan"), 0)
+    rng = np.random.default_rng(seed)
+    n_all = c * (c - 1) * (c - 2) // 6
+    if n_all <= iterations:  # every triple, in a fixed order
+        triples = np.array(list(itertools.combinations(range(c), 3)))
+    else:
+        triples = np.stack([rng.choice(c, 3, replace=False) for _ in range(iterations)])
+    best = (-1, np.inf, None, None)
+    for tri in triples:
+        a, b, d = s[tri]
+        if 0.5 * np.linalg.norm(np.cross(b - a, d - a)) < min_spread:
+            continue
+        T = kabsch(s[tri], t[tri])
+        n, cost, ok = _score(T, s, t, threshold)
+        if n > best[0] or (n == best[0] and cost < best[1]):
+            best = (n, cost, T, ok)
+    if best[2] is None:  # every triple degenerate
+        return RigidFit(
+            np.eye(4), np.zeros(c, dtype=bool), 0, float("nan"), len(triples)
+        )
+    T, ok = best[2], best[3]
+    for _ in range(refits):
+        if ok.sum() < 3:
+            break
+        T_new = kabsch(s[ok], t[ok])
+        n, _, ok_new = _score(T_new, s, t, threshold)
+        if n < ok.sum():
+            break
+        T, ok = T_new, ok_new
+    r = _residuals(T, s, t)
+    rmse = float(np.sqrt((r[ok] ** 2).mean())) if ok.any() else float("nan")
+    return RigidFit(T, ok, int(ok.sum()), rmse, len(triples))
