@@ -112,8 +112,8 @@ def bench_encoder(enc: torch.nn.Module, big: dict, one: dict, repeats: int) -> d
         f1 = timeit(lambda: enc(**x_one), 10 * repeats, warmup=3)
     b = big["b"]
     return {
-        "fwd_bwd_b64_wall_ms": fb["wall_ms"],
-        "fwd_bwd_b64_cpu_ms": fb["cpu_ms"],
+        "fwd_bwd_wall_ms": fb["wall_ms"],
+        "fwd_bwd_cpu_ms": fb["cpu_ms"],
         "pairs_per_s_wall": 1e3 * b / fb["wall_ms"],
         "pairs_per_s_cpu": 1e3 * b / fb["cpu_ms"],
         "fwd_b1_wall_ms_per_pair": f1["wall_ms"],
@@ -157,14 +157,14 @@ def bench_matcher(
         f1 = timeit(lambda: matcher(**x_one), 10 * repeats, warmup=3)
     b = big["b"]
     return {
-        "fwd_bwd_b64_wall_ms": fb["wall_ms"],
-        "fwd_bwd_b64_cpu_ms": fb["cpu_ms"],
+        "fwd_bwd_wall_ms": fb["wall_ms"],
+        "fwd_bwd_cpu_ms": fb["cpu_ms"],
         "pairs_per_s_wall": 1e3 * b / fb["wall_ms"],
         "pairs_per_s_cpu": 1e3 * b / fb["cpu_ms"],
         "fwd_b1_wall_ms_per_pair": f1["wall_ms"],
         "fwd_b1_cpu_ms_per_pair": f1["cpu_ms"],
-        "fwd_b64_wall_ms_per_pair": f64["wall_ms"] / b,
-        "fwd_b64_cpu_ms_per_pair": f64["cpu_ms"] / b,
+        "fwd_batch_wall_ms_per_pair": f64["wall_ms"] / b,
+        "fwd_batch_cpu_ms_per_pair": f64["cpu_ms"] / b,
     }
 
 
@@ -206,8 +206,8 @@ def bench_kornia(b: int, repeats: int, gen: torch.Generator) -> dict | None:
         "version": kornia.__version__,
         "fwd_b1_wall_ms_per_pair": f1["wall_ms"],
         "fwd_b1_cpu_ms_per_pair": f1["cpu_ms"],
-        "fwd_b64_wall_ms_per_pair": f64["wall_ms"] / b,
-        "fwd_b64_cpu_ms_per_pair": f64["cpu_ms"] / b,
+        "fwd_batch_wall_ms_per_pair": f64["wall_ms"] / b,
+        "fwd_batch_cpu_ms_per_pair": f64["cpu_ms"] / b,
     }
 
 
@@ -277,9 +277,9 @@ def main(argv: list[str] | None = None) -> None:
     print("|---|---|---|---|---|---|---|")
     for r in rows:
         fb = (
-            f"{fmt(r.get('fwd_bwd_b64_wall_ms'), 0)} / "
-            f"{fmt(r.get('fwd_bwd_b64_cpu_ms'), 0)}"
-            if "fwd_bwd_b64_wall_ms" in r
+            f"{fmt(r.get('fwd_bwd_wall_ms'), 0)} / "
+            f"{fmt(r.get('fwd_bwd_cpu_ms'), 0)}"
+            if "fwd_bwd_wall_ms" in r
             else "–"
         )
         pps = (
@@ -292,9 +292,9 @@ def main(argv: list[str] | None = None) -> None:
             f"{fmt(r['fwd_b1_cpu_ms_per_pair'], 2)}"
         )
         f64 = (
-            f"{fmt(r['fwd_b64_wall_ms_per_pair'], 2)} / "
-            f"{fmt(r['fwd_b64_cpu_ms_per_pair'], 2)}"
-            if "fwd_b64_wall_ms_per_pair" in r
+            f"{fmt(r['fwd_batch_wall_ms_per_pair'], 2)} / "
+            f"{fmt(r['fwd_batch_cpu_ms_per_pair'], 2)}"
+            if "fwd_batch_wall_ms_per_pair" in r
             else "–"
         )
         print(

@@ -218,3 +218,7 @@ def test_inference_fusion_equals_training_path():
     ref2 = model(d0, d1, p0, p1, mask0, mask1)["log_assignment"]
     assert (changed - ref).abs().max() > 1e-6
     torch.testing.assert_close(changed, ref2, atol=1e-9, rtol=0)
+    model.float()  # new storage and dtype: folded again
+    with torch.no_grad():
+        f32 = model(d0.float(), d1.float(), p0.float(), p1.float(), mask0, mask1)
+    torch.testing.assert_close(f32["log_assignment"].double(), ref2, atol=1e-4, rtol=0)

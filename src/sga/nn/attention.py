@@ -81,7 +81,8 @@ class _FusedUpdate:
     Without autograd (inference) the output projection is folded into the first
     FFN layer, `[x || ctx] @ [W1x ; W_o W1m] + (b1 + b_o W1m)`: the same function
     with about 10% fewer FLOPs and weight bytes per layer. The folded weights are
-    cached and recomputed whenever a parameter changes (version counters).
+    cached and recomputed whenever a parameter changes (version counter, storage,
+    dtype).
     """
 
     ffn: nn.Sequential
@@ -93,7 +94,7 @@ class _FusedUpdate:
             return x + self.ffn(torch.cat([x, out(ctx)], -1))
         first = self.ffn[0]
         params = (first.weight, first.bias, out.weight, out.bias)
-        key = tuple((id(t), t._version) for t in params)
+        key = tuple((id(t), t._version, t.data_ptr(), t.dtype) for t in params)
         if self._fuse_cache is None or self._fuse_cache[0] != key:
             d = out.weight.shape[0]
             w1x, w1m = first.weight[:d], first.weight[d:]
@@ -101,7 +102,8 @@ class _FusedUpdate:
             b = first.bias + out.bias @ w1m
             self._fuse_cache = (key, w, b)
         _, w, b = self._fuse_cache
-        h = torch.addmm(b, torch.cat([x, ctx], -1), w)
+        d = x.shape[-1]
+        h = torch.addmm(b, x, w[:d]).addmm_(ctx, w[d:])  # = [x || ctx] @ w + b
         return x + self.ffn[1:](h)
 
 
@@ -137,11 +139,12 @@ class SelfBlock(_FusedUpdate, nn.Module):
         self.ffn = _ffn(dim)
 
     def _attend(self, qkv: Tensor, enc: Tensor, mask: Tensor | None) -> Tensor:
-        """`[B, N, 3D]` -> context `[B, N, D]`."""
-        qkv = qkv.unflatten(-1, (self.heads, -1, 3)).transpose(1, 2)  # [B,H,N,Dh,3]
-        q, k, v = qkv[..., 0], qkv[..., 1], qkv[..., 2]
-        q, k = apply_rotary(enc, q), apply_rotary(enc, k)
-        ctx = F.scaled_dot_product_attention(q, k, v, attn_mask=mask)
+        """`[B, N, 3D]` (q, k, v blocks of H heads) -> context `[B, N, D]`."""
+        b, n = qkv.shape[:2]
+        dh = qkv.shape[-1] // (3 * self.heads)
+        qkv = qkv.view(b, n, 3, self.heads, dh).permute(2, 0, 3, 1, 4)  # [3,B,H,N,Dh]
+        qk = apply_rotary(enc, qkv[:2])  # q and k in one op
+        ctx = F.scaled_dot_product_attention(qk[0], qk[1], qkv[2], attn_mask=mask)
         return ctx.transpose(1, 2).flatten(start_dim=-2)
 
     def forward(
@@ -178,8 +181,7 @@ class CrossBlock(_FusedUpdate, nn.Module):
         if dim % heads:
             raise ValueError(f"dim={dim} not divisible by heads={heads}")
         self.heads = heads
-        self.to_qk = Linear(dim, dim)
-        self.to_v = Linear(dim, dim)
+        self.to_qkv = Linear(dim, 2 * dim)  # LightGlue's to_qk and to_v, stacked
         self.to_out = Linear(dim, dim)
         self.ffn = _ffn(dim)
 
@@ -195,14 +197,15 @@ class CrossBlock(_FusedUpdate, nn.Module):
         """Update `x0 [B, M, D]`, `x1 [B, N, D]`; masks/flags from :func:`key_mask`."""
         b, m, n = x0.shape[0], x0.shape[1], x1.shape[1]
         x = _cat_tokens(x0, x1)
-        qkv = torch.cat([self.to_qk(x), self.to_v(x)], -1)
-        qkv0, qkv1 = _split_tokens(qkv, b, m, n)
+        qkv0, qkv1 = _split_tokens(self.to_qkv(x), b, m, n)
 
-        def heads(t: Tensor) -> Tensor:
-            return t.unflatten(-1, (self.heads, -1)).transpose(1, 2)  # [B, H, *, Dh]
+        def heads(t: Tensor) -> tuple[Tensor, Tensor]:
+            bb, nn_ = t.shape[:2]
+            dh = t.shape[-1] // (2 * self.heads)
+            t = t.view(bb, nn_, 2, self.heads, dh).permute(2, 0, 3, 1, 4)
+            return t[0], t[1]  # qk, v: [B, H, *, Dh]
 
-        qk0, v0 = heads(qkv0[..., : x.shape[-1]]), heads(qkv0[..., x.shape[-1] :])
-        qk1, v1 = heads(qkv1[..., : x.shape[-1]]), heads(qkv1[..., x.shape[-1] :])
+        (qk0, v0), (qk1, v1) = heads(qkv0), heads(qkv1)
         m0 = F.scaled_dot_product_attention(qk0, qk1, v1, attn_mask=mask1)
         m1 = F.scaled_dot_product_attention(qk1, qk0, v0, attn_mask=mask0)
         m0 = m0.transpose(1, 2).flatten(start_dim=-2)  # [B, M, D]
