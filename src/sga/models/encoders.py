@@ -112,11 +112,39 @@ class FFNEncoder(NodeEncoder):
     Args:
         layers: hidden layers of the FFN (>= 1).
         dropout: dropout between layers.
-        **kwargs: :class:`NodeEncoder` arguments.
+        vl_dim: vision-language feature width (see :class:`NodeEncoder`).
+        text_dim: text feature width.
+        use_vl: use the vision-language features.
+        use_text: use the text features.
+        use_size: use the box size.
+        width: internal width.
+        out_dim: descriptor width.
+        size_hidden: size FFN width.
     """
 
-    def __init__(self, layers: int = 2, dropout: float = 0.1, **kwargs):
-        super().__init__(**kwargs)
+    def __init__(
+        self,
+        vl_dim: int = 256,
+        text_dim: int = 384,
+        use_vl: bool = True,
+        use_text: bool = True,
+        use_size: bool = True,
+        width: int = 512,
+        out_dim: int = 512,
+        size_hidden: int = 64,
+        layers: int = 2,
+        dropout: float = 0.1,
+    ):
+        super().__init__(
+            vl_dim=vl_dim,
+            text_dim=text_dim,
+            use_vl=use_vl,
+            use_text=use_text,
+            use_size=use_size,
+            width=width,
+            out_dim=out_dim,
+            size_hidden=size_hidden,
+        )
         blocks: list[nn.Module] = []
         for _ in range(max(layers, 1) - 1):
             blocks += [
@@ -152,19 +180,42 @@ class DGSAEncoder(NodeEncoder):
         dropout: attention and head dropout.
         pe_dim: distance encoding width.
         pe_scale: distance scale before the sinusoidal encoding.
-        **kwargs: :class:`NodeEncoder` arguments.
+        vl_dim: vision-language feature width (see :class:`NodeEncoder`).
+        text_dim: text feature width.
+        use_vl: use the vision-language features.
+        use_text: use the text features.
+        use_size: use the box size.
+        width: internal width.
+        out_dim: descriptor width.
+        size_hidden: size FFN width.
     """
 
     def __init__(
         self,
+        vl_dim: int = 256,
+        text_dim: int = 384,
+        use_vl: bool = True,
+        use_text: bool = True,
+        use_size: bool = True,
+        width: int = 512,
+        out_dim: int = 512,
+        size_hidden: int = 64,
         heads: int = 8,
         layers: int = 4,
         dropout: float = 0.1,
         pe_dim: int = 32,
         pe_scale: float = 10.0,
-        **kwargs,
     ):
-        super().__init__(**kwargs)
+        super().__init__(
+            vl_dim=vl_dim,
+            text_dim=text_dim,
+            use_vl=use_vl,
+            use_text=use_text,
+            use_size=use_size,
+            width=width,
+            out_dim=out_dim,
+            size_hidden=size_hidden,
+        )
         self.convs = nn.ModuleList(
             DGSAConv(self.width, heads, dropout, pe_dim=pe_dim, pe_scale=pe_scale)
             for _ in range(layers)
@@ -197,19 +248,42 @@ class TGNNEncoder(NodeEncoder):
         dropout: attention and head dropout.
         pe_dim: distance / angle encoding width.
         pe_scale: distance scale before the sinusoidal encoding.
-        **kwargs: :class:`NodeEncoder` arguments.
+        vl_dim: vision-language feature width (see :class:`NodeEncoder`).
+        text_dim: text feature width.
+        use_vl: use the vision-language features.
+        use_text: use the text features.
+        use_size: use the box size.
+        width: internal width.
+        out_dim: descriptor width.
+        size_hidden: size FFN width.
     """
 
     def __init__(
         self,
+        vl_dim: int = 256,
+        text_dim: int = 384,
+        use_vl: bool = True,
+        use_text: bool = True,
+        use_size: bool = True,
+        width: int = 512,
+        out_dim: int = 512,
+        size_hidden: int = 64,
         heads: int = 8,
         layers: int = 4,
         dropout: float = 0.1,
         pe_dim: int = 32,
         pe_scale: float = 10.0,
-        **kwargs,
     ):
-        super().__init__(**kwargs)
+        super().__init__(
+            vl_dim=vl_dim,
+            text_dim=text_dim,
+            use_vl=use_vl,
+            use_text=use_text,
+            use_size=use_size,
+            width=width,
+            out_dim=out_dim,
+            size_hidden=size_hidden,
+        )
         self.convs = nn.ModuleList(
             TripletConv(self.width, heads, dropout, pe_dim=pe_dim, pe_scale=pe_scale)
             for _ in range(layers)
