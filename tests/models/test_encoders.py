@@ -140,3 +140,30 @@ def test_default_paper_config_shapes():
         pos, knn_edges(pos), torch.randn(6, 256), torch.randn(6, 384), torch.rand(6, 3)
     )
     assert out.shape == (6, 512)
+
+
+def test_real_topology_map_rigid_invariance(real_topology_map):
+    from sga.data.io import read_topology_map
+
+    g = read_topology_map(real_topology_map)
+    g.knn_edges(k=4, max_dist=3.0)
+    pos = g.pos.double()
+    vl, text = g.vl.double(), g.text.double()
+    torch.manual_seed(0)
+    enc = (
+        DGSAEncoder(
+            vl_dim=vl.shape[1],
+            text_dim=text.shape[1],
+            width=32,
+            out_dim=16,
+            heads=4,
+            layers=2,
+        )
+        .double()
+        .eval()
+    )
+    out = enc(pos, g.edge_index, vl, text, g.size.double())
+    assert out.shape == (g.num_nodes, 16) and torch.isfinite(out).all()
+    rot = rot_z(0.3) @ rot_x(0.9) @ rot_y(-0.5)
+    moved = enc(pos @ rot.T + 7.0, g.edge_index, vl, text, g.size.double())
+    torch.testing.assert_close(moved, out, atol=1e-6, rtol=0)

@@ -245,7 +245,9 @@ class LightGlue3D(nn.Module):
     :class:`MatchAssignment` head; heads of earlier layers are evaluated for deep
     supervision (training, or ``return_layers=True``). With ``adaptive_depth``,
     inference stops after a layer once the fraction of confident real tokens
-    exceeds ``depth_confidence`` (LightGlue's rule); when off it changes nothing.
+    (over the whole batch: all pairs stop together) exceeds ``depth_confidence``
+    (LightGlue's rule; the token heads are trained by ``confidence_loss``); when
+    off it changes nothing.
 
     Args:
         dim: width D.
