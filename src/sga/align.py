@@ -1,0 +1,581 @@
+"""`python -m sga.align A.json B.json`: correspondences and the rigid transform B<-A.
+
+M/N: nodes of graph A (0) / B (1), C: candidate correspondences.
+
+Pipeline (:func:`align`):
+
+1. Matching. ``--zero-shot`` (default): VLM+Bert cosine, the best zero-shot method
+   of the paper (:mod:`sga.baselines`): the cosine of the concatenated,
+   L2-normalised visual and text features; every node of A proposes its `topk`
+   most similar nodes of B above `threshold` as candidates. ``--ckpt``:
+   ``Aligner.load(ckpt).match(...)`` with the MCF or MNN allocator; its matches are
+   the candidates.
+2. Geometric verification: the rigid transform B<-A is fitted to the candidates'
+   node centres by RANSAC over minimal 3-point sets with a least-squares (Kabsch)
+   refit on the inliers (:func:`sga.geometry.rigid.ransac_rigid`, inlier distance
+   `inlier_threshold`, 0.2 m by default).
+3. Re-association: every node of A, moved by the transform, takes the nearest node
+   of B within `inlier_threshold` whose feature cosine is at least
+   `min_similarity` (or none); many-to-one is allowed, as in ScanNet-SG. The
+   transform is refitted (Kabsch) on these matches and the association repeated
+   until it no longer changes (at most 5 times).
+
+With fewer than 3 candidates or no consistent triple there is no transform: the
+matches of step 1 are returned unverified (``"verified": false``).
+
+Text features: the models and the zero-shot threshold work in 384-d SBERT space
+(all-MiniLM-L6-v2, :func:`sga.data.text.embed_texts`), while the released JSON
+maps carry 768-d text embeddings of the label names; graphs whose text dimension
+is not the expected one are re-embedded from their names (said on stderr).
+
+The result JSON holds the matches (ids, indices, score, feature similarity,
+residual distance), the 4x4 transform B<-A, the inlier count and, with ground
+truth (``--gt`` / ``--gt-by-id``), accuracy/precision/recall/F1.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+from typing import Any, Literal
+
+import numpy as np
+import torch
+
+from sga.data.errors import DataError
+from sga.data.scene_graph import SceneGraph
+from sga.geometry.rigid import apply, kabsch, ransac_rigid
+
+ZERO_SHOT_THRESHOLD = 0.8  # VLM+Bert cosine (sga.baselines.DEFAULT_PARAMS)
+
+
+@dataclass
+class Alignment:
+    """Result of :func:`align`.
+
+    Attributes:
+        matches0: `[M]` long, index into graph B or -1.
+        scores: `[M]` method score of each match (cosine zero-shot, match
+            probability with a checkpoint; NaN where unmatched).
+        similarity: `[M]` feature cosine of each match (NaN where unmatched).
+        distance: `[M]` residual |T a - b| in metres (NaN where unmatched or
+            unverified).
+        transformation: `[4, 4]` float64 B<-A, or None when not verified.
+        num_inliers: RANSAC inliers among the candidates.
+        num_candidates: candidate correspondences handed to RANSAC.
+        verified: whether a transform was found and used to re-associate.
+        info: plain details (method, thresholds, notes).
+    """
+
+    matches0: np.ndarray
+    scores: np.ndarray
+    similarity: np.ndarray
+    distance: np.ndarray
+    transformation: np.ndarray | None
+    num_inliers: int
+    num_candidates: int
+    verified: bool
+    info: dict = field(default_factory=dict)
+
+
+# ---------------------------------------------------------------------------
+# features
+
+
+def _has_names(graph: SceneGraph) -> bool:
+    return graph.num_nodes > 0 and all(n.strip() for n in graph.names)
+
+
+def _source(graph: SceneGraph, default: str) -> str:
+    return str(graph.meta.get("source", default))
+
+
+def with_text_dim(
+    graph: SceneGraph, dim: int, name: str = "graph", notes: list[str] | None = None
+) -> SceneGraph:
+    """`graph` with `dim`-d text features, re-embedding the names with SBERT if needed.
+
+    Raises:
+        DataError: naming the file and field when the text dimension differs and
+            cannot be fixed (no label names, or `dim` is not SBERT's 384).
+    """
+    from sga.data.text import TEXT_DIM, embed_texts
+
+    got = None if graph.text is None else graph.text.shape[1]
+    if got == dim:
+        return graph
+    src = _source(graph, name)
+    if dim != TEXT_DIM or not _has_names(graph):
+        why = "no label names to re-embed" if dim == TEXT_DIM else "not SBERT's 384"
+        raise DataError(
+            f"{got}-d text features, {dim}-d expected ({why})",
+            path=src,
+            field="text_embedding",
+        )
+    if notes is not None:
+        notes.append(
+            f"{src}: {got}-d text features re-embedded from the label names "
+            f"with SBERT ({TEXT_DIM}-d)"
+        )
+    text = torch.from_numpy(embed_texts(graph.names)).to(graph.pos.dtype)
+    return replace(graph, text=text, meta=dict(graph.meta))
+
+
+def _check_vl(graph: SceneGraph, dim: int | None, name: str) -> None:
+    got = 0 if graph.vl is None else graph.vl.shape[1]
+    if dim is not None and got != dim:
+        raise DataError(
+            f"{got}-d visual features, {dim}-d expected",
+            path=_source(graph, name),
+            field="visual_embedding",
+        )
+
+
+def zero_shot_similarity(graph0: SceneGraph, graph1: SceneGraph) -> torch.Tensor:
+    """VLM+Bert cosine `[M, N]`: mean of the visual and the text cosines.
+
+    Uses the parts both graphs carry (see :func:`sga.baselines.normalized_concat`).
+    """
+    from sga.baselines import cosine_matrix, normalized_concat
+
+    parts0, parts1 = [], []
+    for key in ("vl", "text"):
+        a, b = getattr(graph0, key), getattr(graph1, key)
+        if a is None or b is None or a.shape[1] == 0 or b.shape[1] == 0:
+            continue
+        if a.shape[1] != b.shape[1]:
+            field = "visual_embedding" if key == "vl" else "text_embedding"
+            raise DataError(
+                f"{b.shape[1]}-d features, graph A has {a.shape[1]}-d",
+                path=_source(graph1, "graph B"),
+                field=field,
+            )
+        parts0.append(a)
+        parts1.append(b)
+    if not parts0:
+        raise DataError(
+            "neither graph pair shares visual or text features",
+            path=_source(graph1, "graph B"),
+            field="visual_embedding",
+        )
+    f0, f1 = normalized_concat(parts0), normalized_concat(parts1)
+    return cosine_matrix(f0[None], f1[None])[0]
+
+
+def candidates_topk(sim: torch.Tensor, threshold: float, topk: int) -> np.ndarray:
+    """Candidate pairs `[C, 2]` (i, j): the `topk` best j per i with sim > threshold."""
+    m, n = sim.shape
+    if m == 0 or n == 0 or topk <= 0:
+        return np.zeros((0, 2), dtype=np.int64)
+    k = min(topk, n)
+    val, idx = sim.topk(k, dim=1)  # [M, K]
+    i = torch.arange(m)[:, None].expand(m, k)
+    keep = val > threshold
+    return torch.stack([i[keep], idx[keep]], dim=1).numpy().astype(np.int64)
+
+
+# ---------------------------------------------------------------------------
+# geometric verification
+
+
+def reassociate(
+    pos0: np.ndarray,
+    pos1: np.ndarray,
+    T: np.ndarray,
+    sim: np.ndarray,
+    radius: float,
+    min_similarity: float,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Nearest node of B within `radius` of each moved node of A, similarity-gated.
+
+    Args:
+        pos0: `[M, 3]` node centres of A.
+        pos1: `[N, 3]` node centres of B.
+        T: `[4, 4]` transform B<-A.
+        sim: `[M, N]` feature similarity; pairs below `min_similarity` are no
+            candidates.
+        radius: largest distance of a match.
+        min_similarity: smallest similarity of a match.
+
+    Returns:
+        matches0 `[M]` long (-1 = none) and distance `[M]` (NaN = none).
+    """
+    m = len(pos0)
+    out = np.full(m, -1, dtype=np.int64)
+    dist = np.full(m, np.nan)
+    if m == 0 or len(pos1) == 0:
+        return out, dist
+    d = np.linalg.norm(apply(T, pos0)[:, None, :] - pos1[None, :, :], axis=2)
+    d = np.where((d < radius) & (sim >= min_similarity), d, np.inf)  # [M, N]
+    j = d.argmin(axis=1)
+    ok = np.isfinite(d[np.arange(m), j])
+    out[ok], dist[ok] = j[ok], d[np.arange(m), j][ok]
+    return out, dist
+
+
+def verify(
+    pos0: np.ndarray,
+    pos1: np.ndarray,
+    candidates: np.ndarray,
+    sim: np.ndarray,
+    inlier_threshold: float = 0.2,
+    min_similarity: float = 0.5,
+    iterations: int = 1000,
+    seed: int = 0,
+    refits: int = 5,
+) -> tuple[np.ndarray | None, int, np.ndarray, np.ndarray]:
+    """RANSAC + Kabsch on candidate centres, then re-association (module docstring).
+
+    Returns:
+        (transform `[4, 4]` or None, RANSAC inliers, matches0 `[M]`, distance `[M]`).
+    """
+    m = len(pos0)
+    if len(candidates) < 3:
+        return None, 0, np.full(m, -1, np.int64), np.full(m, np.nan)
+    i, j = candidates[:, 0], candidates[:, 1]
+    fit = ransac_rigid(pos0[i], pos1[j], inlier_threshold, iterations, seed)
+    if fit.num_inliers < 3:
+        return None, fit.num_inliers, np.full(m, -1, np.int64), np.full(m, np.nan)
+    T = fit.transformation
+    matches0, dist = reassociate(pos0, pos1, T, sim, inlier_threshold, min_similarity)
+    for _ in range(refits):  # refit on the associations until they settle
+        ok = matches0 >= 0
+        if ok.sum() < 3:
+            break
+        T_new = kabsch(pos0[ok], pos1[matches0[ok]])
+        m_new, d_new = reassociate(
+            pos0, pos1, T_new, sim, inlier_threshold, min_similarity
+        )
+        if (m_new >= 0).sum() < ok.sum():
+            break  # the refit lost matches: keep the previous solution
+        stable = np.array_equal(m_new, matches0)
+        T, matches0, dist = T_new, m_new, d_new
+        if stable:
+            break
+    return T, fit.num_inliers, matches0, dist
+
+
+# ---------------------------------------------------------------------------
+# the pipeline
+
+
+def align(
+    graph0: SceneGraph,
+    graph1: SceneGraph,
+    aligner: Any | None = None,
+    allocator: Literal["mcf", "mnn"] = "mcf",
+    threshold: float = ZERO_SHOT_THRESHOLD,
+    topk: int = 3,
+    inlier_threshold: float = 0.2,
+    min_similarity: float = 0.5,
+    iterations: int = 1000,
+    seed: int = 0,
+    keep_text: bool = False,
+    notes: list[str] | None = None,
+) -> Alignment:
+    """Match graph A (`graph0`) to graph B (`graph1`) and fit the transform B<-A.
+
+    Args:
+        graph0: graph A.
+        graph1: graph B.
+        aligner: a :class:`sga.Aligner`; None = zero-shot VLM+Bert cosine.
+        allocator: allocator of the aligner (``"mcf"`` or ``"mnn"``).
+        threshold: zero-shot cosine a candidate must exceed.
+        topk: zero-shot candidates per node of A.
+        inlier_threshold: RANSAC inlier distance and association radius (metres).
+        min_similarity: smallest feature cosine of a re-associated match.
+        iterations: RANSAC minimal samples.
+        seed: RANSAC seed.
+        keep_text: zero-shot only: use the graphs' own text features even when
+            they are not 384-d SBERT (both graphs must then agree).
+        notes: list that receives human-readable notes (re-embedding, fallbacks).
+
+    Returns:
+        An :class:`Alignment`.
+
+    Raises:
+        DataError: feature dimensions that do not fit the checkpoint or each other.
+    """
+    from sga.data.text import TEXT_DIM
+
+    notes = [] if notes is None else notes
+    info: dict[str, Any] = {
+        "method": "zero_shot_vlm_bert" if aligner is None else "checkpoint",
+        "inlier_threshold": inlier_threshold,
+        "min_similarity": min_similarity,
+    }
+    if aligner is None:
+        if not keep_text:
+            graph0 = with_text_dim(graph0, TEXT_DIM, "graph A", notes)
+            graph1 = with_text_dim(graph1, TEXT_DIM, "graph B", notes)
+        sim_t = zero_shot_similarity(graph0, graph1)
+        candidates = candidates_topk(sim_t, threshold, topk)
+        first = candidates_topk(sim_t, threshold, 1)
+        match_scores = sim_t.numpy().astype(np.float64)
+        info.update(threshold=threshold, topk=topk)
+    else:
+        vl_dim, text_dim = aligner.dims
+        for g, name in ((graph0, "graph A"), (graph1, "graph B")):
+            _check_vl(g, vl_dim, name)
+        graph0 = with_text_dim(graph0, text_dim, "graph A", notes)
+        graph1 = with_text_dim(graph1, text_dim, "graph B", notes)
+        out = aligner.match(graph0, graph1, allocator=allocator)
+        pred = out["matches0"].numpy()
+        i = np.flatnonzero(pred >= 0)
+        candidates = first = np.stack([i, pred[i]], axis=1).astype(np.int64)
+        match_scores = out["scores"][:-1, :-1].double().numpy()
+        sim_t = zero_shot_similarity(graph0, graph1)
+        info.update(allocator=allocator)
+    sim = sim_t.numpy().astype(np.float64)
+    pos0, pos1 = graph0.pos.double().numpy(), graph1.pos.double().numpy()
+    T, n_in, matches0, dist = verify(
+        pos0,
+        pos1,
+        candidates,
+        sim,
+        inlier_threshold,
+        min_similarity,
+        iterations,
+        seed,
+    )
+    verified = T is not None
+    if not verified:
+        notes.append(
+            f"no rigid transform ({len(candidates)} candidates, {n_in} inliers): "
+            "returning the unverified matches"
+        )
+        matches0 = np.full(graph0.num_nodes, -1, dtype=np.int64)
+        matches0[first[:, 0]] = first[:, 1]
+        dist = np.full(graph0.num_nodes, np.nan)
+    ok = matches0 >= 0
+    scores = np.full(graph0.num_nodes, np.nan)
+    similarity = np.full(graph0.num_nodes, np.nan)
+    scores[ok] = match_scores[np.flatnonzero(ok), matches0[ok]]
+    similarity[ok] = sim[np.flatnonzero(ok), matches0[ok]]
+    return Alignment(
+        matches0=matches0,
+        scores=scores,
+        similarity=similarity,
+        distance=dist,
+        transformation=T,
+        num_inliers=int(n_in),
+        num_candidates=len(candidates),
+        verified=verified,
+        info=info,
+    )
+
+
+# ---------------------------------------------------------------------------
+# ground truth and output
+
+
+def ground_truth(
+    graph0: SceneGraph,
+    graph1: SceneGraph,
+    pairs: dict[str, str] | None = None,
+    by_id: bool = False,
+    source: str | None = None,
+) -> np.ndarray:
+    """Ground-truth matches0 `[M]` from an {id_a: id_b} dict or from equal node ids.
+
+    Raises:
+        DataError: an id of `pairs` that is not in its graph (naming `source`).
+    """
+    gt = np.full(graph0.num_nodes, -1, dtype=np.int64)
+    i0 = {n: i for i, n in enumerate(graph0.ids)}
+    i1 = {n: i for i, n in enumerate(graph1.ids)}
+    if pairs is not None:
+        for a, b in pairs.items():
+            if str(a) not in i0 or str(b) not in i1:
+                missing = str(a) if str(a) not in i0 else str(b)
+                side = "A" if str(a) not in i0 else "B"
+                raise DataError(
+                    f"node id '{missing}' is not in graph {side}", path=source
+                )
+            gt[i0[str(a)]] = i1[str(b)]
+    elif by_id:
+        for n, i in i0.items():
+            gt[i] = i1.get(n, -1)
+    return gt
+
+
+def metrics(pred0: np.ndarray, gt0: np.ndarray) -> dict[str, float]:
+    """Accuracy, precision, recall, F1 of one pair (:mod:`sga.metrics` definitions)."""
+    from sga.metrics.matching import matching_metrics_per_sample
+
+    m = matching_metrics_per_sample(
+        torch.as_tensor(pred0)[None], torch.as_tensor(gt0)[None]
+    )
+    return {k: float(m[k][0]) for k in ("accuracy", "precision", "recall", "f1")}
+
+
+def _num(x: float) -> float | None:
+    return None if not np.isfinite(x) else float(x)
+
+
+def to_json(
+    result: Alignment,
+    graph0: SceneGraph,
+    graph1: SceneGraph,
+    gt0: np.ndarray | None = None,
+) -> dict[str, Any]:
+    """The result as plain JSON-able data (see the module docstring)."""
+    matches = []
+    for i in np.flatnonzero(result.matches0 >= 0):
+        j = int(result.matches0[i])
+        matches.append(
+            {
+                "id_a": graph0.ids[i],
+                "id_b": graph1.ids[j],
+                "index_a": int(i),
+                "index_b": j,
+                "name_a": graph0.names[i],
+                "name_b": graph1.names[j],
+                "score": _num(result.scores[i]),
+                "similarity": _num(result.similarity[i]),
+                "distance": _num(result.distance[i]),
+            }
+        )
+    doc: dict[str, Any] = {
+        "graph_a": _source(graph0, "graph A"),
+        "graph_b": _source(graph1, "graph B"),
+        "num_nodes_a": graph0.num_nodes,
+        "num_nodes_b": graph1.num_nodes,
+        "matches": matches,
+        "num_matches": len(matches),
+        "transform_b_from_a": None
+        if result.transformation is None
+        else result.transformation.tolist(),
+        "num_inliers": result.num_inliers,
+        "num_candidates": result.num_candidates,
+        "verified": result.verified,
+        **result.info,
+    }
+    if gt0 is not None:
+        doc["metrics"] = metrics(result.matches0, gt0)
+    return doc
+
+
+def _read(path: str, name: str) -> SceneGraph:
+    from sga.data.interop import read_scene_graph
+
+    g = read_scene_graph(path)
+    g.meta.setdefault("source", str(path))
+    return g
+
+
+def main(argv: list[str] | None = None) -> int:
+    """The command line (see the module docstring); returns the exit status."""
+    p = argparse.ArgumentParser(
+        prog="python -m sga.align",
+        description="Match two scene graphs and estimate the rigid transform B<-A.",
+    )
+    p.add_argument("graph_a", help="graph A: topology_map.json (or Spark-DSG)")
+    p.add_argument("graph_b", help="graph B: topology_map.json (or Spark-DSG)")
+    how = p.add_mutually_exclusive_group()
+    how.add_argument("--ckpt", help="checkpoint written by sga.fit")
+    how.add_argument(
+        "--zero-shot",
+        action="store_true",
+        help="VLM+Bert cosine, no training (the default without --ckpt)",
+    )
+    p.add_argument("--allocator", choices=["mcf", "mnn"], default="mcf")
+    p.add_argument("--threshold", type=float, default=ZERO_SHOT_THRESHOLD)
+    p.add_argument("--topk", type=int, default=3, help="zero-shot candidates per node")
+    p.add_argument("--inlier-threshold", type=float, default=0.2, help="metres")
+    p.add_argument("--min-similarity", type=float, default=0.5)
+    p.add_argument("--iterations", type=int, default=1000, help="RANSAC samples")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument(
+        "--keep-text",
+        action="store_true",
+        help="zero-shot: do not re-embed non-SBERT text features",
+    )
+    p.add_argument("--out", required=True, help="result JSON")
+    p.add_argument("--png", help="draw the graphs and correspondences")
+    gt = p.add_mutually_exclusive_group()
+    gt.add_argument(
+        "--gt", help="ground truth JSON {id_a: id_b}; unlisted nodes have no partner"
+    )
+    gt.add_argument(
+        "--gt-by-id", action="store_true", help="equal node ids are ground truth"
+    )
+    args = p.parse_args(argv)
+
+    notes: list[str] = []
+    try:
+        g0, g1 = _read(args.graph_a, "graph A"), _read(args.graph_b, "graph B")
+        pairs = None
+        if args.gt:
+            try:
+                pairs = json.loads(Path(args.gt).read_text())
+            except (OSError, json.JSONDecodeError) as e:
+                raise DataError(f"cannot read ({e})", path=args.gt) from None
+            if not isinstance(pairs, dict):
+                raise DataError("must be a JSON object {id_a: id_b}", path=args.gt)
+        gt0 = ground_truth(g0, g1, pairs, args.gt_by_id, args.gt)
+        has_gt = args.gt is not None or args.gt_by_id
+        aligner = None
+        if args.ckpt:
+            from sga.aligner import Aligner
+
+            aligner = Aligner.load(args.ckpt)
+        result = align(
+            g0,
+            g1,
+            aligner,
+            allocator=args.allocator,
+            threshold=args.threshold,
+            topk=args.topk,
+            inlier_threshold=args.inlier_threshold,
+            min_similarity=args.min_similarity,
+            iterations=args.iterations,
+            seed=args.seed,
+            keep_text=args.keep_text,
+            notes=notes,
+        )
+    except DataError as e:
+        for n in notes:
+            print(f"sga.align: {n}", file=sys.stderr)
+        print(f"sga.align: error: {e}", file=sys.stderr)
+        return 2
+    for n in notes:
+        print(f"sga.align: {n}", file=sys.stderr)
+    doc = to_json(result, g0, g1, gt0 if has_gt else None)
+    if args.ckpt:
+        doc["checkpoint"] = str(args.ckpt)
+    from sga.data.io import atomic_write
+
+    with atomic_write(args.out, "w") as f:
+        json.dump(doc, f, indent=1)
+    if args.png:
+        import matplotlib
+
+        matplotlib.use("Agg")
+        from sga.viz import plot_matches, save_figure
+
+        fig = plot_matches(
+            g0,
+            g1,
+            result.matches0,
+            gt0 if has_gt else None,
+            transform0=result.transformation,
+            title=f"{g0.num_nodes} -> {g1.num_nodes} nodes, "
+            f"{doc['num_matches']} matches, {result.num_inliers} inliers",
+        )
+        save_figure(fig, args.png)
+    line = (
+        f"{doc['num_matches']} matches of {g0.num_nodes} nodes, "
+        f"{result.num_inliers}/{result.num_candidates} RANSAC inliers"
+    )
+    if has_gt:
+        line += ", " + ", ".join(f"{k} {v:.3f}" for k, v in doc["metrics"].items())
+    print(f"{line} -> {args.out}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
