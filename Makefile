@@ -37,6 +37,7 @@ demo: install  ## synthetic data + a short fit + evaluation (the main job)
 	$(BIN)/python -m sga.demo
 
 bench: install  ## run every bench/ script and write BENCHMARKS.md
+	@$(BIN)/python -c "import kornia" 2>/dev/null || $(BIN)/pip install -q kornia  # bench-only: kornia's LightGlue beside ours
 	$(BIN)/python bench/run_all.py
 
 lint: install  ## ruff lint + format check

@@ -1,5 +1,5 @@
 # The `make demo` run: Ours H DGSA + MCF, narrowed to fit a few minutes on two
-# CPU cores (width 256, 4 matcher layers, 3 epochs on the default synthetic set).
+# CPU cores (width 128, 3 matcher layers, 3 epochs on the default synthetic set).
 # The full-size model is h_dgsa.yaml.
 seed_everything: 0
 trainer:
@@ -24,10 +24,10 @@ model:
   init_args:
     encoder:
       class_path: sga.models.DGSAEncoder
-      init_args: {heads: 8, layers: 2, dropout: 0.1, width: 256, out_dim: 256}
+      init_args: {heads: 8, layers: 2, dropout: 0.1, width: 128, out_dim: 128}
     matcher:
       class_path: sga.models.LightGlue3D
-      init_args: {layers: 4, heads: 4}
+      init_args: {layers: 3, heads: 4}
     loss:
       class_path: sga.losses.AssignmentNLLLoss
     optimizer:

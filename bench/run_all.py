@@ -1,0 +1,79 @@
+"""`make bench`: run every bench/bench_*.py in turn, then write BENCHMARKS.md.
+
+Each script writes `bench/results/<topic>.json` (machine, command, rows); this
+file only runs them one after another (so they do not compete for the cores) and
+renders the JSON files as Markdown tables.
+"""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+HERE = Path(__file__).resolve().parent
+ROOT = HERE.parent
+
+
+def fmt(v: object) -> str:
+    """Numbers to 3 significant decimals, the rest as text."""
+    if isinstance(v, float):
+        return f"{v:.3g}" if abs(v) < 1000 else f"{v:,.0f}"
+    return str(v)
+
+
+def render(doc: dict) -> str:
+    """One result file as a Markdown section."""
+    rows = doc.get("rows") or doc.get("results") or []
+    m = doc.get("machine", {})
+    lines = [
+        f"## {doc.get('topic', '?')}",
+        "",
+        f"command: `{doc.get('command', '?')}`  ",
+        f"machine: {m.get('cpu', '?')}, {m.get('cores', '?')} cores, torch "
+        f"{m.get('torch', '?')}, {m.get('threads', '?')} thread(s)"
+        + (f", GPU {m['cuda']}" if m.get("cuda") else ""),
+        "",
+    ]
+    if rows and isinstance(rows[0], dict):
+        keys = list(dict.fromkeys(k for r in rows for k in r))
+        lines += ["| " + " | ".join(keys) + " |", "|" + "---|" * len(keys)]
+        lines += [
+            "| " + " | ".join(fmt(r.get(k, "")) for k in keys) + " |" for r in rows
+        ]
+    lines.append("")
+    return "\n".join(lines)
+
+
+def main(argv: list[str]) -> int:
+    """Run the scripts (or only those named in argv) and write BENCHMARKS.md."""
+    scripts = sorted(HERE.glob("bench_*.py"))
+    if argv:
+        scripts = [s for s in scripts if any(a in s.name for a in argv)]
+    failed = []
+    for s in scripts:
+        print(f"== {s.name}", flush=True)
+        t = time.perf_counter()
+        r = subprocess.run([sys.executable, str(s)], cwd=ROOT)
+        print(f"   {time.perf_counter() - t:.0f} s, exit {r.returncode}", flush=True)
+        if r.returncode:
+            failed.append(s.name)
+    docs = [
+        json.loads(p.read_text()) for p in sorted((HERE / "results").glob("*.json"))
+    ]
+    text = [
+        "# Benchmarks",
+        "",
+        "Written by `make bench` (`python bench/run_all.py`) from "
+        "`bench/results/*.json`; every number is the median of repeated runs.",
+        "",
+    ] + [render(d) for d in docs]
+    (ROOT / "BENCHMARKS.md").write_text("\n".join(text))
+    print(f"wrote {ROOT / 'BENCHMARKS.md'}" + (f"; failed: {failed}" if failed else ""))
+    return 1 if failed else 0
+
+
+if __name__ == "__main__":
+    sys.exit(main(sys.argv[1:]))

@@ -1,0 +1,102 @@
+"""`python -m sga.evaluate`: paper-format tables from checkpoints and baselines."""
+
+from __future__ import annotations
+
+import json
+import os
+
+import pytest
+
+from sga.evaluate import main as evaluate
+from sga.evaluate import markdown
+from sga.fit import main as fit
+
+SMALL = [
+    "--model.init_args.encoder.init_args.width=64",
+    "--model.init_args.encoder.init_args.out_dim=64",
+]
+
+
+@pytest.fixture(scope="module")
+def tiny_ckpt(tmp_path_factory):
+    d = tmp_path_factory.mktemp("eval")
+    os.environ["SGA_CACHE_DIR"] = str(d / "cache")
+    fit(
+        [
+            "fit",
+            "--config",
+            "f2s/l_dgsa_mnn.yaml",
+            *SMALL,
+            "--trainer.max_epochs=1",
+            "--trainer.limit_train_batches=2",
+            "--trainer.limit_val_batches=1",
+            "--trainer.logger=false",
+            "--data.synth_preset=tiny",
+            "--data.batch_size=4",
+            f"--trainer.default_root_dir={d / 'run'}",
+        ]
+    )
+    return d, next((d / "run").rglob("last.ckpt"))
+
+
+def test_markdown_marks_the_best_value_per_column():
+    res = {
+        "cross": {
+            "A": {
+                "metrics": {
+                    "accuracy": 0.5,
+                    "precision": 0.9,
+                    "recall": 0.2,
+                    "f1": 0.3,
+                    "ms_per_pair": 1.0,
+                }
+            },
+            "B": {
+                "metrics": {
+                    "accuracy": 0.7,
+                    "precision": 0.4,
+                    "recall": 0.2,
+                    "f1": 0.6,
+                    "ms_per_pair": 2.0,
+                }
+            },
+        }
+    }
+    md = markdown(res)
+    assert "Cross Scan" in md
+    assert "| A | 0.500 | **0.900** | **0.200** | 0.300 | 1.00 |" in md
+    assert "| B | **0.700** | 0.400 | **0.200** | **0.600** | 2.00 |" in md
+
+
+def test_evaluate_writes_tables_for_checkpoint_and_baselines(tiny_ckpt):
+    d, ckpt = tiny_ckpt
+    out = d / "out"
+    summary = evaluate(
+        [
+            "--ckpt",
+            str(ckpt),
+            "--data-root",
+            str(d / "cache" / "synth-tiny-seed0"),
+            "--baselines",
+            "vlm",
+            "vlm_bert",
+            "roman",
+            "--tune-trials",
+            "3",
+            "--max-pairs",
+            "24",
+            "--out",
+            str(out),
+        ]
+    )
+    assert set(summary) == {"self", "cross", "open_vocab"}
+    methods = set(summary["cross"])
+    assert {"VLM CosSim", "VLM+Bert CosSim", "ROMAN-style"} <= methods
+    assert any(m.endswith("+ MCF") for m in methods)
+    assert any(m.endswith("+ MNN") for m in methods)
+    for m in summary["cross"].values():
+        assert 0.0 <= m["f1"] <= 1.0 and m["ms_per_pair"] > 0
+    doc = json.loads((out / "results.json").read_text())
+    assert doc["results"]["self"].keys() == summary["self"].keys()
+    assert "**" in (out / "results.md").read_text()
+    assert (out / "studies" / "optuna.db").exists()
