@@ -290,8 +290,9 @@ def to_pyg(graph: SceneGraph, k: int = 4, max_dist: float | None = 3.0) -> Any:
 
     Fields: `pos` `[N, 3]`, `x` `[N, Dv + Dt]` (vl and text concatenated, the
     parts that exist; `[N, 0]` when neither does), `vl` `[N, Dv]`, `text`
-    `[N, Dt]`, `size` `[N, 3]`, `rot` `[N, 4]`, `edge_index` `[2, E]` (the graph's,
-    or kNN edges built with `k`/`max_dist` when it has none), `ids`, `names`.
+    `[N, Dt]`, `box_size` `[N, 3]` (`Data.size` is a method), `rot` `[N, 4]`,
+    `edge_index` `[2, E]` (the graph's, or kNN edges built with `k`/`max_dist`
+    when it has none), `ids`, `names`.
     """
     from torch_geometric.data import Data
 
@@ -309,7 +310,7 @@ def to_pyg(graph: SceneGraph, k: int = 4, max_dist: float | None = 3.0) -> Any:
     data = Data(
         x=torch.cat(parts, dim=1) if parts else pos.new_zeros(len(pos), 0),
         pos=pos,
-        size=graph.size.float(),
+        box_size=graph.size.float(),
         rot=graph.rot.float(),
         edge_index=ei.clone(),
         num_nodes=graph.num_nodes,
