@@ -174,4 +174,6 @@ def test_triplet_loss():
     # same-label samples are not negatives; a lone sample has no negative -> 0
     lab = loss(a, p.detach(), labels=torch.tensor([0, 0, 1]))
     torch.testing.assert_close(lab["d_an"][0], (a[0] - p[2]).norm().detach())
-    assert loss(a[:1], p[:1].detach())["total"].item() == 0.0
+    lone = loss(a[:1], p[:1].detach())
+    assert lone["total"].item() == 0.0 and lone["has_negative"].item() == 0.0
+    assert lone["d_an"].item() == 0.0

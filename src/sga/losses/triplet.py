@@ -26,7 +26,8 @@ class TripletLoss(nn.Module):
     def forward(
         self, anchor: Tensor, positive: Tensor, labels: Tensor | None = None
     ) -> dict[str, Tensor]:
-        """Per-sample losses `[B]`: ``total``, ``d_ap``, ``d_an`` (inf: no negative).
+        """Per-sample `[B]`: ``total``, ``d_ap``, ``d_an`` (0 where there is no
+        negative) and ``has_negative`` (1.0 / 0.0).
 
         Args:
             anchor: `[B, D]`; positive: `[B, D]`.
@@ -42,4 +43,10 @@ class TripletLoss(nn.Module):
         d_an = dist.masked_fill(~neg, float("inf")).amin(1) if b else d_ap
         has = neg.any(1)
         loss = torch.relu(d_ap - torch.where(has, d_an, d_ap) + self.margin)
-        return {"total": loss * has.to(loss.dtype), "d_ap": d_ap, "d_an": d_an}
+        hasf = has.to(loss.dtype)
+        return {
+            "total": loss * hasf,
+            "d_ap": d_ap,
+            "d_an": torch.where(has, d_an, torch.zeros_like(d_an)),
+            "has_negative": hasf,
+        }
