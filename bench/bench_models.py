@@ -277,8 +277,7 @@ def main(argv: list[str] | None = None) -> None:
     print("|---|---|---|---|---|---|---|")
     for r in rows:
         fb = (
-            f"{fmt(r.get('fwd_bwd_wall_ms'), 0)} / "
-            f"{fmt(r.get('fwd_bwd_cpu_ms'), 0)}"
+            f"{fmt(r.get('fwd_bwd_wall_ms'), 0)} / {fmt(r.get('fwd_bwd_cpu_ms'), 0)}"
             if "fwd_bwd_wall_ms" in r
             else "–"
         )
