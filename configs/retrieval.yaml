@@ -45,7 +45,7 @@ model:
       init_args: {lr: 2.0e-4, weight_decay: 0.01}
     init_from: null  # path of a trained AlignmentModule checkpoint (its encoder)
     freeze_encoder: false
-    level: scan
+    level: room  # the scans of a room are one scene (see RetrievalModule)
 data:
   task: f2s
   batch_size: 64

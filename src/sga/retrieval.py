@@ -20,6 +20,7 @@ import argparse
 import hashlib
 import json
 import os
+import re
 import statistics
 import sys
 import time
@@ -92,10 +93,14 @@ def recall_at_k(
     r = ranks(query_emb, db_emb, target)
     if r.numel() == 0:
         return {int(k): 0.0 for k in ks}
-    return {int(k): float((r < k).float().mean()) for k in ks}
+    found = r < db_emb.shape[0]
+    return {int(k): float(((r < k) & found).float().mean()) for k in ks}
 
 
 # -- scene ids ------------------------------------------------------------------
+_SCAN = re.compile(r"^scene(\d{4})_(\d{2})$")
+
+
 def room_of(scene: str) -> str:
     """The room of a ScanNet scan name: "scene0000_01" -> "scene0000"."""
     head, sep, tail = scene.rpartition("_")
@@ -103,19 +108,52 @@ def room_of(scene: str) -> str:
 
 
 def scene_ids(names: Sequence[str], level: Literal["scan", "room"] = "scan") -> Tensor:
-    """Stable int64 ids `[B]` of scene names (equal names <-> equal ids).
+    """Integer ids `[B]` of scene names (equal names <-> equal ids).
 
-    The ids are hashes, so they agree across processes (DDP gathers them) and runs.
+    ScanNet names keep their order: "sceneRRRR_SS" -> RRRR * 100 + SS (scan) or
+    RRRR (room), so the smallest scan id of a room is its `_00` scan. Other names
+    get a hash >= 2**40 (stable across processes and runs, so DDP can gather them).
     With ``level="room"`` every scan of a room gets the room's id.
     """
-    keys = [room_of(n) if level == "room" else n for n in names]
-    return torch.tensor(
-        [
-            int.from_bytes(hashlib.sha1(k.encode()).digest()[:8], "little", signed=True)
-            for k in keys
-        ],
-        dtype=torch.long,
+    out = []
+    for n in names:
+        m = _SCAN.match(n)
+        if m is not None:
+            room, scan = int(m[1]), int(m[2])
+            out.append(room if level == "room" else room * 100 + scan)
+            continue
+        key = room_of(n) if level == "room" else n
+        h = int.from_bytes(hashlib.sha1(key.encode()).digest()[:7], "little")
+        out.append(2**40 + h)
+    return torch.tensor(out, dtype=torch.long)
+
+
+def database_rows(scan: Tensor, key: Tensor) -> tuple[Tensor, Tensor]:
+    """Which pairs give the database, one entry per scene `key`.
+
+    Each key (a scan, or a room with ``level="room"``) is represented by the graph
+    of its smallest scan id (a room by its `_00` scan), taken from the first pair
+    that holds it, so there is exactly one correct entry per query, as in the
+    paper ("each scene's graph is one entry of the database").
+
+    Args:
+        scan: `[P]` scan ids of the pairs' graph 1 (:func:`scene_ids`, "scan").
+        key: `[P]` scene ids at the retrieval level.
+
+    Returns:
+        `rows` `[T]` (pair index of each database entry) and `target` `[P]` (the
+        database entry of each pair's query).
+    """
+    keys, target = torch.unique(key, return_inverse=True)
+    t, p = keys.numel(), key.numel()
+    big = torch.full((t,), torch.iinfo(torch.long).max, device=key.device)
+    rep = big.scatter_reduce(0, target, scan, "amin")  # [T] representative scan
+    idx = torch.arange(p, device=key.device)
+    cand = torch.where(scan == rep[target], idx, p)
+    rows = torch.full((t,), p, device=key.device).scatter_reduce(
+        0, target, cand, "amin"
     )
+    return rows, target
 
 
 # -- the CLS model ----------------------------------------------------------------
@@ -548,17 +586,23 @@ def evaluate(
 
 
 def collect(
-    loaders: Sequence[Any], max_queries: int | None = None
-) -> tuple[list[Graph], list[str], list[Graph], list[str]]:
-    """Queries (graph 0 of every F2S pair) and the database (unique graph 1 by
-    scene1 name) of some GraphPair loaders.
+    loaders: Sequence[Any],
+    level: Literal["scan", "room"] = "room",
+    max_queries: int | None = None,
+) -> tuple[list[Graph], Tensor, list[Graph], list[str]]:
+    """Queries (graph 0 of every F2S pair) and database (graph 1, one per scene,
+    see :func:`database_rows`) of some GraphPair loaders.
+
+    With ``level="room"`` a frame is correct on its room's entry whichever scan
+    its pair used (self and cross pairs of one frame agree); with "scan" only on
+    its pair's own scan graph.
 
     Returns:
-        `(queries, query_scene1, db_graphs, db_names)`.
+        `(queries, targets [Q], db_graphs, db_names)`.
     """
-    queries: list[Graph] = []
-    q_names: list[str] = []
-    db: dict[str, Graph] = {}
+    g0s: list[Graph] = []
+    g1s: list[Graph] = []
+    names: list[str] = []
     for loader in loaders:
         for batch in loader:
             tasks = list(batch.task) if hasattr(batch, "task") else []
@@ -566,12 +610,17 @@ def collect(
             for i, name in enumerate(batch.scene1):
                 if tasks and tasks[i] != "f2s":
                     continue
-                db.setdefault(name, g1[i])
-                if max_queries is None or len(queries) < max_queries:
-                    queries.append(g0[i])
-                    q_names.append(name)
-    names = sorted(db)
-    return queries, q_names, [db[n] for n in names], names
+                g0s.append(g0[i])
+                g1s.append(g1[i])
+                names.append(name)
+    rows, target = database_rows(scene_ids(names, "scan"), scene_ids(names, level))
+    n = len(g0s) if max_queries is None else min(max_queries, len(g0s))
+    return (
+        g0s[:n],
+        target[:n],
+        [g1s[r] for r in rows.tolist()],
+        [names[r] for r in rows.tolist()],
+    )
 
 
 def tables_markdown(results: dict[str, dict[str, Any]]) -> str:
@@ -634,6 +683,13 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
     )
     ap.add_argument("--ks", nargs="+", type=int, default=[5, 10, 20])
     ap.add_argument("--allocator", default="mcf", choices=["mcf", "mnn"])
+    ap.add_argument(
+        "--level",
+        default="room",
+        choices=["room", "scan"],
+        help="room: one database graph per room (its _00 scan), a frame is correct "
+        "on its room; scan: every scan graph, correct only on the pair's own scan",
+    )
     ap.add_argument("--max-queries", type=int, default=None)
     ap.add_argument("--no-baseline", action="store_true")
     ap.add_argument("--device", default="cpu")
@@ -678,12 +734,12 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
             for ld, g in zip(split_loaders, groups)
             if args.groups is None or g in args.groups
         ]
-        queries, q_names, db_graphs, db_names = collect(loaders, args.max_queries)
+        queries, targets, db_graphs, db_names = collect(
+            loaders, args.level, args.max_queries
+        )
         t0 = time.perf_counter()
         db = build_database(pair_model, db_graphs, retr, db_names)
         index_s = time.perf_counter() - t0
-        lookup = {n: i for i, n in enumerate(db_names)}
-        targets = torch.tensor([lookup[n] for n in q_names], dtype=torch.long)
         params = {"threshold": aligner.mnn_threshold} if args.allocator == "mnn" else {}
         res = evaluate(
             pair_model,
@@ -702,6 +758,7 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
             index_s=index_s,
             allocator=args.allocator,
             split=args.split,
+            level=args.level,
             groups=[g for g in groups if args.groups is None or g in args.groups],
         )
         results[name] = res

@@ -12,19 +12,25 @@ from torch_geometric.data import Batch
 
 from sga.lit.alignment import _adamw, _is_plain, load_prefixed_state
 from sga.losses.triplet import TripletLoss
-from sga.retrieval import SceneRetrievalModel, recall_at_k, scene_ids
+from sga.retrieval import (
+    SceneRetrievalModel,
+    database_rows,
+    recall_at_k,
+    scene_ids,
+)
 
 
 class RetrievalModule(L.LightningModule):
     """CLS scene embedding trained with a hardest-negative triplet loss on F2S pairs.
 
     Anchor: CLS of the frame graph (graph 0); positive: CLS of its scan graph
-    (graph 1); negative: the closest positive of another pair of the batch whose
-    scene differs (pairs of the same scene share the scan graph and are never
-    negatives of each other, see `level`). Validation: Recall@K of the frame
-    queries against a database of the unique scan graphs (by `scene1`) of the
-    whole validation split, logged as `val/recall@1`, ... (DDP: gathered over
-    ranks before the recall is computed).
+    (graph 1); negative: the closest positive of another pair of the batch from
+    a different scene (pairs of one scene share its scan graph and are never
+    negatives of each other; what "scene" means is `level`). Validation:
+    Recall@K of the frame queries against a database with one scan graph per
+    scene (see :func:`sga.retrieval.database_rows`) built from the whole
+    validation split, logged as `val/recall@1`, ..., and the triplet loss as
+    `val/loss` (DDP: gathered over ranks before the recall is computed).
 
     Args:
         encoder: node encoder (FFN, T-GNN, DGSA).
@@ -36,10 +42,14 @@ class RetrievalModule(L.LightningModule):
             weights (`model.encoder.*`) start this encoder (read with
             weights_only=True); a RetrievalModule checkpoint works too.
         freeze_encoder: train the embedding only (the encoder stays in eval mode).
-        level: "scan": pairs with equal `scene1` are not negatives of each
-            other and a query is correct only on its own scan graph; "room": all
-            scans of a room (scene0000_00, scene0000_01, ...) count as the same
-            scene, for negatives and for the validation recall.
+        level: "room" (default): the scans of a room (scene0000_00,
+            scene0000_01, ...) are one scene: never negatives of each other, and
+            the validation database holds one graph per room (its `_00` scan).
+            "scan": only pairs with equal `scene1` are exempt and the database
+            holds every scan graph. ScanNet-SG pairs every frame with each scan
+            of its room (self and cross groups), so at the scan level the same
+            frame is a positive of one scan and a negative of another: the loss
+            cannot fall far below the margin there.
         ks: the K of the logged Recall@K.
     """
 
@@ -52,7 +62,7 @@ class RetrievalModule(L.LightningModule):
         scheduler: LRSchedulerCallable | None = None,
         init_from: str | None = None,
         freeze_encoder: bool = False,
-        level: Literal["scan", "room"] = "scan",
+        level: Literal["scan", "room"] = "room",
         ks: list[int] | None = None,
     ) -> None:
         super().__init__()
@@ -161,17 +171,9 @@ class RetrievalModule(L.LightningModule):
             return
         v = {k: self._gather(torch.cat(xs)) for k, xs in self._val.items()}
         self._val = {}
-        # the database: one entry per scan graph (first occurrence of each scene1)
-        scans, inverse = torch.unique(v["scan"], return_inverse=True)
-        first = torch.full((scans.numel(),), inverse.numel(), device=inverse.device)
-        first = first.scatter_reduce(
-            0, inverse, torch.arange(inverse.numel(), device=inverse.device), "amin"
-        )
-        db, db_id = v["db"][first], v["id"][first]
-        if self.level == "scan":
-            target: Tensor = inverse
-        else:  # any scan of the query's room is correct
-            target = v["id"].view(-1, 1) == db_id.view(1, -1)
+        # one database entry per scene (a room by its _00 scan graph)
+        rows, target = database_rows(v["scan"], v["id"])
+        db = v["db"][rows]
         recall = recall_at_k(v["q"], db, target, self.ks)
         self.log(f"{stage}/loss", v["loss"].mean(), sync_dist=False)
         for k, r in recall.items():
