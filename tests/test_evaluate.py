@@ -68,6 +68,22 @@ def test_markdown_marks_the_best_value_per_column():
     assert "| B | **0.700** | 0.400 | **0.200** | **0.600** | 2.00 |" in md
 
 
+def test_many_to_one_table_lists_only_groups_with_such_nodes():
+    from sga.evaluate import m2o_markdown
+
+    res = {
+        "self": {
+            "A": {"metrics": {"m2o_recall": 0.25, "m2o_f1": 0.4, "m2o_n_samples": 3}}
+        },
+        "subscan": {
+            "A": {"metrics": {"m2o_recall": 1.0, "m2o_f1": 1.0, "m2o_n_samples": 0}}
+        },
+    }
+    md = m2o_markdown(res)
+    assert "| self | A | 0.250 | 0.400 | 3 |" in md and "subscan" not in md
+    assert m2o_markdown({"subscan": res["subscan"]}) == ""
+
+
 def test_evaluate_writes_tables_for_checkpoint_and_baselines(tiny_ckpt):
     d, ckpt = tiny_ckpt
     out = d / "out"
@@ -100,3 +116,5 @@ def test_evaluate_writes_tables_for_checkpoint_and_baselines(tiny_ckpt):
     assert doc["results"]["self"].keys() == summary["self"].keys()
     assert "**" in (out / "results.md").read_text()
     assert (out / "studies" / "optuna.db").exists()
+    assert set(doc["allocator_params"][next(iter(doc["models"]))]) == {"mnn", "mcf"}
+    assert (out / "radar.png").exists()

@@ -153,6 +153,9 @@ class Aligner:
             if k.startswith("model.")
         }
         aligner.model.load_state_dict(state)
+        for key in ("train_epoch_time_s", "train_pairs_per_epoch"):
+            if cfg.get(key) is not None:
+                aligner.config[key] = cfg[key]
         return aligner
 
     # -- inference ----------------------------------------------------------

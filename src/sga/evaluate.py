@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import sys
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -48,13 +49,87 @@ def baseline_method(name: str, **params: Any) -> Method:
     return lambda batch, dense: run_baseline(name, dense, **params)
 
 
-def model_methods(ckpt: str, allocators: list[str]) -> dict[str, Method]:
-    """A checkpoint's model with each allocator, sharing one forward per batch."""
-    from sga.aligner import Aligner
+def _allocate(alloc: str, s: torch.Tensor, d: dict, params: dict) -> torch.Tensor:
     from sga.allocators import mcf, mnn
+
+    if alloc == "mcf":
+        return mcf(
+            s, d["pos0"], d["pos1"], mask0=d["mask0"], mask1=d["mask1"], **params
+        )
+    return mnn(s, params.get("threshold", 0.2), d["mask0"], d["mask1"])
+
+
+def tune_allocators(
+    model: torch.nn.Module,
+    loaders: list,
+    allocators: list[str],
+    n_trials: int,
+    study_dir: Path,
+    name: str,
+    defaults: dict[str, dict],
+) -> dict[str, dict]:
+    """Optuna search of the allocator parameters for F1 on validation.
+
+    The model runs once per validation batch; trials re-run only the allocator.
+    MNN: the threshold; MCF: tau, c_unmatched and lambda (k, max_iter as paper).
+    """
+    import optuna
+
+    optuna.logging.set_verbosity(optuna.logging.WARNING)
+    cached = []
+    with torch.no_grad():
+        for loader in loaders:
+            for batch in loader:
+                out, d = model(batch)
+                cached.append((out["log_assignment"].exp(), d))
+    study_dir.mkdir(parents=True, exist_ok=True)
+    storage = f"sqlite:///{study_dir / 'optuna.db'}"
+    best = {}
+    for alloc in allocators:
+        study = optuna.create_study(
+            study_name=f"{name}-{alloc}",
+            direction="maximize",
+            storage=storage,
+            load_if_exists=True,
+            sampler=optuna.samplers.TPESampler(seed=0),
+        )
+        if not study.trials:
+            study.enqueue_trial(defaults[alloc])
+
+        def objective(trial: optuna.Trial, alloc: str = alloc) -> float:
+            if alloc == "mnn":
+                params = {"threshold": trial.suggest_float("threshold", 0.01, 0.9)}
+            else:
+                params = {
+                    "tau": trial.suggest_float("tau", 0.01, 0.9),
+                    "c_unmatched": trial.suggest_float("c_unmatched", 0.1, 5.0),
+                    "lam": trial.suggest_float("lam", 0.0, 3.0),
+                }
+            m = MatchingMetrics()
+            for s, d in cached:
+                m.update(_allocate(alloc, s, d, params), d["matches0"], d["mask0"])
+            return float(m.compute()["f1"])
+
+        remaining = max(n_trials - len(study.trials), 0)
+        if remaining:
+            study.optimize(objective, n_trials=remaining)
+        best[alloc] = dict(study.best_params)
+    return best
+
+
+def model_methods(
+    ckpt: str, allocators: list[str], params: dict[str, dict] | None = None
+) -> tuple[dict[str, Method], dict[str, Any]]:
+    """A checkpoint's model with each allocator, sharing one forward per batch.
+
+    Returns the methods and an info dict (parameter count, training time per
+    epoch when the checkpoint recorded it).
+    """
+    from sga.aligner import Aligner
 
     aligner = Aligner.load(ckpt)
     model = aligner.model
+    params = params or {}
     cache: dict[int, tuple] = {}
 
     def scores(batch: Any) -> tuple:
@@ -67,20 +142,26 @@ def model_methods(ckpt: str, allocators: list[str]) -> dict[str, Method]:
         return cache[key]
 
     def make(alloc: str) -> Method:
+        p = params.get(
+            alloc, {"threshold": aligner.mnn_threshold} if alloc == "mnn" else {}
+        )
+
         def run(batch: Any, _dense: dict) -> torch.Tensor:
             s, d = scores(batch)
-            if alloc == "mcf":
-                return mcf(s, d["pos0"], d["pos1"], mask0=d["mask0"], mask1=d["mask1"])
-            return mnn(s, aligner.mnn_threshold, d["mask0"], d["mask1"])
+            return _allocate(alloc, s, d, p)
 
         return run
 
-    name = (
-        Path(ckpt).parent.parent.name
-        if Path(ckpt).parent.name == "checkpoints"
-        else Path(ckpt).stem
-    )
-    return {f"{name} + {a.upper()}": make(a) for a in allocators}
+    path = Path(ckpt)
+    name = path.parent.parent.name if path.parent.name == "checkpoints" else path.stem
+    info = {
+        "params_m": sum(p.numel() for p in model.parameters()) / 1e6,
+        "train_epoch_time_s": aligner.config.get("train_epoch_time_s"),
+        "train_pairs_per_epoch": aligner.config.get("train_pairs_per_epoch"),
+        "model": aligner.model,
+        "name": name,
+    }
+    return {f"{name} + {a.upper()}": make(a) for a in allocators}, info
 
 
 def evaluate_loader(methods: dict[str, Method], loader: Any) -> dict[str, dict]:
@@ -163,6 +244,102 @@ def markdown(results: dict[str, dict[str, dict]]) -> str:
     return "\n".join(lines)
 
 
+def m2o_markdown(results: dict[str, dict[str, dict]]) -> str:
+    """Recall on the many-to-one subset (frame nodes sharing a scan node)."""
+    rows = [
+        (g, n, m["metrics"])
+        for g, ms in results.items()
+        for n, m in ms.items()
+        if m["metrics"].get("m2o_n_samples", 0) > 0
+    ]
+    if not rows:
+        return ""
+    lines = [
+        "### Many-to-one subset",
+        "",
+        "| Group | Method | M2O recall ↑ | M2O F1 ↑ | samples |",
+        "|---|---|---|---|---|",
+    ]
+    lines += [
+        f"| {g} | {n} | {m['m2o_recall']:.3f} | {m['m2o_f1']:.3f} | "
+        f"{int(m['m2o_n_samples'])} |"
+        for g, n, m in rows
+    ]
+    return "\n".join(lines) + "\n\n"
+
+
+def models_markdown(infos: dict[str, dict]) -> str:
+    """Parameter count and training time per epoch of each checkpoint."""
+    if not infos:
+        return ""
+    lines = [
+        "### Models",
+        "",
+        "| Model | Params (M) | Train time / epoch (s) | Pairs / epoch |",
+        "|---|---|---|---|",
+    ]
+    for name, i in infos.items():
+        t = i.get("train_epoch_time_s")
+        lines.append(
+            f"| {name} | {i['params_m']:.2f} | "
+            f"{'-' if t is None else f'{t:.0f}'} | "
+            f"{i.get('train_pairs_per_epoch') or '-'} |"
+        )
+    return "\n".join(lines) + "\n"
+
+
+def radar_plot(methods: dict[str, dict], infos: dict[str, dict], path: Path) -> None:
+    """The paper's radar plot: accuracy, F1, parameters, training and inference time.
+
+    Costs are drawn inverted and min-max scaled over the plotted models (larger =
+    better on every axis).
+    """
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    rows = []
+    for name, m in methods.items():
+        model = name.rsplit(" + ", 1)[0]
+        if model in infos:
+            i = infos[model]
+            rows.append(
+                (
+                    name,
+                    m["metrics"]["accuracy"],
+                    m["metrics"]["f1"],
+                    i["params_m"],
+                    i.get("train_epoch_time_s") or 0.0,
+                    m["metrics"]["ms_per_pair"],
+                )
+            )
+    if not rows:
+        return
+    arr = np.asarray([r[1:] for r in rows], dtype=float)
+    for c in (2, 3, 4):  # costs: invert and scale to [0.1, 1]
+        lo, hi = arr[:, c].min(), arr[:, c].max()
+        arr[:, c] = 1.0 if hi == lo else 1 - 0.9 * (arr[:, c] - lo) / (hi - lo)
+    labels = [
+        "Accuracy",
+        "F1",
+        "Params (inv.)",
+        "Train time (inv.)",
+        "Inference (inv.)",
+    ]
+    ang = np.linspace(0, 2 * np.pi, len(labels), endpoint=False)
+    fig = plt.figure(figsize=(5, 5))
+    ax = fig.add_subplot(polar=True)
+    for r, v in zip(rows, arr):
+        ax.plot(np.append(ang, ang[0]), np.append(v, v[0]), label=r[0])
+    ax.set_xticks(ang, labels, fontsize=8)
+    ax.set_ylim(0, 1)
+    ax.legend(fontsize=7, loc="lower right")
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
 def overlap_plot(methods: dict[str, dict], path: Path) -> None:
     """Accuracy and F1 over 10 overlap-ratio bins (the paper's S2S line plot)."""
     import matplotlib
@@ -239,18 +416,38 @@ def main(argv: list[str] | None = None) -> dict:
         BASELINES[b]: baseline_method(b, threshold=thresholds[b])
         for b in args.baselines
     }
+    infos, alloc_params = {}, {}
     for ckpt in args.ckpt:
-        methods.update(model_methods(ckpt, args.allocators))
+        _, info = model_methods(ckpt, [])
+        if args.tune_trials > 0:
+            defaults = {
+                "mnn": {"threshold": 0.2},
+                "mcf": {"tau": 0.3, "c_unmatched": 2.0, "lam": 1.0},
+            }
+            alloc_params[info["name"]] = tune_allocators(
+                info["model"],
+                val_loaders,
+                args.allocators,
+                args.tune_trials,
+                out / "studies",
+                info["name"],
+                defaults,
+            )
+        new, info = model_methods(ckpt, args.allocators, alloc_params.get(info["name"]))
+        methods.update(new)
+        infos[info["name"]] = {k: v for k, v in info.items() if k != "model"}
     results = {}
     for name, loader in zip(dm.group_names("test"), dm.test_dataloader()):
         results[name] = evaluate_loader(methods, loader)
         print(f"evaluated {name}: {len(loader.dataset)} pairs", flush=True)
-    md = markdown(results)
+    md = markdown(results) + m2o_markdown(results) + models_markdown(infos)
     header = (
         f"# Evaluation\n\ncommand: `python -m sga.evaluate "
-        f"{' '.join(argv if argv is not None else [])}`\n\n"
-        f"data: {dm.data_root}\n\nbaseline thresholds (Optuna on validation):"
-        f" {json.dumps({k: round(v, 3) for k, v in thresholds.items()})}\n\n"
+        f"{' '.join(argv if argv is not None else sys.argv[1:])}`\n\n"
+        f"data: {dm.data_root}\n\nbaseline thresholds (Optuna on validation,"
+        f" {args.tune_trials} trials): "
+        f"{json.dumps({k: round(v, 3) for k, v in thresholds.items()})}\n\n"
+        f"allocator parameters: {json.dumps(alloc_params)}\n\n"
     )
     with atomic_write(out / "results.md", "w") as f:
         f.write(header + md)
@@ -259,6 +456,8 @@ def main(argv: list[str] | None = None) -> dict:
         json.dump(
             {
                 "thresholds": thresholds,
+                "allocator_params": alloc_params,
+                "models": infos,
                 "results": summary,
                 "data_root": str(dm.data_root),
             },
@@ -267,6 +466,9 @@ def main(argv: list[str] | None = None) -> dict:
         )
     if "subscan" in results:
         overlap_plot(results["subscan"], out / "s2s_overlap.png")
+    if infos:
+        group = "cross" if "cross" in results else next(iter(results))
+        radar_plot(results[group], infos, out / "radar.png")
     print(md)
     return summary
 

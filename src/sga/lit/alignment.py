@@ -55,6 +55,14 @@ def load_prefixed_state(
     raise KeyError(f"{path}: no state_dict keys start with any of {prefixes}")
 
 
+def _train_pairs(trainer: Any) -> int | None:
+    """Pairs per training epoch (None when unknown)."""
+    try:
+        return len(trainer.train_dataloader.dataset)
+    except (AttributeError, TypeError):
+        return None
+
+
 class PairModel(nn.Module):
     """Encoder (shared by both graphs) + matcher: a batch of pairs -> scores.
 
@@ -149,6 +157,7 @@ class AlignmentModule(L.LightningModule):
         self.metrics = nn.ModuleDict()
         self._group_names: dict[str, list[str]] = {}
         self._epoch_start = 0.0
+        self._epoch_time_s: float | None = None
 
     # -- helpers ------------------------------------------------------------
     def forward(self, batch: Batch) -> tuple[dict[str, Tensor], dict[str, Tensor]]:
@@ -285,7 +294,8 @@ class AlignmentModule(L.LightningModule):
         self._epoch_start = time.perf_counter()
 
     def on_train_epoch_end(self) -> None:
-        self.log("train/epoch_time_s", time.perf_counter() - self._epoch_start)
+        self._epoch_time_s = time.perf_counter() - self._epoch_start
+        self.log("train/epoch_time_s", self._epoch_time_s)
 
     def on_save_checkpoint(self, checkpoint: dict[str, Any]) -> None:
         """Store the plain model config (for :meth:`sga.Aligner.load`) and the torch
@@ -306,6 +316,8 @@ class AlignmentModule(L.LightningModule):
                 "matcher": hp["matcher"],
                 "mnn_threshold": self.mnn_threshold,
                 "data": data,
+                "train_epoch_time_s": self._epoch_time_s,
+                "train_pairs_per_epoch": _train_pairs(self.trainer),
             }
 
     def on_load_checkpoint(self, checkpoint: dict[str, Any]) -> None:
