@@ -30,14 +30,14 @@ install: $(STAMP)  ## create .venv and install sga with its dev tools (idempoten
 test: install  ## run the default test suite (no slow, no gpu tests)
 	$(BIN)/python -m pytest -q
 
-test-all: install  ## run every test, slow ones included
+test-all: install  ## run every test, slow ones included (not the gpu ones)
 	$(BIN)/python -m pytest -q -m "not gpu"
 
 demo: install  ## synthetic data + a short fit + evaluation (the main job)
 	$(BIN)/python -m sga.demo
 
 bench: install  ## run every bench/ script and write BENCHMARKS.md
-	@$(BIN)/python -c "import kornia" 2>/dev/null || $(BIN)/pip install -q kornia  # bench-only: kornia's LightGlue beside ours
+	@$(BIN)/python -c "import kornia" 2>/dev/null || $(BIN)/pip install -q -e ".[bench]"  # kornia: its LightGlue beside ours
 	$(BIN)/python bench/run_all.py
 
 lint: install  ## ruff lint + format check
