@@ -364,3 +364,30 @@ def test_cli_writes_paper_tables(tmp_path):
     (scan,) = res.values()
     assert scan["database"] >= 2 and scan["groups"] == ["self"]
     assert [row["method"] for row in scan["rerank"]] == ["direct", "weighted"]
+
+
+def test_an_equal_encoder_is_shared_and_gives_the_same_retrieval():
+    import copy
+
+    from sga.retrieval import share_encoder
+
+    torch.manual_seed(0)
+    enc = DGSAEncoder(heads=2, layers=1, width=16, out_dim=16, vl_dim=8, text_dim=2)
+    pair_model = PairModel(enc, LightGlue3D(dim=16, layers=1, heads=2)).eval()
+    emb = SceneEmbedding(16, heads=2, layers=1)
+    own = SceneRetrievalModel(copy.deepcopy(enc), emb).eval()
+    other = SceneRetrievalModel(
+        DGSAEncoder(heads=2, layers=1, width=16, out_dim=16, vl_dim=8, text_dim=2),
+        emb,
+    ).eval()
+    assert not share_encoder(pair_model, other)
+    db_graphs = [graph([i, (i + 1) % 8, (i + 3) % 8], seed=i) for i in range(5)]
+    query = graph([1, 2, 4], seed=9)
+    db_own = build_database(pair_model, db_graphs, own)
+    r_own = rerank(pair_model, query, db_own, "weighted", 3, own, "mnn")
+    assert share_encoder(pair_model, own) and own.encoder is pair_model.encoder
+    db_shared = build_database(pair_model, db_graphs, own)
+    r_shared = rerank(pair_model, query, db_shared, "weighted", 3, own, "mnn")
+    assert torch.allclose(db_own.cls, db_shared.cls, atol=1e-6)
+    assert torch.equal(r_own["candidates"], r_shared["candidates"])
+    assert torch.allclose(r_own["scores"], r_shared["scores"], atol=1e-6)

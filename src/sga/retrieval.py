@@ -370,7 +370,9 @@ def build_database(
         descs.append(d)
         poss.append(p)
         masks.append(m)
-        if retrieval_model is not None:
+        if getattr(retrieval_model, "encoder", None) is pair_model.encoder:
+            clss.append(retrieval_model.embedding(d, m))
+        elif retrieval_model is not None:
             clss.append(retrieval_model.embed_graphs(chunk))
     n = max((d.shape[1] for d in descs), default=0)
 
@@ -505,7 +507,10 @@ def rerank(
     elif method in ("direct", "weighted"):
         if retrieval_model is None or db.cls is None:
             raise ValueError(f"method {method!r} needs a retrieval model and CLS")
-        q_cls = retrieval_model.embed_graphs([query])[0]  # [Dc]
+        if getattr(retrieval_model, "encoder", None) is pair_model.encoder:  # reuse
+            q_cls = retrieval_model.embedding(q_desc[0], q_desc[2])[0]
+        else:
+            q_cls = retrieval_model.embed_graphs([query])[0]  # [Dc]
         sim = db.cls @ q_cls  # [T] (both L2-normalised)
         kk = min(k, len(db))
         order = torch.sort(sim, descending=True, stable=True).indices[:kk]
@@ -522,6 +527,26 @@ def rerank(
         "scores": s,
         "time_s": time.perf_counter() - t0,
     }
+
+
+def share_encoder(pair_model: nn.Module, retrieval_model: SceneRetrievalModel) -> bool:
+    """Let the CLS model use the alignment encoder when their weights are equal.
+
+    True (and `retrieval_model.encoder` replaced) when the two encoders have the
+    same architecture and identical weights, e.g. a RetrievalModule trained with
+    ``init_from`` + ``freeze_encoder``: a query is then encoded once, for both
+    its CLS and its node matching (the paper's CLS token "in the encoder").
+    """
+    a, b = pair_model.encoder, retrieval_model.encoder
+    if a is b:
+        return True
+    sa, sb = a.state_dict(), b.state_dict()
+    if type(a) is not type(b) or sa.keys() != sb.keys():
+        return False
+    if all(sa[k].shape == sb[k].shape and torch.equal(sa[k], sb[k]) for k in sa):
+        retrieval_model.encoder = a
+        return True
+    return False
 
 
 # -- evaluation ------------------------------------------------------------------
@@ -711,6 +736,7 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
         aligner = Aligner.load(a_path, map_location=args.device)
         pair_model = aligner.model.to(args.device).eval()
         retr = load_retrieval_model(r_path, map_location=args.device).to(args.device)
+        shared = share_encoder(pair_model, retr)
         vl_dim, text_dim = aligner.dims
         dm = ScanNetSGDataModule(
             root=args.data_root,
@@ -759,6 +785,7 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
             allocator=args.allocator,
             split=args.split,
             level=args.level,
+            shared_encoder=shared,
             groups=[g for g in groups if args.groups is None or g in args.groups],
         )
         results[name] = res
