@@ -272,16 +272,14 @@ def test_checkpoint_with_other_vl_dim_is_a_clear_error(real_map, tmp_path, capsy
     assert "Traceback" not in err
 
 
-def _demo_checkpoint(tmp_path: Path) -> tuple[Path, bool]:
+def _demo_checkpoint(tmp_path: Path, monkeypatch) -> tuple[Path, bool]:
     """The `make demo` checkpoint when present, else a 2-batch fit (code path only)."""
     found = sorted((REPO / "runs" / "demo").rglob("last.ckpt"))
     if found:
         return found[-1], True
-    import os
-
     from sga.fit import main as fit_main
 
-    os.environ.setdefault("SGA_CACHE_DIR", str(tmp_path / "cache"))
+    monkeypatch.setenv("SGA_CACHE_DIR", str(tmp_path / "cache"))
     fit_main(
         [
             "fit",
@@ -304,9 +302,9 @@ def _demo_checkpoint(tmp_path: Path) -> tuple[Path, bool]:
 
 @pytest.mark.slow
 def test_demo_checkpoint_recovers_correspondences_and_transform(
-    real_map, moved_files, tmp_path
+    real_map, moved_files, tmp_path, monkeypatch
 ):
-    ckpt, trained = _demo_checkpoint(tmp_path)
+    ckpt, trained = _demo_checkpoint(tmp_path, monkeypatch)
     for path, T_gt, n in moved_files:
         out = tmp_path / f"{path.stem}.json"
         assert (

@@ -8,8 +8,8 @@ Pipeline (:func:`align`):
    of the paper (:mod:`sga.baselines`): the cosine of the concatenated,
    L2-normalised visual and text features; every node of A proposes its `topk`
    most similar nodes of B above `threshold` as candidates. ``--ckpt``:
-   ``Aligner.load(ckpt).match(...)`` with the MCF or MNN allocator; its matches are
-   the candidates.
+   ``Aligner.load(ckpt).match(...)`` with the MCF or MNN allocator; its matches and
+   each node's `topk` most probable partners (dustbin excluded) are the candidates.
 2. Geometric verification: the rigid transform B<-A is fitted to the candidates'
    node centres by RANSAC over minimal 3-point sets with a least-squares (Kabsch)
    refit on the inliers (:func:`sga.geometry.rigid.ransac_rigid`, inlier distance
@@ -284,7 +284,8 @@ def align(
         aligner: a :class:`sga.Aligner`; None = zero-shot VLM+Bert cosine.
         allocator: allocator of the aligner (``"mcf"`` or ``"mnn"``).
         threshold: zero-shot cosine a candidate must exceed.
-        topk: zero-shot candidates per node of A.
+        topk: candidates per node of A (zero-shot: above `threshold`; with a
+            checkpoint: the most probable ones, besides the allocator's match).
         inlier_threshold: RANSAC inlier distance and association radius (metres).
         min_similarity: smallest feature cosine of a re-associated match.
         iterations: RANSAC minimal samples.
@@ -325,8 +326,14 @@ def align(
         out = aligner.match(graph0, graph1, allocator=allocator)
         pred = out["matches0"].numpy()
         i = np.flatnonzero(pred >= 0)
-        candidates = first = np.stack([i, pred[i]], axis=1).astype(np.int64)
-        match_scores = out["scores"][:-1, :-1].double().numpy()
+        first = np.stack([i, pred[i]], axis=1).astype(np.int64)
+        probs = out["scores"][:-1, :-1].float()  # [M, N] without the dustbin
+        # RANSAC sees the allocator's matches and each row's top-k probabilities:
+        # an allocator that sends an unsure node to the dustbin still proposes it
+        candidates = np.unique(
+            np.concatenate([first, candidates_topk(probs, 0.0, topk)]), axis=0
+        )
+        match_scores = probs.double().numpy()
         sim_t = zero_shot_similarity(graph0, graph1)
         info.update(allocator=allocator)
     sim = sim_t.numpy().astype(np.float64)
@@ -459,7 +466,7 @@ def to_json(
     return doc
 
 
-def _read(path: str, name: str) -> SceneGraph:
+def _read(path: str) -> SceneGraph:
     from sga.data.interop import read_scene_graph
 
     g = read_scene_graph(path)
@@ -507,7 +514,7 @@ def main(argv: list[str] | None = None) -> int:
 
     notes: list[str] = []
     try:
-        g0, g1 = _read(args.graph_a, "graph A"), _read(args.graph_b, "graph B")
+        g0, g1 = _read(args.graph_a), _read(args.graph_b)
         pairs = None
         if args.gt:
             try:
