@@ -58,6 +58,10 @@ class SGACLI(LightningCLI):
             "model.init_args.encoder.init_args.out_dim",
             "model.init_args.matcher.init_args.dim",
         )
+        parser.link_arguments(
+            "model.init_args.encoder.init_args.out_dim",
+            "model.init_args.embedding.init_args.dim",
+        )
 
 
 def main(argv: list[str] | None = None, run: bool = True) -> SGACLI:
