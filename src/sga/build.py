@@ -8,6 +8,9 @@ mmdetection3d-style `scannet_infos.pkl`. Output (ScanNet-SG layout)::
     OUT/scans/<scene>/instance_clouds.npz         cleaned points per node id [P, 3]
     OUT/scans/<scene>/transformation.npy          [4, 4] this scan -> scan _00
     OUT/scans/<scene>/matched_instance_correspondence_to_00.csv
+    OUT/frames/<scene>/<frame>/topology_map.json  frame graph (camera frame)
+    OUT/frames/<scene>/<frame>/instance_clouds.npz  visible points per node id
+    OUT/frames/<scene>/<frame>/cam_to_world.npy   [4, 4] camera -> scan <scene>
     OUT/meta_data/meta_data.json                  x/y/z ranges (10 % margin)
     OUT/pkl[/<split>]/data_list_self_matching_<S>_<S>.pkl     F2S, same scan
     OUT/pkl[/<split>]/data_list_cross_matching_<S>_<S>.pkl    F2S, other scan
@@ -17,7 +20,9 @@ mmdetection3d-style `scannet_infos.pkl`. Output (ScanNet-SG layout)::
 `<S>` is the ScanNet scene number. Scans of one scene are registered to its `_00`
 scan (FPFH + RANSAC + ICP) and their instances associated by voxel 3D IoU + label.
 The S2S pairs use whole scans as the "subscans" (no frame sequences are available
-here). Without vision-language features, `descriptors` are zeros.
+here). Without vision-language features, `descriptors` are zeros. The `frames/`
+folder (not part of the released layout) gives the ground-truth poses and partial
+points that `python -m sga.register` needs; the pickles are unchanged.
 """
 
 from __future__ import annotations
@@ -187,7 +192,7 @@ def build(
                 )
                 continue
             scan, names, _ = data[fr.scene_id]
-            fg, m, _ = frame_graph(
+            fg, m, fclouds = frame_graph(
                 scan.xyz, scan.instance_ids, names, fr, graphs[fr.scene_id], voxel=voxel
             )
             if len(fg) == 0:
@@ -199,6 +204,14 @@ def build(
                     }
                 )
                 continue
+            fd = out / "frames" / fr.scene_id / fr.frame_id
+            fd.mkdir(parents=True, exist_ok=True)
+            write_topology_map(fg, fd / "topology_map.json")
+            np.savez_compressed(
+                fd / "instance_clouds.npz",
+                **{str(i): c.astype(np.float32) for i, c in fclouds.items()},
+            )
+            np.save(fd / "cam_to_world.npy", fr.cam_to_world)
             frame_graphs.append((fg, m, fr.scene_id))
             report["frames"][f"{fr.scene_id}/{fr.frame_id}"] = len(fg)
     # normalisation: one scalar range over every graph written, 10 % margin
