@@ -69,12 +69,17 @@ def main(argv: list[str] | None = None, run: bool = True) -> SGACLI:
     os.environ.setdefault("HF_HUB_OFFLINE", "1")
     os.environ.setdefault("TRANSFORMERS_OFFLINE", "1")
     os.environ.setdefault("WANDB_SILENT", "true")
-    argv = resolve_config_args(sys.argv[1:] if argv is None else list(argv))
+    if argv is None:  # from the command line: rewrite sys.argv itself, so that
+        # LightningCLI does not see two competing argument lists
+        sys.argv[1:] = resolve_config_args(sys.argv[1:])
+        args = None
+    else:
+        args = resolve_config_args(list(argv))
     return SGACLI(
         datamodule_class=ScanNetSGDataModule,
         subclass_mode_model=True,
         save_config_kwargs={"overwrite": True},
-        args=argv,
+        args=args,
         run=run,
         auto_configure_optimizers=False,
     )
