@@ -27,6 +27,9 @@ axis-aligned, so they nearly coincide already; by default (`--perturb s2s`) each
 scan source cloud is moved by a seeded random rigid motion (rotation up to
 `--max-rotation` degrees about a random axis, translation up to `--max-translation`
 metres), folded into `T_gt`. Matching always sees the pickle's graphs unchanged.
+Measured on the shared room: FPFH + RANSAC on a whole-room crop recovers small
+motions, but after a rotation of ~140 deg it failed for 2 of 3 seeds even with
+ground-truth pairs (`one2one_fpfh` succeeded), so the seed matters on one pair.
 
 A method that cannot run (no predicted pair with points, too few points in a crop)
 is counted as a failure of that pair (`failed` column), never a crash, and never
@@ -534,8 +537,9 @@ def _fmt(x: float | None, digits: int) -> str:
 def markdown(summary: dict) -> str:
     """The paper's tables, one per group; best of the non-GT rows in bold.
 
-    Ground-truth rows (an upper bound) are in italics and left out of the bolding;
-    a success rate of 0 is never bold.
+    Ground-truth rows (an upper bound) and rows whose every run failed are left
+    out of the bolding (ground truth in italics); a success rate of 0 is never
+    bold.
     """
     cols: list[tuple[str, str, int, bool]] = []  # key, header, digits, higher better
     for t, r in SUCCESS_THRESHOLDS:
@@ -552,7 +556,11 @@ def markdown(summary: dict) -> str:
         head = ["Correspondence method"] + [c[1] for c in cols] + ["failed", "n"]
         lines += ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
         rows = s["rows"]
-        rank = [k for k, v in rows.items() if v["source"] != GT_SOURCE]
+        rank = [  # rows that never ran (all failed) win nothing, not even time
+            k
+            for k, v in rows.items()
+            if v["source"] != GT_SOURCE and v["failed"] < v["n"]
+        ]
         best = {}
         for key, _, _, hi in cols:
             vals = [rows[k][key] for k in rank if np.isfinite(rows[k].get(key, np.nan))]

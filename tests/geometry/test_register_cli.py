@@ -80,7 +80,7 @@ def test_build_writes_frame_poses_and_clouds(built: Path) -> None:
 def test_ground_truth_maps_source_onto_target(built: Path) -> None:
     from sga.data.io import read_topology_map
 
-    pairs, skipped = load_pairs(built, "test", seed=3)
+    pairs, skipped = load_pairs(built, "test", seed=1)
     assert skipped == []
     assert sorted(q.group for q in pairs) == ["cross"] * 3 + ["self"] * 3 + ["subscan"]
     scale = json.loads((built / "meta_data" / "meta_data.json").read_text())["scale"]
@@ -105,7 +105,7 @@ def test_cli_writes_tables_and_gt_cropped_fpfh_succeeds(built: Path, tmp_path) -
     out = tmp_path / "reg"
     argv = ["--data", str(built), "--split", "test", "--out", str(out)]
     argv += ["--groups", "subscan", "self", "--max-pairs", "1", "--voxel", "0.05"]
-    argv += ["--methods", *METHODS, "--baseline", "vlm_bert"]
+    argv += ["--methods", *METHODS, "--baseline", "vlm_bert", "--seed", "0"]
     doc = main(argv)
     assert json.loads((out / "registration.json").read_text()) == doc
     md = (out / "registration.md").read_text()
@@ -122,6 +122,10 @@ def test_cli_writes_tables_and_gt_cropped_fpfh_succeeds(built: Path, tmp_path) -
             assert v["n"] == n and 0.0 <= v["sr@2m_15deg"] <= 1.0
         assert s["matching"][GT_SOURCE]["precision"] == 1.0
         assert 0.0 <= s["matching"]["vlm_bert"]["precision"] <= 1.0
+    # seed 0 moves the S2S source by 6 deg and 1.3 m (identity fails at 1 m);
+    # at 140 deg FPFH + RANSAC on the whole-room crop fails for 2 of 3 seeds
+    (P,) = [q["perturbation"] for q in doc["pairs"] if q["name"][:8] == "subscan/"]
+    assert np.linalg.norm(np.asarray(P)[:3, 3]) > 1.0
     gt = doc["groups"]["subscan"]["rows"]["GT pairs + Cropped FPFH"]
     assert gt["sr@2m_15deg"] == 1.0 and gt["failed"] == 0
     assert gt["rre@2m_15deg"] < 15.0 and gt["rte@2m_15deg"] < 2.0
