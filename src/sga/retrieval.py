@@ -304,6 +304,10 @@ def build_retrieval_model(cfg: dict[str, Any]) -> SceneRetrievalModel:
         "class_path": cfg["embedding"]["class_path"],
         "init_args": dict(cfg["embedding"].get("init_args") or {}),
     }
+    # sga.fit links the encoder's out_dim into the embedding's dim; linked values
+    # are not stored in the hyper-parameters, so restore the link here
+    if "out_dim" in enc["init_args"]:
+        emb["init_args"].setdefault("dim", enc["init_args"]["out_dim"])
     return SceneRetrievalModel(instantiate(enc), instantiate(emb))
 
 
