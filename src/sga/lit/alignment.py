@@ -13,6 +13,7 @@ from torch_geometric.data import Batch
 
 from sga.allocators import mnn
 from sga.data.pair import dense_batch, to_dense
+from sga.lit._checkpoint import data_config, load_rng, save_rng
 from sga.metrics import MatchingMetrics
 
 LOGGED_METRICS = (
@@ -300,17 +301,10 @@ class AlignmentModule(L.LightningModule):
     def on_save_checkpoint(self, checkpoint: dict[str, Any]) -> None:
         """Store the plain model config (for :meth:`sga.Aligner.load`) and the torch
         RNG state (so a resumed run draws the same dropout masks)."""
-        checkpoint["sga_rng"] = {"cpu": torch.get_rng_state()}
-        if torch.cuda.is_available():
-            checkpoint["sga_rng"]["cuda"] = torch.cuda.get_rng_state_all()
+        save_rng(checkpoint)
         hp = self.hparams
         if "encoder" in hp and "matcher" in hp:
-            dm = getattr(self.trainer, "datamodule", None)
-            data = {
-                k: getattr(dm, k)
-                for k in ("vl_dim", "text_dim", "k", "max_dist")
-                if dm is not None and hasattr(dm, k)
-            }
+            data = data_config(self.trainer)
             checkpoint["sga_model_config"] = {
                 "encoder": hp["encoder"],
                 "matcher": hp["matcher"],
@@ -321,11 +315,7 @@ class AlignmentModule(L.LightningModule):
             }
 
     def on_load_checkpoint(self, checkpoint: dict[str, Any]) -> None:
-        rng = checkpoint.get("sga_rng")
-        if rng is not None:
-            torch.set_rng_state(rng["cpu"])
-            if "cuda" in rng and torch.cuda.is_available():
-                torch.cuda.set_rng_state_all(rng["cuda"])
+        load_rng(checkpoint)
 
     def configure_optimizers(self) -> Any:
         opt = self.optimizer_factory(self.parameters())

@@ -10,6 +10,7 @@ from lightning.pytorch.cli import LRSchedulerCallable, OptimizerCallable
 from torch import Tensor, nn
 from torch_geometric.data import Batch
 
+from sga.lit._checkpoint import data_config, load_rng, save_rng
 from sga.lit.alignment import _adamw, _is_plain, load_prefixed_state
 from sga.losses.triplet import TripletLoss
 from sga.retrieval import (
@@ -200,17 +201,10 @@ class RetrievalModule(L.LightningModule):
     def on_save_checkpoint(self, checkpoint: dict[str, Any]) -> None:
         """Store the plain model config for :func:`sga.retrieval.load_retrieval_model`
         and the torch RNG state (resumed runs draw the same dropout masks)."""
-        checkpoint["sga_rng"] = {"cpu": torch.get_rng_state()}
-        if torch.cuda.is_available():
-            checkpoint["sga_rng"]["cuda"] = torch.cuda.get_rng_state_all()
+        save_rng(checkpoint)
         hp = self.hparams
         if "encoder" in hp and "embedding" in hp:
-            dm = getattr(self.trainer, "datamodule", None)
-            data = {
-                k: getattr(dm, k)
-                for k in ("vl_dim", "text_dim", "k", "max_dist")
-                if dm is not None and hasattr(dm, k)
-            }
+            data = data_config(self.trainer)
             checkpoint["sga_retrieval_config"] = {
                 "encoder": hp["encoder"],
                 "embedding": hp["embedding"],
@@ -219,11 +213,7 @@ class RetrievalModule(L.LightningModule):
             }
 
     def on_load_checkpoint(self, checkpoint: dict[str, Any]) -> None:
-        rng = checkpoint.get("sga_rng")
-        if rng is not None:
-            torch.set_rng_state(rng["cpu"])
-            if "cuda" in rng and torch.cuda.is_available():
-                torch.cuda.set_rng_state_all(rng["cuda"])
+        load_rng(checkpoint)
 
     def configure_optimizers(self) -> Any:
         params = [p for p in self.parameters() if p.requires_grad]

@@ -1,0 +1,33 @@
+"""Checkpoint helpers shared by the LightningModules (plain data only)."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import torch
+
+
+def save_rng(checkpoint: dict[str, Any]) -> None:
+    """Store the torch RNG state, so a resumed run draws the same dropout masks."""
+    checkpoint["sga_rng"] = {"cpu": torch.get_rng_state()}
+    if torch.cuda.is_available():
+        checkpoint["sga_rng"]["cuda"] = torch.cuda.get_rng_state_all()
+
+
+def load_rng(checkpoint: dict[str, Any]) -> None:
+    """Restore the RNG state written by :func:`save_rng` (if any)."""
+    rng = checkpoint.get("sga_rng")
+    if rng is not None:
+        torch.set_rng_state(rng["cpu"])
+        if "cuda" in rng and torch.cuda.is_available():
+            torch.cuda.set_rng_state_all(rng["cuda"])
+
+
+def data_config(trainer: Any) -> dict[str, Any]:
+    """The data settings a model depends on (feature dims, kNN edges)."""
+    dm = getattr(trainer, "datamodule", None)
+    return {
+        k: getattr(dm, k)
+        for k in ("vl_dim", "text_dim", "k", "max_dist")
+        if dm is not None and hasattr(dm, k)
+    }
