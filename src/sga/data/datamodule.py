@@ -212,7 +212,12 @@ class ScanNetSGDataModule(L.LightningDataModule):
         if self.root is None and not (root / "meta_data" / "meta_data.json").exists():
             from sga.data.synth import generate
 
-            generate(root, seed=self.synth_seed, preset=self.synth_preset)
+            generate(
+                root,
+                seed=self.synth_seed,
+                preset=self.synth_preset,
+                workers=max(1, min(os.cpu_count() or 1, 8)),
+            )
         self._convert()
 
     def _convert(self) -> dict[str, list[Path]]:
