@@ -120,7 +120,7 @@ def tune_allocators(
 def model_methods(
     ckpt: str, allocators: list[str], params: dict[str, dict] | None = None
 ) -> tuple[dict[str, Method], dict[str, Any]]:
-    """A checkpoint's model with each allocator, sharing one forward per batch.
+    """A checkpoint's model with each allocator (time per pair includes the forward).
 
     Returns the methods and an info dict (parameter count, training time per
     epoch when the checkpoint recorded it).
@@ -130,16 +130,11 @@ def model_methods(
     aligner = Aligner.load(ckpt)
     model = aligner.model
     params = params or {}
-    cache: dict[int, tuple] = {}
-
     def scores(batch: Any) -> tuple:
-        key = id(batch)
-        if key not in cache:
-            cache.clear()
-            with torch.no_grad():
-                out, dense = model(batch)
-            cache[key] = (out["log_assignment"].exp(), dense)
-        return cache[key]
+        # no caching across allocators: each method's time includes the forward
+        with torch.no_grad():
+            out, dense = model(batch)
+        return out["log_assignment"].exp(), dense
 
     def make(alloc: str) -> Method:
         p = params.get(
