@@ -395,7 +395,8 @@ def generate(
         out: dataset root to create. If it already holds the same dataset (same
             seed, preset and parameters) nothing is done.
         seed: dataset seed; per-scene seeds derive from (seed, scene index).
-        preset: "tiny", "default" (CI size, < 1 min on one core) or "paper".
+        preset: "tiny" (tests), "default" (~17k F2S training pairs, ~30 s on two
+            cores) or "paper" (557k).
         workers: processes rendering scenes in parallel (bytes do not depend on it).
         progress: show a tqdm bar on stderr.
         overwrite: replace an existing different dataset at `out`.

@@ -71,7 +71,7 @@ class SynthConfig:
         piece: (min, max) fraction of a trajectory in one subscan.
     """
 
-    n_train: int = 40
+    n_train: int = 160
     n_val: int = 8
     n_test: int = 10
     n_open_vocab: int = -1
