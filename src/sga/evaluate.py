@@ -130,6 +130,7 @@ def model_methods(
     aligner = Aligner.load(ckpt)
     model = aligner.model
     params = params or {}
+
     def scores(batch: Any) -> tuple:
         # no caching across allocators: each method's time includes the forward
         with torch.no_grad():
@@ -385,6 +386,12 @@ def main(argv: list[str] | None = None) -> dict:
         help="evaluate only the first N pairs of each group",
     )
     p.add_argument("--batch-size", type=int, default=64)
+    p.add_argument(
+        "--split",
+        default="test",
+        choices=["test", "validation"],
+        help="groups to report (thresholds are always tuned on validation)",
+    )
     p.add_argument("--out", default="runs/eval")
     args = p.parse_args(argv)
     torch.set_grad_enabled(False)
@@ -432,7 +439,8 @@ def main(argv: list[str] | None = None) -> dict:
         methods.update(new)
         infos[info["name"]] = {k: v for k, v in info.items() if k != "model"}
     results = {}
-    for name, loader in zip(dm.group_names("test"), dm.test_dataloader()):
+    loaders = dm.test_dataloader() if args.split == "test" else val_loaders
+    for name, loader in zip(dm.group_names(args.split), loaders):
         results[name] = evaluate_loader(methods, loader)
         print(f"evaluated {name}: {len(loader.dataset)} pairs", flush=True)
     md = markdown(results) + m2o_markdown(results) + models_markdown(infos)
