@@ -149,7 +149,11 @@ def model_methods(
         return run
 
     path = Path(ckpt)
-    name = path.parent.parent.name if path.parent.name == "checkpoints" else path.stem
+    name = (
+        f"{path.parents[2].name}/{path.parents[1].name}"
+        if path.parent.name == "checkpoints"
+        else path.stem
+    )
     info = {
         "params_m": sum(p.numel() for p in model.parameters()) / 1e6,
         "train_epoch_time_s": aligner.config.get("train_epoch_time_s"),
@@ -237,7 +241,7 @@ def markdown(results: dict[str, dict[str, dict]]) -> str:
                 + f" | {m['metrics']['ms_per_pair']:.2f} |"
             )
         lines.append("")
-    return "\n".join(lines)
+    return "\n".join(lines) + "\n"
 
 
 def m2o_markdown(results: dict[str, dict[str, dict]]) -> str:
