@@ -46,8 +46,32 @@ def resolve_config_args(argv: list[str]) -> list[str]:
     return out
 
 
+def find_last_checkpoint(trainer) -> str | None:  # noqa: ANN001
+    """The newest `last.ckpt` of earlier runs of this experiment, or None.
+
+    Versioned loggers put each run in a new `version_N/` folder, where Lightning's
+    own `ckpt_path="last"` would look in vain; search all versions of the first
+    logger's experiment (and the trainer's default root) instead.
+    """
+    roots = []
+    if trainer.logger is not None and getattr(trainer.logger, "root_dir", None):
+        roots.append(Path(trainer.logger.root_dir))
+    roots.append(Path(trainer.default_root_dir))
+    found = [p for r in roots if r.exists() for p in r.rglob("last*.ckpt")]
+    return str(max(found, key=lambda p: p.stat().st_mtime)) if found else None
+
+
 class SGACLI(LightningCLI):
-    """LightningCLI with the data dimensions linked into the model."""
+    """LightningCLI with the data dimensions linked into the model and
+    `--ckpt_path last` resuming the newest run of the same experiment."""
+
+    def before_fit(self) -> None:
+        cfg = self.config_init[self.subcommand]
+        if cfg.get("ckpt_path") == "last":
+            last = find_last_checkpoint(self.trainer)
+            if last is not None:
+                print(f"resuming from {last}", file=sys.stderr)
+                cfg["ckpt_path"] = last
 
     def add_arguments_to_parser(self, parser) -> None:  # noqa: ANN001
         parser.link_arguments("data.vl_dim", "model.init_args.encoder.init_args.vl_dim")

@@ -216,3 +216,23 @@ def test_two_process_ddp_fit_on_cpu(workdir):
     )
     assert r.returncode == 0, r.stderr[-3000:]
     assert "distributed_backend=gloo" in r.stderr + r.stdout
+
+
+def test_ckpt_path_last_finds_the_previous_versioned_run(in_workdir):
+    common = [
+        "fit",
+        "--config",
+        "f2s/l_dgsa_mnn.yaml",
+        *SMALL,
+        "--trainer.limit_train_batches=2",
+        "--trainer.limit_val_batches=1",
+        "--data.synth_preset=tiny",
+        "--data.batch_size=4",
+        "--trainer.logger=lightning.pytorch.loggers.CSVLogger",
+        f"--trainer.logger.save_dir={in_workdir / 'versioned'}",
+    ]
+    first = main([*common, "--trainer.max_epochs=1"])
+    assert first.trainer.global_step == 2
+    again = main([*common, "--trainer.max_epochs=2", "--ckpt_path=last"])
+    assert again.trainer.global_step == 4  # continued, not restarted
+    assert again.trainer.logger.version == 1
