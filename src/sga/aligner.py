@@ -81,7 +81,7 @@ class Aligner:
         cls, model_cfg: dict[str, Any], data_cfg: dict | None = None
     ) -> Aligner:
         """Build (untrained) from the `model` section of a config."""
-        from sga.lit.alignment import PairModel
+        from sga.models.pair import PairModel
 
         init = dict(model_cfg.get("init_args", model_cfg))
         data_cfg = data_cfg or {}

@@ -11,6 +11,7 @@ from sga.models.matchers import (
     normalize_positions,
     sigmoid_log_double_softmax,
 )
+from sga.models.pair import PairModel
 from sga.models.scene_embedding import SceneEmbedding
 
 __all__ = [
@@ -20,6 +21,7 @@ __all__ = [
     "FFNEncoder",
     "LightGlue3D",
     "NodeEncoder",
+    "PairModel",
     "SceneEmbedding",
     "TGNNEncoder",
     "assignment_with_dustbins",
