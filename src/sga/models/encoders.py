@@ -168,7 +168,70 @@ class FFNEncoder(NodeEncoder):
         return self.mlp(self.initial_features(vl, text, size))
 
 
-class DGSAEncoder(NodeEncoder):
+class _ContextEncoder(NodeEncoder):
+    """Shared body of the graph encoders: `layers` context layers of `conv_cls`
+    over the initial features, then the head `FFN([c~ || c])`.
+
+    Subclasses set `conv_cls` and build the per-graph neighbourhood structure in
+    :meth:`neighbourhood` (computed once, used by every layer).
+    """
+
+    conv_cls: type[nn.Module]
+
+    def __init__(
+        self,
+        vl_dim: int = 256,
+        text_dim: int = 384,
+        use_vl: bool = True,
+        use_text: bool = True,
+        use_size: bool = True,
+        width: int = 512,
+        out_dim: int = 512,
+        size_hidden: int = 64,
+        heads: int = 8,
+        layers: int = 4,
+        dropout: float = 0.1,
+        pe_dim: int = 32,
+        pe_scale: float = 10.0,
+    ):
+        super().__init__(
+            vl_dim=vl_dim,
+            text_dim=text_dim,
+            use_vl=use_vl,
+            use_text=use_text,
+            use_size=use_size,
+            width=width,
+            out_dim=out_dim,
+            size_hidden=size_hidden,
+        )
+        self.convs = nn.ModuleList(
+            self.conv_cls(self.width, heads, dropout, pe_dim=pe_dim, pe_scale=pe_scale)
+            for _ in range(layers)
+        )
+        self.head = _head(2 * self.width, self.width, self.out_dim, dropout)
+
+    def neighbourhood(self, pos: Tensor, edge_index: Tensor, n: int) -> object:
+        """Index structure the context layers share (one per forward)."""
+        raise NotImplementedError
+
+    def forward(
+        self,
+        pos: Tensor,
+        edge_index: Tensor,
+        vl: Tensor | None = None,
+        text: Tensor | None = None,
+        size: Tensor | None = None,
+    ) -> Tensor:
+        """Node descriptors `[N, D]` (see :meth:`NodeEncoder.forward`)."""
+        c0 = self.initial_features(vl, text, size)
+        hood = self.neighbourhood(pos, edge_index, c0.shape[0])
+        c = c0
+        for conv in self.convs:
+            c = conv(c, pos, edge_index, hood)
+        return self.head(torch.cat([c, c0], dim=-1))
+
+
+class DGSAEncoder(_ContextEncoder):
     """Distance-gated spatial attention encoder (the paper's "DGSA").
 
     `layers` :class:`~sga.nn.DGSAConv` layers, then `FFN([c~ || c])`. Invariant
@@ -190,56 +253,14 @@ class DGSAEncoder(NodeEncoder):
         size_hidden: size FFN width.
     """
 
-    def __init__(
-        self,
-        vl_dim: int = 256,
-        text_dim: int = 384,
-        use_vl: bool = True,
-        use_text: bool = True,
-        use_size: bool = True,
-        width: int = 512,
-        out_dim: int = 512,
-        size_hidden: int = 64,
-        heads: int = 8,
-        layers: int = 4,
-        dropout: float = 0.1,
-        pe_dim: int = 32,
-        pe_scale: float = 10.0,
-    ):
-        super().__init__(
-            vl_dim=vl_dim,
-            text_dim=text_dim,
-            use_vl=use_vl,
-            use_text=use_text,
-            use_size=use_size,
-            width=width,
-            out_dim=out_dim,
-            size_hidden=size_hidden,
-        )
-        self.convs = nn.ModuleList(
-            DGSAConv(self.width, heads, dropout, pe_dim=pe_dim, pe_scale=pe_scale)
-            for _ in range(layers)
-        )
-        self.head = _head(2 * self.width, self.width, self.out_dim, dropout)
+    conv_cls = DGSAConv
 
-    def forward(
-        self,
-        pos: Tensor,
-        edge_index: Tensor,
-        vl: Tensor | None = None,
-        text: Tensor | None = None,
-        size: Tensor | None = None,
-    ) -> Tensor:
-        """Node descriptors `[N, D]` (see :meth:`NodeEncoder.forward`)."""
-        c0 = self.initial_features(vl, text, size)
-        table = neighbour_table(edge_index, c0.shape[0])
-        c = c0
-        for conv in self.convs:
-            c = conv(c, pos, edge_index, table)
-        return self.head(torch.cat([c, c0], dim=-1))
+    def neighbourhood(self, pos: Tensor, edge_index: Tensor, n: int) -> Tensor:
+        """Padded neighbour table of the triplet attention."""
+        return neighbour_table(edge_index, n)
 
 
-class TGNNEncoder(NodeEncoder):
+class TGNNEncoder(_ContextEncoder):
     """Triplet GNN after SG-Reg (the paper's "T-GNN"): yaw-invariant only.
 
     Args:
@@ -258,50 +279,10 @@ class TGNNEncoder(NodeEncoder):
         size_hidden: size FFN width.
     """
 
-    def __init__(
-        self,
-        vl_dim: int = 256,
-        text_dim: int = 384,
-        use_vl: bool = True,
-        use_text: bool = True,
-        use_size: bool = True,
-        width: int = 512,
-        out_dim: int = 512,
-        size_hidden: int = 64,
-        heads: int = 8,
-        layers: int = 4,
-        dropout: float = 0.1,
-        pe_dim: int = 32,
-        pe_scale: float = 10.0,
-    ):
-        super().__init__(
-            vl_dim=vl_dim,
-            text_dim=text_dim,
-            use_vl=use_vl,
-            use_text=use_text,
-            use_size=use_size,
-            width=width,
-            out_dim=out_dim,
-            size_hidden=size_hidden,
-        )
-        self.convs = nn.ModuleList(
-            TripletConv(self.width, heads, dropout, pe_dim=pe_dim, pe_scale=pe_scale)
-            for _ in range(layers)
-        )
-        self.head = _head(2 * self.width, self.width, self.out_dim, dropout)
+    conv_cls = TripletConv
 
-    def forward(
-        self,
-        pos: Tensor,
-        edge_index: Tensor,
-        vl: Tensor | None = None,
-        text: Tensor | None = None,
-        size: Tensor | None = None,
-    ) -> Tensor:
-        """Node descriptors `[N, D]` (see :meth:`NodeEncoder.forward`)."""
-        c0 = self.initial_features(vl, text, size)
-        triplets = anticlockwise_triplets(pos, edge_index, c0.shape[0])
-        c = c0
-        for conv in self.convs:
-            c = conv(c, pos, edge_index, triplets)
-        return self.head(torch.cat([c, c0], dim=-1))
+    def neighbourhood(
+        self, pos: Tensor, edge_index: Tensor, n: int
+    ) -> tuple[Tensor, Tensor, Tensor]:
+        """Anticlockwise (xy-plane) neighbour triplets of each centre."""
+        return anticlockwise_triplets(pos, edge_index, n)
