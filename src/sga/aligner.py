@@ -16,6 +16,7 @@ from torch import Tensor, nn
 
 from sga.allocators import mcf, mnn
 from sga.data.errors import DataError
+from sga.data.interop import to_graph_pair
 from sga.data.pair import GraphPair, collate
 from sga.data.scene_graph import SceneGraph
 
@@ -179,24 +180,7 @@ class Aligner:
                         path=g.meta.get("source"),
                     )
 
-        def side(g: SceneGraph) -> dict[str, Tensor]:
-            from sga.data.scene_graph import knn_edges
-
-            pos = g.pos.float()
-            return {
-                "pos": pos,
-                "vl": g.vl.float(),
-                "text": g.text.float(),
-                "size": g.size.float(),
-                "edge_index": knn_edges(pos, self.k, self.max_dist),
-            }
-
-        a, b = side(graph0), side(graph1)
-        return GraphPair(
-            **{f"{k}0": v for k, v in a.items()},
-            **{f"{k}1": v for k, v in b.items()},
-            matches0=torch.full((graph0.num_nodes,), -1, dtype=torch.long),
-        )
+        return to_graph_pair(graph0, graph1, k=self.k, max_dist=self.max_dist)
 
     @torch.no_grad()
     def match(

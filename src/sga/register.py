@@ -48,7 +48,6 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import torch
 
 from sga.data.errors import DataError
 from sga.geometry.registration import INSTANCE_METHODS, SUCCESS_THRESHOLDS
@@ -123,21 +122,9 @@ class RegistrationPair:
 
     def graph_pair(self, k: int = 4, max_dist: float | None = 3.0) -> Any:
         """The :class:`sga.data.pair.GraphPair` the DataModule would build (metres)."""
-        from sga.data.pair import GraphPair
-        from sga.data.scene_graph import knn_edges
+        from sga.data.interop import to_graph_pair
 
-        s, out = self.sample, {}
-        for side in "01":
-            pos = torch.from_numpy(
-                s[f"keypoints{side}"].astype(np.float64) * self.scale
-            )
-            out[f"pos{side}"] = pos.float()
-            out[f"vl{side}"] = torch.from_numpy(s[f"descriptors{side}"]).float()
-            out[f"text{side}"] = torch.from_numpy(s[f"text_embedding{side}"]).float()
-            size = s[f"bbox{side}"].astype(np.float64) * self.scale
-            out[f"size{side}"] = torch.from_numpy(size).float()
-            out[f"edge_index{side}"] = knn_edges(pos, k, max_dist)
-        return GraphPair(**out, matches0=torch.from_numpy(self.matches0).long())
+        return to_graph_pair(*self.scene_graphs(), self.matches0, k, max_dist)
 
     def scene_graphs(self) -> tuple[Any, Any]:
         """Both graphs as :class:`~sga.data.SceneGraph` (pickle features, metres)."""
