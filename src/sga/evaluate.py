@@ -59,44 +59,63 @@ def _allocate(alloc: str, s: torch.Tensor, d: dict, params: dict) -> torch.Tenso
     return mnn(s, params.get("threshold", 0.2), d["mask0"], d["mask1"])
 
 
+def _study(study_dir: Path, name: str) -> Any:
+    """A saved, reusable Optuna study maximising F1 (`study_dir/optuna.db`)."""
+    import optuna
+
+    optuna.logging.set_verbosity(optuna.logging.WARNING)
+    study_dir.mkdir(parents=True, exist_ok=True)
+    return optuna.create_study(
+        study_name=name,
+        direction="maximize",
+        storage=f"sqlite:///{study_dir / 'optuna.db'}",
+        load_if_exists=True,
+        sampler=optuna.samplers.TPESampler(seed=0),
+    )
+
+
+def _optimize(study: Any, objective: Callable, n_trials: int) -> dict:
+    """Run the trials a reused study still lacks; return the best parameters."""
+    remaining = max(n_trials - len(study.trials), 0)
+    if remaining:
+        study.optimize(objective, n_trials=remaining)
+    return dict(study.best_params)
+
+
+def _f1(preds: list[tuple[torch.Tensor, dict]]) -> float:
+    """Mean per-sample F1 of `(matches0, dense)` pairs."""
+    m = MatchingMetrics()
+    for pred, d in preds:
+        m.update(pred, d["matches0"], d["mask0"])
+    return float(m.compute()["f1"])
+
+
 def tune_allocators(
     model: torch.nn.Module,
-    loaders: list,
+    batches: list,
     allocators: list[str],
     n_trials: int,
     study_dir: Path,
     name: str,
     defaults: dict[str, dict],
 ) -> dict[str, dict]:
-    """Optuna search of the allocator parameters for F1 on validation.
+    """Optuna search of the allocator parameters for F1 on validation `batches`.
 
     The model runs once per validation batch; trials re-run only the allocator.
     MNN: the threshold; MCF: tau, c_unmatched and lambda (k, max_iter as paper).
     """
-    import optuna
-
-    optuna.logging.set_verbosity(optuna.logging.WARNING)
-    cached = []
     with torch.no_grad():
-        for loader in loaders:
-            for batch in loader:
-                out, d = model(batch)
-                cached.append((out["log_assignment"].exp(), d))
-    study_dir.mkdir(parents=True, exist_ok=True)
-    storage = f"sqlite:///{study_dir / 'optuna.db'}"
+        cached = []
+        for batch in batches:
+            out, d = model(batch)
+            cached.append((out["log_assignment"].exp(), d))
     best = {}
     for alloc in allocators:
-        study = optuna.create_study(
-            study_name=f"{name}-{alloc}",
-            direction="maximize",
-            storage=storage,
-            load_if_exists=True,
-            sampler=optuna.samplers.TPESampler(seed=0),
-        )
+        study = _study(study_dir, f"{name}-{alloc}")
         if not study.trials:
             study.enqueue_trial(defaults[alloc])
 
-        def objective(trial: optuna.Trial, alloc: str = alloc) -> float:
+        def objective(trial: Any, alloc: str = alloc) -> float:
             if alloc == "mnn":
                 params = {"threshold": trial.suggest_float("threshold", 0.01, 0.9)}
             else:
@@ -105,29 +124,40 @@ def tune_allocators(
                     "c_unmatched": trial.suggest_float("c_unmatched", 0.1, 5.0),
                     "lam": trial.suggest_float("lam", 0.0, 3.0),
                 }
-            m = MatchingMetrics()
-            for s, d in cached:
-                m.update(_allocate(alloc, s, d, params), d["matches0"], d["mask0"])
-            return float(m.compute()["f1"])
+            return _f1([(_allocate(alloc, s, d, params), d) for s, d in cached])
 
-        remaining = max(n_trials - len(study.trials), 0)
-        if remaining:
-            study.optimize(objective, n_trials=remaining)
-        best[alloc] = dict(study.best_params)
+        best[alloc] = _optimize(study, objective, n_trials)
     return best
 
 
-def model_methods(
-    ckpt: str, allocators: list[str], params: dict[str, dict] | None = None
-) -> tuple[dict[str, Method], dict[str, Any]]:
-    """A checkpoint's model with each allocator (time per pair includes the forward).
-
-    Returns the methods and an info dict (parameter count, training time per
-    epoch when the checkpoint recorded it).
-    """
+def load_checkpoint(ckpt: str) -> tuple[Any, dict[str, Any]]:
+    """An :class:`~sga.aligner.Aligner` and its info (name from the run folder,
+    parameter count, training time per epoch when the checkpoint recorded it)."""
     from sga.aligner import Aligner
 
     aligner = Aligner.load(ckpt)
+    path = Path(ckpt)
+    name = (
+        f"{path.parents[2].name}/{path.parents[1].name}"
+        if path.parent.name == "checkpoints"
+        else path.stem
+    )
+    info = {
+        "params_m": sum(p.numel() for p in aligner.model.parameters()) / 1e6,
+        "train_epoch_time_s": aligner.config.get("train_epoch_time_s"),
+        "train_pairs_per_epoch": aligner.config.get("train_pairs_per_epoch"),
+        "name": name,
+    }
+    return aligner, info
+
+
+def model_methods(
+    aligner: Any,
+    name: str,
+    allocators: list[str],
+    params: dict[str, dict] | None = None,
+) -> dict[str, Method]:
+    """An aligner's model with each allocator (time per pair includes the forward)."""
     model = aligner.model
     params = params or {}
 
@@ -148,20 +178,7 @@ def model_methods(
 
         return run
 
-    path = Path(ckpt)
-    name = (
-        f"{path.parents[2].name}/{path.parents[1].name}"
-        if path.parent.name == "checkpoints"
-        else path.stem
-    )
-    info = {
-        "params_m": sum(p.numel() for p in model.parameters()) / 1e6,
-        "train_epoch_time_s": aligner.config.get("train_epoch_time_s"),
-        "train_pairs_per_epoch": aligner.config.get("train_pairs_per_epoch"),
-        "model": aligner.model,
-        "name": name,
-    }
-    return {f"{name} + {a.upper()}": make(a) for a in allocators}, info
+    return {f"{name} + {a.upper()}": make(a) for a in allocators}
 
 
 def evaluate_loader(methods: dict[str, Method], loader: Any) -> dict[str, dict]:
@@ -192,31 +209,20 @@ def evaluate_loader(methods: dict[str, Method], loader: Any) -> dict[str, dict]:
     return out
 
 
-def tune_threshold(name: str, loader: Any, n_trials: int, study_dir: Path) -> float:
-    """Optuna search of a baseline's threshold for F1 on validation (saved study)."""
-    import optuna
+def tune_threshold(
+    name: str, dense: list[dict], n_trials: int, study_dir: Path
+) -> float:
+    """Optuna search of a baseline's threshold for F1 on validation `dense`
+    batches (outputs of :func:`sga.data.pair.dense_batch`; saved study)."""
+    from sga.baselines import run_baseline
 
-    optuna.logging.set_verbosity(optuna.logging.WARNING)
-    batches = list(loader)
-    study_dir.mkdir(parents=True, exist_ok=True)
-    storage = f"sqlite:///{study_dir / 'optuna.db'}"
-    study = optuna.create_study(
-        study_name=f"baseline-{name}",
-        direction="maximize",
-        storage=storage,
-        load_if_exists=True,
-        sampler=optuna.samplers.TPESampler(seed=0),
-    )
+    study = _study(study_dir, f"baseline-{name}")
 
-    def objective(trial: optuna.Trial) -> float:
+    def objective(trial: Any) -> float:
         thr = trial.suggest_float("threshold", 0.0, 1.0)
-        res = evaluate_loader({name: baseline_method(name, threshold=thr)}, batches)
-        return res[name]["metrics"]["f1"]
+        return _f1([(run_baseline(name, d, threshold=thr), d) for d in dense])
 
-    remaining = max(n_trials - len(study.trials), 0)
-    if remaining:
-        study.optimize(objective, n_trials=remaining)
-    return float(study.best_params["threshold"])
+    return float(_optimize(study, objective, n_trials)["threshold"])
 
 
 def markdown(results: dict[str, dict[str, dict]]) -> str:
@@ -412,9 +418,11 @@ def main(argv: list[str] | None = None) -> dict:
     dm.setup("test")
     thresholds = {}
     val_loaders = dm.val_dataloader()
+    val_batches = _chain(val_loaders) if args.tune_trials > 0 else []
+    val_dense = [dense_batch(b) for b in val_batches]
     for b in args.baselines:
         thresholds[b] = (
-            tune_threshold(b, _chain(val_loaders), args.tune_trials, out / "studies")
+            tune_threshold(b, val_dense, args.tune_trials, out / "studies")
             if args.tune_trials > 0
             else DEFAULT_THRESHOLDS[b]
         )
@@ -423,25 +431,27 @@ def main(argv: list[str] | None = None) -> dict:
         for b in args.baselines
     }
     infos, alloc_params = {}, {}
+    defaults = {
+        "mnn": {"threshold": 0.2},
+        "mcf": {"tau": 0.3, "c_unmatched": 2.0, "lam": 1.0},
+    }
     for ckpt in args.ckpt:
-        _, info = model_methods(ckpt, [])
+        aligner, info = load_checkpoint(ckpt)
+        name = info["name"]
         if args.tune_trials > 0:
-            defaults = {
-                "mnn": {"threshold": 0.2},
-                "mcf": {"tau": 0.3, "c_unmatched": 2.0, "lam": 1.0},
-            }
-            alloc_params[info["name"]] = tune_allocators(
-                info["model"],
-                val_loaders,
+            alloc_params[name] = tune_allocators(
+                aligner.model,
+                val_batches,
                 args.allocators,
                 args.tune_trials,
                 out / "studies",
-                info["name"],
+                name,
                 defaults,
             )
-        new, info = model_methods(ckpt, args.allocators, alloc_params.get(info["name"]))
-        methods.update(new)
-        infos[info["name"]] = {k: v for k, v in info.items() if k != "model"}
+        methods.update(
+            model_methods(aligner, name, args.allocators, alloc_params.get(name))
+        )
+        infos[name] = info
     results = {}
     loaders = dm.test_dataloader() if args.split == "test" else val_loaders
     for name, loader in zip(dm.group_names(args.split), loaders):
