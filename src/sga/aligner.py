@@ -14,7 +14,7 @@ import torch
 import yaml
 from torch import Tensor, nn
 
-from sga.allocators import mcf, mnn
+from sga.allocators import allocate
 from sga.data.errors import DataError
 from sga.data.interop import to_graph_pair
 from sga.data.pair import GraphPair, collate
@@ -200,21 +200,14 @@ class Aligner:
         out, dense = self.model(batch)
         scores = out["log_assignment"].exp()
         if allocator == "mnn":
-            pred = mnn(
-                scores,
-                params.get("threshold", self.mnn_threshold),
-                dense["mask0"],
-                dense["mask1"],
-            )
-        elif allocator == "mcf":
-            pred = mcf(
-                scores,
-                dense["pos0"],
-                dense["pos1"],
-                mask0=dense["mask0"],
-                mask1=dense["mask1"],
-                **params,
-            )
-        else:
-            raise ValueError(f"unknown allocator {allocator!r} (use 'mnn' or 'mcf')")
+            params.setdefault("threshold", self.mnn_threshold)
+        pred = allocate(
+            allocator,
+            scores,
+            dense["pos0"],
+            dense["pos1"],
+            dense["mask0"],
+            dense["mask1"],
+            **params,
+        )
         return {"matches0": pred[0], "scores": scores[0]}

@@ -18,6 +18,7 @@ from typing import Any
 import numpy as np
 import torch
 
+from sga.allocators import allocate
 from sga.data.datamodule import ScanNetSGDataModule
 from sga.data.io import atomic_write
 from sga.data.pair import dense_batch
@@ -50,13 +51,7 @@ def baseline_method(name: str, **params: Any) -> Method:
 
 
 def _allocate(alloc: str, s: torch.Tensor, d: dict, params: dict) -> torch.Tensor:
-    from sga.allocators import mcf, mnn
-
-    if alloc == "mcf":
-        return mcf(
-            s, d["pos0"], d["pos1"], mask0=d["mask0"], mask1=d["mask1"], **params
-        )
-    return mnn(s, params.get("threshold", 0.2), d["mask0"], d["mask1"])
+    return allocate(alloc, s, d["pos0"], d["pos1"], d["mask0"], d["mask1"], **params)
 
 
 def _study(study_dir: Path, name: str) -> Any:

@@ -32,6 +32,7 @@ from typing import Any, Literal
 import torch
 from torch import Tensor, nn
 
+from sga.allocators import allocate
 from sga.data.pair import to_dense
 
 Graph = dict[str, Tensor]  # pos [n, 3], vl, text, size, edge_index [2, e]
@@ -402,24 +403,6 @@ def build_database(
     )
 
 
-def _allocate(
-    scores: Tensor,
-    pos0: Tensor,
-    pos1: Tensor,
-    mask0: Tensor,
-    mask1: Tensor,
-    allocator: str,
-    params: dict[str, Any],
-) -> Tensor:
-    from sga.allocators import mcf, mnn
-
-    if allocator == "mcf":
-        return mcf(scores, pos0, pos1, mask0=mask0, mask1=mask1, **params)
-    if allocator == "mnn":
-        return mnn(scores, params.get("threshold", 0.2), mask0, mask1)
-    raise ValueError(f"unknown allocator {allocator!r} (use 'mnn' or 'mcf')")
-
-
 @torch.no_grad()
 def match_scores(
     pair_model: nn.Module,
@@ -468,8 +451,8 @@ def match_scores(
             m1,
         )
         scores = res["log_assignment"].exp()  # [K, M+1, N+1]
-        pred = _allocate(
-            scores, p0.expand(k, -1, -1), p1, m0.expand(k, -1), m1, allocator, params
+        pred = allocate(
+            allocator, scores, p0.expand(k, -1, -1), p1, m0.expand(k, -1), m1, **params
         )  # [K, M]
         p = scores[:, :-1, :-1].gather(2, pred.clamp(min=0).unsqueeze(-1)).squeeze(-1)
         out.append((p * (pred >= 0)).sum(1))

@@ -5,27 +5,23 @@ from __future__ import annotations
 from typing import Any
 
 import lightning as L
+import torch
 from lightning.pytorch.callbacks import Callback
 
-from sga.allocators import mcf, mnn
+from sga.allocators import ALLOCATORS, allocate
 
 
-def run_allocator(name: str, out: dict[str, Any], **params: Any):  # noqa: ANN201
+def run_allocator(name: str, out: dict[str, Any], **params: Any) -> torch.Tensor:
     """Apply allocator `name` ("mnn" or "mcf") to a validation step's outputs."""
-    if name == "mcf":
-        return mcf(
-            out["scores"],
-            out["pos0"],
-            out["pos1"],
-            mask0=out["mask0"],
-            mask1=out["mask1"],
-            **params,
-        )
-    if name == "mnn":
-        return mnn(
-            out["scores"], params.get("threshold", 0.2), out["mask0"], out["mask1"]
-        )
-    raise ValueError(f"unknown allocator {name!r} (use 'mnn' or 'mcf')")
+    return allocate(
+        name,
+        out["scores"],
+        out["pos0"],
+        out["pos1"],
+        out["mask0"],
+        out["mask1"],
+        **params,
+    )
 
 
 class AllocatorCallback(Callback):
@@ -51,7 +47,7 @@ class AllocatorCallback(Callback):
         self.params = dict(params or {})
         self.stages = list(stages or ["val", "test"])
         for a in self.allocators:
-            if a not in ("mnn", "mcf"):
+            if a not in ALLOCATORS:
                 raise ValueError(f"unknown allocator {a!r} (use 'mnn' or 'mcf')")
 
     def _batch_end(
