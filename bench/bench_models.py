@@ -30,6 +30,8 @@ from pathlib import Path
 
 import torch
 
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from common import machine  # noqa: E402
 from sga.data import knn_edges
 from sga.losses import AssignmentNLLLoss, InfoNCELoss
 from sga.models import (
@@ -42,16 +44,6 @@ from sga.models import (
 
 M_NODES, N_NODES, K_NN, DIM = 5, 22, 4, 512
 RESULTS = Path(__file__).resolve().parent / "results" / "models.json"
-
-
-def cpu_model() -> str:
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or "unknown"
 
 
 def timeit(fn: Callable[[], object], repeats: int, warmup: int = 1) -> dict:
@@ -307,12 +299,8 @@ def main(argv: list[str] | None = None) -> None:
         "topic": "models",
         "command": " ".join([Path(sys.executable).name, *sys.argv]),
         "machine": {
-            "cpu": cpu_model(),
-            "cores": os.cpu_count(),
+            **machine(),
             "platform": platform.platform(),
-            "python": platform.python_version(),
-            "torch": torch.__version__,
-            "threads": torch.get_num_threads(),
             "loadavg_start": load0,
             "loadavg_end": os.getloadavg(),
         },
