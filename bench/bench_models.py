@@ -7,7 +7,7 @@ when kornia is installed) it measures
 - forward + backward of a batch of 64 pairs (5 frame nodes vs 22 map nodes, k=4 kNN
   edges), as ms per batch and pairs/s (training mode, the training loss);
 - forward ms per pair at batch 1 (eval, inference mode), and for matchers also at
-  batch 64.
+  batch 64; LightGlue3D and kornia's LightGlue also with bf16 weights (inference).
 
 Medians over repeats of both wall-clock and process CPU time are reported (the CPU
 time is the steadier one on a shared machine). Prints a Markdown table and writes
@@ -132,8 +132,6 @@ def bench_matcher(
     gen: torch.Generator,
 ) -> dict:
     x_big = matcher_inputs(big["b"], gen, grad=True)
-    x_b64 = matcher_inputs(big["b"], gen, grad=False)
-    x_one = matcher_inputs(1, gen, grad=False)
     m0 = big["matches0"]
 
     def train_step() -> None:
@@ -143,16 +141,27 @@ def bench_matcher(
 
     matcher.train()
     fb = timeit(train_step, repeats)
-    matcher.eval()
-    with torch.inference_mode():
-        f64 = timeit(lambda: matcher(**x_b64), repeats)
-        f1 = timeit(lambda: matcher(**x_one), 10 * repeats, warmup=3)
     b = big["b"]
     return {
         "fwd_bwd_wall_ms": fb["wall_ms"],
         "fwd_bwd_cpu_ms": fb["cpu_ms"],
         "pairs_per_s_wall": 1e3 * b / fb["wall_ms"],
         "pairs_per_s_cpu": 1e3 * b / fb["cpu_ms"],
+        **bench_inference(matcher, b, repeats, gen),
+    }
+
+
+def bench_inference(
+    matcher: torch.nn.Module, b: int, repeats: int, gen: torch.Generator
+) -> dict:
+    """Forward ms per pair at batch 1 and at batch `b` (eval, inference mode)."""
+    x_b64 = matcher_inputs(b, gen, grad=False)
+    x_one = matcher_inputs(1, gen, grad=False)
+    matcher.eval()
+    with torch.inference_mode():
+        f64 = timeit(lambda: matcher(**x_b64), repeats)
+        f1 = timeit(lambda: matcher(**x_one), 10 * repeats, warmup=3)
+    return {
         "fwd_b1_wall_ms_per_pair": f1["wall_ms"],
         "fwd_b1_cpu_ms_per_pair": f1["cpu_ms"],
         "fwd_batch_wall_ms_per_pair": f64["wall_ms"] / b,
@@ -160,8 +169,11 @@ def bench_matcher(
     }
 
 
-def bench_kornia(b: int, repeats: int, gen: torch.Generator) -> dict | None:
-    """kornia's LightGlue (2D), width 512, 9 layers, every layer run, forward only."""
+def bench_kornia(
+    b: int, repeats: int, gen: torch.Generator, dtype: torch.dtype = torch.float32
+) -> dict | None:
+    """kornia's LightGlue (2D), width 512, 9 layers, every layer run, forward only
+    (weights and descriptors in `dtype`)."""
     try:
         from kornia.feature import LightGlue
     except ImportError:
@@ -176,13 +188,15 @@ def bench_kornia(b: int, repeats: int, gen: torch.Generator) -> dict | None:
         width_confidence=-1,
         flash=False,
     ).eval()
+    model.to(dtype)
 
     def data(bb: int) -> dict:
         def side(n: int) -> dict:
             return {
-                "keypoints": torch.rand(bb, n, 2, generator=gen)
-                * torch.tensor([640.0, 480.0]),
-                "descriptors": torch.randn(bb, n, DIM, generator=gen),
+                "keypoints": (
+                    torch.rand(bb, n, 2, generator=gen) * torch.tensor([640.0, 480.0])
+                ).to(dtype),
+                "descriptors": torch.randn(bb, n, DIM, generator=gen).to(dtype),
                 "image_size": torch.tensor([[640.0, 480.0]]).repeat(bb, 1),
             }
 
@@ -201,6 +215,27 @@ def bench_kornia(b: int, repeats: int, gen: torch.Generator) -> dict | None:
         "fwd_batch_wall_ms_per_pair": f64["wall_ms"] / b,
         "fwd_batch_cpu_ms_per_pair": f64["cpu_ms"] / b,
     }
+
+
+def bench_gemm(repeats: int) -> list[dict]:
+    """GFLOP/s of `x @ W` over 48 distinct 1024x1024 weights (~ LightGlue3D's 47 M
+    parameters, so they stream from memory as in a forward pass) for the 27 token
+    rows of one F2S pair and the 1,728 of a batch of 64, fp32 and bf16."""
+    out = []
+    for dtype in (torch.float32, torch.bfloat16):
+        weights = [torch.randn(1024, 1024).to(dtype) for _ in range(48)]
+        for rows in (M_NODES + N_NODES, 64 * (M_NODES + N_NODES)):
+            x = torch.randn(rows, 1024).to(dtype)
+            t = timeit(lambda x=x, ws=weights: [x @ w for w in ws], repeats)
+            flop = 2.0 * rows * 1024 * 1024 * len(weights)
+            out.append(
+                {
+                    "model": f"GEMM [{rows}, 1024] @ 48 x [1024, 1024]",
+                    "kind": f"gemm {str(dtype).removeprefix('torch.')}",
+                    "gflop_per_s": flop / (1e6 * t["cpu_ms"]),
+                }
+            )
+    return out
 
 
 def fmt(v: float | None, digits: int = 1) -> str:
@@ -245,18 +280,28 @@ def main(argv: list[str] | None = None) -> None:
             {"model": name, "kind": "matcher", "width": width, "layers": layers, **res}
         )
         print(f"done {name}", file=sys.stderr)
-    kornia_res = bench_kornia(args.batch, args.repeats, gen)
-    if kornia_res is not None:
-        rows.append(
-            {
-                "model": "kornia LightGlue (2D)",
-                "kind": "matcher",
-                "width": DIM,
-                "layers": 9,
-                **kornia_res,
-            }
-        )
+    # bf16 inference (the same weights cast; descriptors cast on entry)
+    lg_bf16 = matchers[1][3].to(torch.bfloat16)
+    res = bench_inference(lg_bf16, args.batch, args.repeats, gen)
+    rows.append(
+        {"model": "LightGlue3D bf16", "kind": "matcher", "width": DIM, "layers": 9}
+        | res
+    )
+    kornia_rows = [
+        ("kornia LightGlue (2D)", bench_kornia(args.batch, args.repeats, gen)),
+        (
+            "kornia LightGlue (2D) bf16",
+            bench_kornia(args.batch, args.repeats, gen, torch.bfloat16),
+        ),
+    ]
+    kornia_res = kornia_rows[0][1]
+    for name, res in kornia_rows:
+        if res is not None:
+            rows.append(
+                {"model": name, "kind": "matcher", "width": DIM, "layers": 9} | res
+            )
 
+    gemm = bench_gemm(args.repeats)
     b = args.batch
     print(
         f"\n### Models on CPU, 1 thread: {b} pairs of {M_NODES} vs {N_NODES} nodes, "
@@ -294,6 +339,10 @@ def main(argv: list[str] | None = None) -> None:
         )
     if kornia_res is None:
         print("\nkornia: not installed (pip install kornia to compare its LightGlue)")
+    print("\n| GEMM | dtype | GFLOP/s |\n|---|---|---|")
+    for r in gemm:
+        print(f"| {r['model']} | {r['kind']} | {r['gflop_per_s']:.0f} |")
+    rows += gemm
 
     report = {
         "topic": "models",

@@ -262,6 +262,25 @@ def test_checkpoint_path_reembeds_text_and_runs(
     assert "re-embedded from the label names with SBERT (384-d)" in err
 
 
+def test_bf16_matcher_scores_like_float32(real_map, moved_files, tmp_path):
+    from sga.aligner import Aligner
+
+    ckpt = _tiny_checkpoint(tmp_path / "tiny.ckpt")
+    g0, g1 = (
+        with_text_dim(read_topology_map(p), 384) for p in (moved_files[0][0], real_map)
+    )
+    ref = Aligner.load(ckpt).match(g0, g1)
+    fast = Aligner.load(ckpt, matcher_dtype=torch.bfloat16)
+    assert next(fast.model.matcher.parameters()).dtype == torch.bfloat16
+    assert next(fast.model.encoder.parameters()).dtype == torch.float32
+    out = fast.match(g0, g1)
+    assert out["scores"].dtype == torch.float32
+    assert (out["scores"] - ref["scores"]).abs().max() < 0.05
+    out_path = tmp_path / "r.json"
+    args = [str(moved_files[0][0]), str(real_map), "--ckpt", str(ckpt), "--bf16"]
+    assert main([*args, "--out", str(out_path)]) == 0
+
+
 def test_checkpoint_with_other_vl_dim_is_a_clear_error(real_map, tmp_path, capsys):
     ckpt = _tiny_checkpoint(tmp_path / "vl128.ckpt", vl_dim=128)
     out = tmp_path / "r.json"

@@ -490,6 +490,11 @@ def main(argv: list[str] | None = None) -> int:
         help="VLM+Bert cosine, no training (the default without --ckpt)",
     )
     p.add_argument("--allocator", choices=["mcf", "mnn"], default="mcf")
+    p.add_argument(
+        "--bf16",
+        action="store_true",
+        help="run the matcher in bfloat16 (faster on CPUs with AMX/AVX512-BF16)",
+    )
     p.add_argument("--threshold", type=float, default=ZERO_SHOT_THRESHOLD)
     p.add_argument("--topk", type=int, default=3, help="zero-shot candidates per node")
     p.add_argument("--inlier-threshold", type=float, default=0.2, help="metres")
@@ -529,7 +534,9 @@ def main(argv: list[str] | None = None) -> int:
         if args.ckpt:
             from sga.aligner import Aligner
 
-            aligner = Aligner.load(args.ckpt)
+            aligner = Aligner.load(
+                args.ckpt, matcher_dtype=torch.bfloat16 if args.bf16 else None
+            )
         result = align(
             g0,
             g1,

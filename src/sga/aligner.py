@@ -61,6 +61,9 @@ class Aligner:
         k: neighbours of the kNN edges built for the graphs.
         max_dist: longest kNN edge in metres.
         mnn_threshold: default MNN threshold.
+        matcher_dtype: run the matcher in this dtype, e.g. ``torch.bfloat16`` for
+            fast CPU inference (the encoder and the scores stay float32); None =
+            the parameters' dtype.
     """
 
     def __init__(
@@ -70,7 +73,10 @@ class Aligner:
         k: int = 4,
         max_dist: float | None = 3.0,
         mnn_threshold: float = 0.2,
+        matcher_dtype: torch.dtype | None = None,
     ) -> None:
+        if matcher_dtype is not None:
+            model.matcher.to(matcher_dtype)
         self.model = model.eval()
         self.config = config or {}
         self.k, self.max_dist = k, max_dist
@@ -129,8 +135,14 @@ class Aligner:
         return cls.from_model_config(doc["model"], data)
 
     @classmethod
-    def load(cls, ckpt_path: str | os.PathLike, map_location: str = "cpu") -> Aligner:
-        """Load a checkpoint written by `sga.fit` (read with `weights_only=True`)."""
+    def load(
+        cls,
+        ckpt_path: str | os.PathLike,
+        map_location: str = "cpu",
+        matcher_dtype: torch.dtype | None = None,
+    ) -> Aligner:
+        """Load a checkpoint written by `sga.fit` (read with `weights_only=True`);
+        `matcher_dtype` as in :class:`Aligner`."""
         path = Path(ckpt_path)
         try:
             ckpt = torch.load(path, map_location=map_location, weights_only=True)
@@ -154,6 +166,8 @@ class Aligner:
             if k.startswith("model.")
         }
         aligner.model.load_state_dict(state)
+        if matcher_dtype is not None:
+            aligner.model.matcher.to(matcher_dtype)
         for key in ("train_epoch_time_s", "train_pairs_per_epoch"):
             if cfg.get(key) is not None:
                 aligner.config[key] = cfg[key]

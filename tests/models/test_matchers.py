@@ -222,3 +222,35 @@ def test_inference_fusion_equals_training_path():
     with torch.no_grad():
         f32 = model(d0.float(), d1.float(), p0.float(), p1.float(), mask0, mask1)
     torch.testing.assert_close(f32["log_assignment"].double(), ref2, atol=1e-4, rtol=0)
+
+
+def test_lightglue3d_bfloat16_inference_keeps_the_contract():
+    torch.manual_seed(0)
+    model = LightGlue3D(32, layers=3, heads=2).eval()
+    gen = torch.Generator().manual_seed(1)
+    d0, d1 = torch.randn(3, 5, 32, generator=gen), torch.randn(3, 7, 32, generator=gen)
+    p0, p1 = torch.randn(3, 5, 3, generator=gen), torch.randn(3, 7, 3, generator=gen)
+    mask0 = torch.arange(5) < torch.tensor([[5], [2], [0]])
+    mask1 = torch.arange(7) < torch.tensor([[7], [4], [3]])
+    with torch.no_grad():
+        ref = model(d0, d1, p0, p1, mask0, mask1)
+    fast = LightGlue3D(32, layers=3, heads=2).eval()
+    fast.load_state_dict(model.state_dict())
+    fast.to(torch.bfloat16)
+    with torch.inference_mode():  # float32 inputs are cast; scores come back fp32
+        out = fast(d0, d1, p0, p1, mask0, mask1)
+    la = out["log_assignment"]
+    assert la.dtype == torch.float32 and out["sim"].dtype == torch.float32
+    assert out["desc0"].dtype == torch.bfloat16
+    check_contract(la, mask0, mask1, atol=1e-5)
+    err = (la.exp() - ref["log_assignment"].exp()).abs().max()
+    assert 0 < err < 0.05  # bf16 differs, but only by rounding
+
+
+def test_lightglue3d_built_under_inference_mode():
+    with torch.inference_mode():  # parameters without version counters
+        torch.manual_seed(0)
+        model = LightGlue3D(D, layers=2, heads=2).eval()
+        d0, d1, p0, p1, mask0, mask1 = batch()
+        la = model(d0.float(), d1.float(), p0, p1, mask0, mask1)["log_assignment"]
+        check_contract(la, mask0, mask1, atol=1e-5)

@@ -1,4 +1,4 @@
-"""Real SBERT text embeddings (all-MiniLM-L6-v2, 384-d, offline) with a per-label cache."""
+"""Real SBERT text embeddings (all-MiniLM-L6-v2, 384-d, offline), cached per label."""
 
 from __future__ import annotations
 

@@ -218,6 +218,8 @@ class MatchAssignment(nn.Module):
         sim = torch.einsum("bmd,bnd->bmn", m0, m1)
         z0 = self.matchability(desc0).squeeze(-1)
         z1 = self.matchability(desc1).squeeze(-1)
+        acc = torch.promote_types(sim.dtype, torch.float32)  # bf16 layers: fp32 here
+        sim, z0, z1 = sim.to(acc), z0.to(acc), z1.to(acc)
         return sigmoid_log_double_softmax(sim, z0, z1, mask0, mask1), sim, z0, z1
 
 
@@ -248,6 +250,12 @@ class LightGlue3D(nn.Module):
     (over the whole batch: all pairs stop together) exceeds ``depth_confidence``
     (LightGlue's rule; the token heads are trained by ``confidence_loss``); when
     off it changes nothing.
+
+    The layers run in the dtype of the parameters: ``matcher.to(torch.bfloat16)``
+    gives bf16 inference (descriptors are cast on entry; positions are normalised
+    in their own dtype; the assignment, ``sim`` and matchability are computed and
+    returned in float32). On CPUs with AMX / AVX512-BF16 that is about 1.7x
+    faster at batch 1 and 3x at batch 64 (``bench/bench_models.py``).
 
     Args:
         dim: width D.
@@ -317,8 +325,9 @@ class LightGlue3D(nn.Module):
         mask0, mask1 = _masks(desc0, desc1, mask0, mask1)
         if return_layers is None:
             return_layers = self.training
-        x0 = self.input_proj(desc0.masked_fill(~mask0.unsqueeze(-1), 0.0))
-        x1 = self.input_proj(desc1.masked_fill(~mask1.unsqueeze(-1), 0.0))
+        dtype = self.log_assignment[0].matchability.weight.dtype
+        x0 = self.input_proj(desc0.to(dtype).masked_fill(~mask0.unsqueeze(-1), 0.0))
+        x1 = self.input_proj(desc1.to(dtype).masked_fill(~mask1.unsqueeze(-1), 0.0))
         p0, p1 = normalize_positions(pos0, pos1, mask0, mask1)
         enc0, enc1 = self.posenc(p0.to(x0.dtype)), self.posenc(p1.to(x1.dtype))
         full = bool(mask0.all()) and bool(mask1.all())

@@ -75,6 +75,11 @@ def _ffn(dim: int) -> nn.Sequential:
     )
 
 
+def _version(t: Tensor) -> int:
+    """In-place version counter; -1 for inference tensors (they keep none)."""
+    return -1 if t.is_inference() else t._version
+
+
 class _FusedUpdate:
     """Mixin: the update `x + FFN([x || W_o ctx + b_o])` of a LightGlue block.
 
@@ -82,7 +87,8 @@ class _FusedUpdate:
     FFN layer, `[x || ctx] @ [W1x ; W_o W1m] + (b1 + b_o W1m)`: the same function
     with about 10% fewer FLOPs and weight bytes per layer. The folded weights are
     cached and recomputed whenever a parameter changes (version counter, storage,
-    dtype).
+    dtype; parameters created under `torch.inference_mode` have no version
+    counter, so only a new storage or dtype is seen for them).
     """
 
     ffn: nn.Sequential
@@ -94,7 +100,7 @@ class _FusedUpdate:
             return x + self.ffn(torch.cat([x, out(ctx)], -1))
         first = self.ffn[0]
         params = (first.weight, first.bias, out.weight, out.bias)
-        key = tuple((id(t), t._version, t.data_ptr(), t.dtype) for t in params)
+        key = tuple((id(t), _version(t), t.data_ptr(), t.dtype) for t in params)
         if self._fuse_cache is None or self._fuse_cache[0] != key:
             d = out.weight.shape[0]
             w1x, w1m = first.weight[:d], first.weight[d:]
