@@ -155,8 +155,33 @@ def _equivalence(n_problems: int, seed: int) -> None:
     assert tied <= n_problems // 1000  # residual ties of the capacitated case: rare
 
 
-def test_fast_equals_networkx_random_problems() -> None:
-    _equivalence(10_000, seed=0)
+@pytest.fixture(params=["jit", "numpy"])
+def solver(request, monkeypatch) -> str:
+    """Run a test with the compiled row-wise solver and with the numpy core."""
+    if request.param == "jit" and not flow.flow_jit.AVAILABLE:
+        pytest.skip("numba is not installed: the compiled solver is off")
+    monkeypatch.setattr(flow, "USE_JIT", request.param == "jit")
+    return request.param
+
+
+def test_fast_equals_networkx_random_problems(solver) -> None:
+    _equivalence(10_000 if solver == "jit" else 2_000, seed=0)
+
+
+def test_jit_flags_capacity_overflow_for_the_exact_solver(monkeypatch) -> None:
+    if not flow.flow_jit.AVAILABLE:
+        pytest.skip("numba is not installed: the compiled solver is off")
+    calls = []
+    numpy_core = flow._mcf_numpy
+    monkeypatch.setattr(
+        flow, "_mcf_numpy", lambda *a: calls.append(a[0].shape[0]) or numpy_core(*a)
+    )
+    p = np.array([[0.9, 0.5], [0.8, 0.6], [0.1, 0.2]])
+    pos = np.zeros((3, 3))
+    assert mcf_single(p, pos, pos[:2]).tolist() == [0, 0, -1]
+    assert calls == []  # unlimited: row-wise, compiled only
+    assert mcf_single(p, pos, pos[:2], cap_max=1).tolist() == [0, 1, -1]
+    assert calls == [1]  # over-subscribed column: the exact solver took it
 
 
 @pytest.mark.slow
@@ -183,7 +208,7 @@ def _realistic(rng: np.random.Generator, m: int, n: int) -> tuple[np.ndarray, ..
 @pytest.mark.parametrize(("m", "n"), [(5, 22), (17, 17)])
 @pytest.mark.parametrize("cap_max", [None, 1])
 def test_fast_equals_networkx_realistic_sizes(
-    m: int, n: int, cap_max: int | None
+    m: int, n: int, cap_max: int | None, solver
 ) -> None:
     rng = np.random.default_rng(m * 100 + n)
     for _ in range(40):
@@ -192,7 +217,7 @@ def test_fast_equals_networkx_realistic_sizes(
         assert _check_equal_or_tied(prob)
 
 
-def test_networkx_fallback_of_the_capacitated_solver(monkeypatch) -> None:
+def test_networkx_fallback_of_the_capacitated_solver(monkeypatch, solver) -> None:
     monkeypatch.setattr(flow, "_EXACT", 0)  # force the exact-integer fallback
     rng = np.random.default_rng(3)
     for _ in range(100):
@@ -202,13 +227,14 @@ def test_networkx_fallback_of_the_capacitated_solver(monkeypatch) -> None:
 
 
 def test_gathered_penalty_equals_networkx(monkeypatch) -> None:
+    monkeypatch.setattr(flow, "USE_JIT", False)  # a path of the numpy core
     monkeypatch.setattr(flow, "_TABLE_MAX", 0)  # large-problem penalty path
     rng = np.random.default_rng(5)
     for _ in range(500):
         assert _check_equal_or_tied(_random_problem(rng))
 
 
-def test_batched_equals_single_with_padding_and_dustbin() -> None:
+def test_batched_equals_single_with_padding_and_dustbin(solver) -> None:
     rng = np.random.default_rng(4)
     for cap in (None, 1):
         probs = [_random_problem(rng, 6, 7) for _ in range(16)]

@@ -27,6 +27,11 @@ problem and the optimum is reproducible:
   unique; with finite capacity it is unique unless two optimal flows also have equal
   priority sums (rare; the equivalence test then checks equal objectives).
 
+Two exact solvers share that arithmetic: a compiled row-wise one
+(:mod:`sga.allocators.flow_jit`, numba; a few microseconds per F2S problem) and a
+numpy one that also solves the capacitated case exactly; the compiled one hands
+the samples whose row-wise optimum over-subscribes a capacity to the numpy one.
+
 Ordering of Top-K ties: the K largest entries with a stable sort, so equal scores
 prefer the lower column index. Scores are probabilities: ``-log`` is taken of
 ``clip(P, 1e-12, 1)``.
@@ -41,12 +46,15 @@ import torch
 from scipy.optimize import linear_sum_assignment
 from scipy.spatial.distance import cdist
 
+from sga.allocators import flow_jit
+
 COST_SCALE = 2**16  # integer cost grid (networkx needs integer weights)
 P_EPS = 1e-12  # scores are clipped to [P_EPS, 1] before -log
 TIE_SPAN = 256  # pseudo-random part of the tie-break priority, in [0, TIE_SPAN)
 _EXACT = 2**52  # float64 integers below this are exact, sums included
 _CHUNK = 2**22  # batch chunks keep the work arrays below this many entries
 _TABLE_MAX = 2**15  # tabulate the penalty terms up to this many entries
+USE_JIT = flow_jit.AVAILABLE  # compiled row-wise solves (numba); False = numpy only
 
 
 def tiebreak_priority(m: int, n: int) -> np.ndarray:
@@ -159,17 +167,71 @@ def _mcf_core(
 ) -> np.ndarray:
     """Batched core on float64 arrays (`p` `[B, M, N]`); returns matches0 `[B, M]`.
 
+    The compiled row-wise solver (:mod:`sga.allocators.flow_jit`) when numba is
+    there; samples whose row-wise optimum over-subscribes a capacity, and every
+    sample without numba, go through :func:`_mcf_numpy`. Both give the same
+    matches (same arithmetic on the same integer costs).
+    """
+    _check_params(tau, k, max_iter, cap_max)
+    if not np.isfinite(lam):
+        raise ValueError(f"lam must be finite, got {lam}")
+    b, m, n = p.shape
+    if not USE_JIT or m == 0 or n == 0 or k == 0:
+        args = (tau, k, c_unmatched, lam, max_iter, cap_max)
+        return _mcf_numpy(p, pos0, pos1, mask0, mask1, *args)
+    r = _tiebreak_cached(m, n)
+    span = float(r.max()) + 1.0
+    cunm = float(np.rint(c_unmatched * COST_SCALE))
+    if abs(cunm) * span >= 2**52:  # keys must stay exact float64 integers
+        raise ValueError(f"c_unmatched={c_unmatched} is too large")
+    params = np.array([tau, cunm * span, span, lam, COST_SCALE, P_EPS])
+    out = np.empty((b, m), dtype=np.int64)
+    status = np.empty(b, dtype=np.int64)
+    flow_jit.rowwise_mcf(
+        *(np.ascontiguousarray(a) for a in (p, pos0, pos1, mask0, mask1)),
+        r,
+        params,
+        min(k, n),
+        max_iter,
+        -1 if cap_max is None else cap_max,
+        out,
+        status,
+    )
+    if not status.any():
+        return out
+    if (status == flow_jit.NOT_FINITE).any():
+        raise ValueError("mcf: scores of real nodes must be finite")
+    redo = np.flatnonzero(status == flow_jit.NEEDS_EXACT)
+    args = (tau, k, c_unmatched, lam, max_iter, cap_max)
+    sel = (p[redo], pos0[redo], pos1[redo], mask0[redo], mask1[redo])
+    out[redo] = _mcf_numpy(*sel, *args)
+    return out
+
+
+def _mcf_numpy(
+    p: np.ndarray,
+    pos0: np.ndarray,
+    pos1: np.ndarray,
+    mask0: np.ndarray,
+    mask1: np.ndarray,
+    tau: float,
+    k: int,
+    c_unmatched: float,
+    lam: float,
+    max_iter: int,
+    cap_max: int | None,
+) -> np.ndarray:
+    """Batched numpy core (`p` `[B, M, N]`); returns matches0 `[B, M]`.
+
     Works on the flat list of candidate edges of the whole batch (C <= B*M*K): an
     iteration is a few numpy calls, on the samples that have not converged yet (a
     converged sample would return the same matches again, so dropping it equals
     stopping each sample on its own). For small problems the penalty terms
     |d0(i, k) - d1(j, l)| of every candidate, k and l are tabulated once
     (`[C, M, N+1]`, up to ``_TABLE_MAX`` entries: fewer calls per iteration); else
-    they are gathered per iteration (`[C, M]`).
+    they are gathered per iteration (`[C, M]`). Parameters are checked by
+    :func:`_mcf_core`.
     """
-    _check_params(tau, k, max_iter, cap_max)
-    if not np.isfinite(lam):
-        raise ValueError(f"lam must be finite, got {lam}")
     b, m, n = p.shape
     prev = np.full((b, m), -1, dtype=np.int64)
     if m == 0 or n == 0 or k == 0:
@@ -181,7 +243,8 @@ def _mcf_core(
         args = (tau, k, c_unmatched, lam, max_iter, cap_max)
         for s in range(0, b, step):
             sl = slice(s, s + step)
-            prev[sl] = _mcf_core(p[sl], pos0[sl], pos1[sl], mask0[sl], mask1[sl], *args)
+            sel = (p[sl], pos0[sl], pos1[sl], mask0[sl], mask1[sl])
+            prev[sl] = _mcf_numpy(*sel, *args)
         return prev
     valid = mask0[:, :, None] & mask1[:, None, :]
     pm = np.where(valid, p, -np.inf)

@@ -1,0 +1,172 @@
+"""Compiled row-wise MCF solves (numba). B: pairs, M/N: nodes of graph 0/1, K: Top-K.
+
+The same problem and arithmetic as the numpy core of :mod:`sga.allocators.flow`
+(candidates, ``-log`` of clipped scores, the penalty of the previous matches,
+rounding to the integer cost grid, lexicographic (cost, priority) keys), written
+as plain loops so that one F2S problem costs a few microseconds instead of a few
+dozen numpy calls. Only the row-wise optimum is computed here: it is the exact
+optimum with unlimited capacity; with a capacity it is exact while no node of
+graph 1 is over-subscribed, and a sample where that happens is flagged for the
+exact capacitated solver of :mod:`sga.allocators.flow`.
+
+numba is optional at import: without it :data:`AVAILABLE` is False and the numpy
+core runs instead (same results, slower for single problems).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+try:
+    import numba
+except ImportError:  # pragma: no cover - numba is a dependency; kept optional
+    numba = None
+
+AVAILABLE = numba is not None
+
+OK, NOT_FINITE, NEEDS_EXACT = 0, 1, 2  # per-sample status codes
+
+
+def _distances(pos: np.ndarray, mask: np.ndarray, out: np.ndarray) -> None:
+    """`out[i, q]` = sqrt((dx*dx + dy*dy) + dz*dz) for real nodes i, q."""
+    n = pos.shape[0]
+    for i in range(n):
+        if not mask[i]:
+            continue
+        for q in range(n):
+            if mask[q]:
+                dx = pos[i, 0] - pos[q, 0]
+                dy = pos[i, 1] - pos[q, 1]
+                dz = pos[i, 2] - pos[q, 2]
+                out[i, q] = math.sqrt((dx * dx + dy * dy) + dz * dz)
+
+
+def rowwise_mcf(
+    p: np.ndarray,
+    pos0: np.ndarray,
+    pos1: np.ndarray,
+    mask0: np.ndarray,
+    mask1: np.ndarray,
+    r: np.ndarray,
+    params: np.ndarray,
+    kk: int,
+    max_iter: int,
+    cap: int,
+    out: np.ndarray,
+    status: np.ndarray,
+) -> None:
+    """Fill matches0 `out [B, M]` and `status [B]` (OK / NOT_FINITE / NEEDS_EXACT).
+
+    Args:
+        p: scores `[B, M, N]` float64; pos0 `[B, M, 3]`, pos1 `[B, N, 3]`.
+        mask0: `[B, M]` bool; mask1: `[B, N]` bool.
+        r: tie-break priorities `[M, N]` float64 (exact integers).
+        params: float64 ``[tau, unmatched key, span, lam, COST_SCALE, P_EPS]``.
+        kk: candidates per row (Top-K, <= N).
+        max_iter: maximal number of solves.
+        cap: units a node of graph 1 may take; -1 = unlimited.
+    """
+    tau, sink_key, span, lam, scale, eps = (
+        params[0],
+        params[1],
+        params[2],
+        params[3],
+        params[4],
+        params[5],
+    )
+    b, m, n = p.shape
+    cand_j = np.empty((m, max(kk, 1)), dtype=np.int64)
+    cand_nl = np.empty((m, max(kk, 1)))
+    ncand = np.zeros(m, dtype=np.int64)
+    taken = np.zeros(n, dtype=np.bool_)
+    d0 = np.zeros((m, m))
+    d1 = np.zeros((n, n))
+    prev = np.empty(m, dtype=np.int64)
+    new = np.empty(m, dtype=np.int64)
+    load = np.zeros(n, dtype=np.int64)
+    for s in range(b):
+        status[s] = OK
+        for i in range(m):
+            out[s, i] = -1
+        finite = True
+        for i in range(m):
+            if mask0[s, i]:
+                for j in range(n):
+                    if mask1[s, j] and not math.isfinite(p[s, i, j]):
+                        finite = False
+        if not finite:
+            status[s] = NOT_FINITE
+            continue
+        # C = {(i, j) : P[i, j] >= tau and j in Top-K(i)}; ties -> lower j
+        for i in range(m):
+            ncand[i] = 0
+            if not mask0[s, i]:
+                continue
+            for j in range(n):
+                taken[j] = False
+            for _ in range(kk):
+                best_j = -1
+                best = 0.0
+                for j in range(n):
+                    if mask1[s, j] and not taken[j]:
+                        if best_j < 0 or p[s, i, j] > best:
+                            best, best_j = p[s, i, j], j
+                if best_j < 0:
+                    break
+                taken[best_j] = True
+                if best >= tau:
+                    c = ncand[i]
+                    cand_j[i, c] = best_j
+                    cand_nl[i, c] = -math.log(min(max(best, eps), 1.0))
+                    ncand[i] = c + 1
+        _distances(pos0[s], mask0[s], d0)
+        _distances(pos1[s], mask1[s], d1)
+        for i in range(m):
+            prev[i] = -1
+        for _ in range(max_iter):
+            for i in range(m):
+                best_key = sink_key  # the sink: priority 0, wins ties
+                best_j = -1
+                for c in range(ncand[i]):
+                    j = cand_j[i, c]
+                    pen = 0.0
+                    for q in range(m):
+                        ell = prev[q]
+                        if q != i and ell >= 0:
+                            v = abs(d0[i, q] - d1[j, ell])
+                            if v > pen:
+                                pen = v
+                    chat = np.rint((cand_nl[i, c] + lam * pen) * scale)
+                    key = chat * span + r[i, j]
+                    if key < best_key:
+                        best_key, best_j = key, j
+                new[i] = best_j
+            if cap >= 0:
+                for j in range(n):
+                    load[j] = 0
+                over = False
+                for i in range(m):
+                    if new[i] >= 0:
+                        load[new[i]] += 1
+                        if load[new[i]] > cap:
+                            over = True
+                if over:
+                    status[s] = NEEDS_EXACT
+                    break
+            changed = False
+            for i in range(m):
+                if new[i] != prev[i]:
+                    changed = True
+                prev[i] = new[i]
+            if not changed:
+                break
+        if status[s] == OK:
+            for i in range(m):
+                out[s, i] = prev[i]
+
+
+if AVAILABLE:
+    _distances = numba.njit(cache=True, nogil=True)(_distances)
+    rowwise_mcf = numba.njit(cache=True, nogil=True)(rowwise_mcf)
