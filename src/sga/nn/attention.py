@@ -26,12 +26,52 @@ def key_mask(mask: Tensor | None) -> tuple[Tensor | None, Tensor | None]:
     return allowed[:, None, None, :], has
 
 
+_REDUCED = (torch.bfloat16, torch.float16)
+
+
+def _version(t: Tensor) -> int:
+    """In-place version counter; -1 for inference tensors (they keep none)."""
+    return -1 if t.is_inference() else t._version
+
+
+def _snapshot(*params: Tensor) -> tuple:
+    """What identifies the values of `params` for a cache: a detached view of each
+    (it pins the storage, so no later tensor can reuse its address) and its
+    version."""
+    return tuple((t.detach(), _version(t)) for t in params)
+
+
+def _unchanged(snapshot: tuple | None, *params: Tensor) -> bool:
+    """Whether `params` still hold the values recorded by :func:`_snapshot`
+    (same storage, dtype and shape, no in-place update since; tensors created
+    under `torch.inference_mode` keep no version, only a new storage is seen)."""
+    return snapshot is not None and all(
+        v.data_ptr() == t.data_ptr()
+        and v.dtype == t.dtype
+        and v.shape == t.shape
+        and ver == _version(t)
+        for (v, ver), t in zip(snapshot, params, strict=True)
+    )
+
+
+def _cached_outin(owner: nn.Module, weight: Tensor) -> Tensor:
+    """A contiguous `[out, in]` copy of an `[in, out]` weight, cached on `owner`
+    until the weight changes."""
+    cache = owner._outin_cache
+    if cache is None or not _unchanged(cache[0], weight):
+        cache = (_snapshot(weight), weight.t().contiguous())
+        owner._outin_cache = cache
+    return cache[1]
+
+
 class Linear(nn.Module):
     """`nn.Linear` with its weight stored transposed, `[in, out]`.
 
     Same maths and initialisation as `nn.Linear`; ``x @ W + b`` with a contiguous
     `[in, out]` weight is up to 2x faster on CPU for the few-row inputs of
-    batch-1 matching (MKL packs a transposed weight on every call).
+    batch-1 matching (MKL packs a transposed weight on every call). bf16/fp16
+    inference is the other way round (oneDNN's few-row kernels want `[out, in]`):
+    there a transposed copy is cached until the weight changes.
 
     Args:
         in_features: input width.
@@ -52,8 +92,13 @@ class Linear(nn.Module):
         if self.bias is not None:
             nn.init.uniform_(self.bias, -bound, bound)
 
+    _outin_cache: tuple | None = None
+
     def forward(self, x: Tensor) -> Tensor:
         """`[*, in]` -> `[*, out]`."""
+        if self.weight.dtype in _REDUCED and not torch.is_grad_enabled():
+            # bf16/fp16 inference: oneDNN's few-row kernels prefer `[out, in]`
+            return F.linear(x, _cached_outin(self, self.weight), self.bias)
         x2 = x.reshape(-1, self.in_features)
         if self.bias is None:
             y = x2 @ self.weight
@@ -75,11 +120,6 @@ def _ffn(dim: int) -> nn.Sequential:
     )
 
 
-def _version(t: Tensor) -> int:
-    """In-place version counter; -1 for inference tensors (they keep none)."""
-    return -1 if t.is_inference() else t._version
-
-
 class _FusedUpdate:
     """Mixin: the update `x + FFN([x || W_o ctx + b_o])` of a LightGlue block.
 
@@ -93,6 +133,7 @@ class _FusedUpdate:
 
     ffn: nn.Sequential
     _fuse_cache: tuple | None = None
+    _outin_cache: tuple | None = None
 
     def _update(self, x: Tensor, ctx: Tensor, out: Linear) -> Tensor:
         """`x`, `ctx` `[T, D]` -> updated `x` `[T, D]`."""
@@ -100,16 +141,18 @@ class _FusedUpdate:
             return x + self.ffn(torch.cat([x, out(ctx)], -1))
         first = self.ffn[0]
         params = (first.weight, first.bias, out.weight, out.bias)
-        key = tuple((id(t), _version(t), t.data_ptr(), t.dtype) for t in params)
-        if self._fuse_cache is None or self._fuse_cache[0] != key:
+        if self._fuse_cache is None or not _unchanged(self._fuse_cache[0], *params):
             d = out.weight.shape[0]
             w1x, w1m = first.weight[:d], first.weight[d:]
             w = torch.cat([w1x, out.weight @ w1m])  # [2D, 2D]
             b = first.bias + out.bias @ w1m
-            self._fuse_cache = (key, w, b)
+            self._fuse_cache = (_snapshot(*params), w, b)
         _, w, b = self._fuse_cache
-        d = x.shape[-1]
-        h = torch.addmm(b, x, w[:d]).addmm_(ctx, w[d:])  # = [x || ctx] @ w + b
+        if w.dtype in _REDUCED:
+            h = F.linear(torch.cat([x, ctx], -1), _cached_outin(self, w), b)
+        else:
+            d = x.shape[-1]
+            h = torch.addmm(b, x, w[:d]).addmm_(ctx, w[d:])  # = [x || ctx] @ w + b
         return x + self.ffn[1:](h)
 
 
