@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import pickle
 
 import numpy as np
@@ -163,3 +164,15 @@ def test_shared_example_layout_discovers(pkl_example, tmp_path):
         [s for v in srcs.values() for s in v], tmp_path / "c", 1.0, progress=False
     )
     assert len(PairCache(dirs)) == 9
+
+
+def test_datamodule_regenerates_a_stale_synthetic_set(tmp_path):
+    """A cached synthetic set from another generator version is not reused."""
+    dm = ScanNetSGDataModule(cache_dir=str(tmp_path / "c"), synth_preset="tiny")
+    dm.prepare_data()
+    marker = dm.data_root / "meta_data" / "generator.json"
+    current = json.loads(marker.read_text())
+    stale = {**current, "version": current["version"] - 1}
+    marker.write_text(json.dumps(stale))
+    dm.prepare_data()
+    assert json.loads(marker.read_text()) == current

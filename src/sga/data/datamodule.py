@@ -207,16 +207,22 @@ class ScanNetSGDataModule(L.LightningDataModule):
 
     # -- Lightning hooks -----------------------------------------------------
     def prepare_data(self) -> None:
-        """Generate the synthetic dataset (if needed) and convert pickles to shards."""
+        """Generate the synthetic dataset (if needed) and convert pickles to shards.
+
+        The synthetic set in the cache is regenerated when its generator marker
+        (version, seed, preset, all parameters) differs from the current one, so
+        a set made by an older generator or older defaults is never reused.
+        """
         root = self.data_root
-        if self.root is None and not (root / "meta_data" / "meta_data.json").exists():
+        if self.root is None:
             from sga.data.synth import generate
 
-            generate(
+            generate(  # returns at once when `root` already holds this dataset
                 root,
                 seed=self.synth_seed,
                 preset=self.synth_preset,
                 workers=max(1, min(os.cpu_count() or 1, 8)),
+                overwrite=True,
             )
         self._convert()
 

@@ -33,7 +33,7 @@ from sga.data.synth_config import PRESETS, SPLITS, SynthConfig, make_config
 from sga.data.synth_render import VL_DIM, Features, Node, SceneRenderer, box_quat
 from sga.data.synth_room import Room, make_room, scene_rng
 
-GENERATOR_VERSION = 1
+GENERATOR_VERSION = 2  # bump when the output of a preset changes
 OPEN_VOCAB_SCANS = "test_open_vocab"
 
 
@@ -285,6 +285,8 @@ def _f2s_group(
             )
             if (m >= 0).sum() == 0:
                 continue
+            if s_frame != s_map and (m >= 0).mean() < cfg.cross_min_matched:
+                continue  # a cross-scan frame mostly of changed or unmapped objects
             out.append(
                 {
                     **side0,

@@ -33,6 +33,10 @@ class SynthConfig:
             (under-segmentation: the frame sees two, the map has one).
         p_remove, p_move, add_rate: rescan changes (fraction of movable objects
             removed/moved, fraction of the room's objects added).
+        cross_min_matched: a cross-scan F2S pair uses a frame of one scan only
+            if at least this fraction of its nodes has a counterpart in the other
+            scan's map (frames mostly of removed, added or unmapped objects are
+            skipped); the rule applies to cross-scan pairs only.
 
     Camera and detection:
         width, height, focal: pinhole camera (pixels); near, far: depth range (m).
@@ -87,10 +91,11 @@ class SynthConfig:
     max_nodes: int = 66
     p_repeat: float = 0.45
     p_adjacent: float = 0.5
-    p_fuse: float = 0.25
+    p_fuse: float = 0.35
     p_remove: float = 0.08
     p_move: float = 0.25
     add_rate: float = 0.06
+    cross_min_matched: float = 0.75
 
     width: int = 640
     height: int = 480
