@@ -279,6 +279,9 @@ def test_bf16_matcher_scores_like_float32(real_map, moved_files, tmp_path):
     out_path = tmp_path / "r.json"
     args = [str(moved_files[0][0]), str(real_map), "--ckpt", str(ckpt), "--bf16"]
     assert main([*args, "--out", str(out_path)]) == 0
+    with pytest.raises(SystemExit) as exc:  # nothing to run in bf16 without a model
+        main([*args[:2], "--zero-shot", "--bf16", "--out", str(out_path)])
+    assert exc.value.code == 2
 
 
 def test_checkpoint_with_other_vl_dim_is_a_clear_error(real_map, tmp_path, capsys):

@@ -516,6 +516,8 @@ def main(argv: list[str] | None = None) -> int:
         "--gt-by-id", action="store_true", help="equal node ids are ground truth"
     )
     args = p.parse_args(argv)
+    if args.bf16 and not args.ckpt:
+        p.error("--bf16 runs a checkpoint's matcher in bfloat16: it needs --ckpt")
 
     notes: list[str] = []
     try:

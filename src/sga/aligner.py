@@ -62,8 +62,9 @@ class Aligner:
         max_dist: longest kNN edge in metres.
         mnn_threshold: default MNN threshold.
         matcher_dtype: run the matcher in this dtype, e.g. ``torch.bfloat16`` for
-            fast CPU inference (the encoder and the scores stay float32); None =
-            the parameters' dtype.
+            fast CPU inference (the encoder and the scores stay float32; the
+            given model's matcher is converted in place); None = the parameters'
+            dtype.
     """
 
     def __init__(

@@ -295,7 +295,14 @@ def test_without_dustbin_and_empty_inputs() -> None:
 
 def test_invalid_parameters_raise() -> None:
     p, pos = np.full((2, 2), 0.5), np.zeros((2, 3))
-    for bad in (dict(max_iter=0), dict(k=-1), dict(cap_max=-1), dict(tau=float("nan"))):
+    bad_params = (
+        dict(max_iter=0),
+        dict(k=-1),
+        dict(cap_max=-1),
+        dict(tau=float("nan")),
+        dict(lam=-1.0),  # a negative penalty weight would reward inconsistency
+    )
+    for bad in bad_params:
         with pytest.raises(ValueError):
             mcf_single(p, pos, pos, **bad)
         with pytest.raises(ValueError):

@@ -247,10 +247,21 @@ def test_lightglue3d_bfloat16_inference_keeps_the_contract():
     assert 0 < err < 0.05  # bf16 differs, but only by rounding
 
 
-def test_lightglue3d_built_under_inference_mode():
+@pytest.mark.parametrize("dtype", [torch.float32, torch.bfloat16])
+def test_lightglue3d_built_under_inference_mode_sees_weight_updates(dtype):
+    torch.manual_seed(0)
+    other = LightGlue3D(D, layers=2, heads=2).eval()
+    ref = LightGlue3D(D, layers=2, heads=2).eval()
+    ref.load_state_dict(other.state_dict())
+    ref.to(dtype)
+    d0, d1, p0, p1, mask0, mask1 = batch()
+    x = (d0.float(), d1.float(), p0, p1, mask0, mask1)
+    with torch.no_grad():
+        want = ref(*x)["log_assignment"]
     with torch.inference_mode():  # parameters without version counters
-        torch.manual_seed(0)
-        model = LightGlue3D(D, layers=2, heads=2).eval()
-        d0, d1, p0, p1, mask0, mask1 = batch()
-        la = model(d0.float(), d1.float(), p0, p1, mask0, mask1)["log_assignment"]
-        check_contract(la, mask0, mask1, atol=1e-5)
+        model = LightGlue3D(D, layers=2, heads=2).eval().to(dtype)
+        check_contract(model(*x)["log_assignment"], mask0, mask1, atol=1e-5)
+        model.load_state_dict(other.state_dict())  # in place: no cache may go stale
+        got = model(*x)["log_assignment"]
+    diff = (got.exp() - want.exp()).abs().max()  # unfused vs fused: rounding only
+    assert diff < (1e-5 if dtype == torch.float32 else 0.05), diff

@@ -87,8 +87,12 @@ def _tiebreak_cached(m: int, n: int) -> np.ndarray:
     return out
 
 
-def _check_params(tau: float, k: int, max_iter: int, cap_max: int | None) -> None:
+def _check_params(
+    tau: float, k: int, max_iter: int, cap_max: int | None, lam: float = 0.0
+) -> None:
     """Validate the scalar parameters shared by all MCF entry points."""
+    if not (np.isfinite(lam) and lam >= 0):
+        raise ValueError(f"lam must be finite and >= 0, got {lam}")
     if max_iter < 1:
         raise ValueError(f"max_iter must be >= 1, got {max_iter}")
     if k < 0:
@@ -172,9 +176,7 @@ def _mcf_core(
     sample without numba, go through :func:`_mcf_numpy`. Both give the same
     matches (same arithmetic on the same integer costs).
     """
-    _check_params(tau, k, max_iter, cap_max)
-    if not np.isfinite(lam):
-        raise ValueError(f"lam must be finite, got {lam}")
+    _check_params(tau, k, max_iter, cap_max, lam)
     b, m, n = p.shape
     if not USE_JIT or m == 0 or n == 0 or k == 0:
         args = (tau, k, c_unmatched, lam, max_iter, cap_max)

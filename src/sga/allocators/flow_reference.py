@@ -92,7 +92,7 @@ def mcf_networkx(
     Returns:
         matches0 `[M]` int64: index into graph 1 or -1.
     """
-    _check_params(tau, k, max_iter, cap_max)
+    _check_params(tau, k, max_iter, cap_max, lam)
     p = np.asarray(P, dtype=np.float64).tolist()
     m = len(p)
     n = int(np.asarray(P).shape[1]) if np.asarray(P).ndim == 2 else 0

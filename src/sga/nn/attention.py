@@ -29,8 +29,16 @@ def key_mask(mask: Tensor | None) -> tuple[Tensor | None, Tensor | None]:
 _REDUCED = (torch.bfloat16, torch.float16)
 
 
+def _cacheable(*params: Tensor) -> bool:
+    """Whether derived weights of `params` may be cached: not for tensors made
+    under `torch.inference_mode`, which keep no version counter (an in-place
+    update could not be seen)."""
+    return not any(t.is_inference() for t in params)
+
+
 def _version(t: Tensor) -> int:
-    """In-place version counter; -1 for inference tensors (they keep none)."""
+    """In-place version counter; -1 for inference tensors (they keep none: only
+    derived weights made under inference mode, never modified, get here)."""
     return -1 if t.is_inference() else t._version
 
 
@@ -42,9 +50,9 @@ def _snapshot(*params: Tensor) -> tuple:
 
 
 def _unchanged(snapshot: tuple | None, *params: Tensor) -> bool:
-    """Whether `params` still hold the values recorded by :func:`_snapshot`
-    (same storage, dtype and shape, no in-place update since; tensors created
-    under `torch.inference_mode` keep no version, only a new storage is seen)."""
+    """Whether `params` still hold the values recorded by :func:`_snapshot`: same
+    storage, dtype and shape, and no in-place update since (updates through
+    ``.data`` bypass the version counter and are not seen)."""
     return snapshot is not None and all(
         v.data_ptr() == t.data_ptr()
         and v.dtype == t.dtype
@@ -96,7 +104,8 @@ class Linear(nn.Module):
 
     def forward(self, x: Tensor) -> Tensor:
         """`[*, in]` -> `[*, out]`."""
-        if self.weight.dtype in _REDUCED and not torch.is_grad_enabled():
+        w = self.weight
+        if w.dtype in _REDUCED and not torch.is_grad_enabled() and _cacheable(w):
             # bf16/fp16 inference: oneDNN's few-row kernels prefer `[out, in]`
             return F.linear(x, _cached_outin(self, self.weight), self.bias)
         x2 = x.reshape(-1, self.in_features)
@@ -127,8 +136,10 @@ class _FusedUpdate:
     FFN layer, `[x || ctx] @ [W1x ; W_o W1m] + (b1 + b_o W1m)`: the same function
     with about 10% fewer FLOPs and weight bytes per layer. The folded weights are
     cached and recomputed whenever a parameter changes (version counter, storage,
-    dtype; parameters created under `torch.inference_mode` have no version
-    counter, so only a new storage or dtype is seen for them).
+    dtype). Parameters created under `torch.inference_mode` keep no version
+    counter: for them nothing is cached and the unfused update runs. Updates
+    through ``param.data`` bypass the version counter: after one, run a forward
+    with autograd on or rebuild the module.
     """
 
     ffn: nn.Sequential
@@ -137,10 +148,10 @@ class _FusedUpdate:
 
     def _update(self, x: Tensor, ctx: Tensor, out: Linear) -> Tensor:
         """`x`, `ctx` `[T, D]` -> updated `x` `[T, D]`."""
-        if torch.is_grad_enabled():
-            return x + self.ffn(torch.cat([x, out(ctx)], -1))
         first = self.ffn[0]
         params = (first.weight, first.bias, out.weight, out.bias)
+        if torch.is_grad_enabled() or not _cacheable(*params):
+            return x + self.ffn(torch.cat([x, out(ctx)], -1))
         if self._fuse_cache is None or not _unchanged(self._fuse_cache[0], *params):
             d = out.weight.shape[0]
             w1x, w1m = first.weight[:d], first.weight[d:]
