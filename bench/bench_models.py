@@ -90,6 +90,20 @@ def flat(data: dict) -> dict:
     }
 
 
+def bench_training(
+    module: torch.nn.Module, step: Callable[[], None], b: int, repeats: int
+) -> dict:
+    """Forward + backward ms of one training `step` over `b` pairs, and pairs/s."""
+    module.train()
+    fb = timeit(step, repeats)
+    return {
+        "fwd_bwd_wall_ms": fb["wall_ms"],
+        "fwd_bwd_cpu_ms": fb["cpu_ms"],
+        "pairs_per_s_wall": 1e3 * b / fb["wall_ms"],
+        "pairs_per_s_cpu": 1e3 * b / fb["cpu_ms"],
+    }
+
+
 def bench_encoder(enc: torch.nn.Module, big: dict, one: dict, repeats: int) -> dict:
     x_big, x_one = flat(big), flat(one)
 
@@ -97,17 +111,12 @@ def bench_encoder(enc: torch.nn.Module, big: dict, one: dict, repeats: int) -> d
         enc.zero_grad(set_to_none=True)
         enc(**x_big).square().mean().backward()
 
-    enc.train()
-    fb = timeit(train_step, repeats)
+    res = bench_training(enc, train_step, big["b"], repeats)
     enc.eval()
     with torch.inference_mode():
         f1 = timeit(lambda: enc(**x_one), 10 * repeats, warmup=3)
-    b = big["b"]
     return {
-        "fwd_bwd_wall_ms": fb["wall_ms"],
-        "fwd_bwd_cpu_ms": fb["cpu_ms"],
-        "pairs_per_s_wall": 1e3 * b / fb["wall_ms"],
-        "pairs_per_s_cpu": 1e3 * b / fb["cpu_ms"],
+        **res,
         "fwd_b1_wall_ms_per_pair": f1["wall_ms"],
         "fwd_b1_cpu_ms_per_pair": f1["cpu_ms"],
     }
@@ -139,15 +148,9 @@ def bench_matcher(
         out = matcher(**x_big)
         loss(out, m0, x_big["mask0"], x_big["mask1"])["total"].mean().backward()
 
-    matcher.train()
-    fb = timeit(train_step, repeats)
-    b = big["b"]
     return {
-        "fwd_bwd_wall_ms": fb["wall_ms"],
-        "fwd_bwd_cpu_ms": fb["cpu_ms"],
-        "pairs_per_s_wall": 1e3 * b / fb["wall_ms"],
-        "pairs_per_s_cpu": 1e3 * b / fb["cpu_ms"],
-        **bench_inference(matcher, b, repeats, gen),
+        **bench_training(matcher, train_step, big["b"], repeats),
+        **bench_inference(matcher, big["b"], repeats, gen),
     }
 
 

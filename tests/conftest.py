@@ -116,3 +116,35 @@ def write_fake_dataset(root: Path, seed: int = 0, per_file: int = 20) -> Path:
 def fake_root(tmp_path) -> Path:
     """A small random dataset in the released layout (16-d vl, 8-d text)."""
     return write_fake_dataset(tmp_path / "ds")
+
+
+def _write_tiny_checkpoint(path: Path, vl_dim: int = 256, text_dim: int = 384) -> Path:
+    """An untrained, tiny model saved in sga.fit's checkpoint layout (no training)."""
+    from sga.aligner import Aligner
+
+    cfg = {
+        "encoder": {
+            "class_path": "sga.models.DGSAEncoder",
+            "init_args": {"heads": 2, "layers": 1, "width": 32, "out_dim": 32},
+        },
+        "matcher": {
+            "class_path": "sga.models.LightGlue3D",
+            "init_args": {"layers": 1, "heads": 2},
+        },
+        "mnn_threshold": 0.2,
+        "data": {"vl_dim": vl_dim, "text_dim": text_dim},
+    }
+    al = Aligner.from_model_config({"init_args": cfg}, cfg["data"])
+    state = {f"model.{k}": v for k, v in al.model.state_dict().items()}
+    torch.save({"state_dict": state, "sga_model_config": cfg}, path)
+    return path
+
+
+@pytest.fixture
+def tiny_checkpoint(tmp_path):
+    """`make(name, vl_dim=256, text_dim=384)` -> path of a tiny untrained checkpoint."""
+
+    def make(name: str = "tiny.ckpt", vl_dim: int = 256, text_dim: int = 384) -> Path:
+        return _write_tiny_checkpoint(tmp_path / name, vl_dim, text_dim)
+
+    return make

@@ -219,32 +219,10 @@ def test_too_few_candidates_returns_unverified_matches():
 # checkpoints
 
 
-def _tiny_checkpoint(path: Path, vl_dim: int = 256, text_dim: int = 384) -> Path:
-    """An untrained, tiny model saved in sga.fit's checkpoint layout (no training)."""
-    from sga.aligner import Aligner
-
-    cfg = {
-        "encoder": {
-            "class_path": "sga.models.DGSAEncoder",
-            "init_args": {"heads": 2, "layers": 1, "width": 32, "out_dim": 32},
-        },
-        "matcher": {
-            "class_path": "sga.models.LightGlue3D",
-            "init_args": {"layers": 1, "heads": 2},
-        },
-        "mnn_threshold": 0.2,
-        "data": {"vl_dim": vl_dim, "text_dim": text_dim},
-    }
-    al = Aligner.from_model_config({"init_args": cfg}, cfg["data"])
-    state = {f"model.{k}": v for k, v in al.model.state_dict().items()}
-    torch.save({"state_dict": state, "sga_model_config": cfg}, path)
-    return path
-
-
 def test_checkpoint_path_reembeds_text_and_runs(
-    real_map, moved_files, tmp_path, capsys
+    real_map, moved_files, tmp_path, capsys, tiny_checkpoint
 ):
-    ckpt = _tiny_checkpoint(tmp_path / "tiny.ckpt")
+    ckpt = tiny_checkpoint()
     path, _, n = moved_files[0]
     out = tmp_path / "r.json"
     for alloc in ("mcf", "mnn"):
@@ -262,10 +240,12 @@ def test_checkpoint_path_reembeds_text_and_runs(
     assert "re-embedded from the label names with SBERT (384-d)" in err
 
 
-def test_bf16_matcher_scores_like_float32(real_map, moved_files, tmp_path):
+def test_bf16_matcher_scores_like_float32(
+    real_map, moved_files, tmp_path, tiny_checkpoint
+):
     from sga.aligner import Aligner
 
-    ckpt = _tiny_checkpoint(tmp_path / "tiny.ckpt")
+    ckpt = tiny_checkpoint()
     g0, g1 = (
         with_text_dim(read_topology_map(p), 384) for p in (moved_files[0][0], real_map)
     )
@@ -284,8 +264,10 @@ def test_bf16_matcher_scores_like_float32(real_map, moved_files, tmp_path):
     assert exc.value.code == 2
 
 
-def test_checkpoint_with_other_vl_dim_is_a_clear_error(real_map, tmp_path, capsys):
-    ckpt = _tiny_checkpoint(tmp_path / "vl128.ckpt", vl_dim=128)
+def test_checkpoint_with_other_vl_dim_is_a_clear_error(
+    real_map, tmp_path, capsys, tiny_checkpoint
+):
+    ckpt = tiny_checkpoint("vl128.ckpt", vl_dim=128)
     out = tmp_path / "r.json"
     rc = main([str(real_map), str(real_map), "--ckpt", str(ckpt), "--out", str(out)])
     assert rc == 2

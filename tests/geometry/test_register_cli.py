@@ -7,7 +7,6 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-import torch
 
 from sga.geometry.registration import evaluate_registration
 from sga.register import (
@@ -38,28 +37,6 @@ def built(tmp_path_factory: pytest.TempPathFactory) -> Path:
     out = tmp_path_factory.mktemp("register") / "sg"
     build_main(["--scans", str(DATA / "scans"), "--out", str(out), "--split", "test"])
     return out
-
-
-def _tiny_checkpoint(path: Path) -> Path:
-    """An untrained, tiny model in sga.fit's checkpoint layout (as test_align)."""
-    from sga.aligner import Aligner
-
-    cfg = {
-        "encoder": {
-            "class_path": "sga.models.DGSAEncoder",
-            "init_args": {"heads": 2, "layers": 1, "width": 32, "out_dim": 32},
-        },
-        "matcher": {
-            "class_path": "sga.models.LightGlue3D",
-            "init_args": {"layers": 1, "heads": 2},
-        },
-        "mnn_threshold": 0.2,
-        "data": {"vl_dim": 256, "text_dim": 384},
-    }
-    al = Aligner.from_model_config({"init_args": cfg}, cfg["data"])
-    state = {f"model.{k}": v for k, v in al.model.state_dict().items()}
-    torch.save({"state_dict": state, "sga_model_config": cfg}, path)
-    return path
 
 
 def test_build_writes_frame_poses_and_clouds(built: Path) -> None:
@@ -135,9 +112,9 @@ def test_cli_writes_tables_and_gt_cropped_fpfh_succeeds(built: Path, tmp_path) -
 
 
 def test_checkpoint_source_and_no_pairs_are_counted_not_crashes(
-    built: Path, tmp_path
+    built: Path, tmp_path, tiny_checkpoint
 ) -> None:
-    ckpt = _tiny_checkpoint(tmp_path / "tiny.ckpt")
+    ckpt = tiny_checkpoint()
     out = tmp_path / "reg"
     doc = main(
         ["--data", str(built), "--out", str(out), "--groups", "self"]

@@ -150,6 +150,17 @@ def _pairwise_dist(pos: np.ndarray) -> np.ndarray:
     return np.sqrt(d[0] * d[0] + d[1] * d[1] + d[2] * d[2])
 
 
+def _key_grid(m: int, n: int, c_unmatched: float) -> tuple[np.ndarray, float, float]:
+    """Tie-break priorities `r [M, N]`, their span and the rounded unmatched cost
+    of the lexicographic keys ``cost * span + priority`` (sink: priority 0)."""
+    r = _tiebreak_cached(m, n)
+    span = float(r.max()) + 1.0
+    cunm = float(np.rint(c_unmatched * COST_SCALE))
+    if abs(cunm) * span >= 2**52:  # keys must stay exact float64 integers
+        raise ValueError(f"c_unmatched={c_unmatched} is too large")
+    return r, span, cunm
+
+
 def _has_overflow(matches0: np.ndarray, n: int, cap_max: int) -> bool:
     """Whether some node of graph 1 receives more than `cap_max` of `matches0` `[M]`."""
     hit = matches0[matches0 >= 0]
@@ -178,14 +189,10 @@ def _mcf_core(
     """
     _check_params(tau, k, max_iter, cap_max, lam)
     b, m, n = p.shape
+    args = (tau, k, c_unmatched, lam, max_iter, cap_max)
     if not USE_JIT or m == 0 or n == 0 or k == 0:
-        args = (tau, k, c_unmatched, lam, max_iter, cap_max)
         return _mcf_numpy(p, pos0, pos1, mask0, mask1, *args)
-    r = _tiebreak_cached(m, n)
-    span = float(r.max()) + 1.0
-    cunm = float(np.rint(c_unmatched * COST_SCALE))
-    if abs(cunm) * span >= 2**52:  # keys must stay exact float64 integers
-        raise ValueError(f"c_unmatched={c_unmatched} is too large")
+    r, span, cunm = _key_grid(m, n, c_unmatched)
     params = np.array([tau, cunm * span, span, lam, COST_SCALE, P_EPS])
     out = np.empty((b, m), dtype=np.int64)
     status = np.empty(b, dtype=np.int64)
@@ -204,7 +211,6 @@ def _mcf_core(
     if (status == flow_jit.NOT_FINITE).any():
         raise ValueError("mcf: scores of real nodes must be finite")
     redo = np.flatnonzero(status == flow_jit.NEEDS_EXACT)
-    args = (tau, k, c_unmatched, lam, max_iter, cap_max)
     sel = (p[redo], pos0[redo], pos1[redo], mask0[redo], mask1[redo])
     out[redo] = _mcf_numpy(*sel, *args)
     return out
@@ -263,12 +269,8 @@ def _mcf_numpy(
         return prev
     cb, ci, cj, pc = cb[keep], ci[keep], cj[keep], pc[keep]  # [C]
     nl = -np.log(np.minimum(np.maximum(pc, P_EPS), 1.0))
-    r = _tiebreak_cached(m, n)
+    r, span, cunm = _key_grid(m, n, c_unmatched)
     rc = r[ci, cj]
-    span = float(r.max()) + 1.0
-    cunm = float(np.rint(c_unmatched * COST_SCALE))
-    if abs(cunm) * span >= 2**52:  # keys must stay exact float64 integers
-        raise ValueError(f"c_unmatched={c_unmatched} is too large")
     if b == 1:  # same arithmetic, one call
         d0c = cdist(pos0[0, ci], pos0[0])  # [C, M] = d0[b, i, :]
         d1c = cdist(pos1[0, cj], pos1[0])  # [C, N] = d1[b, j, :]

@@ -74,6 +74,16 @@ def _fpfh(pcd, voxel: float):
     )
 
 
+def _fpfh_correspondences(
+    src, tgt, voxel: float, max_keypoints: int | None, seed: int
+) -> np.ndarray:
+    """Mutual FPFH matches `[C, 2]` between two prepared clouds (indices into
+    src, tgt)."""
+    f0 = np.asarray(_fpfh(src, voxel).data).T
+    f1 = np.asarray(_fpfh(tgt, voxel).data).T
+    return _mutual_feature_matches(f0, f1, max_keypoints, seed)
+
+
 def _mutual_feature_matches(
     f0: np.ndarray, f1: np.ndarray, max_keypoints: int | None = None, seed: int = 0
 ) -> np.ndarray:
@@ -195,9 +205,7 @@ def register(
     )
     T0 = np.eye(4) if init is None else _check_T(init, "init")
     if method == "fpfh":
-        f0 = np.asarray(_fpfh(src, voxel).data).T
-        f1 = np.asarray(_fpfh(tgt, voxel).data).T
-        corr = _mutual_feature_matches(f0, f1, max_keypoints, seed)
+        corr = _fpfh_correspondences(src, tgt, voxel, max_keypoints, seed)
         T = _ransac_on_correspondences(src, tgt, corr, voxel, max_iteration, confidence)
     else:
         moved = o3d.geometry.PointCloud(src).transform(T0)
@@ -452,11 +460,7 @@ def register_with_instances(
         cs = _crop(s, np.concatenate([ps[a] for a, _ in prs]), margin)
         ct = _crop(t, np.concatenate([pt[b] for _, b in prs]), margin)
         src, tgt = _prepare(cs, voxel, "source_xyz"), _prepare(ct, voxel, "target_xyz")
-        f0, f1 = (
-            np.asarray(_fpfh(src, voxel).data).T,
-            np.asarray(_fpfh(tgt, voxel).data).T,
-        )
-        corr = _mutual_feature_matches(f0, f1, max_keypoints, seed)
+        corr = _fpfh_correspondences(src, tgt, voxel, max_keypoints, seed)
         T = _ransac_on_correspondences(src, tgt, corr, voxel, max_iteration, confidence)
         return _finish(
             src,
@@ -479,12 +483,7 @@ def register_with_instances(
             _prepare(ps[a], voxel, "source_xyz"),
             _prepare(pt[b], voxel, "target_xyz"),
         )
-        c = _mutual_feature_matches(
-            np.asarray(_fpfh(pa, voxel).data).T,
-            np.asarray(_fpfh(pb, voxel).data).T,
-            max_keypoints,
-            seed,
-        )
+        c = _fpfh_correspondences(pa, pb, voxel, max_keypoints, seed)
         srcs.append(np.asarray(pa.points))
         tgts.append(np.asarray(pb.points))
         corrs.append(c + [off_s, off_t])
