@@ -563,10 +563,9 @@ def main(argv: list[str] | None = None) -> int:
     doc = to_json(result, g0, g1, gt0 if has_gt else None)
     if args.ckpt:
         doc["checkpoint"] = str(args.ckpt)
-    from sga.data.io import atomic_write
+    from sga.data.io import write_json
 
-    with atomic_write(args.out, "w") as f:
-        json.dump(doc, f, indent=1)
+    write_json(args.out, doc)
     if args.png:
         import matplotlib
 

@@ -20,7 +20,7 @@ import torch
 
 from sga.allocators import allocate
 from sga.data.datamodule import ScanNetSGDataModule
-from sga.data.io import atomic_write
+from sga.data.io import atomic_write, write_json
 from sga.data.pair import dense_batch
 from sga.metrics import MatchingMetrics
 from sga.metrics.matching import matching_metrics_per_sample
@@ -464,18 +464,16 @@ def main(argv: list[str] | None = None) -> dict:
     with atomic_write(out / "results.md", "w") as f:
         f.write(header + md)
     summary = {g: {n: m["metrics"] for n, m in ms.items()} for g, ms in results.items()}
-    with atomic_write(out / "results.json", "w") as f:
-        json.dump(
-            {
-                "thresholds": thresholds,
-                "allocator_params": alloc_params,
-                "models": infos,
-                "results": summary,
-                "data_root": str(dm.data_root),
-            },
-            f,
-            indent=1,
-        )
+    write_json(
+        out / "results.json",
+        {
+            "thresholds": thresholds,
+            "allocator_params": alloc_params,
+            "models": infos,
+            "results": summary,
+            "data_root": str(dm.data_root),
+        },
+    )
     if "subscan" in results:
         overlap_plot(results["subscan"], out / "s2s_overlap.png")
     if infos:

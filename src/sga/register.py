@@ -39,7 +39,6 @@ falls back to a global method.
 from __future__ import annotations
 
 import argparse
-import json
 import time
 import zlib
 from collections.abc import Callable, Sequence
@@ -574,23 +573,10 @@ def markdown(summary: dict) -> str:
     return "\n".join(lines)
 
 
-def _json_safe(x: Any) -> Any:
-    """NaN/inf -> None, numpy scalars -> Python, recursively."""
-    if isinstance(x, dict):
-        return {k: _json_safe(v) for k, v in x.items()}
-    if isinstance(x, list | tuple):
-        return [_json_safe(v) for v in x]
-    if isinstance(x, np.generic):
-        x = x.item()
-    if isinstance(x, float) and not np.isfinite(x):
-        return None
-    return x
-
-
 def main(argv: Sequence[str] | None = None) -> dict:
     """Command-line entry point; returns the JSON document it writes."""
     from sga.baselines import BASELINES
-    from sga.data.io import atomic_write
+    from sga.data.io import atomic_write, write_json
 
     p = argparse.ArgumentParser(
         prog="python -m sga.register",
@@ -668,10 +654,8 @@ def main(argv: Sequence[str] | None = None) -> dict:
         "skipped": skipped,
         "num_skipped": len(skipped),
     }
-    doc = _json_safe(doc)
     out = Path(a.out)
-    with atomic_write(out / "registration.json", "w") as f:
-        json.dump(doc, f, indent=1)
+    doc = write_json(out / "registration.json", doc)
     md = markdown(summary)
     if skipped:
         md += f"\nSkipped pairs: {len(skipped)} (see registration.json).\n"

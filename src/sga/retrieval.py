@@ -18,7 +18,6 @@ from __future__ import annotations
 
 import argparse
 import hashlib
-import json
 import os
 import re
 import statistics
@@ -33,6 +32,7 @@ import torch
 from torch import Tensor, nn
 
 from sga.allocators import allocate
+from sga.data.io import atomic_write, write_json
 from sga.data.pair import to_dense
 
 Graph = dict[str, Tensor]  # pos [n, 3], vl, text, size, edge_index [2, e]
@@ -779,10 +779,11 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     md = tables_markdown(results)
-    (out / "retrieval.md").write_text(md)
+    with atomic_write(out / "retrieval.md", "w") as f:
+        f.write(md)
     cmd = sys.argv[1:] if argv is None else list(argv)
     doc = {"command": "python -m sga.retrieval " + " ".join(cmd), "results": results}
-    (out / "retrieval.json").write_text(json.dumps(doc, indent=1))
+    write_json(out / "retrieval.json", doc)
     print(md)
     print(f"wrote {out / 'retrieval.md'} and {out / 'retrieval.json'}")
     return results

@@ -16,6 +16,7 @@ from sga.data.io import (
     check_sample,
     load_scannet_sg_pickle,
     read_topology_map,
+    write_json,
     write_topology_map,
 )
 
@@ -188,3 +189,11 @@ def test_atomic_write_leaves_nothing_on_failure(tmp_path):
             f.write("partial")
             raise RuntimeError("interrupted")
     assert list(tmp_path.iterdir()) == []
+
+
+def test_write_json_is_strict_json(tmp_path):
+    doc = {"a": float("nan"), "b": [np.float32(0.5), np.int64(3)], "c": np.ones(2)}
+    back = write_json(tmp_path / "r.json", doc)
+    text = (tmp_path / "r.json").read_text()
+    assert "NaN" not in text
+    assert json.loads(text) == back == {"a": None, "b": [0.5, 3], "c": [1.0, 1.0]}

@@ -49,6 +49,30 @@ def atomic_write(path: str | os.PathLike, mode: str = "wb") -> Iterator[Any]:
         raise
 
 
+def json_safe(x: Any) -> Any:
+    """NaN/inf -> None, numpy scalars and arrays -> Python, recursively."""
+    if isinstance(x, dict):
+        return {k: json_safe(v) for k, v in x.items()}
+    if isinstance(x, list | tuple):
+        return [json_safe(v) for v in x]
+    if isinstance(x, np.ndarray):
+        return json_safe(x.tolist())
+    if isinstance(x, np.generic):
+        x = x.item()
+    if isinstance(x, float) and not np.isfinite(x):
+        return None
+    return x
+
+
+def write_json(path: str | os.PathLike, doc: Any, indent: int = 1) -> Any:
+    """Write `doc` atomically as strict JSON (:func:`json_safe`: no NaN tokens);
+    returns the document as written."""
+    doc = json_safe(doc)
+    with atomic_write(path, "w") as f:
+        json.dump(doc, f, indent=indent, allow_nan=False)
+    return doc
+
+
 # ---------------------------------------------------------------------------
 # topology_map.json
 
