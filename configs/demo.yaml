@@ -1,6 +1,7 @@
 # The `make demo` run: Ours H DGSA + MCF, narrowed to fit a few minutes on two
-# CPU cores (width 128, 3 matcher layers, 3 epochs on the default synthetic set).
-# The full-size model is h_dgsa.yaml.
+# CPU cores (width 128, 3 matcher layers, 3 epochs on the default synthetic set),
+# with LightGlue3D's zero-shot prior on (README, "Implementation notes").
+# The full-size model of the paper is h_dgsa.yaml.
 seed_everything: 0
 trainer:
   max_epochs: 3
@@ -27,7 +28,7 @@ model:
       init_args: {heads: 8, layers: 2, dropout: 0.1, width: 128, out_dim: 128}
     matcher:
       class_path: sga.models.LightGlue3D
-      init_args: {layers: 3, heads: 4}
+      init_args: {layers: 3, heads: 4, zero_shot_prior: true}
     loss:
       class_path: sga.losses.AssignmentNLLLoss
     optimizer:

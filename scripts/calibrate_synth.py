@@ -18,7 +18,7 @@ import numpy as np
 
 from sga.data.stats import PAPER, cosine_f1, find_pickles
 
-THRESHOLDS = np.round(np.arange(0.80, 1.0, 0.0025), 4)
+THRESHOLDS = np.round(np.arange(0.60, 1.0, 0.0025), 4)
 VAL_OF = {
     "self": "self",
     "cross": "cross",

@@ -8,7 +8,7 @@ import os
 import pytest
 
 from sga.evaluate import main as evaluate
-from sga.evaluate import markdown
+from sga.evaluate import markdown, size_bins
 from sga.fit import main as fit
 
 SMALL = [
@@ -84,6 +84,16 @@ def test_many_to_one_table_lists_only_groups_with_such_nodes():
     assert m2o_markdown({"subscan": res["subscan"]}) == ""
 
 
+def test_size_bins_average_per_sample_f1_by_frame_size():
+    ps = {"n0": [2, 2, 3, 5, 4, 12, 9], "f1": [1.0, 0.5, 0.2, 0.4, 0.6, 0.1, 0.3]}
+    bins = size_bins(ps)
+    assert [b["nodes"] for b in bins] == ["2", "3", "4-5", "6-8", "9+"]
+    assert [b["samples"] for b in bins] == [2, 1, 2, 0, 2]
+    got = [b["f1"] for b in bins]
+    assert got[:3] == pytest.approx([0.75, 0.2, 0.5]) and got[4] == pytest.approx(0.2)
+    assert got[3] != got[3]  # NaN: no sample of 6-8 nodes
+
+
 def test_evaluate_writes_tables_for_checkpoint_and_baselines(tiny_ckpt):
     d, ckpt = tiny_ckpt
     out = d / "out"
@@ -118,3 +128,6 @@ def test_evaluate_writes_tables_for_checkpoint_and_baselines(tiny_ckpt):
     assert (out / "studies" / "optuna.db").exists()
     assert set(doc["allocator_params"][next(iter(doc["models"]))]) == {"mnn", "mcf"}
     assert (out / "radar.png").exists()
+    by_size = doc["f1_by_frame_size"]["self"]
+    assert by_size.keys() == summary["self"].keys()
+    assert "F1 by frame size" in (out / "results.md").read_text()

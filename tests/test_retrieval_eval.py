@@ -185,19 +185,24 @@ def test_weighted_score_is_cosine_times_direct_score():
 
 
 # -- batching equals the per-pair model -------------------------------------------
+@pytest.mark.parametrize("prior", [False, True])
 @pytest.mark.parametrize("allocator", ["mnn", "mcf"])
-def test_batched_match_scores_equal_one_pair_at_a_time(allocator):
+def test_batched_match_scores_equal_one_pair_at_a_time(allocator, prior):
     torch.manual_seed(0)
     enc = DGSAEncoder(heads=2, layers=1, width=16, out_dim=16, vl_dim=8, text_dim=2)
-    pair_model = PairModel(enc, LightGlue3D(dim=16, layers=2, heads=2)).eval()
+    matcher = LightGlue3D(dim=16, layers=2, heads=2, zero_shot_prior=prior)
+    pair_model = PairModel(enc, matcher).eval()
     sizes = [6, 3, 9, 5]  # different sizes: the batch pads
     db_graphs = []
     for i, n in enumerate(sizes):
         g = graph(list(torch.randint(0, 8, (n,)).tolist()), seed=10 + i)
         g["vl"] = g["vl"] + 0.1 * torch.randn_like(g["vl"])
+        g["text"] = torch.randn_like(g["text"])
         db_graphs.append(g)
     db = build_database(pair_model, db_graphs)
+    assert (db.feat is not None) == prior
     query = graph([1, 2, 3, 4], seed=3)
+    query["text"] = torch.randn_like(query["text"])
     params = (
         {"threshold": 0.0} if allocator == "mnn" else {"tau": 0.0, "c_unmatched": 20.0}
     )

@@ -39,6 +39,7 @@ BASELINES = {
 }
 DEFAULT_THRESHOLDS = {"vlm": 0.9, "bert": 0.6, "vlm_bert": 0.8, "roman": 0.8}
 COLUMNS = (("accuracy", "Acc"), ("precision", "Pr"), ("recall", "Re"), ("f1", "F1"))
+SIZE_BINS = ((2, 2), (3, 3), (4, 5), (6, 8), (9, None))  # nodes of graph 0
 
 Method = Callable[[Any, dict[str, torch.Tensor]], torch.Tensor]
 
@@ -180,7 +181,7 @@ def evaluate_loader(methods: dict[str, Method], loader: Any) -> dict[str, dict]:
     """Metrics, per-sample F1/accuracy (with overlap ratio) and time per method."""
     metrics = {name: MatchingMetrics() for name in methods}
     per_sample: dict[str, dict[str, list]] = {
-        n: {"f1": [], "accuracy": [], "overlap": []} for n in methods
+        n: {"f1": [], "accuracy": [], "overlap": [], "n0": []} for n in methods
     }
     elapsed = dict.fromkeys(methods, 0.0)
     n_pairs = 0
@@ -196,6 +197,7 @@ def evaluate_loader(methods: dict[str, Method], loader: Any) -> dict[str, dict]:
             per_sample[name]["f1"] += ps["f1"].tolist()
             per_sample[name]["accuracy"] += ps["accuracy"].tolist()
             per_sample[name]["overlap"] += batch.overlap_ratio.tolist()
+            per_sample[name]["n0"] += dense["mask0"].sum(1).tolist()
     out = {}
     for name in methods:
         vals = {k: float(v) for k, v in metrics[name].compute().items()}
@@ -267,6 +269,47 @@ def m2o_markdown(results: dict[str, dict[str, dict]]) -> str:
         for g, n, m in rows
     ]
     return "\n".join(lines) + "\n\n"
+
+
+def size_bins(per_sample: dict[str, list]) -> list[dict]:
+    """Mean per-sample F1 and sample count per bin of graph-0 size (SIZE_BINS)."""
+    n0 = np.asarray(per_sample["n0"], dtype=np.int64)
+    f1 = np.asarray(per_sample["f1"], dtype=np.float64)
+    out = []
+    for lo, hi in SIZE_BINS:
+        sel = (n0 >= lo) & (n0 <= (hi if hi is not None else n0.max(initial=lo)))
+        out.append(
+            {
+                "nodes": f"{lo}" if hi == lo else f"{lo}-{hi}" if hi else f"{lo}+",
+                "samples": int(sel.sum()),
+                "f1": float(f1[sel].mean()) if sel.any() else float("nan"),
+            }
+        )
+    return out
+
+
+def size_markdown(results: dict[str, dict[str, dict]]) -> str:
+    """F1 per graph-0 size bin (F2S groups): where small frames are lost or won."""
+    lines = []
+    for group, methods in results.items():
+        if group == "subscan" or not methods:
+            continue
+        bins = {n: size_bins(m["per_sample"]) for n, m in methods.items()}
+        first = next(iter(bins.values()))
+        lines += [
+            f"### F1 by frame size: {GROUP_TITLES.get(group, group)}",
+            "",
+            "| Method | "
+            + " | ".join(f"{b['nodes']} nodes ({b['samples']})" for b in first)
+            + " |",
+            "|---|" + "---|" * len(first),
+        ]
+        for name, bs in bins.items():
+            lines.append(
+                f"| {name} | " + " | ".join(f"{b['f1']:.3f}" for b in bs) + " |"
+            )
+        lines.append("")
+    return "\n".join(lines) + "\n" if lines else ""
 
 
 def models_markdown(infos: dict[str, dict]) -> str:
@@ -452,7 +495,12 @@ def main(argv: list[str] | None = None) -> dict:
     for name, loader in zip(dm.group_names(args.split), loaders):
         results[name] = evaluate_loader(methods, loader)
         print(f"evaluated {name}: {len(loader.dataset)} pairs", flush=True)
-    md = markdown(results) + m2o_markdown(results) + models_markdown(infos)
+    md = (
+        markdown(results)
+        + m2o_markdown(results)
+        + size_markdown(results)
+        + models_markdown(infos)
+    )
     header = (
         f"# Evaluation\n\ncommand: `python -m sga.evaluate "
         f"{' '.join(argv if argv is not None else sys.argv[1:])}`\n\n"
@@ -464,6 +512,11 @@ def main(argv: list[str] | None = None) -> dict:
     with atomic_write(out / "results.md", "w") as f:
         f.write(header + md)
     summary = {g: {n: m["metrics"] for n, m in ms.items()} for g, ms in results.items()}
+    by_size = {
+        g: {n: size_bins(m["per_sample"]) for n, m in ms.items()}
+        for g, ms in results.items()
+        if g != "subscan"
+    }
     write_json(
         out / "results.json",
         {
@@ -471,6 +524,7 @@ def main(argv: list[str] | None = None) -> dict:
             "allocator_params": alloc_params,
             "models": infos,
             "results": summary,
+            "f1_by_frame_size": by_size,
             "data_root": str(dm.data_root),
         },
     )

@@ -34,6 +34,7 @@ from torch import Tensor, nn
 from sga.allocators import allocate
 from sga.data.io import atomic_write, write_json
 from sga.data.pair import to_dense
+from sga.models.pair import prior_features, uses_prior
 
 Graph = dict[str, Tensor]  # pos [n, 3], vl, text, size, edge_index [2, e]
 Method = Literal["baseline", "direct", "weighted"]
@@ -323,6 +324,8 @@ class Database:
         mask: `[T, N]` bool, True = real node.
         cls: `[T, Dc]` L2-normalised CLS descriptors (None without a CLS model).
         names: scene name of each entry.
+        feat: `[T, N, F]` features of the matcher's zero-shot prior (None when
+            the matcher takes no prior).
     """
 
     pos: Tensor
@@ -330,6 +333,7 @@ class Database:
     mask: Tensor
     cls: Tensor | None
     names: list[str] = field(default_factory=list)
+    feat: Tensor | None = None
 
     def __len__(self) -> int:
         return self.pos.shape[0]
@@ -347,6 +351,14 @@ def _encode(encoder: nn.Module, flat: Graph) -> tuple[Tensor, Tensor, Tensor]:
     d, mask = to_dense(desc, flat["index"], flat["ptr"])
     p, _ = to_dense(flat["pos"], flat["index"], flat["ptr"])
     return d, p, mask
+
+
+def _prior_feats(pair_model: nn.Module, flat: Graph) -> Tensor | None:
+    """Dense zero-shot prior features `[B, n, F]` (None if the matcher takes none)."""
+    if not uses_prior(pair_model.matcher):
+        return None
+    f = prior_features(pair_model.encoder, flat.get("vl"), flat.get("text"))
+    return to_dense(f, flat["index"], flat["ptr"])[0]
 
 
 @torch.no_grad()
@@ -368,10 +380,14 @@ def build_database(
         batch_size: graphs per encoder call.
     """
     device = next(pair_model.parameters()).device
-    descs, poss, masks, clss = [], [], [], []
+    descs, poss, masks, clss, feats = [], [], [], [], []
     for a in range(0, len(graphs), batch_size):
         chunk = graphs[a : a + batch_size]
-        d, p, m = _encode(pair_model.encoder, _flatten(chunk, device))
+        flat = _flatten(chunk, device)
+        d, p, m = _encode(pair_model.encoder, flat)
+        f = _prior_feats(pair_model, flat)
+        if f is not None:
+            feats.append(f)
         descs.append(d)
         poss.append(p)
         masks.append(m)
@@ -400,6 +416,7 @@ def build_database(
         names=list(names)
         if names is not None
         else [str(i) for i in range(len(graphs))],
+        feat=pad(feats) if feats else None,
     )
 
 
@@ -434,6 +451,9 @@ def match_scores(
     if query_desc is None:
         query_desc = _encode(pair_model.encoder, _flatten([query], device))
     d0, p0, m0 = query_desc
+    f0 = _prior_feats(pair_model, _flatten([query], device))
+    if f0 is not None and db.feat is None:
+        raise ValueError("the matcher takes a zero-shot prior: rebuild the database")
     out = []
     for a in range(0, candidates.numel(), chunk):
         idx = candidates[a : a + chunk].to(device)
@@ -442,6 +462,9 @@ def match_scores(
         n = int(m1.sum(1).max()) if k else 0
         m1 = m1[:, :n]
         d1, p1 = db.desc[idx, :n], db.pos[idx, :n]
+        kwargs = {}
+        if f0 is not None:
+            kwargs["prior"] = f0 @ db.feat[idx, :n].transpose(1, 2)  # [K, M, n]
         res = pair_model.matcher(
             d0.expand(k, -1, -1),
             d1,
@@ -449,6 +472,7 @@ def match_scores(
             p1,
             m0.expand(k, -1),
             m1,
+            **kwargs,
         )
         scores = res["log_assignment"].exp()  # [K, M+1, N+1]
         pred = allocate(

@@ -265,3 +265,42 @@ def test_lightglue3d_built_under_inference_mode_sees_weight_updates(dtype):
         got = model(*x)["log_assignment"]
     diff = (got.exp() - want.exp()).abs().max()  # unfused vs fused: rounding only
     assert diff < (1e-5 if dtype == torch.float32 else 0.05), diff
+
+
+def test_zero_shot_prior_adds_its_scaled_cosine_to_every_head():
+    torch.manual_seed(0)
+    m = LightGlue3D(D, layers=3, heads=2, zero_shot_prior=True, prior_init=4.0)
+    m = m.double().eval()
+    d0, d1, p0, p1, mask0, mask1 = batch()
+    prior = torch.rand(d0.shape[0], d0.shape[1], d1.shape[1], dtype=torch.float64)
+    out = m(d0, d1, p0, p1, mask0, mask1, prior=prior, return_layers=True)
+    ref = m(d0, d1, p0, p1, mask0, mask1, prior=torch.zeros_like(prior))
+    valid = mask0.unsqueeze(-1) & mask1.unsqueeze(-2)
+    want = (ref["sim"] + 4.0 * prior.float()).masked_fill(~valid, 0.0)
+    torch.testing.assert_close(out["sim"], want.to(out["sim"].dtype))
+    for la in out["log_assignment_layers"]:
+        check_contract(la, mask0, mask1, atol=1e-5)
+    assert not torch.allclose(out["log_assignment"], ref["log_assignment"])
+    # the scale is learned
+    m.train()
+    o = m(d0, d1, p0, p1, mask0, mask1, prior=prior)
+    o["log_assignment"][:, :-1, :-1].exp().sum().backward()
+    assert m.prior_log_scale.grad is not None and m.prior_log_scale.grad != 0
+
+
+def test_zero_shot_prior_is_required_exactly_when_on():
+    d0, d1, p0, p1, mask0, mask1 = batch()
+    prior = torch.rand(d0.shape[0], d0.shape[1], d1.shape[1], dtype=torch.float64)
+    on = LightGlue3D(D, layers=2, heads=2, zero_shot_prior=True).double().eval()
+    off = LightGlue3D(D, layers=2, heads=2).double().eval()
+    assert off.prior_log_scale is None
+    with pytest.raises(ValueError, match="needs prior of shape"):
+        on(d0, d1, p0, p1, mask0, mask1)
+    with pytest.raises(ValueError, match="needs prior of shape"):
+        on(d0, d1, p0, p1, mask0, mask1, prior=prior[:, :, :-1])
+    with pytest.raises(ValueError, match="non-finite"):
+        on(d0, d1, p0, p1, mask0, mask1, prior=prior * float("nan"))
+    with pytest.raises(ValueError, match="zero_shot_prior is off"):
+        off(d0, d1, p0, p1, mask0, mask1, prior=prior)
+    with pytest.raises(ValueError, match="prior_init"):
+        LightGlue3D(D, layers=2, heads=2, zero_shot_prior=True, prior_init=0.0)

@@ -209,9 +209,15 @@ class MatchAssignment(nn.Module):
         self.matchability = nn.Linear(dim, 1)
 
     def forward(
-        self, desc0: Tensor, desc1: Tensor, mask0: Tensor, mask1: Tensor
+        self,
+        desc0: Tensor,
+        desc1: Tensor,
+        mask0: Tensor,
+        mask1: Tensor,
+        bias: Tensor | None = None,
     ) -> tuple[Tensor, Tensor, Tensor, Tensor]:
-        """`(log_assignment [B, M+1, N+1], sim [B, M, N], z0 [B, M], z1 [B, N])`."""
+        """`(log_assignment [B, M+1, N+1], sim [B, M, N], z0 [B, M], z1 [B, N])`;
+        `bias` `[B, M, N]` (float32) is added to the similarity."""
         d = desc0.shape[-1]
         m0 = self.final_proj(desc0) / d**0.25
         m1 = self.final_proj(desc1) / d**0.25
@@ -220,6 +226,8 @@ class MatchAssignment(nn.Module):
         z1 = self.matchability(desc1).squeeze(-1)
         acc = torch.promote_types(sim.dtype, torch.float32)  # bf16 layers: fp32 here
         sim, z0, z1 = sim.to(acc), z0.to(acc), z1.to(acc)
+        if bias is not None:
+            sim = sim + bias
         return sigmoid_log_double_softmax(sim, z0, z1, mask0, mask1), sim, z0, z1
 
 
@@ -257,6 +265,14 @@ class LightGlue3D(nn.Module):
     returned in float32). On CPUs with AMX / AVX512-BF16 that is about 1.7x
     faster at batch 1 and 3x at batch 64 (``bench/bench_models.py``).
 
+    With ``zero_shot_prior`` (an addition to the paper's matcher), every
+    assignment head adds ``exp(s) * prior`` to its similarity, where ``prior`` is
+    the zero-shot VLM+Bert cosine of the raw node features (computed by
+    :class:`~sga.models.PairModel`) and ``s`` a learnable log-scale: the
+    transformer then learns a correction to the cosine instead of rebuilding it
+    from projected features, which blur the fine, instance-level detail of the
+    VL features that the cosine uses directly.
+
     Args:
         dim: width D.
         layers: transformer layers L.
@@ -265,6 +281,8 @@ class LightGlue3D(nn.Module):
         adaptive_depth: enable early stopping at inference.
         depth_confidence: fraction of confident tokens to stop.
         pos_gamma: initial frequency spread of the positional encoding.
+        zero_shot_prior: add the scaled zero-shot cosine prior to the similarity.
+        prior_init: initial scale `exp(s)` of the prior.
     """
 
     def __init__(
@@ -276,8 +294,12 @@ class LightGlue3D(nn.Module):
         adaptive_depth: bool = False,
         depth_confidence: float = 0.95,
         pos_gamma: float = 1.0,
+        zero_shot_prior: bool = False,
+        prior_init: float = 30.0,
     ):
         super().__init__()
+        if prior_init <= 0:
+            raise ValueError(f"prior_init must be > 0, got {prior_init}")
         if dim % heads or (dim // heads) % 2:
             raise ValueError(f"dim / heads must be an even integer ({dim}/{heads})")
         self.dim, self.n_layers, self.heads = dim, layers, heads
@@ -290,6 +312,12 @@ class LightGlue3D(nn.Module):
         self.log_assignment = nn.ModuleList(MatchAssignment(dim) for _ in range(layers))
         self.token_confidence = nn.ModuleList(
             TokenConfidence(dim) for _ in range(layers - 1)
+        )
+        self.zero_shot_prior = zero_shot_prior
+        self.prior_log_scale = (
+            nn.Parameter(torch.tensor(math.log(prior_init)))
+            if zero_shot_prior
+            else None
         )
 
     def confidence_threshold(self, layer: int) -> float:
@@ -305,6 +333,7 @@ class LightGlue3D(nn.Module):
         mask0: Tensor | None = None,
         mask1: Tensor | None = None,
         return_layers: bool | None = None,
+        prior: Tensor | None = None,
     ) -> dict:
         """Match two padded graphs.
 
@@ -313,6 +342,8 @@ class LightGlue3D(nn.Module):
             pos0: `[B, M, 3]`; pos1: `[B, N, 3]`.
             mask0: `[B, M]` bool (None = all real); mask1: `[B, N]`.
             return_layers: compute every layer's assignment (default: training).
+            prior: `[B, M, N]` zero-shot cosine of the raw node features; needed
+                exactly when ``zero_shot_prior`` is on.
 
         Returns:
             ``log_assignment`` `[B, M+1, N+1]`, ``sim`` `[B, M, N]`,
@@ -325,6 +356,7 @@ class LightGlue3D(nn.Module):
         mask0, mask1 = _masks(desc0, desc1, mask0, mask1)
         if return_layers is None:
             return_layers = self.training
+        bias = self._prior_bias(prior, mask0, mask1)
         dtype = self.log_assignment[0].matchability.weight.dtype
         x0 = self.input_proj(desc0.to(dtype).masked_fill(~mask0.unsqueeze(-1), 0.0))
         x1 = self.input_proj(desc1.to(dtype).masked_fill(~mask1.unsqueeze(-1), 0.0))
@@ -347,7 +379,7 @@ class LightGlue3D(nn.Module):
             if i == self.n_layers - 1:
                 break
             if return_layers:
-                layers_la.append(self.log_assignment[i](x0, x1, mask0, mask1)[0])
+                layers_la.append(self.log_assignment[i](x0, x1, mask0, mask1, bias)[0])
                 if self.training:
                     conf_logits.append(self.token_confidence[i](x0, x1))
             if self.adaptive_depth and not self.training and num_real:
@@ -359,7 +391,7 @@ class LightGlue3D(nn.Module):
                 if ratio > self.depth_confidence:
                     stop = i + 1
                     break
-        la, sim, z0, z1 = self.log_assignment[stop - 1](x0, x1, mask0, mask1)
+        la, sim, z0, z1 = self.log_assignment[stop - 1](x0, x1, mask0, mask1, bias)
         out: dict = {
             "log_assignment": la,
             "sim": sim.masked_fill(~(mask0.unsqueeze(-1) & mask1.unsqueeze(-2)), 0.0),
@@ -376,6 +408,25 @@ class LightGlue3D(nn.Module):
                     conf_logits, layers_la, la, mask0, mask1
                 )
         return out
+
+    def _prior_bias(
+        self, prior: Tensor | None, mask0: Tensor, mask1: Tensor
+    ) -> Tensor | None:
+        """`exp(s) * prior` `[B, M, N]` in float32 (None without the prior)."""
+        if not self.zero_shot_prior:
+            if prior is not None:
+                raise ValueError("got a prior but zero_shot_prior is off")
+            return None
+        shape = (mask0.shape[0], mask0.shape[1], mask1.shape[1])
+        if prior is None or tuple(prior.shape) != shape:
+            got = None if prior is None else tuple(prior.shape)
+            raise ValueError(
+                f"LightGlue3D(zero_shot_prior=True) needs prior of shape {shape},"
+                f" got {got}"
+            )
+        if not torch.isfinite(prior).all():
+            raise ValueError("prior has non-finite values")
+        return self.prior_log_scale.float().exp() * prior.float()
 
     @staticmethod
     def _confidence_loss(

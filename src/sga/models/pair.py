@@ -5,7 +5,31 @@ from __future__ import annotations
 from torch import Tensor, nn
 from torch_geometric.data import Batch
 
+from sga.baselines import normalized_concat
 from sga.data.pair import dense_batch, to_dense
+
+
+def prior_features(
+    encoder: nn.Module, vl: Tensor | None, text: Tensor | None
+) -> Tensor:
+    """Node features of the zero-shot prior `[N, F]`: the L2-normalised VL and text
+    features the encoder uses, concatenated (VLM+Bert CosSim's features)."""
+    parts = [
+        t
+        for flag, t in (
+            (getattr(encoder, "use_vl", True), vl),
+            (getattr(encoder, "use_text", True), text),
+        )
+        if flag and t is not None
+    ]
+    if not parts:
+        raise ValueError("the zero-shot prior needs VL or text features")
+    return normalized_concat(parts)
+
+
+def uses_prior(matcher: nn.Module) -> bool:
+    """Whether the matcher takes the zero-shot prior (LightGlue3D option)."""
+    return bool(getattr(matcher, "zero_shot_prior", False))
 
 
 class PairModel(nn.Module):
@@ -28,6 +52,7 @@ class PairModel(nn.Module):
         """Returns the matcher output (`log_assignment [B, M+1, N+1]`, ...) and the
         dense batch (`pos0 [B, M, 3]`, `mask0 [B, M]`, `matches0 [B, M]`, ...)."""
         dense = dense_batch(batch, keys=("pos",))
+        feats = {}
         for side in "01":
             desc = self.encoder(
                 batch[f"pos{side}"],
@@ -36,9 +61,16 @@ class PairModel(nn.Module):
                 text=batch.get(f"text{side}"),
                 size=batch.get(f"size{side}"),
             )
-            dense[f"desc{side}"], _ = to_dense(
-                desc, batch[f"pos{side}_batch"], batch[f"pos{side}_ptr"]
-            )
+            index, ptr = batch[f"pos{side}_batch"], batch[f"pos{side}_ptr"]
+            dense[f"desc{side}"], _ = to_dense(desc, index, ptr)
+            if uses_prior(self.matcher):
+                f = prior_features(
+                    self.encoder, batch.get(f"vl{side}"), batch.get(f"text{side}")
+                )
+                feats[side], _ = to_dense(f, index, ptr)
+        kwargs = {}
+        if feats:
+            kwargs["prior"] = feats["0"] @ feats["1"].transpose(1, 2)  # [B, M, N]
         out = self.matcher(
             dense["desc0"],
             dense["desc1"],
@@ -46,5 +78,6 @@ class PairModel(nn.Module):
             dense["pos1"],
             dense["mask0"],
             dense["mask1"],
+            **kwargs,
         )
         return out, dense

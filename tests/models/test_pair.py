@@ -1,0 +1,77 @@
+"""PairModel: the zero-shot prior it hands to LightGlue3D is VLM+Bert CosSim."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+
+from sga.baselines import cosine_matrix, normalized_concat
+from sga.data.pair import GraphPair, collate
+from sga.data.scene_graph import knn_edges
+from sga.models import DGSAEncoder, LightGlue3D, PairModel
+
+
+def side(n: int, seed: int) -> dict[str, torch.Tensor]:
+    g = torch.Generator().manual_seed(seed)
+    pos = torch.rand(n, 3, generator=g) * 3
+    return {
+        "pos": pos,
+        "vl": torch.randn(n, 8, generator=g),
+        "text": torch.randn(n, 4, generator=g),
+        "size": torch.rand(n, 3, generator=g) + 0.1,
+        "edge_index": knn_edges(pos, 3, None),
+    }
+
+
+def pair_batch() -> tuple:
+    pairs, sides = [], []
+    for i, (m, n) in enumerate([(3, 5), (2, 7)]):
+        a, b = side(m, 2 * i), side(n, 2 * i + 1)
+        sides.append((a, b))
+        pairs.append(
+            GraphPair(
+                **{f"{k}0": v for k, v in a.items()},
+                **{f"{k}1": v for k, v in b.items()},
+                matches0=torch.full((m,), -1),
+            )
+        )
+    return collate(pairs), sides
+
+
+class Spy(LightGlue3D):
+    """LightGlue3D that keeps the prior it was given."""
+
+    def forward(self, *args, prior=None, **kwargs):  # noqa: ANN002, ANN003
+        self.seen = prior
+        return super().forward(*args, prior=prior, **kwargs)
+
+
+@pytest.mark.parametrize(
+    "use_vl,use_text", [(True, True), (False, True), (True, False)]
+)
+def test_prior_is_the_cosine_of_the_features_the_encoder_uses(use_vl, use_text):
+    torch.manual_seed(0)
+    enc = DGSAEncoder(
+        vl_dim=8, text_dim=4, width=16, out_dim=16, heads=2, layers=1,
+        use_vl=use_vl, use_text=use_text,
+    )  # fmt: skip
+    model = PairModel(enc, Spy(dim=16, layers=1, heads=2, zero_shot_prior=True))
+    batch, sides = pair_batch()
+    with torch.no_grad():
+        out, dense = model.eval()(batch)
+    for b, (a, c) in enumerate(sides):
+        keys = [k for k, on in (("vl", use_vl), ("text", use_text)) if on]
+        f0 = normalized_concat([a[k] for k in keys])[None]
+        f1 = normalized_concat([c[k] for k in keys])[None]
+        want = cosine_matrix(f0, f1)[0]
+        m, n = want.shape
+        torch.testing.assert_close(model.matcher.seen[b, :m, :n], want)
+    assert out["log_assignment"].shape == (2, 4, 8)
+
+
+def test_no_prior_without_the_option():
+    enc = DGSAEncoder(vl_dim=8, text_dim=4, width=16, out_dim=16, heads=2, layers=1)
+    model = PairModel(enc, Spy(dim=16, layers=1, heads=2)).eval()
+    with torch.no_grad():
+        model(pair_batch()[0])
+    assert model.matcher.seen is None
