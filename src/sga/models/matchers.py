@@ -346,9 +346,10 @@ class LightGlue3D(nn.Module):
                 exactly when ``zero_shot_prior`` is on.
 
         Returns:
-            ``log_assignment`` `[B, M+1, N+1]`, ``sim`` `[B, M, N]`,
-            ``matchability0`` `[B, M]`, ``matchability1`` `[B, N]` (sigmoid of the
-            matchability logits, 0 on padding), ``stop_layer`` (int, layers run),
+            ``log_assignment`` `[B, M+1, N+1]`, ``sim`` `[B, M, N]` (the prior
+            term included when on), ``matchability0`` `[B, M]`,
+            ``matchability1`` `[B, N]` (sigmoid of the matchability logits, 0
+            on padding), ``stop_layer`` (int, layers run),
             ``desc0``/``desc1`` (final descriptors); with layers also
             ``log_assignment_layers`` (list of L `[B, M+1, N+1]`, last = final) and
             in training ``confidence_loss`` `[B]` (token confidence BCE).

@@ -36,7 +36,9 @@ class PairModel(nn.Module):
     """Encoder (shared by both graphs) + matcher: a batch of pairs -> scores.
 
     The plain-torch model behind :class:`AlignmentModule` and
-    :class:`sga.Aligner`; it never imports Lightning.
+    :class:`sga.Aligner`; it never imports Lightning. When the matcher takes the
+    zero-shot prior (``LightGlue3D(zero_shot_prior=True)``), the VLM+Bert cosine
+    `[B, M, N]` of the raw features the encoder uses is computed here and passed.
 
     Args:
         encoder: a :class:`sga.models.encoders.NodeEncoder`.
