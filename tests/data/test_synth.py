@@ -245,3 +245,23 @@ def test_statistics_of_a_small_set(tmp_path: Path):
 def test_statistics_of_the_default_preset(tmp_path: Path):
     root = generate(tmp_path / "default", seed=0, progress=False)
     _check_paper_statistics(root, tol_nodes=0.15, tol_vl=0.03, m2o=(3.0, 5.0))
+
+
+def test_config_overrides_are_type_checked():
+    cfg = make_config("default")
+    assert cfg.replace(piece=[0.3, 0.7]).piece == (0.3, 0.7)
+    assert cfg.replace(vl_view=1).vl_view == 1.0
+    assert cfg.replace(n_aliases=[2, 3]).n_aliases == (2, 3)
+    for bad in (
+        {"piece": "(0.2,0.65)"},  # a string from the command line, not JSON
+        {"piece": [0.2]},
+        {"n_val": 2.5},
+        {"n_aliases": [2.5, 3]},
+        {"vl_view": True},
+        {"p_fuse": "high"},
+    ):
+        (name,) = bad
+        with pytest.raises(TypeError, match=f"parameter {name}"):
+            cfg.replace(**bad)
+    with pytest.raises(TypeError, match="unknown"):
+        cfg.replace(vl_veiw=0.4)

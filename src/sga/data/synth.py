@@ -33,7 +33,7 @@ from sga.data.synth_config import PRESETS, SPLITS, SynthConfig, make_config
 from sga.data.synth_render import VL_DIM, Features, Node, SceneRenderer, box_quat
 from sga.data.synth_room import Room, make_room, scene_rng
 
-GENERATOR_VERSION = 2  # bump when the output of a preset changes
+GENERATOR_VERSION = 3  # bump when the output of a preset changes
 OPEN_VOCAB_SCANS = "test_open_vocab"
 
 
@@ -42,15 +42,27 @@ def scan_id(index: int, scan: int) -> str:
     return f"scene{index:04d}_{scan:02d}"
 
 
+def split_starts(cfg: SynthConfig) -> dict[str, int]:
+    """First scene index of each split.
+
+    Validation starts at scene 600 and test 100 scenes later (ScanNet's own test
+    scenes are 600-706), or later when the splits before them are bigger: the
+    validation and test scenes do not depend on `n_train`, so a set generated
+    with `n_train=0` (the calibration script) has the default's exact scenes.
+    """
+    val = max(600, cfg.n_train)
+    return {"training": 0, "validation": val, "test": val + max(100, cfg.n_val)}
+
+
 def make_rooms(cfg: SynthConfig, seed: int) -> list[Room]:
-    """Phase 1: all rooms of the dataset, scene indices running over the splits."""
-    rooms, index = [], 0
+    """Phase 1: all rooms of the dataset (scene indices: :func:`split_starts`)."""
+    rooms = []
     n_ov = cfg.n_test if cfg.n_open_vocab < 0 else min(cfg.n_open_vocab, cfg.n_test)
+    starts = split_starts(cfg)
     for split, n in zip(SPLITS, (cfg.n_train, cfg.n_val, cfg.n_test), strict=True):
         for k in range(n):
             ov = split == "test" and k < n_ov
-            rooms.append(make_room(index, split, seed, cfg, ov))
-            index += 1
+            rooms.append(make_room(starts[split] + k, split, seed, cfg, ov))
     return rooms
 
 
@@ -205,8 +217,9 @@ def render_scene(
     subs = _subscans(rnd, room, cfg, rng)
     samples = []
     for (s0, a0, b0), (s1, a1, b1) in subs:
-        n0 = rnd.map_nodes(s0, np.arange(a0, b0), False, fuse=False)
-        n1 = rnd.map_nodes(s1, np.arange(a1, b1), False, fuse=False)
+        mv = cfg.subscan_max_views
+        n0 = rnd.map_nodes(s0, np.arange(a0, b0), False, fuse=False, max_views=mv)
+        n1 = rnd.map_nodes(s1, np.arange(a1, b1), False, fuse=False, max_views=mv)
         n0 = [n0[i] for i in rng.permutation(len(n0))]
         n1 = [n1[i] for i in rng.permutation(len(n1))]
         idx1 = {nd.members[0]: k for k, nd in enumerate(n1)}

@@ -8,6 +8,38 @@ from dataclasses import dataclass
 SPLITS = ("training", "validation", "test")
 
 
+def _checked(name: str, value: object, default: object) -> object:
+    """`value` for field `name`, typed like its `default` (TypeError otherwise)."""
+    number = (int, float)
+    if isinstance(default, tuple):
+        ok = (
+            isinstance(value, (list, tuple))
+            and len(value) == len(default)
+            and all(
+                isinstance(v, int if isinstance(d, int) else number)
+                and not isinstance(v, bool)
+                for d, v in zip(default, value, strict=False)
+            )
+        )
+        if ok:
+            return tuple(type(d)(v) for d, v in zip(default, value, strict=True))
+    elif isinstance(default, bool):
+        if isinstance(value, bool):
+            return value
+    elif isinstance(default, int):
+        if isinstance(value, int) and not isinstance(value, bool):
+            return value
+    elif isinstance(default, float):
+        if isinstance(value, number) and not isinstance(value, bool):
+            return float(value)
+    else:
+        return value
+    raise TypeError(
+        f"synthetic-data parameter {name}: expected a value like {default!r},"
+        f" got {value!r}"
+    )
+
+
 @dataclass(frozen=True)
 class SynthConfig:
     """All parameters of :func:`sga.data.synth.generate` (defaults = calibrated).
@@ -62,7 +94,8 @@ class SynthConfig:
         vl_view: per observation noise; vl_occlusion: extra noise times the
             occluded fraction; vl_open_vocab: factor on the view noise of the
             open-vocabulary group (free-form prompts); max_views: views averaged
-            into a map node.
+            into a map node; subscan_max_views: the same for subscan nodes (a
+            subscan is fused on the fly from fewer, less curated views).
         vl_norm: norm of the written features.
 
     Open vocabulary:
@@ -76,8 +109,8 @@ class SynthConfig:
     """
 
     n_train: int = 160
-    n_val: int = 8
-    n_test: int = 10
+    n_val: int = 24
+    n_test: int = 30
     n_open_vocab: int = -1
     p_three_scans: float = 0.3
     traj_len: int = 80
@@ -122,8 +155,9 @@ class SynthConfig:
     vl_scan: float = 0.05
     vl_view: float = 0.38
     vl_occlusion: float = 0.15
-    vl_open_vocab: float = 1.3
+    vl_open_vocab: float = 1.35
     max_views: int = 12
+    subscan_max_views: int = 5
     vl_norm: float = 5.3
 
     n_aliases: tuple[int, int] = (2, 4)
@@ -136,14 +170,17 @@ class SynthConfig:
     max_shift: float = 1.5
 
     def replace(self, **overrides: object) -> SynthConfig:
-        """A copy with some fields changed (unknown names raise TypeError)."""
+        """A copy with some fields changed.
+
+        Unknown names and values of the wrong type (an int for a float is fine; a
+        pair must be a list or tuple of two numbers) raise TypeError naming the
+        field.
+        """
         names = {f.name for f in dataclasses.fields(self)}
         bad = sorted(set(overrides) - names)
         if bad:
             raise TypeError(f"unknown synthetic-data parameters: {bad}")
-        fixed = {
-            k: tuple(v) if isinstance(v, list) else v for k, v in overrides.items()
-        }
+        fixed = {k: _checked(k, v, getattr(self, k)) for k, v in overrides.items()}
         return dataclasses.replace(self, **fixed)
 
     def to_dict(self) -> dict:

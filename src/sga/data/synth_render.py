@@ -258,9 +258,15 @@ class SceneRenderer:
         return st.present & (open_vocab | ~self.room.ov_only)
 
     def map_nodes(
-        self, s: int, poses: np.ndarray, open_vocab: bool, fuse: bool
+        self,
+        s: int,
+        poses: np.ndarray,
+        open_vocab: bool,
+        fuse: bool,
+        max_views: int | None = None,
     ) -> list[Node]:
-        """Fused map nodes of scan s from the poses `poses` (objects seen twice+)."""
+        """Fused map nodes of scan s from the poses `poses` (objects seen twice+);
+        at most `max_views` (default `cfg.max_views`) views are averaged."""
         room, cfg, rng = self.room, self.cfg, self.rng
         st = room.states[s]
         seen = self.det[s][poses].sum(0) >= 2
@@ -280,8 +286,9 @@ class SceneRenderer:
         nodes = []
         for g in groups:
             views = poses[self.det[s][poses][:, list(g)].any(1)]
-            if views.size > cfg.max_views:
-                views = np.sort(rng.choice(views, cfg.max_views, replace=False))
+            cap = cfg.max_views if max_views is None else max_views
+            if views.size > cap:
+                views = np.sort(rng.choice(views, cap, replace=False))
             vl, label = self._fused_vl(g, s, views, open_vocab)
             if len(g) == 1 or open_vocab:
                 big = max(g, key=lambda o: room.size[o].prod())
