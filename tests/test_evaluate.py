@@ -87,7 +87,7 @@ def test_many_to_one_table_lists_only_groups_with_such_nodes():
 def test_size_bins_average_per_sample_f1_by_frame_size():
     ps = {"n0": [2, 2, 3, 5, 4, 12, 9], "f1": [1.0, 0.5, 0.2, 0.4, 0.6, 0.1, 0.3]}
     bins = size_bins(ps)
-    assert [b["nodes"] for b in bins] == ["2", "3", "4-5", "6-8", "9+"]
+    assert [b["nodes"] for b in bins] == ["≤2", "3", "4-5", "6-8", "9+"]
     assert [b["samples"] for b in bins] == [2, 1, 2, 0, 2]
     got = [b["f1"] for b in bins]
     assert got[:3] == pytest.approx([0.75, 0.2, 0.5]) and got[4] == pytest.approx(0.2)

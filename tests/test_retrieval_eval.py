@@ -199,6 +199,9 @@ def test_batched_match_scores_equal_one_pair_at_a_time(allocator, prior):
         g["vl"] = g["vl"] + 0.1 * torch.randn_like(g["vl"])
         g["text"] = torch.randn_like(g["text"])
         db_graphs.append(g)
+    if prior:  # an empty database has nothing to match, prior or not
+        empty = build_database(pair_model, [])
+        assert rerank(pair_model, graph([1, 2]), empty, "baseline")["best"] == -1
     db = build_database(pair_model, db_graphs)
     assert (db.feat is not None) == prior
     query = graph([1, 2, 3, 4], seed=3)

@@ -1,7 +1,8 @@
 """`python -m sga.evaluate`: checkpoints + zero-shot baselines on the test groups.
 
 Writes `results.md` (the paper's Acc/Pr/Re/F1 tables per test group, best in
-bold), `results.json` (every number, with the thresholds used) and, for S2S,
+bold; recall on the many-to-one subset; F1 per frame-size bin of each F2S group),
+`results.json` (every number, with the thresholds used) and, for S2S,
 `s2s_overlap.png` (accuracy and F1 over 10 overlap-ratio bins).
 """
 
@@ -39,7 +40,7 @@ BASELINES = {
 }
 DEFAULT_THRESHOLDS = {"vlm": 0.9, "bert": 0.6, "vlm_bert": 0.8, "roman": 0.8}
 COLUMNS = (("accuracy", "Acc"), ("precision", "Pr"), ("recall", "Re"), ("f1", "F1"))
-SIZE_BINS = ((2, 2), (3, 3), (4, 5), (6, 8), (9, None))  # nodes of graph 0
+SIZE_BINS = ((0, 2), (3, 3), (4, 5), (6, 8), (9, None))  # nodes of graph 0
 
 Method = Callable[[Any, dict[str, torch.Tensor]], torch.Tensor]
 
@@ -271,6 +272,12 @@ def m2o_markdown(results: dict[str, dict[str, dict]]) -> str:
     return "\n".join(lines) + "\n\n"
 
 
+def _bin_label(lo: int, hi: int | None) -> str:
+    if hi is None:
+        return f"{lo}+"
+    return f"≤{hi}" if lo == 0 else f"{lo}" if lo == hi else f"{lo}-{hi}"
+
+
 def size_bins(per_sample: dict[str, list]) -> list[dict]:
     """Mean per-sample F1 and sample count per bin of graph-0 size (SIZE_BINS)."""
     n0 = np.asarray(per_sample["n0"], dtype=np.int64)
@@ -280,7 +287,7 @@ def size_bins(per_sample: dict[str, list]) -> list[dict]:
         sel = (n0 >= lo) & (n0 <= (hi if hi is not None else n0.max(initial=lo)))
         out.append(
             {
-                "nodes": f"{lo}" if hi == lo else f"{lo}-{hi}" if hi else f"{lo}+",
+                "nodes": _bin_label(lo, hi),
                 "samples": int(sel.sum()),
                 "f1": float(f1[sel].mean()) if sel.any() else float("nan"),
             }

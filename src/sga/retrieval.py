@@ -324,8 +324,9 @@ class Database:
         mask: `[T, N]` bool, True = real node.
         cls: `[T, Dc]` L2-normalised CLS descriptors (None without a CLS model).
         names: scene name of each entry.
-        feat: `[T, N, F]` features of the matcher's zero-shot prior (None when
-            the matcher takes no prior).
+        feat: `[T, N, Dv+Dt]` features of the matcher's zero-shot prior (None
+            when the matcher takes no prior); with 256 + 384 wide features this
+            is more memory than `desc`.
     """
 
     pos: Tensor
@@ -354,7 +355,7 @@ def _encode(encoder: nn.Module, flat: Graph) -> tuple[Tensor, Tensor, Tensor]:
 
 
 def _prior_feats(pair_model: nn.Module, flat: Graph) -> Tensor | None:
-    """Dense zero-shot prior features `[B, n, F]` (None if the matcher takes none)."""
+    """Dense zero-shot prior features `[B, n, Dv+Dt]` (None: the matcher takes none)."""
     if not uses_prior(pair_model.matcher):
         return None
     f = prior_features(pair_model.encoder, flat.get("vl"), flat.get("text"))
@@ -452,7 +453,7 @@ def match_scores(
         query_desc = _encode(pair_model.encoder, _flatten([query], device))
     d0, p0, m0 = query_desc
     f0 = _prior_feats(pair_model, _flatten([query], device))
-    if f0 is not None and db.feat is None:
+    if f0 is not None and db.feat is None and candidates.numel():
         raise ValueError("the matcher takes a zero-shot prior: rebuild the database")
     out = []
     for a in range(0, candidates.numel(), chunk):
@@ -462,7 +463,7 @@ def match_scores(
         n = int(m1.sum(1).max()) if k else 0
         m1 = m1[:, :n]
         d1, p1 = db.desc[idx, :n], db.pos[idx, :n]
-        kwargs = {}
+        kwargs: dict[str, Tensor] = {}
         if f0 is not None:
             kwargs["prior"] = f0 @ db.feat[idx, :n].transpose(1, 2)  # [K, M, n]
         res = pair_model.matcher(

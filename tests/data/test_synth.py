@@ -265,3 +265,5 @@ def test_config_overrides_are_type_checked():
             cfg.replace(**bad)
     with pytest.raises(TypeError, match="unknown"):
         cfg.replace(vl_veiw=0.4)
+    with pytest.raises(ValueError, match="subscan_max_views must be >= 1"):
+        cfg.replace(subscan_max_views=0)

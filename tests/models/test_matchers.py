@@ -224,21 +224,24 @@ def test_inference_fusion_equals_training_path():
     torch.testing.assert_close(f32["log_assignment"].double(), ref2, atol=1e-4, rtol=0)
 
 
-def test_lightglue3d_bfloat16_inference_keeps_the_contract():
+@pytest.mark.parametrize("prior", [False, True])
+def test_lightglue3d_bfloat16_inference_keeps_the_contract(prior):
     torch.manual_seed(0)
-    model = LightGlue3D(32, layers=3, heads=2).eval()
+    opts = {"zero_shot_prior": prior}
+    model = LightGlue3D(32, layers=3, heads=2, **opts).eval()
     gen = torch.Generator().manual_seed(1)
     d0, d1 = torch.randn(3, 5, 32, generator=gen), torch.randn(3, 7, 32, generator=gen)
     p0, p1 = torch.randn(3, 5, 3, generator=gen), torch.randn(3, 7, 3, generator=gen)
     mask0 = torch.arange(5) < torch.tensor([[5], [2], [0]])
     mask1 = torch.arange(7) < torch.tensor([[7], [4], [3]])
+    kw = {"prior": torch.rand(3, 5, 7, generator=gen)} if prior else {}
     with torch.no_grad():
-        ref = model(d0, d1, p0, p1, mask0, mask1)
-    fast = LightGlue3D(32, layers=3, heads=2).eval()
+        ref = model(d0, d1, p0, p1, mask0, mask1, **kw)
+    fast = LightGlue3D(32, layers=3, heads=2, **opts).eval()
     fast.load_state_dict(model.state_dict())
     fast.to(torch.bfloat16)
     with torch.inference_mode():  # float32 inputs are cast; scores come back fp32
-        out = fast(d0, d1, p0, p1, mask0, mask1)
+        out = fast(d0, d1, p0, p1, mask0, mask1, **kw)
     la = out["log_assignment"]
     assert la.dtype == torch.float32 and out["sim"].dtype == torch.float32
     assert out["desc0"].dtype == torch.bfloat16

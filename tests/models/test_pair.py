@@ -75,3 +75,12 @@ def test_no_prior_without_the_option():
     with torch.no_grad():
         model(pair_batch()[0])
     assert model.matcher.seen is None
+
+
+def test_prior_needs_an_encoder_with_vl_or_text():
+    enc = DGSAEncoder(
+        vl_dim=8, text_dim=4, width=16, out_dim=16, heads=2, layers=1,
+        use_vl=False, use_text=False,
+    )  # fmt: skip
+    with pytest.raises(ValueError, match="VL or text"):
+        PairModel(enc, LightGlue3D(dim=16, layers=1, heads=2, zero_shot_prior=True))

@@ -45,10 +45,11 @@ def scan_id(index: int, scan: int) -> str:
 def split_starts(cfg: SynthConfig) -> dict[str, int]:
     """First scene index of each split.
 
-    Validation starts at scene 600 and test 100 scenes later (ScanNet's own test
-    scenes are 600-706), or later when the splits before them are bigger: the
-    validation and test scenes do not depend on `n_train`, so a set generated
-    with `n_train=0` (the calibration script) has the default's exact scenes.
+    Validation starts at scene 600 and test 100 scenes later, or later when the
+    splits before them are bigger: the validation and test scenes do not depend
+    on `n_train`, so a set generated with `n_train=0` (the calibration script)
+    has the default's exact scenes. (The numbers do not follow ScanNet's split;
+    the generator writes split folders, so no reader infers splits from them.)
     """
     val = max(600, cfg.n_train)
     return {"training": 0, "validation": val, "test": val + max(100, cfg.n_val)}

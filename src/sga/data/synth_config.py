@@ -169,6 +169,11 @@ class SynthConfig:
     max_room: float = 10.0
     max_shift: float = 1.5
 
+    def __post_init__(self) -> None:
+        for name in ("max_views", "subscan_max_views", "traj_len"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"synthetic-data parameter {name} must be >= 1")
+
     def replace(self, **overrides: object) -> SynthConfig:
         """A copy with some fields changed.
 

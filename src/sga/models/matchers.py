@@ -23,6 +23,7 @@ from sga.nn.attention import CrossBlock, Linear, SelfBlock, key_mask
 from sga.nn.positional import LearnableFourierPositionalEncoding
 
 LOG_ZERO = -1e9  # "log 0" for padded entries: finite, exp() == 0
+MAX_PRIOR_SCALE = 100.0  # cap of LightGlue3D's learned zero-shot prior scale
 
 
 def _masks(
@@ -282,7 +283,9 @@ class LightGlue3D(nn.Module):
         depth_confidence: fraction of confident tokens to stop.
         pos_gamma: initial frequency spread of the positional encoding.
         zero_shot_prior: add the scaled zero-shot cosine prior to the similarity.
-        prior_init: initial scale `exp(s)` of the prior.
+        prior_init: initial scale `exp(s)` of the prior (the scale is capped at
+            `MAX_PRIOR_SCALE`; under bf16 `s` is stored in bf16 too, which moves
+            the scale by under 1 %).
     """
 
     def __init__(
@@ -298,8 +301,8 @@ class LightGlue3D(nn.Module):
         prior_init: float = 30.0,
     ):
         super().__init__()
-        if prior_init <= 0:
-            raise ValueError(f"prior_init must be > 0, got {prior_init}")
+        if not 0 < prior_init <= MAX_PRIOR_SCALE:
+            raise ValueError(f"prior_init must be in (0, {MAX_PRIOR_SCALE}]")
         if dim % heads or (dim // heads) % 2:
             raise ValueError(f"dim / heads must be an even integer ({dim}/{heads})")
         self.dim, self.n_layers, self.heads = dim, layers, heads
@@ -427,7 +430,8 @@ class LightGlue3D(nn.Module):
             )
         if not torch.isfinite(prior).all():
             raise ValueError("prior has non-finite values")
-        return self.prior_log_scale.float().exp() * prior.float()
+        scale = self.prior_log_scale.float().exp().clamp(max=MAX_PRIOR_SCALE)
+        return scale * prior.float()
 
     @staticmethod
     def _confidence_loss(

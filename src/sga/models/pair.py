@@ -12,8 +12,7 @@ from sga.data.pair import dense_batch, to_dense
 def prior_features(
     encoder: nn.Module, vl: Tensor | None, text: Tensor | None
 ) -> Tensor:
-    """Node features of the zero-shot prior `[N, F]`: the L2-normalised VL and text
-    features the encoder uses, concatenated (VLM+Bert CosSim's features)."""
+    """The zero-shot prior's node features `[n, Dv+Dt]` (VLM+Bert CosSim's)."""
     parts = [
         t
         for flag, t in (
@@ -49,12 +48,17 @@ class PairModel(nn.Module):
         super().__init__()
         self.encoder = encoder
         self.matcher = matcher
+        if uses_prior(matcher) and not (
+            getattr(encoder, "use_vl", True) or getattr(encoder, "use_text", True)
+        ):
+            raise ValueError("the zero-shot prior needs an encoder using VL or text")
 
     def forward(self, batch: Batch) -> tuple[dict[str, Tensor], dict[str, Tensor]]:
         """Returns the matcher output (`log_assignment [B, M+1, N+1]`, ...) and the
         dense batch (`pos0 [B, M, 3]`, `mask0 [B, M]`, `matches0 [B, M]`, ...)."""
         dense = dense_batch(batch, keys=("pos",))
-        feats = {}
+        feats: dict[str, Tensor] = {}
+        prior = uses_prior(self.matcher)
         for side in "01":
             desc = self.encoder(
                 batch[f"pos{side}"],
@@ -65,12 +69,12 @@ class PairModel(nn.Module):
             )
             index, ptr = batch[f"pos{side}_batch"], batch[f"pos{side}_ptr"]
             dense[f"desc{side}"], _ = to_dense(desc, index, ptr)
-            if uses_prior(self.matcher):
+            if prior:
                 f = prior_features(
                     self.encoder, batch.get(f"vl{side}"), batch.get(f"text{side}")
                 )
                 feats[side], _ = to_dense(f, index, ptr)
-        kwargs = {}
+        kwargs: dict[str, Tensor] = {}
         if feats:
             kwargs["prior"] = feats["0"] @ feats["1"].transpose(1, 2)  # [B, M, N]
         out = self.matcher(
