@@ -284,7 +284,7 @@ def size_bins(per_sample: dict[str, list]) -> list[dict]:
     f1 = np.asarray(per_sample["f1"], dtype=np.float64)
     out = []
     for lo, hi in SIZE_BINS:
-        sel = (n0 >= lo) & (n0 <= (hi if hi is not None else n0.max(initial=lo)))
+        sel = n0 >= lo if hi is None else (n0 >= lo) & (n0 <= hi)
         out.append(
             {
                 "nodes": _bin_label(lo, hi),
@@ -295,13 +295,13 @@ def size_bins(per_sample: dict[str, list]) -> list[dict]:
     return out
 
 
-def size_markdown(results: dict[str, dict[str, dict]]) -> str:
-    """F1 per graph-0 size bin (F2S groups): where small frames are lost or won."""
+def size_markdown(by_size: dict[str, dict[str, list[dict]]]) -> str:
+    """F1 per graph-0 size bin (`{group: {method: size_bins(...)}}`, F2S groups):
+    where small frames are lost or won."""
     lines = []
-    for group, methods in results.items():
-        if group == "subscan" or not methods:
+    for group, bins in by_size.items():
+        if not bins:
             continue
-        bins = {n: size_bins(m["per_sample"]) for n, m in methods.items()}
         first = next(iter(bins.values()))
         lines += [
             f"### F1 by frame size: {GROUP_TITLES.get(group, group)}",
@@ -502,10 +502,15 @@ def main(argv: list[str] | None = None) -> dict:
     for name, loader in zip(dm.group_names(args.split), loaders):
         results[name] = evaluate_loader(methods, loader)
         print(f"evaluated {name}: {len(loader.dataset)} pairs", flush=True)
+    by_size = {
+        g: {n: size_bins(m["per_sample"]) for n, m in ms.items()}
+        for g, ms in results.items()
+        if g != "subscan"
+    }
     md = (
         markdown(results)
         + m2o_markdown(results)
-        + size_markdown(results)
+        + size_markdown(by_size)
         + models_markdown(infos)
     )
     header = (
@@ -519,11 +524,6 @@ def main(argv: list[str] | None = None) -> dict:
     with atomic_write(out / "results.md", "w") as f:
         f.write(header + md)
     summary = {g: {n: m["metrics"] for n, m in ms.items()} for g, ms in results.items()}
-    by_size = {
-        g: {n: size_bins(m["per_sample"]) for n, m in ms.items()}
-        for g, ms in results.items()
-        if g != "subscan"
-    }
     write_json(
         out / "results.json",
         {

@@ -34,7 +34,7 @@ from torch import Tensor, nn
 from sga.allocators import allocate
 from sga.data.io import atomic_write, write_json
 from sga.data.pair import to_dense
-from sga.models.pair import prior_features, uses_prior
+from sga.models.pair import dense_prior_features, uses_prior
 
 Graph = dict[str, Tensor]  # pos [n, 3], vl, text, size, edge_index [2, e]
 Method = Literal["baseline", "direct", "weighted"]
@@ -358,8 +358,9 @@ def _prior_feats(pair_model: nn.Module, flat: Graph) -> Tensor | None:
     """Dense zero-shot prior features `[B, n, Dv+Dt]` (None: the matcher takes none)."""
     if not uses_prior(pair_model.matcher):
         return None
-    f = prior_features(pair_model.encoder, flat.get("vl"), flat.get("text"))
-    return to_dense(f, flat["index"], flat["ptr"])[0]
+    return dense_prior_features(
+        pair_model.encoder, flat.get("vl"), flat.get("text"), flat["index"], flat["ptr"]
+    )
 
 
 @torch.no_grad()
@@ -449,10 +450,11 @@ def match_scores(
     """
     params = dict(params or {})
     device = db.desc.device
+    flat_q = _flatten([query], device)
     if query_desc is None:
-        query_desc = _encode(pair_model.encoder, _flatten([query], device))
+        query_desc = _encode(pair_model.encoder, flat_q)
     d0, p0, m0 = query_desc
-    f0 = _prior_feats(pair_model, _flatten([query], device))
+    f0 = _prior_feats(pair_model, flat_q)
     if f0 is not None and db.feat is None and candidates.numel():
         raise ValueError("the matcher takes a zero-shot prior: rebuild the database")
     out = []

@@ -283,10 +283,10 @@ class SceneRenderer:
                 groups.append((i, j))
                 used[[i, j]] = True
         groups += [(int(o),) for o in np.flatnonzero(seen & ~used)]
+        cap = cfg.max_views if max_views is None else max_views
         nodes = []
         for g in groups:
             views = poses[self.det[s][poses][:, list(g)].any(1)]
-            cap = cfg.max_views if max_views is None else max_views
             if views.size > cap:
                 views = np.sort(rng.choice(views, cap, replace=False))
             vl, label = self._fused_vl(g, s, views, open_vocab)

@@ -26,6 +26,17 @@ def prior_features(
     return normalized_concat(parts)
 
 
+def dense_prior_features(
+    encoder: nn.Module,
+    vl: Tensor | None,
+    text: Tensor | None,
+    index: Tensor,
+    ptr: Tensor,
+) -> Tensor:
+    """:func:`prior_features` of a flat batch, padded per graph `[B, n, Dv+Dt]`."""
+    return to_dense(prior_features(encoder, vl, text), index, ptr)[0]
+
+
 def uses_prior(matcher: nn.Module) -> bool:
     """Whether the matcher takes the zero-shot prior (LightGlue3D option)."""
     return bool(getattr(matcher, "zero_shot_prior", False))
@@ -70,10 +81,13 @@ class PairModel(nn.Module):
             index, ptr = batch[f"pos{side}_batch"], batch[f"pos{side}_ptr"]
             dense[f"desc{side}"], _ = to_dense(desc, index, ptr)
             if prior:
-                f = prior_features(
-                    self.encoder, batch.get(f"vl{side}"), batch.get(f"text{side}")
+                feats[side] = dense_prior_features(
+                    self.encoder,
+                    batch.get(f"vl{side}"),
+                    batch.get(f"text{side}"),
+                    index,
+                    ptr,
                 )
-                feats[side], _ = to_dense(f, index, ptr)
         kwargs: dict[str, Tensor] = {}
         if feats:
             kwargs["prior"] = feats["0"] @ feats["1"].transpose(1, 2)  # [B, M, N]
