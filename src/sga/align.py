@@ -303,6 +303,13 @@ def align(
     from sga.data.text import TEXT_DIM
 
     notes = [] if notes is None else notes
+    for g, name in ((graph0, "graph A"), (graph1, "graph B")):
+        if g.num_nodes == 0:
+            raise DataError(
+                "has no object nodes: nothing to align",
+                path=_source(g, name),
+                field="object_nodes.nodes",
+            )
     info: dict[str, Any] = {
         "method": "zero_shot_vlm_bert" if aligner is None else "checkpoint",
         "inlier_threshold": inlier_threshold,

@@ -15,32 +15,23 @@ import yaml
 from torch import Tensor, nn
 
 from sga.allocators import allocate
+from sga.checkpoint import (
+    CheckpointError,
+    build_components,
+    data_section,
+    load_weights,
+    model_config,
+    read_checkpoint,
+    state_dict,
+)
+from sga.config import resolve_config
 from sga.data.errors import DataError
 from sga.data.interop import to_graph_pair
 from sga.data.pair import GraphPair, collate
-from sga.data.scene_graph import SceneGraph
+from sga.data.scene_graph import KNN_K, KNN_MAX_DIST, SceneGraph
+from sga.models.pair import PairModel
 
-
-def instantiate(config: dict[str, Any]) -> Any:
-    """Build an object from a `{"class_path": ..., "init_args": {...}}` dict.
-
-    Nested dicts with a `class_path` are built first, as jsonargparse does.
-    """
-    import importlib
-
-    def build(v: Any) -> Any:
-        if isinstance(v, dict) and "class_path" in v:
-            return instantiate(v)
-        if isinstance(v, dict):
-            return {k: build(x) for k, x in v.items()}
-        if isinstance(v, list):
-            return [build(x) for x in v]
-        return v
-
-    path = config["class_path"]
-    module, _, name = path.rpartition(".")
-    cls = getattr(importlib.import_module(module), name)
-    return cls(**{k: build(v) for k, v in (config.get("init_args") or {}).items()})
+MNN_THRESHOLD = 0.2  # the paper's MNN threshold for H models
 
 
 def _load_yaml(path: Path) -> dict[str, Any]:
@@ -52,11 +43,20 @@ def _load_yaml(path: Path) -> dict[str, Any]:
     return doc
 
 
+def _init_args(module: nn.Module, spec: dict) -> dict[str, Any]:
+    """The init_args of a built encoder with its feature dims filled in."""
+    args = dict(spec.get("init_args") or {})
+    for dim in ("vl_dim", "text_dim"):
+        if hasattr(module, dim):
+            args.setdefault(dim, getattr(module, dim))
+    return args
+
+
 class Aligner:
     """Encoder + matcher + allocator for two :class:`~sga.data.SceneGraph`s.
 
     Args:
-        model: a :class:`sga.lit.PairModel` (encoder + matcher).
+        model: a :class:`sga.models.PairModel` (encoder + matcher).
         config: the model config it was built from (kept in saved files).
         k: neighbours of the kNN edges built for the graphs.
         max_dist: longest kNN edge in metres.
@@ -71,9 +71,9 @@ class Aligner:
         self,
         model: nn.Module,
         config: dict[str, Any] | None = None,
-        k: int = 4,
-        max_dist: float | None = 3.0,
-        mnn_threshold: float = 0.2,
+        k: int = KNN_K,
+        max_dist: float | None = KNN_MAX_DIST,
+        mnn_threshold: float = MNN_THRESHOLD,
         matcher_dtype: torch.dtype | None = None,
     ) -> None:
         if matcher_dtype is not None:
@@ -86,54 +86,67 @@ class Aligner:
     # -- construction -------------------------------------------------------
     @classmethod
     def from_model_config(
-        cls, model_cfg: dict[str, Any], data_cfg: dict | None = None
+        cls,
+        model_cfg: dict[str, Any],
+        data_cfg: dict | None = None,
+        trusted: bool = True,
+        source: str | None = None,
     ) -> Aligner:
-        """Build (untrained) from the `model` section of a config."""
-        from sga.models.pair import PairModel
+        """Build (untrained) from the `model` section of a config.
 
+        Args:
+            model_cfg: `{"init_args": {"encoder": ..., "matcher": ...,
+                "mnn_threshold": ...}}` (or the init_args themselves).
+            data_cfg: the data section (feature dims, `k`, `max_dist`).
+            trusted: the user's own config (any importable class); False for a
+                checkpoint's stored config (sga's registry only).
+            source: file named in errors.
+
+        Raises:
+            CheckpointError: a component that is missing, outside the registry
+                (untrusted) or does not accept its arguments.
+        """
         init = dict(model_cfg.get("init_args", model_cfg))
-        data_cfg = data_cfg or {}
-        enc = {
-            "class_path": init["encoder"]["class_path"],
-            "init_args": dict(init["encoder"].get("init_args") or {}),
-        }
-        for dim in ("vl_dim", "text_dim"):
-            if dim in data_cfg:
-                enc["init_args"][dim] = data_cfg[dim]
-        mat = {
-            "class_path": init["matcher"]["class_path"],
-            "init_args": dict(init["matcher"].get("init_args") or {}),
-        }
-        if "out_dim" in enc["init_args"]:
-            mat["init_args"]["dim"] = enc["init_args"]["out_dim"]
-        model = PairModel(instantiate(enc), instantiate(mat))
-        cfg = {
-            "encoder": enc,
-            "matcher": mat,
-            "mnn_threshold": init.get("mnn_threshold", 0.2),
-            "k": data_cfg.get("k", 4),
-            "max_dist": data_cfg.get("max_dist", 3.0),
+        key = "sga_model_config" if not trusted else "model.init_args"
+        cfg = {**init, "data": dict(data_cfg or {})}
+        parts, specs = build_components(
+            cfg, ("encoder", "matcher"), source, key, trusted
+        )
+        data = data_section(cfg, source, key)
+        threshold = init.get("mnn_threshold", MNN_THRESHOLD)
+        if isinstance(threshold, bool) or not isinstance(threshold, int | float):
+            raise CheckpointError(
+                "must be a number", path=source, field=f"{key}.mnn_threshold"
+            )
+        model = PairModel(parts["encoder"], parts["matcher"])
+        linked = {
+            "encoder": {
+                "class_path": specs["encoder"]["class_path"],
+                "init_args": _init_args(parts["encoder"], specs["encoder"]),
+            },
+            "matcher": specs["matcher"],
+            "mnn_threshold": float(threshold),
+            "k": data.get("k", KNN_K),
+            "max_dist": data.get("max_dist", KNN_MAX_DIST),
         }
         return cls(
             model,
-            cfg,
-            k=cfg["k"],
-            max_dist=cfg["max_dist"],
-            mnn_threshold=cfg["mnn_threshold"],
+            linked,
+            k=linked["k"],
+            max_dist=linked["max_dist"],
+            mnn_threshold=linked["mnn_threshold"],
         )
 
     @classmethod
     def from_config(cls, path: str | os.PathLike, **data_overrides: Any) -> Aligner:
         """Build an untrained aligner from a training config (e.g. `h_dgsa.yaml`)."""
-        from sga.fit import resolve_config
-
         doc = _load_yaml(Path(resolve_config(str(path))))
         if "model" not in doc:
             raise DataError(
                 "config has no model section", path=str(path), field="model"
             )
         data = {**(doc.get("data") or {}), **data_overrides}
-        return cls.from_model_config(doc["model"], data)
+        return cls.from_model_config(doc["model"], data, source=str(path))
 
     @classmethod
     def load(
@@ -142,35 +155,24 @@ class Aligner:
         map_location: str = "cpu",
         matcher_dtype: torch.dtype | None = None,
     ) -> Aligner:
-        """Load a checkpoint written by `sga.fit` (read with `weights_only=True`);
-        `matcher_dtype` as in :class:`Aligner`."""
-        path = Path(ckpt_path)
-        try:
-            ckpt = torch.load(path, map_location=map_location, weights_only=True)
-        except FileNotFoundError:
-            raise DataError("checkpoint not found", path=str(path)) from None
-        except Exception as e:  # noqa: BLE001 (torch raises many kinds here)
-            raise DataError(
-                f"not a loadable checkpoint ({type(e).__name__}: {e})", path=str(path)
-            ) from None
-        cfg = ckpt.get("sga_model_config")
-        if cfg is None:
-            raise DataError(
-                "checkpoint carries no sga model config (was it written by sga.fit?)",
-                path=str(path),
-                field="sga_model_config",
-            )
-        aligner = cls.from_model_config({"init_args": cfg}, cfg.get("data", {}))
-        state = {
-            k[len("model.") :]: v
-            for k, v in ckpt["state_dict"].items()
-            if k.startswith("model.")
-        }
-        aligner.model.load_state_dict(state)
+        """Load a checkpoint written by `sga.fit` through :mod:`sga.checkpoint`
+        (weights_only, registry-only classes); `matcher_dtype` as in :class:`Aligner`.
+
+        Raises:
+            CheckpointError: (a :class:`DataError`) naming the file and field for
+                an untrusted class path or config that does not fit the weights.
+        """
+        path = str(ckpt_path)
+        ckpt = read_checkpoint(path, map_location)
+        cfg = model_config(ckpt, "sga_model_config", path)
+        aligner = cls.from_model_config(
+            {"init_args": cfg}, cfg.get("data"), trusted=False, source=path
+        )
+        load_weights(aligner.model, state_dict(ckpt, path), path)
         if matcher_dtype is not None:
             aligner.model.matcher.to(matcher_dtype)
         for key in ("train_epoch_time_s", "train_pairs_per_epoch"):
-            if cfg.get(key) is not None:
+            if isinstance(cfg.get(key), int | float):
                 aligner.config[key] = cfg[key]
         return aligner
 

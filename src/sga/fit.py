@@ -13,37 +13,11 @@ from pathlib import Path
 
 from lightning.pytorch.cli import LightningCLI
 
+from sga.checkpoint import CheckpointError, read_checkpoint
+from sga.config import ARGUMENT_LINKS, resolve_config, resolve_config_args
 from sga.data.datamodule import ScanNetSGDataModule
 
-CONFIG_DIRS = (Path.cwd() / "configs", Path(__file__).resolve().parents[2] / "configs")
-
-
-def resolve_config(name: str) -> str:
-    """A config path as given if it exists, else the same name under `configs/`."""
-    if Path(name).exists():
-        return name
-    for d in CONFIG_DIRS:
-        for cand in (d / name, d / f"{name}.yaml"):
-            if cand.exists():
-                return str(cand)
-    return name  # let jsonargparse report the missing file
-
-
-def resolve_config_args(argv: list[str]) -> list[str]:
-    """Apply resolve_config to every `--config X`, `--config=X`, `-c X` of `argv`."""
-    out: list[str] = []
-    i = 0
-    while i < len(argv):
-        a = argv[i]
-        if a in ("--config", "-c") and i + 1 < len(argv):
-            out += [a, resolve_config(argv[i + 1])]
-            i += 2
-            continue
-        if a.startswith("--config="):
-            a = "--config=" + resolve_config(a.split("=", 1)[1])
-        out.append(a)
-        i += 1
-    return out
+__all__ = ["SGACLI", "main", "resolve_config", "resolve_config_args"]
 
 
 def find_last_checkpoint(trainer) -> str | None:  # noqa: ANN001
@@ -61,31 +35,45 @@ def find_last_checkpoint(trainer) -> str | None:  # noqa: ANN001
     return str(max(found, key=lambda p: p.stat().st_mtime)) if found else None
 
 
+def check_checkpoint(path: str) -> None:
+    """Exit 2 with the message when `path` fails :func:`sga.checkpoint.read_checkpoint`
+    (untrusted class path, unreadable, newer format), before Lightning reads it."""
+    try:
+        read_checkpoint(path)
+    except CheckpointError as e:
+        print(f"sga.fit: error: {e}", file=sys.stderr)
+        raise SystemExit(2) from None
+
+
 class SGACLI(LightningCLI):
-    """LightningCLI with the data dimensions linked into the model and
-    `--ckpt_path last` resuming the newest run of the same experiment."""
+    """LightningCLI with the data dimensions linked into the model, checkpoints
+    checked before Lightning reads them, and `--ckpt_path last` resuming the
+    newest run of the same experiment."""
+
+    def parse_arguments(self, parser, args) -> None:  # noqa: ANN001
+        """Parse, then check a given `--ckpt_path` file (LightningCLI next parses
+        its hyper-parameters, which would import the class paths they name)."""
+        super().parse_arguments(parser, args)
+        sub = self.config.get("subcommand")
+        ckpt = self.config.get(sub, {}).get("ckpt_path") if sub else None
+        if isinstance(ckpt, str) and ckpt not in ("last", "best") and ckpt:
+            if not Path(ckpt).is_file():
+                print(f"sga.fit: error: checkpoint not found: {ckpt}", file=sys.stderr)
+                raise SystemExit(2)
+            check_checkpoint(ckpt)
 
     def before_fit(self) -> None:
         cfg = self.config_init[self.subcommand]
         if cfg.get("ckpt_path") == "last":
             last = find_last_checkpoint(self.trainer)
             if last is not None:
+                check_checkpoint(last)
                 print(f"resuming from {last}", file=sys.stderr)
                 cfg["ckpt_path"] = last
 
     def add_arguments_to_parser(self, parser) -> None:  # noqa: ANN001
-        parser.link_arguments("data.vl_dim", "model.init_args.encoder.init_args.vl_dim")
-        parser.link_arguments(
-            "data.text_dim", "model.init_args.encoder.init_args.text_dim"
-        )
-        parser.link_arguments(
-            "model.init_args.encoder.init_args.out_dim",
-            "model.init_args.matcher.init_args.dim",
-        )
-        parser.link_arguments(
-            "model.init_args.encoder.init_args.out_dim",
-            "model.init_args.embedding.init_args.dim",
-        )
+        for source, target in ARGUMENT_LINKS:
+            parser.link_arguments(source, target)
 
 
 def main(argv: list[str] | None = None, run: bool = True) -> SGACLI:

@@ -264,53 +264,34 @@ def graphs_of_batch(batch: Any, side: int | str) -> list[Graph]:
 def load_retrieval_model(
     ckpt_path: str | os.PathLike, map_location: str = "cpu"
 ) -> SceneRetrievalModel:
-    """Load a RetrievalModule checkpoint of `sga.fit` (read with weights_only=True)."""
-    from sga.data.errors import DataError
+    """Load a RetrievalModule checkpoint of `sga.fit` through :mod:`sga.checkpoint`
+    (weights_only, registry-only classes).
 
-    path = Path(ckpt_path)
-    try:
-        ckpt = torch.load(path, map_location=map_location, weights_only=True)
-    except FileNotFoundError:
-        raise DataError("checkpoint not found", path=str(path)) from None
-    cfg = ckpt.get("sga_retrieval_config")
-    if cfg is None:
-        raise DataError(
-            "checkpoint carries no sga retrieval config (was it written by sga.fit "
-            "with sga.lit.RetrievalModule?)",
-            path=str(path),
-            field="sga_retrieval_config",
-        )
-    model = build_retrieval_model(cfg)
-    state = {
-        k[len("model.") :]: v
-        for k, v in ckpt["state_dict"].items()
-        if k.startswith("model.")
-    }
-    model.load_state_dict(state)
+    Raises:
+        CheckpointError: naming the file and field.
+    """
+    from sga.checkpoint import load_weights, model_config, read_checkpoint, state_dict
+
+    path = str(ckpt_path)
+    ckpt = read_checkpoint(path, map_location)
+    cfg = model_config(ckpt, "sga_retrieval_config", path)
+    model = build_retrieval_model(cfg, source=path)
+    load_weights(model, state_dict(ckpt, path), path)
     return model.eval()
 
 
-def build_retrieval_model(cfg: dict[str, Any]) -> SceneRetrievalModel:
+def build_retrieval_model(
+    cfg: dict[str, Any], source: str | None = None
+) -> SceneRetrievalModel:
     """An (untrained) SceneRetrievalModel from `{"encoder": ..., "embedding": ...,
-    "data": {...}}` class_path dicts (the checkpoint's `sga_retrieval_config`)."""
-    from sga.aligner import instantiate
+    "data": {...}}` class_path dicts (the checkpoint's `sga_retrieval_config`),
+    built from sga's registry only (:func:`sga.config.instantiate`)."""
+    from sga.checkpoint import build_components
 
-    enc = {
-        "class_path": cfg["encoder"]["class_path"],
-        "init_args": dict(cfg["encoder"].get("init_args") or {}),
-    }
-    for dim in ("vl_dim", "text_dim"):
-        if dim in (cfg.get("data") or {}):
-            enc["init_args"][dim] = cfg["data"][dim]
-    emb = {
-        "class_path": cfg["embedding"]["class_path"],
-        "init_args": dict(cfg["embedding"].get("init_args") or {}),
-    }
-    # sga.fit links the encoder's out_dim into the embedding's dim; linked values
-    # are not stored in the hyper-parameters, so restore the link here
-    if "out_dim" in enc["init_args"]:
-        emb["init_args"].setdefault("dim", enc["init_args"]["out_dim"])
-    return SceneRetrievalModel(instantiate(enc), instantiate(emb))
+    parts, _ = build_components(
+        cfg, ("encoder", "embedding"), source, "sga_retrieval_config"
+    )
+    return SceneRetrievalModel(parts["encoder"], parts["embedding"])
 
 
 # -- database and reranking --------------------------------------------------------

@@ -81,7 +81,7 @@ def convert_file(
     strings: dict[str, list[str]] = {"frame_id": [], "scene0": [], "scene1": []}
     dims: set[tuple[int, int]] = set()
 
-    def add_graph(arr: dict[str, np.ndarray], side: str) -> int:
+    def add_graph(arr: dict[str, np.ndarray], side: str, i: int) -> int:
         pos = arr[f"keypoints{side}"].astype(np.float64) * scale
         feats = (
             pos.astype(np.float32),
@@ -89,6 +89,14 @@ def convert_file(
             arr[f"text_embedding{side}"],
             (arr[f"bbox{side}"].astype(np.float64) * scale).astype(np.float32),
         )
+        for f, name in ((feats[0], "keypoints"), (feats[3], "bbox")):
+            if not np.isfinite(f).all():
+                raise DataError(
+                    f"times the scene scale {scale:g} leaves the float32 range",
+                    path=src.path,
+                    sample=i,
+                    field=f"{name}{side}",
+                )
         h = hashlib.sha1()
         for f in feats:
             h.update(np.ascontiguousarray(f).tobytes())
@@ -116,8 +124,8 @@ def convert_file(
                 sample=i,
                 field="descriptors0",
             )
-        g0.append(add_graph(arr, "0"))
-        g1.append(add_graph(arr, "1"))
+        g0.append(add_graph(arr, "0", i))
+        g1.append(add_graph(arr, "1", i))
         matches.append(arr["matches0"])
         overlap.append(float(s.get("overlap_ratio", float("nan"))))
         strings["frame_id"].append(str(s.get("frame_id", s.get("subscan_id0", ""))))

@@ -5,10 +5,9 @@ N: nodes, Dv: vision-language dim, Dt: text dim.
 
 from __future__ import annotations
 
-import io as _io
 import json
 import os
-import pickle
+import shutil
 import tempfile
 from collections.abc import Iterator
 from contextlib import contextmanager
@@ -19,6 +18,7 @@ import numpy as np
 import torch
 
 from sga.data.errors import DataError
+from sga.data.safe_pickle import load_plain_pickle
 from sga.data.scene_graph import SceneGraph
 
 # ---------------------------------------------------------------------------
@@ -49,6 +49,41 @@ def atomic_write(path: str | os.PathLike, mode: str = "wb") -> Iterator[Any]:
         raise
 
 
+def remove_stale_temporaries(target: str | os.PathLike) -> list[Path]:
+    """Remove the `.<name>.tmp-<pid>` folders/files beside `target` that a killed
+    run left behind (those whose process no longer exists); returns them.
+
+    Writers that build `target` under such a temporary name and rename it on
+    success call this first, so a rerun cleans up after an interrupted one.
+    """
+    target = Path(target)
+    removed = []
+    if not target.parent.is_dir():
+        return removed
+    for tmp in target.parent.glob(f".{target.name}.tmp-*"):
+        pid = tmp.name.rsplit("-", 1)[-1]
+        if not pid.isdigit() or _alive(int(pid)):
+            continue
+        if tmp.is_dir() and not tmp.is_symlink():
+            shutil.rmtree(tmp, ignore_errors=True)
+        else:
+            tmp.unlink(missing_ok=True)
+        removed.append(tmp)
+    return removed
+
+
+def _alive(pid: int) -> bool:
+    if pid == os.getpid():
+        return False  # our own leftover from an earlier, failed attempt
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
+
+
 def json_safe(x: Any) -> Any:
     """NaN/inf -> None, numpy scalars and arrays -> Python, recursively."""
     if isinstance(x, dict):
@@ -77,23 +112,64 @@ def write_json(path: str | os.PathLike, doc: Any, indent: int = 1) -> Any:
 # topology_map.json
 
 
-def _req(d: dict, key: str, path: Path, sample: str | None = None) -> Any:
-    if not isinstance(d, dict) or key not in d:
+def _req(d: Any, key: str, path: Path, sample: str | None = None) -> Any:
+    if not isinstance(d, dict):
+        raise DataError(
+            f"expected a JSON object holding '{key}', got {_kind(d)}",
+            path=path,
+            sample=sample,
+            field=key,
+        )
+    if key not in d:
         raise DataError("missing", path=path, sample=sample, field=key)
     return d[key]
 
 
+def _kind(x: Any) -> str:
+    """The JSON name of a parsed value's type (for messages)."""
+    names = {dict: "an object", list: "a list", str: "a string", bool: "a boolean"}
+    names.update({int: "a number", float: "a number", type(None): "null"})
+    return names.get(type(x), type(x).__name__)
+
+
+def _obj(x: Any, path: Path, field: str, sample: str | None = None) -> dict:
+    if not isinstance(x, dict):
+        raise DataError(
+            f"expected a JSON object, got {_kind(x)}",
+            path=path,
+            sample=sample,
+            field=field,
+        )
+    return x
+
+
 def _vec(x: Any, n: int | None, path: Path, sample: str, field: str) -> np.ndarray:
+    """A finite float64 vector from a JSON list of numbers (strict: no strings,
+    booleans or nulls; numbers within float range)."""
+    if not isinstance(x, list):
+        raise DataError(
+            f"expected a list of numbers, got {_kind(x)}",
+            path=path,
+            sample=sample,
+            field=field,
+        )
+    for v in x:
+        if type(v) is not float and type(v) is not int:
+            raise DataError(
+                f"{_kind(v)} where a number belongs ({str(v)[:40]!r})",
+                path=path,
+                sample=sample,
+                field=field,
+            )
     try:
-        a = np.asarray(x, dtype=np.float64)
-    except (TypeError, ValueError) as e:
+        a = np.array(x, dtype=np.float64)
+    except OverflowError:
         raise DataError(
-            f"not a list of numbers ({e})", path=path, sample=sample, field=field
+            "a number outside the float range", path=path, sample=sample, field=field
         ) from None
-    if a.ndim != 1 or (n is not None and a.shape[0] != n):
-        want = "a vector" if n is None else f"{n} numbers"
+    if n is not None and a.shape[0] != n:
         raise DataError(
-            f"shape {list(a.shape)}, expected {want}",
+            f"{a.shape[0]} numbers, expected {n}",
             path=path,
             sample=sample,
             field=field,
@@ -103,6 +179,48 @@ def _vec(x: Any, n: int | None, path: Path, sample: str, field: str) -> np.ndarr
     return a
 
 
+def _str(x: Any, path: Path, sample: str, field: str) -> str:
+    if isinstance(x, bool) or not isinstance(x, str | int):
+        raise DataError(
+            f"expected a string, got {_kind(x)}", path=path, sample=sample, field=field
+        )
+    return str(x)
+
+
+def read_json(path: str | os.PathLike) -> Any:
+    """Parse a JSON file strictly: duplicate keys, NaN/Infinity tokens, bad UTF-8
+    and pathological nesting are a :class:`DataError` naming the file."""
+    path = Path(path)
+
+    def pairs(items: list[tuple[str, Any]]) -> dict[str, Any]:
+        out: dict[str, Any] = {}
+        for k, v in items:
+            if k in out:
+                raise DataError(f"duplicate key '{k}'", path=path, field=k)
+            out[k] = v
+        return out
+
+    def constant(name: str) -> Any:
+        raise DataError(f"{name} is not a JSON number", path=path)
+
+    try:
+        text = path.read_bytes().decode("utf-8")
+    except OSError as e:
+        raise DataError(f"cannot read ({e})", path=path) from None
+    except UnicodeDecodeError as e:
+        raise DataError(f"not UTF-8 text ({e})", path=path) from None
+    try:
+        return json.loads(text, object_pairs_hook=pairs, parse_constant=constant)
+    except json.JSONDecodeError as e:
+        raise DataError(f"not valid JSON ({e})", path=path) from None
+    except RecursionError:
+        raise DataError("JSON nested too deeply", path=path) from None
+    except ValueError as e:  # e.g. an integer of more than 4300 digits
+        if isinstance(e, DataError):
+            raise
+        raise DataError(f"not valid JSON ({str(e)[:200]})", path=path) from None
+
+
 def read_topology_map(path: str | os.PathLike) -> SceneGraph:
     """Read a ScanNet-SG `topology_map.json` into a :class:`SceneGraph`.
 
@@ -110,46 +228,31 @@ def read_topology_map(path: str | os.PathLike) -> SceneGraph:
     `edge_index` (row 0 = `source_id`, row 1 = `target_id`) and their attributes
     are kept in `edge_attrs`, so :func:`write_topology_map` reproduces the file.
     Features are kept in float64 so the round trip is exact.
+
+    Raises:
+        DataError: naming the file, node/edge and field, for anything that is not
+            the format: missing fields, values of the wrong JSON type (a number
+            written as a string or boolean, a list where an object belongs),
+            numbers outside float range, NaN/Inf, duplicate ids or keys,
+            features of different widths, edges to unknown nodes.
     """
     path = Path(path)
-    try:
-        doc = json.loads(path.read_text())
-    except (OSError, UnicodeDecodeError) as e:
-        raise DataError(f"cannot read ({e})", path=path) from None
-    except json.JSONDecodeError as e:
-        raise DataError(f"not valid JSON ({e})", path=path) from None
-    nodes = _req(_req(doc, "object_nodes", path), "nodes", path)
-    if not isinstance(nodes, dict):
-        raise DataError("must be a dict id -> node", path=path, field="nodes")
+    doc = _obj(read_json(path), path, "(root)")
+    nodes = _obj(_req(_req(doc, "object_nodes", path), "nodes", path), path, "nodes")
     ids, names, pos, vl, text, size, rot = [], [], [], [], [], [], []
     for key, node in nodes.items():
-        nid = str(_req(node, "id", path, key))
+        node = _obj(node, path, "nodes", key)
+        nid = _str(_req(node, "id", path, key), path, key, "id")
         if nid != str(key):
             raise DataError(
                 f"id '{nid}' differs from its key", path=path, sample=key, field="id"
             )
         ids.append(nid)
-        names.append(str(_req(node, "name", path, key)))
+        names.append(_str(_req(node, "name", path, key), path, key, "name"))
         pos.append(_vec(_req(node, "position", path, key), 3, path, key, "position"))
-        vl.append(
-            _vec(
-                _req(node, "visual_embedding", path, key),
-                None,
-                path,
-                key,
-                "visual_embedding",
-            )
-        )
-        text.append(
-            _vec(
-                _req(node, "text_embedding", path, key),
-                None,
-                path,
-                key,
-                "text_embedding",
-            )
-        )
-        shape = _req(node, "shape", path, key)
+        for rows, field in ((vl, "visual_embedding"), (text, "text_embedding")):
+            rows.append(_vec(_req(node, field, path, key), None, path, key, field))
+        shape = _obj(_req(node, "shape", path, key), path, "shape", key)
         size.append(
             _vec(
                 [_req(shape, k, path, key) for k in ("length", "width", "height")],
@@ -159,15 +262,9 @@ def read_topology_map(path: str | os.PathLike) -> SceneGraph:
                 "shape",
             )
         )
-        o = _req(shape, "orientation", path, key)
+        o = _obj(_req(shape, "orientation", path, key), path, "shape.orientation", key)
         rot.append(
-            _vec(
-                [_req(o, k, path, key) for k in "xyzw"],
-                4,
-                path,
-                key,
-                "shape.orientation",
-            )
+            _vec([_req(o, k, path, key) for k in "xyzw"], 4, path, key, "orientation")
         )
     for name, rows in (("visual_embedding", vl), ("text_embedding", text)):
         dims = {r.shape[0] for r in rows}
@@ -175,16 +272,17 @@ def read_topology_map(path: str | os.PathLike) -> SceneGraph:
             raise DataError(
                 f"nodes have different dimensions {sorted(dims)}", path=path, field=name
             )
-    hyps = doc.get("edge_hypotheses", {})
+    hyps = _obj(doc.get("edge_hypotheses", {}), path, "edge_hypotheses")
     hyp_name = next(iter(hyps), "default_hypothesis") if hyps else None
-    hyp = hyps.get(hyp_name, {}) if hyp_name else {}
-    edges = hyp.get("edges", {}) if isinstance(hyp, dict) else {}
+    hyp = _obj(hyps.get(hyp_name, {}), path, f"edge_hypotheses.{hyp_name}")
+    edges = _obj(hyp.get("edges", {}), path, f"edge_hypotheses.{hyp_name}.edges")
     index = {nid: i for i, nid in enumerate(ids)}
     src, dst, attrs = [], [], []
     for ekey, e in edges.items():
+        e = _obj(e, path, "edges", ekey)
         s, t = (
-            str(_req(e, "source_id", path, ekey)),
-            str(_req(e, "target_id", path, ekey)),
+            _str(_req(e, "source_id", path, ekey), path, ekey, "source_id"),
+            _str(_req(e, "target_id", path, ekey), path, ekey, "target_id"),
         )
         for end, name in ((s, "source_id"), (t, "target_id")):
             if end not in index:
@@ -202,9 +300,7 @@ def read_topology_map(path: str | os.PathLike) -> SceneGraph:
     meta = {
         "source": str(path),
         "free_space_nodes": doc.get("free_space_nodes", {"nodes": {}}),
-        "hypothesis": {k: v for k, v in hyp.items() if k != "edges"}
-        if isinstance(hyp, dict)
-        else {},
+        "hypothesis": {k: v for k, v in hyp.items() if k != "edges"},
         "hypothesis_name": hyp_name,
     }
     return SceneGraph(
@@ -287,69 +383,7 @@ def write_topology_map(graph: SceneGraph, path: str | os.PathLike) -> None:
 
 
 # ---------------------------------------------------------------------------
-# safe pickles
-
-_NUMPY_ALLOWED = {
-    ("numpy", "ndarray"),
-    ("numpy", "dtype"),
-    ("numpy.core.multiarray", "_reconstruct"),
-    ("numpy._core.multiarray", "_reconstruct"),
-    ("numpy.core.multiarray", "scalar"),
-    ("numpy._core.multiarray", "scalar"),
-    ("numpy.core.numeric", "_frombuffer"),
-    ("numpy._core.numeric", "_frombuffer"),
-    ("_codecs", "encode"),  # protocol-2 pickles store array bytes as latin-1 text
-    ("builtins", "set"),
-    ("builtins", "frozenset"),
-    ("builtins", "complex"),
-    ("builtins", "bytearray"),
-    ("collections", "OrderedDict"),
-}
-
-
-class _PlainUnpickler(pickle.Unpickler):
-    """Unpickler admitting plain data only: containers, numbers, strings, arrays."""
-
-    def find_class(self, module: str, name: str) -> Any:
-        if (module, name) in _NUMPY_ALLOWED:
-            if module.startswith("numpy.core."):
-                module = "numpy._core." + module[len("numpy.core.") :]
-            mod = __import__(module, fromlist=[name])
-            return getattr(mod, name)
-        if module.startswith("numpy") and name.endswith("DType"):
-            mod = __import__(module, fromlist=[name])  # numpy 2 dtype classes
-            return getattr(mod, name)
-        raise pickle.UnpicklingError(f"refusing to load {module}.{name}")
-
-
-def load_plain_pickle(path: str | os.PathLike) -> Any:
-    """Load a pickle that may hold only plain data (no code execution).
-
-    Raises:
-        DataError: naming the file, if it references anything but numpy arrays,
-            dtypes and Python containers/scalars, or cannot be read.
-    """
-    path = Path(path)
-    try:
-        raw = path.read_bytes()
-    except OSError as e:
-        raise DataError(f"cannot read ({e})", path=path) from None
-    try:
-        return _PlainUnpickler(_io.BytesIO(raw)).load()
-    except pickle.UnpicklingError as e:
-        raise DataError(f"unsafe or corrupt pickle: {e}", path=path) from None
-    except (
-        EOFError,
-        ValueError,
-        TypeError,
-        AttributeError,
-        IndexError,
-        KeyError,
-        ImportError,
-    ) as e:
-        raise DataError(
-            f"corrupt pickle ({type(e).__name__}: {e})", path=path
-        ) from None
+# released pickles (read by the exact unpickler of sga.data.safe_pickle)
 
 
 def load_scannet_sg_pickle(path: str | os.PathLike) -> list[dict]:
@@ -374,23 +408,45 @@ PAIR_KEYS = ("keypoints", "descriptors", "text_embedding", "bbox")
 
 
 def read_meta_data(root: str | os.PathLike) -> dict:
-    """Read `meta_data/meta_data.json`; adds `scale` (metres per unit) when absent."""
+    """Read `meta_data/meta_data.json`; adds `scale` (metres per unit) when absent.
+
+    A missing file means scale 1 (positions already in metres).
+
+    Raises:
+        DataError: naming the file and field for unreadable or non-UTF-8 bytes,
+            a document that is not an object, ranges that are not two numbers,
+            or a scale that is not a positive finite number.
+    """
     path = Path(root) / "meta_data" / "meta_data.json"
-    try:
-        meta = json.loads(path.read_text())
-    except OSError:
+    if not path.exists():
         return {"scale": 1.0}
-    except json.JSONDecodeError as e:
-        raise DataError(f"not valid JSON ({e})", path=path) from None
+    meta = read_json(path)
+    if not isinstance(meta, dict):
+        raise DataError(f"expected a JSON object, got {_kind(meta)}", path=path)
     if "scale" not in meta:
-        try:
-            meta["scale"] = float(max(meta[a][1] - meta[a][0] for a in "xyz"))
-        except (KeyError, TypeError, IndexError) as e:
-            raise DataError(
-                f"needs x/y/z ranges or scale ({e})", path=path, field="x"
-            ) from None
-    if not np.isfinite(meta["scale"]) or meta["scale"] <= 0:
-        raise DataError("scale must be positive", path=path, field="scale")
+        spans = []
+        for a in "xyz":
+            r = meta.get(a)
+            if (
+                not isinstance(r, list)
+                or len(r) != 2
+                or any(type(v) not in (int, float) for v in r)
+            ):
+                raise DataError(
+                    "needs a scale or x/y/z ranges [min, max] of numbers",
+                    path=path,
+                    field=a,
+                )
+            spans.append(float(r[1]) - float(r[0]))
+        meta["scale"] = max(spans)
+    scale = meta["scale"]
+    if type(scale) not in (int, float) or not np.isfinite(scale) or scale <= 0:
+        raise DataError(
+            f"must be a positive number, got {str(scale)[:40]!r}",
+            path=path,
+            field="scale",
+        )
+    meta["scale"] = float(scale)
     return meta
 
 
@@ -410,7 +466,7 @@ def check_sample(s: dict, path: str | os.PathLike, i: int) -> dict[str, np.ndarr
                 raise DataError("missing", path=path, sample=i, field=field)
             try:
                 a = np.asarray(s[field], dtype=np.float32)
-            except (TypeError, ValueError) as e:
+            except (TypeError, ValueError, OverflowError) as e:
                 raise DataError(
                     f"not numeric ({e})", path=path, sample=i, field=field
                 ) from None
@@ -449,7 +505,12 @@ def check_sample(s: dict, path: str | os.PathLike, i: int) -> dict[str, np.ndarr
             )
     if "matches0" not in s:
         raise DataError("missing", path=path, sample=i, field="matches0")
-    m = np.asarray(s["matches0"])
+    try:
+        m = np.asarray(s["matches0"])
+    except (TypeError, ValueError, OverflowError) as e:
+        raise DataError(
+            f"not an integer array ({e})", path=path, sample=i, field="matches0"
+        ) from None
     if m.dtype.kind not in "iu" and not (
         m.dtype.kind == "f" and m.size and np.all(m == np.round(m))
     ):
@@ -479,12 +540,14 @@ def check_sample(s: dict, path: str | os.PathLike, i: int) -> dict[str, np.ndarr
         )
     out["matches0"] = m
     if "overlap_ratio" in s:
-        try:
-            r = float(s["overlap_ratio"])
-        except (TypeError, ValueError):
+        r = s["overlap_ratio"]
+        if isinstance(r, bool | np.bool_) or not isinstance(
+            r, int | float | np.integer | np.floating
+        ):
             raise DataError(
                 "not a number", path=path, sample=i, field="overlap_ratio"
-            ) from None
+            )
+        r = float(r)
         if not np.isfinite(r):
             raise DataError("not finite", path=path, sample=i, field="overlap_ratio")
     return out

@@ -10,9 +10,13 @@ import torch
 
 from sga.data.errors import DataError
 
+# kNN edges of every graph sga builds (the paper's default graph construction)
+KNN_K = 4  # neighbours per node
+KNN_MAX_DIST = 3.0  # longest edge in metres
+
 
 def knn_edges(
-    pos: torch.Tensor, k: int = 4, max_dist: float | None = 3.0
+    pos: torch.Tensor, k: int = KNN_K, max_dist: float | None = KNN_MAX_DIST
 ) -> torch.Tensor:
     """Directed kNN edges `[2, E]`: row 0 = neighbour j (source), row 1 = centre i.
 
@@ -106,7 +110,9 @@ class SceneGraph:
     def __len__(self) -> int:
         return self.num_nodes
 
-    def knn_edges(self, k: int = 4, max_dist: float | None = 3.0) -> torch.Tensor:
+    def knn_edges(
+        self, k: int = KNN_K, max_dist: float | None = KNN_MAX_DIST
+    ) -> torch.Tensor:
         """Set and return kNN edges `[2, E]` (see :func:`knn_edges`)."""
         self.edge_index = knn_edges(self.pos, k=k, max_dist=max_dist)
         self.edge_attrs = None

@@ -29,6 +29,7 @@ from pathlib import Path
 
 import numpy as np
 
+from sga.data.io import remove_stale_temporaries
 from sga.data.synth_config import PRESETS, SPLITS, SynthConfig, make_config
 from sga.data.synth_render import VL_DIM, Features, Node, SceneRenderer, box_quat
 from sga.data.synth_room import Room, make_room, scene_rng
@@ -396,6 +397,14 @@ def _description(cfg: SynthConfig, seed: int, preset: str) -> dict:
     }
 
 
+def _same_dataset(marker: Path, desc: dict) -> bool:
+    """Whether the generator marker at `marker` describes `desc` (unreadable: no)."""
+    try:
+        return json.loads(marker.read_text()) == desc
+    except (OSError, ValueError):
+        return False
+
+
 def generate(
     out: str | os.PathLike,
     seed: int = 0,
@@ -428,10 +437,11 @@ def generate(
     out = Path(out)
     desc = _description(cfg, seed, preset)
     marker = out / "meta_data" / "generator.json"
+    remove_stale_temporaries(out)
     if out.exists():
-        if marker.exists() and json.loads(marker.read_text()) == desc:
+        if _same_dataset(marker, desc):
             return out
-        if any(out.iterdir()) and not overwrite:
+        if not out.is_dir() or (any(out.iterdir()) and not overwrite):
             raise FileExistsError(
                 f"{out} exists and holds another dataset "
                 "(pass overwrite=True / --overwrite)"
@@ -547,15 +557,18 @@ def main(argv: list[str] | None = None) -> None:
     for kv in a.set:
         k, _, v = kv.partition("=")
         overrides[k] = _parse_value(v)
-    root = generate(
-        a.out,
-        seed=a.seed,
-        preset=a.preset,
-        workers=a.workers,
-        progress=not a.no_progress,
-        overwrite=a.overwrite,
-        **overrides,
-    )
+    try:
+        root = generate(
+            a.out,
+            seed=a.seed,
+            preset=a.preset,
+            workers=a.workers,
+            progress=not a.no_progress,
+            overwrite=a.overwrite,
+            **overrides,
+        )
+    except FileExistsError as e:
+        p.exit(2, f"{p.prog}: error: {e}\n")
     print(root)
 
 

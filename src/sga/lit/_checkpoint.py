@@ -6,6 +6,20 @@ from typing import Any
 
 import torch
 
+from sga.checkpoint import read_checkpoint
+
+
+class CheckedLoad:
+    """Mixin for LightningModules: ``load_from_checkpoint`` runs sga's checkpoint
+    check (:func:`sga.checkpoint.read_checkpoint`) before Lightning reads the
+    file, so a class path outside sga's registry is refused, never imported."""
+
+    @classmethod
+    def load_from_checkpoint(cls, checkpoint_path: Any, *args: Any, **kwargs: Any):  # noqa: ANN206
+        """Lightning's ``load_from_checkpoint`` after the check (see the class)."""
+        read_checkpoint(checkpoint_path)
+        return super().load_from_checkpoint(checkpoint_path, *args, **kwargs)
+
 
 def save_rng(checkpoint: dict[str, Any]) -> None:
     """Store the torch RNG state, so a resumed run draws the same dropout masks."""

@@ -12,7 +12,8 @@ from torch import Tensor, nn
 from torch_geometric.data import Batch
 
 from sga.allocators import mnn
-from sga.lit._checkpoint import data_config, load_rng, save_rng
+from sga.checkpoint import read_checkpoint, stamp, state_dict
+from sga.lit._checkpoint import CheckedLoad, data_config, load_rng, save_rng
 from sga.metrics import MatchingMetrics
 from sga.models.pair import PairModel
 
@@ -46,14 +47,8 @@ def load_prefixed_state(
     path: str, prefixes: tuple[str, ...] = ("model.",)
 ) -> dict[str, Tensor]:
     """The tensors of a checkpoint's state_dict under the first prefix that has any,
-    with the prefix stripped (read with weights_only=True)."""
-    ckpt = torch.load(path, map_location="cpu", weights_only=True)
-    state = ckpt.get("state_dict", ckpt)
-    for prefix in prefixes:
-        out = {k[len(prefix) :]: v for k, v in state.items() if k.startswith(prefix)}
-        if out:
-            return out
-    raise KeyError(f"{path}: no state_dict keys start with any of {prefixes}")
+    with the prefix stripped (read by :func:`sga.checkpoint.read_checkpoint`)."""
+    return state_dict(read_checkpoint(path), str(path), prefixes)
 
 
 def _train_pairs(trainer: Any) -> int | None:
@@ -69,7 +64,7 @@ def probabilities(out: dict[str, Tensor]) -> Tensor:
     return out["log_assignment"].exp()
 
 
-class AlignmentModule(L.LightningModule):
+class AlignmentModule(CheckedLoad, L.LightningModule):
     """Node matching: encoder + matcher trained with a matching loss.
 
     Validation and test report matching metrics per data group (self, cross,
@@ -260,6 +255,7 @@ class AlignmentModule(L.LightningModule):
         """Store the plain model config (for :meth:`sga.Aligner.load`) and the torch
         RNG state (so a resumed run draws the same dropout masks)."""
         save_rng(checkpoint)
+        stamp(checkpoint)
         hp = self.hparams
         if "encoder" in hp and "matcher" in hp:
             data = data_config(self.trainer)

@@ -10,7 +10,8 @@ from lightning.pytorch.cli import LRSchedulerCallable, OptimizerCallable
 from torch import Tensor, nn
 from torch_geometric.data import Batch
 
-from sga.lit._checkpoint import data_config, load_rng, save_rng
+from sga.checkpoint import stamp
+from sga.lit._checkpoint import CheckedLoad, data_config, load_rng, save_rng
 from sga.lit.alignment import _adamw, _is_plain, load_prefixed_state
 from sga.losses.triplet import TripletLoss
 from sga.retrieval import (
@@ -21,7 +22,7 @@ from sga.retrieval import (
 )
 
 
-class RetrievalModule(L.LightningModule):
+class RetrievalModule(CheckedLoad, L.LightningModule):
     """CLS scene embedding trained with a hardest-negative triplet loss on F2S pairs.
 
     Anchor: CLS of the frame graph (graph 0); positive: CLS of its scan graph
@@ -202,6 +203,7 @@ class RetrievalModule(L.LightningModule):
         """Store the plain model config for :func:`sga.retrieval.load_retrieval_model`
         and the torch RNG state (resumed runs draw the same dropout masks)."""
         save_rng(checkpoint)
+        stamp(checkpoint)
         hp = self.hparams
         if "encoder" in hp and "embedding" in hp:
             data = data_config(self.trainer)

@@ -1,0 +1,292 @@
+"""The one checkpoint reader (and the format stamp its writers put in).
+
+A checkpoint is a file people download and share, so it never chooses what code
+runs (SECURITY.md):
+
+- it is read with ``torch.load(..., weights_only=True)`` (plain containers and
+  tensors only);
+- every ``class_path``/``_class_path``/``_instantiator`` in its stored configs
+  (``sga_model_config``, ``sga_retrieval_config``, ``hyper_parameters``,
+  ``datamodule_hyper_parameters``) must be one of
+  :data:`sga.config.CHECKPOINT_CLASS_PATHS`: anything else is refused with
+  :class:`CheckpointError` naming the file and the class path, before anything
+  is imported;
+- models are rebuilt only through the registry of sga model components
+  (:func:`sga.config.instantiate` with ``trusted=False``), and every mismatch
+  between the stored config and the weights is a :class:`CheckpointError`
+  naming the field.
+
+``sga.fit fit|validate|test --ckpt_path`` and ``load_from_checkpoint`` of the
+LightningModules run :func:`read_checkpoint` before Lightning sees the file.
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any
+
+import torch
+from torch import Tensor, nn
+
+from sga.config import (
+    CHECKPOINT_CLASS_PATHS,
+    CHECKPOINT_INSTANTIATORS,
+    ConfigError,
+    component_spec,
+    instantiate,
+    link_model_config,
+)
+from sga.data.errors import DataError
+
+# 1: sga.fit checkpoints before the stamp (same content, read as they are)
+# 2: `sga_format_version` stamped by the LightningModules' on_save_checkpoint
+FORMAT_VERSION = 2
+FORMAT_KEY = "sga_format_version"
+CONFIG_KEYS = (
+    "sga_model_config",
+    "sga_retrieval_config",
+    "hyper_parameters",
+    "datamodule_hyper_parameters",
+)
+_MAX_CONFIG_DEPTH = 32
+
+
+class CheckpointError(DataError):
+    """A checkpoint that cannot be trusted or does not fit its own config."""
+
+
+def stamp(checkpoint: dict[str, Any]) -> None:
+    """Mark a checkpoint being written with this sga's :data:`FORMAT_VERSION`."""
+    checkpoint[FORMAT_KEY] = FORMAT_VERSION
+
+
+def check_class_paths(value: Any, path: str, where: str, depth: int = 0) -> None:
+    """Refuse any class path in `value` outside the registry (nothing imported).
+
+    Raises:
+        CheckpointError: naming the file, the field and the class path.
+    """
+    if depth > _MAX_CONFIG_DEPTH:
+        raise CheckpointError("config nested too deeply", path=path, field=where)
+    if isinstance(value, Mapping):
+        for key, v in value.items():
+            field = f"{where}.{key}"
+            if key in ("class_path", "_class_path"):
+                if not isinstance(v, str) or v not in CHECKPOINT_CLASS_PATHS:
+                    raise CheckpointError(
+                        f"class_path {v!r} is not an sga component; checkpoints "
+                        "may only name sga's registered classes (SECURITY.md)",
+                        path=path,
+                        field=field,
+                    )
+            elif key == "_instantiator":
+                if not isinstance(v, str) or v not in CHECKPOINT_INSTANTIATORS:
+                    raise CheckpointError(
+                        f"instantiator {v!r} is refused (SECURITY.md)",
+                        path=path,
+                        field=field,
+                    )
+            else:
+                check_class_paths(v, path, field, depth + 1)
+    elif isinstance(value, list | tuple):
+        for i, v in enumerate(value):
+            check_class_paths(v, path, f"{where}[{i}]", depth + 1)
+
+
+def read_checkpoint(
+    path: str | os.PathLike, map_location: str | torch.device = "cpu"
+) -> dict[str, Any]:
+    """Load a checkpoint with ``weights_only=True`` and check its stored configs.
+
+    Returns:
+        The checkpoint dict (:data:`FORMAT_KEY` set to the version it had).
+
+    Raises:
+        CheckpointError: missing or unreadable file, not a dict, a newer format,
+            or a class path outside the registry.
+    """
+    p = str(path)
+    if not Path(p).is_file():
+        raise CheckpointError("checkpoint not found", path=p)
+    try:
+        ckpt = torch.load(p, map_location=map_location, weights_only=True)
+    except Exception as e:  # noqa: BLE001 (torch raises many kinds here)
+        raise CheckpointError(
+            f"not a loadable checkpoint ({type(e).__name__}: {str(e)[:300]})", path=p
+        ) from None
+    if not isinstance(ckpt, dict):
+        raise CheckpointError(
+            f"expected a dict, got {type(ckpt).__name__}", path=p, field="(root)"
+        )
+    version = ckpt.get(FORMAT_KEY, 1)
+    if isinstance(version, bool) or not isinstance(version, int) or version < 1:
+        raise CheckpointError("not a format version", path=p, field=FORMAT_KEY)
+    if version > FORMAT_VERSION:
+        raise CheckpointError(
+            f"written in checkpoint format {version}; this sga reads formats up to "
+            f"{FORMAT_VERSION}: upgrade sga to load it",
+            path=p,
+            field=FORMAT_KEY,
+        )
+    ckpt[FORMAT_KEY] = version  # format 1 holds the same fields: nothing to migrate
+    for key in CONFIG_KEYS:
+        if key in ckpt:
+            check_class_paths(ckpt[key], p, key)
+    return ckpt
+
+
+def model_config(ckpt: Mapping[str, Any], key: str, path: str) -> dict[str, Any]:
+    """The plain model config stored under `key` (e.g. ``sga_model_config``).
+
+    Raises:
+        CheckpointError: absent or not a mapping.
+    """
+    cfg = ckpt.get(key)
+    if cfg is None:
+        raise CheckpointError(
+            f"checkpoint carries no {key} (was it written by sga.fit?)",
+            path=path,
+            field=key,
+        )
+    if not isinstance(cfg, Mapping):
+        raise CheckpointError(
+            f"expected a mapping, got {type(cfg).__name__}", path=path, field=key
+        )
+    return dict(cfg)
+
+
+def data_section(cfg: Mapping[str, Any], path: str | None, key: str) -> dict:
+    """The stored `data` settings, type-checked (feature dims, kNN edges)."""
+    data = cfg.get("data") or {}
+    if not isinstance(data, Mapping):
+        raise CheckpointError("expected a mapping", path=path, field=f"{key}.data")
+    kinds = {"vl_dim": int, "text_dim": int, "k": int, "max_dist": float}
+    for name, kind in kinds.items():
+        v = data.get(name)
+        if v is None:
+            continue
+        ok = not isinstance(v, bool) and (
+            isinstance(v, int) if kind is int else isinstance(v, int | float)
+        )
+        if not ok or v <= 0 or v != v or v == float("inf"):
+            raise CheckpointError(
+                f"must be a positive {kind.__name__}, got {v!r}",
+                path=path,
+                field=f"{key}.data.{name}",
+            )
+    return dict(data)
+
+
+def build_components(
+    cfg: Mapping[str, Any],
+    names: tuple[str, ...],
+    path: str | None,
+    key: str,
+    trusted: bool = False,
+) -> tuple[dict[str, nn.Module], dict[str, dict[str, Any]]]:
+    """Build the named components of a stored model config, links applied.
+
+    Returns:
+        The modules and their linked `{class_path, init_args}` specs, by name.
+
+    Raises:
+        CheckpointError: a missing component, a class outside the registry, or
+            arguments that do not fit the class (naming the field).
+    """
+    for name in names:
+        if name not in cfg:
+            raise CheckpointError("missing", path=path, field=f"{key}.{name}")
+        try:
+            component_spec(cfg[name], name)
+        except ConfigError as e:
+            raise CheckpointError(str(e), path=path, field=f"{key}.{name}") from None
+    try:
+        specs = link_model_config(
+            {n: cfg[n] for n in names}, data_section(cfg, path, key)
+        )
+    except ConfigError as e:
+        raise CheckpointError(str(e), path=path, field=key) from None
+    out = {}
+    for name in names:
+        try:
+            out[name] = instantiate(specs[name], trusted=trusted)
+        except ConfigError as e:
+            raise CheckpointError(str(e), path=path, field=f"{key}.{name}") from None
+    return out, specs
+
+
+def state_dict(
+    ckpt: Mapping[str, Any], path: str, prefixes: tuple[str, ...] = ("model.",)
+) -> dict[str, Tensor]:
+    """The tensors under the first of `prefixes` that has any, prefix stripped.
+
+    A bare state dict (tensors at the top level) is accepted as well.
+
+    Raises:
+        CheckpointError: no state dict, non-tensor entries, or no key with any
+            of the prefixes.
+    """
+    state = ckpt.get("state_dict", ckpt if _all_tensors(ckpt) else None)
+    if state is None:
+        raise CheckpointError("missing", path=path, field="state_dict")
+    if not isinstance(state, Mapping) or not _all_tensors(state):
+        raise CheckpointError(
+            "expected a mapping of parameter names to tensors",
+            path=path,
+            field="state_dict",
+        )
+    for prefix in prefixes:
+        out = {k[len(prefix) :]: v for k, v in state.items() if k.startswith(prefix)}
+        if out:
+            return out
+    raise CheckpointError(
+        f"no keys start with any of {list(prefixes)}", path=path, field="state_dict"
+    )
+
+
+def _all_tensors(d: Any) -> bool:
+    return (
+        isinstance(d, Mapping)
+        and len(d) > 0
+        and all(isinstance(k, str) and isinstance(v, Tensor) for k, v in d.items())
+    )
+
+
+def load_weights(module: nn.Module, state: Mapping[str, Tensor], path: str) -> None:
+    """`module.load_state_dict(state)` (strict), mismatches as CheckpointError.
+
+    Raises:
+        CheckpointError: missing/unexpected keys or shapes that differ from the
+            stored config's model, naming the first few parameters.
+    """
+    own = module.state_dict()
+    missing = [k for k in own if k not in state]
+    unexpected = [k for k in state if k not in own]
+    wrong = [
+        f"{k} {list(state[k].shape)} vs {list(v.shape)} expected"
+        for k, v in own.items()
+        if k in state and state[k].shape != v.shape
+    ]
+    problems = []
+    for what, keys in (
+        ("missing", missing),
+        ("unexpected", unexpected),
+        ("shape", wrong),
+    ):
+        if keys:
+            more = f" (+{len(keys) - 3} more)" if len(keys) > 3 else ""
+            problems.append(f"{what}: {', '.join(keys[:3])}{more}")
+    if problems:
+        raise CheckpointError(
+            "weights do not fit the stored model config — " + "; ".join(problems),
+            path=path,
+            field="state_dict",
+        )
+    try:
+        module.load_state_dict(state)
+    except RuntimeError as e:  # e.g. a dtype that cannot be copied
+        raise CheckpointError(
+            f"weights do not load ({str(e)[:300]})", path=path, field="state_dict"
+        ) from None
