@@ -83,12 +83,13 @@ def convert_file(
 
     def add_graph(arr: dict[str, np.ndarray], side: str, i: int) -> int:
         pos = arr[f"keypoints{side}"].astype(np.float64) * scale
-        feats = (
-            pos.astype(np.float32),
-            arr[f"descriptors{side}"],
-            arr[f"text_embedding{side}"],
-            (arr[f"bbox{side}"].astype(np.float64) * scale).astype(np.float32),
-        )
+        with np.errstate(over="ignore"):  # checked just below
+            feats = (
+                pos.astype(np.float32),
+                arr[f"descriptors{side}"],
+                arr[f"text_embedding{side}"],
+                (arr[f"bbox{side}"].astype(np.float64) * scale).astype(np.float32),
+            )
         for f, name in ((feats[0], "keypoints"), (feats[3], "bbox")):
             if not np.isfinite(f).all():
                 raise DataError(

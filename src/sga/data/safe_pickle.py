@@ -191,6 +191,11 @@ class _Loader(pickle.Unpickler):
             return bytearray(args[0].encode("latin-1"))
         raise pickle.UnpicklingError("bytearray: only from bytes")
 
+    def _g_bytes(self, *args: Any) -> bytes:
+        if args:  # protocols 0-2 write b"" as bytes() and the rest via _codecs
+            raise pickle.UnpicklingError("bytes: only the empty bytes()")
+        return b""
+
     def _g_set(self, items: Any = ()) -> set:
         return set(_sequence(items, "set"))
 
@@ -265,7 +270,7 @@ ALLOWED_GLOBALS: dict[tuple[str, str], str] = {
     **{
         (module, name): name
         for module in ("builtins", "__builtin__")  # protocols 0-2 write __builtin__
-        for name in ("bytearray", "set", "frozenset", "complex")
+        for name in ("bytes", "bytearray", "set", "frozenset", "complex")
     },
     ("collections", "OrderedDict"): "ordereddict",
 }
@@ -377,6 +382,16 @@ def load_plain_pickle(
         raw = path.read_bytes()
     except OSError as e:
         raise DataError(f"cannot read ({e})", path=path) from None
+    return loads_plain(raw, path, max_depth, max_items)
+
+
+def loads_plain(
+    raw: bytes,
+    path: str | os.PathLike | None = None,
+    max_depth: int = MAX_DEPTH,
+    max_items: int = MAX_ITEMS,
+) -> Any:
+    """:func:`load_plain_pickle` of bytes already read (`path` names them)."""
     try:
         _check_lengths(raw)
         obj = _Loader(raw).load()
