@@ -191,6 +191,9 @@ def reassociate(
 ) -> tuple[np.ndarray, np.ndarray]:
     """Nearest node of B within `radius` of each moved node of A, similarity-gated.
 
+    Pairs within `radius` come from a k-d tree, so memory grows with the number
+    of such pairs, not with M x N. Ties in distance go to the lower index of B.
+
     Args:
         pos0: `[M, 3]` node centres of A.
         pos1: `[N, 3]` node centres of B.
@@ -203,16 +206,25 @@ def reassociate(
     Returns:
         matches0 `[M]` long (-1 = none) and distance `[M]` (NaN = none).
     """
+    from scipy.spatial import cKDTree
+
     m = len(pos0)
     out = np.full(m, -1, dtype=np.int64)
     dist = np.full(m, np.nan)
     if m == 0 or len(pos1) == 0:
         return out, dist
-    d = np.linalg.norm(apply(T, pos0)[:, None, :] - pos1[None, :, :], axis=2)
-    d = np.where((d < radius) & (sim >= min_similarity), d, np.inf)  # [M, N]
-    j = d.argmin(axis=1)
-    ok = np.isfinite(d[np.arange(m), j])
-    out[ok], dist[ok] = j[ok], d[np.arange(m), j][ok]
+    moved = apply(T, pos0)
+    pairs = cKDTree(moved).sparse_distance_matrix(
+        cKDTree(pos1), radius, output_type="ndarray"
+    )  # (i, j, v) with v <= radius
+    i, j = pairs["i"].astype(np.int64), pairs["j"].astype(np.int64)
+    d = np.linalg.norm(moved[i] - pos1[j], axis=1)  # exact, as the dense form
+    keep = (d < radius) & (sim[i, j] >= min_similarity)
+    i, j, d = i[keep], j[keep], d[keep]
+    order = np.lexsort((j, d, i))  # per i: nearest first, then the lower j
+    i, j, d = i[order], j[order], d[order]
+    first = np.r_[True, i[1:] != i[:-1]] if len(i) else np.zeros(0, dtype=bool)
+    out[i[first]], dist[i[first]] = j[first], d[first]
     return out, dist
 
 
@@ -322,7 +334,7 @@ def align(
         sim_t = zero_shot_similarity(graph0, graph1)
         candidates = candidates_topk(sim_t, threshold, topk)
         first = candidates_topk(sim_t, threshold, 1)
-        match_scores = sim_t.numpy().astype(np.float64)
+        match_scores = sim_t.numpy()  # [M, N] float32, shared with `sim` below
         info.update(threshold=threshold, topk=topk)
     else:
         vl_dim, text_dim = aligner.dims
@@ -340,10 +352,10 @@ def align(
         candidates = np.unique(
             np.concatenate([first, candidates_topk(probs, 0.0, topk)]), axis=0
         )
-        match_scores = probs.double().numpy()
+        match_scores = probs.numpy()
         sim_t = zero_shot_similarity(graph0, graph1)
         info.update(allocator=allocator)
-    sim = sim_t.numpy().astype(np.float64)
+    sim = sim_t.numpy()  # [M, N] float32: the one dense matrix of the pipeline
     pos0, pos1 = graph0.pos.double().numpy(), graph1.pos.double().numpy()
     T, n_in, matches0, dist = verify(
         pos0,
@@ -367,8 +379,8 @@ def align(
     ok = matches0 >= 0
     scores = np.full(graph0.num_nodes, np.nan)
     similarity = np.full(graph0.num_nodes, np.nan)
-    scores[ok] = match_scores[np.flatnonzero(ok), matches0[ok]]
-    similarity[ok] = sim[np.flatnonzero(ok), matches0[ok]]
+    scores[ok] = match_scores[np.flatnonzero(ok), matches0[ok]].astype(np.float64)
+    similarity[ok] = sim[np.flatnonzero(ok), matches0[ok]].astype(np.float64)
     return Alignment(
         matches0=matches0,
         scores=scores,

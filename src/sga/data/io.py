@@ -544,9 +544,7 @@ def check_sample(s: dict, path: str | os.PathLike, i: int) -> dict[str, np.ndarr
         if isinstance(r, bool | np.bool_) or not isinstance(
             r, int | float | np.integer | np.floating
         ):
-            raise DataError(
-                "not a number", path=path, sample=i, field="overlap_ratio"
-            )
+            raise DataError("not a number", path=path, sample=i, field="overlap_ratio")
         r = float(r)
         if not np.isfinite(r):
             raise DataError("not finite", path=path, sample=i, field="overlap_ratio")

@@ -13,6 +13,7 @@ from sga.data.errors import DataError
 # kNN edges of every graph sga builds (the paper's default graph construction)
 KNN_K = 4  # neighbours per node
 KNN_MAX_DIST = 3.0  # longest edge in metres
+_KNN_BLOCK = 1 << 22  # distance entries per block of knn_edges
 
 
 def knn_edges(
@@ -29,17 +30,23 @@ def knn_edges(
     if n < 2 or k <= 0:
         return torch.empty(2, 0, dtype=torch.long, device=pos.device)
     p = pos.double()
-    dist = torch.cdist(p, p)  # [N, N]
-    dist.fill_diagonal_(float("inf"))
     kk = min(k, n - 1)
-    # sort is stable, topk is not: stable order keeps ties deterministic
-    d_sorted, idx = torch.sort(dist, dim=1, stable=True)
-    d_sorted, idx = d_sorted[:, :kk], idx[:, :kk]  # [N, kk]
-    keep = torch.isfinite(d_sorted)
-    if max_dist is not None:
-        keep &= d_sorted <= max_dist
-    centre = torch.arange(n, device=pos.device).unsqueeze(1).expand(n, kk)
-    return torch.stack([idx[keep], centre[keep]], dim=0)
+    rows = max(1, _KNN_BLOCK // n)  # centres per block: memory O(rows * N)
+    parts = []
+    for a in range(0, n, rows):
+        b = min(n, a + rows)
+        dist = torch.cdist(p[a:b], p)  # [rows, N]
+        r = torch.arange(b - a, device=pos.device)
+        dist[r, r + a] = float("inf")  # no self edges
+        # sort is stable, topk is not: stable order keeps ties deterministic
+        d_sorted, idx = torch.sort(dist, dim=1, stable=True)
+        d_sorted, idx = d_sorted[:, :kk], idx[:, :kk]  # [rows, kk]
+        keep = torch.isfinite(d_sorted)
+        if max_dist is not None:
+            keep &= d_sorted <= max_dist
+        centre = (r + a).unsqueeze(1).expand(b - a, kk)
+        parts.append(torch.stack([idx[keep], centre[keep]], dim=0))
+    return torch.cat(parts, dim=1)
 
 
 @dataclass
