@@ -12,6 +12,7 @@ import json
 import subprocess
 import sys
 import textwrap
+from pathlib import Path
 
 CASE = textwrap.dedent(
     """
@@ -55,6 +56,15 @@ CASE = textwrap.dedent(
 )
 
 
+def _demo_checkpoint() -> str | None:
+    """The newest `make demo` checkpoint, if there is one."""
+    root = Path(__file__).resolve().parents[1] / "runs" / "demo"
+    found = sorted(
+        root.glob("version_*/checkpoints/last.ckpt"), key=lambda p: p.stat().st_mtime
+    )
+    return str(found[-1]) if found else None
+
+
 def run(nodes: int, ckpt: str | None) -> dict:
     """One case in a fresh process; returns its JSON line."""
     r = subprocess.run(
@@ -66,22 +76,35 @@ def run(nodes: int, ckpt: str | None) -> dict:
     if r.returncode != 0:
         raise SystemExit(r.stderr[-3000:])
     out = json.loads(r.stdout.strip().splitlines()[-1])
-    out["method"] = "zero-shot" if ckpt is None else "checkpoint"
+    out["method"] = "zero-shot" if ckpt is None else f"checkpoint {ckpt}"
     return out
 
 
 def main(argv: list[str] | None = None) -> list[dict]:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--nodes", type=int, default=10_000)
-    p.add_argument("--ckpt", help="also measure this checkpoint (sga.fit)")
+    p.add_argument(
+        "--ckpt",
+        default=_demo_checkpoint(),
+        help="also measure this checkpoint (default: make demo's, when present)",
+    )
+    p.add_argument("--zero-shot-only", action="store_true")
+    p.add_argument(
+        "--no-save", action="store_true", help="do not write bench/results/memory.json"
+    )
     a = p.parse_args(argv)
     rows = [run(a.nodes, None)]
-    if a.ckpt:
+    if a.ckpt and not a.zero_shot_only:
         rows.append(run(a.nodes, a.ckpt))
     for r in rows:
         print(json.dumps(r))
+    if not a.no_save:
+        sys.path.insert(0, str(Path(__file__).resolve().parent))
+        from common import save
+
+        save("memory", rows, "python bench/bench_memory.py " + " ".join(argv or []))
     return rows
 
 
 if __name__ == "__main__":
-    main()
+    main(sys.argv[1:])

@@ -80,22 +80,19 @@ def test_sga_fit_test_refuses_a_hostile_checkpoint_with_exit_2(
     assert not sentinel.exists()
 
 
-def test_load_from_checkpoint_checks_first(ckpt, tmp_path, evil_module, sentinel):
+def test_load_from_checkpoint_checks_first(
+    ckpt, tmp_path, evil_module, sentinel, monkeypatch
+):
+    from sga.lit import AlignmentModule
+
+    monkeypatch.syspath_prepend(str(evil_module))
     doc = copy.deepcopy(ckpt)
     doc["hyper_parameters"] = {
         "encoder": {"class_path": "evil_payload.Evil"},
         "_instantiator": "lightning.pytorch.cli.instantiate_module",
     }
-    path = _save(tmp_path, doc)
-    code = (
-        "import sys; from sga.lit import AlignmentModule\n"
-        "from sga.checkpoint import CheckpointError\n"
-        f"try: AlignmentModule.load_from_checkpoint({str(path)!r})\n"
-        "except CheckpointError as e: print('refused', e); sys.exit(0)\n"
-        "sys.exit(1)\n"
-    )
-    r = run_limited(["-c", code], PYTHONPATH=str(evil_module))
-    assert r.returncode == 0 and "refused" in r.stdout, r.stderr[-3000:]
+    with pytest.raises(CheckpointError, match="evil_payload.Evil"):
+        AlignmentModule.load_from_checkpoint(_save(tmp_path, doc))
     assert not sentinel.exists()
 
 
@@ -192,22 +189,20 @@ def test_format_1_checkpoints_still_load(ckpt, tmp_path):
     assert Aligner.load(_save(tmp_path, doc)).dims == (256, 384)
 
 
-def test_align_cli_exits_2_without_traceback_on_every_mismatch(ckpt, tmp_path):
+def test_align_cli_exits_2_without_traceback_on_every_mismatch(ckpt, tmp_path, capsys):
+    from sga.align import main
+
     if not REAL_MAP.exists():
         pytest.skip(f"real data not available: {REAL_MAP} is missing")
-    code = ["import sys, torch, copy", "from sga.align import main", "codes = []"]
     for i, name in enumerate(sorted(MISMATCHES)):
         doc = copy.deepcopy(ckpt)
         MISMATCHES[name][0](doc)
         path = _save(tmp_path, doc, f"m{i}.ckpt")
         out = tmp_path / f"o{i}.json"
-        code.append(
-            f"codes.append(main([{str(REAL_MAP)!r}, {str(REAL_MAP)!r}, "
-            f"'--ckpt', {str(path)!r}, '--out', {str(out)!r}]))"
+        code = main(
+            [str(REAL_MAP), str(REAL_MAP), "--ckpt", str(path), "--out", str(out)]
         )
-    code.append("print(codes)")
-    r = run_limited(["-c", "\n".join(code)])
-    assert r.returncode == 0, r.stderr[-3000:]
-    assert r.stdout.strip().splitlines()[-1] == str([2] * len(MISMATCHES))
-    assert "Traceback" not in r.stderr
-    assert r.stderr.count("sga.align: error:") == len(MISMATCHES)
+        err = capsys.readouterr().err
+        assert code == 2, name
+        assert f"sga.align: error: file {path}" in err, (name, err)
+        assert not out.exists()

@@ -226,24 +226,27 @@ def test_a_keypoint_times_the_scale_beyond_float32_is_refused(tmp_path):
     assert not (tmp_path / "shard").exists()
 
 
-def test_a_killed_generation_is_cleaned_up_by_the_next_run(tmp_path):
-    out = tmp_path / "ds"
-    code = (
-        "import os, signal, sga.data.synth as s\n"
-        "orig = s._run\n"
-        "def run(*a, **k):\n"
-        "    orig(*a, **k); os.kill(os.getpid(), signal.SIGKILL)\n"
-        "s._run = run\n"
-        f"s.generate({str(out)!r}, preset='tiny', progress=False)\n"
-    )
-    r = subprocess.run([sys.executable, "-c", code], capture_output=True)
-    assert r.returncode == -9
-    left = list(tmp_path.glob(".ds.tmp-*"))
-    assert left and not out.exists()  # the killed run's temporary folder
+def test_a_killed_runs_temporaries_are_removed_by_the_next_run(tmp_path):
+    """generate() first removes `.<out>.tmp-<pid>` of processes that are gone
+    (a SIGKILLed run cannot clean up after itself), and keeps a live one's."""
     from sga.data.synth import generate
 
-    generate(out, preset="tiny", progress=False)
-    assert out.is_dir() and not list(tmp_path.glob(".ds.tmp-*"))
+    gone = subprocess.run(
+        [sys.executable, "-c", "import os; print(os.getpid())"],
+        capture_output=True,
+        text=True,
+    )
+    stale = tmp_path / f".ds.tmp-{int(gone.stdout)}"
+    (stale / "pkl").mkdir(parents=True)
+    (stale / "pkl" / "part.pkl").write_bytes(b"x" * 1000)
+    live = tmp_path / f".ds.tmp-{os.getppid()}"  # pytest's parent: alive
+    live.mkdir()
+    out = tmp_path / "ds"
+    out.mkdir()
+    (out / "other.txt").write_text("another dataset")
+    with pytest.raises(FileExistsError):
+        generate(out, preset="tiny", progress=False)
+    assert not stale.exists() and live.exists()
 
 
 def test_generating_over_another_dataset_is_a_one_line_error(tmp_path):

@@ -7,6 +7,7 @@ from __future__ import annotations
 import json
 import sys
 import textwrap
+from concurrent.futures import ThreadPoolExecutor
 
 import pytest
 from _limits import run_limited
@@ -66,10 +67,15 @@ WORKER = textwrap.dedent(
 
 def _fuzz(files: list[str], total: int, workers: int = 2) -> dict:
     per = total // workers
-    procs = [
-        run_limited(["-c", WORKER, str(w * per), str(per), *files], timeout=1800)
-        for w in range(workers)
-    ]
+    with ThreadPoolExecutor(workers) as pool:  # the workers run side by side
+        procs = list(
+            pool.map(
+                lambda w: run_limited(
+                    ["-c", WORKER, str(w * per), str(per), *files], timeout=1800
+                ),
+                range(workers),
+            )
+        )
     out = {"loaded": 0, "DataError": 0, "bad": []}
     for r in procs:
         assert r.returncode == 0, f"worker died: {r.returncode} {r.stderr[-3000:]}"

@@ -59,7 +59,14 @@ def test_block_wise_knn_edges_equal_one_block(monkeypatch):
 
 def test_two_10k_node_graphs_align_zero_shot_in_under_1_gb():
     r = subprocess.run(
-        [sys.executable, str(REPO / "bench" / "bench_memory.py"), "--nodes", "10000"],
+        [
+            sys.executable,
+            str(REPO / "bench" / "bench_memory.py"),
+            "--nodes",
+            "10000",
+            "--zero-shot-only",
+            "--no-save",
+        ],
         capture_output=True,
         text=True,
         timeout=600,
