@@ -113,13 +113,7 @@ def write_json(path: str | os.PathLike, doc: Any, indent: int = 1) -> Any:
 
 
 def _req(d: Any, key: str, path: Path, sample: str | None = None) -> Any:
-    if not isinstance(d, dict):
-        raise DataError(
-            f"expected a JSON object holding '{key}', got {_kind(d)}",
-            path=path,
-            sample=sample,
-            field=key,
-        )
+    d = _obj(d, path, key, sample)
     if key not in d:
         raise DataError("missing", path=path, sample=sample, field=key)
     return d[key]
