@@ -25,7 +25,7 @@ import torch
 from torch_geometric.data import Batch
 
 from sga.data.errors import DataError
-from sga.data.io import atomic_write, check_sample, load_scannet_sg_pickle
+from sga.data.io import atomic_write, check_sample, load_scannet_sg_pickle, read_json
 from sga.data.pair import GraphPair
 from sga.data.scene_graph import knn_edges
 
@@ -174,22 +174,117 @@ def convert_file(
 
 
 class Shard:
-    """One converted pickle, memory-mapped."""
+    """One converted pickle, memory-mapped.
+
+    The arrays are checked when the shard is opened (:meth:`_check`): a cache
+    folder is a file format like any other (SECURITY.md), and a crafted or
+    damaged shard must fail here with a DataError naming the file, not with an
+    IndexError or NaN in the middle of an epoch.
+    """
 
     def __init__(self, path: Path) -> None:
         self.path = path
-        self.info = json.loads((path / "info.json").read_text())
-        load = lambda n: np.load(path / f"{n}.npy", mmap_mode="r")  # noqa: E731
-        self.nodes = {a: load(a) for a in NODE_ARRAYS}
-        self.graph_ptr = np.asarray(load("graph_ptr"))
-        self.edge_ptr = np.asarray(load("edge_ptr"))
-        self.edges = load("edges")
-        self.g0 = np.asarray(load("g0"))
-        self.g1 = np.asarray(load("g1"))
-        self.matches = load("matches")
+        self.info = self._info(path / "info.json")
+        self.nodes = {a: self._load(a) for a in NODE_ARRAYS}
+        self.graph_ptr = np.asarray(self._load("graph_ptr"))
+        self.edge_ptr = np.asarray(self._load("edge_ptr"))
+        self.edges = self._load("edges")
+        self.g0 = np.asarray(self._load("g0"))
+        self.g1 = np.asarray(self._load("g1"))
+        self.matches = self._load("matches")
+        self.overlap = np.asarray(self._load("overlap"))
+        self._check()
         n0 = self.graph_ptr[self.g0 + 1] - self.graph_ptr[self.g0]
         self.match_ptr = np.concatenate([[0], np.cumsum(n0)])
-        self.overlap = np.asarray(load("overlap"))
+
+    @staticmethod
+    def _info(path: Path) -> dict:
+        info = read_json(path)
+        if not isinstance(info, dict):
+            raise DataError("expected a JSON object", path=path)
+        for key in ("pairs", "graphs", "vl_dim", "text_dim"):
+            v = info.get(key)
+            if isinstance(v, bool) or not isinstance(v, int) or v < 0:
+                raise DataError("must be a count", path=path, field=key)
+        for key in ("task", "group"):
+            if not isinstance(info.get(key), str):
+                raise DataError("must be a string", path=path, field=key)
+        for key in ("frame_id", "scene0", "scene1"):
+            v = info.get(key)
+            if not isinstance(v, list) or len(v) != info["pairs"]:
+                raise DataError(
+                    f"must be a list of {info['pairs']} strings", path=path, field=key
+                )
+        return info
+
+    def _load(self, name: str) -> np.ndarray:
+        path = self.path / f"{name}.npy"
+        try:
+            return np.load(path, mmap_mode="r", allow_pickle=False)
+        except Exception as e:  # noqa: BLE001 (missing, truncated, object dtype)
+            raise DataError(
+                f"not a readable array ({type(e).__name__}: {str(e)[:200]})",
+                path=path,
+            ) from None
+
+    def _fail(self, name: str, msg: str) -> None:
+        raise DataError(msg, path=self.path / f"{name}.npy")
+
+    def _check(self) -> None:
+        """Dtypes, shapes, pointers and indices agree; features are finite."""
+        info = self.info
+        n_pairs, n_graphs = info["pairs"], info["graphs"]
+        width = {"pos": 3, "size": 3, "vl": info["vl_dim"], "text": info["text_dim"]}
+        rows = self.nodes["pos"].shape[0] if self.nodes["pos"].ndim else -1
+        for name, a in self.nodes.items():
+            if a.dtype.kind != "f" or a.ndim != 2 or a.shape != (rows, width[name]):
+                self._fail(
+                    name,
+                    f"{a.dtype} {list(a.shape)}, expected float "
+                    f"[{rows}, {width[name]}]",
+                )
+            if not np.isfinite(a).all():
+                self._fail(name, "contains NaN or Inf")
+        for name, ptr, end in (
+            ("graph_ptr", self.graph_ptr, rows),
+            (
+                "edge_ptr",
+                self.edge_ptr,
+                self.edges.shape[-1] if self.edges.ndim else -1,
+            ),
+        ):
+            if ptr.dtype.kind not in "iu" or ptr.shape != (n_graphs + 1,):
+                self._fail(
+                    name,
+                    f"{ptr.dtype} {list(ptr.shape)}, expected "
+                    f"integers [{n_graphs + 1}]",
+                )
+            if ptr[0] != 0 or ptr[-1] != end or (np.diff(ptr) < 0).any():
+                self._fail(name, f"must rise from 0 to {end}")
+        e = self.edges
+        if e.dtype.kind not in "iu" or e.ndim != 2 or e.shape[0] != 2:
+            self._fail("edges", f"{e.dtype} {list(e.shape)}, expected integers [2, E]")
+        sizes = np.diff(self.graph_ptr)
+        per_edge = np.repeat(sizes, np.diff(self.edge_ptr))  # nodes of its graph
+        if e.size and ((e < 0).any() or (e >= per_edge[None]).any()):
+            self._fail("edges", "an edge points outside its graph")
+        for name, g in (("g0", self.g0), ("g1", self.g1)):
+            if g.dtype.kind not in "iu" or g.shape != (n_pairs,):
+                self._fail(name, f"{g.dtype} {list(g.shape)}, expected [{n_pairs}]")
+            if g.size and (g.min() < 0 or g.max() >= n_graphs):
+                self._fail(name, f"graph index outside 0..{n_graphs - 1}")
+        m = self.matches
+        n0 = sizes[self.g0] if n_pairs else np.zeros(0, dtype=np.int64)
+        if m.dtype.kind not in "iu" or m.shape != (int(n0.sum()),):
+            self._fail(
+                "matches",
+                f"{m.dtype} {list(m.shape)}, expected integers [{int(n0.sum())}]",
+            )
+        n1 = np.repeat(sizes[self.g1], n0) if n_pairs else n0
+        if m.size and ((m < -1).any() or (m >= n1).any()):
+            self._fail("matches", "a match points outside graph 1")
+        if self.overlap.dtype.kind != "f" or self.overlap.shape != (n_pairs,):
+            self._fail("overlap", f"expected floats [{n_pairs}]")
 
     def __len__(self) -> int:
         return int(self.g0.shape[0])
