@@ -215,7 +215,8 @@ class Aligner:
         """
         batch = collate([self.pair(graph0, graph1)])
         out, dense = self.model(batch)
-        scores = out["log_assignment"].exp()
+        scores = out.pop("log_assignment").exp_()  # in place: one [M+1, N+1]
+        del out  # the matcher's [M, N] similarity
         if allocator == "mnn":
             params.setdefault("threshold", self.mnn_threshold)
         pred = allocate(

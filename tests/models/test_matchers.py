@@ -307,3 +307,46 @@ def test_zero_shot_prior_is_required_exactly_when_on():
         off(d0, d1, p0, p1, mask0, mask1, prior=prior)
     with pytest.raises(ValueError, match="prior_init"):
         LightGlue3D(D, layers=2, heads=2, zero_shot_prior=True, prior_init=0.0)
+
+
+def test_blockwise_inference_assignment_equals_the_plain_formulas(monkeypatch):
+    """Large no-grad problems are assembled in row blocks; same numbers."""
+    import sga.models.matchers as mm
+
+    g = torch.Generator().manual_seed(0)
+    for b, m, n in ((1, 37, 53), (3, 20, 9), (2, 1, 40)):
+        sim = torch.randn(b, m, n, generator=g) * 4
+        z0, z1 = torch.randn(b, m, generator=g), torch.randn(b, n, generator=g)
+        mask0 = torch.rand(b, m, generator=g) > 0.2
+        mask1 = torch.rand(b, n, generator=g) > 0.2
+        bins = torch.randn(b, generator=g), torch.randn(b, generator=g)
+        with torch.no_grad():
+            plain = (
+                mm.sigmoid_log_double_softmax(sim, z0, z1, mask0, mask1),
+                mm.dual_softmax_with_dustbin(sim, *bins, mask0, mask1),
+            )
+            monkeypatch.setattr(mm, "BLOCKWISE_MIN_ENTRIES", 0)
+            monkeypatch.setattr(mm, "_BLOCK_ENTRIES", 3 * n)  # several blocks
+            block = (
+                mm.sigmoid_log_double_softmax(sim, z0, z1, mask0, mask1),
+                mm.dual_softmax_with_dustbin(sim, *bins, mask0, mask1),
+            )
+            monkeypatch.undo()
+        for p, q in zip(plain, block):
+            assert q.shape == (b, m + 1, n + 1)
+            # interior in log space; dustbins (log(1 - sum), ill-conditioned near
+            # a sum of 1) as probabilities: float32 sums in another order
+            torch.testing.assert_close(q[:, :m, :n], p[:, :m, :n], atol=2e-5, rtol=1e-5)
+            torch.testing.assert_close(q.exp(), p.exp(), atol=1e-5, rtol=1e-4)
+    # with a gradient the plain path runs whatever the size
+    monkeypatch.setattr(mm, "BLOCKWISE_MIN_ENTRIES", 0)
+    sim = torch.randn(1, 5, 6, requires_grad=True)
+    la = mm.sigmoid_log_double_softmax(
+        sim,
+        torch.zeros(1, 5),
+        torch.zeros(1, 6),
+        mask0[:1, :5] | True,
+        mask1[:1, :6] | True,
+    )
+    la.exp()[:, :-1, :-1].sum().backward()
+    assert sim.grad is not None

@@ -24,6 +24,11 @@ from sga.nn.positional import LearnableFourierPositionalEncoding
 
 LOG_ZERO = -1e9  # "log 0" for padded entries: finite, exp() == 0
 MAX_PRIOR_SCALE = 100.0  # cap of LightGlue3D's learned zero-shot prior scale
+# inference on B*M*N >= this many entries assembles the assignment block-wise into
+# one buffer (:func:`_assignment_blockwise`); smaller problems and training use
+# the plain formulas (bit-identical to before)
+BLOCKWISE_MIN_ENTRIES = 1 << 22
+_BLOCK_ENTRIES = 1 << 21  # entries of one row block
 
 
 def _masks(
@@ -56,6 +61,73 @@ def assignment_with_dustbins(interior: Tensor, mask0: Tensor, mask1: Tensor) -> 
     return torch.cat([top, bottom], dim=1)
 
 
+def _blockwise(sim: Tensor) -> bool:
+    """Whether to assemble the assignment block-wise (large, no gradient)."""
+    b, m, n = sim.shape
+    no_grad = not (torch.is_grad_enabled() and sim.requires_grad)
+    return no_grad and b * m * n >= BLOCKWISE_MIN_ENTRIES
+
+
+def _assignment_blockwise(
+    sim: Tensor,
+    mask0: Tensor,
+    mask1: Tensor,
+    bin0: Tensor | None = None,
+    bin1: Tensor | None = None,
+    add0: Tensor | None = None,
+    add1: Tensor | None = None,
+) -> Tensor:
+    """Inference form of both assignments, in one `[B, M+1, N+1]` buffer.
+
+    Interior `(s - R_i) + (s - C_j) + add0_i + add1_j` with `R_i` the log-sum-exp
+    of row i (and `bin0`), `C_j` that of column j (and `bin1`), then complement
+    dustbins as :func:`assignment_with_dustbins`. Rows are processed in blocks, so
+    besides `sim` and the result only a block of `[rows, N]` is ever allocated.
+    Equal to the plain formulas up to float rounding (tested).
+    """
+    b, m, n = sim.shape
+    rows = max(1, _BLOCK_ENTRIES // max(1, b * n))
+    spans = [(a, min(m, a + rows)) for a in range(0, m, rows)]
+
+    def block(a: int, e: int) -> tuple[Tensor, Tensor]:
+        valid = mask0[:, a:e, None] & mask1[:, None, :]
+        return sim[:, a:e].masked_fill(~valid, LOG_ZERO), valid
+
+    row_lse = sim.new_empty(b, m)
+    col_lse = sim.new_full((b, n), float("-inf"))
+    for a, e in spans:
+        s, _ = block(a, e)
+        row_lse[:, a:e] = torch.logsumexp(s, 2)
+        col_lse = torch.logaddexp(col_lse, torch.logsumexp(s, 1))
+    if bin0 is not None:
+        row_lse = torch.logaddexp(row_lse, bin0.expand(b).view(b, 1).to(sim.dtype))
+    if bin1 is not None:
+        col_lse = torch.logaddexp(col_lse, bin1.expand(b).view(b, 1).to(sim.dtype))
+    out = sim.new_empty(b, m + 1, n + 1)
+    row_sum, col_sum = sim.new_zeros(b, m), sim.new_zeros(b, n)
+    for a, e in spans:
+        s, valid = block(a, e)
+        x = (s - row_lse[:, a:e, None]) + (s - col_lse[:, None, :])
+        if add0 is not None:
+            x += add0[:, a:e, None]
+        if add1 is not None:
+            x += add1[:, None, :]
+        x.masked_fill_(~valid, LOG_ZERO)
+        out[:, a:e, :n] = x
+        p = x.exp_()
+        row_sum[:, a:e] = p.sum(2)
+        col_sum += p.sum(1)
+    one = 1.0 - torch.finfo(sim.dtype).eps
+    out[:, :m, n] = torch.log1p(-row_sum.clamp(min=0.0, max=one)).masked_fill(
+        ~mask0, LOG_ZERO
+    )
+    out[:, m, :n] = torch.log1p(-col_sum.clamp(min=0.0, max=one)).masked_fill(
+        ~mask1, LOG_ZERO
+    )
+    out[:, m, n] = LOG_ZERO
+    return out
+
+
 def sigmoid_log_double_softmax(
     sim: Tensor, z0: Tensor, z1: Tensor, mask0: Tensor, mask1: Tensor
 ) -> Tensor:
@@ -65,6 +137,10 @@ def sigmoid_log_double_softmax(
     over the real entries of `sim` `[B, M, N]`; `z0 [B, M]`, `z1 [B, N]` are
     matchability logits. Returns `[B, M+1, N+1]` (module docstring contract).
     """
+    if _blockwise(sim):
+        return _assignment_blockwise(
+            sim, mask0, mask1, add0=F.logsigmoid(z0), add1=F.logsigmoid(z1)
+        )
     valid = mask0.unsqueeze(-1) & mask1.unsqueeze(-2)
     s = sim.masked_fill(~valid, LOG_ZERO)
     interior = (
@@ -86,6 +162,8 @@ def dual_softmax_with_dustbin(
     `[B, M+1, N+1]` (module docstring contract).
     """
     b, m, n = sim.shape
+    if _blockwise(sim):
+        return _assignment_blockwise(sim, mask0, mask1, bin0=bin0, bin1=bin1)
     valid = mask0.unsqueeze(-1) & mask1.unsqueeze(-2)
     s = sim.masked_fill(~valid, LOG_ZERO)
     col = bin0.expand(b).view(b, 1, 1).expand(b, m, 1).to(s.dtype)
