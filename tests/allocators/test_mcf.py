@@ -311,3 +311,31 @@ def test_invalid_parameters_raise() -> None:
         mcf_single(np.array([[np.nan, 0.5]]), np.zeros((1, 3)), pos)
     with pytest.raises(ValueError, match="fit"):
         mcf(torch.rand(1, 3, 3), torch.zeros(1, 3, 3), torch.zeros(1, 2, 3))
+
+
+def test_priorities_computed_in_place_equal_the_table():
+    from sga.allocators import flow_jit
+
+    for m, n in ((1, 1), (7, 300), (300, 5)):
+        grid = flow._tiebreak_cached(m, n)
+        i, j = np.meshgrid(np.arange(m), np.arange(n), indexing="ij")
+        assert np.array_equal(flow.tiebreak_of(i, j), grid)
+        assert flow._tiebreak_span(m, n) == grid.max() + 1
+        pick = [(0, 0), (m - 1, n - 1), (m // 2, n // 3)]
+        for a, b in pick:
+            assert flow_jit.priority(a, b, flow.TIE_SPAN) == grid[a, b]
+
+
+def test_compiled_solver_without_tables_and_float32_scores_is_identical(monkeypatch):
+    """Large problems skip the distance tables and the float64 copy: same matches."""
+    g = torch.Generator().manual_seed(5)
+    for _ in range(30):
+        b, m, n = 2, *(int(x) for x in torch.randint(2, 30, (2,), generator=g))
+        scores = torch.rand(b, m + 1, n + 1, generator=g) ** 3
+        pos0 = torch.rand(b, m, 3, generator=g) * 4
+        pos1 = torch.rand(b, n, 3, generator=g) * 4
+        want = flow.mcf(scores.double(), pos0, pos1)
+        monkeypatch.setattr(flow, "_DIST_TABLE_MAX", 0)
+        got = flow.mcf(scores.float(), pos0, pos1)
+        monkeypatch.undo()
+        assert torch.equal(got, want)

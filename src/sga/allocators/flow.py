@@ -54,6 +54,7 @@ TIE_SPAN = 256  # pseudo-random part of the tie-break priority, in [0, TIE_SPAN)
 _EXACT = 2**52  # float64 integers below this are exact, sums included
 _CHUNK = 2**22  # batch chunks keep the work arrays below this many entries
 _TABLE_MAX = 2**15  # tabulate the penalty terms up to this many entries
+_DIST_TABLE_MAX = 2**22  # compiled solver: distance tables up to this many entries
 USE_JIT = flow_jit.AVAILABLE  # compiled row-wise solves (numba); False = numpy only
 
 
@@ -67,12 +68,16 @@ def tiebreak_priority(m: int, n: int) -> np.ndarray:
     return _tiebreak_cached(int(m), int(n)).astype(np.int64)
 
 
-@functools.lru_cache(maxsize=64)
-def _tiebreak_cached(m: int, n: int) -> np.ndarray:
-    """Read-only float64 priorities `[m, n]` (exact integers), cached per shape."""
+def tiebreak_of(i: np.ndarray, j: np.ndarray) -> np.ndarray:
+    """Priorities ``1 + TIE_SPAN * j + h(i, j)`` of index arrays (broadcast), float64.
+
+    The same 32-bit hash as :func:`sga.allocators.flow_jit.priority`, so the
+    compiled solver computes each priority where it needs it instead of reading
+    an `[M, N]` table.
+    """
     mask = np.uint64(0xFFFFFFFF)
-    i = np.arange(m, dtype=np.uint64)[:, None]
-    j = np.arange(n, dtype=np.uint64)[None, :]
+    i = np.asarray(i).astype(np.uint64)
+    j = np.asarray(j).astype(np.uint64)
     x = (
         i * np.uint64(0x9E3779B1) + j * np.uint64(0x85EBCA6B) + np.uint64(0x165667B1)
     ) & mask
@@ -82,9 +87,23 @@ def _tiebreak_cached(m: int, n: int) -> np.ndarray:
     x = (x * np.uint64(0x297A2D39)) & mask
     x ^= x >> np.uint64(15)
     h = (x % np.uint64(TIE_SPAN)).astype(np.int64)
-    out = (1 + TIE_SPAN * np.arange(n, dtype=np.int64)[None, :] + h).astype(np.float64)
+    return (1 + TIE_SPAN * j.astype(np.int64) + h).astype(np.float64)
+
+
+@functools.lru_cache(maxsize=16)
+def _tiebreak_cached(m: int, n: int) -> np.ndarray:
+    """Read-only float64 priorities `[m, n]` (exact integers), cached per shape."""
+    out = tiebreak_of(np.arange(m)[:, None], np.arange(n)[None, :])
     out.flags.writeable = False
     return out
+
+
+def _tiebreak_span(m: int, n: int) -> float:
+    """1 + the largest priority of an `[m, n]` grid, from its last column alone
+    (``TIE_SPAN * j`` dominates: the maximum lies in column n - 1)."""
+    if m == 0 or n == 0:
+        return 1.0
+    return float(tiebreak_of(np.arange(m), np.full(m, n - 1)).max()) + 1.0
 
 
 def _check_params(
@@ -150,15 +169,14 @@ def _pairwise_dist(pos: np.ndarray) -> np.ndarray:
     return np.sqrt(d[0] * d[0] + d[1] * d[1] + d[2] * d[2])
 
 
-def _key_grid(m: int, n: int, c_unmatched: float) -> tuple[np.ndarray, float, float]:
-    """Tie-break priorities `r [M, N]`, their span and the rounded unmatched cost
-    of the lexicographic keys ``cost * span + priority`` (sink: priority 0)."""
-    r = _tiebreak_cached(m, n)
-    span = float(r.max()) + 1.0
+def _key_grid(m: int, n: int, c_unmatched: float) -> tuple[float, float]:
+    """The span of the tie-break priorities and the rounded unmatched cost of the
+    lexicographic keys ``cost * span + priority`` (sink: priority 0)."""
+    span = _tiebreak_span(m, n)
     cunm = float(np.rint(c_unmatched * COST_SCALE))
     if abs(cunm) * span >= 2**52:  # keys must stay exact float64 integers
         raise ValueError(f"c_unmatched={c_unmatched} is too large")
-    return r, span, cunm
+    return span, cunm
 
 
 def _has_overflow(matches0: np.ndarray, n: int, cap_max: int) -> bool:
@@ -192,13 +210,16 @@ def _mcf_core(
     args = (tau, k, c_unmatched, lam, max_iter, cap_max)
     if not USE_JIT or m == 0 or n == 0 or k == 0:
         return _mcf_numpy(p, pos0, pos1, mask0, mask1, *args)
-    r, span, cunm = _key_grid(m, n, c_unmatched)
-    params = np.array([tau, cunm * span, span, lam, COST_SCALE, P_EPS])
+    span, cunm = _key_grid(m, n, c_unmatched)
+    params = np.array([tau, cunm * span, span, lam, COST_SCALE, P_EPS, TIE_SPAN])
     out = np.empty((b, m), dtype=np.int64)
     status = np.empty(b, dtype=np.int64)
+    if p.dtype not in (np.float32, np.float64):
+        p = p.astype(np.float64)
     flow_jit.rowwise_mcf(
-        *(np.ascontiguousarray(a) for a in (p, pos0, pos1, mask0, mask1)),
-        r,
+        p,  # float32 or float64, any strides: no [B, M, N] copy
+        *(np.ascontiguousarray(a) for a in (pos0, pos1, mask0, mask1)),
+        m * m + n * n <= _DIST_TABLE_MAX,
         params,
         min(k, n),
         max_iter,
@@ -240,6 +261,7 @@ def _mcf_numpy(
     they are gathered per iteration (`[C, M]`). Parameters are checked by
     :func:`_mcf_core`.
     """
+    p = np.asarray(p, dtype=np.float64)  # float64 arithmetic, as the compiled path
     b, m, n = p.shape
     prev = np.full((b, m), -1, dtype=np.int64)
     if m == 0 or n == 0 or k == 0:
@@ -269,8 +291,8 @@ def _mcf_numpy(
         return prev
     cb, ci, cj, pc = cb[keep], ci[keep], cj[keep], pc[keep]  # [C]
     nl = -np.log(np.minimum(np.maximum(pc, P_EPS), 1.0))
-    r, span, cunm = _key_grid(m, n, c_unmatched)
-    rc = r[ci, cj]
+    span, cunm = _key_grid(m, n, c_unmatched)
+    rc = tiebreak_of(ci, cj)
     if b == 1:  # same arithmetic, one call
         d0c = cdist(pos0[0, ci], pos0[0])  # [C, M] = d0[b, i, :]
         d1c = cdist(pos1[0, cj], pos1[0])  # [C, N] = d1[b, j, :]
@@ -319,6 +341,7 @@ def _mcf_numpy(
                     ok_d = np.zeros((m, n), dtype=bool)
                     chat_d[ci[sel], cj[sel]] = chat[sel]
                     ok_d[ci[sel], cj[sel]] = chat[sel] < cunm
+                    r = _tiebreak_cached(m, n)  # dense, like this exact solve
                     new[s] = _assign_capped_one(chat_d, ok_d, r, cunm, cap_max)
         changed = (new != cur).any(axis=1)  # [S]
         prev[sidx] = new
@@ -425,8 +448,11 @@ def mcf(
     zero = torch.zeros((), dtype=torch.float64)
     p0 = torch.where(m0[:, :, None], pos0.detach().cpu().double(), zero)  # padding
     p1 = torch.where(m1[:, :, None], pos1.detach().cpu().double(), zero)  # may be NaN
+    s = s.detach().cpu()
+    if s.dtype not in (torch.float32, torch.float64):
+        s = s.double()  # float32 is read as float64 (exact): no [B, M, N] copy
     out = _mcf_core(
-        s.detach().cpu().double().numpy(),
+        s.numpy(),
         p0.numpy(),
         p1.numpy(),
         m0.numpy(),

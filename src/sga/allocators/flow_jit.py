@@ -43,13 +43,39 @@ def _distances(pos: np.ndarray, mask: np.ndarray, out: np.ndarray) -> None:
                 out[i, q] = math.sqrt((dx * dx + dy * dy) + dz * dz)
 
 
+def priority(i: int, j: int, tie_span: int) -> float:
+    """Tie-break priority ``1 + tie_span * j + h(i, j)`` (the hash of
+    :func:`sga.allocators.flow.tiebreak_of`, in uint64 arithmetic)."""
+    mask = np.uint64(0xFFFFFFFF)
+    x = (
+        np.uint64(i) * np.uint64(0x9E3779B1)
+        + np.uint64(j) * np.uint64(0x85EBCA6B)
+        + np.uint64(0x165667B1)
+    ) & mask
+    x ^= x >> np.uint64(15)
+    x = (x * np.uint64(0x2C1B3C6D)) & mask
+    x ^= x >> np.uint64(12)
+    x = (x * np.uint64(0x297A2D39)) & mask
+    x ^= x >> np.uint64(15)
+    h = np.int64(x % np.uint64(tie_span))
+    return float(np.int64(1) + np.int64(tie_span) * np.int64(j) + h)
+
+
+def _dist(a: np.ndarray, i: int, b: np.ndarray, q: int) -> float:
+    """sqrt((dx*dx + dy*dy) + dz*dz): the same arithmetic as :func:`_distances`."""
+    dx = a[i, 0] - b[q, 0]
+    dy = a[i, 1] - b[q, 1]
+    dz = a[i, 2] - b[q, 2]
+    return math.sqrt((dx * dx + dy * dy) + dz * dz)
+
+
 def rowwise_mcf(
     p: np.ndarray,
     pos0: np.ndarray,
     pos1: np.ndarray,
     mask0: np.ndarray,
     mask1: np.ndarray,
-    r: np.ndarray,
+    tables: bool,
     params: np.ndarray,
     kk: int,
     max_iter: int,
@@ -60,10 +86,13 @@ def rowwise_mcf(
     """Fill matches0 `out [B, M]` and `status [B]` (OK / NOT_FINITE / NEEDS_EXACT).
 
     Args:
-        p: scores `[B, M, N]` float64; pos0 `[B, M, 3]`, pos1 `[B, N, 3]`.
+        p: scores `[B, M, N]` float32 or float64 (read as float64), any strides;
+            pos0 `[B, M, 3]`, pos1 `[B, N, 3]`.
         mask0: `[B, M]` bool; mask1: `[B, N]` bool.
-        r: tie-break priorities `[M, N]` float64 (exact integers).
-        params: float64 ``[tau, unmatched key, span, lam, COST_SCALE, P_EPS]``.
+        tables: tabulate the pairwise distances (`[M, M]`, `[N, N]`); False
+            computes each where it is needed (same values, memory O(M + N)).
+        params: float64 ``[tau, unmatched key, span, lam, COST_SCALE, P_EPS,
+            TIE_SPAN]``.
         kk: candidates per row (Top-K, <= N).
         max_iter: maximal number of solves.
         cap: units a node of graph 1 may take; -1 = unlimited.
@@ -76,13 +105,14 @@ def rowwise_mcf(
         params[4],
         params[5],
     )
+    tie_span = np.int64(params[6])
     b, m, n = p.shape
     cand_j = np.empty((m, max(kk, 1)), dtype=np.int64)
     cand_nl = np.empty((m, max(kk, 1)))
     ncand = np.zeros(m, dtype=np.int64)
     taken = np.zeros(n, dtype=np.bool_)
-    d0 = np.zeros((m, m))
-    d1 = np.zeros((n, n))
+    d0 = np.zeros((m, m) if tables else (1, 1))
+    d1 = np.zeros((n, n) if tables else (1, 1))
     prev = np.empty(m, dtype=np.int64)
     new = np.empty(m, dtype=np.int64)
     load = np.zeros(n, dtype=np.int64)
@@ -121,8 +151,10 @@ def rowwise_mcf(
                     cand_j[i, c] = best_j
                     cand_nl[i, c] = -math.log(min(max(best, eps), 1.0))
                     ncand[i] = c + 1
-        _distances(pos0[s], mask0[s], d0)
-        _distances(pos1[s], mask1[s], d1)
+        if tables:
+            _distances(pos0[s], mask0[s], d0)
+            _distances(pos1[s], mask1[s], d1)
+        a0, a1 = pos0[s], pos1[s]
         for i in range(m):
             prev[i] = -1
         for _ in range(max_iter):
@@ -135,11 +167,14 @@ def rowwise_mcf(
                     for q in range(m):
                         ell = prev[q]
                         if q != i and ell >= 0:
-                            v = abs(d0[i, q] - d1[j, ell])
+                            if tables:
+                                v = abs(d0[i, q] - d1[j, ell])
+                            else:
+                                v = abs(_dist(a0, i, a0, q) - _dist(a1, j, a1, ell))
                             if v > pen:
                                 pen = v
                     chat = np.rint((cand_nl[i, c] + lam * pen) * scale)
-                    key = chat * span + r[i, j]
+                    key = chat * span + priority(i, j, tie_span)
                     if key < best_key:
                         best_key, best_j = key, j
                 new[i] = best_j
@@ -168,5 +203,7 @@ def rowwise_mcf(
 
 
 if AVAILABLE:
+    priority = numba.njit(cache=True, nogil=True)(priority)
+    _dist = numba.njit(cache=True, nogil=True)(_dist)
     _distances = numba.njit(cache=True, nogil=True)(_distances)
     rowwise_mcf = numba.njit(cache=True, nogil=True)(rowwise_mcf)
