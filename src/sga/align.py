@@ -45,11 +45,16 @@ from typing import Any, Literal
 import numpy as np
 import torch
 
+from sga.baselines import default_threshold
 from sga.data.errors import DataError
 from sga.data.scene_graph import SceneGraph
 from sga.geometry.rigid import apply, kabsch, ransac_rigid
 
-ZERO_SHOT_THRESHOLD = 0.8  # VLM+Bert cosine (sga.baselines.DEFAULT_PARAMS)
+ZERO_SHOT_THRESHOLD = default_threshold("vlm_bert")  # VLM+Bert cosine
+TOPK = 3  # candidates per node of A
+INLIER_THRESHOLD = 0.2  # metres: RANSAC inlier distance and association radius
+MIN_SIMILARITY = 0.5  # feature cosine a re-associated match needs
+RANSAC_ITERATIONS = 1000  # minimal samples
 
 
 @dataclass
@@ -233,9 +238,9 @@ def verify(
     pos1: np.ndarray,
     candidates: np.ndarray,
     sim: np.ndarray,
-    inlier_threshold: float = 0.2,
-    min_similarity: float = 0.5,
-    iterations: int = 1000,
+    inlier_threshold: float = INLIER_THRESHOLD,
+    min_similarity: float = MIN_SIMILARITY,
+    iterations: int = RANSAC_ITERATIONS,
     seed: int = 0,
     refits: int = 5,
 ) -> tuple[np.ndarray | None, int, np.ndarray, np.ndarray]:
@@ -280,10 +285,10 @@ def align(
     aligner: Any | None = None,
     allocator: Literal["mcf", "mnn"] = "mcf",
     threshold: float = ZERO_SHOT_THRESHOLD,
-    topk: int = 3,
-    inlier_threshold: float = 0.2,
-    min_similarity: float = 0.5,
-    iterations: int = 1000,
+    topk: int = TOPK,
+    inlier_threshold: float = INLIER_THRESHOLD,
+    min_similarity: float = MIN_SIMILARITY,
+    iterations: int = RANSAC_ITERATIONS,
     seed: int = 0,
     keep_text: bool = False,
     notes: list[str] | None = None,
@@ -515,10 +520,14 @@ def main(argv: list[str] | None = None) -> int:
         help="run the matcher in bfloat16 (faster on CPUs with AMX/AVX512-BF16)",
     )
     p.add_argument("--threshold", type=float, default=ZERO_SHOT_THRESHOLD)
-    p.add_argument("--topk", type=int, default=3, help="zero-shot candidates per node")
-    p.add_argument("--inlier-threshold", type=float, default=0.2, help="metres")
-    p.add_argument("--min-similarity", type=float, default=0.5)
-    p.add_argument("--iterations", type=int, default=1000, help="RANSAC samples")
+    p.add_argument("--topk", type=int, default=TOPK, help="candidates per node")
+    p.add_argument(
+        "--inlier-threshold", type=float, default=INLIER_THRESHOLD, help="metres"
+    )
+    p.add_argument("--min-similarity", type=float, default=MIN_SIMILARITY)
+    p.add_argument(
+        "--iterations", type=int, default=RANSAC_ITERATIONS, help="RANSAC samples"
+    )
     p.add_argument("--seed", type=int, default=0)
     p.add_argument(
         "--keep-text",

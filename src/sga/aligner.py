@@ -15,6 +15,7 @@ import yaml
 from torch import Tensor, nn
 
 from sga.allocators import allocate
+from sga.allocators.nearest import MNN_THRESHOLD
 from sga.checkpoint import (
     CheckpointError,
     build_components,
@@ -30,8 +31,6 @@ from sga.data.interop import to_graph_pair
 from sga.data.pair import GraphPair, collate
 from sga.data.scene_graph import KNN_K, KNN_MAX_DIST, SceneGraph
 from sga.models.pair import PairModel
-
-MNN_THRESHOLD = 0.2  # the paper's MNN threshold for H models
 
 
 def _load_yaml(path: Path) -> dict[str, Any]:

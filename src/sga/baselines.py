@@ -40,6 +40,12 @@ DEFAULT_PARAMS: dict[str, dict[str, float]] = {
 }
 
 
+def default_threshold(name: str) -> float:
+    """The untuned score threshold of baseline `name` (ROMAN: its similarity gate)."""
+    params = DEFAULT_PARAMS[name]
+    return params.get("threshold", params.get("sim_threshold", 0.0))
+
+
 def normalized_concat(parts: Sequence[torch.Tensor]) -> torch.Tensor:
     """Concatenate L2-normalised features `[..., Dk]`, scaled to unit norm overall.
 

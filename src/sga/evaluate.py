@@ -20,6 +20,8 @@ import numpy as np
 import torch
 
 from sga.allocators import allocate
+from sga.allocators.dispatch import DEFAULT_PARAMS as ALLOCATOR_DEFAULTS
+from sga.baselines import default_threshold, run_baseline
 from sga.data.datamodule import ScanNetSGDataModule
 from sga.data.io import atomic_write, write_json
 from sga.data.pair import dense_batch
@@ -38,7 +40,6 @@ BASELINES = {
     "vlm_bert": "VLM+Bert CosSim",
     "roman": "ROMAN-style",
 }
-DEFAULT_THRESHOLDS = {"vlm": 0.9, "bert": 0.6, "vlm_bert": 0.8, "roman": 0.8}
 COLUMNS = (("accuracy", "Acc"), ("precision", "Pr"), ("recall", "Re"), ("f1", "F1"))
 SIZE_BINS = ((0, 2), (3, 3), (4, 5), (6, 8), (9, None))  # nodes of graph 0
 
@@ -47,8 +48,6 @@ Method = Callable[[Any, dict[str, torch.Tensor]], torch.Tensor]
 
 def baseline_method(name: str, **params: Any) -> Method:
     """A zero-shot baseline as `(batch, dense) -> matches0 [B, M]`."""
-    from sga.baselines import run_baseline
-
     return lambda batch, dense: run_baseline(name, dense, **params)
 
 
@@ -212,7 +211,6 @@ def tune_threshold(
 ) -> float:
     """Optuna search of a baseline's threshold for F1 on validation `dense`
     batches (outputs of :func:`sga.data.pair.dense_batch`; saved study)."""
-    from sga.baselines import run_baseline
 
     study = _study(study_dir, f"baseline-{name}")
 
@@ -469,17 +467,14 @@ def main(argv: list[str] | None = None) -> dict:
         thresholds[b] = (
             tune_threshold(b, val_dense, args.tune_trials, out / "studies")
             if args.tune_trials > 0
-            else DEFAULT_THRESHOLDS[b]
+            else default_threshold(b)
         )
     methods: dict[str, Method] = {
         BASELINES[b]: baseline_method(b, threshold=thresholds[b])
         for b in args.baselines
     }
     infos, alloc_params = {}, {}
-    defaults = {
-        "mnn": {"threshold": 0.2},
-        "mcf": {"tau": 0.3, "c_unmatched": 2.0, "lam": 1.0},
-    }
+    defaults = ALLOCATOR_DEFAULTS
     for ckpt in args.ckpt:
         aligner, info = load_checkpoint(ckpt)
         name = info["name"]

@@ -49,6 +49,7 @@ from typing import Any
 import numpy as np
 
 from sga.data.errors import DataError
+from sga.data.scene_graph import KNN_K, KNN_MAX_DIST
 from sga.geometry.registration import INSTANCE_METHODS, SUCCESS_THRESHOLDS
 
 GROUPS = ("self", "cross", "subscan")
@@ -119,7 +120,7 @@ class RegistrationPair:
         """Ground-truth matches `[M]` (int64, -1 = none)."""
         return self.sample["matches0"]
 
-    def graph_pair(self, k: int = 4, max_dist: float | None = 3.0) -> Any:
+    def graph_pair(self, k: int = KNN_K, max_dist: float | None = KNN_MAX_DIST) -> Any:
         """The :class:`sga.data.pair.GraphPair` the DataModule would build (metres)."""
         from sga.data.interop import to_graph_pair
 

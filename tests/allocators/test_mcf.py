@@ -217,13 +217,28 @@ def test_fast_equals_networkx_realistic_sizes(
         assert _check_equal_or_tied(prob)
 
 
-def test_networkx_fallback_of_the_capacitated_solver(monkeypatch, solver) -> None:
-    monkeypatch.setattr(flow, "_EXACT", 0)  # force the exact-integer fallback
-    rng = np.random.default_rng(3)
-    for _ in range(100):
-        prob = _random_problem(rng)
-        prob["cap_max"] = 1
-        assert _check_equal_or_tied(prob)
+def test_capacitated_problem_beyond_exact_floats_is_refused(monkeypatch) -> None:
+    """No hidden fallback to the oracle: the fast solver refuses, clearly."""
+    monkeypatch.setattr(flow, "_EXACT", 0)
+    p = np.full((3, 2), 0.9)
+    pos = np.zeros((3, 3))
+    with pytest.raises(ValueError, match="exact integer range"):
+        mcf_single(p, pos, pos[:2], cap_max=1)
+
+
+def test_reference_and_fast_solver_do_not_import_each_other() -> None:
+    import ast
+    from pathlib import Path
+
+    for mod, other in (("flow", "flow_reference"), ("flow_reference", "flow")):
+        src = Path(flow.__file__).with_name(f"{mod}.py").read_text()
+        names = {
+            n.module if isinstance(n, ast.ImportFrom) else a.name
+            for n in ast.walk(ast.parse(src))
+            if isinstance(n, ast.Import | ast.ImportFrom)
+            for a in (n.names if isinstance(n, ast.Import) else [n])
+        }
+        assert f"sga.allocators.{other}" not in names, mod
 
 
 def test_gathered_penalty_equals_networkx(monkeypatch) -> None:
@@ -315,15 +330,16 @@ def test_invalid_parameters_raise() -> None:
 
 def test_priorities_computed_in_place_equal_the_table():
     from sga.allocators import flow_jit
+    from sga.allocators.problem import TIE_SPAN, tiebreak_of
 
     for m, n in ((1, 1), (7, 300), (300, 5)):
         grid = flow._tiebreak_cached(m, n)
         i, j = np.meshgrid(np.arange(m), np.arange(n), indexing="ij")
-        assert np.array_equal(flow.tiebreak_of(i, j), grid)
+        assert np.array_equal(tiebreak_of(i, j), grid)
         assert flow._tiebreak_span(m, n) == grid.max() + 1
         pick = [(0, 0), (m - 1, n - 1), (m // 2, n // 3)]
         for a, b in pick:
-            assert flow_jit.priority(a, b, flow.TIE_SPAN) == grid[a, b]
+            assert flow_jit.priority(a, b, TIE_SPAN) == grid[a, b]
 
 
 def test_compiled_solver_without_tables_and_float32_scores_is_identical(monkeypatch):

@@ -7,9 +7,15 @@ from typing import Any
 import torch
 
 from sga.allocators.flow import mcf
-from sga.allocators.nearest import mnn
+from sga.allocators.nearest import MNN_THRESHOLD, mnn
+from sga.allocators.problem import C_UNMATCHED, LAM, TAU
 
 ALLOCATORS = ("mnn", "mcf")
+# the tunable parameters of each allocator at the paper's values (appendix)
+DEFAULT_PARAMS: dict[str, dict[str, float]] = {
+    "mnn": {"threshold": MNN_THRESHOLD},
+    "mcf": {"tau": TAU, "c_unmatched": C_UNMATCHED, "lam": LAM},
+}
 
 
 def allocate(
@@ -24,8 +30,8 @@ def allocate(
     """Run allocator `name` on probabilities `[B, M+1, N+1]` (dustbin last).
 
     Args:
-        name: "mnn" (params: `threshold`, default 0.2) or "mcf" (params: those of
-            :func:`sga.allocators.mcf`).
+        name: "mnn" (params: `threshold`, default :data:`MNN_THRESHOLD`) or
+            "mcf" (params: those of :func:`sga.allocators.mcf`).
         scores: match probabilities with dustbin.
         pos0: `[B, M, 3]`; pos1: `[B, N, 3]` (used by MCF's geometry penalty).
         mask0: `[B, M]`; mask1: `[B, N]` bool, True = real node.
@@ -37,5 +43,5 @@ def allocate(
     if name == "mcf":
         return mcf(scores, pos0, pos1, mask0=mask0, mask1=mask1, **params)
     if name == "mnn":
-        return mnn(scores, params.get("threshold", 0.2), mask0, mask1)
+        return mnn(scores, params.get("threshold", MNN_THRESHOLD), mask0, mask1)
     raise ValueError(f"unknown allocator {name!r} (use 'mnn' or 'mcf')")

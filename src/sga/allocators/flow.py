@@ -47,47 +47,27 @@ from scipy.optimize import linear_sum_assignment
 from scipy.spatial.distance import cdist
 
 from sga.allocators import flow_jit
+from sga.allocators.problem import (
+    C_UNMATCHED,
+    COST_SCALE,
+    LAM,
+    MAX_ITER,
+    P_EPS,
+    TAU,
+    TIE_SPAN,
+    TOP_K,
+    check_params,
+    tiebreak_of,
+    tiebreak_priority,
+)
 
-COST_SCALE = 2**16  # integer cost grid (networkx needs integer weights)
-P_EPS = 1e-12  # scores are clipped to [P_EPS, 1] before -log
-TIE_SPAN = 256  # pseudo-random part of the tie-break priority, in [0, TIE_SPAN)
+__all__ = ["COST_SCALE", "P_EPS", "TIE_SPAN", "mcf", "mcf_single", "tiebreak_priority"]
+
 _EXACT = 2**52  # float64 integers below this are exact, sums included
 _CHUNK = 2**22  # batch chunks keep the work arrays below this many entries
 _TABLE_MAX = 2**15  # tabulate the penalty terms up to this many entries
 _DIST_TABLE_MAX = 2**22  # compiled solver: distance tables up to this many entries
 USE_JIT = flow_jit.AVAILABLE  # compiled row-wise solves (numba); False = numpy only
-
-
-def tiebreak_priority(m: int, n: int) -> np.ndarray:
-    """Fixed tie-break priorities `[m, n]` int64: ``1 + TIE_SPAN * j + h(i, j)``.
-
-    ``h`` is a 32-bit integer hash of (i, j) reduced to ``[0, TIE_SPAN)``; the priority
-    depends on (i, j) only, never on padding or problem size, and is distinct within a
-    row (the ``TIE_SPAN * j`` part dominates).
-    """
-    return _tiebreak_cached(int(m), int(n)).astype(np.int64)
-
-
-def tiebreak_of(i: np.ndarray, j: np.ndarray) -> np.ndarray:
-    """Priorities ``1 + TIE_SPAN * j + h(i, j)`` of index arrays (broadcast), float64.
-
-    The same 32-bit hash as :func:`sga.allocators.flow_jit.priority`, so the
-    compiled solver computes each priority where it needs it instead of reading
-    an `[M, N]` table.
-    """
-    mask = np.uint64(0xFFFFFFFF)
-    i = np.asarray(i).astype(np.uint64)
-    j = np.asarray(j).astype(np.uint64)
-    x = (
-        i * np.uint64(0x9E3779B1) + j * np.uint64(0x85EBCA6B) + np.uint64(0x165667B1)
-    ) & mask
-    x ^= x >> np.uint64(15)
-    x = (x * np.uint64(0x2C1B3C6D)) & mask
-    x ^= x >> np.uint64(12)
-    x = (x * np.uint64(0x297A2D39)) & mask
-    x ^= x >> np.uint64(15)
-    h = (x % np.uint64(TIE_SPAN)).astype(np.int64)
-    return (1 + TIE_SPAN * j.astype(np.int64) + h).astype(np.float64)
 
 
 @functools.lru_cache(maxsize=16)
@@ -104,22 +84,6 @@ def _tiebreak_span(m: int, n: int) -> float:
     if m == 0 or n == 0:
         return 1.0
     return float(tiebreak_of(np.arange(m), np.full(m, n - 1)).max()) + 1.0
-
-
-def _check_params(
-    tau: float, k: int, max_iter: int, cap_max: int | None, lam: float = 0.0
-) -> None:
-    """Validate the scalar parameters shared by all MCF entry points."""
-    if not (np.isfinite(lam) and lam >= 0):
-        raise ValueError(f"lam must be finite and >= 0, got {lam}")
-    if max_iter < 1:
-        raise ValueError(f"max_iter must be >= 1, got {max_iter}")
-    if k < 0:
-        raise ValueError(f"k must be >= 0, got {k}")
-    if cap_max is not None and cap_max < 0:
-        raise ValueError(f"cap_max must be None or >= 0, got {cap_max}")
-    if not np.isfinite(tau):
-        raise ValueError(f"tau must be finite, got {tau}")
 
 
 def _assign_capped_one(
@@ -148,11 +112,13 @@ def _assign_capped_one(
     col_of = np.repeat(cols, copies)  # [T] node of graph 1 for each copy column
     nr = rows.size
     w = float(nr * int(r[rows][okr].max()) + 1)
-    if nr * (cunm * w + float(r.max())) >= _EXACT:  # huge problems: exact ints
-        from sga.allocators.flow_reference import solve_flow_networkx
-
-        cand = {(int(i), int(j)): int(chat[i, j]) for i, j in np.argwhere(ok)}
-        return solve_flow_networkx(m, n, cand, r, int(cunm), cap)
+    if nr * (cunm * w + float(r.max())) >= _EXACT:
+        raise ValueError(
+            f"mcf: a capacitated problem of {nr} competing rows x {n} columns with "
+            f"c_unmatched={cunm / COST_SCALE:g} exceeds float64's exact integer "
+            "range (2^52); use cap_max=None (the paper's many-to-one MCF), fewer "
+            "nodes, or a smaller c_unmatched"
+        )
     cost_r = chat[rows] * w + r[rows]  # [R, N]
     big = np.where(okr, cost_r, np.inf)[:, col_of]  # [R, T]
     sink = np.full((nr, nr), np.inf)
@@ -205,7 +171,7 @@ def _mcf_core(
     sample without numba, go through :func:`_mcf_numpy`. Both give the same
     matches (same arithmetic on the same integer costs).
     """
-    _check_params(tau, k, max_iter, cap_max, lam)
+    check_params(tau, k, max_iter, cap_max, lam)
     b, m, n = p.shape
     args = (tau, k, c_unmatched, lam, max_iter, cap_max)
     if not USE_JIT or m == 0 or n == 0 or k == 0:
@@ -363,11 +329,11 @@ def mcf_single(
     P: np.ndarray,
     pos0: np.ndarray,
     pos1: np.ndarray,
-    tau: float = 0.3,
-    k: int = 5,
-    c_unmatched: float = 2.0,
-    lam: float = 1.0,
-    max_iter: int = 5,
+    tau: float = TAU,
+    k: int = TOP_K,
+    c_unmatched: float = C_UNMATCHED,
+    lam: float = LAM,
+    max_iter: int = MAX_ITER,
     cap_max: int | None = None,
 ) -> np.ndarray:
     """Iterative min-cost-flow matches of one problem (see the module docstring).
@@ -404,11 +370,11 @@ def mcf(
     scores: torch.Tensor,
     pos0: torch.Tensor,
     pos1: torch.Tensor,
-    tau: float = 0.3,
-    k: int = 5,
-    c_unmatched: float = 2.0,
-    lam: float = 1.0,
-    max_iter: int = 5,
+    tau: float = TAU,
+    k: int = TOP_K,
+    c_unmatched: float = C_UNMATCHED,
+    lam: float = LAM,
+    max_iter: int = MAX_ITER,
     cap_max: int | None = None,
     mask0: torch.Tensor | None = None,
     mask1: torch.Tensor | None = None,

@@ -45,7 +45,7 @@ def _distances(pos: np.ndarray, mask: np.ndarray, out: np.ndarray) -> None:
 
 def priority(i: int, j: int, tie_span: int) -> float:
     """Tie-break priority ``1 + tie_span * j + h(i, j)`` (the hash of
-    :func:`sga.allocators.flow.tiebreak_of`, in uint64 arithmetic)."""
+    :func:`sga.allocators.problem.tiebreak_of`, in uint64 arithmetic)."""
     mask = np.uint64(0xFFFFFFFF)
     x = (
         np.uint64(i) * np.uint64(0x9E3779B1)

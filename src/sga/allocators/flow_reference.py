@@ -2,8 +2,9 @@
 
 Written straight from the paper's definition (Sec. 4.1) in plain Python loops, to be
 the oracle of the fast solver :mod:`sga.allocators.flow`. It shares only the
-*problem definition* with it: the integer cost grid ``COST_SCALE`` and the fixed
-tie-break priorities (see the :mod:`sga.allocators.flow` docstring). Slow: use it for
+*problem definition* with it (:mod:`sga.allocators.problem`: the integer cost
+grid ``COST_SCALE`` and the fixed tie-break priorities) and imports nothing from
+the fast solver. Slow: use it for
 tests and benchmarks, not for evaluation.
 """
 
@@ -14,7 +15,17 @@ import math
 import networkx as nx
 import numpy as np
 
-from sga.allocators.flow import COST_SCALE, P_EPS, _check_params, tiebreak_priority
+from sga.allocators.problem import (
+    C_UNMATCHED,
+    COST_SCALE,
+    LAM,
+    MAX_ITER,
+    P_EPS,
+    TAU,
+    TOP_K,
+    check_params,
+    tiebreak_priority,
+)
 
 
 def solve_flow_networkx(
@@ -69,11 +80,11 @@ def mcf_networkx(
     P: np.ndarray,
     pos0: np.ndarray,
     pos1: np.ndarray,
-    tau: float = 0.3,
-    k: int = 5,
-    c_unmatched: float = 2.0,
-    lam: float = 1.0,
-    max_iter: int = 5,
+    tau: float = TAU,
+    k: int = TOP_K,
+    c_unmatched: float = C_UNMATCHED,
+    lam: float = LAM,
+    max_iter: int = MAX_ITER,
     cap_max: int | None = None,
 ) -> np.ndarray:
     """Iterative min-cost flow of one problem, solved with networkx (reference).
@@ -92,7 +103,7 @@ def mcf_networkx(
     Returns:
         matches0 `[M]` int64: index into graph 1 or -1.
     """
-    _check_params(tau, k, max_iter, cap_max, lam)
+    check_params(tau, k, max_iter, cap_max, lam)
     p = np.asarray(P, dtype=np.float64).tolist()
     m = len(p)
     n = int(np.asarray(P).shape[1]) if np.asarray(P).ndim == 2 else 0

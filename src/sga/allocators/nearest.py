@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import torch
 
+MNN_THRESHOLD = 0.2  # the paper's MNN threshold for H models (L models: 0.1)
+
 
 @torch.no_grad()
 def mnn(

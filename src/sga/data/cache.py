@@ -27,7 +27,7 @@ from torch_geometric.data import Batch
 from sga.data.errors import DataError
 from sga.data.io import atomic_write, check_sample, load_scannet_sg_pickle, read_json
 from sga.data.pair import GraphPair
-from sga.data.scene_graph import knn_edges
+from sga.data.scene_graph import KNN_K, KNN_MAX_DIST, knn_edges
 
 CACHE_VERSION = 1
 FEATURE_DTYPE = np.float16  # vl / text features: halves the cache, ample precision
@@ -435,8 +435,8 @@ def build_cache(
     sources: Sequence[SourceFile],
     cache_dir: str | os.PathLike,
     scale: float,
-    k: int = 4,
-    max_dist: float | None = 3.0,
+    k: int = KNN_K,
+    max_dist: float | None = KNN_MAX_DIST,
     progress: bool = True,
 ) -> list[Path]:
     """Convert `sources` into shards under `cache_dir`; reuse shards already built.

@@ -17,6 +17,7 @@ from torch.utils.data import DataLoader, Dataset, Sampler
 from sga.data.cache import PairCache, SourceFile, build_cache
 from sga.data.errors import DataError
 from sga.data.io import read_meta_data
+from sga.data.scene_graph import KNN_K, KNN_MAX_DIST
 
 SPLITS = ("training", "validation", "test")
 _NAME = re.compile(r"data_list_(?P<kind>[a-z]+)_matching_(?P<a>\d+)_(?P<b>\d+)\.pkl$")
@@ -155,8 +156,8 @@ class ScanNetSGDataModule(L.LightningDataModule):
         num_workers: int = 0,
         persistent_workers: bool = False,
         pin_memory: bool = False,
-        k: int = 4,
-        max_dist: float | None = 3.0,
+        k: int = KNN_K,
+        max_dist: float | None = KNN_MAX_DIST,
         vl_dim: int = 256,
         text_dim: int = 384,
         cache_dir: str | None = None,

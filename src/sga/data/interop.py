@@ -26,7 +26,7 @@ import numpy as np
 import torch
 
 from sga.data.errors import DataError
-from sga.data.scene_graph import SceneGraph, knn_edges
+from sga.data.scene_graph import KNN_K, KNN_MAX_DIST, SceneGraph, knn_edges
 
 FEATURES = ("pos", "size", "rot", "vl", "text")
 
@@ -285,7 +285,9 @@ def write_scene_graph(graph: SceneGraph, path: str | os.PathLike) -> None:
 # PyTorch Geometric
 
 
-def to_pyg(graph: SceneGraph, k: int = 4, max_dist: float | None = 3.0) -> Any:
+def to_pyg(
+    graph: SceneGraph, k: int = KNN_K, max_dist: float | None = KNN_MAX_DIST
+) -> Any:
     """One graph as `torch_geometric.data.Data` (float32).
 
     Fields: `pos` `[N, 3]`, `x` `[N, Dv + Dt]` (vl and text concatenated, the
@@ -326,8 +328,8 @@ def to_graph_pair(
     graph0: SceneGraph,
     graph1: SceneGraph,
     matches0: torch.Tensor | np.ndarray | None = None,
-    k: int = 4,
-    max_dist: float | None = 3.0,
+    k: int = KNN_K,
+    max_dist: float | None = KNN_MAX_DIST,
 ) -> Any:
     """A :class:`~sga.data.pair.GraphPair` of two graphs (kNN edges built here).
 

@@ -17,7 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from sga.data.errors import DataError
-from sga.data.scene_graph import SceneGraph
+from sga.data.scene_graph import KNN_K, KNN_MAX_DIST, SceneGraph
 from sga.geometry.graph import graph_from_instances, instance_clouds, max_extent
 from sga.geometry.pointcloud import as_points
 
@@ -177,8 +177,8 @@ def frame_graph(
     min_points: int = 10,
     voxel: float = 0.02,
     text: bool = True,
-    k: int = 4,
-    max_dist: float | None = 3.0,
+    k: int = KNN_K,
+    max_dist: float | None = KNN_MAX_DIST,
     cell: int = 16,
     depth_tol: float = 0.1,
 ) -> tuple[SceneGraph, np.ndarray | None, dict[int, np.ndarray]]:

@@ -18,7 +18,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from sga.data.scene_graph import SceneGraph
+from sga.data.scene_graph import KNN_K, KNN_MAX_DIST, SceneGraph
 from sga.geometry.graph import graph_from_instances
 from sga.geometry.pointcloud import as_points, voxel_downsample, voxel_iou
 
@@ -175,8 +175,8 @@ def fuse_instances(
 def fused_graph(
     instances: Sequence[Instance],
     *,
-    k: int = 4,
-    max_dist: float | None = 3.0,
+    k: int = KNN_K,
+    max_dist: float | None = KNN_MAX_DIST,
     extent: float | None = None,
     meta: dict | None = None,
 ) -> SceneGraph:

@@ -15,7 +15,7 @@ import numpy as np
 import torch
 
 from sga.data.errors import DataError
-from sga.data.scene_graph import SceneGraph
+from sga.data.scene_graph import KNN_K, KNN_MAX_DIST, SceneGraph
 from sga.geometry.pointcloud import as_points, clean_instance, pca_obb
 
 #: Skip reasons counted in `graph.meta["skipped"]`.
@@ -96,8 +96,8 @@ def graph_from_instances(
     *,
     extent: float | None = None,
     text: bool = True,
-    k: int = 4,
-    max_dist: float | None = 3.0,
+    k: int = KNN_K,
+    max_dist: float | None = KNN_MAX_DIST,
     min_extent: float = 0.02,
     skipped: Mapping[str, list[str]] | None = None,
     meta: Mapping | None = None,
@@ -196,8 +196,8 @@ def graph_from_labelled_points(
     dbscan_eps: float = 0.1,
     min_points: int = 10,
     text: bool = True,
-    k: int = 4,
-    max_dist: float | None = 3.0,
+    k: int = KNN_K,
+    max_dist: float | None = KNN_MAX_DIST,
     return_points: bool = False,
     meta: Mapping | None = None,
 ) -> SceneGraph | tuple[SceneGraph, dict[str, np.ndarray]]:

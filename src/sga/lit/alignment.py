@@ -12,6 +12,7 @@ from torch import Tensor, nn
 from torch_geometric.data import Batch
 
 from sga.allocators import mnn
+from sga.allocators.nearest import MNN_THRESHOLD
 from sga.checkpoint import read_checkpoint, stamp, state_dict
 from sga.lit._checkpoint import CheckedLoad, data_config, load_rng, save_rng
 from sga.metrics import MatchingMetrics
@@ -91,7 +92,7 @@ class AlignmentModule(CheckedLoad, L.LightningModule):
         loss: nn.Module,
         optimizer: OptimizerCallable = _adamw,
         scheduler: LRSchedulerCallable | None = None,
-        mnn_threshold: float = 0.2,
+        mnn_threshold: float = MNN_THRESHOLD,
         init_from: str | None = None,
     ) -> None:
         super().__init__()
