@@ -12,21 +12,13 @@ from torch import Tensor, nn
 from sga.allocators import mcf, mnn
 from sga.data.pair import GraphPair, collate
 from sga.data.scene_graph import knn_edges
+from sga.data.scene_ids import database_rows, room_of, scene_ids
 from sga.lit import PairModel
+from sga.metrics.retrieval import ranks, recall_at_k
 from sga.models import DGSAEncoder, LightGlue3D, SceneEmbedding
 from sga.models.matchers import dual_softmax_with_dustbin
-from sga.retrieval import (
-    SceneRetrievalModel,
-    build_database,
-    database_rows,
-    graphs_of_batch,
-    match_scores,
-    ranks,
-    recall_at_k,
-    rerank,
-    room_of,
-    scene_ids,
-)
+from sga.models.retrieval import SceneRetrievalModel, graphs_of_batch
+from sga.pipelines.retrieval import build_database, match_scores, rerank
 
 
 # -- Recall@K -------------------------------------------------------------------
@@ -306,7 +298,7 @@ def _save_checkpoints(tmp: Path) -> tuple[Path, Path]:
         },
         a,
     )  # fmt: skip
-    from sga.retrieval import build_retrieval_model
+    from sga.pipelines.retrieval import build_retrieval_model
 
     r_cfg = {
         "encoder": enc,
@@ -377,7 +369,7 @@ def test_cli_writes_paper_tables(tmp_path):
 def test_an_equal_encoder_is_shared_and_gives_the_same_retrieval():
     import copy
 
-    from sga.retrieval import share_encoder
+    from sga.pipelines.retrieval import share_encoder
 
     torch.manual_seed(0)
     enc = DGSAEncoder(heads=2, layers=1, width=16, out_dim=16, vl_dim=8, text_dim=2)

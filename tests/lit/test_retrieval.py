@@ -10,11 +10,13 @@ import pytest
 import torch
 
 from sga.data.datamodule import ScanNetSGDataModule
+from sga.data.scene_ids import scene_ids
 from sga.lit import AlignmentModule, RetrievalModule
 from sga.lit.callbacks import LossHistory
 from sga.losses import AssignmentNLLLoss, TripletLoss
+from sga.metrics.retrieval import recall_at_k
 from sga.models import DGSAEncoder, LightGlue3D, SceneEmbedding
-from sga.retrieval import collect, load_retrieval_model, recall_at_k, scene_ids
+from sga.pipelines.retrieval import collect, load_retrieval_model
 
 W = 32  # small width keeps the CPU tests quick
 

@@ -11,15 +11,12 @@ from torch import Tensor, nn
 from torch_geometric.data import Batch
 
 from sga.checkpoint import stamp
+from sga.data.scene_ids import database_rows, scene_ids
 from sga.lit._checkpoint import CheckedLoad, data_config, load_rng, save_rng
 from sga.lit.alignment import _adamw, _is_plain, load_prefixed_state
 from sga.losses.triplet import TripletLoss
-from sga.retrieval import (
-    SceneRetrievalModel,
-    database_rows,
-    recall_at_k,
-    scene_ids,
-)
+from sga.metrics.retrieval import recall_at_k
+from sga.models.retrieval import SceneRetrievalModel
 
 
 class RetrievalModule(CheckedLoad, L.LightningModule):
@@ -30,7 +27,7 @@ class RetrievalModule(CheckedLoad, L.LightningModule):
     a different scene (pairs of one scene share its scan graph and are never
     negatives of each other; what "scene" means is `level`). Validation:
     Recall@K of the frame queries against a database with one scan graph per
-    scene (see :func:`sga.retrieval.database_rows`) built from the whole
+    scene (see :func:`sga.data.scene_ids.database_rows`) built from the whole
     validation split, logged as `val/recall@1`, ..., and the triplet loss as
     `val/loss` (DDP: gathered over ranks before the recall is computed).
 
@@ -200,8 +197,9 @@ class RetrievalModule(CheckedLoad, L.LightningModule):
 
     # -- checkpoints ----------------------------------------------------------
     def on_save_checkpoint(self, checkpoint: dict[str, Any]) -> None:
-        """Store the plain model config for :func:`sga.retrieval.load_retrieval_model`
-        and the torch RNG state (resumed runs draw the same dropout masks)."""
+        """Store the plain model config (read by
+        :func:`sga.pipelines.retrieval.load_retrieval_model`) and the torch RNG
+        state (resumed runs draw the same dropout masks)."""
         save_rng(checkpoint)
         stamp(checkpoint)
         hp = self.hparams

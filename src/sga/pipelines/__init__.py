@@ -1,0 +1,1 @@
+"""Workflows as library functions (no argparse): the commands are thin wrappers."""

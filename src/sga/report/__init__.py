@@ -1,0 +1,1 @@
+"""The paper's tables (Markdown) and plots."""
