@@ -8,8 +8,9 @@ import os
 import pytest
 
 from sga.evaluate import main as evaluate
-from sga.evaluate import markdown, size_bins
 from sga.fit import main as fit
+from sga.pipelines.evaluation import size_bins
+from sga.report.tables import matching_tables_markdown as markdown
 
 SMALL = [
     "--model.init_args.encoder.init_args.width=64",
@@ -69,7 +70,7 @@ def test_markdown_marks_the_best_value_per_column():
 
 
 def test_many_to_one_table_lists_only_groups_with_such_nodes():
-    from sga.evaluate import m2o_markdown
+    from sga.report.tables import m2o_markdown
 
     res = {
         "self": {

@@ -19,6 +19,7 @@ from typing import Any
 import numpy as np
 
 from sga.data.scene_graph import SceneGraph
+from sga.report.tables import matching_tables_markdown
 
 COLOURS = {
     "correct": "tab:green",
@@ -244,10 +245,9 @@ def load_results(path: str | os.PathLike) -> dict[str, dict[str, dict[str, float
 
 
 def results_markdown(results: Mapping[str, Mapping[str, Mapping[str, float]]]) -> str:
-    """The paper's tables (:func:`sga.evaluate.markdown`) of {group: {method: m}}."""
-    from sga.evaluate import markdown
-
-    return markdown(
+    """The paper's tables (:func:`sga.report.tables.matching_tables_markdown`) of
+    {group: {method: m}}."""
+    return matching_tables_markdown(
         {g: {n: {"metrics": m} for n, m in ms.items()} for g, ms in results.items()}
     )
 

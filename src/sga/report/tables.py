@@ -1,8 +1,11 @@
-"""The paper's tables as Markdown."""
+"""The paper's tables as Markdown: matching (per test group, many-to-one, frame size,
+models) and retrieval (Tables 7-8)."""
 
 from __future__ import annotations
 
 from typing import Any
+
+import numpy as np
 
 
 def retrieval_tables_markdown(results: dict[str, dict[str, Any]]) -> str:
@@ -39,4 +42,108 @@ def retrieval_tables_markdown(results: dict[str, dict[str, Any]]) -> str:
             "",
             f"{first['queries']} queries, database of {first['database']} scan graphs.",
         ]
+    return "\n".join(lines) + "\n"
+
+
+GROUP_TITLES = {
+    "self": "F2S Self Scan Group (Simple)",
+    "cross": "F2S Cross Scan Group (Medium)",
+    "open_vocab": "F2S Open-Vocabulary Group (Difficult)",
+    "subscan": "Subscan-to-subscan (S2S)",
+}
+
+
+COLUMNS = (("accuracy", "Acc"), ("precision", "Pr"), ("recall", "Re"), ("f1", "F1"))
+
+
+def matching_tables_markdown(results: dict[str, dict[str, dict]]) -> str:
+    """The paper's tables: one per test group, best value per column in bold."""
+    lines = []
+    for group, methods in results.items():
+        lines += [
+            f"### {GROUP_TITLES.get(group, group)}",
+            "",
+            "| Method | Acc ↑ | Pr ↑ | Re ↑ | F1 ↑ | ms/pair ↓ |",
+            "|---|---|---|---|---|---|",
+        ]
+        best = {k: max(m["metrics"][k] for m in methods.values()) for k, _ in COLUMNS}
+        for name, m in methods.items():
+            cells = []
+            for k, _ in COLUMNS:
+                v = m["metrics"][k]
+                cells.append(f"**{v:.3f}**" if np.isclose(v, best[k]) else f"{v:.3f}")
+            lines.append(
+                f"| {name} | "
+                + " | ".join(cells)
+                + f" | {m['metrics']['ms_per_pair']:.2f} |"
+            )
+        lines.append("")
+    return "\n".join(lines) + "\n"
+
+
+def m2o_markdown(results: dict[str, dict[str, dict]]) -> str:
+    """Recall on the many-to-one subset (frame nodes sharing a scan node)."""
+    rows = [
+        (g, n, m["metrics"])
+        for g, ms in results.items()
+        for n, m in ms.items()
+        if m["metrics"].get("m2o_n_samples", 0) > 0
+    ]
+    if not rows:
+        return ""
+    lines = [
+        "### Many-to-one subset",
+        "",
+        "| Group | Method | M2O recall ↑ | M2O F1 ↑ | samples |",
+        "|---|---|---|---|---|",
+    ]
+    lines += [
+        f"| {g} | {n} | {m['m2o_recall']:.3f} | {m['m2o_f1']:.3f} | "
+        f"{int(m['m2o_n_samples'])} |"
+        for g, n, m in rows
+    ]
+    return "\n".join(lines) + "\n\n"
+
+
+def size_markdown(by_size: dict[str, dict[str, list[dict]]]) -> str:
+    """F1 per graph-0 size bin (`{group: {method: size_bins(...)}}`, F2S groups):
+    where small frames are lost or won."""
+    lines = []
+    for group, bins in by_size.items():
+        if not bins:
+            continue
+        first = next(iter(bins.values()))
+        lines += [
+            f"### F1 by frame size: {GROUP_TITLES.get(group, group)}",
+            "",
+            "| Method | "
+            + " | ".join(f"{b['nodes']} nodes ({b['samples']})" for b in first)
+            + " |",
+            "|---|" + "---|" * len(first),
+        ]
+        for name, bs in bins.items():
+            lines.append(
+                f"| {name} | " + " | ".join(f"{b['f1']:.3f}" for b in bs) + " |"
+            )
+        lines.append("")
+    return "\n".join(lines) + "\n" if lines else ""
+
+
+def models_markdown(infos: dict[str, dict]) -> str:
+    """Parameter count and training time per epoch of each checkpoint."""
+    if not infos:
+        return ""
+    lines = [
+        "### Models",
+        "",
+        "| Model | Params (M) | Train time / epoch (s) | Pairs / epoch |",
+        "|---|---|---|---|",
+    ]
+    for name, i in infos.items():
+        t = i.get("train_epoch_time_s")
+        lines.append(
+            f"| {name} | {i['params_m']:.2f} | "
+            f"{'-' if t is None else f'{t:.0f}'} | "
+            f"{i.get('train_pairs_per_epoch') or '-'} |"
+        )
     return "\n".join(lines) + "\n"

@@ -1,0 +1,359 @@
+"""Evaluation of checkpoints and zero-shot baselines on the test groups.
+
+B: pairs, M/N: nodes of graph 0/1. Library functions: tuning on validation
+(Optuna), per-group metrics, F1 by frame size; ``python -m sga.evaluate`` is the
+command around :func:`run_evaluation`.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from collections.abc import Callable, Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from sga.aligner import Aligner
+from sga.allocators import allocate
+from sga.allocators.dispatch import DEFAULT_PARAMS as ALLOCATOR_DEFAULTS
+from sga.baselines import default_threshold, run_baseline
+from sga.data.datamodule import ScanNetSGDataModule
+from sga.data.io import atomic_write, write_json
+from sga.data.pair import dense_batch
+from sga.metrics import MatchingMetrics
+from sga.metrics.matching import matching_metrics_per_sample
+from sga.report.plots import overlap_plot, radar_plot
+from sga.report.tables import (
+    m2o_markdown,
+    matching_tables_markdown,
+    models_markdown,
+    size_markdown,
+)
+
+BASELINES = {
+    "vlm": "VLM CosSim",
+    "bert": "Bert CosSim",
+    "vlm_bert": "VLM+Bert CosSim",
+    "roman": "ROMAN-style",
+}
+
+
+SIZE_BINS = ((0, 2), (3, 3), (4, 5), (6, 8), (9, None))  # nodes of graph 0
+
+
+Method = Callable[[Any, dict[str, torch.Tensor]], torch.Tensor]
+
+
+def baseline_method(name: str, **params: Any) -> Method:
+    """A zero-shot baseline as `(batch, dense) -> matches0 [B, M]`."""
+    return lambda batch, dense: run_baseline(name, dense, **params)
+
+
+def _allocate(alloc: str, s: torch.Tensor, d: dict, params: dict) -> torch.Tensor:
+    return allocate(alloc, s, d["pos0"], d["pos1"], d["mask0"], d["mask1"], **params)
+
+
+def _study(study_dir: Path, name: str) -> Any:
+    """A saved, reusable Optuna study maximising F1 (`study_dir/optuna.db`)."""
+    import optuna
+
+    optuna.logging.set_verbosity(optuna.logging.WARNING)
+    study_dir.mkdir(parents=True, exist_ok=True)
+    return optuna.create_study(
+        study_name=name,
+        direction="maximize",
+        storage=f"sqlite:///{study_dir / 'optuna.db'}",
+        load_if_exists=True,
+        sampler=optuna.samplers.TPESampler(seed=0),
+    )
+
+
+def _optimize(study: Any, objective: Callable, n_trials: int) -> dict:
+    """Run the trials a reused study still lacks; return the best parameters."""
+    remaining = max(n_trials - len(study.trials), 0)
+    if remaining:
+        study.optimize(objective, n_trials=remaining)
+    return dict(study.best_params)
+
+
+def _f1(preds: list[tuple[torch.Tensor, dict]]) -> float:
+    """Mean per-sample F1 of `(matches0, dense)` pairs."""
+    m = MatchingMetrics()
+    for pred, d in preds:
+        m.update(pred, d["matches0"], d["mask0"])
+    return float(m.compute()["f1"])
+
+
+def tune_allocators(
+    model: torch.nn.Module,
+    batches: list,
+    allocators: list[str],
+    n_trials: int,
+    study_dir: Path,
+    name: str,
+    defaults: dict[str, dict],
+) -> dict[str, dict]:
+    """Optuna search of the allocator parameters for F1 on validation `batches`.
+
+    The model runs once per validation batch; trials re-run only the allocator.
+    MNN: the threshold; MCF: tau, c_unmatched and lambda (k, max_iter as paper).
+    """
+    with torch.no_grad():
+        cached = []
+        for batch in batches:
+            out, d = model(batch)
+            cached.append((out["log_assignment"].exp(), d))
+    best = {}
+    for alloc in allocators:
+        study = _study(study_dir, f"{name}-{alloc}")
+        if not study.trials:
+            study.enqueue_trial(defaults[alloc])
+
+        def objective(trial: Any, alloc: str = alloc) -> float:
+            if alloc == "mnn":
+                params = {"threshold": trial.suggest_float("threshold", 0.01, 0.9)}
+            else:
+                params = {
+                    "tau": trial.suggest_float("tau", 0.01, 0.9),
+                    "c_unmatched": trial.suggest_float("c_unmatched", 0.1, 5.0),
+                    "lam": trial.suggest_float("lam", 0.0, 3.0),
+                }
+            return _f1([(_allocate(alloc, s, d, params), d) for s, d in cached])
+
+        best[alloc] = _optimize(study, objective, n_trials)
+    return best
+
+
+def load_checkpoint(ckpt: str) -> tuple[Any, dict[str, Any]]:
+    """An :class:`~sga.aligner.Aligner` and its info (name from the run folder,
+    parameter count, training time per epoch when the checkpoint recorded it)."""
+
+    aligner = Aligner.load(ckpt)
+    path = Path(ckpt)
+    name = (
+        f"{path.parents[2].name}/{path.parents[1].name}"
+        if path.parent.name == "checkpoints"
+        else path.stem
+    )
+    info = {
+        "params_m": sum(p.numel() for p in aligner.model.parameters()) / 1e6,
+        "train_epoch_time_s": aligner.config.get("train_epoch_time_s"),
+        "train_pairs_per_epoch": aligner.config.get("train_pairs_per_epoch"),
+        "name": name,
+    }
+    return aligner, info
+
+
+def model_methods(
+    aligner: Any,
+    name: str,
+    allocators: list[str],
+    params: dict[str, dict] | None = None,
+) -> dict[str, Method]:
+    """An aligner's model with each allocator (time per pair includes the forward)."""
+    model = aligner.model
+    params = params or {}
+
+    def scores(batch: Any) -> tuple:
+        # no caching across allocators: each method's time includes the forward
+        with torch.no_grad():
+            out, dense = model(batch)
+        return out["log_assignment"].exp(), dense
+
+    def make(alloc: str) -> Method:
+        p = params.get(
+            alloc, {"threshold": aligner.mnn_threshold} if alloc == "mnn" else {}
+        )
+
+        def run(batch: Any, _dense: dict) -> torch.Tensor:
+            s, d = scores(batch)
+            return _allocate(alloc, s, d, p)
+
+        return run
+
+    return {f"{name} + {a.upper()}": make(a) for a in allocators}
+
+
+def evaluate_loader(methods: dict[str, Method], loader: Any) -> dict[str, dict]:
+    """Metrics, per-sample F1/accuracy (with overlap ratio) and time per method."""
+    metrics = {name: MatchingMetrics() for name in methods}
+    per_sample: dict[str, dict[str, list]] = {
+        n: {"f1": [], "accuracy": [], "overlap": [], "n0": []} for n in methods
+    }
+    elapsed = dict.fromkeys(methods, 0.0)
+    n_pairs = 0
+    for batch in loader:
+        dense = dense_batch(batch)
+        n_pairs += batch.num_graphs
+        for name, fn in methods.items():
+            t = time.perf_counter()
+            pred = fn(batch, dense)
+            elapsed[name] += time.perf_counter() - t
+            metrics[name].update(pred, dense["matches0"], dense["mask0"])
+            ps = matching_metrics_per_sample(pred, dense["matches0"], dense["mask0"])
+            per_sample[name]["f1"] += ps["f1"].tolist()
+            per_sample[name]["accuracy"] += ps["accuracy"].tolist()
+            per_sample[name]["overlap"] += batch.overlap_ratio.tolist()
+            per_sample[name]["n0"] += dense["mask0"].sum(1).tolist()
+    out = {}
+    for name in methods:
+        vals = {k: float(v) for k, v in metrics[name].compute().items()}
+        vals["ms_per_pair"] = 1e3 * elapsed[name] / max(n_pairs, 1)
+        out[name] = {"metrics": vals, "per_sample": per_sample[name]}
+    return out
+
+
+def tune_threshold(
+    name: str, dense: list[dict], n_trials: int, study_dir: Path
+) -> float:
+    """Optuna search of a baseline's threshold for F1 on validation `dense`
+    batches (outputs of :func:`sga.data.pair.dense_batch`; saved study)."""
+
+    study = _study(study_dir, f"baseline-{name}")
+
+    def objective(trial: Any) -> float:
+        thr = trial.suggest_float("threshold", 0.0, 1.0)
+        return _f1([(run_baseline(name, d, threshold=thr), d) for d in dense])
+
+    return float(_optimize(study, objective, n_trials)["threshold"])
+
+
+def _bin_label(lo: int, hi: int | None) -> str:
+    if hi is None:
+        return f"{lo}+"
+    return f"≤{hi}" if lo == 0 else f"{lo}" if lo == hi else f"{lo}-{hi}"
+
+
+def size_bins(per_sample: dict[str, list]) -> list[dict]:
+    """Mean per-sample F1 and sample count per bin of graph-0 size (SIZE_BINS)."""
+    n0 = np.asarray(per_sample["n0"], dtype=np.int64)
+    f1 = np.asarray(per_sample["f1"], dtype=np.float64)
+    out = []
+    for lo, hi in SIZE_BINS:
+        sel = n0 >= lo if hi is None else (n0 >= lo) & (n0 <= hi)
+        out.append(
+            {
+                "nodes": _bin_label(lo, hi),
+                "samples": int(sel.sum()),
+                "f1": float(f1[sel].mean()) if sel.any() else float("nan"),
+            }
+        )
+    return out
+
+
+def _chain(loaders: list) -> list:
+    return [b for loader in loaders for b in loader]
+
+
+@torch.no_grad()
+def run_evaluation(
+    ckpts: Sequence[str],
+    out: str | Path = "runs/eval",
+    data_root: str | None = None,
+    task: str = "f2s",
+    baselines: Sequence[str] = tuple(BASELINES),
+    allocators: Sequence[str] = ("mnn", "mcf"),
+    tune_trials: int = 20,
+    max_pairs: int | None = None,
+    batch_size: int = 64,
+    split: str = "test",
+    command: str = "sga.pipelines.evaluation.run_evaluation",
+) -> tuple[dict, str]:
+    """Evaluate checkpoints and baselines; write results.md/json (and plots) in `out`.
+
+    Baseline thresholds and (with ``tune_trials > 0``) the models' allocator
+    parameters are tuned with Optuna on validation; `split` is reported.
+
+    Returns:
+        The summary `{group: {method: metrics}}` and the Markdown tables.
+
+    Raises:
+        DataError: unreadable or untrusted checkpoints or data.
+    """
+
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    dm = ScanNetSGDataModule(
+        root=data_root,
+        task=task,
+        batch_size=batch_size,
+        max_eval_pairs=max_pairs,
+    )
+    dm.prepare_data()
+    dm.setup("test")
+    thresholds = {}
+    val_loaders = dm.val_dataloader()
+    val_batches = _chain(val_loaders) if tune_trials > 0 else []
+    val_dense = [dense_batch(b) for b in val_batches]
+    for b in baselines:
+        thresholds[b] = (
+            tune_threshold(b, val_dense, tune_trials, out / "studies")
+            if tune_trials > 0
+            else default_threshold(b)
+        )
+    methods: dict[str, Method] = {
+        BASELINES[b]: baseline_method(b, threshold=thresholds[b]) for b in baselines
+    }
+    infos, alloc_params = {}, {}
+    defaults = ALLOCATOR_DEFAULTS
+    for ckpt in ckpts:
+        aligner, info = load_checkpoint(ckpt)
+        name = info["name"]
+        if tune_trials > 0:
+            alloc_params[name] = tune_allocators(
+                aligner.model,
+                val_batches,
+                allocators,
+                tune_trials,
+                out / "studies",
+                name,
+                defaults,
+            )
+        methods.update(model_methods(aligner, name, allocators, alloc_params.get(name)))
+        infos[name] = info
+    results = {}
+    loaders = dm.test_dataloader() if split == "test" else val_loaders
+    for name, loader in zip(dm.group_names(split), loaders):
+        results[name] = evaluate_loader(methods, loader)
+        print(f"evaluated {name}: {len(loader.dataset)} pairs", flush=True)
+    by_size = {
+        g: {n: size_bins(m["per_sample"]) for n, m in ms.items()}
+        for g, ms in results.items()
+        if g != "subscan"
+    }
+    md = (
+        matching_tables_markdown(results)
+        + m2o_markdown(results)
+        + size_markdown(by_size)
+        + models_markdown(infos)
+    )
+    header = (
+        f"# Evaluation\n\ncommand: `{command}`\n\n"
+        f"data: {dm.data_root}\n\nbaseline thresholds (Optuna on validation,"
+        f" {tune_trials} trials): "
+        f"{json.dumps({k: round(v, 3) for k, v in thresholds.items()})}\n\n"
+        f"allocator parameters: {json.dumps(alloc_params)}\n\n"
+    )
+    with atomic_write(out / "results.md", "w") as f:
+        f.write(header + md)
+    summary = {g: {n: m["metrics"] for n, m in ms.items()} for g, ms in results.items()}
+    write_json(
+        out / "results.json",
+        {
+            "thresholds": thresholds,
+            "allocator_params": alloc_params,
+            "models": infos,
+            "results": summary,
+            "f1_by_frame_size": by_size,
+            "data_root": str(dm.data_root),
+        },
+    )
+    if "subscan" in results:
+        overlap_plot(results["subscan"], out / "s2s_overlap.png")
+    if infos:
+        group = "cross" if "cross" in results else next(iter(results))
+        radar_plot(results[group], infos, out / "radar.png")
+    return summary, md
