@@ -22,7 +22,7 @@ import torch  # noqa: E402
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from common import median_time, save  # noqa: E402
 from sga.allocators import mcf, mcf_networkx, mcf_single, mnn  # noqa: E402
-from sga.baselines import roman_baseline  # noqa: E402
+from sga.models.baselines import roman_baseline  # noqa: E402
 
 
 def problems(

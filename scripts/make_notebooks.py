@@ -80,7 +80,7 @@ if REAL_GRAPH.exists():
             "code",
             """\
 from sga.align import align
-from sga.baselines import run_baseline
+from sga.models.baselines import run_baseline
 from sga.data.datamodule import ScanNetSGDataModule
 from sga.data.interop import graphs_from_pair
 from sga.data.pair import collate, dense_batch

@@ -317,7 +317,10 @@ def test_demo_checkpoint_recovers_correspondences_and_transform(
         )
         doc = json.loads(out.read_text())
         if not trained:
-            continue  # a 2-batch model only exercises the code path
+            pytest.skip(
+                "no make demo checkpoint in runs/demo: the quality bound needs a "
+                "trained model (run make demo first); the code path ran"
+            )
         correct = sum(m["id_a"] == m["id_b"] for m in doc["matches"])
         assert correct >= 0.95 * n
         T = np.asarray(doc["transform_b_from_a"])

@@ -3,12 +3,15 @@
 from __future__ import annotations
 
 import json
-import os
 
 import pytest
 
+from sga.data.datamodule import ScanNetSGDataModule
+from sga.data.pair import dense_batch
 from sga.evaluate import main as evaluate
 from sga.fit import main as fit
+from sga.metrics import MatchingMetrics
+from sga.models.baselines import run_baseline
 from sga.pipelines.evaluation import size_bins
 from sga.report.tables import matching_tables_markdown as markdown
 
@@ -21,7 +24,8 @@ SMALL = [
 @pytest.fixture(scope="module")
 def tiny_ckpt(tmp_path_factory):
     d = tmp_path_factory.mktemp("eval")
-    os.environ["SGA_CACHE_DIR"] = str(d / "cache")
+    mp = pytest.MonkeyPatch()
+    mp.setenv("SGA_CACHE_DIR", str(d / "cache"))  # for the tests using this fixture
     fit(
         [
             "fit",
@@ -37,7 +41,8 @@ def tiny_ckpt(tmp_path_factory):
             f"--trainer.default_root_dir={d / 'run'}",
         ]
     )
-    return d, next((d / "run").rglob("last.ckpt"))
+    yield d, next((d / "run").rglob("last.ckpt"))
+    mp.undo()
 
 
 def test_markdown_marks_the_best_value_per_column():
@@ -123,6 +128,25 @@ def test_evaluate_writes_tables_for_checkpoint_and_baselines(tiny_ckpt):
     assert any(m.endswith("+ MNN") for m in methods)
     for m in summary["cross"].values():
         assert 0.0 <= m["f1"] <= 1.0 and m["ms_per_pair"] > 0
+    # the reported numbers are the metrics of the predictions, recomputed here
+    # independently for a baseline at its reported (tuned) threshold
+    doc = json.loads((out / "results.json").read_text())
+    dm = ScanNetSGDataModule(
+        root=str(d / "cache" / "synth-tiny-seed0"), task="f2s", max_eval_pairs=24
+    )
+    dm.prepare_data()
+    dm.setup("test")
+    thr = doc["thresholds"]["vlm_bert"]
+    for group, loader in zip(dm.group_names("test"), dm.test_dataloader()):
+        metric = MatchingMetrics()
+        for batch in loader:
+            dense = dense_batch(batch)
+            pred = run_baseline("vlm_bert", dense, threshold=thr)
+            metric.update(pred, dense["matches0"], dense["mask0"])
+        want = {k: float(v) for k, v in metric.compute().items()}
+        got = doc["results"][group]["VLM+Bert CosSim"]
+        for k in ("accuracy", "precision", "recall", "f1"):
+            assert got[k] == pytest.approx(want[k], abs=1e-6), (group, k)
     doc = json.loads((out / "results.json").read_text())
     assert doc["results"]["self"].keys() == summary["self"].keys()
     assert "**" in (out / "results.md").read_text()

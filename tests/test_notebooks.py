@@ -41,6 +41,7 @@ def test_notebooks_are_generated_and_have_no_outputs(tmp_path):
                 assert "def " not in cell.source and "class " not in cell.source
 
 
+@pytest.mark.slow  # a Jupyter kernel each, 20-40 s on two cores
 @pytest.mark.parametrize("path", NOTEBOOKS, ids=[p.stem for p in NOTEBOOKS])
 def test_notebook_executes(path, tmp_path, cache_dir, monkeypatch):
     monkeypatch.setenv("SGA_CACHE_DIR", str(cache_dir))

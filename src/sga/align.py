@@ -5,7 +5,7 @@ M/N: nodes of graph A (0) / B (1), C: candidate correspondences.
 Pipeline (:func:`align`):
 
 1. Matching. ``--zero-shot`` (default): VLM+Bert cosine, the best zero-shot method
-   of the paper (:mod:`sga.baselines`): the cosine of the concatenated,
+   of the paper (:mod:`sga.models.baselines`): the cosine of the concatenated,
    L2-normalised visual and text features; every node of A proposes its `topk`
    most similar nodes of B above `threshold` as candidates. ``--ckpt``:
    ``Aligner.load(ckpt).match(...)`` with the MCF or MNN allocator; its matches and
@@ -45,10 +45,13 @@ from typing import Any, Literal
 import numpy as np
 import torch
 
-from sga.baselines import default_threshold
 from sga.data.errors import DataError
+from sga.data.interop import read_scene_graph
+from sga.data.io import write_json
 from sga.data.scene_graph import SceneGraph
 from sga.geometry.rigid import apply, kabsch, ransac_rigid
+from sga.metrics.matching import matching_metrics_per_sample
+from sga.models.baselines import cosine_matrix, default_threshold, normalized_concat
 
 ZERO_SHOT_THRESHOLD = default_threshold("vlm_bert")  # VLM+Bert cosine
 TOPK = 3  # candidates per node of A
@@ -142,9 +145,9 @@ def _check_vl(graph: SceneGraph, dim: int | None, name: str) -> None:
 def zero_shot_similarity(graph0: SceneGraph, graph1: SceneGraph) -> torch.Tensor:
     """VLM+Bert cosine `[M, N]`: mean of the visual and the text cosines.
 
-    Uses the parts both graphs carry (see :func:`sga.baselines.normalized_concat`).
+    Uses the parts both graphs carry
+    (:func:`sga.models.baselines.normalized_concat`).
     """
-    from sga.baselines import cosine_matrix, normalized_concat
 
     parts0, parts1 = [], []
     for key in ("vl", "text"):
@@ -435,8 +438,6 @@ def ground_truth(
 
 def metrics(pred0: np.ndarray, gt0: np.ndarray) -> dict[str, float]:
     """Accuracy, precision, recall, F1 of one pair (:mod:`sga.metrics` definitions)."""
-    from sga.metrics.matching import matching_metrics_per_sample
-
     m = matching_metrics_per_sample(
         torch.as_tensor(pred0)[None], torch.as_tensor(gt0)[None]
     )
@@ -491,8 +492,6 @@ def to_json(
 
 
 def _read(path: str) -> SceneGraph:
-    from sga.data.interop import read_scene_graph
-
     g = read_scene_graph(path)
     g.meta.setdefault("source", str(path))
     return g
@@ -591,8 +590,6 @@ def main(argv: list[str] | None = None) -> int:
     doc = to_json(result, g0, g1, gt0 if has_gt else None)
     if args.ckpt:
         doc["checkpoint"] = str(args.ckpt)
-    from sga.data.io import write_json
-
     write_json(args.out, doc)
     if args.png:
         import matplotlib

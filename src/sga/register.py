@@ -4,7 +4,7 @@
 downstream registration (appendix "Downstream Task: Point Cloud Registration") on a
 dataset written by `python -m sga.build`: for every pair of the pair pickles, the
 instance correspondences of each *correspondence source* (ground truth, always; a
-zero-shot baseline of :mod:`sga.baselines`; a checkpoint through
+zero-shot baseline of :mod:`sga.models.baselines`; a checkpoint through
 :class:`sga.aligner.Aligner`) guide :func:`sga.geometry.register_with_instances`
 (`one2one_fpfh`, `cropped_fpfh`); the global methods (`points`, `fpfh`) ignore
 correspondences and run once per pair. Each estimate is scored against the
@@ -322,8 +322,8 @@ def load_pairs(
 
 def baseline_source(name: str, **params: Any) -> Source:
     """A zero-shot baseline (`vlm`, `bert`, `vlm_bert`, `roman`) as a source."""
-    from sga.baselines import BASELINES, run_baseline
     from sga.data.pair import collate, dense_batch
+    from sga.models.baselines import BASELINES, run_baseline
 
     if name not in BASELINES:
         raise ValueError(f"unknown baseline {name!r}; choose from {BASELINES}")
@@ -576,8 +576,8 @@ def markdown(summary: dict) -> str:
 
 def main(argv: Sequence[str] | None = None) -> dict:
     """Command-line entry point; returns the JSON document it writes."""
-    from sga.baselines import BASELINES
     from sga.data.io import atomic_write, write_json
+    from sga.models.baselines import BASELINES
 
     p = argparse.ArgumentParser(
         prog="python -m sga.register",

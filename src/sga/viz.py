@@ -18,6 +18,7 @@ from typing import Any
 
 import numpy as np
 
+from sga.data.io import atomic_write
 from sga.data.scene_graph import SceneGraph
 from sga.report.tables import matching_tables_markdown
 
@@ -177,8 +178,6 @@ def plot_matches(
 def save_figure(fig: Any, path: str | os.PathLike, dpi: int = 120) -> None:
     """Save a figure as PNG (atomically) and close it."""
     import matplotlib.pyplot as plt
-
-    from sga.data.io import atomic_write
 
     with atomic_write(path, "wb") as f:
         fig.savefig(f, format="png", dpi=dpi, bbox_inches="tight")

@@ -165,7 +165,7 @@ def solver(request, monkeypatch) -> str:
 
 
 def test_fast_equals_networkx_random_problems(solver) -> None:
-    _equivalence(10_000 if solver == "jit" else 2_000, seed=0)
+    _equivalence(2_000 if solver == "jit" else 500, seed=0)  # 50,000 in test-all
 
 
 def test_jit_flags_capacity_overflow_for_the_exact_solver(monkeypatch) -> None:

@@ -15,13 +15,40 @@ from sga.data.datamodule import ScanNetSGDataModule, discover
 from sga.data.pair import collate, dense_batch, flat_matches0
 
 
-def test_batch_equals_collate_of_single_pairs(fake_root, tmp_path):
+def _reference_pairs(srcs, scale: float) -> list:
+    """GraphPairs built straight from the pickles (independent of the cache):
+    positions and boxes times the scene scale, kNN edges by the scene-graph code."""
+    from sga.data.interop import to_graph_pair
+    from sga.data.io import check_sample
+    from sga.data.scene_graph import SceneGraph
+
+    pairs = []
+    for src in srcs:
+        for i, s in enumerate(pickle.loads(src.path.read_bytes())):
+            a = check_sample(s, src.path, i)
+            g = [
+                SceneGraph(
+                    ids=[str(j) for j in range(len(a[f"keypoints{side}"]))],
+                    names=[""] * len(a[f"keypoints{side}"]),
+                    pos=a[f"keypoints{side}"].astype(np.float64) * scale,
+                    vl=a[f"descriptors{side}"],
+                    text=a[f"text_embedding{side}"],
+                    size=a[f"bbox{side}"].astype(np.float64) * scale,
+                )
+                for side in "01"
+            ]
+            pairs.append(to_graph_pair(g[0], g[1], a["matches0"]))
+    return pairs
+
+
+def test_batch_equals_collate_of_pairs_built_from_the_pickles(fake_root, tmp_path):
     srcs = discover(fake_root)["training"]
     cache = PairCache(build_cache(srcs, tmp_path / "c", scale=10.0, progress=False))
     assert len(cache) == 60
     idx = [5, 44, 0, 21, 59, 5]
     fast = cache.batch(idx)
-    ref = collate([cache.get(i) for i in idx])
+    pairs = _reference_pairs(srcs, 10.0)
+    ref = collate([pairs[i] for i in idx])
     for key in (
         "pos0",
         "pos1",
@@ -36,7 +63,8 @@ def test_batch_equals_collate_of_single_pairs(fake_root, tmp_path):
         "pos1_batch",
         "pos0_ptr",
     ):
-        assert torch.equal(fast[key], ref[key]), key
+        tol = 2e-2 if key.startswith(("vl", "text")) else 1e-5  # float16 features
+        assert torch.allclose(fast[key].float(), ref[key].float(), atol=tol), key
     assert fast.group == ["cross", "subscan", "cross", "self", "subscan", "cross"]
     assert fast.num_graphs == 6
     # edges never cross pairs, and stay inside each graph's node range

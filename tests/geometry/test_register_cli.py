@@ -78,6 +78,7 @@ def test_ground_truth_maps_source_onto_target(built: Path) -> None:
             assert np.allclose(q.perturbation, np.eye(4))
 
 
+@pytest.mark.slow  # 110 s on two cores
 def test_cli_writes_tables_and_gt_cropped_fpfh_succeeds(built: Path, tmp_path) -> None:
     out = tmp_path / "reg"
     argv = ["--data", str(built), "--split", "test", "--out", str(out)]

@@ -100,6 +100,7 @@ def test_synthetic_fpfh_recovers_motion_deterministically() -> None:
     assert rte_m(rp.transformation, S) < 0.03
 
 
+@pytest.mark.slow  # 45 s on two cores
 def test_real_scans_register_and_associate() -> None:
     a, b = _scan("scene0000_00"), _scan("scene0000_01")
     M = _rigid(7)  # move scan 01 far away so the registration is global

@@ -5,6 +5,7 @@ from __future__ import annotations
 import os
 import subprocess
 import sys
+from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
@@ -25,11 +26,12 @@ SMALL = [  # keeps CPU tests quick; the architecture is the config's own
 
 
 @pytest.fixture(scope="module")
-def workdir(tmp_path_factory) -> Path:
+def workdir(tmp_path_factory) -> Iterator[Path]:
     """One cache (synthetic tiny set generated once) for every run of this module."""
     d = tmp_path_factory.mktemp("fit")
-    os.environ["SGA_CACHE_DIR"] = str(d / "cache")
-    return d
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setenv("SGA_CACHE_DIR", str(d / "cache"))
+        yield d
 
 
 @pytest.fixture
@@ -72,7 +74,23 @@ def test_every_variant_of_the_paper_has_a_config():
             assert f"{task}/{v}.yaml" in CONFIGS
 
 
-@pytest.mark.parametrize("config", CONFIGS)
+# fast_dev_run of one config per kind in the default suite, of every config in
+# make test-all (each costs ~11 s on two cores)
+REPRESENTATIVE = {
+    "demo.yaml",
+    "f2s/l_dgsa_mcf.yaml",
+    "retrieval.yaml",
+    "joint_all.yaml",
+}
+
+
+@pytest.mark.parametrize(
+    "config",
+    [
+        c if c in REPRESENTATIVE else pytest.param(c, marks=pytest.mark.slow)
+        for c in CONFIGS
+    ],
+)
 def test_config_runs_fast_dev_run_on_cpu(config, in_workdir):
     cli = main(["fit", "--config", config, "--config", "debug/fast_dev_run.yaml"])
     assert cli.trainer.state.finished
@@ -186,6 +204,7 @@ def test_checkpoint_loads_with_weights_only(in_workdir):
     assert aligner.dims == (256, 384)
 
 
+@pytest.mark.slow  # 45 s: two processes, each importing Lightning
 def test_two_process_ddp_fit_on_cpu(workdir):
     """A real 2-process gloo DDP fit, in a subprocess so pytest is not relaunched."""
     env = {

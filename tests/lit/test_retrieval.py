@@ -178,12 +178,12 @@ def test_alignment_init_from_fine_tunes_from_a_checkpoint(dm, tmp_path):
         )
 
 
-def test_checkpoint_is_weights_only_and_reloads_as_a_plain_model(dm, tmp_path):
-    import os
-
+def test_checkpoint_is_weights_only_and_reloads_as_a_plain_model(
+    dm, tmp_path, monkeypatch
+):
     from sga.fit import main
 
-    os.environ["SGA_CACHE_DIR"] = str(Path(dm.cache_dir))
+    monkeypatch.setenv("SGA_CACHE_DIR", str(Path(dm.cache_dir)))
     cli = main(
         [
             "fit",

@@ -5,10 +5,10 @@ from __future__ import annotations
 import pytest
 import torch
 
-from sga.baselines import cosine_matrix, normalized_concat
 from sga.data.pair import GraphPair, collate
 from sga.data.scene_graph import knn_edges
 from sga.models import DGSAEncoder, LightGlue3D, PairModel
+from sga.models.baselines import cosine_matrix, normalized_concat
 
 
 def side(n: int, seed: int) -> dict[str, torch.Tensor]:

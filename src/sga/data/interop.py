@@ -26,6 +26,8 @@ import numpy as np
 import torch
 
 from sga.data.errors import DataError
+from sga.data.io import read_topology_map, write_topology_map
+from sga.data.pair import GraphPair
 from sga.data.scene_graph import KNN_K, KNN_MAX_DIST, SceneGraph, knn_edges
 
 FEATURES = ("pos", "size", "rot", "vl", "text")
@@ -243,8 +245,6 @@ def read_scene_graph(path: str | os.PathLike) -> SceneGraph:
     Raises:
         DataError: naming the file when it cannot be read as either.
     """
-    from sga.data.io import read_topology_map
-
     path = Path(path)
     try:
         return read_topology_map(path)
@@ -273,8 +273,6 @@ def read_scene_graph(path: str | os.PathLike) -> SceneGraph:
 
 def write_scene_graph(graph: SceneGraph, path: str | os.PathLike) -> None:
     """Write a topology map (`.json`) or, for other suffixes, a Spark-DSG file."""
-    from sga.data.io import write_topology_map
-
     if Path(path).suffix == ".json" and not str(path).endswith(".dsg.json"):
         write_topology_map(graph, path)
     else:
@@ -336,7 +334,6 @@ def to_graph_pair(
     Both graphs need vl and text features. `matches0` `[M]` (index into graph 1,
     -1 = none) defaults to all -1.
     """
-    from sga.data.pair import GraphPair
 
     def side(g: SceneGraph, name: str) -> dict[str, torch.Tensor]:
         for f in ("vl", "text"):

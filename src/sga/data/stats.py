@@ -18,6 +18,8 @@ from pathlib import Path
 
 import numpy as np
 
+from sga.data.io import load_scannet_sg_pickle, read_topology_map
+
 REAL_GRAPH = (
     Path(__file__).resolve().parents[3].parent
     / "shared"
@@ -191,15 +193,11 @@ def pair_stats(samples: Sequence[dict]) -> dict:
 
 
 def _load(path: Path) -> list[dict]:
-    from sga.data.io import load_scannet_sg_pickle
-
     return load_scannet_sg_pickle(path)
 
 
 def map_stats(root: str | Path, max_maps: int | None = None) -> dict[str, dict]:
     """Per scan folder (`<split>/scans`, `test_open_vocab/scans`): labels, nodes, VL."""
-    from sga.data.io import read_topology_map
-
     root = Path(root)
     out = {}
     for d in sorted(p for p in root.glob("*/scans") if p.is_dir()):
@@ -229,8 +227,6 @@ def real_graph_stats(path: Path = REAL_GRAPH) -> dict | None:
     """VL cosine statistics of the real ScanNet-SG graph (None when absent)."""
     if not Path(path).exists():
         return None
-    from sga.data.io import read_topology_map
-
     g = read_topology_map(path)
     return vl_cosine_stats([(g.vl.numpy(), g.names)]) | {
         "nodes": g.num_nodes,

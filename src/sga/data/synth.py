@@ -29,7 +29,8 @@ from pathlib import Path
 
 import numpy as np
 
-from sga.data.io import remove_stale_temporaries
+from sga.data.io import atomic_write, remove_stale_temporaries, write_topology_map
+from sga.data.scene_graph import SceneGraph
 from sga.data.synth_config import PRESETS, SPLITS, SynthConfig, make_config
 from sga.data.synth_render import VL_DIM, Features, Node, SceneRenderer, box_quat
 from sga.data.synth_room import Room, make_room, scene_rng
@@ -165,9 +166,6 @@ class _Writer:
         self, a: dict[str, np.ndarray], ids: list[str], path: Path
     ) -> None:
         """Write a scan graph as `topology_map.json`."""
-        from sga.data.io import write_topology_map
-        from sga.data.scene_graph import SceneGraph
-
         g = SceneGraph(
             ids=ids,
             names=a["names"],
@@ -184,8 +182,6 @@ class _Writer:
         self, samples: list[dict], folder: str, kind: str, index: int
     ) -> list[str]:
         """Write samples in chunks `data_list_<kind>_matching_<index>_<c>.pkl`."""
-        from sga.data.io import atomic_write
-
         names = []
         for c in range(0, len(samples), self.cfg.chunk):
             name = (

@@ -17,6 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from sga.data.errors import DataError
+from sga.data.io import load_plain_pickle
 from sga.data.scene_graph import KNN_K, KNN_MAX_DIST, SceneGraph
 from sga.geometry.graph import graph_from_instances, instance_clouds, max_extent
 from sga.geometry.pointcloud import as_points
@@ -85,8 +86,6 @@ def load_posed_frames(
         (frames whose pose is valid, skipped frames as dicts with `scene_id`,
         `frame_id` and `reason`). Non-finite or non-rigid poses are skipped.
     """
-    from sga.data.io import load_plain_pickle
-
     data = load_plain_pickle(infos_path)
     if not isinstance(data, list):
         raise DataError("expected a list of scene infos", path=str(infos_path))

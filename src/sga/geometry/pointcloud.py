@@ -12,6 +12,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from sga.data.errors import DataError
+from sga.data.scene_graph import matrix_to_quat
 
 #: Fewest points a PCA box is fitted to.
 MIN_BOX_POINTS = 4
@@ -107,8 +108,6 @@ class OrientedBox:
     def quat(self) -> np.ndarray:
         """Orientation as a unit quaternion `[4]` (x, y, z, w)."""
         import torch
-
-        from sga.data.scene_graph import matrix_to_quat
 
         return matrix_to_quat(torch.from_numpy(self.rotation)).numpy()
 

@@ -18,7 +18,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from sga.data.errors import DataError
-from sga.geometry.pointcloud import _o3d, as_points, to_o3d
+from sga.geometry.pointcloud import _o3d, as_points, to_o3d, voxel_downsample
 
 METHODS = ("points", "fpfh")
 INSTANCE_METHODS = ("points", "fpfh", "one2one_fpfh", "cropped_fpfh")
@@ -286,8 +286,6 @@ def evaluate_registration(
         threshold -> {"fitness", "inlier_rmse", "overlap"}.
     """
     from scipy.spatial import cKDTree
-
-    from sga.geometry.pointcloud import voxel_downsample
 
     T = _check_T(transformation, "transformation")
     s, t = as_points(source_xyz, "source_xyz"), as_points(target_xyz, "target_xyz")

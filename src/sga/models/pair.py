@@ -5,8 +5,8 @@ from __future__ import annotations
 from torch import Tensor, nn
 from torch_geometric.data import Batch
 
-from sga.baselines import normalized_concat
 from sga.data.pair import dense_batch, to_dense
+from sga.models.baselines import normalized_concat
 
 
 def prior_features(

@@ -19,12 +19,12 @@ import torch
 from sga.aligner import Aligner
 from sga.allocators import allocate
 from sga.allocators.dispatch import DEFAULT_PARAMS as ALLOCATOR_DEFAULTS
-from sga.baselines import default_threshold, run_baseline
 from sga.data.datamodule import ScanNetSGDataModule
 from sga.data.io import atomic_write, write_json
 from sga.data.pair import dense_batch
 from sga.metrics import MatchingMetrics
 from sga.metrics.matching import matching_metrics_per_sample
+from sga.models.baselines import default_threshold, run_baseline
 from sga.report.plots import overlap_plot, radar_plot
 from sga.report.tables import (
     m2o_markdown,

@@ -7,14 +7,14 @@ import math
 import pytest
 import torch
 
-from sga.baselines import (
+from sga.metrics import matching_metrics_per_sample
+from sga.models.baselines import (
     cosine_baseline,
     cosine_matrix,
     normalized_concat,
     roman_baseline,
     run_baseline,
 )
-from sga.metrics import matching_metrics_per_sample
 
 
 def _rot_z(deg: float) -> torch.Tensor:

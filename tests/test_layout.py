@@ -1,0 +1,79 @@
+"""The package's import graph: commands import the library, never the reverse;
+models never import Lightning; no import cycles between modules."""
+
+from __future__ import annotations
+
+import ast
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+SRC = Path(__file__).resolve().parents[1] / "src" / "sga"
+COMMANDS = {"fit", "evaluate", "align", "register", "build", "retrieval", "demo"}
+TOP = {f"sga.{c}" for c in COMMANDS}
+
+
+def _module(path: Path) -> str:
+    parts = path.relative_to(SRC.parent).with_suffix("").parts
+    return ".".join(parts[:-1] if parts[-1] == "__init__" else parts)
+
+
+def _imports(path: Path) -> set[str]:
+    """sga modules imported anywhere in `path` (in functions too)."""
+    out = set()
+    for node in ast.walk(ast.parse(path.read_text())):
+        if isinstance(node, ast.ImportFrom) and node.module and node.level == 0:
+            names = [node.module] + [f"{node.module}.{a.name}" for a in node.names]
+        elif isinstance(node, ast.Import):
+            names = [a.name for a in node.names]
+        else:
+            continue
+        out |= {n for n in names if n == "sga" or n.startswith("sga.")}
+    return out
+
+
+MODULES = {_module(p): p for p in SRC.rglob("*.py")}
+GRAPH = {
+    m: {i for i in _imports(p) if i in MODULES and i != m} for m, p in MODULES.items()
+}
+
+
+@pytest.mark.parametrize("module", sorted(m for m in MODULES if m not in TOP))
+def test_library_modules_import_no_command(module):
+    bad = sorted(GRAPH[module] & TOP)
+    assert not bad, f"{module} imports the command module(s) {bad}"
+
+
+def test_no_module_below_lit_imports_lit():
+    for m, deps in GRAPH.items():
+        if m in TOP or m.startswith("sga.lit") or m == "sga":
+            continue
+        assert not {d for d in deps if d.startswith("sga.lit")}, m
+
+
+def test_no_import_cycles():
+    state: dict[str, int] = {}
+
+    def visit(m: str, stack: list[str]) -> None:
+        state[m] = 1
+        for d in sorted(GRAPH[m]):
+            # a package's __init__ re-exporting its submodules is not a cycle
+            if d.startswith(m + ".") or m.startswith(d + "."):
+                continue
+            if state.get(d) == 1:
+                pytest.fail("import cycle: " + " -> ".join([*stack, m, d]))
+            if d not in state:
+                visit(d, [*stack, m])
+        state[m] = 2
+
+    for m in sorted(GRAPH):
+        if m not in state:
+            visit(m, [])
+
+
+def test_models_load_without_lightning():
+    code = "import sys, sga.models, sga.aligner; print('lightning' in sys.modules)"
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert r.stdout.strip() == "False", r.stderr[-2000:]
