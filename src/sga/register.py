@@ -47,10 +47,13 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import torch
 
 from sga.data.errors import DataError
 from sga.data.scene_graph import KNN_K, KNN_MAX_DIST
 from sga.geometry.registration import INSTANCE_METHODS, SUCCESS_THRESHOLDS
+from sga.geometry.rigid import apply
+from sga.metrics.matching import matching_metrics_per_sample
 
 GROUPS = ("self", "cross", "subscan")
 GLOBAL_METHODS = ("points", "fpfh")
@@ -288,7 +291,7 @@ def load_pairs(
                     rng = np.random.default_rng([seed, zlib.crc32(name.encode())])
                     P = random_rigid(rng, max_rotation_deg, max_translation_m)
                     c0 = Cloud(
-                        c0.xyz @ P[:3, :3].T + P[:3, 3],
+                        apply(P, c0.xyz),
                         c0.instance_ids,
                         c0.ids,
                         c0.names,
@@ -360,15 +363,20 @@ def instance_pairs(
 
 
 def matching_quality(pred0: np.ndarray, gt0: np.ndarray) -> dict[str, float]:
-    """Precision and recall of predicted matches `[M]` against the ground truth."""
-    pred0, gt0 = np.asarray(pred0), np.asarray(gt0)
-    tp = int(((pred0 >= 0) & (pred0 == gt0)).sum())
-    npred, ngt = int((pred0 >= 0).sum()), int((gt0 >= 0).sum())
+    """Precision and recall of predicted matches `[M]` against the ground truth.
+
+    The definitions of :mod:`sga.metrics` (precision; recall as ``recall_strict``
+    = TP / matched ground truth), empty denominators included (they count 1).
+    """
+    m = matching_metrics_per_sample(
+        torch.as_tensor(np.asarray(pred0, dtype=np.int64))[None],
+        torch.as_tensor(np.asarray(gt0, dtype=np.int64))[None],
+    )
     return {
-        "precision": tp / npred if npred else 0.0,
-        "recall": tp / ngt if ngt else 0.0,
-        "predicted": npred,
-        "correct": tp,
+        "precision": float(m["precision"][0]),
+        "recall": float(m["recall_strict"][0]),
+        "predicted": int((np.asarray(pred0) >= 0).sum()),
+        "correct": int(m["tp"][0]),
     }
 
 

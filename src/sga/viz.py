@@ -20,6 +20,7 @@ import numpy as np
 
 from sga.data.io import atomic_write
 from sga.data.scene_graph import SceneGraph
+from sga.geometry.rigid import apply
 from sga.report.tables import matching_tables_markdown
 
 COLOURS = {
@@ -71,7 +72,7 @@ def _moved(graph: SceneGraph, T: Any | None, offset: Sequence[float] | None):
     p = graph.pos.double().numpy()
     if T is not None:
         T = _np(T).astype(np.float64)
-        p = p @ T[:3, :3].T + T[:3, 3]
+        p = apply(T, p)
     if offset is not None:
         p = p + np.asarray(offset, dtype=np.float64)
     return p

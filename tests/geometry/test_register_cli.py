@@ -194,6 +194,8 @@ def test_helpers_on_hand_made_inputs() -> None:
     assert q["precision"] == pytest.approx(1 / 3) and q["recall"] == pytest.approx(
         1 / 3
     )
+    empty = matching_quality(np.array([-1, -1]), np.array([-1, -1]))
+    assert empty["precision"] == empty["recall"] == 1.0  # as sga.metrics: 1 if empty
     T = random_rigid(np.random.default_rng(1), 30.0, 2.0)
     assert np.allclose(T[:3, :3] @ T[:3, :3].T, np.eye(3))
     assert np.linalg.norm(T[:3, 3]) <= 2.0

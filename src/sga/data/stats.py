@@ -17,8 +17,10 @@ from collections.abc import Iterable, Sequence
 from pathlib import Path
 
 import numpy as np
+import torch
 
 from sga.data.io import load_scannet_sg_pickle, read_topology_map
+from sga.metrics.matching import matching_metrics_per_sample
 
 REAL_GRAPH = (
     Path(__file__).resolve().parents[3].parent
@@ -129,12 +131,11 @@ def cosine_f1(samples: Sequence[dict], thresholds: Sequence[float]) -> np.ndarra
         best, arg = c.max(1), c.argmax(1)
         g = np.asarray(s["matches0"]).reshape(-1)
         pred = np.where(best[None] > th, arg[None], -1)  # [K, M]
-        tp = ((pred == g) & (g >= 0)).sum(1)
-        fp = ((pred >= 0) & (pred != g)).sum(1)
-        fn = ((g >= 0) & (pred < 0)).sum(1)
-        p = np.where(tp + fp > 0, tp / np.maximum(tp + fp, 1), 1.0)
-        r = np.where(tp + fn > 0, tp / np.maximum(tp + fn, 1), 1.0)
-        f1 += np.where(p + r > 0, 2 * p * r / np.maximum(p + r, 1e-12), 0.0)
+        m = matching_metrics_per_sample(  # the thresholds as a batch of K
+            torch.from_numpy(pred),
+            torch.from_numpy(np.broadcast_to(g, pred.shape).copy()),
+        )
+        f1 += m["f1"].numpy()
     return f1 / max(len(samples), 1)
 
 

@@ -14,6 +14,7 @@ import numpy as np
 
 from sga.data.errors import DataError
 from sga.geometry.pointcloud import _as_void, as_points, voxel_keys
+from sga.geometry.rigid import apply
 
 
 def _transform(xyz: np.ndarray, T: np.ndarray | None) -> np.ndarray:
@@ -24,7 +25,7 @@ def _transform(xyz: np.ndarray, T: np.ndarray | None) -> np.ndarray:
     M = np.asarray(T, dtype=np.float64)
     if M.shape != (4, 4) or not np.isfinite(M).all():
         raise DataError("expected a finite 4x4 matrix", field="transformation")
-    return p @ M[:3, :3].T + M[:3, 3]
+    return apply(M, p)
 
 
 def iou_matrix(

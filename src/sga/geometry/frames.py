@@ -21,6 +21,7 @@ from sga.data.io import load_plain_pickle
 from sga.data.scene_graph import KNN_K, KNN_MAX_DIST, SceneGraph
 from sga.geometry.graph import graph_from_instances, instance_clouds, max_extent
 from sga.geometry.pointcloud import as_points
+from sga.geometry.rigid import apply
 
 #: ScanNet colour image size (width, height).
 SCANNET_IMAGE_SIZE = (1296, 968)
@@ -117,7 +118,7 @@ def project(xyz: np.ndarray, frame: CameraFrame) -> tuple[np.ndarray, np.ndarray
     """World points `[V, 3]` -> (camera-frame points `[V, 3]`, pixels `[V, 2]`)."""
     pts = as_points(xyz)
     w2c = np.linalg.inv(frame.cam_to_world)
-    cam = pts @ w2c[:3, :3].T + w2c[:3, 3]
+    cam = apply(w2c, pts)
     z = np.where(np.abs(cam[:, 2]) < 1e-9, 1e-9, cam[:, 2])
     uv = (cam[:, :2] / z[:, None]) * frame.intrinsics[
         [0, 1], [0, 1]

@@ -19,6 +19,7 @@ import numpy as np
 
 from sga.data.errors import DataError
 from sga.geometry.pointcloud import _o3d, as_points, to_o3d, voxel_downsample
+from sga.geometry.rigid import apply
 
 METHODS = ("points", "fpfh")
 INSTANCE_METHODS = ("points", "fpfh", "one2one_fpfh", "cropped_fpfh")
@@ -291,7 +292,7 @@ def evaluate_registration(
     s, t = as_points(source_xyz, "source_xyz"), as_points(target_xyz, "target_xyz")
     if voxel:
         s, t = voxel_downsample(s, voxel), voxel_downsample(t, voxel)
-    s = s @ T[:3, :3].T + T[:3, 3]
+    s = apply(T, s)
     d_st = cKDTree(t).query(s, k=1)[0] if len(t) else np.full(len(s), np.inf)
     d_ts = cKDTree(s).query(t, k=1)[0] if len(s) else np.full(len(t), np.inf)
     out: dict[float, dict[str, float]] = {}
