@@ -1,0 +1,39 @@
+"""Aligner.from_config: an untrained aligner from the user's own training config."""
+
+from __future__ import annotations
+
+import torch
+
+from sga.aligner import Aligner
+from sga.data.scene_graph import KNN_K, KNN_MAX_DIST, SceneGraph
+from sga.models import DGSAEncoder, LightGlue3D
+
+
+def test_from_config_builds_the_configs_model_with_linked_dims():
+    al = Aligner.from_config("demo.yaml")
+    assert isinstance(al.model.encoder, DGSAEncoder)
+    assert isinstance(al.model.matcher, LightGlue3D)
+    assert al.dims == (256, 384)
+    assert (al.k, al.max_dist) == (KNN_K, KNN_MAX_DIST)
+    assert al.mnn_threshold == 0.2
+    # the encoder's out_dim is linked into the matcher, as sga.fit does
+    assert al.config["matcher"]["init_args"]["dim"] == 128
+    small = Aligner.from_config("demo.yaml", vl_dim=16, text_dim=8, k=3)
+    assert small.dims == (16, 8) and small.k == 3
+
+
+def test_from_config_matches_two_graphs():
+    torch.manual_seed(0)
+    al = Aligner.from_config("demo.yaml", vl_dim=16, text_dim=8)
+    g = SceneGraph(
+        ids=[str(i) for i in range(5)],
+        names=["chair"] * 5,
+        pos=torch.rand(5, 3) * 3,
+        vl=torch.randn(5, 16),
+        text=torch.randn(5, 8),
+        size=torch.rand(5, 3),
+    )
+    out = al.match(g, g, allocator="mnn")
+    assert out["matches0"].shape == (5,)
+    assert out["scores"].shape == (6, 6)
+    assert torch.isfinite(out["scores"]).all()
