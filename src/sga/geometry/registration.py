@@ -455,34 +455,75 @@ def register_with_instances(
             0,
             {"reason": "no matched instance with points"},
         )
-    if method == "cropped_fpfh":
-        cs = _crop(s, np.concatenate([ps[a] for a, _ in prs]), margin)
-        ct = _crop(t, np.concatenate([pt[b] for _, b in prs]), margin)
-        src, tgt = _prepare(cs, voxel, "source_xyz"), _prepare(ct, voxel, "target_xyz")
-        corr = _fpfh_correspondences(src, tgt, voxel, max_keypoints, seed)
-        T = _ransac_on_correspondences(src, tgt, corr, voxel, max_iteration, confidence)
-        return _finish(
-            src,
-            tgt,
-            T,
-            method,
-            len(corr),
-            t0,
-            True,
-            voxel,
-            icp_iterations,
-            {"source_points": len(cs), "target_points": len(ct)},
-        )
-    # one2one_fpfh: features per instance, correspondences pooled over the pairs
+    problem = _InstanceProblem(
+        s,
+        t,
+        ps,
+        pt,
+        prs,
+        voxel,
+        margin,
+        seed,
+        max_iteration,
+        confidence,
+        icp_iterations,
+        max_keypoints,
+        t0,
+    )
+    return _INSTANCE_REGISTRATIONS[method](problem)
+
+
+@dataclass
+class _InstanceProblem:
+    """Clouds, matched instances' points and settings of one instance-guided call."""
+
+    s: np.ndarray  # [P0, 3] source
+    t: np.ndarray  # [P1, 3] target
+    ps: dict[str, np.ndarray]  # source instance id -> its points
+    pt: dict[str, np.ndarray]  # target instance id -> its points
+    pairs: list[tuple[str, str]]  # matched (source id, target id), both with points
+    voxel: float
+    margin: float
+    seed: int
+    max_iteration: int
+    confidence: float
+    icp_iterations: int
+    max_keypoints: int | None
+    t0: float  # start time (perf_counter)
+
+
+def _cropped_fpfh(p: _InstanceProblem) -> Registration:
+    """FPFH + RANSAC on the regions enclosing the matched instances (+ margin)."""
+    cs = _crop(p.s, np.concatenate([p.ps[a] for a, _ in p.pairs]), p.margin)
+    ct = _crop(p.t, np.concatenate([p.pt[b] for _, b in p.pairs]), p.margin)
+    src, tgt = _prepare(cs, p.voxel, "source_xyz"), _prepare(ct, p.voxel, "target_xyz")
+    corr = _fpfh_correspondences(src, tgt, p.voxel, p.max_keypoints, p.seed)
+    T = _ransac_on_correspondences(
+        src, tgt, corr, p.voxel, p.max_iteration, p.confidence
+    )
+    return _finish(
+        src,
+        tgt,
+        T,
+        "cropped_fpfh",
+        len(corr),
+        p.t0,
+        True,
+        p.voxel,
+        p.icp_iterations,
+        {"source_points": len(cs), "target_points": len(ct)},
+    )
+
+
+def _one2one_fpfh(p: _InstanceProblem) -> Registration:
+    """FPFH mutual matches inside each instance pair, pooled, one RANSAC."""
     srcs, tgts, corrs, off_s, off_t = [], [], [], 0, 0
-    for a, b in prs:
-        if len(ps[a]) < 3 or len(pt[b]) < 3:
+    for a, b in p.pairs:
+        if len(p.ps[a]) < 3 or len(p.pt[b]) < 3:
             continue
-        pa, pb = (
-            _prepare(ps[a], voxel, "source_xyz"),
-            _prepare(pt[b], voxel, "target_xyz"),
-        )
-        c = _fpfh_correspondences(pa, pb, voxel, max_keypoints, seed)
+        pa = _prepare(p.ps[a], p.voxel, "source_xyz")
+        pb = _prepare(p.pt[b], p.voxel, "target_xyz")
+        c = _fpfh_correspondences(pa, pb, p.voxel, p.max_keypoints, p.seed)
         srcs.append(np.asarray(pa.points))
         tgts.append(np.asarray(pb.points))
         corrs.append(c + [off_s, off_t])
@@ -491,18 +532,23 @@ def register_with_instances(
     src_all = to_o3d(np.concatenate(srcs) if srcs else np.zeros((0, 3)))
     tgt_all = to_o3d(np.concatenate(tgts) if tgts else np.zeros((0, 3)))
     T = _ransac_on_correspondences(
-        src_all, tgt_all, corr, voxel, max_iteration, confidence
+        src_all, tgt_all, corr, p.voxel, p.max_iteration, p.confidence
     )
-    src, tgt = _prepare(s, voxel, "source_xyz"), _prepare(t, voxel, "target_xyz")
+    src = _prepare(p.s, p.voxel, "source_xyz")
+    tgt = _prepare(p.t, p.voxel, "target_xyz")
     return _finish(
         src,
         tgt,
         T,
-        method,
+        "one2one_fpfh",
         len(corr),
-        t0,
+        p.t0,
         True,
-        voxel,
-        icp_iterations,
+        p.voxel,
+        p.icp_iterations,
         {"pairs_used": len(corrs)},
     )
+
+
+# instance-guided methods by name (the global ones go through :func:`register`)
+_INSTANCE_REGISTRATIONS = {"cropped_fpfh": _cropped_fpfh, "one2one_fpfh": _one2one_fpfh}
