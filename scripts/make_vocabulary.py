@@ -1,4 +1,4 @@
-"""Derive `src/sga/data/vocabulary.json` from the ScanNet v2 label map.
+"""Derive `src/sga/data/synth/vocabulary.json` from the ScanNet v2 label map.
 
 Usage: `python scripts/make_vocabulary.py [TSV] [OUT]`. The tsv is read, never
 shipped: the JSON keeps per category its instance count, raw names, NYU40 class,
@@ -18,7 +18,7 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 TSV = ROOT.parent / "shared" / "data" / "scannet" / "scannetv2-labels.combined.tsv"
-OUT = ROOT / "src" / "sga" / "data" / "vocabulary.json"
+OUT = ROOT / "src" / "sga" / "data" / "synth" / "vocabulary.json"
 
 SKIP_NYU = {"wall", "floor", "ceiling", "person"}
 

@@ -11,8 +11,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from sga.data.synth_config import SynthConfig
-from sga.data.synth_room import Room, scene_rng
+from sga.data.synth.config import SynthConfig
+from sga.data.synth.room import Room, scene_rng
 
 VL_DIM = 256
 _RANK_CUT = 64  # spectral components drawn (exp(-64 / 12) < 0.005)

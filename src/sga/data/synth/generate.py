@@ -31,9 +31,9 @@ import numpy as np
 
 from sga.data.io import atomic_write, remove_stale_temporaries, write_topology_map
 from sga.data.scene_graph import SceneGraph
-from sga.data.synth_config import PRESETS, SPLITS, SynthConfig, make_config
-from sga.data.synth_render import VL_DIM, Features, Node, SceneRenderer, box_quat
-from sga.data.synth_room import Room, make_room, scene_rng
+from sga.data.synth.config import PRESETS, SPLITS, SynthConfig, make_config
+from sga.data.synth.render import VL_DIM, Features, Node, SceneRenderer, box_quat
+from sga.data.synth.room import Room, make_room, scene_rng
 
 GENERATOR_VERSION = 3  # bump when the output of a preset changes
 OPEN_VOCAB_SCANS = "test_open_vocab"
@@ -421,7 +421,7 @@ def generate(
         workers: processes rendering scenes in parallel (bytes do not depend on it).
         progress: show a tqdm bar on stderr.
         overwrite: replace an existing different dataset at `out`.
-        **overrides: any :class:`~sga.data.synth_config.SynthConfig` field.
+        **overrides: any :class:`~sga.data.synth.config.SynthConfig` field.
 
     Returns:
         The dataset root `out`.
