@@ -49,6 +49,7 @@ from sga.data.errors import DataError
 from sga.data.interop import read_scene_graph
 from sga.data.io import write_json
 from sga.data.scene_graph import SceneGraph
+from sga.data.text import TEXT_DIM
 from sga.geometry.rigid import apply, kabsch, ransac_rigid
 from sga.metrics.matching import matching_metrics_per_sample
 from sga.models.baselines import cosine_matrix, default_threshold, normalized_concat
@@ -110,7 +111,7 @@ def with_text_dim(
         DataError: naming the file and field when the text dimension differs and
             cannot be fixed (no label names, or `dim` is not SBERT's 384).
     """
-    from sga.data.text import TEXT_DIM, embed_texts
+    from sga.data.text import embed_texts  # loads SBERT: only when needed
 
     got = None if graph.text is None else graph.text.shape[1]
     if got == dim:
@@ -320,8 +321,6 @@ def align(
     Raises:
         DataError: feature dimensions that do not fit the checkpoint or each other.
     """
-    from sga.data.text import TEXT_DIM
-
     notes = [] if notes is None else notes
     for g, name in ((graph0, "graph A"), (graph1, "graph B")):
         if g.num_nodes == 0:
@@ -336,39 +335,21 @@ def align(
         "min_similarity": min_similarity,
     }
     if aligner is None:
-        if not keep_text:
-            graph0 = with_text_dim(graph0, TEXT_DIM, "graph A", notes)
-            graph1 = with_text_dim(graph1, TEXT_DIM, "graph B", notes)
-        sim_t = zero_shot_similarity(graph0, graph1)
-        candidates = candidates_topk(sim_t, threshold, topk)
-        first = candidates_topk(sim_t, threshold, 1)
-        match_scores = sim_t.numpy()  # [M, N] float32, shared with `sim` below
+        graph0, graph1, c = _zero_shot_candidates(
+            graph0, graph1, threshold, topk, keep_text, notes
+        )
         info.update(threshold=threshold, topk=topk)
     else:
-        vl_dim, text_dim = aligner.dims
-        for g, name in ((graph0, "graph A"), (graph1, "graph B")):
-            _check_vl(g, vl_dim, name)
-        graph0 = with_text_dim(graph0, text_dim, "graph A", notes)
-        graph1 = with_text_dim(graph1, text_dim, "graph B", notes)
-        out = aligner.match(graph0, graph1, allocator=allocator)
-        pred = out["matches0"].numpy()
-        i = np.flatnonzero(pred >= 0)
-        first = np.stack([i, pred[i]], axis=1).astype(np.int64)
-        probs = out["scores"][:-1, :-1].float()  # [M, N] without the dustbin
-        # RANSAC sees the allocator's matches and each row's top-k probabilities:
-        # an allocator that sends an unsure node to the dustbin still proposes it
-        candidates = np.unique(
-            np.concatenate([first, candidates_topk(probs, 0.0, topk)]), axis=0
+        graph0, graph1, c = _checkpoint_candidates(
+            graph0, graph1, aligner, allocator, topk, notes
         )
-        match_scores = probs.numpy()
-        sim_t = zero_shot_similarity(graph0, graph1)
         info.update(allocator=allocator)
-    sim = sim_t.numpy()  # [M, N] float32: the one dense matrix of the pipeline
+    sim = c.similarity  # [M, N] float32: the one dense matrix of the pipeline
     pos0, pos1 = graph0.pos.double().numpy(), graph1.pos.double().numpy()
     T, n_in, matches0, dist = verify(
         pos0,
         pos1,
-        candidates,
+        c.candidates,
         sim,
         inlier_threshold,
         min_similarity,
@@ -378,16 +359,16 @@ def align(
     verified = T is not None
     if not verified:
         notes.append(
-            f"no rigid transform ({len(candidates)} candidates, {n_in} inliers): "
+            f"no rigid transform ({len(c.candidates)} candidates, {n_in} inliers): "
             "returning the unverified matches"
         )
         matches0 = np.full(graph0.num_nodes, -1, dtype=np.int64)
-        matches0[first[:, 0]] = first[:, 1]
+        matches0[c.first[:, 0]] = c.first[:, 1]
         dist = np.full(graph0.num_nodes, np.nan)
     ok = matches0 >= 0
     scores = np.full(graph0.num_nodes, np.nan)
     similarity = np.full(graph0.num_nodes, np.nan)
-    scores[ok] = match_scores[np.flatnonzero(ok), matches0[ok]].astype(np.float64)
+    scores[ok] = c.scores[np.flatnonzero(ok), matches0[ok]].astype(np.float64)
     similarity[ok] = sim[np.flatnonzero(ok), matches0[ok]].astype(np.float64)
     return Alignment(
         matches0=matches0,
@@ -396,10 +377,75 @@ def align(
         distance=dist,
         transformation=T,
         num_inliers=int(n_in),
-        num_candidates=len(candidates),
+        num_candidates=len(c.candidates),
         verified=verified,
         info=info,
     )
+
+
+@dataclass
+class _Candidates:
+    """What a matching step hands to the verification."""
+
+    candidates: np.ndarray  # [C, 2] (i, j) for RANSAC
+    first: np.ndarray  # [F, 2] the method's own matches (returned if unverified)
+    scores: np.ndarray  # [M, N] the method's score of every pair
+    similarity: np.ndarray  # [M, N] float32 VLM+Bert cosine (association gate)
+
+
+def _zero_shot_candidates(
+    graph0: SceneGraph,
+    graph1: SceneGraph,
+    threshold: float,
+    topk: int,
+    keep_text: bool,
+    notes: list[str],
+) -> tuple[SceneGraph, SceneGraph, _Candidates]:
+    """VLM+Bert cosine: each node's `topk` partners above `threshold`."""
+    if not keep_text:
+        graph0 = with_text_dim(graph0, TEXT_DIM, "graph A", notes)
+        graph1 = with_text_dim(graph1, TEXT_DIM, "graph B", notes)
+    sim = zero_shot_similarity(graph0, graph1)
+    cand = _Candidates(
+        candidates=candidates_topk(sim, threshold, topk),
+        first=candidates_topk(sim, threshold, 1),
+        scores=sim.numpy(),  # the same array as the gate: no copy
+        similarity=sim.numpy(),
+    )
+    return graph0, graph1, cand
+
+
+def _checkpoint_candidates(
+    graph0: SceneGraph,
+    graph1: SceneGraph,
+    aligner: Any,
+    allocator: str,
+    topk: int,
+    notes: list[str],
+) -> tuple[SceneGraph, SceneGraph, _Candidates]:
+    """The aligner's allocator matches plus each row's `topk` probabilities."""
+    vl_dim, text_dim = aligner.dims
+    for g, name in ((graph0, "graph A"), (graph1, "graph B")):
+        _check_vl(g, vl_dim, name)
+    graph0 = with_text_dim(graph0, text_dim, "graph A", notes)
+    graph1 = with_text_dim(graph1, text_dim, "graph B", notes)
+    out = aligner.match(graph0, graph1, allocator=allocator)
+    pred = out["matches0"].numpy()
+    i = np.flatnonzero(pred >= 0)
+    first = np.stack([i, pred[i]], axis=1).astype(np.int64)
+    probs = out["scores"][:-1, :-1].float()  # [M, N] without the dustbin
+    # RANSAC sees the allocator's matches and each row's top-k probabilities:
+    # an allocator that sends an unsure node to the dustbin still proposes it
+    candidates = np.unique(
+        np.concatenate([first, candidates_topk(probs, 0.0, topk)]), axis=0
+    )
+    cand = _Candidates(
+        candidates=candidates,
+        first=first,
+        scores=probs.numpy(),
+        similarity=zero_shot_similarity(graph0, graph1).numpy(),
+    )
+    return graph0, graph1, cand
 
 
 # ---------------------------------------------------------------------------
