@@ -39,7 +39,14 @@ from pathlib import Path
 import numpy as np
 
 from sga.data.errors import DataError
+from sga.data.io import pickle_name, released_side, write_topology_map
 from sga.data.scene_graph import SceneGraph
+from sga.geometry.association import associate_instances
+from sga.geometry.frames import frame_graph, load_posed_frames
+from sga.geometry.graph import graph_from_labelled_points
+from sga.geometry.labels import instance_names
+from sga.geometry.registration import evaluate_registration, register
+from sga.geometry.scannet import load_scan
 
 VL_DIM = 256
 _SCENE = re.compile(r"scene(\d+)_(\d+)$")
@@ -57,12 +64,7 @@ def _side(g: SceneGraph, lo: np.ndarray, scale: float, s: str) -> dict:
     n = len(g)
     text = g.text.numpy() if g.text is not None else np.zeros((n, 384), np.float32)
     vl = g.vl.numpy() if g.vl is not None else np.zeros((n, VL_DIM), np.float32)
-    return {
-        f"keypoints{s}": ((g.pos.double().numpy() - lo) / scale).astype(np.float32),
-        f"descriptors{s}": vl.astype(np.float32),
-        f"bbox{s}": np.clip(g.size.double().numpy() / scale, 0, 1).astype(np.float32),
-        f"text_embedding{s}": text.astype(np.float32),
-    }
+    return released_side(g.pos.numpy(), vl, text, g.size.numpy(), lo, scale, s)
 
 
 def pair_sample(
@@ -101,13 +103,6 @@ def build(
     seed: int = 0,
 ) -> dict:
     """Build the dataset (see module docstring); returns the build report."""
-    from sga.data.io import write_topology_map
-    from sga.geometry.association import associate_instances
-    from sga.geometry.frames import frame_graph, load_posed_frames
-    from sga.geometry.graph import graph_from_labelled_points
-    from sga.geometry.labels import instance_names
-    from sga.geometry.registration import evaluate_registration, register
-    from sga.geometry.scannet import load_scan
 
     scans, out = Path(scans), Path(out)
     dirs = sorted(d for d in scans.iterdir() if d.is_dir() and _SCENE.search(d.name))
@@ -271,7 +266,7 @@ def build(
     pkl_dir = out / "pkl" / split if split else out / "pkl"
     pkl_dir.mkdir(parents=True, exist_ok=True)
     for (kind, num), lst in sorted(samples.items()):
-        with open(pkl_dir / f"data_list_{kind}_matching_{num}_{num}.pkl", "wb") as f:
+        with open(pkl_dir / pickle_name(kind, num, num), "wb") as f:
             pickle.dump(lst, f, protocol=4)
         report["pairs"][f"{kind}_{num}"] = len(lst)
     report["num_skipped_frames"] = len(report["skipped_frames"])

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import hashlib
 import os
-import re
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Literal
@@ -16,11 +15,10 @@ from torch.utils.data import DataLoader, Dataset, Sampler
 
 from sga.data.cache import PairCache, SourceFile, build_cache
 from sga.data.errors import DataError
-from sga.data.io import read_meta_data
+from sga.data.io import PICKLE_NAME, read_meta_data
 from sga.data.scene_graph import KNN_K, KNN_MAX_DIST
 
 SPLITS = ("training", "validation", "test")
-_NAME = re.compile(r"data_list_(?P<kind>[a-z]+)_matching_(?P<a>\d+)_(?P<b>\d+)\.pkl$")
 _KIND = {
     "self": ("f2s", "self"),
     "cross": ("f2s", "cross"),
@@ -59,7 +57,7 @@ def discover(
             else [(None, p) for p in sorted(folder.glob("*.pkl"))]
         )
         for split, p in files:
-            m = _NAME.search(p.name)
+            m = PICKLE_NAME.search(p.name)
             if m is None or m["kind"] not in _KIND:
                 raise DataError(
                     "unexpected file name (want data_list_<self|cross|"

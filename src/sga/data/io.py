@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import shutil
 import tempfile
 from collections.abc import Iterator
@@ -378,6 +379,36 @@ def write_topology_map(graph: SceneGraph, path: str | os.PathLike) -> None:
 
 # ---------------------------------------------------------------------------
 # released pickles (read by the exact unpickler of sga.data.safe_pickle)
+
+# `data_list_<kind>_matching_<A>_<B>.pkl`, kind self / cross / subscan
+PICKLE_NAME = re.compile(
+    r"data_list_(?P<kind>[a-z_]+?)_matching_(?P<a>\d+)_(?P<b>\d+)\.pkl$"
+)
+
+
+def pickle_name(kind: str, a: int | str, b: int | str) -> str:
+    """The released file name of a pair pickle (see :data:`PICKLE_NAME`)."""
+    return f"data_list_{kind}_matching_{a}_{b}.pkl"
+
+
+def released_side(
+    pos: np.ndarray,
+    vl: np.ndarray,
+    text: np.ndarray,
+    size: np.ndarray,
+    lo: np.ndarray,
+    scale: float,
+    side: str,
+) -> dict[str, np.ndarray]:
+    """One graph as the released fields of side `side` ("0"/"1"), as the dataset's
+    own code writes them: positions ``(p - lo) / scale`` and box sizes
+    ``clip(size / scale, 0, 1)`` in float64, VL features float64, text float32."""
+    return {
+        f"keypoints{side}": (np.asarray(pos, np.float64) - lo) / scale,
+        f"descriptors{side}": np.asarray(vl, np.float64),
+        f"bbox{side}": np.clip(np.asarray(size, np.float64) / scale, 0, 1),
+        f"text_embedding{side}": np.asarray(text, np.float32),
+    }
 
 
 def load_scannet_sg_pickle(path: str | os.PathLike) -> list[dict]:

@@ -12,14 +12,13 @@ cosine; per split the distinct labels and VL cosine statistics of the scan graph
 from __future__ import annotations
 
 import argparse
-import re
 from collections.abc import Iterable, Sequence
 from pathlib import Path
 
 import numpy as np
 import torch
 
-from sga.data.io import load_scannet_sg_pickle, read_topology_map
+from sga.data.io import PICKLE_NAME, load_scannet_sg_pickle, read_topology_map
 from sga.metrics.matching import matching_metrics_per_sample
 
 REAL_GRAPH = (
@@ -52,7 +51,6 @@ PAPER = {
     "vl_diff": (0.815, 0.069),
     "cossim_f1": {"self": 0.811, "cross": 0.620, "open_vocab": 0.381, "subscan": 0.502},
 }
-_NAME = re.compile(r"data_list_(?P<kind>[a-z_]+?)_matching_(?P<a>\d+)_(?P<b>\d+)\.pkl$")
 SPLIT_NAMES = ("training", "validation", "test")
 
 
@@ -155,7 +153,7 @@ def find_pickles(root: str | Path) -> dict[tuple[str, str], list[Path]]:
         files = [(d.name, p) for d in split_dirs for p in sorted(d.glob("*.pkl"))]
         files += [("all", p) for p in sorted(base.glob("*.pkl"))]
         for split, p in files:
-            m = _NAME.search(p.name)
+            m = PICKLE_NAME.search(p.name)
             if m is None:
                 continue
             out.setdefault((split, prefix + m["kind"]), []).append(p)

@@ -29,7 +29,13 @@ from pathlib import Path
 
 import numpy as np
 
-from sga.data.io import atomic_write, remove_stale_temporaries, write_topology_map
+from sga.data.io import (
+    atomic_write,
+    pickle_name,
+    released_side,
+    remove_stale_temporaries,
+    write_topology_map,
+)
 from sga.data.scene_graph import SceneGraph
 from sga.data.synth.config import PRESETS, SPLITS, SynthConfig, make_config
 from sga.data.synth.render import VL_DIM, Features, Node, SceneRenderer, box_quat
@@ -152,15 +158,13 @@ class _Writer:
 
     def side(self, a: dict[str, np.ndarray], k: str) -> dict[str, np.ndarray]:
         """The four per-graph arrays of a pair sample, suffix k."""
-        kp = (a["pos"] - self.lo) / self.scale
+        out = released_side(
+            a["pos"], a["vl"], a["text"], a["size"], self.lo, self.scale, k
+        )
+        kp = out[f"keypoints{k}"]
         if kp.size and (kp.min() < 0 or kp.max() > 1):
             raise RuntimeError("synthetic position outside the declared range")
-        return {
-            f"keypoints{k}": kp.astype(np.float64),
-            f"descriptors{k}": a["vl"].astype(np.float64),
-            f"bbox{k}": np.clip(a["size"] / self.scale, 0, 1).astype(np.float64),
-            f"text_embedding{k}": a["text"].astype(np.float32),
-        }
+        return out
 
     def topology_map(
         self, a: dict[str, np.ndarray], ids: list[str], path: Path
@@ -184,9 +188,7 @@ class _Writer:
         """Write samples in chunks `data_list_<kind>_matching_<index>_<c>.pkl`."""
         names = []
         for c in range(0, len(samples), self.cfg.chunk):
-            name = (
-                f"{folder}/data_list_{kind}_matching_{index}_{c // self.cfg.chunk}.pkl"
-            )
+            name = f"{folder}/{pickle_name(kind, index, c // self.cfg.chunk)}"
             with atomic_write(self.root / name) as f:
                 pickle.dump(samples[c : c + self.cfg.chunk], f, protocol=4)
             names.append(name)
