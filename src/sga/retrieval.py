@@ -1,17 +1,8 @@
-"""Scene-graph retrieval: CLS descriptors, Recall@K and rerank by node matching.
+"""`python -m sga.retrieval`: Tables 7 and 8 (CLS Recall@K, reranked retrieval).
 
-Q: queries, T: database graphs, K: candidates kept by the CLS filter, M/N: nodes of
-the query/a database graph, D: descriptor width.
-
-The paper's Section "Global scene embeddings" and Tables 7-8: a query (frame) graph
-is looked up in a database of scan graphs by the cosine of their CLS embeddings
-(:func:`recall_at_k`); the Top-K candidates are then matched node-to-node with the
-alignment model and reranked by the summed match probability
-``sum_{(i,j) in M} P[i, j]`` (direct) or by ``cos(CLS_q, CLS_t) * sum P`` (weighted,
-paper eq. "reranking"); the *baseline* matches the query against every graph.
-
-Plain torch (no Lightning): ``python -m sga.retrieval --align-ckpt A
---retrieval-ckpt R --out DIR`` writes ``retrieval.md`` and ``retrieval.json``.
+``python -m sga.retrieval --align-ckpt A --retrieval-ckpt R --out DIR`` writes
+``retrieval.md`` and ``retrieval.json``. The method (CLS filter, Top-K rerank by
+node matching, direct or weighted) is :mod:`sga.pipelines.retrieval`.
 """
 
 from __future__ import annotations
