@@ -112,6 +112,7 @@ def test_cli_writes_tables_and_gt_cropped_fpfh_succeeds(built: Path, tmp_path) -
     assert doc["num_skipped"] == 0 and len(doc["pairs"]) == 2
 
 
+@pytest.mark.slow  # 17 s on two cores
 def test_checkpoint_source_and_no_pairs_are_counted_not_crashes(
     built: Path, tmp_path, tiny_checkpoint
 ) -> None:

@@ -146,6 +146,7 @@ def test_associate_synthetic_cubes() -> None:
     assert out[0][2] == pytest.approx(1.0) and out[1][2] == pytest.approx(0.5 / 1.5)
 
 
+@pytest.mark.slow  # 21 s on two cores; bench_geometry measures the same
 def test_cropped_fpfh_recovers_random_motion_of_half_scan() -> None:
     a = _scan("scene0000_00")
     half = a.xyz[:, 0] < np.median(a.xyz[:, 0])

@@ -76,12 +76,7 @@ def test_every_variant_of_the_paper_has_a_config():
 
 # fast_dev_run of one config per kind in the default suite, of every config in
 # make test-all (each costs ~11 s on two cores)
-REPRESENTATIVE = {
-    "demo.yaml",
-    "f2s/l_dgsa_mcf.yaml",
-    "retrieval.yaml",
-    "joint_all.yaml",
-}
+REPRESENTATIVE = {"demo.yaml", "f2s/l_dgsa_mcf.yaml"}  # H and L; retrieval: lit tests
 
 
 @pytest.mark.parametrize(
