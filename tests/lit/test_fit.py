@@ -250,3 +250,29 @@ def test_ckpt_path_last_finds_the_previous_versioned_run(in_workdir):
     again = main([*common, "--trainer.max_epochs=2", "--ckpt_path=last"])
     assert again.trainer.global_step == 4  # continued, not restarted
     assert again.trainer.logger.version == 1
+
+
+@pytest.mark.parametrize("config", CONFIGS)
+def test_every_config_is_yaml_whose_class_paths_import(config):
+    """Cheap check of every config in the default suite (test-all fits each)."""
+    import importlib
+
+    import yaml
+
+    def class_paths(v):  # noqa: ANN001, ANN202
+        if isinstance(v, dict):
+            if isinstance(v.get("class_path"), str):
+                yield v["class_path"]
+            for x in v.values():
+                yield from class_paths(x)
+        elif isinstance(v, list):
+            for x in v:
+                yield from class_paths(x)
+
+    doc = yaml.safe_load((REPO / "configs" / config).read_text())
+    assert isinstance(doc, dict) and "model" in doc, config
+    found = list(class_paths(doc))
+    assert found, config
+    for path in found:
+        module, _, name = path.rpartition(".")
+        assert hasattr(importlib.import_module(module), name), path
