@@ -19,7 +19,6 @@ from sga.allocators.nearest import MNN_THRESHOLD
 from sga.checkpoint import (
     CheckpointError,
     build_components,
-    data_section,
     load_weights,
     model_config,
     read_checkpoint,
@@ -111,7 +110,7 @@ class Aligner:
         parts, specs = build_components(
             cfg, ("encoder", "matcher"), source, key, trusted
         )
-        data = data_section(cfg, source, key)
+        data = cfg["data"]  # type-checked by build_components
         threshold = init.get("mnn_threshold", MNN_THRESHOLD)
         if isinstance(threshold, bool) or not isinstance(threshold, int | float):
             raise CheckpointError(

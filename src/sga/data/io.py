@@ -127,29 +127,32 @@ def _kind(x: Any) -> str:
     return names.get(type(x), type(x).__name__)
 
 
-def _obj(x: Any, path: Path, field: str, sample: str | None = None) -> dict:
-    if not isinstance(x, dict):
+def _is_number(v: Any) -> bool:
+    """A JSON number (int or float, not a boolean)."""
+    return type(v) is float or type(v) is int
+
+
+def _of_type(
+    x: Any, kind: type, what: str, path: Path, field: str, sample: str | None
+) -> Any:
+    """`x` if it is a `kind`, else a DataError saying what was expected."""
+    if not isinstance(x, kind):
         raise DataError(
-            f"expected a JSON object, got {_kind(x)}",
-            path=path,
-            sample=sample,
-            field=field,
+            f"expected {what}, got {_kind(x)}", path=path, sample=sample, field=field
         )
     return x
+
+
+def _obj(x: Any, path: Path, field: str, sample: str | None = None) -> dict:
+    return _of_type(x, dict, "a JSON object", path, field, sample)
 
 
 def _vec(x: Any, n: int | None, path: Path, sample: str, field: str) -> np.ndarray:
     """A finite float64 vector from a JSON list of numbers (strict: no strings,
     booleans or nulls; numbers within float range)."""
-    if not isinstance(x, list):
-        raise DataError(
-            f"expected a list of numbers, got {_kind(x)}",
-            path=path,
-            sample=sample,
-            field=field,
-        )
+    _of_type(x, list, "a list of numbers", path, field, sample)
     for v in x:
-        if type(v) is not float and type(v) is not int:
+        if not _is_number(v):
             raise DataError(
                 f"{_kind(v)} where a number belongs ({str(v)[:40]!r})",
                 path=path,
@@ -455,7 +458,7 @@ def read_meta_data(root: str | os.PathLike) -> dict:
             if (
                 not isinstance(r, list)
                 or len(r) != 2
-                or any(type(v) not in (int, float) for v in r)
+                or not all(_is_number(v) for v in r)
             ):
                 raise DataError(
                     "needs a scale or x/y/z ranges [min, max] of numbers",
@@ -465,7 +468,7 @@ def read_meta_data(root: str | os.PathLike) -> dict:
             spans.append(float(r[1]) - float(r[0]))
         meta["scale"] = max(spans)
     scale = meta["scale"]
-    if type(scale) not in (int, float) or not np.isfinite(scale) or scale <= 0:
+    if not _is_number(scale) or not np.isfinite(scale) or scale <= 0:
         raise DataError(
             f"must be a positive number, got {str(scale)[:40]!r}",
             path=path,
