@@ -18,7 +18,7 @@ CASE = textwrap.dedent(
     """
     import json, resource, sys, time
     import numpy as np, torch
-    from sga.align import align
+    from sga.pipelines.align import align
     from sga.data.scene_graph import SceneGraph
     torch.set_num_threads(1)
 
@@ -41,7 +41,7 @@ CASE = textwrap.dedent(
     g0, g1 = graphs(n)
     aligner = None
     if ckpt != "-":
-        from sga.aligner import Aligner
+        from sga.pipelines.aligner import Aligner
         aligner = Aligner.load(ckpt)
     base = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
     t = time.perf_counter()

@@ -1,6 +1,6 @@
 """Write the notebooks in notebooks/ without outputs: python scripts/make_notebooks.py
 
-The notebooks only call sga; every piece of logic lives in sga modules (sga.viz,
+The notebooks only call sga; every piece of logic lives in sga modules (sga.report.viz,
 sga.align, sga.data.stats, sga.evaluate). Regenerate them after editing this file.
 """
 
@@ -38,7 +38,7 @@ NOTEBOOKS: dict[str, list[tuple[str, str]]] = {
 from sga.data.datamodule import ScanNetSGDataModule
 from sga.data.io import read_topology_map
 from sga.data.stats import REAL_GRAPH, dataset_stats, to_markdown
-from sga.viz import plot_dataset_statistics, plot_scene_graph
+from sga.report.viz import plot_dataset_statistics, plot_scene_graph
 
 dm = ScanNetSGDataModule(synth_preset="tiny")
 dm.prepare_data()
@@ -79,12 +79,12 @@ if REAL_GRAPH.exists():
         (
             "code",
             """\
-from sga.align import align
+from sga.pipelines.align import align
 from sga.models.baselines import run_baseline
 from sga.data.datamodule import ScanNetSGDataModule
 from sga.data.interop import graphs_from_pair
 from sga.data.pair import collate, dense_batch
-from sga.viz import plot_matches
+from sga.report.viz import plot_matches
 
 dm = ScanNetSGDataModule(synth_preset="tiny", task="all")
 dm.prepare_data()
@@ -145,7 +145,7 @@ plot_matches(
             """\
 from pathlib import Path
 
-from sga.viz import load_results, plot_results, results_markdown
+from sga.report.viz import load_results, plot_results, results_markdown
 
 found = [p for p in ("runs/demo/results.json", "../runs/demo/results.json")
          if Path(p).exists()]

@@ -120,7 +120,7 @@ def fake_root(tmp_path) -> Path:
 
 def _write_tiny_checkpoint(path: Path, vl_dim: int = 256, text_dim: int = 384) -> Path:
     """An untrained, tiny model saved in sga.fit's checkpoint layout (no training)."""
-    from sga.aligner import Aligner
+    from sga.pipelines.aligner import Aligner
 
     cfg = {
         "encoder": {

@@ -74,6 +74,31 @@ def test_no_import_cycles():
 
 
 def test_models_load_without_lightning():
-    code = "import sys, sga.models, sga.aligner; print('lightning' in sys.modules)"
+    code = (
+        "import sys, sga.models, sga.pipelines.aligner, sga.pipelines.align; "
+        "print('lightning' in sys.modules)"
+    )
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
     assert r.stdout.strip() == "False", r.stderr[-2000:]
+
+
+#: what a command module may define besides `main` and private helpers: the CLI
+#: class of LightningCLI and the two checks it runs on a `--ckpt_path`
+CLI_NAMES = {"SGACLI", "find_last_checkpoint", "check_checkpoint"}
+
+
+@pytest.mark.parametrize("command", sorted(COMMANDS))
+def test_commands_are_thin(command):
+    """A command parses arguments and calls the library: its only public function
+    is `main` (the library code it runs lives in pipelines/ and below)."""
+    tree = ast.parse((SRC / f"{command}.py").read_text())
+    public = {
+        n.name
+        for n in tree.body
+        if isinstance(n, ast.FunctionDef | ast.ClassDef) and not n.name.startswith("_")
+    }
+    assert "main" in public
+    assert public - {"main"} <= CLI_NAMES, sorted(public - {"main"})
+    code = [n for n in tree.body if not isinstance(n, ast.Expr | ast.Import)]
+    lines = sum(n.end_lineno - n.lineno + 1 for n in code)
+    assert lines <= 150, f"{command}.py: {lines} lines of code besides the docstring"

@@ -10,7 +10,7 @@ __all__ = ["Aligner", "__version__"]
 
 def __getattr__(name: str) -> Any:
     if name == "Aligner":  # lazy: `import sga` stays cheap
-        from sga.aligner import Aligner
+        from sga.pipelines.aligner import Aligner
 
         return Aligner
     raise AttributeError(f"module 'sga' has no attribute {name!r}")

@@ -9,6 +9,11 @@ import argparse
 import sys
 from pathlib import Path
 
+from sga.data.datamodule import ScanNetSGDataModule
+from sga.data.stats import main as stats_main
+from sga.evaluate import main as eval_main
+from sga.fit import main as fit_main
+
 
 def main(argv: list[str] | None = None) -> None:
     """Run the main job end to end on the embedded default."""
@@ -18,9 +23,6 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--max-epochs", type=int, default=None)
     args = p.parse_args(argv)
 
-    from sga.data.datamodule import ScanNetSGDataModule
-    from sga.data.stats import main as stats_main
-
     dm = ScanNetSGDataModule()
     print(f"[1/4] synthetic ScanNet-SG (default preset) -> {dm.data_root}", flush=True)
     dm.prepare_data()
@@ -28,7 +30,6 @@ def main(argv: list[str] | None = None) -> None:
     stats_main([str(dm.data_root)])
 
     print(f"[3/4] short fit: python -m sga.fit fit --config {args.config}", flush=True)
-    from sga.fit import main as fit_main
 
     fit_args = ["fit", "--config", args.config]
     if args.max_epochs is not None:
@@ -44,7 +45,6 @@ def main(argv: list[str] | None = None) -> None:
         "[4/4] evaluation: checkpoint + zero-shot baselines on the test groups",
         flush=True,
     )
-    from sga.evaluate import main as eval_main
 
     out = Path(args.out)
     eval_main(["--ckpt", ckpt, "--out", str(out)])

@@ -175,7 +175,7 @@ def test_resume_continues_like_the_uninterrupted_run(in_workdir):
 
 
 def test_checkpoint_loads_with_weights_only(in_workdir):
-    from sga.aligner import Aligner
+    from sga.pipelines.aligner import Aligner
 
     main(
         [

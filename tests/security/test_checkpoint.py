@@ -10,9 +10,9 @@ import pytest
 import torch
 from _limits import run_limited
 
-from sga.aligner import Aligner
 from sga.checkpoint import FORMAT_KEY, FORMAT_VERSION, CheckpointError, read_checkpoint
 from sga.data.errors import DataError
+from sga.pipelines.aligner import Aligner
 
 REPO = Path(__file__).resolve().parents[2]
 REAL_MAP = REPO.parent / "shared" / "data" / "scannet-sg" / "scene0000_00"
@@ -199,9 +199,9 @@ def test_align_cli_exits_2_without_traceback_on_every_mismatch(ckpt, tmp_path, c
         MISMATCHES[name][0](doc)
         path = _save(tmp_path, doc, f"m{i}.ckpt")
         out = tmp_path / f"o{i}.json"
-        code = main(
-            [str(REAL_MAP), str(REAL_MAP), "--ckpt", str(path), "--out", str(out)]
-        )
+        with pytest.raises(SystemExit) as exit_:
+            main([str(REAL_MAP), str(REAL_MAP), "--ckpt", str(path), "--out", str(out)])
+        code = exit_.value.code
         err = capsys.readouterr().err
         assert code == 2, name
         assert f"sga.align: error: file {path}" in err, (name, err)

@@ -167,9 +167,14 @@ def test_align_exits_2_with_a_message_for_every_bad_map_and_an_empty_graph(tmp_p
     maps["empty graph"] = str(tmp_path / "empty.json")
     code = [
         "from sga.align import main",
+        "def code(argv):",
+        "    try:",
+        "        return main(argv)",
+        "    except SystemExit as e:",
+        "        return e.code",
         "codes = {}",
         *(
-            f"codes[{name!r}] = main([{path!r}, {str(good)!r}, '--zero-shot', "
+            f"codes[{name!r}] = code([{path!r}, {str(good)!r}, '--zero-shot', "
             f"'--keep-text', '--out', {str(tmp_path / 'o.json')!r}])"
             for name, path in maps.items()
         ),

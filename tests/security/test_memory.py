@@ -12,8 +12,8 @@ import numpy as np
 import torch
 
 import sga.data.scene_graph as sg
-from sga.align import reassociate
 from sga.geometry.rigid import apply
+from sga.geometry.verification import reassociate
 
 REPO = Path(__file__).resolve().parents[2]
 

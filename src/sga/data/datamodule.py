@@ -17,6 +17,7 @@ from sga.data.cache import PairCache, SourceFile, build_cache
 from sga.data.errors import DataError
 from sga.data.io import PICKLE_NAME, read_meta_data
 from sga.data.scene_graph import KNN_K, KNN_MAX_DIST
+from sga.data.synth import generate
 
 SPLITS = ("training", "validation", "test")
 _KIND = {
@@ -214,8 +215,6 @@ class ScanNetSGDataModule(L.LightningDataModule):
         """
         root = self.data_root
         if self.root is None:
-            from sga.data.synth import generate
-
             generate(  # returns at once when `root` already holds this dataset
                 root,
                 seed=self.synth_seed,

@@ -1,6 +1,10 @@
-"""Errors raised for bad input data."""
+"""Errors raised for bad input data, and how the commands report them."""
 
 from __future__ import annotations
+
+import sys
+from collections.abc import Iterator, Sequence
+from contextlib import contextmanager
 
 
 class DataError(ValueError):
@@ -30,3 +34,20 @@ class DataError(ValueError):
             where.append(f"field '{field}'")
         prefix = ", ".join(where)
         super().__init__(f"{prefix}: {message}" if prefix else message)
+
+
+@contextmanager
+def exit_on_data_error(prog: str, notes: Sequence[str] = ()) -> Iterator[None]:
+    """A command's guard: a :class:`DataError` becomes one line on stderr and exit 2.
+
+    Prints `notes` (what the command had to say so far) first, then
+    ``{prog}: error: {message}``, and raises ``SystemExit(2)`` without a traceback,
+    as argparse does for a bad argument.
+    """
+    try:
+        yield
+    except DataError as e:
+        for n in notes:
+            print(f"{prog}: {n}", file=sys.stderr)
+        print(f"{prog}: error: {e}", file=sys.stderr)
+        raise SystemExit(2) from None

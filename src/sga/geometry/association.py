@@ -13,8 +13,10 @@ from collections.abc import Mapping
 import numpy as np
 
 from sga.data.errors import DataError
-from sga.geometry.pointcloud import _as_void, as_points, voxel_keys
+from sga.geometry.pointcloud import IOU_VOXEL, _as_void, as_points, voxel_keys
 from sga.geometry.rigid import apply
+
+MIN_IOU = 0.1  # smallest voxel IoU of an associated instance pair
 
 
 def _transform(xyz: np.ndarray, T: np.ndarray | None) -> np.ndarray:
@@ -31,7 +33,7 @@ def _transform(xyz: np.ndarray, T: np.ndarray | None) -> np.ndarray:
 def iou_matrix(
     clouds_a: Mapping[str, np.ndarray],
     clouds_b: Mapping[str, np.ndarray],
-    voxel: float = 0.05,
+    voxel: float = IOU_VOXEL,
 ) -> tuple[list[str], list[str], np.ndarray]:
     """Voxel 3D IoU between every instance of A and of B (same frame).
 
@@ -68,8 +70,8 @@ def associate_instances(
     names_b: Mapping[int | str, str] | None = None,
     transformation: np.ndarray | None = None,
     *,
-    voxel: float = 0.05,
-    min_iou: float = 0.1,
+    voxel: float = IOU_VOXEL,
+    min_iou: float = MIN_IOU,
 ) -> list[tuple[str, str, float]]:
     """Associate instances of two registered scans (one-to-one).
 

@@ -20,7 +20,7 @@ from sga.data.errors import DataError
 from sga.data.io import load_plain_pickle
 from sga.data.scene_graph import KNN_K, KNN_MAX_DIST, SceneGraph
 from sga.geometry.graph import graph_from_instances, instance_clouds, max_extent
-from sga.geometry.pointcloud import as_points
+from sga.geometry.pointcloud import CLEAN_VOXEL, as_points
 from sga.geometry.rigid import apply
 
 #: ScanNet colour image size (width, height).
@@ -175,7 +175,7 @@ def frame_graph(
     scan_graph: SceneGraph | None = None,
     *,
     min_points: int = 10,
-    voxel: float = 0.02,
+    voxel: float = CLEAN_VOXEL,
     text: bool = True,
     k: int = KNN_K,
     max_dist: float | None = KNN_MAX_DIST,

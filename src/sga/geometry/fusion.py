@@ -20,7 +20,13 @@ import numpy as np
 
 from sga.data.scene_graph import KNN_K, KNN_MAX_DIST, SceneGraph
 from sga.geometry.graph import graph_from_instances
-from sga.geometry.pointcloud import as_points, voxel_downsample, voxel_iou
+from sga.geometry.pointcloud import (
+    CLEAN_VOXEL,
+    IOU_VOXEL,
+    as_points,
+    voxel_downsample,
+    voxel_iou,
+)
 
 
 @dataclass
@@ -67,7 +73,7 @@ def _mean(x: np.ndarray | None, y: np.ndarray | None, wx: int, wy: int):
     return (np.asarray(x, np.float64) * wx + np.asarray(y, np.float64) * wy) / (wx + wy)
 
 
-def merge(a: Instance, b: Instance, voxel: float = 0.02) -> Instance:
+def merge(a: Instance, b: Instance, voxel: float = CLEAN_VOXEL) -> Instance:
     """Merge two instances: weighted-mean features, union of points, voxel grid."""
     name = a.name if a.count >= b.count else b.name
     return Instance(
@@ -95,8 +101,8 @@ class FusionConfig:
 
     iou_thr: float = 0.25
     text_thr: float = 0.8
-    iou_voxel: float = 0.05
-    voxel: float = 0.02
+    iou_voxel: float = IOU_VOXEL
+    voxel: float = CLEAN_VOXEL
     centre_dist: float = 1.5
     max_rounds: int = 20
 

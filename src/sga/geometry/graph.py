@@ -16,7 +16,8 @@ import torch
 
 from sga.data.errors import DataError
 from sga.data.scene_graph import KNN_K, KNN_MAX_DIST, SceneGraph
-from sga.geometry.pointcloud import as_points, clean_instance, pca_obb
+from sga.data.text import TEXT_DIM, embed_texts
+from sga.geometry.pointcloud import CLEAN_VOXEL, as_points, clean_instance, pca_obb
 
 #: Skip reasons counted in `graph.meta["skipped"]`.
 SKIP_TOO_FEW = "too_few_points"
@@ -36,7 +37,7 @@ def instance_clouds(
     instance_ids: np.ndarray,
     *,
     ignore_id: int = 0,
-    voxel: float = 0.02,
+    voxel: float = CLEAN_VOXEL,
     dbscan_eps: float = 0.1,
     dbscan_min_points: int = 3,
     sor_neighbors: int = 20,
@@ -161,8 +162,6 @@ def graph_from_instances(
     size_t = torch.tensor(np.array(size).reshape(n, 3), dtype=torch.float32)
     text_t = None
     if text:
-        from sga.data.text import TEXT_DIM, embed_texts
-
         text_t = torch.from_numpy(embed_texts(labels).reshape(n, TEXT_DIM))
     info = dict(meta or {})
     info.update(
@@ -190,7 +189,7 @@ def graph_from_labelled_points(
     instance_ids: np.ndarray,
     names: Mapping[int, str],
     vl: Mapping[int, np.ndarray] | None = None,
-    voxel: float = 0.02,
+    voxel: float = CLEAN_VOXEL,
     *,
     ignore_id: int = 0,
     dbscan_eps: float = 0.1,

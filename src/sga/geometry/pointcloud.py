@@ -17,6 +17,9 @@ from sga.data.scene_graph import matrix_to_quat
 #: Fewest points a PCA box is fitted to.
 MIN_BOX_POINTS = 4
 
+CLEAN_VOXEL = 0.02  # metres: voxel of a cleaned instance cloud
+IOU_VOXEL = 0.05  # metres: voxel of the 3D IoU of two instances
+
 
 def _o3d():
     """Import open3d lazily (it is slow to import and prints nothing we need)."""
@@ -78,7 +81,7 @@ def remove_statistical_outliers(
 
 def clean_instance(
     xyz: np.ndarray,
-    voxel: float = 0.02,
+    voxel: float = CLEAN_VOXEL,
     dbscan_eps: float = 0.1,
     dbscan_min_points: int = 3,
     sor_neighbors: int = 20,
@@ -165,7 +168,7 @@ def _as_void(keys: np.ndarray) -> np.ndarray:
     return k.view(np.dtype((np.void, k.dtype.itemsize * 3))).ravel()
 
 
-def voxel_iou(xyz_a: np.ndarray, xyz_b: np.ndarray, voxel: float = 0.05) -> float:
+def voxel_iou(xyz_a: np.ndarray, xyz_b: np.ndarray, voxel: float = IOU_VOXEL) -> float:
     """Voxel-level 3D IoU of two point sets (occupied voxels of side `voxel`)."""
     ka, kb = _as_void(voxel_keys(xyz_a, voxel)), _as_void(voxel_keys(xyz_b, voxel))
     if len(ka) == 0 and len(kb) == 0:

@@ -21,8 +21,20 @@ from sga.data.errors import DataError
 from sga.geometry.pointcloud import _o3d, as_points, to_o3d, voxel_downsample
 from sga.geometry.rigid import apply
 
-METHODS = ("points", "fpfh")
+VOXEL = 0.05  # metres: registration voxel
+RANSAC_MAX_ITERATION = 100_000
+METHODS = ("points", "fpfh")  # global: no correspondences
 INSTANCE_METHODS = ("points", "fpfh", "one2one_fpfh", "cropped_fpfh")
+METHOD_LABELS = {
+    "points": "Global Points",
+    "fpfh": "Global FPFH",
+    "one2one_fpfh": "One2One FPFH",
+    "cropped_fpfh": "Cropped FPFH",
+}
+#: correspondence sources of the downstream registration: the ground truth (an
+#: upper bound) and the global methods' stand-in (they use no correspondences)
+GT_SOURCE = "gt"
+GLOBAL_SOURCE = "global"
 #: (RTE metres, RRE degrees) success thresholds of the paper's tables.
 SUCCESS_THRESHOLDS: tuple[tuple[float, float], ...] = (
     (0.5, 5.0),
@@ -160,10 +172,10 @@ def register(
     source_xyz: np.ndarray,
     target_xyz: np.ndarray,
     method: str = "fpfh",
-    voxel: float = 0.05,
+    voxel: float = VOXEL,
     *,
     seed: int = 0,
-    max_iteration: int = 100_000,
+    max_iteration: int = RANSAC_MAX_ITERATION,
     confidence: float = 0.999,
     icp: bool = True,
     icp_threshold: float | None = None,
@@ -374,11 +386,11 @@ def register_with_instances(
     target_instance_ids: np.ndarray,
     pairs: Sequence[tuple[int | str, int | str]],
     method: str = "cropped_fpfh",
-    voxel: float = 0.05,
+    voxel: float = VOXEL,
     *,
     margin: float = 0.2,
     seed: int = 0,
-    max_iteration: int = 100_000,
+    max_iteration: int = RANSAC_MAX_ITERATION,
     confidence: float = 0.999,
     icp_iterations: int = 50,
     max_keypoints: int | None = 5000,

@@ -16,7 +16,6 @@ from typing import Any
 import numpy as np
 import torch
 
-from sga.aligner import Aligner
 from sga.allocators import allocate
 from sga.allocators.dispatch import DEFAULT_PARAMS as ALLOCATOR_DEFAULTS
 from sga.data.datamodule import ScanNetSGDataModule
@@ -25,6 +24,7 @@ from sga.data.pair import dense_batch
 from sga.metrics import MatchingMetrics
 from sga.metrics.matching import matching_metrics_per_sample
 from sga.models.baselines import default_threshold, run_baseline
+from sga.pipelines.aligner import Aligner
 from sga.report.plots import overlap_plot, radar_plot
 from sga.report.tables import (
     m2o_markdown,
@@ -128,8 +128,9 @@ def tune_allocators(
 
 
 def load_checkpoint(ckpt: str) -> tuple[Any, dict[str, Any]]:
-    """An :class:`~sga.aligner.Aligner` and its info (name from the run folder,
-    parameter count, training time per epoch when the checkpoint recorded it)."""
+    """An :class:`~sga.pipelines.aligner.Aligner` and its info (name from the run
+    folder, parameter count, training time per epoch when the checkpoint recorded
+    it)."""
 
     aligner = Aligner.load(ckpt)
     path = Path(ckpt)

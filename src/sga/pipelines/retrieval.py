@@ -25,7 +25,6 @@ from typing import Any, Literal
 import torch
 from torch import Tensor, nn
 
-from sga.aligner import Aligner
 from sga.allocators import allocate
 from sga.checkpoint import (
     build_components,
@@ -45,6 +44,7 @@ from sga.models.retrieval import (
     flatten_graphs,
     graphs_of_batch,
 )
+from sga.pipelines.aligner import Aligner
 
 Method = Literal["baseline", "direct", "weighted"]
 

@@ -1,11 +1,13 @@
 """The paper's tables as Markdown: matching (per test group, many-to-one, frame size,
-models) and retrieval (Tables 7-8)."""
+models), retrieval (Tables 7-8) and downstream registration."""
 
 from __future__ import annotations
 
 from typing import Any
 
 import numpy as np
+
+from sga.geometry.registration import GT_SOURCE, SUCCESS_THRESHOLDS
 
 
 def retrieval_tables_markdown(results: dict[str, dict[str, Any]]) -> str:
@@ -147,3 +149,69 @@ def models_markdown(infos: dict[str, dict]) -> str:
             f"{i.get('train_pairs_per_epoch') or '-'} |"
         )
     return "\n".join(lines) + "\n"
+
+
+REGISTRATION_GROUP_TITLES = {
+    "self": "F2S self scan (frame -> its scan)",
+    "cross": "F2S cross scan (frame -> the other scan)",
+    "subscan": "S2S (scan -> scan)",
+}
+
+
+def _fmt_or_dash(x: float | None, digits: int) -> str:
+    return "–" if x is None or not np.isfinite(x) else f"{x:.{digits}f}"
+
+
+def registration_markdown(summary: dict) -> str:
+    """The paper's registration tables, one per group; best non-GT row in bold.
+
+    `summary` is :func:`sga.pipelines.registration.summarize`'s.
+
+    Ground-truth rows (an upper bound) and rows whose every run failed are left
+    out of the bolding (ground truth in italics); a success rate of 0 is never
+    bold.
+    """
+    cols: list[tuple[str, str, int, bool]] = []  # key, header, digits, higher better
+    for t, r in SUCCESS_THRESHOLDS:
+        k = f"{t:g}m_{r:g}deg"
+        cols += [
+            (f"sr@{k}", f"SR↑ ≤{t:g}m,{r:g}°", 3, True),
+            (f"rre@{k}", "RRE↓ (°)", 2, False),
+            (f"rte@{k}", "RTE↓ (m)", 3, False),
+        ]
+    cols.append(("time_s", "Time↓ (s)", 2, False))
+    lines: list[str] = []
+    for g, s in summary.items():
+        lines += [f"## {REGISTRATION_GROUP_TITLES.get(g, g)}: {s['n_pairs']} pairs", ""]
+        head = ["Correspondence method"] + [c[1] for c in cols] + ["failed", "n"]
+        lines += ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+        rows = s["rows"]
+        rank = [  # rows that never ran (all failed) win nothing, not even time
+            k
+            for k, v in rows.items()
+            if v["source"] != GT_SOURCE and v["failed"] < v["n"]
+        ]
+        best = {}
+        for key, _, _, hi in cols:
+            vals = [rows[k][key] for k in rank if np.isfinite(rows[k].get(key, np.nan))]
+            if vals and (not hi or max(vals) > 0):  # no bold for a zero rate
+                best[key] = max(vals) if hi else min(vals)
+        for label, v in rows.items():
+            gt = v["source"] == GT_SOURCE
+            cells = [f"*{label} (upper bound)*" if gt else label]
+            for key, _, d, _ in cols:
+                c = _fmt_or_dash(v.get(key), d)
+                if not gt and key in best and c == _fmt_or_dash(best[key], d):
+                    c = f"**{c}**"
+                cells.append(c)
+            cells += [str(v["failed"]), str(v["n"])]
+            lines.append("| " + " | ".join(cells) + " |")
+        lines += ["", "| Correspondences | precision | recall | pairs/sample |"]
+        lines.append("|---|---|---|---|")
+        for src, q in s["matching"].items():
+            lines.append(
+                f"| {'GT pairs' if src == GT_SOURCE else src} | "
+                f"{q['precision']:.3f} | {q['recall']:.3f} | {q['predicted']:.1f} |"
+            )
+        lines.append("")
+    return "\n".join(lines)

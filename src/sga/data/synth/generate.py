@@ -40,6 +40,7 @@ from sga.data.scene_graph import SceneGraph
 from sga.data.synth.config import PRESETS, SPLITS, SynthConfig, make_config
 from sga.data.synth.render import VL_DIM, Features, Node, SceneRenderer, box_quat
 from sga.data.synth.room import Room, make_room, scene_rng
+from sga.data.text import embed_texts
 
 GENERATOR_VERSION = 3  # bump when the output of a preset changes
 OPEN_VOCAB_SCANS = "test_open_vocab"
@@ -82,8 +83,6 @@ def label_features(strings: list[str], seed: int, cfg: SynthConfig) -> Features:
     (weight `vl_label_text`: close labels get close VL features) with a random
     direction seeded by the label text itself (stable across workers and runs).
     """
-    from sga.data.text import embed_texts
-
     text = embed_texts(strings) if strings else np.zeros((0, 384), np.float32)
     rng = np.random.default_rng(np.random.SeedSequence([seed, 99]))
     # real GroundingDINO features are low rank (about 10 effective dimensions):

@@ -13,19 +13,29 @@ import pytest
 import torch
 from scipy.spatial.transform import Rotation
 
-from sga.align import (
+from sga.align import main
+from sga.data.io import read_topology_map, write_topology_map
+from sga.data.scene_graph import SceneGraph
+from sga.geometry.registration import rre_deg, rte_m
+from sga.pipelines.align import (
     align,
     ground_truth,
-    main,
     metrics,
     with_text_dim,
     zero_shot_similarity,
 )
-from sga.data.io import read_topology_map, write_topology_map
-from sga.data.scene_graph import SceneGraph
-from sga.geometry.registration import rre_deg, rte_m
 
-REPO = Path(__file__).resolve().parents[1]
+REPO = Path(__file__).resolve().parents[2]
+
+
+def exit_code(argv: list[str]) -> int:
+    """`sga.align`'s exit status: main's return value, or SystemExit's code."""
+    try:
+        return main(argv)
+    except SystemExit as e:
+        return int(e.code)
+
+
 REAL_MAP = REPO.parent / "shared" / "data" / "scannet-sg" / "scene0000_00"
 REAL_MAP = REAL_MAP / "topology_map.json"
 
@@ -177,15 +187,15 @@ def test_unreadable_inputs_exit_2_with_a_clear_message(real_map, tmp_path, capsy
     bad = tmp_path / "bad.json"
     bad.write_text("{not json")
     out = tmp_path / "r.json"
-    assert main([str(bad), str(real_map), "--out", str(out)]) == 2
+    assert exit_code([str(bad), str(real_map), "--out", str(out)]) == 2
     err = capsys.readouterr().err
     assert str(bad) in err and "not valid JSON" in err and "Traceback" not in err
     missing = tmp_path / "missing.json"
-    assert main([str(real_map), str(missing), "--out", str(out)]) == 2
+    assert exit_code([str(real_map), str(missing), "--out", str(out)]) == 2
     assert str(missing) in capsys.readouterr().err
     other = tmp_path / "other.json"
     other.write_text(json.dumps({"nodes": []}))
-    assert main([str(other), str(real_map), "--out", str(out)]) == 2
+    assert exit_code([str(other), str(real_map), "--out", str(out)]) == 2
     assert "object_nodes" in capsys.readouterr().err
     assert not out.exists()
 
@@ -243,7 +253,7 @@ def test_checkpoint_path_reembeds_text_and_runs(
 def test_bf16_matcher_scores_like_float32(
     real_map, moved_files, tmp_path, tiny_checkpoint
 ):
-    from sga.aligner import Aligner
+    from sga.pipelines.aligner import Aligner
 
     ckpt = tiny_checkpoint()
     g0, g1 = (
@@ -269,7 +279,9 @@ def test_checkpoint_with_other_vl_dim_is_a_clear_error(
 ):
     ckpt = tiny_checkpoint("vl128.ckpt", vl_dim=128)
     out = tmp_path / "r.json"
-    rc = main([str(real_map), str(real_map), "--ckpt", str(ckpt), "--out", str(out)])
+    rc = exit_code(
+        [str(real_map), str(real_map), "--ckpt", str(ckpt), "--out", str(out)]
+    )
     assert rc == 2
     err = capsys.readouterr().err
     assert str(real_map) in err and "visual_embedding" in err and "128" in err

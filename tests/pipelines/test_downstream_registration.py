@@ -8,18 +8,17 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from sga.geometry.registration import evaluate_registration
-from sga.register import (
-    GT_SOURCE,
+from sga.geometry.registration import GT_SOURCE, evaluate_registration
+from sga.pipelines.registration import (
     instance_pairs,
     load_pairs,
-    main,
-    markdown,
     matching_quality,
     random_rigid,
     run,
     summarize,
 )
+from sga.register import main
+from sga.report.tables import registration_markdown as markdown
 
 DATA = Path(__file__).resolve().parents[2].parent / "shared" / "data" / "scannet"
 METHODS = ["cropped_fpfh", "one2one_fpfh"]

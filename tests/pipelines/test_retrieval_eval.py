@@ -271,7 +271,7 @@ def test_scene_retrieval_model_embeds_loose_graphs_like_a_pair_batch():
 # -- the command line ---------------------------------------------------------------
 def _save_checkpoints(tmp: Path) -> tuple[Path, Path]:
     """Hand-written checkpoints in the sga.fit format (untrained, small)."""
-    from sga.aligner import Aligner
+    from sga.pipelines.aligner import Aligner
 
     enc = {
         "class_path": "sga.models.DGSAEncoder",

@@ -4,9 +4,9 @@ from __future__ import annotations
 
 import torch
 
-from sga.aligner import Aligner
 from sga.data.scene_graph import KNN_K, KNN_MAX_DIST, SceneGraph
 from sga.models import DGSAEncoder, LightGlue3D
+from sga.pipelines.aligner import Aligner
 
 
 def test_from_config_builds_the_configs_model_with_linked_dims():

@@ -1,0 +1,429 @@
+"""Align two scene graphs: correspondences and the rigid transform B<-A (the library
+side of ``python -m sga.align``).
+
+M/N: nodes of graph A (0) / B (1), C: candidate correspondences.
+
+Pipeline (:func:`align`):
+
+1. Matching. Zero-shot (no aligner): VLM+Bert cosine, the best zero-shot method
+   of the paper (:mod:`sga.models.baselines`): the cosine of the concatenated,
+   L2-normalised visual and text features; every node of A proposes its `topk`
+   most similar nodes of B above `threshold` as candidates. With an
+   :class:`~sga.pipelines.aligner.Aligner`: its MCF or MNN matches and each node's
+   `topk` most probable partners (dustbin excluded) are the candidates.
+2. Geometric verification (:mod:`sga.geometry.verification`): RANSAC + Kabsch on
+   the candidates' centres, then re-association of every node around the
+   transform.
+
+With fewer than 3 candidates or no consistent triple there is no transform: the
+matches of step 1 are returned unverified (``"verified": false``).
+
+Text features: the models and the zero-shot threshold work in 384-d SBERT space
+(all-MiniLM-L6-v2, :func:`sga.data.text.embed_texts`), while the released JSON
+maps carry 768-d text embeddings of the label names; graphs whose text dimension
+is not the expected one are re-embedded from their names (said in `notes`).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field, replace
+from typing import Any, Literal
+
+import numpy as np
+import torch
+
+from sga.data.errors import DataError
+from sga.data.scene_graph import SceneGraph
+from sga.data.text import TEXT_DIM, embed_texts
+from sga.geometry.verification import (
+    INLIER_THRESHOLD,
+    MIN_SIMILARITY,
+    RANSAC_ITERATIONS,
+    verify,
+)
+from sga.metrics.matching import matching_metrics_per_sample
+from sga.models.baselines import cosine_matrix, default_threshold, normalized_concat
+
+ZERO_SHOT_THRESHOLD = default_threshold("vlm_bert")  # VLM+Bert cosine
+TOPK = 3  # candidates per node of A
+
+
+@dataclass
+class Alignment:
+    """Result of :func:`align`.
+
+    Attributes:
+        matches0: `[M]` long, index into graph B or -1.
+        scores: `[M]` method score of each match (cosine zero-shot, match
+            probability with a checkpoint; NaN where unmatched).
+        similarity: `[M]` feature cosine of each match (NaN where unmatched).
+        distance: `[M]` residual |T a - b| in metres (NaN where unmatched or
+            unverified).
+        transformation: `[4, 4]` float64 B<-A, or None when not verified.
+        num_inliers: RANSAC inliers among the candidates.
+        num_candidates: candidate correspondences handed to RANSAC.
+        verified: whether a transform was found and used to re-associate.
+        info: plain details (method, thresholds, notes).
+    """
+
+    matches0: np.ndarray
+    scores: np.ndarray
+    similarity: np.ndarray
+    distance: np.ndarray
+    transformation: np.ndarray | None
+    num_inliers: int
+    num_candidates: int
+    verified: bool
+    info: dict = field(default_factory=dict)
+
+
+# ---------------------------------------------------------------------------
+# features
+
+
+def _has_names(graph: SceneGraph) -> bool:
+    return graph.num_nodes > 0 and all(n.strip() for n in graph.names)
+
+
+def _source(graph: SceneGraph, default: str) -> str:
+    return str(graph.meta.get("source", default))
+
+
+def with_text_dim(
+    graph: SceneGraph, dim: int, name: str = "graph", notes: list[str] | None = None
+) -> SceneGraph:
+    """`graph` with `dim`-d text features, re-embedding the names with SBERT if needed.
+
+    Raises:
+        DataError: naming the file and field when the text dimension differs and
+            cannot be fixed (no label names, or `dim` is not SBERT's 384).
+    """
+    got = None if graph.text is None else graph.text.shape[1]
+    if got == dim:
+        return graph
+    src = _source(graph, name)
+    if dim != TEXT_DIM or not _has_names(graph):
+        why = "no label names to re-embed" if dim == TEXT_DIM else "not SBERT's 384"
+        raise DataError(
+            f"{got}-d text features, {dim}-d expected ({why})",
+            path=src,
+            field="text_embedding",
+        )
+    if notes is not None:
+        notes.append(
+            f"{src}: {got}-d text features re-embedded from the label names "
+            f"with SBERT ({TEXT_DIM}-d)"
+        )
+    text = torch.from_numpy(embed_texts(graph.names)).to(graph.pos.dtype)
+    return replace(graph, text=text, meta=dict(graph.meta))
+
+
+def _check_vl(graph: SceneGraph, dim: int | None, name: str) -> None:
+    got = 0 if graph.vl is None else graph.vl.shape[1]
+    if dim is not None and got != dim:
+        raise DataError(
+            f"{got}-d visual features, {dim}-d expected",
+            path=_source(graph, name),
+            field="visual_embedding",
+        )
+
+
+def zero_shot_similarity(graph0: SceneGraph, graph1: SceneGraph) -> torch.Tensor:
+    """VLM+Bert cosine `[M, N]`: mean of the visual and the text cosines.
+
+    Uses the parts both graphs carry
+    (:func:`sga.models.baselines.normalized_concat`).
+    """
+
+    parts0, parts1 = [], []
+    for key in ("vl", "text"):
+        a, b = getattr(graph0, key), getattr(graph1, key)
+        if a is None or b is None or a.shape[1] == 0 or b.shape[1] == 0:
+            continue
+        if a.shape[1] != b.shape[1]:
+            field = "visual_embedding" if key == "vl" else "text_embedding"
+            raise DataError(
+                f"{b.shape[1]}-d features, graph A has {a.shape[1]}-d",
+                path=_source(graph1, "graph B"),
+                field=field,
+            )
+        parts0.append(a)
+        parts1.append(b)
+    if not parts0:
+        raise DataError(
+            "neither graph pair shares visual or text features",
+            path=_source(graph1, "graph B"),
+            field="visual_embedding",
+        )
+    f0, f1 = normalized_concat(parts0), normalized_concat(parts1)
+    return cosine_matrix(f0[None], f1[None])[0]
+
+
+def candidates_topk(sim: torch.Tensor, threshold: float, topk: int) -> np.ndarray:
+    """Candidate pairs `[C, 2]` (i, j): the `topk` best j per i with sim > threshold."""
+    m, n = sim.shape
+    if m == 0 or n == 0 or topk <= 0:
+        return np.zeros((0, 2), dtype=np.int64)
+    k = min(topk, n)
+    val, idx = sim.topk(k, dim=1)  # [M, K]
+    i = torch.arange(m)[:, None].expand(m, k)
+    keep = val > threshold
+    return torch.stack([i[keep], idx[keep]], dim=1).numpy().astype(np.int64)
+
+
+# ---------------------------------------------------------------------------
+# the pipeline
+
+
+def align(
+    graph0: SceneGraph,
+    graph1: SceneGraph,
+    aligner: Any | None = None,
+    allocator: Literal["mcf", "mnn"] = "mcf",
+    threshold: float = ZERO_SHOT_THRESHOLD,
+    topk: int = TOPK,
+    inlier_threshold: float = INLIER_THRESHOLD,
+    min_similarity: float = MIN_SIMILARITY,
+    iterations: int = RANSAC_ITERATIONS,
+    seed: int = 0,
+    keep_text: bool = False,
+    notes: list[str] | None = None,
+) -> Alignment:
+    """Match graph A (`graph0`) to graph B (`graph1`) and fit the transform B<-A.
+
+    Args:
+        graph0: graph A.
+        graph1: graph B.
+        aligner: a :class:`sga.Aligner`; None = zero-shot VLM+Bert cosine.
+        allocator: allocator of the aligner (``"mcf"`` or ``"mnn"``).
+        threshold: zero-shot cosine a candidate must exceed.
+        topk: candidates per node of A (zero-shot: above `threshold`; with a
+            checkpoint: the most probable ones, besides the allocator's match).
+        inlier_threshold: RANSAC inlier distance and association radius (metres).
+        min_similarity: smallest feature cosine of a re-associated match.
+        iterations: RANSAC minimal samples.
+        seed: RANSAC seed.
+        keep_text: zero-shot only: use the graphs' own text features even when
+            they are not 384-d SBERT (both graphs must then agree).
+        notes: list that receives human-readable notes (re-embedding, fallbacks).
+
+    Returns:
+        An :class:`Alignment`.
+
+    Raises:
+        DataError: feature dimensions that do not fit the checkpoint or each other.
+    """
+    notes = [] if notes is None else notes
+    for g, name in ((graph0, "graph A"), (graph1, "graph B")):
+        if g.num_nodes == 0:
+            raise DataError(
+                "has no object nodes: nothing to align",
+                path=_source(g, name),
+                field="object_nodes.nodes",
+            )
+    info: dict[str, Any] = {
+        "method": "zero_shot_vlm_bert" if aligner is None else "checkpoint",
+        "inlier_threshold": inlier_threshold,
+        "min_similarity": min_similarity,
+    }
+    if aligner is None:
+        graph0, graph1, c = _zero_shot_candidates(
+            graph0, graph1, threshold, topk, keep_text, notes
+        )
+        info.update(threshold=threshold, topk=topk)
+    else:
+        graph0, graph1, c = _checkpoint_candidates(
+            graph0, graph1, aligner, allocator, topk, notes
+        )
+        info.update(allocator=allocator)
+    sim = c.similarity  # [M, N] float32: the one dense matrix of the pipeline
+    pos0, pos1 = graph0.pos.double().numpy(), graph1.pos.double().numpy()
+    T, n_in, matches0, dist = verify(
+        pos0,
+        pos1,
+        c.candidates,
+        sim,
+        inlier_threshold,
+        min_similarity,
+        iterations,
+        seed,
+    )
+    verified = T is not None
+    if not verified:
+        notes.append(
+            f"no rigid transform ({len(c.candidates)} candidates, {n_in} inliers): "
+            "returning the unverified matches"
+        )
+        matches0 = np.full(graph0.num_nodes, -1, dtype=np.int64)
+        matches0[c.first[:, 0]] = c.first[:, 1]
+        dist = np.full(graph0.num_nodes, np.nan)
+    ok = matches0 >= 0
+    scores = np.full(graph0.num_nodes, np.nan)
+    similarity = np.full(graph0.num_nodes, np.nan)
+    scores[ok] = c.scores[np.flatnonzero(ok), matches0[ok]].astype(np.float64)
+    similarity[ok] = sim[np.flatnonzero(ok), matches0[ok]].astype(np.float64)
+    return Alignment(
+        matches0=matches0,
+        scores=scores,
+        similarity=similarity,
+        distance=dist,
+        transformation=T,
+        num_inliers=int(n_in),
+        num_candidates=len(c.candidates),
+        verified=verified,
+        info=info,
+    )
+
+
+@dataclass
+class _Candidates:
+    """What a matching step hands to the verification."""
+
+    candidates: np.ndarray  # [C, 2] (i, j) for RANSAC
+    first: np.ndarray  # [F, 2] the method's own matches (returned if unverified)
+    scores: np.ndarray  # [M, N] the method's score of every pair
+    similarity: np.ndarray  # [M, N] float32 VLM+Bert cosine (association gate)
+
+
+def _zero_shot_candidates(
+    graph0: SceneGraph,
+    graph1: SceneGraph,
+    threshold: float,
+    topk: int,
+    keep_text: bool,
+    notes: list[str],
+) -> tuple[SceneGraph, SceneGraph, _Candidates]:
+    """VLM+Bert cosine: each node's `topk` partners above `threshold`."""
+    if not keep_text:
+        graph0 = with_text_dim(graph0, TEXT_DIM, "graph A", notes)
+        graph1 = with_text_dim(graph1, TEXT_DIM, "graph B", notes)
+    sim = zero_shot_similarity(graph0, graph1)
+    cand = _Candidates(
+        candidates=candidates_topk(sim, threshold, topk),
+        first=candidates_topk(sim, threshold, 1),
+        scores=sim.numpy(),  # the same array as the gate: no copy
+        similarity=sim.numpy(),
+    )
+    return graph0, graph1, cand
+
+
+def _checkpoint_candidates(
+    graph0: SceneGraph,
+    graph1: SceneGraph,
+    aligner: Any,
+    allocator: str,
+    topk: int,
+    notes: list[str],
+) -> tuple[SceneGraph, SceneGraph, _Candidates]:
+    """The aligner's allocator matches plus each row's `topk` probabilities."""
+    vl_dim, text_dim = aligner.dims
+    for g, name in ((graph0, "graph A"), (graph1, "graph B")):
+        _check_vl(g, vl_dim, name)
+    graph0 = with_text_dim(graph0, text_dim, "graph A", notes)
+    graph1 = with_text_dim(graph1, text_dim, "graph B", notes)
+    out = aligner.match(graph0, graph1, allocator=allocator)
+    pred = out["matches0"].numpy()
+    i = np.flatnonzero(pred >= 0)
+    first = np.stack([i, pred[i]], axis=1).astype(np.int64)
+    probs = out["scores"][:-1, :-1].float()  # [M, N] without the dustbin
+    # RANSAC sees the allocator's matches and each row's top-k probabilities:
+    # an allocator that sends an unsure node to the dustbin still proposes it
+    candidates = np.unique(
+        np.concatenate([first, candidates_topk(probs, 0.0, topk)]), axis=0
+    )
+    cand = _Candidates(
+        candidates=candidates,
+        first=first,
+        scores=probs.numpy(),
+        similarity=zero_shot_similarity(graph0, graph1).numpy(),
+    )
+    return graph0, graph1, cand
+
+
+# ---------------------------------------------------------------------------
+# ground truth and output
+
+
+def ground_truth(
+    graph0: SceneGraph,
+    graph1: SceneGraph,
+    pairs: dict[str, str] | None = None,
+    by_id: bool = False,
+    source: str | None = None,
+) -> np.ndarray:
+    """Ground-truth matches0 `[M]` from an {id_a: id_b} dict or from equal node ids.
+
+    Raises:
+        DataError: an id of `pairs` that is not in its graph (naming `source`).
+    """
+    gt = np.full(graph0.num_nodes, -1, dtype=np.int64)
+    i0 = {n: i for i, n in enumerate(graph0.ids)}
+    i1 = {n: i for i, n in enumerate(graph1.ids)}
+    if pairs is not None:
+        for a, b in pairs.items():
+            if str(a) not in i0 or str(b) not in i1:
+                missing = str(a) if str(a) not in i0 else str(b)
+                side = "A" if str(a) not in i0 else "B"
+                raise DataError(
+                    f"node id '{missing}' is not in graph {side}", path=source
+                )
+            gt[i0[str(a)]] = i1[str(b)]
+    elif by_id:
+        for n, i in i0.items():
+            gt[i] = i1.get(n, -1)
+    return gt
+
+
+def metrics(pred0: np.ndarray, gt0: np.ndarray) -> dict[str, float]:
+    """Accuracy, precision, recall, F1 of one pair (:mod:`sga.metrics` definitions)."""
+    m = matching_metrics_per_sample(
+        torch.as_tensor(pred0)[None], torch.as_tensor(gt0)[None]
+    )
+    return {k: float(m[k][0]) for k in ("accuracy", "precision", "recall", "f1")}
+
+
+def _num(x: float) -> float | None:
+    return None if not np.isfinite(x) else float(x)
+
+
+def to_json(
+    result: Alignment,
+    graph0: SceneGraph,
+    graph1: SceneGraph,
+    gt0: np.ndarray | None = None,
+) -> dict[str, Any]:
+    """The result as plain JSON-able data (see the module docstring)."""
+    matches = []
+    for i in np.flatnonzero(result.matches0 >= 0):
+        j = int(result.matches0[i])
+        matches.append(
+            {
+                "id_a": graph0.ids[i],
+                "id_b": graph1.ids[j],
+                "index_a": int(i),
+                "index_b": j,
+                "name_a": graph0.names[i],
+                "name_b": graph1.names[j],
+                "score": _num(result.scores[i]),
+                "similarity": _num(result.similarity[i]),
+                "distance": _num(result.distance[i]),
+            }
+        )
+    doc: dict[str, Any] = {
+        "graph_a": _source(graph0, "graph A"),
+        "graph_b": _source(graph1, "graph B"),
+        "num_nodes_a": graph0.num_nodes,
+        "num_nodes_b": graph1.num_nodes,
+        "matches": matches,
+        "num_matches": len(matches),
+        "transform_b_from_a": None
+        if result.transformation is None
+        else result.transformation.tolist(),
+        "num_inliers": result.num_inliers,
+        "num_candidates": result.num_candidates,
+        "verified": result.verified,
+        **result.info,
+    }
+    if gt0 is not None:
+        doc["metrics"] = metrics(result.matches0, gt0)
+    return doc
