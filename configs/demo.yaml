@@ -18,8 +18,6 @@ trainer:
     - class_path: lightning.pytorch.callbacks.RichProgressBar
     - class_path: lightning.pytorch.callbacks.ModelCheckpoint
       init_args: {monitor: val/f1, mode: max, save_last: true, filename: "best-{epoch:02d}"}
-    - class_path: sga.lit.callbacks.AllocatorCallback
-      init_args: {allocators: [mcf]}
 model:
   class_path: sga.lit.AlignmentModule
   init_args:
@@ -34,7 +32,7 @@ model:
     optimizer:
       class_path: torch.optim.AdamW
       init_args: {lr: 5.0e-4, weight_decay: 0.01}
-    mnn_threshold: 0.2
+    allocators: {mnn: {threshold: 0.2}, mcf: {}}
 data:
   task: f2s
   batch_size: 32

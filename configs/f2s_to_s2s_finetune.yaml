@@ -5,7 +5,7 @@
 #   python -m sga.fit fit --config f2s_to_s2s_finetune.yaml \
 #     --model.init_args.init_from=runs/sga/version_0/checkpoints/last.ckpt
 # (null trains from scratch; --ckpt_path instead resumes an interrupted fine-tune).
-# For Ours L, give the encoder/matcher/loss/mnn_threshold of f2s/l_dgsa_mnn.yaml.
+# For Ours L, give the encoder/matcher/loss/allocators of f2s/l_dgsa_mnn.yaml.
 seed_everything: 0
 trainer: _base/trainer.yaml
 model:
@@ -22,7 +22,7 @@ model:
     optimizer:
       class_path: torch.optim.AdamW
       init_args: {lr: 2.0e-4, weight_decay: 0.01}  # paper default (no FT rate given)
-    mnn_threshold: 0.2
+    allocators: {mnn: {threshold: 0.2}, mcf: {}}
     init_from: null  # path of the trained F2S AlignmentModule checkpoint
 data:
   task: s2s

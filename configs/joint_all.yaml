@@ -17,7 +17,7 @@ model:
     optimizer:
       class_path: torch.optim.AdamW
       init_args: {lr: 2.0e-4, weight_decay: 0.01}
-    mnn_threshold: 0.2
+    allocators: {mnn: {threshold: 0.2}, mcf: {}}
 data:
   task: all
   batch_size: 64

@@ -118,6 +118,12 @@ def fake_root(tmp_path) -> Path:
     return write_fake_dataset(tmp_path / "ds")
 
 
+@pytest.fixture(scope="session")
+def fake_root_shared(tmp_path_factory) -> Path:
+    """`fake_root` built once per test run, for tests that only read it."""
+    return write_fake_dataset(tmp_path_factory.mktemp("fake") / "ds")
+
+
 def _write_tiny_checkpoint(path: Path, vl_dim: int = 256, text_dim: int = 384) -> Path:
     """An untrained, tiny model saved in sga.fit's checkpoint layout (no training)."""
     from sga.pipelines.aligner import Aligner
@@ -131,7 +137,7 @@ def _write_tiny_checkpoint(path: Path, vl_dim: int = 256, text_dim: int = 384) -
             "class_path": "sga.models.LightGlue3D",
             "init_args": {"layers": 1, "heads": 2},
         },
-        "mnn_threshold": 0.2,
+        "allocators": {"mnn": {"threshold": 0.2}},
         "data": {"vl_dim": vl_dim, "text_dim": text_dim},
     }
     al = Aligner.from_model_config({"init_args": cfg}, cfg["data"])

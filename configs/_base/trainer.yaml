@@ -24,6 +24,3 @@ callbacks:
       mode: max
       save_last: true
       filename: "best-{epoch:02d}"
-  - class_path: sga.lit.callbacks.AllocatorCallback
-    init_args:
-      allocators: [mcf]

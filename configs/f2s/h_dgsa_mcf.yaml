@@ -1,5 +1,5 @@
 # Ours H DGSA + MCF on F2S (paper Table "Ablation Variants").
-# Matcher H (LightGlue3D); the validation logs MNN (val/<group>/...) and MCF (val/mcf/<group>/...).
+# Matcher H (LightGlue3D); the first allocator, MCF, is logged as val/<group>/... and monitored (val/f1), MNN as val/mnn/<group>/....
 seed_everything: 0
 trainer: ../_base/trainer.yaml
 model:
@@ -16,7 +16,7 @@ model:
     optimizer:
       class_path: torch.optim.AdamW
       init_args: {lr: 2.0e-4, weight_decay: 0.01}
-    mnn_threshold: 0.2
+    allocators: {mcf: {}, mnn: {threshold: 0.2}}
 data:
   task: f2s
   batch_size: 64

@@ -1,5 +1,5 @@
 # Ours L T-GNN + MNN on F2S (paper Table "Ablation Variants").
-# Matcher L (cosine + dustbin); the validation logs MNN (val/<group>/...) and MCF (val/mcf/<group>/...).
+# Matcher L (cosine + dustbin); the first allocator, MNN, is logged as val/<group>/... and monitored (val/f1), MCF as val/mcf/<group>/....
 seed_everything: 0
 trainer: ../_base/trainer.yaml
 model:
@@ -18,7 +18,7 @@ model:
     optimizer:
       class_path: torch.optim.AdamW
       init_args: {lr: 2.0e-4, weight_decay: 0.01}
-    mnn_threshold: 0.1
+    allocators: {mnn: {threshold: 0.1}, mcf: {}}
 data:
   task: f2s
   batch_size: 64

@@ -1,5 +1,5 @@
 # Ours H FFN + MNN on S2S (paper Table "Ablation Variants").
-# Matcher H (LightGlue3D); the validation logs MNN (val/<group>/...) and MCF (val/mcf/<group>/...).
+# Matcher H (LightGlue3D); the first allocator, MNN, is logged as val/<group>/... and monitored (val/f1), MCF as val/mcf/<group>/....
 seed_everything: 0
 trainer: ../_base/trainer.yaml
 model:
@@ -16,7 +16,7 @@ model:
     optimizer:
       class_path: torch.optim.AdamW
       init_args: {lr: 2.0e-4, weight_decay: 0.01}
-    mnn_threshold: 0.2
+    allocators: {mnn: {threshold: 0.2}, mcf: {}}
 data:
   task: s2s
   batch_size: 64

@@ -42,7 +42,9 @@ from sga.data.errors import DataError
 
 # 1: sga.fit checkpoints before the stamp (same content, read as they are)
 # 2: `sga_format_version` stamped by the LightningModules' on_save_checkpoint
-FORMAT_VERSION = 2
+# 3: `sga_model_config.allocators` ({name: params}) replaces `mnn_threshold`
+#    (an older reader would silently take its default MNN threshold)
+FORMAT_VERSION = 3
 FORMAT_KEY = "sga_format_version"
 CONFIG_KEYS = (
     "sga_model_config",

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+from collections.abc import Mapping
 from typing import Any
 
 import torch
@@ -16,6 +18,50 @@ DEFAULT_PARAMS: dict[str, dict[str, float]] = {
     "mnn": {"threshold": MNN_THRESHOLD},
     "mcf": {"tau": TAU, "c_unmatched": C_UNMATCHED, "lam": LAM},
 }
+
+
+def allocator_params(config: Mapping[str, Any] | None) -> dict[str, dict[str, float]]:
+    """Check a `{allocator: {param: value}}` config; complete it with the defaults.
+
+    None means MNN alone. The order of `config` is kept (the first allocator is
+    the primary one of a model); an allocator given as None or `{}` takes
+    :data:`DEFAULT_PARAMS`.
+
+    Raises:
+        ValueError: an unknown allocator or parameter, or a value that is not a
+            finite number, naming it.
+    """
+    if config is None:
+        config = {"mnn": {}}
+    if not isinstance(config, Mapping) or not config:
+        raise ValueError(
+            f"allocators must be a non-empty mapping {{name: params}}, got {config!r}"
+        )
+    out: dict[str, dict[str, float]] = {}
+    for name, params in config.items():
+        if name not in ALLOCATORS:
+            raise ValueError(f"unknown allocator {name!r} (use one of {ALLOCATORS})")
+        params = {} if params is None else params
+        if not isinstance(params, Mapping):
+            raise ValueError(f"allocators.{name} must be a mapping, got {params!r}")
+        full = dict(DEFAULT_PARAMS[name])
+        for k, v in params.items():
+            if k not in full:
+                raise ValueError(
+                    f"allocators.{name}: unknown parameter {k!r} "
+                    f"(parameters: {sorted(full)})"
+                )
+            if (
+                isinstance(v, bool)
+                or not isinstance(v, int | float)
+                or not math.isfinite(v)
+            ):
+                raise ValueError(
+                    f"allocators.{name}.{k} must be a finite number, got {v!r}"
+                )
+            full[k] = float(v)
+        out[name] = full
+    return out
 
 
 def allocate(

@@ -11,8 +11,7 @@ from lightning.pytorch.cli import LRSchedulerCallable, OptimizerCallable
 from torch import Tensor, nn
 from torch_geometric.data import Batch
 
-from sga.allocators import mnn
-from sga.allocators.nearest import MNN_THRESHOLD
+from sga.allocators import allocate, allocator_params
 from sga.checkpoint import read_checkpoint, stamp, state_dict
 from sga.lit._checkpoint import CheckedLoad, data_config, load_rng, save_rng
 from sga.metrics import MatchingMetrics
@@ -69,8 +68,11 @@ class AlignmentModule(CheckedLoad, L.LightningModule):
     """Node matching: encoder + matcher trained with a matching loss.
 
     Validation and test report matching metrics per data group (self, cross,
-    open_vocab, subscan) with the MNN allocator; more allocators are added by
-    :class:`sga.lit.callbacks.AllocatorCallback`.
+    open_vocab, subscan) and per configured allocator. The first allocator is the
+    primary one: its metrics are logged as `val/<group>/<metric>` and `val/f1`
+    (the mean F1 over groups, what checkpointing monitors), those of the others
+    as `val/<allocator>/<group>/<metric>` and `val/<allocator>/f1`. Prediction
+    uses the primary allocator.
 
     Args:
         encoder: node encoder (FFN, T-GNN, DGSA).
@@ -78,8 +80,12 @@ class AlignmentModule(CheckedLoad, L.LightningModule):
         loss: InfoNCELoss (L) or AssignmentNLLLoss (H).
         optimizer: optimizer factory (default AdamW, lr 2e-4).
         scheduler: optional LR scheduler factory.
-        mnn_threshold: score threshold of the MNN allocator (paper: 0.2 for H,
-            0.1 for L).
+        allocators: `{name: params}` of the allocators run on validation and
+            test, e.g. `{"mnn": {"threshold": 0.2}, "mcf": {}}` (paper: MNN
+            threshold 0.2 for H, 0.1 for L); missing parameters take
+            :data:`sga.allocators.dispatch.DEFAULT_PARAMS`. None = MNN alone.
+            Stored in checkpoints: :class:`~sga.pipelines.aligner.Aligner` uses
+            them as its defaults.
         init_from: path of a trained AlignmentModule checkpoint whose weights
             (`model.*`, strict) start this model, read with weights_only=True
             (fine-tuning; `--ckpt_path` instead resumes a run).
@@ -92,7 +98,7 @@ class AlignmentModule(CheckedLoad, L.LightningModule):
         loss: nn.Module,
         optimizer: OptimizerCallable = _adamw,
         scheduler: LRSchedulerCallable | None = None,
-        mnn_threshold: float = MNN_THRESHOLD,
+        allocators: dict[str, dict[str, float] | None] | None = None,
         init_from: str | None = None,
     ) -> None:
         super().__init__()
@@ -108,8 +114,11 @@ class AlignmentModule(CheckedLoad, L.LightningModule):
         self.loss = loss
         self.optimizer_factory = optimizer
         self.scheduler_factory = scheduler
-        self.mnn_threshold = mnn_threshold
-        self.metrics = nn.ModuleDict()
+        self.allocators = allocator_params(allocators)
+        self.primary = next(iter(self.allocators))
+        # (stage, allocator, group) -> metric; created on first use on the
+        # module's device (their states are not part of the checkpoint)
+        self.metrics: dict[tuple[str, str, str], MatchingMetrics] = {}
         self._group_names: dict[str, list[str]] = {}
         self._epoch_start = 0.0
         self._epoch_time_s: float | None = None
@@ -140,12 +149,24 @@ class AlignmentModule(CheckedLoad, L.LightningModule):
             else f"set{dataloader_idx}"
         )
 
-    def metric(self, stage: str, group: str, allocator: str = "mnn") -> MatchingMetrics:
+    def metric(self, stage: str, group: str, allocator: str) -> MatchingMetrics:
         """The metric object of one stage/group/allocator (created on first use)."""
-        key = f"{stage}__{allocator}__{group}"
+        key = (stage, allocator, group)
         if key not in self.metrics:
             self.metrics[key] = MatchingMetrics().to(self.device)
         return self.metrics[key]
+
+    def allocate(self, name: str, scores: Tensor, dense: dict[str, Tensor]) -> Tensor:
+        """matches0 `[B, M]` of allocator `name` with its configured parameters."""
+        return allocate(
+            name,
+            scores,
+            dense["pos0"],
+            dense["pos1"],
+            dense["mask0"],
+            dense["mask1"],
+            **self.allocators[name],
+        )
 
     # -- steps --------------------------------------------------------------
     def training_step(self, batch: Batch, batch_idx: int) -> Tensor:
@@ -169,66 +190,49 @@ class AlignmentModule(CheckedLoad, L.LightningModule):
             self.log("train/lr", opt.param_groups[0]["lr"], batch_size=b)
         return losses["total"].mean()
 
-    def _eval_step(
-        self, stage: str, batch: Batch, dataloader_idx: int
-    ) -> dict[str, Any]:
-        t0 = time.perf_counter()
+    def _eval_step(self, stage: str, batch: Batch, dataloader_idx: int) -> None:
         out, dense = self(batch)
         scores = probabilities(out)
-        pred = mnn(scores, self.mnn_threshold, dense["mask0"], dense["mask1"])
-        elapsed = time.perf_counter() - t0
         group = self.group_name(stage, dataloader_idx)
         losses = self._loss(out, dense)
-        b = batch.num_graphs
         self.log(
             f"{stage}/{group}/loss",
             losses["total"].mean(),
-            batch_size=b,
+            batch_size=batch.num_graphs,
             add_dataloader_idx=False,
             sync_dist=True,
         )
-        self.metric(stage, group).update(pred, dense["matches0"], dense["mask0"])
-        return {
-            "scores": scores.detach(),
-            "pos0": dense["pos0"],
-            "pos1": dense["pos1"],
-            "mask0": dense["mask0"],
-            "mask1": dense["mask1"],
-            "matches0": dense["matches0"],
-            "pred_mnn": pred,
-            "group": group,
-            "time_s": elapsed,
-            "overlap_ratio": batch.overlap_ratio,
-        }
+        for name in self.allocators:
+            pred = self.allocate(name, scores.detach(), dense)
+            metric = self.metric(stage, group, name)
+            metric.update(pred, dense["matches0"], dense["mask0"])
 
     def validation_step(
         self, batch: Batch, batch_idx: int, dataloader_idx: int = 0
-    ) -> dict[str, Any]:
-        return self._eval_step("val", batch, dataloader_idx)
+    ) -> None:
+        self._eval_step("val", batch, dataloader_idx)
 
-    def test_step(
-        self, batch: Batch, batch_idx: int, dataloader_idx: int = 0
-    ) -> dict[str, Any]:
-        return self._eval_step("test", batch, dataloader_idx)
+    def test_step(self, batch: Batch, batch_idx: int, dataloader_idx: int = 0) -> None:
+        self._eval_step("test", batch, dataloader_idx)
 
     def predict_step(
         self, batch: Batch, batch_idx: int, dataloader_idx: int = 0
     ) -> dict[str, Any]:
         out, dense = self(batch)
         scores = probabilities(out)
-        pred = mnn(scores, self.mnn_threshold, dense["mask0"], dense["mask1"])
+        pred = self.allocate(self.primary, scores, dense)
         return {"scores": scores, "matches0": pred, "mask0": dense["mask0"]}
 
     def _log_metrics(self, stage: str) -> None:
         f1s: dict[str, list[Tensor]] = {}
-        for key in list(self.metrics.keys()):
-            st, alloc, group = key.split("__")
-            m = self.metrics[key]
+        for (st, alloc, group), m in self.metrics.items():
             if st != stage or not m.update_called:
                 continue
             values = m.compute()
             prefix = (
-                f"{stage}/{group}" if alloc == "mnn" else f"{stage}/{alloc}/{group}"
+                f"{stage}/{group}"
+                if alloc == self.primary
+                else f"{stage}/{alloc}/{group}"
             )
             for name in LOGGED_METRICS:
                 if name in values:
@@ -236,7 +240,7 @@ class AlignmentModule(CheckedLoad, L.LightningModule):
             f1s.setdefault(alloc, []).append(values["f1"])
             m.reset()
         for alloc, vals in f1s.items():
-            name = f"{stage}/f1" if alloc == "mnn" else f"{stage}/{alloc}/f1"
+            name = f"{stage}/f1" if alloc == self.primary else f"{stage}/{alloc}/f1"
             self.log(name, torch.stack(vals).float().mean(), prog_bar=True)
 
     def on_validation_epoch_end(self) -> None:
@@ -263,7 +267,7 @@ class AlignmentModule(CheckedLoad, L.LightningModule):
             checkpoint["sga_model_config"] = {
                 "encoder": hp["encoder"],
                 "matcher": hp["matcher"],
-                "mnn_threshold": self.mnn_threshold,
+                "allocators": self.allocators,
                 "data": data,
                 "train_epoch_time_s": self._epoch_time_s,
                 "train_pairs_per_epoch": _train_pairs(self.trainer),

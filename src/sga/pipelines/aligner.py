@@ -14,8 +14,7 @@ import torch
 import yaml
 from torch import Tensor, nn
 
-from sga.allocators import allocate
-from sga.allocators.nearest import MNN_THRESHOLD
+from sga.allocators import allocate, allocator_params
 from sga.checkpoint import (
     CheckpointError,
     build_components,
@@ -58,7 +57,10 @@ class Aligner:
         config: the model config it was built from (kept in saved files).
         k: neighbours of the kNN edges built for the graphs.
         max_dist: longest kNN edge in metres.
-        mnn_threshold: default MNN threshold.
+        allocators: `{name: params}`, the default parameters of each allocator
+            (:func:`sga.allocators.allocator_params`; a checkpoint stores those
+            its model was validated with); allocators not named take
+            :data:`sga.allocators.dispatch.DEFAULT_PARAMS`.
         matcher_dtype: run the matcher in this dtype, e.g. ``torch.bfloat16`` for
             fast CPU inference (the encoder and the scores stay float32; the
             given model's matcher is converted in place); None = the parameters'
@@ -71,7 +73,7 @@ class Aligner:
         config: dict[str, Any] | None = None,
         k: int = KNN_K,
         max_dist: float | None = KNN_MAX_DIST,
-        mnn_threshold: float = MNN_THRESHOLD,
+        allocators: dict[str, dict[str, float] | None] | None = None,
         matcher_dtype: torch.dtype | None = None,
     ) -> None:
         if matcher_dtype is not None:
@@ -79,7 +81,9 @@ class Aligner:
         self.model = model.eval()
         self.config = config or {}
         self.k, self.max_dist = k, max_dist
-        self.mnn_threshold = mnn_threshold
+        self.allocators = allocator_params(
+            {"mnn": None, "mcf": None, **(allocators or {})}
+        )
 
     # -- construction -------------------------------------------------------
     @classmethod
@@ -94,7 +98,8 @@ class Aligner:
 
         Args:
             model_cfg: `{"init_args": {"encoder": ..., "matcher": ...,
-                "mnn_threshold": ...}}` (or the init_args themselves).
+                "allocators": ...}}` (or the init_args themselves; a format-1/2
+                checkpoint's `mnn_threshold` is read as the MNN threshold).
             data_cfg: the data section (feature dims, `k`, `max_dist`).
             trusted: the user's own config (any importable class); False for a
                 checkpoint's stored config (sga's registry only).
@@ -111,11 +116,15 @@ class Aligner:
             cfg, ("encoder", "matcher"), source, key, trusted
         )
         data = cfg["data"]  # type-checked by build_components
-        threshold = init.get("mnn_threshold", MNN_THRESHOLD)
-        if isinstance(threshold, bool) or not isinstance(threshold, int | float):
-            raise CheckpointError(
-                "must be a number", path=source, field=f"{key}.mnn_threshold"
-            )
+        allocators = init.get("allocators")
+        field = f"{key}.allocators"
+        if allocators is None and "mnn_threshold" in init:  # formats 1 and 2
+            allocators = {"mnn": {"threshold": init["mnn_threshold"]}}
+            field = f"{key}.mnn_threshold"
+        try:
+            allocators = allocator_params(allocators)
+        except ValueError as e:
+            raise CheckpointError(str(e), path=source, field=field) from None
         model = PairModel(parts["encoder"], parts["matcher"])
         linked = {
             "encoder": {
@@ -123,7 +132,7 @@ class Aligner:
                 "init_args": _init_args(parts["encoder"], specs["encoder"]),
             },
             "matcher": specs["matcher"],
-            "mnn_threshold": float(threshold),
+            "allocators": allocators,
             "k": data.get("k", KNN_K),
             "max_dist": data.get("max_dist", KNN_MAX_DIST),
         }
@@ -132,7 +141,7 @@ class Aligner:
             linked,
             k=linked["k"],
             max_dist=linked["max_dist"],
-            mnn_threshold=linked["mnn_threshold"],
+            allocators=allocators,
         )
 
     @classmethod
@@ -176,6 +185,11 @@ class Aligner:
 
     # -- inference ----------------------------------------------------------
     @property
+    def mnn_threshold(self) -> float:
+        """The MNN threshold this aligner uses by default."""
+        return self.allocators["mnn"]["threshold"]
+
+    @property
     def dims(self) -> tuple[int | None, int | None]:
         """(vl_dim, text_dim) the encoder expects."""
         args = self.config.get("encoder", {}).get("init_args", {})
@@ -207,6 +221,13 @@ class Aligner:
     ) -> dict[str, Tensor]:
         """Match the nodes of `graph0` to those of `graph1`.
 
+        Args:
+            graph0: graph A.
+            graph1: graph B.
+            allocator: ``"mcf"`` or ``"mnn"``.
+            **params: allocator parameters; those not given take the aligner's
+                (:attr:`allocators`).
+
         Returns:
             `matches0` long `[M]` (index into graph 1, -1 = none) and `scores`
             `[M+1, N+1]` (match probabilities, dustbin last).
@@ -215,8 +236,6 @@ class Aligner:
         out, dense = self.model(batch)
         scores = out.pop("log_assignment").exp_()  # in place: one [M+1, N+1]
         del out  # the matcher's [M, N] similarity
-        if allocator == "mnn":
-            params.setdefault("threshold", self.mnn_threshold)
         pred = allocate(
             allocator,
             scores,
@@ -224,6 +243,6 @@ class Aligner:
             dense["pos1"],
             dense["mask0"],
             dense["mask1"],
-            **params,
+            **{**self.allocators.get(allocator, {}), **params},
         )
         return {"matches0": pred[0], "scores": scores[0]}

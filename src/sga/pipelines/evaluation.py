@@ -165,9 +165,7 @@ def model_methods(
         return out["log_assignment"].exp(), dense
 
     def make(alloc: str) -> Method:
-        p = params.get(
-            alloc, {"threshold": aligner.mnn_threshold} if alloc == "mnn" else {}
-        )
+        p = params.get(alloc, aligner.allocators.get(alloc, {}))
 
         def run(batch: Any, _dense: dict) -> torch.Tensor:
             s, d = scores(batch)

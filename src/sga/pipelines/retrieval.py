@@ -483,7 +483,7 @@ def run_retrieval(
         t0 = time.perf_counter()
         db = build_database(pair_model, db_graphs, retr, db_names)
         index_s = time.perf_counter() - t0
-        params = {"threshold": aligner.mnn_threshold} if allocator == "mnn" else {}
+        params = dict(aligner.allocators.get(allocator, {}))
         res = evaluate(
             pair_model,
             retr,

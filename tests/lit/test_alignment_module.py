@@ -1,0 +1,157 @@
+"""AlignmentModule: its allocators are configuration, validated, run on every
+validation batch, logged per (allocator, group) and stored in the checkpoint."""
+
+from __future__ import annotations
+
+from collections import defaultdict
+
+import lightning as L
+import pytest
+import torch
+
+from sga.allocators import allocate, allocator_params
+from sga.allocators.dispatch import DEFAULT_PARAMS
+from sga.data.datamodule import ScanNetSGDataModule
+from sga.lit import AlignmentModule
+from sga.losses import AssignmentNLLLoss
+from sga.metrics import MatchingMetrics
+from sga.models import DGSAEncoder, LightGlue3D
+from sga.pipelines.aligner import Aligner
+
+ALLOCATORS = {"mcf": {"tau": 0.25, "c_unmatched": 10.0}, "mnn": {"threshold": 0.0}}
+
+
+def test_allocator_params_complete_defaults_keep_order_and_refuse_bad_entries():
+    got = allocator_params({"mcf": None, "mnn": {"threshold": 0.1}})
+    assert list(got) == ["mcf", "mnn"]
+    assert got["mcf"] == DEFAULT_PARAMS["mcf"]
+    assert got["mnn"] == {"threshold": 0.1}
+    assert allocator_params(None) == {"mnn": DEFAULT_PARAMS["mnn"]}
+    for bad, msg in (
+        ({"greedy": {}}, "unknown allocator 'greedy'"),
+        ({"mnn": {"thresh": 0.1}}, "unknown parameter 'thresh'"),
+        ({"mcf": {"tau": "0.3"}}, "allocators.mcf.tau must be a finite number"),
+        ({"mcf": {"tau": float("nan")}}, "finite number"),
+        ({"mnn": {"threshold": True}}, "finite number"),
+        ({}, "non-empty mapping"),
+        ({"mnn": [0.1]}, "must be a mapping"),
+    ):
+        with pytest.raises(ValueError, match=msg):
+            allocator_params(bad)
+
+
+ENCODER = {"vl_dim": 16, "text_dim": 8, "width": 16, "out_dim": 16, "heads": 2}
+MATCHER = {"dim": 16, "layers": 1, "heads": 2}
+
+
+def _module() -> AlignmentModule:
+    torch.manual_seed(0)
+    m = AlignmentModule(
+        DGSAEncoder(**ENCODER, layers=1),
+        LightGlue3D(**MATCHER),
+        AssignmentNLLLoss(),
+        allocators=ALLOCATORS,
+    )
+    # what LightningCLI leaves in the hyper-parameters: the plain config
+    m.hparams["encoder"] = {
+        "class_path": "sga.models.DGSAEncoder",
+        "init_args": {**ENCODER, "layers": 1},
+    }
+    m.hparams["matcher"] = {
+        "class_path": "sga.models.LightGlue3D",
+        "init_args": MATCHER,
+    }
+    return m
+
+
+@pytest.fixture(scope="module")
+def validated(tmp_path_factory, fake_root_shared):
+    dm = ScanNetSGDataModule(
+        root=str(fake_root_shared),
+        cache_dir=str(tmp_path_factory.mktemp("am") / "cache"),
+        batch_size=8,
+        max_eval_pairs=16,
+        vl_dim=16,
+        text_dim=8,
+    )
+    model = _module()
+    trainer = L.Trainer(
+        accelerator="cpu",
+        devices=1,
+        logger=False,
+        enable_checkpointing=False,
+        enable_progress_bar=False,
+        enable_model_summary=False,
+        default_root_dir=str(tmp_path_factory.mktemp("am_run")),
+    )
+    trainer.validate(model, datamodule=dm, verbose=False)
+    return dm, model, trainer
+
+
+def test_each_configured_allocator_is_logged_with_its_own_matches(validated):
+    dm, model, trainer = validated
+    logged = trainer.callback_metrics
+    groups = dm.group_names("validation")
+    # the reference: the same forward, each allocator called directly
+    ref: dict[tuple[str, str], MatchingMetrics] = defaultdict(MatchingMetrics)
+    model.eval()
+    with torch.no_grad():
+        for group, loader in zip(groups, dm.val_dataloader(), strict=True):
+            for batch in loader:
+                out, dense = model(batch)
+                scores = out["log_assignment"].exp()
+                for name, params in ALLOCATORS.items():
+                    pred = allocate(
+                        name,
+                        scores,
+                        dense["pos0"],
+                        dense["pos1"],
+                        dense["mask0"],
+                        dense["mask1"],
+                        **params,
+                    )
+                    ref[(name, group)].update(pred, dense["matches0"], dense["mask0"])
+    f1 = defaultdict(list)
+    for (name, group), m in ref.items():
+        want = m.compute()
+        prefix = f"val/{group}" if name == "mcf" else f"val/{name}/{group}"
+        for k in ("accuracy", "precision", "recall", "f1"):
+            torch.testing.assert_close(logged[f"{prefix}/{k}"], want[k].float())
+        f1[name].append(want["f1"].float())
+    # the first allocator (MCF) is the primary one: `val/f1` is its mean F1
+    torch.testing.assert_close(logged["val/f1"], torch.stack(f1["mcf"]).mean())
+    torch.testing.assert_close(logged["val/mnn/f1"], torch.stack(f1["mnn"]).mean())
+    assert "val/mcf/f1" not in logged
+    # the two allocators really differ on this data (else the test proves little)
+    assert any(
+        not torch.equal(
+            ref[("mcf", g)].compute()["f1"], ref[("mnn", g)].compute()["f1"]
+        )
+        for g in groups
+    )
+
+
+def test_checkpoint_carries_the_allocators_to_the_aligner(validated, tmp_path):
+    _, model, trainer = validated
+    path = tmp_path / "m.ckpt"
+    trainer.save_checkpoint(path)
+    aligner = Aligner.load(path)
+    assert aligner.allocators["mcf"]["tau"] == 0.25
+    assert aligner.mnn_threshold == 0.0
+    # the full parameter set, defaults included, travels with the model
+    assert aligner.allocators["mcf"]["c_unmatched"] == 10.0
+    assert aligner.allocators["mcf"]["lam"] == DEFAULT_PARAMS["mcf"]["lam"]
+    doc = torch.load(path, weights_only=True)
+    assert doc["sga_model_config"]["allocators"] == model.allocators
+
+
+def test_format_2_checkpoints_read_their_mnn_threshold(tiny_checkpoint):
+    path = tiny_checkpoint()
+    doc = torch.load(path, weights_only=True)
+    cfg = doc["sga_model_config"]
+    cfg.pop("allocators")
+    cfg["mnn_threshold"] = 0.3  # what format 2 stored
+    torch.save(doc, path)
+    aligner = Aligner.load(path)
+    assert aligner.mnn_threshold == 0.3
+    assert aligner.allocators["mcf"] == DEFAULT_PARAMS["mcf"]
