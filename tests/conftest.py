@@ -39,6 +39,19 @@ def real_topology_map() -> Path:
 
 
 @pytest.fixture(scope="session")
+def shared_build(tmp_path_factory) -> Path:
+    """`python -m sga.build` of the two shared scans and their posed frames (flat
+    `pkl/` layout), built once per test run; tests only read it."""
+    scans = _need(SHARED_DATA / "scannet" / "scans" / "scene0000_01").parent
+    _need(SHARED_DATA / "scannet" / "posed_images" / "scannet_infos.pkl")
+    from sga.build import main
+
+    out = tmp_path_factory.mktemp("shared_build") / "sg"
+    main(["--scans", str(scans), "--out", str(out)])
+    return out
+
+
+@pytest.fixture(scope="session")
 def pkl_example() -> Path:
     """The real-layout pickle examples."""
     return _need(SHARED_DATA / "scannet-sg" / "pkl_example")

@@ -102,3 +102,17 @@ def test_commands_are_thin(command):
     code = [n for n in tree.body if not isinstance(n, ast.Expr | ast.Import)]
     lines = sum(n.end_lineno - n.lineno + 1 for n in code)
     assert lines <= 150, f"{command}.py: {lines} lines of code besides the docstring"
+
+
+def test_the_data_api_is_exported_lazily():
+    """`from sga.data import ScanNetSGDataModule` works, while `import sga.data`
+    alone loads no Lightning (issue: the DataModule lived only in a submodule)."""
+    code = (
+        "import sys, sga.data; print('lightning' in sys.modules); "
+        "from sga.data import ScanNetSGDataModule, GraphPair, read_topology_map; "
+        "import sga.data.datamodule as d; print(ScanNetSGDataModule is d."
+        "ScanNetSGDataModule, 'lightning' in sys.modules, sorted(sga.data.__all__)"
+        " == sorted(dir(sga.data)))"
+    )
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert r.stdout.split() == ["False", "True", "True", "True"], r.stderr[-2000:]

@@ -10,20 +10,15 @@ import numpy as np
 import pytest
 import torch
 
-from sga.build import main
 from sga.data.io import check_sample, load_scannet_sg_pickle, read_topology_map
 
 DATA = Path(__file__).resolve().parents[2].parent / "shared" / "data" / "scannet"
 
 
-def test_build_writes_loadable_scannet_sg(tmp_path: Path, capsys) -> None:
-    if not (DATA / "scans" / "scene0000_01").is_dir():
-        pytest.skip("shared ScanNet scans not available")
-    out = tmp_path / "sg"
-    main(["--scans", str(DATA / "scans"), "--out", str(out), "--split", "training"])
-    printed = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
-    assert printed["pairs"] == {"cross_0": 3, "self_0": 3, "subscan_0": 1}
+def test_build_writes_loadable_scannet_sg(shared_build: Path, tmp_path: Path) -> None:
+    out = shared_build
     rep = json.loads((out / "build_report.json").read_text())
+    assert rep["pairs"] == {"cross_0": 3, "self_0": 3, "subscan_0": 1}
     assert rep["num_skipped_frames"] == 0
     reg = rep["scans"]["scene0000_01"]["registration_to_00"]
     assert reg["quality"]["0.05"]["fitness"] >= 0.6
@@ -44,7 +39,7 @@ def test_build_writes_loadable_scannet_sg(tmp_path: Path, capsys) -> None:
     assert all(n1[r["instance_id"]] == n0[r["instance_id_00"]] for r in rows)
     scale = json.loads((out / "meta_data" / "meta_data.json").read_text())["scale"]
     for kind in ("self", "cross", "subscan"):
-        p = out / "pkl" / "training" / f"data_list_{kind}_matching_0_0.pkl"
+        p = out / "pkl" / f"data_list_{kind}_matching_0_0.pkl"
         samples = load_scannet_sg_pickle(p)
         for i, s in enumerate(samples):
             arr = check_sample(s, p, i)
@@ -73,3 +68,57 @@ def test_build_writes_loadable_scannet_sg(tmp_path: Path, capsys) -> None:
     batch = next(iter(dm.train_dataloader()))
     assert batch.pos0.shape[1] == 3 and batch.text0.shape[1] == 384
     assert torch.isfinite(batch.pos1).all() and (batch.matches0 >= 0).any()
+
+
+def test_a_few_scans_without_val_or_test_scenes_are_split_by_pair(
+    shared_build: Path, tmp_path: Path
+) -> None:
+    """Two scans of one room have no validation or test scene: the DataModule
+    holds training pairs out by pair (and warns) instead of failing at fit."""
+    from sga.data import ScanNetSGDataModule
+
+    def split(seed: int) -> dict[str, dict[str, np.ndarray]]:
+        dm = ScanNetSGDataModule(
+            root=str(shared_build), seed=seed, cache_dir=str(tmp_path / "cache")
+        )
+        dm.prepare_data()
+        with pytest.warns(UserWarning, match="held out training pairs by pair"):
+            dm.setup("fit")
+        return {
+            sp: {d.name: d.indices for d in dm.datasets[sp]}
+            for sp in ("training", "validation", "test")
+        }
+
+    a = split(0)
+    assert sorted(a["validation"]) == sorted(a["test"]) == ["cross", "self"]
+    held = np.concatenate([*a["validation"].values(), *a["test"].values()])
+    assert len(held) == 4 and len(np.unique(held)) == 4  # 1 per group and split
+    train = a["training"]["train"]
+    assert len(train) == 2 and not set(train) & set(held)  # 6 F2S pairs in all
+    b = split(0)  # deterministic for a seed
+    assert all(np.array_equal(b[sp][g], a[sp][g]) for sp in a for g in a[sp])
+
+
+def test_one_epoch_fit_on_the_built_scans(
+    shared_build: Path, tmp_path: Path, monkeypatch
+) -> None:
+    """`sga.build` of the two shared scans, then `sga.fit fit --config demo.yaml
+    --data.root OUT --trainer.max_epochs=1`: trains, validates, checkpoints."""
+    from sga.fit import main as fit_main
+
+    monkeypatch.chdir(tmp_path)
+    monkeypatch.setenv("SGA_CACHE_DIR", str(tmp_path / "cache"))
+    with pytest.warns(UserWarning, match="held out training pairs by pair"):
+        cli = fit_main(
+            [
+                "fit",
+                "--config",
+                "demo.yaml",
+                f"--data.root={shared_build}",
+                "--trainer.max_epochs=1",
+                "--trainer.logger=false",
+            ]
+        )
+    assert cli.trainer.current_epoch == 1
+    assert torch.isfinite(cli.trainer.callback_metrics["val/f1"])
+    assert Path(cli.trainer.checkpoint_callback.last_model_path).is_file()

@@ -24,18 +24,10 @@ DATA = Path(__file__).resolve().parents[2].parent / "shared" / "data" / "scannet
 METHODS = ["cropped_fpfh", "one2one_fpfh"]
 
 
-@pytest.fixture(scope="module")
-def built(tmp_path_factory: pytest.TempPathFactory) -> Path:
+@pytest.fixture
+def built(shared_build: Path) -> Path:
     """`python -m sga.build` output of the two shared scans and three frames."""
-    if not (DATA / "scans" / "scene0000_01").is_dir():
-        pytest.skip("shared ScanNet scans not available")
-    if not (DATA / "posed_images" / "scannet_infos.pkl").is_file():
-        pytest.skip("shared ScanNet posed images not available")
-    from sga.build import main as build_main
-
-    out = tmp_path_factory.mktemp("register") / "sg"
-    build_main(["--scans", str(DATA / "scans"), "--out", str(out), "--split", "test"])
-    return out
+    return shared_build
 
 
 def test_build_writes_frame_poses_and_clouds(built: Path) -> None:
@@ -56,7 +48,7 @@ def test_build_writes_frame_poses_and_clouds(built: Path) -> None:
 def test_ground_truth_maps_source_onto_target(built: Path) -> None:
     from sga.data.io import read_topology_map
 
-    pairs, skipped = load_pairs(built, "test", seed=1)
+    pairs, skipped = load_pairs(built, "training", seed=1)
     assert skipped == []
     assert sorted(q.group for q in pairs) == ["cross"] * 3 + ["self"] * 3 + ["subscan"]
     scale = json.loads((built / "meta_data" / "meta_data.json").read_text())["scale"]
@@ -80,7 +72,7 @@ def test_ground_truth_maps_source_onto_target(built: Path) -> None:
 @pytest.mark.slow  # 110 s on two cores
 def test_cli_writes_tables_and_gt_cropped_fpfh_succeeds(built: Path, tmp_path) -> None:
     out = tmp_path / "reg"
-    argv = ["--data", str(built), "--split", "test", "--out", str(out)]
+    argv = ["--data", str(built), "--split", "training", "--out", str(out)]
     argv += ["--groups", "subscan", "self", "--max-pairs", "1", "--voxel", "0.05"]
     argv += ["--methods", *METHODS, "--baseline", "vlm_bert", "--seed", "0"]
     doc = main(argv)

@@ -11,6 +11,7 @@ from typing import Literal
 import lightning as L
 import numpy as np
 import torch
+from lightning.pytorch.utilities import rank_zero_warn
 from torch.utils.data import DataLoader, Dataset, Sampler
 
 from sga.data.cache import PairCache, SourceFile, build_cache
@@ -105,20 +106,32 @@ def _unwrap(batch):  # noqa: ANN001, ANN202 (module level: picklable for workers
 
 
 class PairDataset(Dataset):
-    """Pairs of one split and group; `__getitems__` collates whole batches at once."""
+    """Pairs of one split and group; `__getitems__` collates whole batches at once.
 
-    def __init__(self, cache: PairCache, name: str) -> None:
+    Args:
+        cache: the converted pairs.
+        name: the group ("train" for the training set).
+        indices: the pairs of `cache` this dataset holds, in order; None = all.
+    """
+
+    def __init__(
+        self, cache: PairCache, name: str, indices: np.ndarray | None = None
+    ) -> None:
         self.cache = cache
         self.name = name
+        self.indices = None if indices is None else np.asarray(indices, np.int64)
 
     def __len__(self) -> int:
-        return len(self.cache)
+        return len(self.cache) if self.indices is None else len(self.indices)
+
+    def _index(self, index: np.ndarray) -> np.ndarray:
+        return index if self.indices is None else self.indices[index]
 
     def __getitem__(self, i: int):  # noqa: ANN204
-        return self.cache.get(int(i))
+        return self.cache.get(int(self._index(np.array([i]))[0]))
 
     def __getitems__(self, index: Sequence[int]):  # noqa: ANN204
-        return self.cache.batch(np.asarray(index, dtype=np.int64))
+        return self.cache.batch(self._index(np.asarray(index, dtype=np.int64)))
 
 
 class ScanNetSGDataModule(L.LightningDataModule):
@@ -266,6 +279,65 @@ class ScanNetSGDataModule(L.LightningDataModule):
                 self._check_dims(cache)
                 items.append(PairDataset(cache, name))
             self.datasets[split] = items
+        missing = [sp for sp in ("validation", "test") if not self.datasets[sp]]
+        if missing and self.datasets["training"]:
+            self._hold_out_pairs(shard_dirs["training"], missing)
+
+    def _hold_out_pairs(self, dirs: list[Path], missing: list[str]) -> None:
+        """Split the training pairs by pair when a split has no scene of its own.
+
+        A dataset of a few scans (e.g. ``python -m sga.build`` of two scans of one
+        room) has no validation or test scene. Per group, a deterministic
+        `val_fraction` of the training pairs (at least one; chosen by a hash of
+        the seed, the group and the pair index) becomes each missing split, and
+        training keeps the rest. Pairs of one scene are then on both sides of the
+        split, which is said in a warning: such a validation measures fitting
+        more than generalisation.
+        """
+        tasks = {"f2s", "s2s"} if self.task == "all" else {self.task}
+        kept = [
+            (d, s) for d, s in zip(dirs, self._sources["training"]) if s.task in tasks
+        ]
+        train = self.datasets["training"][0]
+        offsets = np.cumsum([0] + [len(PairCache([d])) for d, _ in kept])
+        in_train = np.ones(offsets[-1], dtype=bool)
+        held: dict[str, list[PairDataset]] = {sp: [] for sp in missing}
+        order = {"self": 0, "cross": 1, "open_vocab": 2, "subscan": 3}
+        notes = []
+        for group in sorted({s.group for _, s in kept}, key=lambda g: order.get(g, 9)):
+            idx = np.concatenate(
+                [
+                    np.arange(offsets[k], offsets[k + 1])
+                    for k, (_, s) in enumerate(kept)
+                    if s.group == group
+                ]
+            )
+            n_out = max(1, round(self.val_fraction * len(idx)))
+            if len(idx) < 1 + n_out * len(missing):
+                notes.append(f"{group}: {len(idx)} pairs, too few to hold any out")
+                continue
+            rank = sorted(
+                idx.tolist(),
+                key=lambda i: hashlib.sha1(
+                    f"{self.seed}:{group}:{i}".encode()
+                ).digest(),
+            )
+            for j, sp in enumerate(missing):
+                chosen = np.sort(np.array(rank[j * n_out : (j + 1) * n_out]))
+                in_train[chosen] = False
+                held[sp].append(PairDataset(train.cache, group, chosen))
+            notes.append(f"{group}: {n_out} of {len(idx)} pairs per split")
+        self.datasets["training"] = [
+            PairDataset(train.cache, train.name, np.flatnonzero(in_train))
+        ]
+        for sp in missing:
+            self.datasets[sp] = held[sp]
+        rank_zero_warn(
+            f"{self.data_root}: no {' or '.join(missing)} scenes; held out training "
+            f"pairs by pair instead ({'; '.join(notes)}). Pairs of one scene are on "
+            "both sides of this split, so validation measures fitting more than "
+            "generalisation."
+        )
 
     def _check_dims(self, cache: PairCache) -> None:
         if len(cache) and (cache.vl_dim, cache.text_dim) != (
@@ -333,7 +405,7 @@ class _Limited(PairDataset):
     """The first `limit` pairs of a dataset."""
 
     def __init__(self, ds: PairDataset, limit: int) -> None:
-        super().__init__(ds.cache, ds.name)
+        super().__init__(ds.cache, ds.name, ds.indices)
         self.limit = limit
 
     def __len__(self) -> int:
