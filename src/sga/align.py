@@ -10,27 +10,28 @@ Pipeline (:func:`align`):
    most similar nodes of B above `threshold` as candidates. ``--ckpt``:
    ``Aligner.load(ckpt).match(...)`` with the MCF or MNN allocator; its matches and
    each node's `topk` most probable partners (dustbin excluded) are the candidates.
-2. Geometric verification: the rigid transform B<-A is fitted to the candidates'
-   node centres by RANSAC over minimal 3-point sets with a least-squares (Kabsch)
-   refit on the inliers (:func:`sga.geometry.rigid.ransac_rigid`, inlier distance
-   `inlier_threshold`, 0.2 m by default).
-3. Re-association: every node of A, moved by the transform, takes the nearest node
-   of B within `inlier_threshold` whose feature cosine is at least
-   `min_similarity` (or none); many-to-one is allowed, as in ScanNet-SG. The
-   transform is refitted (Kabsch) on these matches and the association repeated
-   until it no longer changes (at most 5 times).
+2. Geometric verification (:mod:`sga.geometry.verification`): the largest set
+   of candidates whose pairwise centre distances agree within tolerances that
+   grow with the objects' sizes (a partly seen object's box centre moves), a
+   robust pose (GNC-TLS) fitted to it, each match of step 1 judged against the
+   pose (``verified``, ``kept`` or rejected), and the nodes left
+   unmatched re-associated to the nearest similar node within tolerance
+   (``reassociated``; many-to-one is allowed, as in ScanNet-SG).
 
-With fewer than 3 candidates or no consistent triple there is no transform: the
-matches of step 1 are returned unverified (``"verified": false``).
+With no mutually consistent triple there is no transform: the matches of step 1
+are returned unverified (``"verified": false``).
 
 Text features: the models and the zero-shot threshold work in 384-d SBERT space
 (all-MiniLM-L6-v2, :func:`sga.data.text.embed_texts`), while the released JSON
 maps carry 768-d text embeddings of the label names; graphs whose text dimension
 is not the expected one are re-embedded from their names (said on stderr).
 
-The result JSON holds the matches (ids, indices, score, feature similarity,
-residual distance), the 4x4 transform B<-A, the inlier count and, with ground
-truth (``--gt`` / ``--gt-by-id``), accuracy/precision/recall/F1.
+The result JSON holds the final matches (ids, indices, score, feature similarity,
+residual distance, tolerance, how each was verified), the matcher's own matches
+before verification (``model_matches``, with scores and whether each was kept),
+the 4x4 transform B<-A, the size of the consistent set and, with ground truth
+(``--gt`` / ``--gt-by-id``), accuracy/precision/recall/F1 of both
+(``metrics``, ``model_metrics``).
 """
 
 from __future__ import annotations
@@ -47,9 +48,10 @@ from sga.data.interop import read_scene_graph
 from sga.data.io import write_json
 from sga.data.scene_graph import SceneGraph
 from sga.geometry.verification import (
+    EXTENT_FACTOR,
     INLIER_THRESHOLD,
+    KEEP_SCORE,
     MIN_SIMILARITY,
-    RANSAC_ITERATIONS,
 )
 from sga.pipelines.align import TOPK, ZERO_SHOT_THRESHOLD, align, ground_truth, to_json
 from sga.pipelines.aligner import Aligner
@@ -86,13 +88,24 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--threshold", type=float, default=ZERO_SHOT_THRESHOLD)
     p.add_argument("--topk", type=int, default=TOPK, help="candidates per node")
     p.add_argument(
-        "--inlier-threshold", type=float, default=INLIER_THRESHOLD, help="metres"
+        "--inlier-threshold",
+        type=float,
+        default=INLIER_THRESHOLD,
+        help="verification tolerance of a point-like object (metres)",
+    )
+    p.add_argument(
+        "--extent-factor",
+        type=float,
+        default=EXTENT_FACTOR,
+        help="share of an object's half box diagonal its centre may move",
     )
     p.add_argument("--min-similarity", type=float, default=MIN_SIMILARITY)
     p.add_argument(
-        "--iterations", type=int, default=RANSAC_ITERATIONS, help="RANSAC samples"
+        "--keep-score",
+        type=float,
+        default=KEEP_SCORE,
+        help="model matches this confident get twice the room before rejection",
     )
-    p.add_argument("--seed", type=int, default=0)
     p.add_argument(
         "--keep-text",
         action="store_true",
@@ -137,9 +150,9 @@ def main(argv: list[str] | None = None) -> int:
             threshold=args.threshold,
             topk=args.topk,
             inlier_threshold=args.inlier_threshold,
+            extent_factor=args.extent_factor,
             min_similarity=args.min_similarity,
-            iterations=args.iterations,
-            seed=args.seed,
+            keep_score=args.keep_score,
             keep_text=args.keep_text,
             notes=notes,
         )
@@ -160,12 +173,12 @@ def main(argv: list[str] | None = None) -> int:
             gt0 if has_gt else None,
             transform0=result.transformation,
             title=f"{g0.num_nodes} -> {g1.num_nodes} nodes, "
-            f"{doc['num_matches']} matches, {result.num_inliers} inliers",
+            f"{doc['num_matches']} matches, {result.num_inliers} consistent",
         )
         save_figure(fig, args.png)
     line = (
         f"{doc['num_matches']} matches of {g0.num_nodes} nodes, "
-        f"{result.num_inliers}/{result.num_candidates} RANSAC inliers"
+        f"{result.num_inliers}/{result.num_candidates} candidates consistent"
     )
     if has_gt:
         line += ", " + ", ".join(f"{k} {v:.3f}" for k, v in doc["metrics"].items())

@@ -53,6 +53,10 @@ NYU40_NAMES: tuple[str, ...] = (
     "otherprop",
 )
 
+#: labels of the room's structure ("stuff"): seen in pieces, their box centre
+#: says where the visible piece is, not where the object is
+STRUCTURE_LABELS: frozenset[str] = frozenset({"wall", "floor", "ceiling"})
+
 
 def nyu40_name(label: int) -> str:
     """Class name of a NYU40 id (0..40)."""

@@ -1,27 +1,331 @@
-"""Geometric verification of candidate correspondences: a rigid transform fitted by
-RANSAC to the candidates' node centres, then re-association around it.
+"""Geometric verification of candidate correspondences that respects partial
+observations. M/N: nodes of graph A (0) / B (1), C: candidate correspondences.
 
-M/N: nodes of graph A (0) / B (1), C: candidate correspondences.
+A node's centre is the centre of its observed box. An object seen only in part
+moves its box centre by up to about half its size between two observations (the
+centre of a partial view lies inside the full box), so one fixed inlier radius
+either rejects the large, partly seen objects or accepts anything near the small
+ones. Each candidate (i, j) therefore gets its own tolerance
 
-1. The rigid transform B<-A is fitted to the candidates' node centres by RANSAC over
-   minimal 3-point sets with a least-squares (Kabsch) refit on the inliers
-   (:func:`sga.geometry.rigid.ransac_rigid`, inlier distance `inlier_threshold`).
-2. Re-association: every node of A, moved by the transform, takes the nearest node
-   of B within `inlier_threshold` whose feature cosine is at least
-   `min_similarity` (or none); many-to-one is allowed, as in ScanNet-SG. The
-   transform is refitted (Kabsch) on these matches and the association repeated
-   until it no longer changes (at most `refits` times).
+    e_ij = base + beta * max(r_i, r_j),   r = half the box diagonal,
+
+and verification runs in three steps (ROMAN/CLIPPER-style, written here from the
+papers' descriptions):
+
+1. **Pairwise consistency.** Two candidates (i, j) and (k, l) with i != k and
+   j != l are consistent when the distance between the two objects is preserved,
+   ``| |p_i - p_k| - |q_j - q_l| | <= e_ij + e_kl``. A rigid motion preserves
+   every distance, so the correct matches form a clique of this graph.
+2. **Maximum consistent set.** The leading eigenvector of the score-weighted
+   consistency matrix ranks the candidates (spectral matching); a greedy pass in
+   that order, started from each of the best few candidates, keeps a candidate
+   when it is consistent with all kept ones; the heaviest clique wins.
+3. **Robust pose.** Kabsch on the clique weighted by ``1 / e^2``, refined by
+   graduated non-convexity with a truncated least-squares cost (GNC-TLS, Yang et
+   al. 2020) whose truncation is each match's own tolerance.
+
+Nodes of the room's structure (walls, floor, ceiling: `structural0`) are seen in
+pieces whose box centre says where the visible piece is, so they stay out of the
+consistency graph and their matches are not judged. The matcher's other matches
+are then judged against the pose: within `keep_factor`
+tolerances a match is ``"verified"``; beyond but within `reject_factor`
+tolerances (twice that for a match scoring at least `keep_score`) it is
+``"kept"``: the pose does not confirm it but does not contradict it either, so a
+good match is not dropped because a centre-based pose is uncertain; the rest are
+rejected. Nodes of A
+left without a match are re-associated (``"reassociated"``): the nearest node of
+B within the node's tolerance whose feature cosine is at least `min_similarity`.
 """
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 
-from sga.geometry.rigid import apply, kabsch, ransac_rigid
+from sga.geometry.rigid import apply, kabsch
 
-INLIER_THRESHOLD = 0.2  # metres: RANSAC inlier distance and association radius
+INLIER_THRESHOLD = 0.2  # metres: the tolerance `base` of a point-like object
+EXTENT_FACTOR = 0.5  # beta: share of the half box diagonal a centre may move
 MIN_SIMILARITY = 0.5  # feature cosine a re-associated match needs
-RANSAC_ITERATIONS = 1000  # minimal samples
+KEEP_SCORE = 0.8  # a model match this confident gets twice the room to be kept
+KEEP_FACTOR = 1.0  # tolerances within which a match agrees with the pose
+REJECT_FACTOR = 3.0  # tolerances beyond which even a confident match is dropped
+MAX_CANDIDATES = 600  # candidates in the consistency graph (highest scores first)
+GREEDY_STARTS = 8  # greedy cliques tried, from the best-ranked candidates
+STATUSES = ("verified", "kept", "reassociated", "unverified")
+
+
+@dataclass
+class Verification:
+    """Result of :func:`verify`.
+
+    Attributes:
+        transformation: `[4, 4]` B<-A, or None when no consistent set of 3 exists.
+        matches0: `[M]` final matches (-1 = none).
+        status: `[M]` object array, one of :data:`STATUSES` per match ("" for none).
+        distance: `[M]` residual |T p_i - q_j| of each match (NaN = none / no pose).
+        tolerance: `[M]` the match's tolerance e_ij (NaN = none).
+        consistent: `[K, 2]` the maximum consistent set (i, j).
+        rejected: `[R, 2]` model matches dropped by the pose check (i, j).
+    """
+
+    transformation: np.ndarray | None
+    matches0: np.ndarray
+    status: np.ndarray
+    distance: np.ndarray
+    tolerance: np.ndarray
+    consistent: np.ndarray
+    rejected: np.ndarray
+
+
+def half_diagonals(size: np.ndarray) -> np.ndarray:
+    """Half the box diagonal `[N]` of box sizes `[N, 3]` (metres)."""
+    return 0.5 * np.linalg.norm(np.asarray(size, dtype=np.float64), axis=1)
+
+
+def tolerances(
+    r0: np.ndarray, r1: np.ndarray, pairs: np.ndarray, base: float, beta: float
+) -> np.ndarray:
+    """e_ij `[C]` of candidate pairs `[C, 2]` (module docstring)."""
+    return base + beta * np.maximum(r0[pairs[:, 0]], r1[pairs[:, 1]])
+
+
+def consistency(
+    pos0: np.ndarray, pos1: np.ndarray, pairs: np.ndarray, tol: np.ndarray
+) -> np.ndarray:
+    """Pairwise consistency `[C, C]` bool of candidates `[C, 2]` (step 1)."""
+    i, j = pairs[:, 0], pairs[:, 1]
+    d0 = np.linalg.norm(pos0[i][:, None] - pos0[i][None], axis=-1)
+    d1 = np.linalg.norm(pos1[j][:, None] - pos1[j][None], axis=-1)
+    ok = np.abs(d0 - d1) <= tol[:, None] + tol[None]
+    ok &= (i[:, None] != i[None]) & (j[:, None] != j[None])
+    return ok
+
+
+def max_consistent_set(
+    ok: np.ndarray, scores: np.ndarray, starts: int = GREEDY_STARTS
+) -> np.ndarray:
+    """Indices of a heavy clique of the consistency graph `ok` `[C, C]` (step 2)."""
+    c = len(ok)
+    if c == 0:
+        return np.zeros(0, dtype=np.int64)
+    w = np.clip(np.asarray(scores, dtype=np.float64), 1e-6, None)
+    a = ok * np.sqrt(w[:, None] * w[None])
+    np.fill_diagonal(a, w)
+    u = np.full(c, 1.0 / np.sqrt(c))
+    for _ in range(100):  # power iteration: a >= 0, so u stays >= 0
+        v = a @ u
+        norm = np.linalg.norm(v)
+        if norm == 0:
+            break
+        v /= norm
+        if np.abs(v - u).max() < 1e-9:
+            u = v
+            break
+        u = v
+    order = np.lexsort((np.arange(c), -u))  # by eigenvector, ties by index
+    best, best_weight = np.zeros(0, dtype=np.int64), -1.0
+    for s in order[: max(1, starts)]:
+        chosen = [s]
+        member = ok[s].copy()  # consistent with every chosen candidate
+        for t in order:
+            if member[t]:
+                chosen.append(t)
+                member &= ok[t]
+        weight = float(w[chosen].sum())
+        if weight > best_weight:
+            best, best_weight = np.array(chosen, dtype=np.int64), weight
+    return np.sort(best)
+
+
+def gnc_tls_pose(
+    src: np.ndarray,
+    dst: np.ndarray,
+    tol: np.ndarray,
+    iterations: int = 100,
+    mu_factor: float = 1.4,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Robust rigid fit `[4, 4]` and inlier mask `[C]` by GNC-TLS (step 3).
+
+    The cost of a correspondence is ``min(r^2, tol^2)``. Graduated non-convexity
+    (Yang et al. 2020) starts from a convex surrogate (small mu, from the largest
+    residual of the weighted Kabsch fit) and raises mu by `mu_factor` per
+    iteration towards the truncated cost, re-weighting by the closed-form TLS
+    weights each time; Kabsch weights also carry ``1 / tol^2``, so large,
+    uncertain objects count less.
+    """
+    prior = 1.0 / tol**2
+    T = kabsch(src, dst, prior)
+    c2 = tol**2
+    r2 = ((apply(T, src) - dst) ** 2).sum(1)
+    ratio = float(np.max(r2 / c2))
+    if ratio <= 1.0:  # every residual within its tolerance: least squares is TLS
+        return T, np.ones(len(src), dtype=bool)
+    mu = 1.0 / (2.0 * ratio - 1.0)
+    w = np.ones(len(src))
+    for _ in range(iterations):
+        lo, hi = mu / (mu + 1) * c2, (mu + 1) / mu * c2
+        w_new = np.where(r2 <= lo, 1.0, 0.0)
+        mid = (r2 > lo) & (r2 < hi)
+        w_new[mid] = np.sqrt(c2[mid] * mu * (mu + 1) / r2[mid]) - mu
+        if (w_new > 0).sum() < 3:
+            break
+        w = w_new
+        T = kabsch(src, dst, w * prior)
+        r2 = ((apply(T, src) - dst) ** 2).sum(1)
+        if np.all((w == 0) | (w == 1)) and mu > 1.0:
+            break  # binary weights: the truncated cost is reached
+        mu *= mu_factor
+    return T, r2 <= c2
+
+
+def _reassociate_per_node(
+    moved: np.ndarray,
+    pos1: np.ndarray,
+    radius: np.ndarray,
+    sim: np.ndarray,
+    rows: np.ndarray,
+    min_similarity: float,
+) -> tuple[np.ndarray, np.ndarray]:
+    """For each node index in `rows`: the nearest B node within its own radius."""
+    from scipy.spatial import cKDTree
+
+    out = np.full(len(rows), -1, dtype=np.int64)
+    dist = np.full(len(rows), np.nan)
+    if len(rows) == 0 or len(pos1) == 0:
+        return out, dist
+    tree = cKDTree(pos1)
+    for k, i in enumerate(rows):
+        js = np.asarray(tree.query_ball_point(moved[i], radius[i]), dtype=np.int64)
+        if len(js) == 0:
+            continue
+        js = js[sim[i, js] >= min_similarity]
+        if len(js) == 0:
+            continue
+        d = np.linalg.norm(pos1[js] - moved[i], axis=1)
+        best = np.lexsort((js, d))[0]  # nearest, then the lower index
+        out[k], dist[k] = js[best], d[best]
+    return out, dist
+
+
+def verify(
+    pos0: np.ndarray,
+    pos1: np.ndarray,
+    size0: np.ndarray,
+    size1: np.ndarray,
+    candidates: np.ndarray,
+    candidate_scores: np.ndarray,
+    model_matches0: np.ndarray,
+    model_scores: np.ndarray,
+    sim: np.ndarray,
+    *,
+    base: float = INLIER_THRESHOLD,
+    beta: float = EXTENT_FACTOR,
+    min_similarity: float = MIN_SIMILARITY,
+    keep_score: float = KEEP_SCORE,
+    keep_factor: float = KEEP_FACTOR,
+    reject_factor: float = REJECT_FACTOR,
+    max_candidates: int = MAX_CANDIDATES,
+    structural0: np.ndarray | None = None,
+) -> Verification:
+    """Verify candidates and model matches (module docstring).
+
+    Args:
+        pos0: `[M, 3]` node centres of A; pos1: `[N, 3]` of B (metres).
+        size0: `[M, 3]` box sizes of A; size1: `[N, 3]` of B.
+        candidates: `[C, 2]` (i, j) candidate correspondences.
+        candidate_scores: `[C]` their scores (higher = more likely).
+        model_matches0: `[M]` the matcher's own matches (-1 = none).
+        model_scores: `[M]` their scores (NaN where none).
+        sim: `[M, N]` feature cosine (re-association gate).
+        base: tolerance of a point-like object (metres).
+        beta: share of the half box diagonal added to the tolerance.
+        min_similarity: smallest cosine of a re-associated match.
+        keep_score: model matches at least this confident get twice the room
+            (`reject_factor`) before the pose rejects them.
+        keep_factor: tolerances within which a match agrees with the pose.
+        reject_factor: tolerances beyond which any match is dropped.
+        max_candidates: candidates of the consistency graph (best scores first).
+        structural0: `[M]` bool, nodes of A whose centre does not locate the
+            object (walls, floor, ceiling seen in pieces:
+            :data:`sga.geometry.labels.STRUCTURE_LABELS`). They take no part in
+            the consistency graph, and their model matches are kept unjudged
+            (``"unverified"``), never re-associated.
+    """
+    m = len(pos0)
+    pos0 = np.asarray(pos0, np.float64)
+    pos1 = np.asarray(pos1, np.float64)
+    r0, r1 = half_diagonals(size0), half_diagonals(size1)
+    none = np.full(m, np.nan)
+    cand = np.asarray(candidates, np.int64).reshape(-1, 2)
+    cs = np.asarray(candidate_scores, np.float64).reshape(-1)
+    stuff = np.zeros(m, bool) if structural0 is None else np.asarray(structural0, bool)
+    cand, cs = cand[~stuff[cand[:, 0]]], cs[~stuff[cand[:, 0]]]
+    if len(cand) > max_candidates:
+        keep = np.lexsort((np.arange(len(cs)), -cs))[:max_candidates]
+        cand, cs = cand[np.sort(keep)], cs[np.sort(keep)]
+    tol_c = tolerances(r0, r1, cand, base, beta)
+    clique = max_consistent_set(consistency(pos0, pos1, cand, tol_c), cs)
+    consistent = cand[clique]
+    status = np.full(m, "", dtype=object)
+    model = np.asarray(model_matches0, np.int64)
+    has = np.flatnonzero(model >= 0)
+    if len(clique) < 3:  # no pose: the matcher's matches, unverified
+        status[has] = "unverified"
+        tol = none.copy()
+        tol[has] = tolerances(r0, r1, np.stack([has, model[has]], 1), base, beta)
+        return Verification(
+            None, model.copy(), status, none.copy(), tol, consistent, np.zeros((0, 2))
+        )
+    T, _ = gnc_tls_pose(pos0[consistent[:, 0]], pos1[consistent[:, 1]], tol_c[clique])
+    moved = apply(T, pos0)
+    # the geometric choice of every node: nearest similar B node within tolerance
+    radius = base + beta * r0  # the B node's size is not known before the search
+    geo, geo_d = _reassociate_per_node(
+        moved, pos1, radius, sim, np.arange(m), min_similarity
+    )
+    out = np.full(m, -1, dtype=np.int64)
+    dist, tol = none.copy(), none.copy()
+    rejected = []
+    unjudged = has[stuff[has]]
+    out[unjudged], status[unjudged] = model[unjudged], "unverified"
+    has = has[~stuff[has]]
+    if len(has):
+        pairs = np.stack([has, model[has]], 1)
+        e = tolerances(r0, r1, pairs, base, beta)
+        d = np.linalg.norm(moved[has] - pos1[model[has]], axis=1)
+        # a clearly nearer similar node (by more than a point's tolerance) wins
+        nearer = (geo[has] >= 0) & (geo[has] != model[has]) & (geo_d[has] + base < d)
+        ok = (d <= keep_factor * e) & ~nearer
+        # not confirmed, not contradicted: kept (a confident match gets twice
+        # the room before the pose is taken to contradict it)
+        sure = np.asarray(model_scores)[has] >= keep_score
+        kept = ~ok & ~nearer & (d <= reject_factor * e * np.where(sure, 2.0, 1.0))
+        for sel, name in ((ok, "verified"), (kept, "kept")):
+            out[has[sel]] = model[has[sel]]
+            status[has[sel]] = name
+            dist[has[sel]], tol[has[sel]] = d[sel], e[sel]
+        rejected = pairs[~(ok | kept)].tolist()
+    # a node the matcher left unmatched (or whose match fell) takes its geometric
+    # choice unless that node of B is already some kept match's partner
+    taken = np.zeros(len(pos1), dtype=bool)
+    taken[out[out >= 0]] = True
+    rows = np.flatnonzero((out < 0) & (geo >= 0) & ~stuff)
+    rows = rows[~taken[geo[rows]]]
+    out[rows], dist[rows] = geo[rows], geo_d[rows]
+    status[rows] = "reassociated"
+    if len(rows):
+        tol[rows] = tolerances(r0, r1, np.stack([rows, geo[rows]], 1), base, beta)
+    return Verification(
+        T,
+        out,
+        status,
+        dist,
+        tol,
+        consistent,
+        np.asarray(rejected, dtype=np.int64).reshape(-1, 2),
+    )
 
 
 def reassociate(
@@ -69,45 +373,3 @@ def reassociate(
     first = np.r_[True, i[1:] != i[:-1]] if len(i) else np.zeros(0, dtype=bool)
     out[i[first]], dist[i[first]] = j[first], d[first]
     return out, dist
-
-
-def verify(
-    pos0: np.ndarray,
-    pos1: np.ndarray,
-    candidates: np.ndarray,
-    sim: np.ndarray,
-    inlier_threshold: float = INLIER_THRESHOLD,
-    min_similarity: float = MIN_SIMILARITY,
-    iterations: int = RANSAC_ITERATIONS,
-    seed: int = 0,
-    refits: int = 5,
-) -> tuple[np.ndarray | None, int, np.ndarray, np.ndarray]:
-    """RANSAC + Kabsch on candidate centres, then re-association (module docstring).
-
-    Returns:
-        (transform `[4, 4]` or None, RANSAC inliers, matches0 `[M]`, distance `[M]`).
-    """
-    m = len(pos0)
-    if len(candidates) < 3:
-        return None, 0, np.full(m, -1, np.int64), np.full(m, np.nan)
-    i, j = candidates[:, 0], candidates[:, 1]
-    fit = ransac_rigid(pos0[i], pos1[j], inlier_threshold, iterations, seed)
-    if fit.num_inliers < 3:
-        return None, fit.num_inliers, np.full(m, -1, np.int64), np.full(m, np.nan)
-    T = fit.transformation
-    matches0, dist = reassociate(pos0, pos1, T, sim, inlier_threshold, min_similarity)
-    for _ in range(refits):  # refit on the associations until they settle
-        ok = matches0 >= 0
-        if ok.sum() < 3:
-            break
-        T_new = kabsch(pos0[ok], pos1[matches0[ok]])
-        m_new, d_new = reassociate(
-            pos0, pos1, T_new, sim, inlier_threshold, min_similarity
-        )
-        if (m_new >= 0).sum() < ok.sum():
-            break  # the refit lost matches: keep the previous solution
-        stable = np.array_equal(m_new, matches0)
-        T, matches0, dist = T_new, m_new, d_new
-        if stable:
-            break
-    return T, fit.num_inliers, matches0, dist

@@ -11,12 +11,16 @@ Pipeline (:func:`align`):
    most similar nodes of B above `threshold` as candidates. With an
    :class:`~sga.pipelines.aligner.Aligner`: its MCF or MNN matches and each node's
    `topk` most probable partners (dustbin excluded) are the candidates.
-2. Geometric verification (:mod:`sga.geometry.verification`): RANSAC + Kabsch on
-   the candidates' centres, then re-association of every node around the
-   transform.
+2. Geometric verification (:mod:`sga.geometry.verification`), which knows that
+   a partly seen object's box centre moves: the maximum set of candidates whose
+   pairwise distances agree within size-dependent tolerances, a robust pose
+   (GNC-TLS) fitted to it, then each match of step 1 judged against the pose
+   (verified, kept, or rejected) and unmatched nodes re-associated.
 
-With fewer than 3 candidates or no consistent triple there is no transform: the
-matches of step 1 are returned unverified (``"verified": false``).
+With no mutually consistent triple there is no transform: the matches of step 1
+are returned unverified (``"verified": false``). The result keeps the matches of
+step 1 (`model_matches0`) beside the final ones, and how each final match was
+decided (`status`).
 
 Text features: the models and the zero-shot threshold work in 384-d SBERT space
 (all-MiniLM-L6-v2, :func:`sga.data.text.embed_texts`), while the released JSON
@@ -35,10 +39,12 @@ import torch
 from sga.data.errors import DataError
 from sga.data.scene_graph import SceneGraph
 from sga.data.text import TEXT_DIM, embed_texts
+from sga.geometry.labels import STRUCTURE_LABELS
 from sga.geometry.verification import (
+    EXTENT_FACTOR,
     INLIER_THRESHOLD,
+    KEEP_SCORE,
     MIN_SIMILARITY,
-    RANSAC_ITERATIONS,
     verify,
 )
 from sga.metrics.matching import matching_metrics_per_sample
@@ -60,9 +66,16 @@ class Alignment:
         distance: `[M]` residual |T a - b| in metres (NaN where unmatched or
             unverified).
         transformation: `[4, 4]` float64 B<-A, or None when not verified.
-        num_inliers: RANSAC inliers among the candidates.
-        num_candidates: candidate correspondences handed to RANSAC.
-        verified: whether a transform was found and used to re-associate.
+        num_inliers: size of the maximum consistent set of candidates.
+        num_candidates: candidate correspondences handed to the verification.
+        verified: whether a transform was found and the matches judged by it.
+        status: `[M]` how each final match was decided (``"verified"``,
+            ``"kept"``, ``"reassociated"``, ``"unverified"``; ``""``
+            where unmatched).
+        tolerance: `[M]` each match's verification tolerance in metres.
+        model_matches0: `[M]` the matcher's own matches before verification
+            (allocator output; zero-shot: the best cosine above the threshold).
+        model_scores: `[M]` their scores (NaN where none).
         info: plain details (method, thresholds, notes).
     """
 
@@ -74,6 +87,10 @@ class Alignment:
     num_inliers: int
     num_candidates: int
     verified: bool
+    status: np.ndarray
+    tolerance: np.ndarray
+    model_matches0: np.ndarray
+    model_scores: np.ndarray
     info: dict = field(default_factory=dict)
 
 
@@ -183,9 +200,9 @@ def align(
     threshold: float = ZERO_SHOT_THRESHOLD,
     topk: int = TOPK,
     inlier_threshold: float = INLIER_THRESHOLD,
+    extent_factor: float = EXTENT_FACTOR,
     min_similarity: float = MIN_SIMILARITY,
-    iterations: int = RANSAC_ITERATIONS,
-    seed: int = 0,
+    keep_score: float = KEEP_SCORE,
     keep_text: bool = False,
     notes: list[str] | None = None,
 ) -> Alignment:
@@ -199,10 +216,13 @@ def align(
         threshold: zero-shot cosine a candidate must exceed.
         topk: candidates per node of A (zero-shot: above `threshold`; with a
             checkpoint: the most probable ones, besides the allocator's match).
-        inlier_threshold: RANSAC inlier distance and association radius (metres).
+        inlier_threshold: the verification tolerance of a point-like object
+            (metres; :mod:`sga.geometry.verification`).
+        extent_factor: share of an object's half box diagonal its centre may
+            move between two observations (the tolerance grows with it).
         min_similarity: smallest feature cosine of a re-associated match.
-        iterations: RANSAC minimal samples.
-        seed: RANSAC seed.
+        keep_score: a model match at least this confident gets twice the room
+            before the pose rejects it.
         keep_text: zero-shot only: use the graphs' own text features even when
             they are not 384-d SBERT (both graphs must then agree).
         notes: list that receives human-readable notes (re-embedding, fallbacks).
@@ -224,7 +244,9 @@ def align(
     info: dict[str, Any] = {
         "method": "zero_shot_vlm_bert" if aligner is None else "checkpoint",
         "inlier_threshold": inlier_threshold,
+        "extent_factor": extent_factor,
         "min_similarity": min_similarity,
+        "keep_score": keep_score,
     }
     if aligner is None:
         graph0, graph1, c = _zero_shot_candidates(
@@ -237,42 +259,57 @@ def align(
         )
         info.update(allocator=allocator)
     sim = c.similarity  # [M, N] float32: the one dense matrix of the pipeline
-    pos0, pos1 = graph0.pos.double().numpy(), graph1.pos.double().numpy()
-    T, n_in, matches0, dist = verify(
-        pos0,
-        pos1,
+    m = graph0.num_nodes
+    model0 = np.full(m, -1, dtype=np.int64)
+    model0[c.first[:, 0]] = c.first[:, 1]
+    model_scores = _at(c.scores, model0)
+    ci, cj = c.candidates[:, 0], c.candidates[:, 1]
+    v = verify(
+        graph0.pos.double().numpy(),
+        graph1.pos.double().numpy(),
+        graph0.size.double().numpy(),
+        graph1.size.double().numpy(),
         c.candidates,
+        c.scores[ci, cj].astype(np.float64),
+        model0,
+        model_scores,
         sim,
-        inlier_threshold,
-        min_similarity,
-        iterations,
-        seed,
+        base=inlier_threshold,
+        beta=extent_factor,
+        min_similarity=min_similarity,
+        keep_score=keep_score,
+        structural0=np.array([n in STRUCTURE_LABELS for n in graph0.names], bool),
     )
-    verified = T is not None
+    verified = v.transformation is not None
     if not verified:
         notes.append(
-            f"no rigid transform ({len(c.candidates)} candidates, {n_in} inliers): "
-            "returning the unverified matches"
+            f"no rigid transform ({len(c.candidates)} candidates, "
+            f"{len(v.consistent)} mutually consistent): returning the unverified "
+            "matches"
         )
-        matches0 = np.full(graph0.num_nodes, -1, dtype=np.int64)
-        matches0[c.first[:, 0]] = c.first[:, 1]
-        dist = np.full(graph0.num_nodes, np.nan)
-    ok = matches0 >= 0
-    scores = np.full(graph0.num_nodes, np.nan)
-    similarity = np.full(graph0.num_nodes, np.nan)
-    scores[ok] = c.scores[np.flatnonzero(ok), matches0[ok]].astype(np.float64)
-    similarity[ok] = sim[np.flatnonzero(ok), matches0[ok]].astype(np.float64)
     return Alignment(
-        matches0=matches0,
-        scores=scores,
-        similarity=similarity,
-        distance=dist,
-        transformation=T,
-        num_inliers=int(n_in),
+        matches0=v.matches0,
+        scores=_at(c.scores, v.matches0),
+        similarity=_at(sim, v.matches0),
+        distance=v.distance,
+        transformation=v.transformation,
+        num_inliers=len(v.consistent),
         num_candidates=len(c.candidates),
         verified=verified,
+        status=v.status,
+        tolerance=v.tolerance,
+        model_matches0=model0,
+        model_scores=model_scores,
         info=info,
     )
+
+
+def _at(table: np.ndarray, matches0: np.ndarray) -> np.ndarray:
+    """`table[i, matches0[i]]` as float64 `[M]` (NaN where unmatched)."""
+    out = np.full(len(matches0), np.nan)
+    ok = np.flatnonzero(matches0 >= 0)
+    out[ok] = table[ok, matches0[ok]].astype(np.float64)
+    return out
 
 
 @dataclass
@@ -407,8 +444,21 @@ def to_json(
                 "score": _num(result.scores[i]),
                 "similarity": _num(result.similarity[i]),
                 "distance": _num(result.distance[i]),
+                "tolerance": _num(result.tolerance[i]),
+                "verification": str(result.status[i]),
             }
         )
+    model_matches = [
+        {
+            "id_a": graph0.ids[i],
+            "id_b": graph1.ids[int(result.model_matches0[i])],
+            "index_a": int(i),
+            "index_b": int(result.model_matches0[i]),
+            "score": _num(result.model_scores[i]),
+            "kept": bool(result.matches0[i] == result.model_matches0[i]),
+        }
+        for i in np.flatnonzero(result.model_matches0 >= 0)
+    ]
     doc: dict[str, Any] = {
         "graph_a": _source(graph0, "graph A"),
         "graph_b": _source(graph1, "graph B"),
@@ -416,6 +466,8 @@ def to_json(
         "num_nodes_b": graph1.num_nodes,
         "matches": matches,
         "num_matches": len(matches),
+        "model_matches": model_matches,
+        "num_model_matches": len(model_matches),
         "transform_b_from_a": None
         if result.transformation is None
         else result.transformation.tolist(),
@@ -426,4 +478,5 @@ def to_json(
     }
     if gt0 is not None:
         doc["metrics"] = metrics(result.matches0, gt0)
+        doc["model_metrics"] = metrics(result.model_matches0, gt0)
     return doc

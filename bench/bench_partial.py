@@ -1,0 +1,100 @@
+"""`sga.align` on partial rescans of the shared scan (sga.geometry.partial).
+
+Each trial makes two partial views of `shared/data/scannet/scans/scene0000_00`
+(a crop, objects seen from 1-3 viewpoints, 10 % dropped), moves view A by a random
+rigid motion (any rotation, up to 5 m) and aligns them; 3 seeds x 20 trials.
+Reported as mean and 95 % interval (2.5th-97.5th percentile over trials): F1 of
+the matcher's own matches (`raw`) and of the verified ones, pose errors without
+clouds, and the share of trials with the pose within 2 deg / 0.1 m. Run:
+``python bench/bench_partial.py [--seeds 3 --trials 20] [--ckpt CKPT]``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from common import save  # noqa: E402
+
+from sga.geometry.labels import instance_names  # noqa: E402
+from sga.geometry.partial import rescan_pair  # noqa: E402
+from sga.geometry.registration import rre_deg, rte_m  # noqa: E402
+from sga.geometry.scannet import load_scan  # noqa: E402
+from sga.pipelines.align import align, metrics  # noqa: E402
+
+SCAN = Path(__file__).resolve().parents[2] / "shared/data/scannet/scans/scene0000_00"
+
+
+def interval(x: list[float]) -> str:
+    """`mean [2.5 %, 97.5 %]` of finite values."""
+    a = np.asarray(x, dtype=np.float64)
+    a = a[np.isfinite(a)]
+    if not len(a):
+        return "–"
+    lo, hi = np.percentile(a, [2.5, 97.5])
+    return f"{a.mean():.3f} [{lo:.3f}, {hi:.3f}]"
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__)
+    p.add_argument("--seeds", type=int, default=3)
+    p.add_argument("--trials", type=int, default=20)
+    p.add_argument("--ckpt", default=None, help="a checkpoint of sga.fit")
+    a = p.parse_args(argv)
+    if not SCAN.is_dir():
+        print(f"skipped: {SCAN} is missing (the shared ScanNet scans)")
+        return 0
+    scan = load_scan(SCAN)
+    names = instance_names(scan.instance_ids, scan.sem_labels)
+    aligner = None
+    if a.ckpt:
+        from sga.pipelines.aligner import Aligner
+
+        aligner = Aligner.load(a.ckpt)
+    rec: dict[str, list[float]] = {
+        k: [] for k in ("raw", "verified", "rre", "rte", "ok", "never_worse", "ms")
+    }
+    for seed in range(a.seeds):
+        for trial in range(a.trials):
+            pair = rescan_pair(scan.xyz, scan.instance_ids, names, seed, trial)
+            t0 = time.perf_counter()
+            r = align(pair.graph0, pair.graph1, aligner)
+            rec["ms"].append(1000 * (time.perf_counter() - t0))
+            raw = metrics(r.model_matches0, pair.matches0)["f1"]
+            ver = metrics(r.matches0, pair.matches0)["f1"]
+            rre = rte = float("nan")
+            if r.transformation is not None:
+                rre = rre_deg(r.transformation, pair.T_true)
+                rte = rte_m(r.transformation, pair.T_true)
+            rec["raw"].append(raw)
+            rec["verified"].append(ver)
+            rec["never_worse"].append(float(ver >= raw - 1e-9))
+            rec["rre"].append(rre)
+            rec["rte"].append(rte)
+            rec["ok"].append(float(rre <= 2.0 and rte <= 0.1))
+    n = a.seeds * a.trials
+    row = {
+        "matcher": "zero-shot VLM+Bert" if aligner is None else Path(a.ckpt).name,
+        "trials": n,
+        "raw F1": interval(rec["raw"]),
+        "verified F1": interval(rec["verified"]),
+        "verified >= raw": f"{int(sum(rec['never_worse']))}/{n}",
+        "RRE (deg)": interval(rec["rre"]),
+        "RTE (m)": interval(rec["rte"]),
+        "pose within 2 deg / 0.1 m": f"{np.mean(rec['ok']):.2f}",
+        "align ms": f"{np.median(rec['ms']):.0f}",
+    }
+    for k, v in row.items():
+        print(f"{k}: {v}")
+    cmd = "python bench/bench_partial.py " + " ".join(argv or sys.argv[1:])
+    save("partial_rescans", [row], cmd.strip())
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
