@@ -5,8 +5,9 @@ Each trial makes two partial views of `shared/data/scannet/scans/scene0000_00`
 rigid motion (any rotation, up to 5 m) and aligns them; 3 seeds x 20 trials.
 Reported as mean and 95 % interval (2.5th-97.5th percentile over trials): F1 of
 the matcher's own matches (`raw`) and of the verified ones, pose errors without
-clouds, and the share of trials with the pose within 2 deg / 0.1 m. Run:
-``python bench/bench_partial.py [--seeds 3 --trials 20] [--ckpt CKPT]``.
+clouds, and the share of trials with the pose within 2 deg / 0.1 m; with
+``--clouds`` the same with the views' point clouds refining the pose. Run:
+``python bench/bench_partial.py [--seeds 3 --trials 20] [--ckpt CKPT] [--clouds]``.
 """
 
 from __future__ import annotations
@@ -20,7 +21,6 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from common import save  # noqa: E402
-
 from sga.geometry.labels import instance_names  # noqa: E402
 from sga.geometry.partial import rescan_pair  # noqa: E402
 from sga.geometry.registration import rre_deg, rte_m  # noqa: E402
@@ -45,6 +45,12 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--seeds", type=int, default=3)
     p.add_argument("--trials", type=int, default=20)
     p.add_argument("--ckpt", default=None, help="a checkpoint of sga.fit")
+    p.add_argument(
+        "--clouds",
+        action="store_true",
+        help="also give the views' point clouds (no node ids: assigned by the "
+        "boxes) and report the refined pose",
+    )
     a = p.parse_args(argv)
     if not SCAN.is_dir():
         print(f"skipped: {SCAN} is missing (the shared ScanNet scans)")
@@ -57,20 +63,40 @@ def main(argv: list[str] | None = None) -> int:
 
         aligner = Aligner.load(a.ckpt)
     rec: dict[str, list[float]] = {
-        k: [] for k in ("raw", "verified", "rre", "rte", "ok", "never_worse", "ms")
+        k: []
+        for k in (
+            *("raw", "verified", "rre", "rte", "ok", "never_worse", "ms"),
+            *("cloud_rre", "cloud_rte", "cloud_ok"),
+        )
     }
     for seed in range(a.seeds):
         for trial in range(a.trials):
             pair = rescan_pair(scan.xyz, scan.instance_ids, names, seed, trial)
+            clouds = {}
+            if a.clouds:
+                clouds = {
+                    "cloud0": (pair.points0, None),
+                    "cloud1": (pair.points1, None),
+                }
             t0 = time.perf_counter()
-            r = align(pair.graph0, pair.graph1, aligner)
+            r = align(pair.graph0, pair.graph1, aligner, **clouds)
             rec["ms"].append(1000 * (time.perf_counter() - t0))
+            graph_T = r.transformation
+            if a.clouds:
+                cr = r.info["cloud_registration"]
+                graph_T = cr["graph_transform_b_from_a"]
+                graph_T = None if graph_T is None else np.asarray(graph_T)
+                c_rre = rre_deg(r.transformation, pair.T_true)
+                c_rte = rte_m(r.transformation, pair.T_true)
+                rec["cloud_rre"].append(c_rre)
+                rec["cloud_rte"].append(c_rte)
+                rec["cloud_ok"].append(float(c_rre <= 2.0 and c_rte <= 0.1))
             raw = metrics(r.model_matches0, pair.matches0)["f1"]
             ver = metrics(r.matches0, pair.matches0)["f1"]
             rre = rte = float("nan")
-            if r.transformation is not None:
-                rre = rre_deg(r.transformation, pair.T_true)
-                rte = rte_m(r.transformation, pair.T_true)
+            if graph_T is not None:
+                rre = rre_deg(graph_T, pair.T_true)
+                rte = rte_m(graph_T, pair.T_true)
             rec["raw"].append(raw)
             rec["verified"].append(ver)
             rec["never_worse"].append(float(ver >= raw - 1e-9))
@@ -89,10 +115,16 @@ def main(argv: list[str] | None = None) -> int:
         "pose within 2 deg / 0.1 m": f"{np.mean(rec['ok']):.2f}",
         "align ms": f"{np.median(rec['ms']):.0f}",
     }
+    if a.clouds:
+        row |= {
+            "cloud RRE (deg)": interval(rec["cloud_rre"]),
+            "cloud RTE (m)": interval(rec["cloud_rte"]),
+            "pose with clouds within 2 deg / 0.1 m": f"{np.mean(rec['cloud_ok']):.2f}",
+        }
     for k, v in row.items():
         print(f"{k}: {v}")
     cmd = "python bench/bench_partial.py " + " ".join(argv or sys.argv[1:])
-    save("partial_rescans", [row], cmd.strip())
+    save("partial_rescans" + ("_clouds" if a.clouds else ""), [row], cmd.strip())
     return 0
 
 

@@ -47,6 +47,7 @@ from sga.data.errors import DataError, exit_on_data_error
 from sga.data.interop import read_scene_graph
 from sga.data.io import write_json
 from sga.data.scene_graph import SceneGraph
+from sga.geometry.clouds import read_cloud
 from sga.geometry.verification import (
     EXTENT_FACTOR,
     INLIER_THRESHOLD,
@@ -111,6 +112,12 @@ def main(argv: list[str] | None = None) -> int:
         action="store_true",
         help="zero-shot: do not re-embed non-SBERT text features",
     )
+    p.add_argument(
+        "--cloud-a",
+        help="graph A's point cloud in A's frame: .npy [P,3] / [P,4] (xyz + node "
+        "id, 0 = none), .ply or .pcd; refines the pose (needs --cloud-b)",
+    )
+    p.add_argument("--cloud-b", help="graph B's point cloud in B's frame")
     p.add_argument("--out", required=True, help="result JSON")
     p.add_argument("--png", help="draw the graphs and correspondences")
     gt = p.add_mutually_exclusive_group()
@@ -121,6 +128,8 @@ def main(argv: list[str] | None = None) -> int:
         "--gt-by-id", action="store_true", help="equal node ids are ground truth"
     )
     args = p.parse_args(argv)
+    if (args.cloud_a is None) != (args.cloud_b is None):
+        p.error("--cloud-a and --cloud-b go together")
     if args.bf16 and not args.ckpt:
         p.error("--bf16 runs a checkpoint's matcher in bfloat16: it needs --ckpt")
 
@@ -136,6 +145,9 @@ def main(argv: list[str] | None = None) -> int:
             if not isinstance(pairs, dict):
                 raise DataError("must be a JSON object {id_a: id_b}", path=args.gt)
         gt0 = ground_truth(g0, g1, pairs, args.gt_by_id, args.gt)
+        clouds = (None, None)
+        if args.cloud_a:
+            clouds = (read_cloud(args.cloud_a), read_cloud(args.cloud_b))
         has_gt = args.gt is not None or args.gt_by_id
         aligner = None
         if args.ckpt:
@@ -155,6 +167,8 @@ def main(argv: list[str] | None = None) -> int:
             keep_score=args.keep_score,
             keep_text=args.keep_text,
             notes=notes,
+            cloud0=clouds[0],
+            cloud1=clouds[1],
         )
     for n in notes:
         print(f"sga.align: {n}", file=sys.stderr)
@@ -180,6 +194,9 @@ def main(argv: list[str] | None = None) -> int:
         f"{doc['num_matches']} matches of {g0.num_nodes} nodes, "
         f"{result.num_inliers}/{result.num_candidates} candidates consistent"
     )
+    if "cloud_registration" in doc:
+        cr = doc["cloud_registration"]
+        line += f", clouds: {cr['method']} fitness {cr['fitness']:.3f}"
     if has_gt:
         line += ", " + ", ".join(f"{k} {v:.3f}" for k, v in doc["metrics"].items())
     print(f"{line} -> {args.out}")

@@ -263,6 +263,21 @@ def _finish(
     )
 
 
+def refine_icp(
+    source_xyz: np.ndarray,
+    target_xyz: np.ndarray,
+    init: np.ndarray,
+    voxel: float = VOXEL,
+    iterations: int = 50,
+) -> Registration:
+    """Point-to-point ICP from `init` on the `voxel`-downsampled clouds (threshold
+    `voxel`), as the last step of every method here."""
+    t0 = time.perf_counter()
+    src = _prepare(source_xyz, voxel, "source_xyz")
+    tgt = _prepare(target_xyz, voxel, "target_xyz")
+    return _finish(src, tgt, init, "icp", 0, t0, True, voxel, iterations)
+
+
 def _check_T(T: np.ndarray, name: str) -> np.ndarray:
     """A finite rigid 4x4 as float64."""
     M = np.asarray(T, dtype=np.float64)

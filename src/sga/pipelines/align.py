@@ -16,8 +16,10 @@ Pipeline (:func:`align`):
    pairwise distances agree within size-dependent tolerances, a robust pose
    (GNC-TLS) fitted to it, then each match of step 1 judged against the pose
    (verified, kept, or rejected) and unmatched nodes re-associated.
+3. With point clouds of both graphs, the pose is refined by instance-guided
+   registration seeded by the verified matches (:mod:`sga.geometry.clouds`).
 
-With no mutually consistent triple there is no transform: the matches of step 1
+With no mutually consistent triple there is no graph pose: the matches of step 1
 are returned unverified (``"verified": false``). The result keeps the matches of
 step 1 (`model_matches0`) beside the final ones, and how each final match was
 decided (`status`).
@@ -39,18 +41,22 @@ import torch
 from sga.data.errors import DataError
 from sga.data.scene_graph import SceneGraph
 from sga.data.text import TEXT_DIM, embed_texts
+from sga.geometry.clouds import CloudPose, assign_to_nodes, refine_pose
 from sga.geometry.labels import STRUCTURE_LABELS
 from sga.geometry.verification import (
     EXTENT_FACTOR,
     INLIER_THRESHOLD,
     KEEP_SCORE,
     MIN_SIMILARITY,
+    Verification,
     verify,
 )
 from sga.metrics.matching import matching_metrics_per_sample
 from sga.models.baselines import cosine_matrix, default_threshold, normalized_concat
 
 ZERO_SHOT_THRESHOLD = default_threshold("vlm_bert")  # VLM+Bert cosine
+#: a point cloud: xyz `[P, 3]` and the node id of each point `[P]` (or None)
+Cloud = tuple[np.ndarray, np.ndarray | None]
 TOPK = 3  # candidates per node of A
 
 
@@ -205,6 +211,8 @@ def align(
     keep_score: float = KEEP_SCORE,
     keep_text: bool = False,
     notes: list[str] | None = None,
+    cloud0: Cloud | None = None,
+    cloud1: Cloud | None = None,
 ) -> Alignment:
     """Match graph A (`graph0`) to graph B (`graph1`) and fit the transform B<-A.
 
@@ -226,6 +234,11 @@ def align(
         keep_text: zero-shot only: use the graphs' own text features even when
             they are not 384-d SBERT (both graphs must then agree).
         notes: list that receives human-readable notes (re-embedding, fallbacks).
+        cloud0: graph A's point cloud `(xyz [P0, 3], node id per point [P0] or
+            None)` in A's frame (:func:`sga.geometry.clouds.read_cloud`); with
+            `cloud1`, the pose is refined by instance-guided registration of
+            the clouds (:func:`sga.geometry.clouds.refine_pose`).
+        cloud1: graph B's cloud, in B's frame.
 
     Returns:
         An :class:`Alignment`.
@@ -287,12 +300,27 @@ def align(
             f"{len(v.consistent)} mutually consistent): returning the unverified "
             "matches"
         )
+    T, cloud_pose = v.transformation, None
+    if (cloud0 is None) != (cloud1 is None):
+        raise DataError("give both clouds or none", field="cloud")
+    if cloud0 is not None:
+        cloud_pose = _cloud_pose(graph0, graph1, cloud0, cloud1, v)
+        T = cloud_pose.transformation
+        info["cloud_registration"] = {
+            "method": cloud_pose.method,
+            "fitness": cloud_pose.fitness,
+            "inlier_rmse": cloud_pose.inlier_rmse,
+            "candidates": cloud_pose.candidates,
+            "graph_transform_b_from_a": None
+            if v.transformation is None
+            else v.transformation.tolist(),
+        }
     return Alignment(
         matches0=v.matches0,
         scores=_at(c.scores, v.matches0),
         similarity=_at(sim, v.matches0),
         distance=v.distance,
-        transformation=v.transformation,
+        transformation=T,
         num_inliers=len(v.consistent),
         num_candidates=len(c.candidates),
         verified=verified,
@@ -302,6 +330,25 @@ def align(
         model_scores=model_scores,
         info=info,
     )
+
+
+def _cloud_pose(
+    graph0: SceneGraph,
+    graph1: SceneGraph,
+    cloud0: Cloud,
+    cloud1: Cloud,
+    v: Verification,
+) -> CloudPose:
+    """The verified matches (structure labels left out) guide the clouds' pose."""
+    (xyz0, ids0), (xyz1, ids1) = cloud0, cloud1
+    ids0 = assign_to_nodes(xyz0, graph0) if ids0 is None else ids0
+    ids1 = assign_to_nodes(xyz1, graph1) if ids1 is None else ids1
+    pairs = [
+        (graph0.ids[i], graph1.ids[int(v.matches0[i])])
+        for i in np.flatnonzero(v.matches0 >= 0)
+        if graph0.names[i] not in STRUCTURE_LABELS
+    ]
+    return refine_pose(xyz0, ids0, xyz1, ids1, pairs, v.transformation)
 
 
 def _at(table: np.ndarray, matches0: np.ndarray) -> np.ndarray:

@@ -1,0 +1,124 @@
+"""Point clouds beside scene graphs: the reader (formats, hostile files), node
+assignment, and `sga.align --cloud-a/--cloud-b` on partial rescans."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from sga.data.errors import DataError
+from sga.data.scene_graph import SceneGraph
+from sga.geometry.clouds import assign_to_nodes, read_cloud
+from sga.geometry.registration import rre_deg, rte_m
+
+
+def test_read_cloud_formats(tmp_path):
+    rng = np.random.default_rng(0)
+    xyz = rng.uniform(0, 2, (50, 3))
+    np.save(tmp_path / "a.npy", xyz)
+    got, ids = read_cloud(tmp_path / "a.npy")
+    np.testing.assert_array_equal(got, xyz)
+    assert ids is None
+    col = np.repeat([0, 3, 7, 3, 0], 10)
+    np.save(tmp_path / "b.npy", np.c_[xyz, col].astype(np.float32))
+    got, ids = read_cloud(tmp_path / "b.npy")
+    np.testing.assert_allclose(got, xyz, atol=1e-6)
+    assert list(ids[::10]) == ["", "3", "7", "3", ""]
+    import open3d as o3d
+
+    pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(xyz))
+    for suffix in (".ply", ".pcd"):
+        o3d.io.write_point_cloud(str(tmp_path / f"c{suffix}"), pcd)
+        got, ids = read_cloud(tmp_path / f"c{suffix}")
+        np.testing.assert_allclose(got, xyz, atol=1e-5)
+        assert ids is None
+
+
+@pytest.mark.parametrize(
+    ("make", "msg"),
+    [
+        (lambda p: np.save(p, np.zeros((5, 2))), r"\[P, 3\] or \[P, 4\]"),
+        (lambda p: np.save(p, np.array([[0, 0, np.nan]] * 4)), "non-finite"),
+        (lambda p: np.save(p, np.c_[np.zeros((4, 3)), [1.5] * 4]), "integer node"),
+        (lambda p: np.save(p, np.zeros((2, 3))), "at least 3"),
+        (lambda p: np.save(p, np.array([{"a": 1}] * 4)), "cannot read|numeric"),
+        (lambda p: p.write_bytes(b"\x93NUMPY garbage"), "cannot read"),
+    ],
+)
+def test_bad_npy_clouds_are_data_errors_naming_the_file(tmp_path, make, msg):
+    p = tmp_path / "bad.npy"
+    make(p)
+    with pytest.raises(DataError, match=msg) as e:
+        read_cloud(p)
+    assert str(p) in str(e.value)
+
+
+def test_unknown_suffix_and_missing_file(tmp_path):
+    with pytest.raises(DataError, match="unknown cloud format"):
+        read_cloud(tmp_path / "x.xyz")
+    with pytest.raises(DataError, match="not found"):
+        read_cloud(tmp_path / "x.npy")
+
+
+def test_points_go_to_the_nearest_node_whose_box_holds_them():
+    g = SceneGraph(
+        ids=["a", "b"],
+        names=["chair", "table"],
+        pos=np.array([[0.0, 0, 0], [2.0, 0, 0]]),
+        size=np.array([[1.0, 1, 1], [2.0, 2, 2]]),  # half diagonals 0.87, 1.73
+    )
+    xyz = np.array([[0.5, 0, 0], [1.2, 0, 0], [0.0, 0.95, 0], [5.0, 0, 0]])
+    assert list(assign_to_nodes(xyz, g)) == ["a", "b", "", ""]
+
+
+@pytest.fixture(scope="module")
+def rescan(shared_data):
+    from sga.geometry.labels import instance_names
+    from sga.geometry.partial import rescan_pair
+    from sga.geometry.scannet import load_scan
+
+    path = shared_data / "scannet" / "scans" / "scene0000_00"
+    if not path.is_dir():
+        pytest.skip(f"real data not available: {path} is missing")
+    scan = load_scan(path)
+    names = instance_names(scan.instance_ids, scan.sem_labels)
+    return rescan_pair(scan.xyz, scan.instance_ids, names, seed=1, trial=0)
+
+
+def test_align_cli_with_clouds_refines_the_pose(rescan, tmp_path):
+    """The partial rescan pair through the command line, clouds as .npy with
+    node ids (A) and as .ply without (B): the refined pose is within 2 deg /
+    0.1 m (bench/bench_partial.py --clouds: 60 trials)."""
+    import open3d as o3d
+
+    from sga.align import main
+    from sga.data.io import write_topology_map
+
+    a, b = tmp_path / "A.json", tmp_path / "B.json"
+    write_topology_map(rescan.graph0, a)
+    write_topology_map(rescan.graph1, b)
+    ids0 = np.array([int(i) for i in rescan.ids0])
+    np.save(tmp_path / "A.npy", np.c_[rescan.points0, ids0])
+    pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(rescan.points1))
+    o3d.io.write_point_cloud(str(tmp_path / "B.ply"), pcd)
+    out = tmp_path / "r.json"
+    argv = [str(a), str(b), "--out", str(out), "--gt-by-id"]
+    argv += ["--cloud-a", str(tmp_path / "A.npy"), "--cloud-b", str(tmp_path / "B.ply")]
+    assert main(argv) == 0
+    doc = json.loads(out.read_text())
+    T = np.asarray(doc["transform_b_from_a"])
+    assert rre_deg(T, rescan.T_true) < 2.0 and rte_m(T, rescan.T_true) < 0.1
+    cr = doc["cloud_registration"]
+    assert 0 < cr["fitness"] <= 1 and cr["inlier_rmse"] < 0.1
+    assert len(cr["candidates"]) >= 4  # ICP from the graph pose + 3 RANSAC seeds
+    assert doc["metrics"]["f1"] >= doc["model_metrics"]["f1"]
+    assert {m["verification"] for m in doc["matches"]} <= {
+        "verified",
+        "kept",
+        "reassociated",
+        "unverified",
+    }
+    with pytest.raises(SystemExit):  # one cloud alone is a usage error
+        main([str(a), str(b), "--out", str(out), "--cloud-a", str(tmp_path / "A.npy")])
