@@ -122,3 +122,21 @@ def test_align_cli_with_clouds_refines_the_pose(rescan, tmp_path):
     }
     with pytest.raises(SystemExit):  # one cloud alone is a usage error
         main([str(a), str(b), "--out", str(out), "--cloud-a", str(tmp_path / "A.npy")])
+
+
+def test_graphs_without_visual_features_align_zero_shot(rescan):
+    """Labels and boxes only (no VL features): text cosine + geometry still
+    verify, and the matches are far better than chance."""
+    from dataclasses import replace
+
+    from sga.pipelines.align import align, metrics
+
+    g0 = replace(rescan.graph0, vl=None)
+    g1 = replace(rescan.graph1, vl=None)
+    r = align(g0, g1)
+    assert r.verified
+    assert metrics(r.matches0, rescan.matches0)["f1"] >= 0.6
+    assert (
+        metrics(r.matches0, rescan.matches0)["f1"]
+        >= metrics(r.model_matches0, rescan.matches0)["f1"]
+    )
