@@ -37,13 +37,11 @@ the 4x4 transform B<-A, the size of the consistent set and, with ground truth
 from __future__ import annotations
 
 import argparse
-import json
 import sys
-from pathlib import Path
 
 import torch
 
-from sga.data.errors import DataError, exit_on_data_error
+from sga.data.errors import exit_on_data_error
 from sga.data.interop import read_scene_graph
 from sga.data.io import write_json
 from sga.data.scene_graph import SceneGraph
@@ -54,7 +52,14 @@ from sga.geometry.verification import (
     KEEP_SCORE,
     MIN_SIMILARITY,
 )
-from sga.pipelines.align import TOPK, ZERO_SHOT_THRESHOLD, align, ground_truth, to_json
+from sga.pipelines.align import (
+    TOPK,
+    ZERO_SHOT_THRESHOLD,
+    align,
+    ground_truth,
+    read_pairs,
+    to_json,
+)
 from sga.pipelines.aligner import Aligner
 from sga.report.viz import plot_matches, save_figure
 
@@ -136,14 +141,7 @@ def main(argv: list[str] | None = None) -> int:
     notes: list[str] = []
     with exit_on_data_error("sga.align", notes):
         g0, g1 = _read(args.graph_a), _read(args.graph_b)
-        pairs = None
-        if args.gt:
-            try:
-                pairs = json.loads(Path(args.gt).read_text())
-            except (OSError, json.JSONDecodeError) as e:
-                raise DataError(f"cannot read ({e})", path=args.gt) from None
-            if not isinstance(pairs, dict):
-                raise DataError("must be a JSON object {id_a: id_b}", path=args.gt)
+        pairs = read_pairs(args.gt) if args.gt else None
         gt0 = ground_truth(g0, g1, pairs, args.gt_by_id, args.gt)
         clouds = (None, None)
         if args.cloud_a:

@@ -33,12 +33,14 @@ is not the expected one are re-embedded from their names (said in `notes`).
 from __future__ import annotations
 
 from dataclasses import dataclass, field, replace
+from pathlib import Path
 from typing import Any, Literal
 
 import numpy as np
 import torch
 
 from sga.data.errors import DataError
+from sga.data.io import read_json
 from sga.data.scene_graph import SceneGraph
 from sga.data.text import TEXT_DIM, embed_texts
 from sga.geometry.clouds import CloudPose, assign_to_nodes, refine_pose
@@ -426,6 +428,20 @@ def _checkpoint_candidates(
 
 # ---------------------------------------------------------------------------
 # ground truth and output
+
+
+def read_pairs(path: str | Path) -> dict[str, str]:
+    """A ground-truth file: a JSON object {id_a: id_b} (strict JSON).
+
+    Raises:
+        DataError: unreadable, not JSON, or not an object of strings/numbers.
+    """
+    doc = read_json(path)
+    if not isinstance(doc, dict) or not all(
+        isinstance(v, str | int) and not isinstance(v, bool) for v in doc.values()
+    ):
+        raise DataError("must be a JSON object {id_a: id_b}", path=path)
+    return {str(k): str(v) for k, v in doc.items()}
 
 
 def ground_truth(
