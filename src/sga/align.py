@@ -61,7 +61,7 @@ from sga.pipelines.align import (
     to_json,
 )
 from sga.pipelines.aligner import Aligner
-from sga.report.viz import plot_matches, save_figure
+from sga.report.viz import save_alignment_figure
 
 
 def _read(path: str) -> SceneGraph:
@@ -175,19 +175,7 @@ def main(argv: list[str] | None = None) -> int:
         doc["checkpoint"] = str(args.ckpt)
     write_json(args.out, doc)
     if args.png:
-        import matplotlib
-
-        matplotlib.use("Agg")
-        fig = plot_matches(
-            g0,
-            g1,
-            result.matches0,
-            gt0 if has_gt else None,
-            transform0=result.transformation,
-            title=f"{g0.num_nodes} -> {g1.num_nodes} nodes, "
-            f"{doc['num_matches']} matches, {result.num_inliers} consistent",
-        )
-        save_figure(fig, args.png)
+        save_alignment_figure(args.png, g0, g1, result, gt0 if has_gt else None)
     line = (
         f"{doc['num_matches']} matches of {g0.num_nodes} nodes, "
         f"{result.num_inliers}/{result.num_candidates} candidates consistent"

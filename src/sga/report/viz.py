@@ -280,3 +280,28 @@ def plot_results(
     axes[0][0].legend(fontsize=7)
     fig.tight_layout()
     return fig
+
+
+def save_alignment_figure(
+    path: str | os.PathLike,
+    graph0: SceneGraph,
+    graph1: SceneGraph,
+    result: Any,
+    gt0: Any | None = None,
+) -> None:
+    """Draw an :class:`~sga.pipelines.align.Alignment` (A moved by its transform)
+    into a PNG at `path`."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    fig = plot_matches(
+        graph0,
+        graph1,
+        result.matches0,
+        gt0,
+        transform0=result.transformation,
+        title=f"{graph0.num_nodes} -> {graph1.num_nodes} nodes, "
+        f"{int((result.matches0 >= 0).sum())} matches, "
+        f"{result.num_inliers} consistent",
+    )
+    save_figure(fig, path)
