@@ -178,7 +178,8 @@ def main(argv: list[str] | None = None) -> int:
         save_alignment_figure(args.png, g0, g1, result, gt0 if has_gt else None)
     line = (
         f"{doc['num_matches']} matches of {g0.num_nodes} nodes, "
-        f"{result.num_inliers}/{result.num_candidates} candidates consistent"
+        f"{result.num_inliers}/{result.num_candidates} candidates consistent, "
+        f"same place: {'yes' if result.same_place else 'no'}"
     )
     if "cloud_registration" in doc:
         cr = doc["cloud_registration"]

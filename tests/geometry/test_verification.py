@@ -170,3 +170,40 @@ def test_partial_rescans_of_the_shared_scan(shared_scan):
         assert ver >= raw and ver >= 0.85, (trial, raw, ver)
         assert rre_deg(r.transformation, pair.T_true) < 5.0
         assert rte_m(r.transformation, pair.T_true) < 0.5
+
+
+def test_same_place_on_rescans_and_not_on_other_rooms(shared_scan, tmp_path_factory):
+    """Partial rescans of one room are the same place; a view of the shared scan
+    against synthetic rooms, and two different synthetic rooms, are not."""
+    from sga.data import ScanNetSGDataModule
+    from sga.data.interop import graphs_from_pair
+    from sga.geometry.partial import rescan_pair
+    from sga.pipelines.align import align
+
+    scan, names = shared_scan
+    views = [
+        rescan_pair(scan.xyz, scan.instance_ids, names, seed=2, trial=t)
+        for t in range(2)
+    ]
+    for pair in views:
+        r = align(pair.graph0, pair.graph1)
+        assert r.same_place and r.confidence >= 0.3
+    dm = ScanNetSGDataModule(
+        synth_preset="tiny",
+        task="s2s",
+        cache_dir=str(tmp_path_factory.mktemp("sp") / "cache"),
+    )
+    dm.prepare_data()
+    dm.setup()
+    ds = dm.datasets["training"][0]
+    rooms = {}
+    for i in range(len(ds)):
+        p = ds[i]
+        rooms.setdefault(str(p.scene1).rsplit("_", 1)[0], graphs_from_pair(p)[1])
+    assert len(rooms) >= 2
+    synth = list(rooms.values())
+    for g in synth:
+        r = align(views[0].graph0, g)
+        assert not r.same_place, (r.num_inliers, r.confidence)
+    r = align(synth[0], synth[1], keep_text=True)
+    assert not r.same_place, (r.num_inliers, r.confidence)

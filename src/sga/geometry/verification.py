@@ -54,6 +54,10 @@ REJECT_FACTOR = 3.0  # tolerances beyond which even a confident match is dropped
 MAX_CANDIDATES = 600  # candidates in the consistency graph (highest scores first)
 GREEDY_STARTS = 8  # greedy cliques tried, from the best-ranked candidates
 STATUSES = ("verified", "kept", "reassociated", "unverified")
+#: "same place" needs a consistent set this large (3 fix a pose, a 4th checks it)
+SAME_PLACE_MIN_CONSISTENT = 4
+#: ... and this share of the smaller graph's nodes verified by the pose
+SAME_PLACE_MIN_CONFIDENCE = 0.15
 
 
 @dataclass
@@ -373,3 +377,26 @@ def reassociate(
     first = np.r_[True, i[1:] != i[:-1]] if len(i) else np.zeros(0, dtype=bool)
     out[i[first]], dist[i[first]] = j[first], d[first]
     return out, dist
+
+
+def place_confidence(
+    num_consistent: int, status: np.ndarray, num0: int, num1: int
+) -> tuple[float, bool]:
+    """(confidence, same_place) of a verification.
+
+    The confidence is the share of the smaller graph's nodes whose match the
+    pose verified (0 without a pose). Two graphs are taken for the same place
+    when the maximum consistent set has at least
+    :data:`SAME_PLACE_MIN_CONSISTENT` matches and the confidence is at least
+    :data:`SAME_PLACE_MIN_CONFIDENCE`. Measured on negatives (different
+    synthetic rooms; a partial view of the shared scan against synthetic rooms)
+    the consistent set stays at 0, on partial rescans of one room at 14-47.
+    """
+    if num_consistent < 3 or min(num0, num1) == 0:
+        return 0.0, False
+    confidence = float((np.asarray(status) == "verified").sum()) / min(num0, num1)
+    same = (
+        num_consistent >= SAME_PLACE_MIN_CONSISTENT
+        and confidence >= SAME_PLACE_MIN_CONFIDENCE
+    )
+    return min(confidence, 1.0), bool(same)

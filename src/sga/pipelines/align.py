@@ -51,6 +51,7 @@ from sga.geometry.verification import (
     KEEP_SCORE,
     MIN_SIMILARITY,
     Verification,
+    place_confidence,
     verify,
 )
 from sga.metrics.matching import matching_metrics_per_sample
@@ -84,6 +85,9 @@ class Alignment:
         model_matches0: `[M]` the matcher's own matches before verification
             (allocator output; zero-shot: the best cosine above the threshold).
         model_scores: `[M]` their scores (NaN where none).
+        confidence: share of the smaller graph's nodes verified by the pose.
+        same_place: whether the two graphs are taken to show the same place
+            (:func:`sga.geometry.verification.place_confidence`).
         info: plain details (method, thresholds, notes).
     """
 
@@ -99,6 +103,8 @@ class Alignment:
     tolerance: np.ndarray
     model_matches0: np.ndarray
     model_scores: np.ndarray
+    confidence: float = 0.0
+    same_place: bool = False
     info: dict = field(default_factory=dict)
 
 
@@ -302,6 +308,14 @@ def align(
             f"{len(v.consistent)} mutually consistent): returning the unverified "
             "matches"
         )
+    confidence, same_place = place_confidence(
+        len(v.consistent), v.status, graph0.num_nodes, graph1.num_nodes
+    )
+    if not same_place:
+        notes.append(
+            f"not taken for the same place ({len(v.consistent)} mutually "
+            f"consistent matches, confidence {confidence:.2f})"
+        )
     T, cloud_pose = v.transformation, None
     if (cloud0 is None) != (cloud1 is None):
         raise DataError("give both clouds or none", field="cloud")
@@ -330,6 +344,8 @@ def align(
         tolerance=v.tolerance,
         model_matches0=model0,
         model_scores=model_scores,
+        confidence=confidence,
+        same_place=same_place,
         info=info,
     )
 
@@ -537,6 +553,8 @@ def to_json(
         "num_inliers": result.num_inliers,
         "num_candidates": result.num_candidates,
         "verified": result.verified,
+        "confidence": result.confidence,
+        "same_place": result.same_place,
         **result.info,
     }
     if gt0 is not None:
