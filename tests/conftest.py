@@ -52,6 +52,17 @@ def shared_build(tmp_path_factory) -> Path:
 
 
 @pytest.fixture(scope="session")
+def shared_scan():
+    """The shared scan scene0000_00 (:class:`sga.geometry.scannet.Scan`) and its
+    instance names, loaded once per test run."""
+    from sga.geometry.labels import instance_names
+    from sga.geometry.scannet import load_scan
+
+    scan = load_scan(_need(SHARED_DATA / "scannet" / "scans" / "scene0000_00"))
+    return scan, instance_names(scan.instance_ids, scan.sem_labels)
+
+
+@pytest.fixture(scope="session")
 def pkl_example() -> Path:
     """The real-layout pickle examples."""
     return _need(SHARED_DATA / "scannet-sg" / "pkl_example")

@@ -74,16 +74,10 @@ def test_points_go_to_the_nearest_node_whose_box_holds_them():
 
 
 @pytest.fixture(scope="module")
-def rescan(shared_data):
-    from sga.geometry.labels import instance_names
+def rescan(shared_scan):
     from sga.geometry.partial import rescan_pair
-    from sga.geometry.scannet import load_scan
 
-    path = shared_data / "scannet" / "scans" / "scene0000_00"
-    if not path.is_dir():
-        pytest.skip(f"real data not available: {path} is missing")
-    scan = load_scan(path)
-    names = instance_names(scan.instance_ids, scan.sem_labels)
+    scan, names = shared_scan
     return rescan_pair(scan.xyz, scan.instance_ids, names, seed=1, trial=0)
 
 

@@ -5,7 +5,6 @@ scan."""
 from __future__ import annotations
 
 import numpy as np
-import pytest
 from scipy.spatial.transform import Rotation
 
 from sga.geometry.registration import rre_deg, rte_m
@@ -136,18 +135,6 @@ def test_no_consistent_triple_returns_the_model_matches_unverified():
     assert v.transformation is None
     np.testing.assert_array_equal(v.matches0, model)
     assert list(v.status) == ["unverified", "unverified"]
-
-
-@pytest.fixture(scope="module")
-def shared_scan(shared_data):
-    from sga.geometry.labels import instance_names
-    from sga.geometry.scannet import load_scan
-
-    path = shared_data / "scannet" / "scans" / "scene0000_00"
-    if not path.is_dir():
-        pytest.skip(f"real data not available: {path} is missing")
-    scan = load_scan(path)
-    return scan, instance_names(scan.instance_ids, scan.sem_labels)
 
 
 def test_partial_rescans_of_the_shared_scan(shared_scan):
