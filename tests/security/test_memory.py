@@ -18,16 +18,16 @@ from sga.geometry.verification import reassociate
 REPO = Path(__file__).resolve().parents[2]
 
 
-def _dense_reassociate(pos0, pos1, T, sim, radius, min_similarity):
+def _dense_reassociate(moved, pos1, radius, sim, min_similarity):
     """The dense definition: argmin over j of the gated distance (lowest j wins)."""
-    if len(pos0) == 0 or len(pos1) == 0:
-        return np.full(len(pos0), -1), np.full(len(pos0), np.nan)
-    d = np.linalg.norm(apply(T, pos0)[:, None, :] - pos1[None, :, :], axis=2)
-    d = np.where((d < radius) & (sim >= min_similarity), d, np.inf)
+    if len(moved) == 0 or len(pos1) == 0:
+        return np.full(len(moved), -1), np.full(len(moved), np.nan)
+    d = np.linalg.norm(moved[:, None, :] - pos1[None, :, :], axis=2)
+    d = np.where((d <= radius[:, None]) & (sim >= min_similarity), d, np.inf)
     j = d.argmin(axis=1)
-    ok = np.isfinite(d[np.arange(len(pos0)), j])
+    ok = np.isfinite(d[np.arange(len(moved)), j])
     out = np.where(ok, j, -1)
-    return out, np.where(ok, d[np.arange(len(pos0)), j], np.nan)
+    return out, np.where(ok, d[np.arange(len(moved)), j], np.nan)
 
 
 def test_tree_reassociation_equals_the_dense_definition():
@@ -40,9 +40,10 @@ def test_tree_reassociation_equals_the_dense_definition():
         T = np.eye(4)
         T[:3, 3] = rng.integers(-1, 2, 3) if grid else rng.normal(size=3) * 0.1
         sim = rng.random((m, n)).astype(np.float32)
-        radius = float(rng.choice([0.3, 1.0, 1.5]))
-        got = reassociate(pos0, pos1, T, sim, radius, 0.3)
-        want = _dense_reassociate(pos0, pos1, T, sim, radius, 0.3)
+        radius = rng.choice([0.3, 1.0, 1.5], size=m)  # each node its own
+        moved = apply(T, pos0)
+        got = reassociate(moved, pos1, radius, sim, 0.3)
+        want = _dense_reassociate(moved, pos1, radius, sim, 0.3)
         np.testing.assert_array_equal(got[0], want[0])
         np.testing.assert_allclose(got[1], want[1], equal_nan=True)
 

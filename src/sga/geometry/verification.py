@@ -184,17 +184,32 @@ def gnc_tls_pose(
     return T, r2 <= c2
 
 
-def _reassociate_per_node(
+def reassociate(
     moved: np.ndarray,
     pos1: np.ndarray,
     radius: np.ndarray,
     sim: np.ndarray,
-    rows: np.ndarray,
     min_similarity: float,
+    rows: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
-    """For each node index in `rows`: the nearest B node within its own radius."""
+    """Nearest node of B within each node's own radius, similarity-gated.
+
+    Args:
+        moved: `[M, 3]` node centres of A already moved into B's frame.
+        pos1: `[N, 3]` node centres of B.
+        radius: `[M]` largest distance of each node's match (inclusive).
+        sim: `[M, N]` feature similarity; pairs below `min_similarity` are none.
+        min_similarity: smallest similarity of a match.
+        rows: the nodes of A to associate; None = all.
+
+    Returns:
+        matches `[R]` (-1 = none) and distances `[R]` (NaN = none) of `rows`.
+        Ties in distance go to the lower index of B. A k-d tree finds the
+        nodes within each radius, so memory grows with those, not with M x N.
+    """
     from scipy.spatial import cKDTree
 
+    rows = np.arange(len(moved)) if rows is None else np.asarray(rows, np.int64)
     out = np.full(len(rows), -1, dtype=np.int64)
     dist = np.full(len(rows), np.nan)
     if len(rows) == 0 or len(pos1) == 0:
@@ -204,10 +219,11 @@ def _reassociate_per_node(
         js = np.asarray(tree.query_ball_point(moved[i], radius[i]), dtype=np.int64)
         if len(js) == 0:
             continue
-        js = js[sim[i, js] >= min_similarity]
+        d = np.linalg.norm(pos1[js] - moved[i], axis=1)
+        keep = (d <= radius[i]) & (sim[i, js] >= min_similarity)
+        js, d = js[keep], d[keep]
         if len(js) == 0:
             continue
-        d = np.linalg.norm(pos1[js] - moved[i], axis=1)
         best = np.lexsort((js, d))[0]  # nearest, then the lower index
         out[k], dist[k] = js[best], d[best]
     return out, dist
@@ -286,9 +302,7 @@ def verify(
     moved = apply(T, pos0)
     # the geometric choice of every node: nearest similar B node within tolerance
     radius = base + beta * r0  # the B node's size is not known before the search
-    geo, geo_d = _reassociate_per_node(
-        moved, pos1, radius, sim, np.arange(m), min_similarity
-    )
+    geo, geo_d = reassociate(moved, pos1, radius, sim, min_similarity)
     out = np.full(m, -1, dtype=np.int64)
     dist, tol = none.copy(), none.copy()
     rejected = []
@@ -330,53 +344,6 @@ def verify(
         consistent,
         np.asarray(rejected, dtype=np.int64).reshape(-1, 2),
     )
-
-
-def reassociate(
-    pos0: np.ndarray,
-    pos1: np.ndarray,
-    T: np.ndarray,
-    sim: np.ndarray,
-    radius: float,
-    min_similarity: float,
-) -> tuple[np.ndarray, np.ndarray]:
-    """Nearest node of B within `radius` of each moved node of A, similarity-gated.
-
-    Pairs within `radius` come from a k-d tree, so memory grows with the number
-    of such pairs, not with M x N. Ties in distance go to the lower index of B.
-
-    Args:
-        pos0: `[M, 3]` node centres of A.
-        pos1: `[N, 3]` node centres of B.
-        T: `[4, 4]` transform B<-A.
-        sim: `[M, N]` feature similarity; pairs below `min_similarity` are no
-            candidates.
-        radius: largest distance of a match.
-        min_similarity: smallest similarity of a match.
-
-    Returns:
-        matches0 `[M]` long (-1 = none) and distance `[M]` (NaN = none).
-    """
-    from scipy.spatial import cKDTree
-
-    m = len(pos0)
-    out = np.full(m, -1, dtype=np.int64)
-    dist = np.full(m, np.nan)
-    if m == 0 or len(pos1) == 0:
-        return out, dist
-    moved = apply(T, pos0)
-    pairs = cKDTree(moved).sparse_distance_matrix(
-        cKDTree(pos1), radius, output_type="ndarray"
-    )  # (i, j, v) with v <= radius
-    i, j = pairs["i"].astype(np.int64), pairs["j"].astype(np.int64)
-    d = np.linalg.norm(moved[i] - pos1[j], axis=1)  # exact, as the dense form
-    keep = (d < radius) & (sim[i, j] >= min_similarity)
-    i, j, d = i[keep], j[keep], d[keep]
-    order = np.lexsort((j, d, i))  # per i: nearest first, then the lower j
-    i, j, d = i[order], j[order], d[order]
-    first = np.r_[True, i[1:] != i[:-1]] if len(i) else np.zeros(0, dtype=bool)
-    out[i[first]], dist[i[first]] = j[first], d[first]
-    return out, dist
 
 
 def place_confidence(
