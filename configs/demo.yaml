@@ -15,7 +15,6 @@ trainer:
     - class_path: sga.lit.loggers.WandbLogger
       init_args: {project: sga, save_dir: runs, name: demo}
   callbacks:
-    - class_path: lightning.pytorch.callbacks.RichProgressBar
     - class_path: lightning.pytorch.callbacks.ModelCheckpoint
       init_args: {monitor: val/f1, mode: max, save_last: true, filename: "best-{epoch:02d}"}
 model:

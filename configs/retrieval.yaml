@@ -21,7 +21,6 @@ trainer:
     - class_path: sga.lit.loggers.WandbLogger
       init_args: {project: sga, save_dir: runs, name: retrieval}
   callbacks:
-    - class_path: lightning.pytorch.callbacks.RichProgressBar
     - class_path: lightning.pytorch.callbacks.ModelCheckpoint
       init_args:
         monitor: val/recall@1

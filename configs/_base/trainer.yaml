@@ -17,7 +17,6 @@ logger:
       project: sga
       save_dir: runs
 callbacks:
-  - class_path: lightning.pytorch.callbacks.RichProgressBar
   - class_path: lightning.pytorch.callbacks.ModelCheckpoint
     init_args:
       monitor: val/f1

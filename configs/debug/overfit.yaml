@@ -9,7 +9,6 @@ trainer:
   logger: false
   enable_checkpointing: false
   callbacks:
-    - class_path: lightning.pytorch.callbacks.RichProgressBar
     - class_path: sga.lit.callbacks.LossHistory
 model:
   init_args:

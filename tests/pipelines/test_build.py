@@ -103,7 +103,8 @@ def test_one_epoch_fit_on_the_built_scans(
     shared_build: Path, tmp_path: Path, monkeypatch
 ) -> None:
     """`sga.build` of the two shared scans, then `sga.fit fit --config demo.yaml
-    --data.root OUT --trainer.max_epochs=1`: trains, validates, checkpoints."""
+    --data.root OUT --trainer.max_epochs=1`: trains, validates, checkpoints
+    (and the shipped configs accept `--trainer.enable_progress_bar=false`)."""
     from sga.fit import main as fit_main
 
     monkeypatch.chdir(tmp_path)
@@ -117,6 +118,7 @@ def test_one_epoch_fit_on_the_built_scans(
                 f"--data.root={shared_build}",
                 "--trainer.max_epochs=1",
                 "--trainer.logger=false",
+                "--trainer.enable_progress_bar=false",  # a plain Lightning flag
             ]
         )
     assert cli.trainer.current_epoch == 1
