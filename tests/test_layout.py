@@ -73,13 +73,20 @@ def test_no_import_cycles():
             visit(m, [])
 
 
-def test_models_load_without_lightning():
+def test_models_load_without_lightning_and_the_data_api_is_exported_lazily():
+    """Models, the aligner and `sga.data` load no Lightning (a notebook or a robot
+    uses them alone); `from sga.data import ScanNetSGDataModule` still works (it
+    lived only in a submodule). One interpreter for both: each start costs ~12 s."""
     code = (
-        "import sys, sga.models, sga.pipelines.aligner, sga.pipelines.align; "
-        "print('lightning' in sys.modules)"
+        "import sys, sga.models, sga.pipelines.aligner, sga.pipelines.align, "
+        "sga.data; print('lightning' in sys.modules); "
+        "from sga.data import ScanNetSGDataModule, GraphPair, read_topology_map; "
+        "import sga.data.datamodule as d; print(ScanNetSGDataModule is d."
+        "ScanNetSGDataModule, 'lightning' in sys.modules, sorted(sga.data.__all__)"
+        " == sorted(dir(sga.data)))"
     )
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
-    assert r.stdout.strip() == "False", r.stderr[-2000:]
+    assert r.stdout.split() == ["False", "True", "True", "True"], r.stderr[-2000:]
 
 
 #: what a command module may define besides `main` and private helpers: the CLI
@@ -102,17 +109,3 @@ def test_commands_are_thin(command):
     code = [n for n in tree.body if not isinstance(n, ast.Expr | ast.Import)]
     lines = sum(n.end_lineno - n.lineno + 1 for n in code)
     assert lines <= 150, f"{command}.py: {lines} lines of code besides the docstring"
-
-
-def test_the_data_api_is_exported_lazily():
-    """`from sga.data import ScanNetSGDataModule` works, while `import sga.data`
-    alone loads no Lightning (issue: the DataModule lived only in a submodule)."""
-    code = (
-        "import sys, sga.data; print('lightning' in sys.modules); "
-        "from sga.data import ScanNetSGDataModule, GraphPair, read_topology_map; "
-        "import sga.data.datamodule as d; print(ScanNetSGDataModule is d."
-        "ScanNetSGDataModule, 'lightning' in sys.modules, sorted(sga.data.__all__)"
-        " == sorted(dir(sga.data)))"
-    )
-    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
-    assert r.stdout.split() == ["False", "True", "True", "True"], r.stderr[-2000:]
