@@ -299,7 +299,7 @@ class ScanNetSGDataModule(L.LightningDataModule):
             (d, s) for d, s in zip(dirs, self._sources["training"]) if s.task in tasks
         ]
         train = self.datasets["training"][0]
-        offsets = np.cumsum([0] + [len(PairCache([d])) for d, _ in kept])
+        offsets = train.cache.offsets  # one per shard of `kept`, in its order
         in_train = np.ones(offsets[-1], dtype=bool)
         held: dict[str, list[PairDataset]] = {sp: [] for sp in missing}
         order = {"self": 0, "cross": 1, "open_vocab": 2, "subscan": 3}

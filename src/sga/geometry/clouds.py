@@ -157,8 +157,11 @@ def refine_pose(
                 seed,
             )
         )
-    usable = [r for r, _ in found if not r.info.get("reason")]
-    if not usable or max(r.fitness for r in usable) < 0.3:
+
+    def usable() -> list[tuple[Registration, int]]:
+        return [(r, s) for r, s in found if not r.info.get("reason")]
+
+    if max((r.fitness for r, _ in usable()), default=0.0) < 0.3:
         found.append(
             (
                 register_with_instances(
@@ -167,7 +170,7 @@ def refine_pose(
                 0,
             )
         )
-    ok = [(r, s) for r, s in found if not r.info.get("reason")]
+    ok = usable()
     if not ok:
         raise DataError("no matched instance has points in both clouds", field="cloud")
     best, _ = max(ok, key=lambda rs: (rs[0].fitness, -rs[0].inlier_rmse))

@@ -25,11 +25,10 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.spatial.transform import Rotation
 
 from sga.data.scene_graph import SceneGraph
 from sga.geometry.graph import graph_from_labelled_points
-from sga.geometry.rigid import apply
+from sga.geometry.rigid import apply, random_motion
 
 VL_DIM = 256
 
@@ -93,15 +92,6 @@ def partial_rescan(
         facing = ((xyz[sel] - c) @ to_view.T >= -margin).any(1)
         keep_pt[sel[~facing]] = False
     return xyz[keep_pt], ids[keep_pt]
-
-
-def random_motion(rng: np.random.Generator, max_translation: float = 5.0) -> np.ndarray:
-    """A random rigid motion `[4, 4]`: any rotation, translation up to the bound."""
-    T = np.eye(4)
-    T[:3, :3] = Rotation.random(random_state=rng).as_matrix()
-    d = rng.normal(size=3)
-    T[:3, 3] = d / np.linalg.norm(d) * rng.uniform(0, max_translation)
-    return T
 
 
 @dataclass

@@ -11,6 +11,7 @@ import itertools
 from dataclasses import dataclass
 
 import numpy as np
+from scipy.spatial.transform import Rotation
 
 from sga.data.errors import DataError
 
@@ -148,3 +149,26 @@ def ransac_rigid(
     r = _residuals(T, s, t)
     rmse = float(np.sqrt((r[ok] ** 2).mean())) if ok.any() else float("nan")
     return RigidFit(T, ok, int(ok.sum()), rmse, len(triples))
+
+
+def random_rigid(
+    rng: np.random.Generator, max_rotation_deg: float, max_m: float
+) -> np.ndarray:
+    """Random rigid `[4, 4]`: rotation <= max_rotation_deg, translation <= max_m."""
+    axis = rng.normal(size=3)
+    axis /= np.linalg.norm(axis)
+    angle = np.radians(rng.uniform(0.0, max_rotation_deg))
+    d = rng.normal(size=3)
+    T = np.eye(4)
+    T[:3, :3] = Rotation.from_rotvec(axis * angle).as_matrix()
+    T[:3, 3] = d / np.linalg.norm(d) * rng.uniform(0.0, max_m)
+    return T
+
+
+def random_motion(rng: np.random.Generator, max_translation: float = 5.0) -> np.ndarray:
+    """A random rigid motion `[4, 4]`: any rotation, translation up to the bound."""
+    T = np.eye(4)
+    T[:3, :3] = Rotation.random(random_state=rng).as_matrix()
+    d = rng.normal(size=3)
+    T[:3, 3] = d / np.linalg.norm(d) * rng.uniform(0, max_translation)
+    return T

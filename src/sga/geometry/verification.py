@@ -71,7 +71,6 @@ class Verification:
         distance: `[M]` residual |T p_i - q_j| of each match (NaN = none / no pose).
         tolerance: `[M]` the match's tolerance e_ij (NaN = none).
         consistent: `[K, 2]` the maximum consistent set (i, j).
-        rejected: `[R, 2]` model matches dropped by the pose check (i, j).
     """
 
     transformation: np.ndarray | None
@@ -80,7 +79,6 @@ class Verification:
     distance: np.ndarray
     tolerance: np.ndarray
     consistent: np.ndarray
-    rejected: np.ndarray
 
 
 def half_diagonals(size: np.ndarray) -> np.ndarray:
@@ -295,9 +293,7 @@ def verify(
         status[has] = "unverified"
         tol = none.copy()
         tol[has] = tolerances(r0, r1, np.stack([has, model[has]], 1), base, beta)
-        return Verification(
-            None, model.copy(), status, none.copy(), tol, consistent, np.zeros((0, 2))
-        )
+        return Verification(None, model.copy(), status, none.copy(), tol, consistent)
     T, _ = gnc_tls_pose(pos0[consistent[:, 0]], pos1[consistent[:, 1]], tol_c[clique])
     moved = apply(T, pos0)
     # the geometric choice of every node: nearest similar B node within tolerance
@@ -305,7 +301,6 @@ def verify(
     geo, geo_d = reassociate(moved, pos1, radius, sim, min_similarity)
     out = np.full(m, -1, dtype=np.int64)
     dist, tol = none.copy(), none.copy()
-    rejected = []
     unjudged = has[stuff[has]]
     out[unjudged], status[unjudged] = model[unjudged], "unverified"
     has = has[~stuff[has]]
@@ -324,7 +319,6 @@ def verify(
             out[has[sel]] = model[has[sel]]
             status[has[sel]] = name
             dist[has[sel]], tol[has[sel]] = d[sel], e[sel]
-        rejected = pairs[~(ok | kept)].tolist()
     # a node the matcher left unmatched (or whose match fell) takes its geometric
     # choice unless that node of B is already some kept match's partner
     taken = np.zeros(len(pos1), dtype=bool)
@@ -335,15 +329,7 @@ def verify(
     status[rows] = "reassociated"
     if len(rows):
         tol[rows] = tolerances(r0, r1, np.stack([rows, geo[rows]], 1), base, beta)
-    return Verification(
-        T,
-        out,
-        status,
-        dist,
-        tol,
-        consistent,
-        np.asarray(rejected, dtype=np.int64).reshape(-1, 2),
-    )
+    return Verification(T, out, status, dist, tol, consistent)
 
 
 def place_confidence(

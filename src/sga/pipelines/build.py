@@ -14,7 +14,6 @@ no half-written file.
 from __future__ import annotations
 
 import csv
-import json
 import pickle
 import re
 from collections import defaultdict
@@ -24,7 +23,13 @@ from pathlib import Path
 import numpy as np
 
 from sga.data.errors import DataError
-from sga.data.io import atomic_write, pickle_name, released_side, write_topology_map
+from sga.data.io import (
+    atomic_write,
+    pickle_name,
+    released_side,
+    write_json,
+    write_topology_map,
+)
 from sga.data.scene_graph import SceneGraph
 from sga.data.text import TEXT_DIM
 from sga.geometry.association import MIN_IOU, associate_instances
@@ -311,11 +316,6 @@ def write_pickles(
         report.pairs[f"{kind}_{num}"] = len(lst)
 
 
-def _write_text(path: Path, text: str) -> None:
-    with atomic_write(path, "w") as f:
-        f.write(text)
-
-
 def build(
     scans: str | Path,
     out: str | Path,
@@ -354,9 +354,7 @@ def build(
     )
     meta = {a: [float(lo[k]), float(lo[k] + scale)] for k, a in enumerate("xyz")}
     meta.update(feature_dim=VL_DIM, scale=scale)
-    _write_text(out / "meta_data" / "meta_data.json", json.dumps(meta, indent=2))
+    write_json(out / "meta_data" / "meta_data.json", meta, indent=2)
     samples = pair_samples(built, assoc, frames, lo, scale)
     write_pickles(samples, out / "pkl" / split if split else out / "pkl", report)
-    doc = report.as_dict()
-    _write_text(out / "build_report.json", json.dumps(doc, indent=2))
-    return doc
+    return write_json(out / "build_report.json", report.as_dict(), indent=2)

@@ -22,7 +22,6 @@ from typing import Any
 
 import numpy as np
 import torch
-from scipy.spatial.transform import Rotation
 
 from sga.data.cache import SourceFile
 from sga.data.datamodule import discover
@@ -48,7 +47,7 @@ from sga.geometry.registration import (
     rte_m,
 )
 from sga.geometry.registration import METHODS as GLOBAL_METHODS
-from sga.geometry.rigid import apply
+from sga.geometry.rigid import apply, random_rigid
 from sga.metrics.matching import matching_metrics_per_sample
 from sga.models.baselines import BASELINES, run_baseline
 from sga.pipelines.aligner import Aligner
@@ -135,20 +134,6 @@ class RegistrationPair:
 
 # ---------------------------------------------------------------------------
 # loading
-
-
-def random_rigid(
-    rng: np.random.Generator, max_rotation_deg: float, max_m: float
-) -> np.ndarray:
-    """Random rigid `[4, 4]`: rotation <= max_rotation_deg, translation <= max_m."""
-    axis = rng.normal(size=3)
-    axis /= np.linalg.norm(axis)
-    angle = np.radians(rng.uniform(0.0, max_rotation_deg))
-    d = rng.normal(size=3)
-    T = np.eye(4)
-    T[:3, :3] = Rotation.from_rotvec(axis * angle).as_matrix()
-    T[:3, 3] = d / np.linalg.norm(d) * rng.uniform(0.0, max_m)
-    return T
 
 
 def load_cloud(folder: Path) -> Cloud:
