@@ -255,6 +255,8 @@ def align(
         DataError: feature dimensions that do not fit the checkpoint or each other.
     """
     notes = [] if notes is None else notes
+    if (cloud0 is None) != (cloud1 is None):
+        raise DataError("give both clouds or none", field="cloud")
     for g, name in ((graph0, "graph A"), (graph1, "graph B")):
         if g.num_nodes == 0:
             raise DataError(
@@ -316,9 +318,7 @@ def align(
             f"not taken for the same place ({len(v.consistent)} mutually "
             f"consistent matches, confidence {confidence:.2f})"
         )
-    T, cloud_pose = v.transformation, None
-    if (cloud0 is None) != (cloud1 is None):
-        raise DataError("give both clouds or none", field="cloud")
+    T = v.transformation
     if cloud0 is not None:
         cloud_pose = _cloud_pose(graph0, graph1, cloud0, cloud1, v)
         T = cloud_pose.transformation
