@@ -6,8 +6,12 @@ rigid motion (any rotation, up to 5 m) and aligns them; 3 seeds x 20 trials.
 Reported as mean and 95 % interval (2.5th-97.5th percentile over trials): F1 of
 the matcher's own matches (`raw`) and of the verified ones, pose errors without
 clouds, and the share of trials with the pose within 2 deg / 0.1 m; with
-``--clouds`` the same with the views' point clouds refining the pose. Run:
-``python bench/bench_partial.py [--seeds 3 --trials 20] [--ckpt CKPT] [--clouds]``.
+``--clouds`` the same with the views' point clouds refining the pose. With
+``--second-scan``, view B is made from `scene0000_01` registered onto
+`scene0000_00` and associated by IoU (:func:`sga.geometry.partial.second_scan`;
+the ground truth is that registration and association). Run:
+``python bench/bench_partial.py [--seeds 3 --trials 20] [--ckpt CKPT] [--clouds]
+[--second-scan]``; the result file is named after the options.
 """
 
 from __future__ import annotations
@@ -22,12 +26,13 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from common import save  # noqa: E402
 from sga.geometry.labels import instance_names  # noqa: E402
-from sga.geometry.partial import rescan_pair  # noqa: E402
+from sga.geometry.partial import rescan_pair, second_scan  # noqa: E402
 from sga.geometry.registration import rre_deg, rte_m  # noqa: E402
 from sga.geometry.scannet import load_scan  # noqa: E402
 from sga.pipelines.align import align, metrics  # noqa: E402
 
-SCAN = Path(__file__).resolve().parents[2] / "shared/data/scannet/scans/scene0000_00"
+SCANS = Path(__file__).resolve().parents[2] / "shared/data/scannet/scans"
+SCAN, SECOND = SCANS / "scene0000_00", SCANS / "scene0000_01"
 
 
 def interval(x: list[float]) -> str:
@@ -51,12 +56,30 @@ def main(argv: list[str] | None = None) -> int:
         help="also give the views' point clouds (no node ids: assigned by the "
         "boxes) and report the refined pose",
     )
+    p.add_argument(
+        "--second-scan",
+        action="store_true",
+        help="make view B from scene0000_01 (registered and associated)",
+    )
     a = p.parse_args(argv)
-    if not SCAN.is_dir():
-        print(f"skipped: {SCAN} is missing (the shared ScanNet scans)")
-        return 0
+    for d in (SCAN, SECOND) if a.second_scan else (SCAN,):
+        if not d.is_dir():
+            print(f"skipped: {d} is missing (the shared ScanNet scans)")
+            return 0
     scan = load_scan(SCAN)
     names = instance_names(scan.instance_ids, scan.sem_labels)
+    second = None
+    if a.second_scan:
+        other = load_scan(SECOND)
+        second = second_scan(
+            scan.xyz, scan.instance_ids, names,
+            other.xyz, other.instance_ids,
+            instance_names(other.instance_ids, other.sem_labels),
+        )  # fmt: skip
+        print(
+            f"scene0000_01 -> scene0000_00: fitness {second.fitness:.3f}, "
+            f"{second.associated} instances associated"
+        )
     aligner = None
     if a.ckpt:
         from sga.pipelines.aligner import Aligner
@@ -71,7 +94,9 @@ def main(argv: list[str] | None = None) -> int:
     }
     for seed in range(a.seeds):
         for trial in range(a.trials):
-            pair = rescan_pair(scan.xyz, scan.instance_ids, names, seed, trial)
+            pair = rescan_pair(
+                scan.xyz, scan.instance_ids, names, seed, trial, second=second
+            )
             clouds = {}
             if a.clouds:
                 clouds = {
@@ -106,6 +131,7 @@ def main(argv: list[str] | None = None) -> int:
     n = a.seeds * a.trials
     row = {
         "matcher": "zero-shot VLM+Bert" if aligner is None else Path(a.ckpt).name,
+        "views": "scene0000_00 / scene0000_01" if second else "scene0000_00 twice",
         "trials": n,
         "raw F1": interval(rec["raw"]),
         "verified F1": interval(rec["verified"]),
@@ -124,7 +150,16 @@ def main(argv: list[str] | None = None) -> int:
     for k, v in row.items():
         print(f"{k}: {v}")
     cmd = "python bench/bench_partial.py " + " ".join(argv or sys.argv[1:])
-    save("partial_rescans" + ("_clouds" if a.clouds else ""), [row], cmd.strip())
+    topic = "partial_rescans" + "".join(
+        f"_{tag}"
+        for tag, on in (
+            ("second_scan", a.second_scan),
+            ("ckpt", a.ckpt),
+            ("clouds", a.clouds),
+        )
+        if on
+    )
+    save(topic, [row], cmd.strip())
     return 0
 
 

@@ -18,6 +18,16 @@ gives each object a visual feature (a random per-object signature plus
 per-observation noise, as a detector's embedding of the same object differs
 between views) and moves graph A by a random rigid motion. The ground truth is
 the shared instance id.
+
+:func:`second_scan` prepares a real second visit instead (`scene0000_01` for
+`scene0000_00`): it is registered onto the first scan (FPFH + RANSAC + ICP,
+:func:`sga.geometry.registration.register`) and its instances associated with
+the first scan's by 3D IoU (:func:`sga.geometry.association.associate_instances`);
+associated instances take the first scan's id, the others new ids. Given to
+:func:`rescan_pair` as `second`, view B is made from it, so the two views differ
+as two real scans do (other reconstruction, moved objects) besides the crops.
+The ground truth is then the project's registration and association, not an
+annotation.
 """
 
 from __future__ import annotations
@@ -27,7 +37,9 @@ from dataclasses import dataclass
 import numpy as np
 
 from sga.data.scene_graph import SceneGraph
+from sga.geometry.association import associate_instances
 from sga.geometry.graph import graph_from_labelled_points
+from sga.geometry.registration import register
 from sga.geometry.rigid import apply, random_motion
 
 VL_DIM = 256
@@ -117,6 +129,64 @@ class RescanPair:
     ids1: np.ndarray
 
 
+@dataclass
+class SecondScan:
+    """A second scan of a room in the first scan's frame (:func:`second_scan`).
+
+    Attributes:
+        xyz: its points `[P, 3]`, registered onto the first scan.
+        instance_ids: `[P]`: the associated first-scan id, a new id (above every
+            first-scan id) for an instance seen only here, 0 = unannotated.
+        names: instance id -> label, of both scans.
+        associated: number of instances associated with the first scan's.
+        fitness: the registration's fitness.
+    """
+
+    xyz: np.ndarray
+    instance_ids: np.ndarray
+    names: dict
+    associated: int
+    fitness: float
+
+
+def _clouds(xyz: np.ndarray, ids: np.ndarray) -> dict[int, np.ndarray]:
+    return {int(i): xyz[ids == i] for i in np.unique(ids) if i != 0}
+
+
+def second_scan(
+    xyz0: np.ndarray,
+    ids0: np.ndarray,
+    names0: dict,
+    xyz1: np.ndarray,
+    ids1: np.ndarray,
+    names1: dict,
+    seed: int = 0,
+) -> SecondScan:
+    """Register scan 1 onto scan 0 and relabel its instances (module docstring).
+
+    Args:
+        xyz0, ids0, names0: the first scan's points `[P0, 3]`, instance ids and
+            id -> label.
+        xyz1, ids1, names1: the second scan's.
+        seed: RANSAC seed of the registration.
+    """
+    r = register(xyz1, xyz0, "fpfh", seed=seed)
+    moved = apply(r.transformation, np.asarray(xyz1, dtype=np.float64))
+    pairs = associate_instances(
+        _clouds(np.asarray(xyz1), ids1), _clouds(np.asarray(xyz0), ids0),
+        names1, names0, r.transformation,
+    )  # fmt: skip
+    to0 = {int(a): int(b) for a, b, _ in pairs}
+    base = int(max(np.max(ids0), np.max(ids1))) + 1
+    relabel = {
+        int(i): to0.get(int(i), base + int(i)) for i in np.unique(ids1) if i != 0
+    }
+    ids = np.array([relabel.get(int(i), 0) for i in ids1], dtype=np.int64)
+    names = {int(k): v for k, v in names0.items()}
+    names.update({relabel[int(k)]: v for k, v in names1.items() if int(k) in relabel})
+    return SecondScan(moved, ids, names, len(pairs), float(r.fitness))
+
+
 def rescan_pair(
     xyz: np.ndarray,
     instance_ids: np.ndarray,
@@ -127,6 +197,7 @@ def rescan_pair(
     feature_noise: float = 0.6,
     instance_share: float = 0.5,
     max_translation: float = 5.0,
+    second: SecondScan | None = None,
 ) -> RescanPair:
     """Two partial rescans of one labelled scan (module docstring).
 
@@ -139,10 +210,17 @@ def rescan_pair(
         instance_share: weight of the per-instance part of an object's
             signature beside its label's part (0 = objects of a label look alike).
         max_translation: largest translation of the motion (metres).
+        second: a second scan of the room (:func:`second_scan`): view B is made
+            from it instead of from `xyz`.
     """
     rng = np.random.default_rng([seed, trial])
     sig_rng = np.random.default_rng([seed, 10**6])
-    objects = sorted(int(i) for i in np.unique(instance_ids) if i != 0)
+    if second is not None:
+        names = second.names
+    all_ids = np.unique(instance_ids)
+    if second is not None:
+        all_ids = np.union1d(all_ids, np.unique(second.instance_ids))
+    objects = sorted(int(i) for i in all_ids if i != 0)
     # appearance = the label's look + the instance's own, so that objects of
     # one label (chairs of one set) are hard to tell apart, as in real scans
     labels = {names[i]: sig_rng.normal(size=VL_DIM) for i in objects}
@@ -160,7 +238,10 @@ def rescan_pair(
         return graph_from_labelled_points(pts, ids, names, vl=vl)
 
     p0, i0 = partial_rescan(xyz, instance_ids, rng)
-    p1, i1 = partial_rescan(xyz, instance_ids, rng)
+    if second is None:
+        p1, i1 = partial_rescan(xyz, instance_ids, rng)
+    else:
+        p1, i1 = partial_rescan(second.xyz, second.instance_ids, rng)
     T = random_motion(rng, max_translation)
     p0 = apply(np.linalg.inv(T), p0)  # A's own frame
     g0, g1 = view(p0, i0), view(p1, i1)
