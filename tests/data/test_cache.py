@@ -178,6 +178,30 @@ def test_datamodule_reads_released_layout(fake_root, tmp_path):
     assert torch.isfinite(b.overlap_ratio).all()
 
 
+def test_f2s_and_s2s_never_train_on_open_vocabulary_files(fake_root, tmp_path):
+    import shutil
+
+    for split in ("training", "test"):
+        ov = fake_root / "pkl_open_vocab" / split
+        ov.mkdir(parents=True)
+        shutil.copy(fake_root / "pkl" / split / "data_list_self_matching_0_0.pkl", ov)
+    sizes = {}
+    for task in ("f2s", "s2s", "all"):
+        dm = ScanNetSGDataModule(
+            root=str(fake_root), task=task, vl_dim=16, text_dim=8,
+            cache_dir=str(tmp_path / "cache"),
+        )  # fmt: skip
+        dm.prepare_data()
+        dm.setup("fit")
+        sizes[task] = len(dm.datasets["training"][0])
+        groups = set(dm.datasets["training"][0].cache.batch(range(sizes[task])).group)
+        assert ("open_vocab" in groups) == (task == "all"), task
+    # the released pickles: 20 pairs per file; f2s = self + cross, s2s = subscan
+    assert (sizes["f2s"], sizes["s2s"], sizes["all"]) == (40, 20, 80)
+    # evaluation still reports the open-vocabulary group
+    assert "open_vocab" in dm.group_names("test")
+
+
 def test_datamodule_rejects_wrong_feature_dims(fake_root, tmp_path):
     dm = ScanNetSGDataModule(root=str(fake_root), cache_dir=str(tmp_path / "c"))
     with pytest.raises(DataError, match="vl_dim=16"):

@@ -251,6 +251,15 @@ class ScanNetSGDataModule(L.LightningDataModule):
             if srcs
         }
 
+    def trains_on(self, source: SourceFile) -> bool:
+        """Whether a training file is trained on: its task is this DataModule's,
+        and open-vocabulary files only with ``task="all"`` (the paper trains F2S
+        and S2S on the 509-label set; its all-data experiment adds them)."""
+        tasks = {"f2s", "s2s"} if self.task == "all" else {self.task}
+        return source.task in tasks and (
+            self.task == "all" or source.group != "open_vocab"
+        )
+
     def setup(self, stage: str | None = None) -> None:
         """Open the converted shards (prepare_data must have run, on rank 0)."""
         shard_dirs = self._convert()  # cheap when converted: only checks names
@@ -262,8 +271,7 @@ class ScanNetSGDataModule(L.LightningDataModule):
                     keep = [
                         d
                         for d, s in zip(dirs, self._sources[split])
-                        if s.task
-                        in ({"f2s", "s2s"} if self.task == "all" else {self.task})
+                        if self.trains_on(s)
                     ]
                     name = "train"
                 else:
@@ -294,9 +302,8 @@ class ScanNetSGDataModule(L.LightningDataModule):
         split, which is said in a warning: such a validation measures fitting
         more than generalisation.
         """
-        tasks = {"f2s", "s2s"} if self.task == "all" else {self.task}
         kept = [
-            (d, s) for d, s in zip(dirs, self._sources["training"]) if s.task in tasks
+            (d, s) for d, s in zip(dirs, self._sources["training"]) if self.trains_on(s)
         ]
         train = self.datasets["training"][0]
         offsets = train.cache.offsets  # one per shard of `kept`, in its order
