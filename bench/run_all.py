@@ -15,6 +15,8 @@ from pathlib import Path
 
 HERE = Path(__file__).resolve().parent
 ROOT = HERE.parent
+# scripts that train models: run only when named (`python bench/run_all.py modality`)
+OPT_IN = {"bench_modality.py": "trains 6 demo models, about 25 min per seed pair"}
 
 
 def fmt(v: object) -> str:
@@ -52,6 +54,10 @@ def main(argv: list[str]) -> int:
     scripts = sorted(HERE.glob("bench_*.py"))
     if argv:
         scripts = [s for s in scripts if any(a in s.name for a in argv)]
+    else:
+        for s in [s for s in scripts if s.name in OPT_IN]:
+            print(f"== {s.name}: skipped ({OPT_IN[s.name]}); run it by name")
+            scripts.remove(s)
     failed = []
     for s in scripts:
         print(f"== {s.name}", flush=True)

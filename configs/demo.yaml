@@ -1,6 +1,8 @@
 # The `make demo` run: Ours H DGSA + MCF, narrowed to fit a few minutes on two
 # CPU cores (width 128, 3 matcher layers, 3 epochs on the default synthetic set),
-# with LightGlue3D's zero-shot prior on (README, "Implementation notes").
+# with LightGlue3D's zero-shot prior on (README, "Implementation notes") and
+# modality dropout: 30 % of the training pairs lose their VL features, 10 % their
+# text, so one checkpoint serves graphs with and without visual features.
 # The full-size model of the paper is h_dgsa.yaml.
 seed_everything: 0
 trainer:
@@ -22,7 +24,8 @@ model:
   init_args:
     encoder:
       class_path: sga.models.DGSAEncoder
-      init_args: {heads: 8, layers: 2, dropout: 0.1, width: 128, out_dim: 128}
+      init_args:
+        {heads: 8, layers: 2, dropout: 0.1, width: 128, out_dim: 128, learn_missing: true}
     matcher:
       class_path: sga.models.LightGlue3D
       init_args: {layers: 3, heads: 4, zero_shot_prior: true}
@@ -32,6 +35,7 @@ model:
       class_path: torch.optim.AdamW
       init_args: {lr: 5.0e-4, weight_decay: 0.01}
     allocators: {mnn: {threshold: 0.2}, mcf: {}}
+    modality_dropout: {vl: 0.3, text: 0.1}
 data:
   task: f2s
   batch_size: 32

@@ -63,6 +63,16 @@ def shared_scan():
 
 
 @pytest.fixture(scope="session")
+def shared_scan_01():
+    """The second shared scan of the room, scene0000_01, and its instance names."""
+    from sga.geometry.labels import instance_names
+    from sga.geometry.scannet import load_scan
+
+    scan = load_scan(_need(SHARED_DATA / "scannet" / "scans" / "scene0000_01"))
+    return scan, instance_names(scan.instance_ids, scan.sem_labels)
+
+
+@pytest.fixture(scope="session")
 def pkl_example() -> Path:
     """The real-layout pickle examples."""
     return _need(SHARED_DATA / "scannet-sg" / "pkl_example")
@@ -148,14 +158,23 @@ def fake_root_shared(tmp_path_factory) -> Path:
     return write_fake_dataset(tmp_path_factory.mktemp("fake") / "ds")
 
 
-def _write_tiny_checkpoint(path: Path, vl_dim: int = 256, text_dim: int = 384) -> Path:
-    """An untrained, tiny model saved in sga.fit's checkpoint layout (no training)."""
+def _write_tiny_checkpoint(
+    path: Path, vl_dim: int = 256, text_dim: int = 384, **encoder: object
+) -> Path:
+    """An untrained, tiny model saved in sga.fit's checkpoint layout (no training);
+    `encoder` adds encoder init_args (e.g. learn_missing=True)."""
     from sga.pipelines.aligner import Aligner
 
     cfg = {
         "encoder": {
             "class_path": "sga.models.DGSAEncoder",
-            "init_args": {"heads": 2, "layers": 1, "width": 32, "out_dim": 32},
+            "init_args": {
+                "heads": 2,
+                "layers": 1,
+                "width": 32,
+                "out_dim": 32,
+                **encoder,
+            },  # fmt: skip
         },
         "matcher": {
             "class_path": "sga.models.LightGlue3D",
@@ -172,9 +191,12 @@ def _write_tiny_checkpoint(path: Path, vl_dim: int = 256, text_dim: int = 384) -
 
 @pytest.fixture
 def tiny_checkpoint(tmp_path):
-    """`make(name, vl_dim=256, text_dim=384)` -> path of a tiny untrained checkpoint."""
+    """`make(name, vl_dim=256, text_dim=384, **encoder_args)` -> path of a tiny
+    untrained checkpoint."""
 
-    def make(name: str = "tiny.ckpt", vl_dim: int = 256, text_dim: int = 384) -> Path:
-        return _write_tiny_checkpoint(tmp_path / name, vl_dim, text_dim)
+    def make(
+        name: str = "tiny.ckpt", vl_dim: int = 256, text_dim: int = 384, **encoder
+    ) -> Path:
+        return _write_tiny_checkpoint(tmp_path / name, vl_dim, text_dim, **encoder)
 
     return make

@@ -12,6 +12,7 @@ import argparse
 import sys
 
 from sga.data.errors import DataError
+from sga.data.pair import MODALITIES
 from sga.pipelines.evaluation import BASELINES, run_evaluation
 
 
@@ -46,6 +47,14 @@ def main(argv: list[str] | None = None) -> dict:
         choices=["test", "validation"],
         help="groups to report (thresholds are always tuned on validation)",
     )
+    p.add_argument(
+        "--without",
+        nargs="*",
+        default=[],
+        choices=list(MODALITIES),
+        help="remove these features from both graphs of every pair (vl, text);"
+        " baselines that read them are left out",
+    )
     p.add_argument("--out", default="runs/eval")
     args = p.parse_args(argv)
     command = "python -m sga.evaluate " + " ".join(
@@ -64,6 +73,7 @@ def main(argv: list[str] | None = None) -> dict:
             batch_size=args.batch_size,
             split=args.split,
             command=command,
+            without=args.without,
         )
     except DataError as e:
         print(f"sga.evaluate: error: {e}", file=sys.stderr)

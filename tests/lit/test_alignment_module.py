@@ -155,3 +155,38 @@ def test_format_2_checkpoints_read_their_mnn_threshold(tiny_checkpoint):
     aligner = Aligner.load(path)
     assert aligner.mnn_threshold == 0.3
     assert aligner.allocators["mcf"] == DEFAULT_PARAMS["mcf"]
+
+
+def test_modality_dropout_needs_learn_missing_and_trains_the_missing_vectors(
+    validated,
+):
+    dm = validated[0]
+    with pytest.raises(ValueError, match="learn_missing"):
+        AlignmentModule(
+            DGSAEncoder(**ENCODER, layers=1),
+            LightGlue3D(**MATCHER),
+            AssignmentNLLLoss(),
+            modality_dropout={"vl": 0.5},
+        )
+    with pytest.raises(ValueError, match="the encoder has none"):
+        AlignmentModule(
+            DGSAEncoder(**ENCODER, layers=1, use_vl=False, learn_missing=True),
+            LightGlue3D(**MATCHER),
+            AssignmentNLLLoss(),
+            modality_dropout={"vl": 0.5},
+        )
+    torch.manual_seed(0)
+    enc = DGSAEncoder(**ENCODER, layers=1, learn_missing=True)
+    model = AlignmentModule(
+        enc,
+        LightGlue3D(**MATCHER, zero_shot_prior=True),
+        AssignmentNLLLoss(),
+        modality_dropout={"vl": 1.0},  # every pair loses its VL features
+    )
+    batch = next(iter(dm.val_dataloader()[0]))
+    loss = model.training_step(batch, 0)
+    assert torch.isfinite(loss)
+    loss.backward()
+    assert enc.missing_vl.grad.abs().sum() > 0  # the stand-in took part
+    assert enc.missing_text.grad is None  # text was never dropped
+    assert not batch.vl_mask0.any() and not batch.vl_mask1.any()

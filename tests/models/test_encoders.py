@@ -131,6 +131,48 @@ def test_feature_switches(cls):
         make(cls, use_vl=False, use_text=False, use_size=False)
 
 
+@pytest.mark.parametrize("cls", ALL)
+def test_absent_features_take_the_learned_missing_vector(cls):
+    pos, ei, f = graph()
+    enc = make(cls, learn_missing=True)
+    absent = torch.zeros(pos.shape[0], dtype=torch.bool)
+    absent[[0, 3, 4]] = True
+    out = enc(pos, ei, **f, vl_mask=~absent)
+    # what an absent node's row holds does not matter ...
+    vl = f["vl"].clone()
+    vl[absent] = 1e3
+    other = enc(pos, ei, vl=vl, text=f["text"], size=f["size"], vl_mask=~absent)
+    torch.testing.assert_close(out, other, atol=0, rtol=0)
+    # ... it reads as the missing vector, which is not a zero feature
+    vl[absent] = enc.missing_vl.detach()
+    same = enc(pos, ei, vl=vl, text=f["text"], size=f["size"])
+    torch.testing.assert_close(out, same, atol=1e-12, rtol=0)
+    vl[absent] = 0.0
+    zeros = enc(pos, ei, vl=vl, text=f["text"], size=f["size"])
+    assert not torch.allclose(out, zeros)
+    # an all-present mask is the same as no mask
+    torch.testing.assert_close(
+        enc(pos, ei, **f, vl_mask=~torch.zeros_like(absent)), enc(pos, ei, **f)
+    )
+    # text works the same way; gradients reach the missing vectors
+    enc.train()
+    enc(pos, ei, **f, vl_mask=~absent, text_mask=~absent).sum().backward()
+    for p in (enc.missing_vl, enc.missing_text):
+        assert p.grad is not None and p.grad.abs().sum() > 0
+
+
+@pytest.mark.parametrize("cls", ALL)
+def test_absent_features_are_refused_without_learn_missing(cls):
+    pos, ei, f = graph()
+    enc = make(cls)
+    assert enc.missing_vl is None and "missing_vl" not in enc.state_dict()
+    mask = torch.ones(pos.shape[0], dtype=torch.bool)
+    enc(pos, ei, **f, vl_mask=mask)  # all present: fine
+    mask[2] = False
+    with pytest.raises(ValueError, match="learn_missing"):
+        enc(pos, ei, **f, vl_mask=mask)
+
+
 def test_default_paper_config_shapes():
     torch.manual_seed(0)
     enc = DGSAEncoder()  # 256 vl + 384 text + size, width 512, 8 heads, 4 layers

@@ -84,3 +84,67 @@ def test_prior_needs_an_encoder_with_vl_or_text():
     )  # fmt: skip
     with pytest.raises(ValueError, match="VL or text"):
         PairModel(enc, LightGlue3D(dim=16, layers=1, heads=2, zero_shot_prior=True))
+
+
+def test_prior_with_every_feature_marked_present_is_the_plain_prior():
+    torch.manual_seed(0)
+    enc = DGSAEncoder(
+        vl_dim=8, text_dim=4, width=16, out_dim=16, heads=2, layers=1,
+        learn_missing=True,
+    )  # fmt: skip
+    model = PairModel(enc, Spy(dim=16, layers=1, heads=2, zero_shot_prior=True))
+    batch, _ = pair_batch()
+    with torch.no_grad():
+        plain, _ = model.eval()(batch)
+        seen = model.matcher.seen.clone()
+        for s in "01":
+            batch[f"vl_mask{s}"] = torch.ones(batch[f"pos{s}"].shape[0], dtype=bool)
+        masked, _ = model(batch)
+    torch.testing.assert_close(model.matcher.seen, seen, atol=1e-6, rtol=0)
+    torch.testing.assert_close(
+        masked["log_assignment"], plain["log_assignment"], atol=1e-5, rtol=0
+    )
+
+
+def test_prior_uses_per_node_pair_only_the_modalities_both_carry():
+    torch.manual_seed(0)
+    enc = DGSAEncoder(
+        vl_dim=8, text_dim=4, width=16, out_dim=16, heads=2, layers=1,
+        learn_missing=True,
+    )  # fmt: skip
+    model = PairModel(enc, Spy(dim=16, layers=1, heads=2, zero_shot_prior=True))
+    batch, sides = pair_batch()
+    # pair 0: node 1 of graph 0 has no VL; pair 1: graph 1 has no text at all
+    vl0 = torch.ones(batch.pos0.shape[0], dtype=bool)
+    vl0[1] = False
+    text1 = torch.ones(batch.pos1.shape[0], dtype=bool)
+    text1[batch.pos1_batch == 1] = False
+    batch.vl_mask0, batch.text_mask1 = vl0, text1
+    with torch.no_grad():
+        model.eval()(batch)
+    seen = model.matcher.seen
+    (a0, c0), (a1, c1) = sides
+    cos = {k: cosine_matrix(a0[k][None], c0[k][None])[0] for k in ("vl", "text")}
+    want0 = (cos["vl"] + cos["text"]) / 2
+    want0[1] = cos["text"][1]  # node 1: text only
+    torch.testing.assert_close(seen[0, :3, :5], want0)
+    want1 = cosine_matrix(a1["vl"][None], c1["vl"][None])[0]  # VL only
+    torch.testing.assert_close(seen[1, :2, :7], want1)
+
+
+def test_features_marked_absent_do_not_reach_the_scores():
+    torch.manual_seed(0)
+    enc = DGSAEncoder(
+        vl_dim=8, text_dim=4, width=16, out_dim=16, heads=2, layers=1,
+        learn_missing=True,
+    )  # fmt: skip
+    model = PairModel(enc, LightGlue3D(dim=16, layers=1, heads=2, zero_shot_prior=True))
+    batch, _ = pair_batch()
+    for s in "01":
+        batch[f"vl_mask{s}"] = torch.zeros(batch[f"pos{s}"].shape[0], dtype=bool)
+    with torch.no_grad():
+        a, _ = model.eval()(batch)
+        batch.vl0 = torch.randn_like(batch.vl0) * 100
+        b, _ = model(batch)
+    torch.testing.assert_close(a["log_assignment"], b["log_assignment"])
+    assert torch.isfinite(a["log_assignment"]).all()

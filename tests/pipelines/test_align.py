@@ -288,6 +288,33 @@ def test_checkpoint_with_other_vl_dim_is_a_clear_error(
     assert "Traceback" not in err
 
 
+def _without_vl(path: Path, out: Path) -> Path:
+    g = read_topology_map(path)
+    g.vl = None
+    write_topology_map(g, out)
+    return out
+
+
+def test_graphs_without_visual_features_need_a_checkpoint_that_reads_them_absent(
+    real_map, moved_files, tmp_path, capsys, tiny_checkpoint
+):
+    a = _without_vl(moved_files[0][0], tmp_path / "a_novl.json")
+    out = tmp_path / "r.json"
+    plain = tiny_checkpoint()
+    assert exit_code([str(a), str(real_map), "--ckpt", str(plain), "--out", str(out)])
+    err = capsys.readouterr().err
+    assert "modality dropout" in err and str(a) in err and "Traceback" not in err
+    ckpt = tiny_checkpoint("missing.ckpt", learn_missing=True)
+    for first, used in ((moved_files[0][0], ["vl", "text"]), (a, ["text"])):
+        argv = [str(first), str(real_map), "--ckpt", str(ckpt), "--out", str(out)]
+        assert main(argv) == 0
+        doc = json.loads(out.read_text())
+        assert doc["modalities"] == used
+        assert all(0.0 <= m["score"] <= 1.0 for m in doc["matches"] if m["score"])
+    assert main([str(a), str(real_map), "--zero-shot", "--out", str(out)]) == 0
+    assert json.loads(out.read_text())["modalities"] == ["text"]
+
+
 def _demo_checkpoint(tmp_path: Path, monkeypatch) -> tuple[Path, bool]:
     """The `make demo` checkpoint when present, else a 2-batch fit (code path only)."""
     found = sorted((REPO / "runs" / "demo").rglob("last.ckpt"))

@@ -156,3 +156,34 @@ def test_evaluate_writes_tables_for_checkpoint_and_baselines(tiny_ckpt):
     by_size = doc["f1_by_frame_size"]["self"]
     assert by_size.keys() == summary["self"].keys()
     assert "F1 by frame size" in (out / "results.md").read_text()
+
+
+def test_evaluate_without_vl_needs_a_model_that_reads_it_absent(
+    tiny_ckpt, tiny_checkpoint, capsys
+):
+    d, ckpt = tiny_ckpt
+    root = str(d / "cache" / "synth-tiny-seed0")
+    common = ["--data-root", root, "--tune-trials", "0", "--max-pairs", "8"]
+    with pytest.raises(SystemExit) as exc:
+        evaluate(["--ckpt", str(ckpt), *common, "--without", "vl", "--out", str(d)])
+    assert exc.value.code == 2
+    err = capsys.readouterr().err
+    assert "modality dropout" in err and str(ckpt) in err
+    missing = tiny_checkpoint("missing.ckpt", learn_missing=True)
+    out = d / "novl"
+    summary = evaluate(
+        ["--ckpt", str(missing), *common, "--without", "vl", "--out", str(out)]
+    )
+    doc = json.loads((out / "results.json").read_text())
+    assert doc["without"] == ["vl"]
+    assert doc["skipped_baselines"] == ["vlm", "vlm_bert", "roman"]
+    assert set(summary["cross"]) == {"Bert CosSim", "missing + MNN", "missing + MCF"}
+    assert "features removed from both graphs: vl" in (out / "results.md").read_text()
+    # without VL, a VL-reading baseline would see only zeros: the removal is real
+    dm = ScanNetSGDataModule(root=root, task="f2s", max_eval_pairs=8)
+    dm.prepare_data()
+    dm.setup("test")
+    from sga.pipelines.evaluation import _Without
+
+    batch = next(iter(_Without(dm.test_dataloader()[0], ["vl"])))
+    assert not batch.vl0.any() and not batch.vl_mask1.any() and batch.text0.any()

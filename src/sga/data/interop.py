@@ -27,7 +27,7 @@ import torch
 
 from sga.data.errors import DataError
 from sga.data.io import read_topology_map, write_topology_map
-from sga.data.pair import GraphPair
+from sga.data.pair import MODALITIES, GraphPair
 from sga.data.scene_graph import KNN_K, KNN_MAX_DIST, SceneGraph, knn_edges
 
 FEATURES = ("pos", "size", "rot", "vl", "text")
@@ -328,25 +328,47 @@ def to_graph_pair(
     matches0: torch.Tensor | np.ndarray | None = None,
     k: int = KNN_K,
     max_dist: float | None = KNN_MAX_DIST,
+    dims: dict[str, int] | None = None,
 ) -> Any:
     """A :class:`~sga.data.pair.GraphPair` of two graphs (kNN edges built here).
 
-    Both graphs need vl and text features. `matches0` `[M]` (index into graph 1,
-    -1 = none) defaults to all -1.
-    """
+    A graph without vl or text features (None or 0 columns) gets zeros of the
+    other graph's width (or `dims[name]`) and a False `{name}_mask` on its nodes
+    (the other graph's mask is True): a model with ``learn_missing`` reads the
+    feature as absent, one without refuses it. `matches0` `[M]` (index into
+    graph 1, -1 = none) defaults to all -1.
 
-    def side(g: SceneGraph, name: str) -> dict[str, torch.Tensor]:
-        for f in ("vl", "text"):
-            if getattr(g, f) is None:
-                raise DataError(f"{name} has no {f} features", field=f)
+    Raises:
+        DataError: a modality neither graph has, with no width in `dims`.
+    """
+    dims = dims or {}
+    absent = {
+        (name, side): not g.has(name)
+        for name in MODALITIES
+        for side, g in (("0", graph0), ("1", graph1))
+    }
+
+    def width(name: str) -> int:
+        for g, side in ((graph0, "0"), (graph1, "1")):
+            if not absent[name, side]:
+                return int(getattr(g, name).shape[1])
+        if name in dims:
+            return int(dims[name])
+        raise DataError(f"neither graph has {name} features", field=name)
+
+    def side(g: SceneGraph, s: str) -> dict[str, torch.Tensor]:
         pos = g.pos.float()
-        return {
-            "pos": pos,
-            "vl": g.vl.float(),
-            "text": g.text.float(),
-            "size": g.size.float(),
-            "edge_index": knn_edges(pos, k, max_dist),
-        }
+        out = {"pos": pos, "size": g.size.float()}
+        for name in MODALITIES:
+            out[name] = (
+                torch.zeros(g.num_nodes, width(name))
+                if absent[name, s]
+                else getattr(g, name).float()
+            )
+            if absent[name, "0"] or absent[name, "1"]:
+                out[f"{name}_mask"] = torch.full((g.num_nodes,), not absent[name, s])
+        out["edge_index"] = knn_edges(pos, k, max_dist)
+        return out
 
     m = (
         torch.full((graph0.num_nodes,), -1, dtype=torch.long)
@@ -357,7 +379,7 @@ def to_graph_pair(
         raise DataError(
             f"{m.numel()} matches for {graph0.num_nodes} nodes", field="matches0"
         )
-    a, b = side(graph0, "graph0"), side(graph1, "graph1")
+    a, b = side(graph0, "0"), side(graph1, "1")
     return GraphPair(
         **{f"{key}0": v for key, v in a.items()},
         **{f"{key}1": v for key, v in b.items()},

@@ -8,6 +8,7 @@ import torch
 from torch_geometric.data import Batch, Data
 
 TASKS = ("f2s", "s2s")
+MODALITIES = ("vl", "text")  # node features a graph may lack (the box size it has)
 GROUPS = ("self", "cross", "open_vocab", "subscan")
 FOLLOW_BATCH = ["pos0", "pos1"]
 
@@ -23,6 +24,9 @@ class GraphPair(Data):
         (many-to-one). matches0 is deliberately not offset when batching: -1 must
         stay -1 and the dense helpers index per pair; use :func:`flat_matches0`
         for indices into the concatenated graph-1 nodes of a batch.
+        Optional `vl_mask0` `[M]` bool (and `text_mask0`, `vl_mask1`, ...): False
+        where a node has no such feature (its row of `vl0` is then ignored);
+        absent = every node has it (:func:`drop_modalities`).
         Metadata: task (`f2s`/`s2s`), group (`self`/`cross`/`open_vocab`/
         `subscan`), scene0, scene1, frame_id (str), overlap_ratio (float).
 
@@ -58,6 +62,64 @@ class GraphPair(Data):
 def collate(pairs: list[GraphPair]) -> Batch:
     """Batch pairs with `follow_batch` for both graphs (adds `pos0_batch`, ...)."""
     return Batch.from_data_list(pairs, follow_batch=FOLLOW_BATCH)
+
+
+def remove_modalities(batch: Batch, names: tuple[str, ...] | list[str]) -> Batch:
+    """Mark modalities `names` absent in both graphs of every pair (in place).
+
+    Their features are zeroed and `{name}_mask0`/`{name}_mask1` set to False,
+    so that nothing of them can reach a model or a baseline.
+    """
+    for name in names:
+        if name not in MODALITIES:
+            raise ValueError(f"unknown modality {name!r}; expected one of {MODALITIES}")
+        for side in "01":
+            x = batch[f"{name}{side}"]
+            batch[f"{name}{side}"] = torch.zeros_like(x)
+            batch[f"{name}_mask{side}"] = torch.zeros(
+                x.shape[0], dtype=torch.bool, device=x.device
+            )
+    return batch
+
+
+def check_modality_probs(probs: dict[str, float]) -> dict[str, float]:
+    """Validated modality dropout probabilities (see :func:`drop_modalities`)."""
+    out = {}
+    for name, p in probs.items():
+        if name not in MODALITIES:
+            raise ValueError(f"unknown modality {name!r}; expected one of {MODALITIES}")
+        if not 0.0 <= float(p) <= 1.0:
+            raise ValueError(f"dropout probability of {name} must be in [0, 1]")
+        out[name] = float(p)
+    if sum(out.values()) > 1.0 + 1e-9:
+        raise ValueError("modality dropout probabilities must sum to at most 1")
+    return out
+
+
+def drop_modalities(
+    batch: Batch, probs: dict[str, float], generator: torch.Generator | None = None
+) -> Batch:
+    """Modality dropout (in place): each pair loses modality `m` from both graphs
+    with probability `probs[m]`, at most one modality per pair (the others
+    present), by setting `{m}_mask0`/`{m}_mask1` False on its nodes.
+
+    Args:
+        batch: a collated batch (:func:`collate`).
+        probs: `{modality: probability}` over :data:`MODALITIES`; the
+            probabilities sum to at most 1 (the rest: drop nothing).
+        generator: random source (default: torch's global one).
+    """
+    u = torch.rand(batch.num_graphs, generator=generator)  # one draw per pair
+    lo = 0.0
+    for name, p in check_modality_probs(probs).items():
+        drop = (u >= lo) & (u < lo + p)  # [B]
+        lo += p
+        for side in "01":
+            owner = batch[f"pos{side}_batch"]
+            keep = ~drop.to(owner.device)[owner]  # [n]
+            old = batch.get(f"{name}_mask{side}")
+            batch[f"{name}_mask{side}"] = keep if old is None else old & keep
+    return batch
 
 
 def _counts(batch: Batch, side: int) -> torch.Tensor:

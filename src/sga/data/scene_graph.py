@@ -117,6 +117,12 @@ class SceneGraph:
     def __len__(self) -> int:
         return self.num_nodes
 
+    def has(self, modality: str) -> bool:
+        """Whether the graph carries features of `modality` (``"vl"``/``"text"``;
+        None or 0 columns = absent)."""
+        x = getattr(self, modality)
+        return x is not None and x.shape[1] > 0
+
     def knn_edges(
         self, k: int = KNN_K, max_dist: float | None = KNN_MAX_DIST
     ) -> torch.Tensor:

@@ -13,6 +13,7 @@ from torch_geometric.data import Batch
 
 from sga.allocators import allocate, allocator_params
 from sga.checkpoint import read_checkpoint, stamp, state_dict
+from sga.data.pair import check_modality_probs, drop_modalities
 from sga.lit._checkpoint import CheckedLoad, data_config, load_rng, save_rng
 from sga.metrics import MatchingMetrics
 from sga.models.pair import PairModel
@@ -89,6 +90,11 @@ class AlignmentModule(CheckedLoad, L.LightningModule):
         init_from: path of a trained AlignmentModule checkpoint whose weights
             (`model.*`, strict) start this model, read with weights_only=True
             (fine-tuning; `--ckpt_path` instead resumes a run).
+        modality_dropout: `{modality: probability}` of dropping the VL (`vl`) or
+            the text (`text`) features of both graphs of a training pair (at most
+            one per pair; :func:`sga.data.pair.drop_modalities`), e.g.
+            `{"vl": 0.3, "text": 0.1}`. Needs an encoder with ``learn_missing``.
+            None = off (the paper).
     """
 
     def __init__(
@@ -100,6 +106,7 @@ class AlignmentModule(CheckedLoad, L.LightningModule):
         scheduler: LRSchedulerCallable | None = None,
         allocators: dict[str, dict[str, float] | None] | None = None,
         init_from: str | None = None,
+        modality_dropout: dict[str, float] | None = None,
     ) -> None:
         super().__init__()
         # Under LightningCLI the hyper-parameters are the plain config (class_path
@@ -111,6 +118,12 @@ class AlignmentModule(CheckedLoad, L.LightningModule):
         self.model = PairModel(encoder, matcher)
         if init_from is not None:  # e.g. fine-tune an F2S model on S2S
             self.model.load_state_dict(load_prefixed_state(init_from, ("model.",)))
+        self.modality_dropout = check_modality_probs(modality_dropout or {})
+        for name in self.modality_dropout:
+            if not getattr(encoder, f"use_{name}", False):
+                raise ValueError(f"modality_dropout drops {name}: the encoder has none")
+            if not getattr(encoder, "learn_missing", False):
+                raise ValueError("modality_dropout needs an encoder with learn_missing")
         self.loss = loss
         self.optimizer_factory = optimizer
         self.scheduler_factory = scheduler
@@ -170,6 +183,8 @@ class AlignmentModule(CheckedLoad, L.LightningModule):
 
     # -- steps --------------------------------------------------------------
     def training_step(self, batch: Batch, batch_idx: int) -> Tensor:
+        if self.modality_dropout:
+            batch = drop_modalities(batch, self.modality_dropout)
         out, dense = self(batch)
         losses = self._loss(out, dense)
         b = batch.num_graphs

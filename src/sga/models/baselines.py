@@ -30,6 +30,13 @@ import torch
 import torch.nn.functional as F
 
 BASELINES = ("vlm", "bert", "vlm_bert", "roman")
+# the node features each baseline reads (ROMAN-style: its default feature, vl)
+BASELINE_MODALITIES: dict[str, tuple[str, ...]] = {
+    "vlm": ("vl",),
+    "bert": ("text",),
+    "vlm_bert": ("vl", "text"),
+    "roman": ("vl",),
+}
 # untuned starting points (Optuna tunes them per method, paper Sec. 5.1); VLM cosines
 # of real GroundingDINO features: same label 0.96 +- 0.03, different 0.82 +- 0.07
 DEFAULT_PARAMS: dict[str, dict[str, float]] = {

@@ -16,6 +16,12 @@ class NodeEncoder(nn.Module):
     Each feature source is switchable (the paper's feature ablation); the size
     FFN has one hidden layer. Subclasses add context and an output head.
 
+    With ``learn_missing`` (an addition to the paper), a node whose VL or text
+    feature is absent (its `vl_mask`/`text_mask` entry is False) gets a learned
+    "missing" vector in place of that feature, so a graph without visual
+    features is not read as one whose features are zeros. Train it with modality
+    dropout (:class:`sga.lit.AlignmentModule`'s ``modality_dropout``).
+
     Args:
         vl_dim: vision-language feature width Dv (256 for GroundingDINO).
         text_dim: text feature width Dt (384 SBERT; 768 in the JSON maps).
@@ -25,6 +31,7 @@ class NodeEncoder(nn.Module):
         width: internal width W.
         out_dim: descriptor width D.
         size_hidden: hidden and output width of the size FFN.
+        learn_missing: learn a "missing" vector for absent VL / text features.
     """
 
     def __init__(
@@ -37,6 +44,7 @@ class NodeEncoder(nn.Module):
         width: int = 512,
         out_dim: int = 512,
         size_hidden: int = 64,
+        learn_missing: bool = False,
     ):
         super().__init__()
         if not (use_vl or use_text or use_size):
@@ -55,16 +63,35 @@ class NodeEncoder(nn.Module):
         )
         in_dim = use_size * size_hidden + use_vl * vl_dim + use_text * text_dim
         self.input_proj = nn.Sequential(nn.Linear(in_dim, width), nn.LayerNorm(width))
+        self.learn_missing = learn_missing
+        # the learned stand-ins of absent features (small: they start near zero)
+        self.missing_vl = self._missing(learn_missing and use_vl, vl_dim)
+        self.missing_text = self._missing(learn_missing and use_text, text_dim)
+
+    @staticmethod
+    def _missing(on: bool, dim: int) -> nn.Parameter | None:
+        return nn.Parameter(0.02 * torch.randn(dim)) if on else None
+
+    @property
+    def modalities(self) -> tuple[str, ...]:
+        """The optional feature modalities this encoder reads (of vl, text)."""
+        return tuple(m for m in ("vl", "text") if getattr(self, f"use_{m}"))
 
     def initial_features(
-        self, vl: Tensor | None, text: Tensor | None, size: Tensor | None
+        self,
+        vl: Tensor | None,
+        text: Tensor | None,
+        size: Tensor | None,
+        vl_mask: Tensor | None = None,
+        text_mask: Tensor | None = None,
     ) -> Tensor:
-        """`c_i` projected to width `[N, W]`; raises if an enabled feature is None."""
+        """`c_i` projected to width `[N, W]`; raises if an enabled feature is None,
+        or if a mask `[N]` marks absent features and ``learn_missing`` is off."""
         parts: list[Tensor] = []
-        for flag, name, t, dim in (
-            (self.use_size, "size", size, 3),
-            (self.use_vl, "vl", vl, self.vl_dim),
-            (self.use_text, "text", text, self.text_dim),
+        for flag, name, t, dim, mask in (
+            (self.use_size, "size", size, 3, None),
+            (self.use_vl, "vl", vl, self.vl_dim, vl_mask),
+            (self.use_text, "text", text, self.text_dim, text_mask),
         ):
             if not flag:
                 continue
@@ -72,7 +99,17 @@ class NodeEncoder(nn.Module):
                 raise ValueError(f"{type(self).__name__} uses {name} but got None")
             if t.shape[-1] != dim:
                 raise ValueError(f"{name} has width {t.shape[-1]}, expected {dim}")
-            parts.append(self.size_ffn(t) if name == "size" else t)
+            if name == "size":
+                t = self.size_ffn(t)
+            elif mask is not None and not bool(mask.all()):
+                missing = getattr(self, f"missing_{name}")
+                if missing is None:
+                    raise ValueError(
+                        f"{type(self).__name__} got nodes without {name} features"
+                        " but was built without learn_missing"
+                    )
+                t = torch.where(mask.bool().unsqueeze(-1), t, missing.to(t.dtype))
+            parts.append(t)
         return self.input_proj(torch.cat(parts, dim=-1))
 
     def forward(
@@ -82,6 +119,8 @@ class NodeEncoder(nn.Module):
         vl: Tensor | None = None,
         text: Tensor | None = None,
         size: Tensor | None = None,
+        vl_mask: Tensor | None = None,
+        text_mask: Tensor | None = None,
     ) -> Tensor:
         """Node descriptors `[N, D]` of a flat batch of graphs.
 
@@ -92,6 +131,9 @@ class NodeEncoder(nn.Module):
             vl: vision-language features `[N, Dv]` or None.
             text: text features `[N, Dt]` or None.
             size: box sizes `[N, 3]` or None.
+            vl_mask: `[N]` bool, False where a node has no VL feature (its row of
+                `vl` is ignored); None = all present.
+            text_mask: `[N]` bool, the same for text.
         """
         raise NotImplementedError
 
@@ -120,6 +162,7 @@ class FFNEncoder(NodeEncoder):
         width: internal width.
         out_dim: descriptor width.
         size_hidden: size FFN width.
+        learn_missing: learn stand-ins for absent VL / text features.
     """
 
     def __init__(
@@ -134,6 +177,7 @@ class FFNEncoder(NodeEncoder):
         size_hidden: int = 64,
         layers: int = 2,
         dropout: float = 0.1,
+        learn_missing: bool = False,
     ):
         super().__init__(
             vl_dim=vl_dim,
@@ -144,6 +188,7 @@ class FFNEncoder(NodeEncoder):
             width=width,
             out_dim=out_dim,
             size_hidden=size_hidden,
+            learn_missing=learn_missing,
         )
         blocks: list[nn.Module] = []
         for _ in range(max(layers, 1) - 1):
@@ -163,9 +208,11 @@ class FFNEncoder(NodeEncoder):
         vl: Tensor | None = None,
         text: Tensor | None = None,
         size: Tensor | None = None,
+        vl_mask: Tensor | None = None,
+        text_mask: Tensor | None = None,
     ) -> Tensor:
         """Node descriptors `[N, D]` (positions and edges are ignored)."""
-        return self.mlp(self.initial_features(vl, text, size))
+        return self.mlp(self.initial_features(vl, text, size, vl_mask, text_mask))
 
 
 class _ContextEncoder(NodeEncoder):
@@ -193,6 +240,7 @@ class _ContextEncoder(NodeEncoder):
         dropout: float = 0.1,
         pe_dim: int = 32,
         pe_scale: float = 10.0,
+        learn_missing: bool = False,
     ):
         super().__init__(
             vl_dim=vl_dim,
@@ -203,6 +251,7 @@ class _ContextEncoder(NodeEncoder):
             width=width,
             out_dim=out_dim,
             size_hidden=size_hidden,
+            learn_missing=learn_missing,
         )
         self.convs = nn.ModuleList(
             self.conv_cls(self.width, heads, dropout, pe_dim=pe_dim, pe_scale=pe_scale)
@@ -221,9 +270,11 @@ class _ContextEncoder(NodeEncoder):
         vl: Tensor | None = None,
         text: Tensor | None = None,
         size: Tensor | None = None,
+        vl_mask: Tensor | None = None,
+        text_mask: Tensor | None = None,
     ) -> Tensor:
         """Node descriptors `[N, D]` (see :meth:`NodeEncoder.forward`)."""
-        c0 = self.initial_features(vl, text, size)
+        c0 = self.initial_features(vl, text, size, vl_mask, text_mask)
         hood = self.neighbourhood(pos, edge_index, c0.shape[0])
         c = c0
         for conv in self.convs:
@@ -251,6 +302,7 @@ class DGSAEncoder(_ContextEncoder):
         width: internal width.
         out_dim: descriptor width.
         size_hidden: size FFN width.
+        learn_missing: learn stand-ins for absent VL / text features.
     """
 
     conv_cls = DGSAConv
@@ -277,6 +329,7 @@ class TGNNEncoder(_ContextEncoder):
         width: internal width.
         out_dim: descriptor width.
         size_hidden: size FFN width.
+        learn_missing: learn stand-ins for absent VL / text features.
     """
 
     conv_cls = TripletConv

@@ -5,8 +5,8 @@ from __future__ import annotations
 from torch import Tensor, nn
 from torch_geometric.data import Batch
 
-from sga.data.pair import dense_batch, to_dense
-from sga.models.baselines import normalized_concat
+from sga.data.pair import MODALITIES, dense_batch, to_dense
+from sga.models.baselines import cosine_matrix, normalized_concat
 
 
 def prior_features(
@@ -37,6 +37,27 @@ def dense_prior_features(
     return to_dense(prior_features(encoder, vl, text), index, ptr)[0]
 
 
+def masked_prior(
+    parts0: list[tuple[Tensor, Tensor]], parts1: list[tuple[Tensor, Tensor]]
+) -> Tensor:
+    """Zero-shot cosine `[B, M, N]` over the modalities both nodes carry.
+
+    `parts0` holds one `(features [B, M, Dk], present [B, M])` per modality, in
+    the same order as `parts1`. Entry (i, j) is the mean of the cosines of the
+    modalities present at both i and j, 0 where they share none. With every
+    feature present it equals the cosine of :func:`prior_features`.
+    """
+    num = den = None
+    for (x0, p0), (x1, p1) in zip(parts0, parts1, strict=True):
+        both = (p0.unsqueeze(-1) & p1.unsqueeze(-2)).float()  # [B, M, N]
+        c = cosine_matrix(x0, x1) * both
+        num = c if num is None else num + c
+        den = both if den is None else den + both
+    if num is None:
+        raise ValueError("the zero-shot prior needs VL or text features")
+    return num / den.clamp(min=1.0)
+
+
 def uses_prior(matcher: nn.Module) -> bool:
     """Whether the matcher takes the zero-shot prior (LightGlue3D option)."""
     return bool(getattr(matcher, "zero_shot_prior", False))
@@ -48,7 +69,11 @@ class PairModel(nn.Module):
     The plain-torch model behind :class:`AlignmentModule` and
     :class:`sga.Aligner`; it never imports Lightning. When the matcher takes the
     zero-shot prior (``LightGlue3D(zero_shot_prior=True)``), the VLM+Bert cosine
-    `[B, M, N]` of the raw features the encoder uses is computed here and passed.
+    `[B, M, N]` of the raw features the encoder uses is computed here and passed;
+    where a batch marks features absent (`vl_mask0`, `text_mask1`, ... `[n]`
+    bool, see :func:`sga.data.pair.drop_modalities`), the encoder gets the masks
+    and the prior uses, per node pair, only the modalities both nodes carry
+    (:func:`masked_prior`).
 
     Args:
         encoder: a :class:`sga.models.encoders.NodeEncoder`.
@@ -68,19 +93,35 @@ class PairModel(nn.Module):
         """Returns the matcher output (`log_assignment [B, M+1, N+1]`, ...) and the
         dense batch (`pos0 [B, M, 3]`, `mask0 [B, M]`, `matches0 [B, M]`, ...)."""
         dense = dense_batch(batch, keys=("pos",))
-        feats: dict[str, Tensor] = {}
         prior = uses_prior(self.matcher)
+        masked = any(f"{m}_mask{s}" in batch for m in MODALITIES for s in "01")
+        feats: dict[str, Tensor] = {}
+        parts: dict[str, list[tuple[Tensor, Tensor]]] = {}
         for side in "01":
+            masks = {m: batch.get(f"{m}_mask{side}") for m in MODALITIES}
             desc = self.encoder(
                 batch[f"pos{side}"],
                 batch[f"edge_index{side}"],
                 vl=batch.get(f"vl{side}"),
                 text=batch.get(f"text{side}"),
                 size=batch.get(f"size{side}"),
+                vl_mask=masks["vl"],
+                text_mask=masks["text"],
             )
             index, ptr = batch[f"pos{side}_batch"], batch[f"pos{side}_ptr"]
-            dense[f"desc{side}"], _ = to_dense(desc, index, ptr)
-            if prior:
+            dense[f"desc{side}"], present = to_dense(desc, index, ptr)
+            if prior and masked:
+                parts[side] = [
+                    (
+                        to_dense(batch[f"{m}{side}"], index, ptr)[0],
+                        present
+                        if masks[m] is None
+                        else to_dense(masks[m].bool(), index, ptr, fill=False)[0],
+                    )
+                    for m in getattr(self.encoder, "modalities", MODALITIES)
+                    if batch.get(f"{m}{side}") is not None
+                ]
+            elif prior:
                 feats[side] = dense_prior_features(
                     self.encoder,
                     batch.get(f"vl{side}"),
@@ -89,7 +130,9 @@ class PairModel(nn.Module):
                     ptr,
                 )
         kwargs: dict[str, Tensor] = {}
-        if feats:
+        if parts:
+            kwargs["prior"] = masked_prior(parts["0"], parts["1"])
+        elif feats:
             kwargs["prior"] = feats["0"] @ feats["1"].transpose(1, 2)  # [B, M, N]
         out = self.matcher(
             dense["desc0"],

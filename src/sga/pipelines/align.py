@@ -41,6 +41,7 @@ import torch
 
 from sga.data.errors import DataError
 from sga.data.io import read_json
+from sga.data.pair import MODALITIES
 from sga.data.scene_graph import SceneGraph
 from sga.data.text import TEXT_DIM, embed_texts
 from sga.geometry.clouds import CloudPose, assign_to_nodes, refine_pose
@@ -149,14 +150,31 @@ def with_text_dim(
     return replace(graph, text=text, meta=dict(graph.meta))
 
 
-def _check_vl(graph: SceneGraph, dim: int | None, name: str) -> None:
+def _check_vl(
+    graph: SceneGraph, dim: int | None, name: str, learn_missing: bool
+) -> None:
     got = 0 if graph.vl is None else graph.vl.shape[1]
+    if got == 0 and learn_missing:
+        return  # the model reads them as absent
+    if got == 0 and dim is not None:
+        raise DataError(
+            f"no visual features, and this checkpoint ({dim}-d) was trained"
+            " without modality dropout: align without --ckpt (zero-shot) or with a"
+            " checkpoint trained with modality_dropout (make demo's)",
+            path=_source(graph, name),
+            field="visual_embedding",
+        )
     if dim is not None and got != dim:
         raise DataError(
             f"{got}-d visual features, {dim}-d expected",
             path=_source(graph, name),
             field="visual_embedding",
         )
+
+
+def shared_modalities(graph0: SceneGraph, graph1: SceneGraph) -> list[str]:
+    """The feature modalities (of vl, text) both graphs carry."""
+    return [m for m in MODALITIES if graph0.has(m) and graph1.has(m)]
 
 
 def zero_shot_similarity(graph0: SceneGraph, graph1: SceneGraph) -> torch.Tensor:
@@ -167,10 +185,8 @@ def zero_shot_similarity(graph0: SceneGraph, graph1: SceneGraph) -> torch.Tensor
     """
 
     parts0, parts1 = [], []
-    for key in ("vl", "text"):
+    for key in shared_modalities(graph0, graph1):
         a, b = getattr(graph0, key), getattr(graph1, key)
-        if a is None or b is None or a.shape[1] == 0 or b.shape[1] == 0:
-            continue
         if a.shape[1] != b.shape[1]:
             field = "visual_embedding" if key == "vl" else "text_embedding"
             raise DataError(
@@ -281,6 +297,11 @@ def align(
             graph0, graph1, aligner, allocator, topk, notes
         )
         info.update(allocator=allocator)
+    info["modalities"] = (
+        shared_modalities(graph0, graph1)
+        if aligner is None
+        else aligner.modalities(graph0, graph1)
+    )
     sim = c.similarity  # [M, N] float32: the one dense matrix of the pipeline
     m = graph0.num_nodes
     model0 = np.full(m, -1, dtype=np.int64)
@@ -419,8 +440,9 @@ def _checkpoint_candidates(
 ) -> tuple[SceneGraph, SceneGraph, _Candidates]:
     """The aligner's allocator matches plus each row's `topk` probabilities."""
     vl_dim, text_dim = aligner.dims
+    learn_missing = bool(getattr(aligner.model.encoder, "learn_missing", False))
     for g, name in ((graph0, "graph A"), (graph1, "graph B")):
-        _check_vl(g, vl_dim, name)
+        _check_vl(g, vl_dim, name, learn_missing)
     graph0 = with_text_dim(graph0, text_dim, "graph A", notes)
     graph1 = with_text_dim(graph1, text_dim, "graph B", notes)
     out = aligner.match(graph0, graph1, allocator=allocator)

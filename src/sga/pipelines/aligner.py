@@ -195,21 +195,55 @@ class Aligner:
         args = self.config.get("encoder", {}).get("init_args", {})
         return args.get("vl_dim", 256), args.get("text_dim", 384)
 
+    def modalities(self, graph0: SceneGraph, graph1: SceneGraph) -> list[str]:
+        """The feature modalities the model reads in both graphs (of vl, text;
+        the box size is always read when the encoder uses it)."""
+        enc = self.model.encoder
+        return [
+            m
+            for m in getattr(enc, "modalities", ("vl", "text"))
+            if graph0.has(m) and graph1.has(m)
+        ]
+
     def pair(self, graph0: SceneGraph, graph1: SceneGraph) -> GraphPair:
-        """The GraphPair the model sees for two graphs (kNN edges built here)."""
+        """The GraphPair the model sees for two graphs (kNN edges built here).
+
+        A graph may lack VL or text features when the encoder was trained to
+        read them as absent (``learn_missing``, modality dropout).
+
+        Raises:
+            DataError: features of the wrong width, or missing ones the model
+                cannot read as absent.
+        """
         vl_dim, text_dim = self.dims
+        learn_missing = bool(getattr(self.model.encoder, "learn_missing", False))
         for name, g in (("graph0", graph0), ("graph1", graph1)):
             for field, dim in (("vl", vl_dim), ("text", text_dim)):
                 x = getattr(g, field)
-                if x is None or x.shape[1] != dim:
-                    got = None if x is None else x.shape[1]
+                if not g.has(field):
+                    if learn_missing:
+                        continue
                     raise DataError(
-                        f"{name} has {field} dimension {got}, the model expects {dim}",
+                        f"{name} has no {field} features and this checkpoint was"
+                        " trained without modality dropout (learn_missing); use a"
+                        " checkpoint trained with it (make demo's) or zero-shot",
                         field=field,
                         path=g.meta.get("source"),
                     )
-
-        return to_graph_pair(graph0, graph1, k=self.k, max_dist=self.max_dist)
+                if x.shape[1] != dim:
+                    raise DataError(
+                        f"{name} has {field} dimension {x.shape[1]}, the model"
+                        f" expects {dim}",
+                        field=field,
+                        path=g.meta.get("source"),
+                    )
+        return to_graph_pair(
+            graph0,
+            graph1,
+            k=self.k,
+            max_dist=self.max_dist,
+            dims={"vl": vl_dim, "text": text_dim},
+        )
 
     @torch.no_grad()
     def match(

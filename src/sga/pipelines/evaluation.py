@@ -19,11 +19,12 @@ import torch
 from sga.allocators import allocate
 from sga.allocators.dispatch import DEFAULT_PARAMS as ALLOCATOR_DEFAULTS
 from sga.data.datamodule import ScanNetSGDataModule
+from sga.data.errors import DataError
 from sga.data.io import atomic_write, write_json
-from sga.data.pair import dense_batch
+from sga.data.pair import dense_batch, remove_modalities
 from sga.metrics import MatchingMetrics
 from sga.metrics.matching import matching_metrics_per_sample
-from sga.models.baselines import default_threshold, run_baseline
+from sga.models.baselines import BASELINE_MODALITIES, default_threshold, run_baseline
 from sga.pipelines.aligner import Aligner
 from sga.report.plots import overlap_plot, radar_plot
 from sga.report.tables import (
@@ -247,6 +248,21 @@ def _chain(loaders: list) -> list:
     return [b for loader in loaders for b in loader]
 
 
+class _Without:
+    """A loader whose batches lack modalities `names` in both graphs
+    (:func:`sga.data.pair.remove_modalities`)."""
+
+    def __init__(self, loader: Any, names: Sequence[str]) -> None:
+        self.loader, self.names, self.dataset = loader, tuple(names), loader.dataset
+
+    def __iter__(self) -> Any:
+        for batch in self.loader:
+            yield remove_modalities(batch, self.names)
+
+    def __len__(self) -> int:
+        return len(self.loader)
+
+
 @torch.no_grad()
 def run_evaluation(
     ckpts: Sequence[str],
@@ -260,11 +276,16 @@ def run_evaluation(
     batch_size: int = 64,
     split: str = "test",
     command: str = "sga.pipelines.evaluation.run_evaluation",
+    without: Sequence[str] = (),
 ) -> tuple[dict, str]:
     """Evaluate checkpoints and baselines; write results.md/json (and plots) in `out`.
 
     Baseline thresholds and (with ``tune_trials > 0``) the models' allocator
     parameters are tuned with Optuna on validation; `split` is reported.
+    `without` removes modalities (``"vl"``, ``"text"``) from both graphs of every
+    validation and test pair; the baselines that read one are left out (said in
+    the tables' header), and a model must read absent features
+    (``learn_missing``).
 
     Returns:
         The summary `{group: {method: metrics}}` and the Markdown tables.
@@ -284,7 +305,9 @@ def run_evaluation(
     dm.prepare_data()
     dm.setup("test")
     thresholds = {}
-    val_loaders = dm.val_dataloader()
+    skipped = [b for b in baselines if set(BASELINE_MODALITIES[b]) & set(without)]
+    baselines = [b for b in baselines if b not in skipped]
+    val_loaders = [_Without(x, without) for x in dm.val_dataloader()]
     val_batches = _chain(val_loaders) if tune_trials > 0 else []
     val_dense = [dense_batch(b) for b in val_batches]
     for b in baselines:
@@ -301,6 +324,14 @@ def run_evaluation(
     for ckpt in ckpts:
         aligner, info = load_checkpoint(ckpt)
         name = info["name"]
+        unread = set(without) & set(getattr(aligner.model.encoder, "modalities", ()))
+        if unread and not getattr(aligner.model.encoder, "learn_missing", False):
+            raise DataError(
+                f"trained without modality dropout: cannot be evaluated without "
+                f"{', '.join(sorted(unread))} (train with modality_dropout)",
+                path=ckpt,
+                field="encoder.init_args.learn_missing",
+            )
         if tune_trials > 0:
             alloc_params[name] = tune_allocators(
                 aligner.model,
@@ -314,7 +345,11 @@ def run_evaluation(
         methods.update(model_methods(aligner, name, allocators, alloc_params.get(name)))
         infos[name] = info
     results = {}
-    loaders = dm.test_dataloader() if split == "test" else val_loaders
+    loaders = (
+        [_Without(x, without) for x in dm.test_dataloader()]
+        if split == "test"
+        else val_loaders
+    )
     for name, loader in zip(dm.group_names(split), loaders):
         results[name] = evaluate_loader(methods, loader)
         print(f"evaluated {name}: {len(loader.dataset)} pairs", flush=True)
@@ -336,6 +371,11 @@ def run_evaluation(
         f"{json.dumps({k: round(v, 3) for k, v in thresholds.items()})}\n\n"
         f"allocator parameters: {json.dumps(alloc_params)}\n\n"
     )
+    if without:
+        header += (
+            f"features removed from both graphs: {', '.join(without)}"
+            f" (baselines left out: {', '.join(skipped) or 'none'})\n\n"
+        )
     with atomic_write(out / "results.md", "w") as f:
         f.write(header + md)
     summary = {g: {n: m["metrics"] for n, m in ms.items()} for g, ms in results.items()}
@@ -348,6 +388,8 @@ def run_evaluation(
             "results": summary,
             "f1_by_frame_size": by_size,
             "data_root": str(dm.data_root),
+            "without": list(without),
+            "skipped_baselines": skipped,
         },
     )
     if "subscan" in results:
