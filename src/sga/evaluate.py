@@ -13,7 +13,7 @@ import sys
 
 from sga.data.errors import DataError
 from sga.data.pair import MODALITIES
-from sga.pipelines.evaluation import BASELINES, run_evaluation
+from sga.pipelines.evaluation import BASELINES, PROTOCOLS, run_evaluation
 
 
 def main(argv: list[str] | None = None) -> dict:
@@ -29,10 +29,17 @@ def main(argv: list[str] | None = None) -> dict:
     p.add_argument("--baselines", nargs="*", default=list(BASELINES))
     p.add_argument("--allocators", nargs="*", default=["mnn", "mcf"])
     p.add_argument(
+        "--protocol",
+        default="paper",
+        choices=list(PROTOCOLS),
+        help="paper: our models keep their allocator values (the appendix's),"
+        " the baselines' thresholds are tuned; tuned: ours are tuned too",
+    )
+    p.add_argument(
         "--tune-trials",
         type=int,
         default=20,
-        help="Optuna trials per baseline threshold on validation (0: use defaults)",
+        help="Optuna trials per tuned parameter set on validation (0: defaults)",
     )
     p.add_argument(
         "--max-pairs",
@@ -74,6 +81,7 @@ def main(argv: list[str] | None = None) -> dict:
             split=args.split,
             command=command,
             without=args.without,
+            protocol=args.protocol,
         )
     except DataError as e:
         print(f"sga.evaluate: error: {e}", file=sys.stderr)

@@ -187,3 +187,39 @@ def test_evaluate_without_vl_needs_a_model_that_reads_it_absent(
 
     batch = next(iter(_Without(dm.test_dataloader()[0], ["vl"])))
     assert not batch.vl0.any() and not batch.vl_mask1.any() and batch.text0.any()
+
+
+def test_paper_protocol_keeps_the_checkpoints_allocators_tuned_tunes_them(tiny_ckpt):
+    import optuna
+
+    from sga.allocators.dispatch import DEFAULT_PARAMS
+
+    d, ckpt = tiny_ckpt
+    root = str(d / "cache" / "synth-tiny-seed0")
+    common = ["--ckpt", str(ckpt), "--data-root", root, "--baselines", "bert"]
+    common += ["--tune-trials", "3", "--max-pairs", "8"]
+    docs = {}
+    for protocol in ("paper", "tuned"):
+        out = d / f"protocol_{protocol}"
+        argv = [*common, "--out", str(out)]
+        evaluate(argv if protocol == "paper" else [*argv, "--protocol", "tuned"])
+        docs[protocol] = json.loads((out / "results.json").read_text())
+        studies = {
+            s.study_name
+            for s in optuna.get_all_study_summaries(
+                f"sqlite:///{out}/studies/optuna.db"
+            )
+        }
+        (name,) = docs[protocol]["models"]
+        assert docs[protocol]["protocol"] == protocol
+        assert f"protocol: {protocol}" in (out / "results.md").read_text()
+        # the baselines are tuned under both protocols, our allocators only under
+        # "tuned"
+        assert "baseline-bert" in studies
+        assert (f"{name}-mcf" in studies) == (protocol == "tuned")
+    # paper: the checkpoint's own values, i.e. the L config's MNN 0.1 and the
+    # appendix's MCF values
+    assert docs["paper"]["allocator_params"][name] == {
+        "mnn": {"threshold": 0.1},
+        "mcf": DEFAULT_PARAMS["mcf"],
+    }

@@ -43,6 +43,11 @@ BASELINES = {
 
 
 SIZE_BINS = ((0, 2), (3, 3), (4, 5), (6, 8), (9, None))  # nodes of graph 0
+# how the allocators of our models are set: "paper" = the checkpoint's own values
+# (the appendix: MNN 0.2 for H, 0.1 for L; MCF tau 0.3, K 5, C_unm 2, lambda 1),
+# "tuned" = Optuna on validation with the baselines' budget; the zero-shot
+# baselines' thresholds are tuned under both (the paper, Sec. 5.1)
+PROTOCOLS = ("paper", "tuned")
 
 
 Method = Callable[[Any, dict[str, torch.Tensor]], torch.Tensor]
@@ -277,11 +282,14 @@ def run_evaluation(
     split: str = "test",
     command: str = "sga.pipelines.evaluation.run_evaluation",
     without: Sequence[str] = (),
+    protocol: str = "paper",
 ) -> tuple[dict, str]:
     """Evaluate checkpoints and baselines; write results.md/json (and plots) in `out`.
 
-    Baseline thresholds and (with ``tune_trials > 0``) the models' allocator
-    parameters are tuned with Optuna on validation; `split` is reported.
+    Baseline thresholds are tuned with Optuna on validation (``tune_trials``
+    trials; 0 = their defaults); under ``protocol="tuned"`` the models'
+    allocator parameters are tuned the same way, under ``"paper"`` they are the
+    checkpoint's own (:data:`PROTOCOLS`). `split` is reported.
     `without` removes modalities (``"vl"``, ``"text"``) from both graphs of every
     validation and test pair; the baselines that read one are left out (said in
     the tables' header), and a model must read absent features
@@ -294,6 +302,8 @@ def run_evaluation(
         DataError: unreadable or untrusted checkpoints or data.
     """
 
+    if protocol not in PROTOCOLS:
+        raise ValueError(f"protocol must be one of {PROTOCOLS}, got {protocol!r}")
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     dm = ScanNetSGDataModule(
@@ -332,7 +342,7 @@ def run_evaluation(
                 path=ckpt,
                 field="encoder.init_args.learn_missing",
             )
-        if tune_trials > 0:
+        if protocol == "tuned" and tune_trials > 0:
             alloc_params[name] = tune_allocators(
                 aligner.model,
                 val_batches,
@@ -342,7 +352,11 @@ def run_evaluation(
                 name,
                 defaults,
             )
-        methods.update(model_methods(aligner, name, allocators, alloc_params.get(name)))
+        else:
+            alloc_params[name] = {
+                a: {**defaults[a], **aligner.allocators.get(a, {})} for a in allocators
+            }
+        methods.update(model_methods(aligner, name, allocators, alloc_params[name]))
         infos[name] = info
     results = {}
     loaders = (
@@ -366,6 +380,9 @@ def run_evaluation(
     )
     header = (
         f"# Evaluation\n\ncommand: `{command}`\n\n"
+        f"protocol: {protocol} (allocators of the models: "
+        + ("tuned on validation" if protocol == "tuned" else "the checkpoints' own")
+        + ")\n\n"
         f"data: {dm.data_root}\n\nbaseline thresholds (Optuna on validation,"
         f" {tune_trials} trials): "
         f"{json.dumps({k: round(v, 3) for k, v in thresholds.items()})}\n\n"
@@ -382,6 +399,7 @@ def run_evaluation(
     write_json(
         out / "results.json",
         {
+            "protocol": protocol,
             "thresholds": thresholds,
             "allocator_params": alloc_params,
             "models": infos,
