@@ -18,6 +18,8 @@ def machine() -> dict[str, str | int]:
     """What the numbers were measured on."""
     import torch
 
+    from sga.hardware import bf16_support
+
     cpu = platform.processor() or platform.machine()
     try:
         for line in Path("/proc/cpuinfo").read_text().splitlines():
@@ -33,6 +35,7 @@ def machine() -> dict[str, str | int]:
         "torch": torch.__version__,
         "threads": torch.get_num_threads(),
         "cuda": torch.cuda.get_device_name(0) if torch.cuda.is_available() else "",
+        "bf16": bf16_support("cpu")[1],
     }
 
 

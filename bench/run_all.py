@@ -36,7 +36,8 @@ def render(doc: dict) -> str:
         f"command: `{doc.get('command', '?')}`  ",
         f"machine: {m.get('cpu', '?')}, {m.get('cores', '?')} cores, torch "
         f"{m.get('torch', '?')}, {m.get('threads', '?')} thread(s)"
-        + (f", GPU {m['cuda']}" if m.get("cuda") else ""),
+        + (f", GPU {m['cuda']}" if m.get("cuda") else "")
+        + (f"; bf16: {m['bf16']}" if m.get("bf16") else "; bf16 support not recorded"),
         "",
     ]
     if rows and isinstance(rows[0], dict):

@@ -89,7 +89,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument(
         "--bf16",
         action="store_true",
-        help="run the matcher in bfloat16 (faster on CPUs with AMX/AVX512-BF16)",
+        help="run the matcher in bfloat16 where that is native (CPUs with AMX or"
+        " AVX512-BF16, bf16 GPUs); elsewhere it stays float32, with a note",
     )
     p.add_argument("--threshold", type=float, default=ZERO_SHOT_THRESHOLD)
     p.add_argument("--topk", type=int, default=TOPK, help="candidates per node")

@@ -260,7 +260,8 @@ def test_bf16_matcher_scores_like_float32(
         with_text_dim(read_topology_map(p), 384) for p in (moved_files[0][0], real_map)
     )
     ref = Aligner.load(ckpt).match(g0, g1)
-    fast = Aligner.load(ckpt, matcher_dtype=torch.bfloat16)
+    # the numbers, whatever this CPU's bf16 support (the check is tested below)
+    fast = Aligner.load(ckpt, matcher_dtype=torch.bfloat16, check_dtype=False)
     assert next(fast.model.matcher.parameters()).dtype == torch.bfloat16
     assert next(fast.model.encoder.parameters()).dtype == torch.float32
     out = fast.match(g0, g1)
@@ -272,6 +273,21 @@ def test_bf16_matcher_scores_like_float32(
     with pytest.raises(SystemExit) as exc:  # nothing to run in bf16 without a model
         main([*args[:2], "--zero-shot", "--bf16", "--out", str(out_path)])
     assert exc.value.code == 2
+
+
+def test_bf16_only_where_it_is_native(tiny_checkpoint, monkeypatch):
+    import sga.hardware
+    from sga.pipelines.aligner import Aligner
+
+    ckpt = tiny_checkpoint()
+    monkeypatch.setattr(sga.hardware, "cpu_flags", lambda: {"avx2", "avx512f"})
+    with pytest.warns(UserWarning, match="not native.*stays float32"):
+        slow = Aligner.load(ckpt, matcher_dtype=torch.bfloat16)
+    assert next(slow.model.matcher.parameters()).dtype == torch.float32
+    monkeypatch.setattr(sga.hardware, "cpu_flags", lambda: {"avx512f", "amx_bf16"})
+    fast = Aligner.load(ckpt, matcher_dtype=torch.bfloat16)
+    assert next(fast.model.matcher.parameters()).dtype == torch.bfloat16
+    assert sga.hardware.bf16_support("cpu") == (True, "CPU with amx_bf16")
 
 
 def test_checkpoint_with_other_vl_dim_is_a_clear_error(

@@ -7,6 +7,7 @@ M/N: nodes of graph 0/1. No Trainer needed: a notebook or a robot calls
 from __future__ import annotations
 
 import os
+import warnings
 from pathlib import Path
 from typing import Any, Literal
 
@@ -28,6 +29,7 @@ from sga.data.errors import DataError
 from sga.data.interop import to_graph_pair
 from sga.data.pair import GraphPair, collate
 from sga.data.scene_graph import KNN_K, KNN_MAX_DIST, SceneGraph
+from sga.hardware import bf16_support
 from sga.models.pair import PairModel
 
 
@@ -49,6 +51,29 @@ def _init_args(module: nn.Module, spec: dict) -> dict[str, Any]:
     return args
 
 
+def set_matcher_dtype(
+    model: nn.Module, dtype: torch.dtype | None, check: bool = True
+) -> torch.dtype:
+    """Convert the matcher to `dtype` (None: leave it); with `check`, a bf16 that
+    is not native on the matcher's device is refused with a warning (the matcher
+    keeps its dtype). Returns the matcher's dtype."""
+    param = next(model.matcher.parameters(), None)
+    current = torch.float32 if param is None else param.dtype
+    if dtype is None:
+        return current
+    if check and dtype == torch.bfloat16:
+        ok, why = bf16_support(torch.device("cpu") if param is None else param.device)
+        if not ok:
+            warnings.warn(
+                f"bf16 is not native on this {why}: it would be several times"
+                " slower, so the matcher stays float32",
+                stacklevel=3,
+            )
+            return current
+    model.matcher.to(dtype)
+    return dtype
+
+
 class Aligner:
     """Encoder + matcher + allocator for two :class:`~sga.data.SceneGraph`s.
 
@@ -64,7 +89,11 @@ class Aligner:
         matcher_dtype: run the matcher in this dtype, e.g. ``torch.bfloat16`` for
             fast CPU inference (the encoder and the scores stay float32; the
             given model's matcher is converted in place); None = the parameters'
-            dtype.
+            dtype. bf16 is used only where it is native
+            (:func:`sga.hardware.bf16_support`: AVX512-BF16/AMX CPUs, bf16
+            GPUs); elsewhere it is several times slower, so the matcher stays
+            float32 with a warning, unless `check_dtype` is False.
+        check_dtype: check that a bf16 `matcher_dtype` is native here.
     """
 
     def __init__(
@@ -75,9 +104,9 @@ class Aligner:
         max_dist: float | None = KNN_MAX_DIST,
         allocators: dict[str, dict[str, float] | None] | None = None,
         matcher_dtype: torch.dtype | None = None,
+        check_dtype: bool = True,
     ) -> None:
-        if matcher_dtype is not None:
-            model.matcher.to(matcher_dtype)
+        set_matcher_dtype(model, matcher_dtype, check_dtype)
         self.model = model.eval()
         self.config = config or {}
         self.k, self.max_dist = k, max_dist
@@ -161,9 +190,11 @@ class Aligner:
         ckpt_path: str | os.PathLike,
         map_location: str = "cpu",
         matcher_dtype: torch.dtype | None = None,
+        check_dtype: bool = True,
     ) -> Aligner:
         """Load a checkpoint written by `sga.fit` through :mod:`sga.checkpoint`
-        (weights_only, registry-only classes); `matcher_dtype` as in :class:`Aligner`.
+        (weights_only, registry-only classes); `matcher_dtype` and `check_dtype`
+        as in :class:`Aligner`.
 
         Raises:
             CheckpointError: (a :class:`DataError`) naming the file and field for
@@ -176,8 +207,7 @@ class Aligner:
             {"init_args": cfg}, cfg.get("data"), trusted=False, source=path
         )
         load_weights(aligner.model, state_dict(ckpt, path), path)
-        if matcher_dtype is not None:
-            aligner.model.matcher.to(matcher_dtype)
+        set_matcher_dtype(aligner.model, matcher_dtype, check_dtype)
         for key in ("train_epoch_time_s", "train_pairs_per_epoch"):
             if isinstance(cfg.get(key), int | float):
                 aligner.config[key] = cfg[key]
