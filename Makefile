@@ -22,7 +22,10 @@ $(STAMP): pyproject.toml
 	@test -x $(BIN)/python || $(PY) -m venv $(VENV) || python3 -m venv $(VENV)
 	$(BIN)/pip install -q --upgrade pip
 	$(BIN)/pip install -q "torch==2.13.0"
-	$(BIN)/pip install -q -e ".[dev]"
+	@# Spark-DSG where a wheel exists for this platform; its tests skip otherwise
+	$(BIN)/pip install -q -e ".[dev,spark-dsg]" || \
+	  { echo "spark-dsg does not install here: its tests will skip"; \
+	    $(BIN)/pip install -q -e ".[dev]"; }
 	@touch $(STAMP)
 
 install: $(STAMP)  ## create .venv and install sga with its dev tools (idempotent)

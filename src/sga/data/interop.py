@@ -160,8 +160,7 @@ def to_spark_dsg(graph: SceneGraph) -> Any:
     bounding box of the node's size at its centre, `semantic_feature` = vl (a
     column); the node id, text features and box orientation go to the node's
     metadata where the installed Spark-DSG has it. Edges become (undirected)
-    object-layer edges. Not exercised in this repository's test environment
-    (spark_dsg is not installable there): written against Spark-DSG's Python API.
+    object-layer edges. Tested against spark-dsg 1.1.3 where it installs.
     """
     dsg = _spark_dsg()
     G = dsg.DynamicSceneGraph()
@@ -239,18 +238,30 @@ def from_spark_dsg(G: Any) -> SceneGraph:
     )
 
 
+SPARK_SUFFIXES = (".sparkdsg", ".bson")  # Spark-DSG's binary formats; + .dsg.json
+
+
+def _is_spark_file(path: Path) -> bool:
+    return path.suffix in SPARK_SUFFIXES or path.name.endswith(".dsg.json")
+
+
 def read_scene_graph(path: str | os.PathLike) -> SceneGraph:
-    """Read a ScanNet-SG `topology_map.json`, or a Spark-DSG file when installed.
+    """Read a ScanNet-SG `topology_map.json`, or a Spark-DSG file when installed
+    (`.sparkdsg`, `.bson`, `.dsg.json`, or a `.json` without `object_nodes`).
+
+    Spark-DSG files are parsed by spark_dsg's own (C++) reader: the
+    checks of :mod:`sga.data.io` apply to what it returns, not to the bytes.
 
     Raises:
         DataError: naming the file when it cannot be read as either.
     """
     path = Path(path)
-    try:
-        return read_topology_map(path)
-    except DataError as e:
-        if e.field != "object_nodes":
-            raise
+    if not _is_spark_file(path):
+        try:
+            return read_topology_map(path)
+        except DataError as e:
+            if e.field != "object_nodes":
+                raise
     try:
         dsg = _spark_dsg()
     except ImportError:
@@ -260,23 +271,39 @@ def read_scene_graph(path: str | os.PathLike) -> SceneGraph:
             path=path,
             field="object_nodes",
         ) from None
+    if not path.is_file():
+        raise DataError("no such file", path=path)
     try:
         G = dsg.DynamicSceneGraph.load(str(path))
     except Exception as e:  # noqa: BLE001 (the bindings raise many kinds)
         raise DataError(
             f"neither a topology map nor a Spark-DSG graph ({e})", path=path
         ) from None
-    g = from_spark_dsg(G)
+    try:
+        g = from_spark_dsg(G)
+    except (DataError, ValueError, TypeError, AttributeError) as e:
+        raise DataError(f"Spark-DSG objects layer: {e}", path=path) from None
     g.meta["source"] = str(path)
     return g
 
 
 def write_scene_graph(graph: SceneGraph, path: str | os.PathLike) -> None:
-    """Write a topology map (`.json`) or, for other suffixes, a Spark-DSG file."""
-    if Path(path).suffix == ".json" and not str(path).endswith(".dsg.json"):
+    """Write a topology map (`.json`) or a Spark-DSG file (`.sparkdsg`, `.bson`,
+    `.dsg.json`).
+
+    Raises:
+        ValueError: another suffix.
+    """
+    path = Path(path)
+    if _is_spark_file(path):
+        to_spark_dsg(graph).save(str(path))
+    elif path.suffix == ".json":
         write_topology_map(graph, path)
     else:
-        to_spark_dsg(graph).save(str(path))
+        raise ValueError(
+            f"{path}: write .json (topology map) or a Spark-DSG "
+            f"{', '.join((*SPARK_SUFFIXES, '.dsg.json'))} file"
+        )
 
 
 # ---------------------------------------------------------------------------
