@@ -11,7 +11,7 @@ clouds, and the share of trials with the pose within 2 deg / 0.1 m; with
 `scene0000_00` and associated by IoU (:func:`sga.geometry.partial.second_scan`;
 the ground truth is that registration and association). Run:
 ``python bench/bench_partial.py [--seeds 3 --trials 20] [--ckpt CKPT] [--clouds]
-[--second-scan]``; the result file is named after the options.
+[--second-scan] [--without-vl]``; the result file is named after the options.
 """
 
 from __future__ import annotations
@@ -57,6 +57,11 @@ def main(argv: list[str] | None = None) -> int:
         "boxes) and report the refined pose",
     )
     p.add_argument(
+        "--without-vl",
+        action="store_true",
+        help="remove the visual features from both graphs (labels and boxes only)",
+    )
+    p.add_argument(
         "--second-scan",
         action="store_true",
         help="make view B from scene0000_01 (registered and associated)",
@@ -97,6 +102,8 @@ def main(argv: list[str] | None = None) -> int:
             pair = rescan_pair(
                 scan.xyz, scan.instance_ids, names, seed, trial, second=second
             )
+            if a.without_vl:
+                pair.graph0.vl = pair.graph1.vl = None
             clouds = {}
             if a.clouds:
                 clouds = {
@@ -130,8 +137,13 @@ def main(argv: list[str] | None = None) -> int:
             rec["ok"].append(float(rre <= 2.0 and rte <= 0.1))
     n = a.seeds * a.trials
     row = {
-        "matcher": "zero-shot VLM+Bert" if aligner is None else Path(a.ckpt).name,
+        "matcher": (
+            f"zero-shot {'Bert' if a.without_vl else 'VLM+Bert'}"
+            if aligner is None
+            else str(a.ckpt)
+        ),
         "views": "scene0000_00 / scene0000_01" if second else "scene0000_00 twice",
+        "features": "labels, boxes" if a.without_vl else "VL, labels, boxes",
         "trials": n,
         "raw F1": interval(rec["raw"]),
         "verified F1": interval(rec["verified"]),
