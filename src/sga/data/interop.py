@@ -256,12 +256,14 @@ def read_scene_graph(path: str | os.PathLike) -> SceneGraph:
         DataError: naming the file when it cannot be read as either.
     """
     path = Path(path)
+    not_a_map: DataError | None = None
     if not _is_spark_file(path):
         try:
             return read_topology_map(path)
         except DataError as e:
             if e.field != "object_nodes":
                 raise
+            not_a_map = e
     try:
         dsg = _spark_dsg()
     except ImportError:
@@ -276,9 +278,14 @@ def read_scene_graph(path: str | os.PathLike) -> SceneGraph:
     try:
         G = dsg.DynamicSceneGraph.load(str(path))
     except Exception as e:  # noqa: BLE001 (the bindings raise many kinds)
-        raise DataError(
-            f"neither a topology map nor a Spark-DSG graph ({e})", path=path
-        ) from None
+        if not_a_map is not None:
+            raise DataError(
+                "not a ScanNet-SG topology map (no 'object_nodes') and not a "
+                f"Spark-DSG graph either ({e})",
+                path=path,
+                field="object_nodes",
+            ) from None
+        raise DataError(f"not a Spark-DSG graph ({e})", path=path) from None
     try:
         g = from_spark_dsg(G)
     except (DataError, ValueError, TypeError, AttributeError) as e:
