@@ -22,10 +22,11 @@ $(STAMP): pyproject.toml
 	@test -x $(BIN)/python || $(PY) -m venv $(VENV) || python3 -m venv $(VENV)
 	$(BIN)/pip install -q --upgrade pip
 	$(BIN)/pip install -q "torch==2.13.0"
-	@# Spark-DSG where a wheel exists for this platform; its tests skip otherwise
-	$(BIN)/pip install -q -e ".[dev,spark-dsg]" || \
-	  { echo "spark-dsg does not install here: its tests will skip"; \
-	    $(BIN)/pip install -q -e ".[dev]"; }
+	$(BIN)/pip install -q -e ".[dev]"
+	@# optional backends where a wheel exists for this platform; their tests skip
+	@# otherwise: Spark-DSG files, KISS-Matcher registration
+	@for extra in spark-dsg kiss; do $(BIN)/pip install -q -e ".[$$extra]" || \
+	  echo "the optional extra $$extra does not install here: its tests will skip"; done
 	@touch $(STAMP)
 
 install: $(STAMP)  ## create .venv and install sga with its dev tools (idempotent)

@@ -183,3 +183,33 @@ def test_cropped_fpfh_recovers_random_motion_of_half_scan() -> None:
         src, a.xyz, ids_half, a.instance_ids, [(999, 999)], method="cropped_fpfh"
     )
     assert none.info["reason"] and np.allclose(none.transformation, np.eye(4))
+
+
+def test_kiss_matcher_recovers_random_motions_of_half_scan() -> None:
+    pytest.importorskip("kiss_matcher", reason="the optional kiss-matcher package")
+    a = _scan("scene0000_00")
+    half = a.xyz[a.xyz[:, 0] < np.median(a.xyz[:, 0])]
+    for seed in (0, 1, 2):
+        M = _rigid(seed)
+        r = register(_move(half, M), a.xyz, "kiss")
+        T_gt = np.linalg.inv(M)
+        # after ICP: as close as FPFH + RANSAC gets (bench/bench_registration.py)
+        assert rre_deg(r.transformation, T_gt) < 1.0, seed
+        assert rte_m(r.transformation, T_gt) < 0.05, seed
+        assert r.method == "kiss" and r.num_correspondences > 10
+
+
+def test_kiss_without_the_package_is_a_clear_import_error(monkeypatch) -> None:
+    import builtins
+
+    real = builtins.__import__
+
+    def no_kiss(name, *args, **kwargs):  # noqa: ANN002, ANN003
+        if name == "kiss_matcher":
+            raise ImportError("No module named 'kiss_matcher'")
+        return real(name, *args, **kwargs)
+
+    monkeypatch.setattr(builtins, "__import__", no_kiss)
+    pts = np.random.default_rng(0).random((200, 3))
+    with pytest.raises(ImportError, match="pip install kiss-matcher"):
+        register(pts, pts, "kiss")

@@ -23,13 +23,15 @@ from sga.geometry.rigid import apply
 
 VOXEL = 0.05  # metres: registration voxel
 RANSAC_MAX_ITERATION = 100_000
-METHODS = ("points", "fpfh")  # global: no correspondences
+METHODS = ("points", "fpfh", "kiss")  # global: no correspondences
+KISS_VOXEL_FACTOR = 2.0  # KISS-Matcher's voxel, relative to the registration voxel
 INSTANCE_METHODS = ("points", "fpfh", "one2one_fpfh", "cropped_fpfh")
 METHOD_LABELS = {
     "points": "Global Points",
     "fpfh": "Global FPFH",
     "one2one_fpfh": "One2One FPFH",
     "cropped_fpfh": "Cropped FPFH",
+    "kiss": "Global KISS-Matcher",
 }
 #: correspondence sources of the downstream registration: the ground truth (an
 #: upper bound) and the global methods' stand-in (they use no correspondences)
@@ -188,7 +190,10 @@ def register(
     Args:
         source_xyz: source points `[P0, 3]`.
         target_xyz: target points `[P1, 3]`.
-        method: `"fpfh"` (FPFH mutual-nearest features + RANSAC) or `"points"`
+        method: `"fpfh"` (FPFH mutual-nearest features + RANSAC), `"kiss"`
+            (KISS-Matcher, the optional package kiss-matcher: faster-PFH
+            features, graduated non-convexity; voxel `KISS_VOXEL_FACTOR` x
+            `voxel`) or `"points"`
             (RANSAC on nearest-neighbour point pairs at the initial pose, no
             features).
         voxel: downsampling voxel (metres); FPFH radius 5x, RANSAC distance 1.5x.
@@ -220,6 +225,9 @@ def register(
     if method == "fpfh":
         corr = _fpfh_correspondences(src, tgt, voxel, max_keypoints, seed)
         T = _ransac_on_correspondences(src, tgt, corr, voxel, max_iteration, confidence)
+    elif method == "kiss":
+        T, n = _kiss(source_xyz, target_xyz, KISS_VOXEL_FACTOR * voxel)
+        corr = np.zeros((n, 2), dtype=np.int64)  # counted only
     else:
         moved = o3d.geometry.PointCloud(src).transform(T0)
         corr = _nn_correspondences(moved, tgt)
@@ -232,6 +240,28 @@ def register(
     return _finish(
         src, tgt, T, method, len(corr), t0, icp, icp_threshold or voxel, icp_iterations
     )
+
+
+def _kiss(source_xyz: np.ndarray, target_xyz: np.ndarray, voxel: float):
+    """KISS-Matcher's global estimate `[4, 4]` and its final correspondence count
+    (identity and 0 when it finds no valid solution)."""
+    try:
+        import kiss_matcher
+    except ImportError as e:
+        raise ImportError(
+            "method='kiss' needs the optional package kiss-matcher "
+            f"(pip install kiss-matcher): {e}"
+        ) from None
+    matcher = kiss_matcher.KISSMatcher(kiss_matcher.KISSMatcherConfig(voxel_size=voxel))
+    sol = matcher.estimate(
+        as_points(source_xyz, "source_xyz").astype(np.float32),
+        as_points(target_xyz, "target_xyz").astype(np.float32),
+    )
+    T = np.eye(4)
+    if sol.valid:
+        T[:3, :3] = np.asarray(sol.rotation, dtype=np.float64)
+        T[:3, 3] = np.asarray(sol.translation, dtype=np.float64).reshape(3)
+    return T, len(matcher.get_final_correspondences()) if sol.valid else 0
 
 
 def _finish(
