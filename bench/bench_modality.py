@@ -108,9 +108,10 @@ def main(argv: list[str] | None = None) -> int:
                 for group in res:
                     key = "demo (dropout)" if variant == "dropout" else "demo (plain)"
                     f1.setdefault((cond, key, group), []).append(model_f1(res, group))
-                    f1.setdefault((cond, base, group), []).append(
-                        res[group][base]["f1"]
-                    )
+                    if variant == "dropout":  # the baselines once per seed
+                        f1.setdefault((cond, base, group), []).append(
+                            res[group][base]["f1"]
+                        )
     groups = sorted({g for _, _, g in f1})
     rows = []
     for cond in ("without VL", "with VL"):
@@ -123,20 +124,19 @@ def main(argv: list[str] | None = None) -> int:
                 np.mean([f1[cond, m, g] for g in groups], axis=0).tolist()
             )
             rows.append(row)
-    # the cost of dropout with VL present: plain - dropout, mean over groups
-    loss = np.mean(
-        [
-            np.subtract(
-                f1["with VL", "demo (plain)", g], f1["with VL", "demo (dropout)", g]
-            )
-            for g in groups
-        ],
-        axis=0,
-    )
+    # the cost of dropout with VL present: plain - dropout, per group and mean
+    diff = {
+        g: np.subtract(
+            f1["with VL", "demo (plain)", g], f1["with VL", "demo (dropout)", g]
+        )
+        for g in groups
+    }
+    loss = np.mean([diff[g] for g in groups], axis=0)
     rows.append(
         {
             "features": "with VL",
-            "method": "F1 loss of dropout",
+            "method": "F1 loss of dropout (plain - dropout)",
+            **{g: t_interval(diff[g].tolist()) for g in groups},
             "mean": t_interval(loss.tolist()),
         }
     )
