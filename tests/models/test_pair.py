@@ -86,13 +86,18 @@ def test_prior_needs_an_encoder_with_vl_or_text():
         PairModel(enc, LightGlue3D(dim=16, layers=1, heads=2, zero_shot_prior=True))
 
 
-def test_prior_with_every_feature_marked_present_is_the_plain_prior():
+def missing_model(matcher: type[LightGlue3D]) -> PairModel:
+    """A tiny PairModel whose encoder reads absent features (learn_missing)."""
     torch.manual_seed(0)
     enc = DGSAEncoder(
         vl_dim=8, text_dim=4, width=16, out_dim=16, heads=2, layers=1,
         learn_missing=True,
     )  # fmt: skip
-    model = PairModel(enc, Spy(dim=16, layers=1, heads=2, zero_shot_prior=True))
+    return PairModel(enc, matcher(dim=16, layers=1, heads=2, zero_shot_prior=True))
+
+
+def test_prior_with_every_feature_marked_present_is_the_plain_prior():
+    model = missing_model(Spy)
     batch, _ = pair_batch()
     with torch.no_grad():
         plain, _ = model.eval()(batch)
@@ -107,12 +112,7 @@ def test_prior_with_every_feature_marked_present_is_the_plain_prior():
 
 
 def test_prior_uses_per_node_pair_only_the_modalities_both_carry():
-    torch.manual_seed(0)
-    enc = DGSAEncoder(
-        vl_dim=8, text_dim=4, width=16, out_dim=16, heads=2, layers=1,
-        learn_missing=True,
-    )  # fmt: skip
-    model = PairModel(enc, Spy(dim=16, layers=1, heads=2, zero_shot_prior=True))
+    model = missing_model(Spy)
     batch, sides = pair_batch()
     # pair 0: node 1 of graph 0 has no VL; pair 1: graph 1 has no text at all
     vl0 = torch.ones(batch.pos0.shape[0], dtype=bool)
@@ -133,12 +133,7 @@ def test_prior_uses_per_node_pair_only_the_modalities_both_carry():
 
 
 def test_features_marked_absent_do_not_reach_the_scores():
-    torch.manual_seed(0)
-    enc = DGSAEncoder(
-        vl_dim=8, text_dim=4, width=16, out_dim=16, heads=2, layers=1,
-        learn_missing=True,
-    )  # fmt: skip
-    model = PairModel(enc, LightGlue3D(dim=16, layers=1, heads=2, zero_shot_prior=True))
+    model = missing_model(LightGlue3D)
     batch, _ = pair_batch()
     for s in "01":
         batch[f"vl_mask{s}"] = torch.zeros(batch[f"pos{s}"].shape[0], dtype=bool)
