@@ -5,12 +5,13 @@ same config with dropout off, for each seed, then evaluates every checkpoint
 with `sga.pipelines.evaluation.run_evaluation` on the synthetic test groups
 twice: with VL features removed from both graphs (against Bert CosSim, the
 text-only zero-shot baseline) and with every feature (against the plain demo).
-Allocator parameters and baseline thresholds are tuned on validation under the
-same condition, as `make demo` does (seed 0 with VL is `make demo`'s run and
-evaluation). Reported: F1 per group and model (mean over
-seeds), and the mean F1 loss of dropout with VL present, with a 95 % t-interval
-over seeds. Run: ``python bench/bench_modality.py [--seeds 0 1 2] [--runs DIR]``
-(about 8 min per seed on two cores; finished runs in --runs are reused).
+Baseline thresholds are tuned on validation under the same condition and the
+models keep their allocator values (the `paper` protocol), as `make demo` does
+(seed 0 with VL is `make demo`'s run and evaluation). Reported: F1 per group and
+model (mean over seeds), and the F1 loss of dropout with VL present, with a 95 %
+t-interval over seeds. Run: ``python bench/bench_modality.py [--seeds 0 1 2]
+[--runs DIR]`` (about 45 min per seed on this 2-core Xeon; finished runs and
+evaluations in --runs are reused).
 """
 
 from __future__ import annotations

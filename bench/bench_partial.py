@@ -167,6 +167,7 @@ def main(argv: list[str] | None = None) -> int:
         for tag, on in (
             ("second_scan", a.second_scan),
             ("ckpt", a.ckpt),
+            ("novl", a.without_vl),
             ("clouds", a.clouds),
         )
         if on

@@ -16,7 +16,7 @@ from pathlib import Path
 HERE = Path(__file__).resolve().parent
 ROOT = HERE.parent
 # scripts that train models: run only when named (`python bench/run_all.py modality`)
-OPT_IN = {"bench_modality.py": "trains 6 demo models, about 25 min per seed pair"}
+OPT_IN = {"bench_modality.py": "trains two demo models per seed, ~45 min per seed"}
 
 
 def fmt(v: object) -> str:

@@ -26,13 +26,17 @@ def bf16_support(device: torch.device | str = "cpu") -> tuple[bool, str]:
     """Whether bf16 matrix products are native on `device`, and why.
 
     On CPU bf16 pays off only with AVX512-BF16 or AMX (measured: 2-4x faster
-    with AMX, 5x slower without on an AMD EPYC); on CUDA, where the GPU
-    supports it.
+    with AMX, 5x slower without on an AMD EPYC); on CUDA, from compute
+    capability 8.0 (Ampere) on, below which torch only emulates it.
     """
     device = torch.device(device)
     if device.type == "cuda":
-        ok = torch.cuda.is_available() and torch.cuda.is_bf16_supported()
-        return ok, "CUDA bf16" if ok else "this GPU has no bf16 support"
+        if not torch.cuda.is_available():
+            return False, "CUDA device (none available)"
+        major, _ = torch.cuda.get_device_capability(device)
+        ok = major >= 8  # Ampere and later: native bf16 tensor cores
+        name = torch.cuda.get_device_name(device)
+        return ok, f"GPU {name}" + ("" if ok else " (bf16 only emulated before sm_80)")
     found = sorted(cpu_flags() & set(BF16_CPU_FLAGS))
     if found:
         return True, f"CPU with {', '.join(found)}"

@@ -7,7 +7,7 @@ import pytest
 import torch
 
 from sga.data.errors import DataError
-from sga.data.interop import to_graph_pair
+from sga.data.interop import graphs_from_pair, to_graph_pair
 from sga.data.pair import (
     GraphPair,
     check_modality_probs,
@@ -105,3 +105,8 @@ def test_graph_pair_of_a_graph_without_visual_features(absent):
         to_graph_pair(graph(3, None), graph(4, None))
     full = to_graph_pair(graph(3, 6), graph(4, 6, 1))
     assert "vl_mask0" not in full and "vl_mask1" not in full
+
+
+def test_a_graph_without_visual_features_comes_back_without_them():
+    g0, g1, _ = graphs_from_pair(to_graph_pair(graph(3, None), graph(4, 6, 1)))
+    assert g0.vl is None and g1.vl.shape == (4, 6) and g0.text is not None

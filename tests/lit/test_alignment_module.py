@@ -188,5 +188,27 @@ def test_modality_dropout_needs_learn_missing_and_trains_the_missing_vectors(
     assert torch.isfinite(loss)
     loss.backward()
     assert enc.missing_vl.grad.abs().sum() > 0  # the stand-in took part
-    assert enc.missing_text.grad is None  # text was never dropped
+    # text was never dropped: its stand-in took part (DDP needs every parameter
+    # used) but got no gradient
+    assert enc.missing_text.grad is not None and not enc.missing_text.grad.any()
     assert not batch.vl_mask0.any() and not batch.vl_mask1.any()
+
+
+def test_init_from_a_model_trained_without_dropout(tiny_checkpoint):
+    ckpt = tiny_checkpoint()  # DGSA heads 2, 1 layer, width 32; no learn_missing
+    kw = {"heads": 2, "layers": 1, "width": 32, "out_dim": 32}
+    m = AlignmentModule(
+        DGSAEncoder(**kw, learn_missing=True),
+        LightGlue3D(dim=32, layers=1, heads=2),
+        AssignmentNLLLoss(),
+        init_from=str(ckpt),
+        modality_dropout={"vl": 0.3},
+    )
+    assert m.model.encoder.missing_vl is not None
+    with pytest.raises(ValueError, match="missing"):
+        AlignmentModule(
+            DGSAEncoder(**kw, learn_missing=True),
+            LightGlue3D(dim=32, layers=2, heads=2),  # a layer the checkpoint lacks
+            AssignmentNLLLoss(),
+            init_from=str(ckpt),
+        )

@@ -154,7 +154,12 @@ def test_absent_features_take_the_learned_missing_vector(cls):
     torch.testing.assert_close(
         enc(pos, ei, **f, vl_mask=~torch.zeros_like(absent)), enc(pos, ei, **f)
     )
-    # text works the same way; gradients reach the missing vectors
+    # text works the same way; gradients reach the missing vectors, and they
+    # take part even where nothing is missing (DDP: every parameter used)
+    enc.train()
+    enc(pos, ei, **f).sum().backward()
+    assert enc.missing_vl.grad is not None and not enc.missing_vl.grad.any()
+    enc.zero_grad()
     enc.train()
     enc(pos, ei, **f, vl_mask=~absent, text_mask=~absent).sum().backward()
     for p in (enc.missing_vl, enc.missing_text):

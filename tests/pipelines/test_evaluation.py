@@ -223,3 +223,12 @@ def test_paper_protocol_keeps_the_checkpoints_allocators_tuned_tunes_them(tiny_c
         "mnn": {"threshold": 0.1},
         "mcf": DEFAULT_PARAMS["mcf"],
     }
+
+
+def test_tuned_protocol_needs_trials():
+    from sga.pipelines.evaluation import run_evaluation
+
+    with pytest.raises(ValueError, match="tune_trials"):
+        run_evaluation([], protocol="tuned", tune_trials=0)
+    with pytest.raises(ValueError, match="protocol"):
+        run_evaluation([], protocol="best")

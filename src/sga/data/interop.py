@@ -238,7 +238,7 @@ def from_spark_dsg(G: Any) -> SceneGraph:
     )
 
 
-SPARK_SUFFIXES = (".sparkdsg", ".bson")  # Spark-DSG's binary formats; + .dsg.json
+SPARK_SUFFIXES = (".sparkdsg", ".bson")  # Spark-DSG's own suffixes; + .dsg.json
 
 
 def _is_spark_file(path: Path) -> bool:
@@ -288,7 +288,10 @@ def read_scene_graph(path: str | os.PathLike) -> SceneGraph:
         raise DataError(f"not a Spark-DSG graph ({e})", path=path) from None
     try:
         g = from_spark_dsg(G)
-    except (DataError, ValueError, TypeError, AttributeError) as e:
+    except (
+        DataError, ValueError, TypeError, AttributeError, KeyError, IndexError,
+        RuntimeError,
+    ) as e:  # fmt: skip
         raise DataError(f"Spark-DSG objects layer: {e}", path=path) from None
     g.meta["source"] = str(path)
     return g
@@ -421,6 +424,17 @@ def to_graph_pair(
     )
 
 
+def _present(pair: Any, name: str, side: str) -> torch.Tensor | None:
+    """A side's features of a modality, None where it has none (absent or all
+    masked as missing: :func:`to_graph_pair`)."""
+    if f"{name}{side}" not in pair:
+        return None
+    mask = pair.get(f"{name}_mask{side}")
+    if mask is not None and not bool(mask.any()):
+        return None
+    return pair[f"{name}{side}"]
+
+
 def graphs_from_pair(pair: Any) -> tuple[SceneGraph, SceneGraph, torch.Tensor]:
     """(graph0, graph1, matches0 `[M]`) of one :class:`~sga.data.pair.GraphPair`.
 
@@ -435,8 +449,8 @@ def graphs_from_pair(pair: Any) -> tuple[SceneGraph, SceneGraph, torch.Tensor]:
                 ids=[str(i) for i in range(n)],
                 names=[""] * n,
                 pos=pos,
-                vl=pair[f"vl{s}"] if f"vl{s}" in pair else None,
-                text=pair[f"text{s}"] if f"text{s}" in pair else None,
+                vl=_present(pair, "vl", s),
+                text=_present(pair, "text", s),
                 size=pair[f"size{s}"] if f"size{s}" in pair else None,
                 edge_index=pair[f"edge_index{s}"] if f"edge_index{s}" in pair else None,
                 meta={

@@ -117,7 +117,16 @@ class AlignmentModule(CheckedLoad, L.LightningModule):
             del self.hparams[key]
         self.model = PairModel(encoder, matcher)
         if init_from is not None:  # e.g. fine-tune an F2S model on S2S
-            self.model.load_state_dict(load_prefixed_state(init_from, ("model.",)))
+            state = load_prefixed_state(init_from, ("model.",))
+            result = self.model.load_state_dict(state, strict=False)
+            # only the learned stand-ins of absent features may be new (a model
+            # trained without modality dropout, fine-tuned with it)
+            new = [k for k in result.missing_keys if ".missing_" not in k]
+            if new or result.unexpected_keys:
+                raise ValueError(
+                    f"init_from {init_from}: missing {new}, unexpected "
+                    f"{result.unexpected_keys}"
+                )
         self.modality_dropout = check_modality_probs(modality_dropout or {})
         for name in self.modality_dropout:
             if not getattr(encoder, f"use_{name}", False):

@@ -101,14 +101,23 @@ class NodeEncoder(nn.Module):
                 raise ValueError(f"{name} has width {t.shape[-1]}, expected {dim}")
             if name == "size":
                 t = self.size_ffn(t)
+                parts.append(t)
+                continue
+            missing = getattr(self, f"missing_{name}")
+            if missing is not None:
+                # always through torch.where, so that the stand-in takes part in
+                # every step (DDP needs every parameter used)
+                keep = (
+                    torch.ones(t.shape[0], dtype=torch.bool, device=t.device)
+                    if mask is None
+                    else mask.bool()
+                )
+                t = torch.where(keep.unsqueeze(-1), t, missing.to(t.dtype))
             elif mask is not None and not bool(mask.all()):
-                missing = getattr(self, f"missing_{name}")
-                if missing is None:
-                    raise ValueError(
-                        f"{type(self).__name__} got nodes without {name} features"
-                        " but was built without learn_missing"
-                    )
-                t = torch.where(mask.bool().unsqueeze(-1), t, missing.to(t.dtype))
+                raise ValueError(
+                    f"{type(self).__name__} got nodes without {name} features"
+                    " but was built without learn_missing"
+                )
             parts.append(t)
         return self.input_proj(torch.cat(parts, dim=-1))
 

@@ -440,9 +440,11 @@ def _checkpoint_candidates(
 ) -> tuple[SceneGraph, SceneGraph, _Candidates]:
     """The aligner's allocator matches plus each row's `topk` probabilities."""
     vl_dim, text_dim = aligner.dims
-    learn_missing = bool(getattr(aligner.model.encoder, "learn_missing", False))
-    for g, name in ((graph0, "graph A"), (graph1, "graph B")):
-        _check_vl(g, vl_dim, name, learn_missing)
+    enc = aligner.model.encoder
+    learn_missing = bool(getattr(enc, "learn_missing", False))
+    if "vl" in getattr(enc, "modalities", ("vl",)):
+        for g, name in ((graph0, "graph A"), (graph1, "graph B")):
+            _check_vl(g, vl_dim, name, learn_missing)
     graph0 = with_text_dim(graph0, text_dim, "graph A", notes)
     graph1 = with_text_dim(graph1, text_dim, "graph B", notes)
     out = aligner.match(graph0, graph1, allocator=allocator)

@@ -65,7 +65,7 @@ def set_matcher_dtype(
         ok, why = bf16_support(torch.device("cpu") if param is None else param.device)
         if not ok:
             warnings.warn(
-                f"bf16 is not native on this {why}: it would be several times"
+                f"bf16 is not native here ({why}): it would be several times"
                 " slower, so the matcher stays float32",
                 stacklevel=3,
             )
@@ -247,8 +247,11 @@ class Aligner:
         """
         vl_dim, text_dim = self.dims
         learn_missing = bool(getattr(self.model.encoder, "learn_missing", False))
+        used = getattr(self.model.encoder, "modalities", ("vl", "text"))
         for name, g in (("graph0", graph0), ("graph1", graph1)):
             for field, dim in (("vl", vl_dim), ("text", text_dim)):
+                if field not in used:
+                    continue  # the encoder does not read it (feature ablation)
                 x = getattr(g, field)
                 if not g.has(field):
                     if learn_missing:

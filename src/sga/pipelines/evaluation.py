@@ -212,12 +212,13 @@ def evaluate_loader(methods: dict[str, Method], loader: Any) -> dict[str, dict]:
 
 
 def tune_threshold(
-    name: str, dense: list[dict], n_trials: int, study_dir: Path
+    name: str, dense: list[dict], n_trials: int, study_dir: Path, tag: str = ""
 ) -> float:
     """Optuna search of a baseline's threshold for F1 on validation `dense`
-    batches (outputs of :func:`sga.data.pair.dense_batch`; saved study)."""
+    batches (outputs of :func:`sga.data.pair.dense_batch`; saved study
+    `baseline-<name><tag>`)."""
 
-    study = _study(study_dir, f"baseline-{name}")
+    study = _study(study_dir, f"baseline-{name}{tag}")
 
     def objective(trial: Any) -> float:
         thr = trial.suggest_float("threshold", 0.0, 1.0)
@@ -304,6 +305,8 @@ def run_evaluation(
 
     if protocol not in PROTOCOLS:
         raise ValueError(f"protocol must be one of {PROTOCOLS}, got {protocol!r}")
+    if protocol == "tuned" and tune_trials <= 0:
+        raise ValueError("protocol 'tuned' needs tune_trials > 0")
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     dm = ScanNetSGDataModule(
@@ -316,13 +319,15 @@ def run_evaluation(
     dm.setup("test")
     thresholds = {}
     skipped = [b for b in baselines if set(BASELINE_MODALITIES[b]) & set(without)]
+    # studies of another condition are not reused (the studies' names say which)
+    tag = "".join(f"-without-{m}" for m in sorted(without))
     baselines = [b for b in baselines if b not in skipped]
     val_loaders = [_Without(x, without) for x in dm.val_dataloader()]
     val_batches = _chain(val_loaders) if tune_trials > 0 else []
     val_dense = [dense_batch(b) for b in val_batches]
     for b in baselines:
         thresholds[b] = (
-            tune_threshold(b, val_dense, tune_trials, out / "studies")
+            tune_threshold(b, val_dense, tune_trials, out / "studies", tag)
             if tune_trials > 0
             else default_threshold(b)
         )
@@ -349,7 +354,7 @@ def run_evaluation(
                 allocators,
                 tune_trials,
                 out / "studies",
-                name,
+                name + tag,
                 defaults,
             )
         else:
