@@ -74,7 +74,8 @@ def main(argv: list[str]) -> int:
         "# Benchmarks",
         "",
         "Written by `make bench` (`python bench/run_all.py`) from "
-        "`bench/results/*.json`; every number is the median of repeated runs.",
+        "`bench/results/*.json`; timings are medians of repeated runs, quality numbers "
+        "say their trials and seeds.",
         "",
     ] + [render(d) for d in docs]
     (ROOT / "BENCHMARKS.md").write_text("\n".join(text))
