@@ -205,7 +205,7 @@ def test_init_from_a_model_trained_without_dropout(tiny_checkpoint):
         modality_dropout={"vl": 0.3},
     )
     assert m.model.encoder.missing_vl is not None
-    with pytest.raises(ValueError, match="missing"):
+    with pytest.raises(RuntimeError, match="missing"):
         AlignmentModule(
             DGSAEncoder(**kw, learn_missing=True),
             LightGlue3D(dim=32, layers=2, heads=2),  # a layer the checkpoint lacks

@@ -88,8 +88,9 @@ class AlignmentModule(CheckedLoad, L.LightningModule):
             Stored in checkpoints: :class:`~sga.pipelines.aligner.Aligner` uses
             them as its defaults.
         init_from: path of a trained AlignmentModule checkpoint whose weights
-            (`model.*`, strict) start this model, read with weights_only=True
-            (fine-tuning; `--ckpt_path` instead resumes a run).
+            (`model.*`, strict but for the stand-ins of ``learn_missing``, which
+            a model trained without it lacks) start this model, read with
+            weights_only=True (fine-tuning; `--ckpt_path` instead resumes a run).
         modality_dropout: `{modality: probability}` of dropping the VL (`vl`) or
             the text (`text`) features of both graphs of a training pair (at most
             one per pair; :func:`sga.data.pair.drop_modalities`), e.g.
@@ -122,8 +123,8 @@ class AlignmentModule(CheckedLoad, L.LightningModule):
             # only the learned stand-ins of absent features may be new (a model
             # trained without modality dropout, fine-tuned with it)
             new = [k for k in result.missing_keys if ".missing_" not in k]
-            if new or result.unexpected_keys:
-                raise ValueError(
+            if new or result.unexpected_keys:  # as a strict load_state_dict does
+                raise RuntimeError(
                     f"init_from {init_from}: missing {new}, unexpected "
                     f"{result.unexpected_keys}"
                 )
