@@ -12,7 +12,7 @@ import argparse
 import sys
 
 from sga.data.errors import DataError
-from sga.data.pair import MODALITIES
+from sga.data.scene_graph import MODALITIES
 from sga.pipelines.evaluation import BASELINES, PROTOCOLS, run_evaluation
 
 

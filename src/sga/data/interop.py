@@ -27,8 +27,14 @@ import torch
 
 from sga.data.errors import DataError
 from sga.data.io import read_topology_map, write_topology_map
-from sga.data.pair import MODALITIES, GraphPair
-from sga.data.scene_graph import KNN_K, KNN_MAX_DIST, SceneGraph, knn_edges
+from sga.data.pair import GraphPair
+from sga.data.scene_graph import (
+    KNN_K,
+    KNN_MAX_DIST,
+    MODALITIES,
+    SceneGraph,
+    knn_edges,
+)
 
 FEATURES = ("pos", "size", "rot", "vl", "text")
 

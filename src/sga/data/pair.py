@@ -7,8 +7,9 @@ from typing import Any
 import torch
 from torch_geometric.data import Batch, Data
 
+from sga.data.scene_graph import MODALITIES
+
 TASKS = ("f2s", "s2s")
-MODALITIES = ("vl", "text")  # node features a graph may lack (the box size it has)
 GROUPS = ("self", "cross", "open_vocab", "subscan")
 FOLLOW_BATCH = ["pos0", "pos1"]
 
@@ -64,6 +65,11 @@ def collate(pairs: list[GraphPair]) -> Batch:
     return Batch.from_data_list(pairs, follow_batch=FOLLOW_BATCH)
 
 
+def _check_modality(name: str) -> None:
+    if name not in MODALITIES:
+        raise ValueError(f"unknown modality {name!r}; expected one of {MODALITIES}")
+
+
 def remove_modalities(batch: Batch, names: tuple[str, ...] | list[str]) -> Batch:
     """Mark modalities `names` absent in both graphs of every pair (in place).
 
@@ -71,8 +77,7 @@ def remove_modalities(batch: Batch, names: tuple[str, ...] | list[str]) -> Batch
     so that nothing of them can reach a model or a baseline.
     """
     for name in names:
-        if name not in MODALITIES:
-            raise ValueError(f"unknown modality {name!r}; expected one of {MODALITIES}")
+        _check_modality(name)
         for side in "01":
             x = batch[f"{name}{side}"]
             batch[f"{name}{side}"] = torch.zeros_like(x)
@@ -86,8 +91,7 @@ def check_modality_probs(probs: dict[str, float]) -> dict[str, float]:
     """Validated modality dropout probabilities (see :func:`drop_modalities`)."""
     out = {}
     for name, p in probs.items():
-        if name not in MODALITIES:
-            raise ValueError(f"unknown modality {name!r}; expected one of {MODALITIES}")
+        _check_modality(name)
         if not 0.0 <= float(p) <= 1.0:
             raise ValueError(f"dropout probability of {name} must be in [0, 1]")
         out[name] = float(p)

@@ -10,6 +10,8 @@ import torch
 
 from sga.data.errors import DataError
 
+MODALITIES = ("vl", "text")  # node features a graph may lack (the box size it has)
+
 # kNN edges of every graph sga builds (the paper's default graph construction)
 KNN_K = 4  # neighbours per node
 KNN_MAX_DIST = 3.0  # longest edge in metres
@@ -277,3 +279,10 @@ def quat_multiply(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
         ],
         dim=-1,
     )
+
+
+def shared_modalities(
+    graph0: SceneGraph, graph1: SceneGraph, among: Sequence[str] = MODALITIES
+) -> list[str]:
+    """The feature modalities of `among` both graphs carry (:meth:`SceneGraph.has`)."""
+    return [m for m in among if graph0.has(m) and graph1.has(m)]

@@ -130,9 +130,9 @@ class AlignmentModule(CheckedLoad, L.LightningModule):
                 )
         self.modality_dropout = check_modality_probs(modality_dropout or {})
         for name in self.modality_dropout:
-            if not getattr(encoder, f"use_{name}", False):
+            if name not in self.model.modalities:
                 raise ValueError(f"modality_dropout drops {name}: the encoder has none")
-            if not getattr(encoder, "learn_missing", False):
+            if not self.model.learn_missing:
                 raise ValueError("modality_dropout needs an encoder with learn_missing")
         self.loss = loss
         self.optimizer_factory = optimizer

@@ -5,7 +5,8 @@ from __future__ import annotations
 from torch import Tensor, nn
 from torch_geometric.data import Batch
 
-from sga.data.pair import MODALITIES, dense_batch, to_dense
+from sga.data.pair import dense_batch, to_dense
+from sga.data.scene_graph import MODALITIES
 from sga.models.baselines import cosine_matrix, normalized_concat
 
 
@@ -89,6 +90,16 @@ class PairModel(nn.Module):
         ):
             raise ValueError("the zero-shot prior needs an encoder using VL or text")
 
+    @property
+    def modalities(self) -> tuple[str, ...]:
+        """The optional feature modalities (of vl, text) the encoder reads."""
+        return tuple(getattr(self.encoder, "modalities", MODALITIES))
+
+    @property
+    def learn_missing(self) -> bool:
+        """Whether the encoder reads absent features as such (``learn_missing``)."""
+        return bool(getattr(self.encoder, "learn_missing", False))
+
     def forward(self, batch: Batch) -> tuple[dict[str, Tensor], dict[str, Tensor]]:
         """Returns the matcher output (`log_assignment [B, M+1, N+1]`, ...) and the
         dense batch (`pos0 [B, M, 3]`, `mask0 [B, M]`, `matches0 [B, M]`, ...)."""
@@ -118,7 +129,7 @@ class PairModel(nn.Module):
                         if masks[m] is None
                         else to_dense(masks[m].bool(), index, ptr, fill=False)[0],
                     )
-                    for m in getattr(self.encoder, "modalities", MODALITIES)
+                    for m in self.modalities
                     if batch.get(f"{m}{side}") is not None
                 ]
             elif prior:

@@ -41,8 +41,7 @@ import torch
 
 from sga.data.errors import DataError
 from sga.data.io import read_json
-from sga.data.pair import MODALITIES
-from sga.data.scene_graph import SceneGraph
+from sga.data.scene_graph import SceneGraph, shared_modalities
 from sga.data.text import TEXT_DIM, embed_texts
 from sga.geometry.clouds import CloudPose, assign_to_nodes, refine_pose
 from sga.geometry.labels import STRUCTURE_LABELS
@@ -170,11 +169,6 @@ def _check_vl(
             path=_source(graph, name),
             field="visual_embedding",
         )
-
-
-def shared_modalities(graph0: SceneGraph, graph1: SceneGraph) -> list[str]:
-    """The feature modalities (of vl, text) both graphs carry."""
-    return [m for m in MODALITIES if graph0.has(m) and graph1.has(m)]
 
 
 def zero_shot_similarity(graph0: SceneGraph, graph1: SceneGraph) -> torch.Tensor:
@@ -440,11 +434,9 @@ def _checkpoint_candidates(
 ) -> tuple[SceneGraph, SceneGraph, _Candidates]:
     """The aligner's allocator matches plus each row's `topk` probabilities."""
     vl_dim, text_dim = aligner.dims
-    enc = aligner.model.encoder
-    learn_missing = bool(getattr(enc, "learn_missing", False))
-    if "vl" in getattr(enc, "modalities", ("vl",)):
+    if "vl" in aligner.model.modalities:
         for g, name in ((graph0, "graph A"), (graph1, "graph B")):
-            _check_vl(g, vl_dim, name, learn_missing)
+            _check_vl(g, vl_dim, name, aligner.model.learn_missing)
     graph0 = with_text_dim(graph0, text_dim, "graph A", notes)
     graph1 = with_text_dim(graph1, text_dim, "graph B", notes)
     out = aligner.match(graph0, graph1, allocator=allocator)

@@ -28,7 +28,12 @@ from sga.config import resolve_config
 from sga.data.errors import DataError
 from sga.data.interop import to_graph_pair
 from sga.data.pair import GraphPair, collate
-from sga.data.scene_graph import KNN_K, KNN_MAX_DIST, SceneGraph
+from sga.data.scene_graph import (
+    KNN_K,
+    KNN_MAX_DIST,
+    SceneGraph,
+    shared_modalities,
+)
 from sga.hardware import bf16_support
 from sga.models.pair import PairModel
 
@@ -228,12 +233,7 @@ class Aligner:
     def modalities(self, graph0: SceneGraph, graph1: SceneGraph) -> list[str]:
         """The feature modalities the model reads in both graphs (of vl, text;
         the box size is always read when the encoder uses it)."""
-        enc = self.model.encoder
-        return [
-            m
-            for m in getattr(enc, "modalities", ("vl", "text"))
-            if graph0.has(m) and graph1.has(m)
-        ]
+        return shared_modalities(graph0, graph1, self.model.modalities)
 
     def pair(self, graph0: SceneGraph, graph1: SceneGraph) -> GraphPair:
         """The GraphPair the model sees for two graphs (kNN edges built here).
@@ -246,15 +246,13 @@ class Aligner:
                 cannot read as absent.
         """
         vl_dim, text_dim = self.dims
-        learn_missing = bool(getattr(self.model.encoder, "learn_missing", False))
-        used = getattr(self.model.encoder, "modalities", ("vl", "text"))
         for name, g in (("graph0", graph0), ("graph1", graph1)):
             for field, dim in (("vl", vl_dim), ("text", text_dim)):
-                if field not in used:
+                if field not in self.model.modalities:
                     continue  # the encoder does not read it (feature ablation)
                 x = getattr(g, field)
                 if not g.has(field):
-                    if learn_missing:
+                    if self.model.learn_missing:
                         continue
                     raise DataError(
                         f"{name} has no {field} features and this checkpoint was"

@@ -339,8 +339,8 @@ def run_evaluation(
     for ckpt in ckpts:
         aligner, info = load_checkpoint(ckpt)
         name = info["name"]
-        unread = set(without) & set(getattr(aligner.model.encoder, "modalities", ()))
-        if unread and not getattr(aligner.model.encoder, "learn_missing", False):
+        unread = set(without) & set(aligner.model.modalities)
+        if unread and not aligner.model.learn_missing:
             raise DataError(
                 f"trained without modality dropout: cannot be evaluated without "
                 f"{', '.join(sorted(unread))} (train with modality_dropout)",
