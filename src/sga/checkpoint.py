@@ -33,6 +33,7 @@ from torch import Tensor, nn
 from sga.config import (
     CHECKPOINT_CLASS_PATHS,
     CHECKPOINT_INSTANTIATORS,
+    MODEL_COMPONENTS,
     ConfigError,
     component_spec,
     instantiate,
@@ -44,7 +45,10 @@ from sga.data.errors import DataError
 # 2: `sga_format_version` stamped by the LightningModules' on_save_checkpoint
 # 3: `sga_model_config.allocators` ({name: params}) replaces `mnn_threshold`
 #    (an older reader would silently take its default MNN threshold)
-FORMAT_VERSION = 3
+# 4: LightGlue3D's default dustbins became LightGlue's matchability; a stored
+#    LightGlue3D config of format <= 3 without `dustbins` is read as
+#    `dustbins: complement`, the form it was trained with (:func:`migrate`)
+FORMAT_VERSION = 4
 FORMAT_KEY = "sga_format_version"
 CONFIG_KEYS = (
     "sga_model_config",
@@ -132,11 +136,42 @@ def read_checkpoint(
             path=p,
             field=FORMAT_KEY,
         )
-    ckpt[FORMAT_KEY] = version  # format 1 holds the same fields: nothing to migrate
+    ckpt[FORMAT_KEY] = version
     for key in CONFIG_KEYS:
         if key in ckpt:
             check_class_paths(ckpt[key], p, key)
+    migrate(ckpt, version)
     return ckpt
+
+
+_LIGHTGLUE3D = {s for s, (_, name) in MODEL_COMPONENTS.items() if name == "LightGlue3D"}
+
+
+def migrate(ckpt: dict[str, Any], version: int) -> None:
+    """Bring the stored configs of a format-`version` checkpoint to this format.
+
+    Format 1 holds the same fields as 2; 2 -> 3 is read by the loaders (the old
+    `mnn_threshold`); below 4, every LightGlue3D spec without ``dustbins`` gets
+    ``dustbins: complement`` (the default then), so the model is rebuilt as it
+    was trained. Edits `ckpt` in place.
+    """
+    if version >= 4:
+        return
+
+    def walk(value: Any) -> None:
+        if isinstance(value, dict):
+            if value.get("class_path") in _LIGHTGLUE3D:
+                args = value.setdefault("init_args", {})
+                if isinstance(args, dict):
+                    args.setdefault("dustbins", "complement")
+            for v in value.values():
+                walk(v)
+        elif isinstance(value, list | tuple):
+            for v in value:
+                walk(v)
+
+    for key in CONFIG_KEYS:
+        walk(ckpt.get(key))
 
 
 def model_config(ckpt: Mapping[str, Any], key: str, path: str) -> dict[str, Any]:

@@ -120,6 +120,9 @@ def test_loss_drops_on_toy_batch(kind):
         matcher, loss_fn = CosineMatcher(32), InfoNCELoss()
     else:
         matcher, loss_fn = LightGlue3D(32, layers=2, heads=2), AssignmentNLLLoss()
-    losses = run(encoder(), matcher, loss_fn, data, steps=40, lr=3e-3)
+    # LightGlue's dustbins need the matchability head to learn which nodes are
+    # unmatched (z -> -inf), not only a low interior mass: slower on this toy
+    steps = 40 if kind == "cosine" else 80
+    losses = run(encoder(), matcher, loss_fn, data, steps=steps, lr=3e-3)
     assert all(map(lambda v: v == v, losses))  # no NaN
     assert losses[-1] < 0.1 * losses[0], losses

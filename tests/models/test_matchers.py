@@ -21,7 +21,8 @@ def make(kind: str) -> torch.nn.Module:
     torch.manual_seed(0)
     if kind == "cosine":
         return CosineMatcher(D).double().eval()
-    return LightGlue3D(D, layers=3, heads=2).double().eval()
+    dustbins = "complement" if kind == "lightglue_complement" else "matchability"
+    return LightGlue3D(D, layers=3, heads=2, dustbins=dustbins).double().eval()
 
 
 def batch(b=3, m=5, n=7, seed=0):
@@ -36,20 +37,20 @@ def batch(b=3, m=5, n=7, seed=0):
     return d0, d1, p0, p1, mask0, mask1
 
 
-KINDS = ["cosine", "lightglue"]
+KINDS = ["cosine", "lightglue", "lightglue_complement"]
 
 
-def check_contract(la, mask0, mask1, atol=1e-9):
-    """Row/column sums of real rows/columns are 1; padding is log 0."""
+def check_contract(la, mask0, mask1, atol=1e-9, exact=True):
+    """Row/column sums of real rows/columns are 1 (`exact`) or at most 1
+    (LightGlue's matchability dustbins); padding is log 0."""
     p = la.exp()
     rows = p[:, :-1, :].sum(-1)  # [B, M] over N+1
     cols = p[:, :, :-1].sum(-2)  # [B, N] over M+1
-    torch.testing.assert_close(
-        rows[mask0], torch.ones_like(rows[mask0]), atol=atol, rtol=0
-    )
-    torch.testing.assert_close(
-        cols[mask1], torch.ones_like(cols[mask1]), atol=atol, rtol=0
-    )
+    for sums in (rows[mask0], cols[mask1]):
+        if exact:
+            torch.testing.assert_close(sums, torch.ones_like(sums), atol=atol, rtol=0)
+        else:
+            assert (sums <= 1 + atol).all()
     assert (la[:, :-1, :][~mask0] == LOG_ZERO).all()
     assert (la[:, :, :-1].transpose(1, 2)[~mask1] == LOG_ZERO).all()
     assert (la[:, -1, -1] == LOG_ZERO).all()
@@ -57,11 +58,11 @@ def check_contract(la, mask0, mask1, atol=1e-9):
 
 
 @pytest.mark.parametrize("kind", KINDS)
-def test_rows_and_columns_sum_to_one(kind):
+def test_assignment_contract(kind):
     d0, d1, p0, p1, mask0, mask1 = batch()
     out = make(kind)(d0, d1, p0, p1, mask0, mask1)
     assert out["log_assignment"].shape == (3, 6, 8)
-    check_contract(out["log_assignment"], mask0, mask1)
+    check_contract(out["log_assignment"], mask0, mask1, exact=kind != "lightglue")
     assert (out["matchability0"][~mask0] == 0).all()
     assert (out["matchability1"][~mask1] == 0).all()
 
@@ -101,9 +102,12 @@ def test_empty_and_one_node_graphs(kind, m, n):
         torch.ones(2, m, dtype=torch.bool),
         torch.ones(2, n, dtype=torch.bool),
     )
-    check_contract(la, mask0, mask1)
-    if m and not n:  # nothing to match: every row goes to the dustbin
+    check_contract(la, mask0, mask1, exact=kind != "lightglue")
+    if m and not n and kind != "lightglue":  # nothing to match: all in the dustbin
         torch.testing.assert_close(la[:, :-1, -1], torch.zeros(2, m, dtype=la.dtype))
+    elif m and not n:  # LightGlue's dustbin is the node's own "unmatchable" score
+        z0 = torch.logit(out["matchability0"].detach())
+        torch.testing.assert_close(la[:, :-1, -1], F.logsigmoid(-z0))
     loss = la.clamp(min=-50).sum()
     for t in out.get("log_assignment_layers", []):
         loss = loss + t.clamp(min=-50).sum()
@@ -150,7 +154,7 @@ def test_lightglue3d_layers_and_adaptive_depth():
         deep["log_assignment_layers"][-1], base["log_assignment"]
     )
     for la in deep["log_assignment_layers"]:
-        check_contract(la, mask0, mask1)
+        check_contract(la, mask0, mask1, exact=False)
     model.adaptive_depth, model.depth_confidence = True, 1.0  # can never stop
     same = model(d0, d1, p0, p1, mask0, mask1)
     assert same["stop_layer"] == 3
@@ -168,27 +172,76 @@ def test_lightglue3d_layers_and_adaptive_depth():
     assert tr["stop_layer"] == 3 and tr["confidence_loss"].shape == (3,)
 
 
-def test_sigmoid_double_softmax_interior_is_lightglue():
+def lightglue_dense(sim, z0, z1, mask0, mask1):
+    """LightGlue's `sigmoid_log_double_softmax`, entry by entry over the real
+    nodes of each pair (float64; padded entries log 0)."""
+    b, m, n = sim.shape
+    out = torch.full((b, m + 1, n + 1), LOG_ZERO, dtype=torch.float64)
+    for k in range(b):
+        rows = [i for i in range(m) if mask0[k, i]]
+        cols = [j for j in range(n) if mask1[k, j]]
+        for i in rows:
+            for j in cols:
+                row = torch.stack([sim[k, i, c] for c in cols])
+                col = torch.stack([sim[k, r, j] for r in rows])
+                out[k, i, j] = (
+                    sim[k, i, j]
+                    - torch.logsumexp(row, 0)
+                    + sim[k, i, j]
+                    - torch.logsumexp(col, 0)
+                    + F.logsigmoid(z0[k, i])
+                    + F.logsigmoid(z1[k, j])
+                )
+            out[k, i, n] = F.logsigmoid(-z0[k, i])
+        for j in cols:
+            out[k, m, j] = F.logsigmoid(-z1[k, j])
+    return out
+
+
+def test_sigmoid_double_softmax_is_lightglue():
+    """Default dustbins: LightGlue's formula exactly; complement: same interior,
+    dustbins that hold LightGlue's mass plus the deficit (never less)."""
     gen = torch.Generator().manual_seed(0)
-    sim = torch.randn(2, 4, 6, generator=gen, dtype=torch.float64) * 3
-    z0 = torch.randn(2, 4, generator=gen, dtype=torch.float64)
-    z1 = torch.randn(2, 6, generator=gen, dtype=torch.float64)
+    sim = torch.randn(3, 4, 6, generator=gen, dtype=torch.float64) * 3
+    z0 = torch.randn(3, 4, generator=gen, dtype=torch.float64)
+    z1 = torch.randn(3, 6, generator=gen, dtype=torch.float64)
+    mask0 = torch.arange(4) < torch.tensor([[4], [2], [0]])
+    mask1 = torch.arange(6) < torch.tensor([[6], [5], [3]])
+    ref = lightglue_dense(sim, z0, z1, mask0, mask1)
+    la = sigmoid_log_double_softmax(sim, z0, z1, mask0, mask1)
+    torch.testing.assert_close(la, ref, atol=1e-9, rtol=0)
+    check_contract(la, mask0, mask1, exact=False)
+    comp = sigmoid_log_double_softmax(sim, z0, z1, mask0, mask1, "complement")
+    torch.testing.assert_close(comp[:, :-1, :-1], ref[:, :-1, :-1], atol=1e-9, rtol=0)
+    assert (comp[:, :-1, -1][mask0] >= ref[:, :-1, -1][mask0] - 1e-12).all()
+    assert (comp[:, -1, :-1][mask1] >= ref[:, -1, :-1][mask1] - 1e-12).all()
+    check_contract(comp, mask0, mask1)
+    with pytest.raises(ValueError, match="dustbins must be one of"):
+        sigmoid_log_double_softmax(sim, z0, z1, mask0, mask1, "softmax")
+    with pytest.raises(ValueError, match="dustbins must be one of"):
+        LightGlue3D(D, layers=1, heads=2, dustbins="complment")
+
+
+def test_matchability_dustbin_trains_z_with_its_own_gradient():
+    """The NLL of an unmatched node reaches its matchability logit directly:
+    d(-log sig(-z_i))/dz_i = sig(z_i), with no path through the interior."""
+    gen = torch.Generator().manual_seed(1)
+    sim = torch.randn(1, 3, 4, generator=gen, dtype=torch.float64)
+    z0 = torch.randn(1, 3, generator=gen, dtype=torch.float64, requires_grad=True)
+    z1 = torch.randn(1, 4, generator=gen, dtype=torch.float64, requires_grad=True)
     ones0, ones1 = (
-        torch.ones(2, 4, dtype=torch.bool),
-        torch.ones(2, 6, dtype=torch.bool),
+        torch.ones(1, 3, dtype=torch.bool),
+        torch.ones(1, 4, dtype=torch.bool),
     )
-    la = sigmoid_log_double_softmax(sim, z0, z1, ones0, ones1)
-    lg = (
-        F.log_softmax(sim, 2)
-        + F.log_softmax(sim, 1)
-        + F.logsigmoid(z0)[..., None]
-        + F.logsigmoid(z1)[:, None]
-    )
-    torch.testing.assert_close(la[:, :-1, :-1], lg)
-    # our dustbins hold LightGlue's mass plus the deficit: never less
-    assert (la[:, :-1, -1] >= F.logsigmoid(-z0) - 1e-12).all()
-    assert (la[:, -1, :-1] >= F.logsigmoid(-z1) - 1e-12).all()
-    check_contract(la, ones0, ones1)
+    (-sigmoid_log_double_softmax(sim, z0, z1, ones0, ones1)[0, 1, -1]).backward()
+    expected = torch.zeros(1, 3, dtype=torch.float64)
+    expected[0, 1] = torch.sigmoid(z0[0, 1].detach())
+    torch.testing.assert_close(z0.grad, expected)
+    assert (z1.grad == 0).all()  # the complement form would push every z1_j too
+    z0.grad = z1.grad = None
+    la = sigmoid_log_double_softmax(sim, z0, z1, ones0, ones1, "complement")
+    (-la[0, 1, -1]).backward()
+    assert (z1.grad != 0).any()
 
 
 def test_cosine_matcher_sim_and_temperature():
@@ -245,7 +298,7 @@ def test_lightglue3d_bfloat16_inference_keeps_the_contract(prior):
     la = out["log_assignment"]
     assert la.dtype == torch.float32 and out["sim"].dtype == torch.float32
     assert out["desc0"].dtype == torch.bfloat16
-    check_contract(la, mask0, mask1, atol=1e-5)
+    check_contract(la, mask0, mask1, atol=1e-5, exact=False)
     err = (la.exp() - ref["log_assignment"].exp()).abs().max()
     assert 0 < err < 0.05  # bf16 differs, but only by rounding
 
@@ -263,7 +316,9 @@ def test_lightglue3d_built_under_inference_mode_sees_weight_updates(dtype):
         want = ref(*x)["log_assignment"]
     with torch.inference_mode():  # parameters without version counters
         model = LightGlue3D(D, layers=2, heads=2).eval().to(dtype)
-        check_contract(model(*x)["log_assignment"], mask0, mask1, atol=1e-5)
+        check_contract(
+            model(*x)["log_assignment"], mask0, mask1, atol=1e-5, exact=False
+        )
         model.load_state_dict(other.state_dict())  # in place: no cache may go stale
         got = model(*x)["log_assignment"]
     diff = (got.exp() - want.exp()).abs().max()  # unfused vs fused: rounding only
@@ -282,7 +337,7 @@ def test_zero_shot_prior_adds_its_scaled_cosine_to_every_head():
     want = (ref["sim"] + 4.0 * prior.float()).masked_fill(~valid, 0.0)
     torch.testing.assert_close(out["sim"], want.to(out["sim"].dtype))
     for la in out["log_assignment_layers"]:
-        check_contract(la, mask0, mask1, atol=1e-5)
+        check_contract(la, mask0, mask1, atol=1e-5, exact=False)
     assert not torch.allclose(out["log_assignment"], ref["log_assignment"])
     # the scale is learned
     m.train()
@@ -323,12 +378,14 @@ def test_blockwise_inference_assignment_equals_the_plain_formulas(monkeypatch):
         with torch.no_grad():
             plain = (
                 mm.sigmoid_log_double_softmax(sim, z0, z1, mask0, mask1),
+                mm.sigmoid_log_double_softmax(sim, z0, z1, mask0, mask1, "complement"),
                 mm.dual_softmax_with_dustbin(sim, *bins, mask0, mask1),
             )
             monkeypatch.setattr(mm, "BLOCKWISE_MIN_ENTRIES", 0)
             monkeypatch.setattr(mm, "_BLOCK_ENTRIES", 3 * n)  # several blocks
             block = (
                 mm.sigmoid_log_double_softmax(sim, z0, z1, mask0, mask1),
+                mm.sigmoid_log_double_softmax(sim, z0, z1, mask0, mask1, "complement"),
                 mm.dual_softmax_with_dustbin(sim, *bins, mask0, mask1),
             )
             monkeypatch.undo()

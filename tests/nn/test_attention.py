@@ -58,12 +58,16 @@ def test_cross_block_is_symmetric_and_ignores_padding():
         torch.testing.assert_close(z1[:, :6], y1, atol=1e-5, rtol=1e-5)
 
 
-def test_cross_block_sends_nothing_from_an_empty_graph():
+def test_cross_block_leaves_a_graph_whose_partner_is_empty_unchanged():
+    """No cross update at all (as LightGlue3D does for a pair matched alone);
+    the other pair of the batch is updated."""
     torch.manual_seed(2)
     blk = CrossBlock(8, 2).eval()
-    x0, x1 = torch.randn(1, 3, 8), torch.randn(1, 2, 8)
-    mask1, has1 = key_mask(torch.zeros(1, 2, dtype=torch.bool))
+    x0, x1 = torch.randn(2, 3, 8), torch.randn(2, 2, 8)
+    mask1, has1 = key_mask(torch.tensor([[False, False], [True, True]]))
     with torch.no_grad():
         y0, _ = blk(x0, x1, None, mask1, None, has1)
-        ref0, _ = blk(x0, torch.zeros(1, 2, 8), None, mask1, None, has1)
-    torch.testing.assert_close(y0, ref0)  # x1's content does not reach graph 0
+        alone, _ = blk(x0[1:], x1[1:])
+    torch.testing.assert_close(y0[0], x0[0], atol=0, rtol=0)
+    torch.testing.assert_close(y0[1:], alone, atol=1e-6, rtol=1e-6)
+    assert not torch.allclose(y0[1], x0[1])

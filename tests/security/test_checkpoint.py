@@ -206,3 +206,32 @@ def test_align_cli_exits_2_without_traceback_on_every_mismatch(ckpt, tmp_path, c
         assert code == 2, name
         assert f"sga.align: error: file {path}" in err, (name, err)
         assert not out.exists()
+
+
+@pytest.mark.parametrize(
+    "version,stored,expected",
+    [
+        (None, None, "complement"),  # sga.fit before the stamp
+        (3, None, "complement"),
+        (3, "matchability", "matchability"),  # an explicit choice is kept
+        (4, None, "matchability"),  # today's default
+    ],
+)
+def test_lightglue3d_dustbins_follow_the_checkpoint_format(
+    tiny_checkpoint, tmp_path, version, stored, expected
+):
+    """Checkpoints of format <= 3 were trained with complement dustbins: they are
+    rebuilt with them, in every stored config that names LightGlue3D."""
+    doc = torch.load(tiny_checkpoint(), weights_only=True)
+    if version is not None:
+        doc[FORMAT_KEY] = version
+    if stored is not None:
+        doc["sga_model_config"]["matcher"]["init_args"]["dustbins"] = stored
+    bare = {"class_path": "sga.models.matchers.LightGlue3D"}  # no init_args
+    doc["hyper_parameters"] = {"matcher": bare, "other": [dict(bare)]}
+    path = _save(tmp_path, doc)
+    assert Aligner.load(path).model.matcher.dustbins == expected
+    hp = read_checkpoint(path)["hyper_parameters"]
+    want = {"dustbins": "complement"} if (version or 1) < 4 else None
+    for spec in (hp["matcher"], hp["other"][0]):
+        assert spec.get("init_args") == want

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import io
 from typing import Any
 
 import torch
@@ -10,15 +11,19 @@ from sga.checkpoint import read_checkpoint
 
 
 class CheckedLoad:
-    """Mixin for LightningModules: ``load_from_checkpoint`` runs sga's checkpoint
-    check (:func:`sga.checkpoint.read_checkpoint`) before Lightning reads the
-    file, so a class path outside sga's registry is refused, never imported."""
+    """Mixin for LightningModules: ``load_from_checkpoint`` reads the file once
+    with sga's checkpoint check (:func:`sga.checkpoint.read_checkpoint`: a class
+    path outside sga's registry is refused, never imported; older formats are
+    migrated) and hands Lightning that checked copy, not the file."""
 
     @classmethod
     def load_from_checkpoint(cls, checkpoint_path: Any, *args: Any, **kwargs: Any):  # noqa: ANN206
-        """Lightning's ``load_from_checkpoint`` after the check (see the class)."""
-        read_checkpoint(checkpoint_path)
-        return super().load_from_checkpoint(checkpoint_path, *args, **kwargs)
+        """Lightning's ``load_from_checkpoint`` on the checked copy (see the class)."""
+        ckpt = read_checkpoint(checkpoint_path)
+        buf = io.BytesIO()
+        torch.save(ckpt, buf)
+        buf.seek(0)
+        return super().load_from_checkpoint(buf, *args, **kwargs)
 
 
 def save_rng(checkpoint: dict[str, Any]) -> None:

@@ -2,13 +2,23 @@
 B: pairs, M/N: nodes of graph 0/1 (padded), D: width, L: layers.
 
 Assignment contract (both matchers): ``log_assignment`` `[B, M+1, N+1]`, last row /
-column = dustbin. For every real row i, ``exp`` of row i of the `M x (N+1)` part
-sums to 1; for every real column j, ``exp`` of column j of the `(M+1) x N` part sums
-to 1. Entries of padded rows/columns and the corner are :data:`LOG_ZERO` (exp = 0).
-The interior is a product of two softmaxes (row-wise and column-wise), whose row
-and column sums are at most 1; the dustbins take exactly the missing mass
-(:func:`assignment_with_dustbins`). LightGlue's sigmoid log double softmax only
-bounds the sums by 1; ours adds its deficit to the dustbin (same interior).
+column = dustbin; ``exp`` of an interior entry is a match score in [0, 1], of a
+dustbin entry a "no match" score in [0, 1]. For every real row i, ``exp`` of row i
+of the `M x (N+1)` part sums to *at most* 1, and so does every real column j of the
+`(M+1) x N` part. Entries of padded rows/columns and the corner are
+:data:`LOG_ZERO` (exp = 0). Consumers (MNN, MCF, the rerank score, ``sga.align``'s
+candidates) read the interior as scores and never renormalise rows.
+
+- CosineMatcher (L): the interior is a product of two softmaxes that each see a
+  dustbin logit, and the dustbins take exactly the missing mass
+  (:func:`assignment_with_dustbins`): rows and columns sum to 1.
+- LightGlue3D (H), ``dustbins="matchability"`` (default; LightGlue's
+  :func:`sigmoid_log_double_softmax`): interior `log softmax_j + log softmax_i +
+  log sig(z_i) + log sig(z_j)`, row dustbin `log sig(-z_i)`, column dustbin
+  `log sig(-z_j)`. Row i sums to `sig(z_i) * sum_j(...) + sig(-z_i) <= 1`; the
+  unmatched term trains `z` with its own gradient.
+- LightGlue3D, ``dustbins="complement"`` (sga before checkpoint format 4): same
+  interior, dustbins `log(1 - sum)` so that sums are exactly 1.
 """
 
 from __future__ import annotations
@@ -29,6 +39,9 @@ MAX_PRIOR_SCALE = 100.0  # cap of LightGlue3D's learned zero-shot prior scale
 # the plain formulas (bit-identical to before)
 BLOCKWISE_MIN_ENTRIES = 1 << 22
 _BLOCK_ENTRIES = 1 << 21  # entries of one row block
+# LightGlue3D's dustbins: LightGlue's matchability `log sig(-z)` (default) or the
+# complement `log(1 - sum)` of sga's checkpoint formats <= 3
+DUSTBINS = ("matchability", "complement")
 
 
 def _masks(
@@ -48,14 +61,19 @@ def assignment_with_dustbins(interior: Tensor, mask0: Tensor, mask1: Tensor) -> 
     `interior` must have row sums and column sums (after exp) at most 1. The row
     dustbin is `log(1 - sum_j p_ij)`, the column dustbin `log(1 - sum_i p_ij)`.
     """
-    b, m, n = interior.shape
     valid = mask0.unsqueeze(-1) & mask1.unsqueeze(-2)
     interior = interior.masked_fill(~valid, LOG_ZERO)
     p = interior.exp()
     one = 1.0 - torch.finfo(interior.dtype).eps
     dust0 = torch.log1p(-p.sum(2).clamp(min=0.0, max=one)).masked_fill(~mask0, LOG_ZERO)
     dust1 = torch.log1p(-p.sum(1).clamp(min=0.0, max=one)).masked_fill(~mask1, LOG_ZERO)
-    corner = interior.new_full((b, 1), LOG_ZERO)
+    return _append_dustbins(interior, dust0, dust1)
+
+
+def _append_dustbins(interior: Tensor, dust0: Tensor, dust1: Tensor) -> Tensor:
+    """`[B, M, N]` + row dustbins `[B, M]` + column dustbins `[B, N]` -> `[B, M+1, N+1]`
+    (corner :data:`LOG_ZERO`)."""
+    corner = interior.new_full((interior.shape[0], 1), LOG_ZERO)
     top = torch.cat([interior, dust0.unsqueeze(-1)], dim=2)  # [B, M, N+1]
     bottom = torch.cat([dust1, corner], dim=1).unsqueeze(1)  # [B, 1, N+1]
     return torch.cat([top, bottom], dim=1)
@@ -129,18 +147,33 @@ def _assignment_blockwise(
 
 
 def sigmoid_log_double_softmax(
-    sim: Tensor, z0: Tensor, z1: Tensor, mask0: Tensor, mask1: Tensor
+    sim: Tensor,
+    z0: Tensor,
+    z1: Tensor,
+    mask0: Tensor,
+    mask1: Tensor,
+    dustbins: str = "matchability",
 ) -> Tensor:
-    """LightGlue's assignment with masks and complement dustbins.
+    """LightGlue's assignment with masks.
 
     Interior `log softmax_j(s) + log softmax_i(s) + log sig(z0_i) + log sig(z1_j)`
     over the real entries of `sim` `[B, M, N]`; `z0 [B, M]`, `z1 [B, N]` are
-    matchability logits. Returns `[B, M+1, N+1]` (module docstring contract).
+    matchability logits. Dustbins (:data:`DUSTBINS`): "matchability" is
+    LightGlue's `log sig(-z0_i)`, `log sig(-z1_j)`; "complement" is
+    :func:`assignment_with_dustbins`. Returns `[B, M+1, N+1]` (module docstring
+    contract).
     """
+    if dustbins not in DUSTBINS:
+        raise ValueError(f"dustbins must be one of {DUSTBINS}, got {dustbins!r}")
     if _blockwise(sim):
-        return _assignment_blockwise(
+        la = _assignment_blockwise(
             sim, mask0, mask1, add0=F.logsigmoid(z0), add1=F.logsigmoid(z1)
         )
+        if dustbins == "matchability":  # no grad here: overwrite in place
+            m, n = sim.shape[1:]
+            la[:, :m, n] = F.logsigmoid(-z0).masked_fill(~mask0, LOG_ZERO)
+            la[:, m, :n] = F.logsigmoid(-z1).masked_fill(~mask1, LOG_ZERO)
+        return la
     valid = mask0.unsqueeze(-1) & mask1.unsqueeze(-2)
     s = sim.masked_fill(~valid, LOG_ZERO)
     interior = (
@@ -149,7 +182,13 @@ def sigmoid_log_double_softmax(
         + F.logsigmoid(z0).unsqueeze(-1)
         + F.logsigmoid(z1).unsqueeze(-2)
     )
-    return assignment_with_dustbins(interior, mask0, mask1)
+    if dustbins == "complement":
+        return assignment_with_dustbins(interior, mask0, mask1)
+    return _append_dustbins(
+        interior.masked_fill(~valid, LOG_ZERO),
+        F.logsigmoid(-z0).masked_fill(~mask0, LOG_ZERO),
+        F.logsigmoid(-z1).masked_fill(~mask1, LOG_ZERO),
+    )
 
 
 def dual_softmax_with_dustbin(
@@ -282,8 +321,11 @@ def normalize_positions(
 class MatchAssignment(nn.Module):
     """LightGlue's per-layer head: similarity + matchability logits."""
 
-    def __init__(self, dim: int):
+    def __init__(self, dim: int, dustbins: str = "matchability"):
         super().__init__()
+        if dustbins not in DUSTBINS:
+            raise ValueError(f"dustbins must be one of {DUSTBINS}, got {dustbins!r}")
+        self.dustbins = dustbins
         self.final_proj = Linear(dim, dim)
         self.matchability = nn.Linear(dim, 1)
 
@@ -307,7 +349,8 @@ class MatchAssignment(nn.Module):
         sim, z0, z1 = sim.to(acc), z0.to(acc), z1.to(acc)
         if bias is not None:
             sim = sim + bias
-        return sigmoid_log_double_softmax(sim, z0, z1, mask0, mask1), sim, z0, z1
+        la = sigmoid_log_double_softmax(sim, z0, z1, mask0, mask1, self.dustbins)
+        return la, sim, z0, z1
 
 
 class TokenConfidence(nn.Module):
@@ -364,6 +407,9 @@ class LightGlue3D(nn.Module):
         prior_init: initial scale `exp(s)` of the prior (the scale is capped at
             `MAX_PRIOR_SCALE`; under bf16 `s` is stored in bf16 too, which moves
             the scale by under 1 %).
+        dustbins: "matchability" (LightGlue's `log sig(-z)`, the paper's) or
+            "complement" (`log(1 - sum)`, what checkpoints of format <= 3 were
+            trained with); see the module docstring.
     """
 
     def __init__(
@@ -377,6 +423,7 @@ class LightGlue3D(nn.Module):
         pos_gamma: float = 1.0,
         zero_shot_prior: bool = False,
         prior_init: float = 30.0,
+        dustbins: str = "matchability",
     ):
         super().__init__()
         if not 0 < prior_init <= MAX_PRIOR_SCALE:
@@ -390,7 +437,10 @@ class LightGlue3D(nn.Module):
         self.posenc = LearnableFourierPositionalEncoding(3, dim // heads, pos_gamma)
         self.self_blocks = nn.ModuleList(SelfBlock(dim, heads) for _ in range(layers))
         self.cross_blocks = nn.ModuleList(CrossBlock(dim, heads) for _ in range(layers))
-        self.log_assignment = nn.ModuleList(MatchAssignment(dim) for _ in range(layers))
+        self.dustbins = dustbins
+        self.log_assignment = nn.ModuleList(
+            MatchAssignment(dim, dustbins) for _ in range(layers)
+        )
         self.token_confidence = nn.ModuleList(
             TokenConfidence(dim) for _ in range(layers - 1)
         )

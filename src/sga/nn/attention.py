@@ -270,9 +270,13 @@ class CrossBlock(_FusedUpdate, nn.Module):
         m1 = F.scaled_dot_product_attention(qk1, qk0, v0, attn_mask=mask0)
         m0 = m0.transpose(1, 2).flatten(start_dim=-2)  # [B, M, D]
         m1 = m1.transpose(1, 2).flatten(start_dim=-2)
-        if has1 is not None:  # graph 1 empty: no message to graph 0
-            m0 = m0 * has1.view(-1, 1, 1).to(m0.dtype)
+        y0, y1 = _split_tokens(
+            self._update(x, _cat_tokens(m0, m1), self.to_out), b, m, n
+        )
+        # a pair whose other graph is empty gets no cross update at all, as when
+        # that pair is matched alone (LightGlue3D then runs self-attention only)
+        if has1 is not None:
+            y0 = torch.where(has1.view(-1, 1, 1), y0, x0)
         if has0 is not None:
-            m1 = m1 * has0.view(-1, 1, 1).to(m1.dtype)
-        x = self._update(x, _cat_tokens(m0, m1), self.to_out)
-        return _split_tokens(x, b, m, n)
+            y1 = torch.where(has0.view(-1, 1, 1), y1, x1)
+        return y0, y1
