@@ -2,8 +2,10 @@
 
 Writes `results.md` (the paper's Acc/Pr/Re/F1 tables per test group, best in
 bold; recall on the many-to-one subset; F1 per frame-size bin of each F2S group),
-`results.json` (every number, with the thresholds used) and, for S2S,
-`s2s_overlap.png` (accuracy and F1 over 10 overlap-ratio bins).
+`results.json` (every number, with the thresholds used), the F1 under each
+convention for samples with nothing to find (`--empty`) and, for S2S,
+`s2s_overlap.png` (accuracy and F1 over 10 overlap-ratio bins) with the same
+curve as tables under each convention.
 """
 
 from __future__ import annotations
@@ -13,6 +15,7 @@ import sys
 
 from sga.data.errors import DataError
 from sga.data.scene_graph import MODALITIES
+from sga.metrics.matching import DEFAULT_EMPTY, EMPTY
 from sga.pipelines.evaluation import BASELINES, PROTOCOLS, run_evaluation
 
 
@@ -62,6 +65,14 @@ def main(argv: list[str] | None = None) -> dict:
         help="remove these features from both graphs of every pair (vl, text);"
         " baselines that read them are left out",
     )
+    p.add_argument(
+        "--empty",
+        default=DEFAULT_EMPTY,
+        choices=list(EMPTY),
+        help="samples with nothing to find and nothing predicted: skip (left out"
+        " of P/R/F1, kept in accuracy; the paper's reading), one (P = R = F1 = 1)"
+        " or zero; the F1 under every convention is reported beside",
+    )
     p.add_argument("--out", default="runs/eval")
     args = p.parse_args(argv)
     command = "python -m sga.evaluate " + " ".join(
@@ -82,6 +93,7 @@ def main(argv: list[str] | None = None) -> dict:
             command=command,
             without=args.without,
             protocol=args.protocol,
+            empty=args.empty,
         )
     except DataError as e:
         print(f"sga.evaluate: error: {e}", file=sys.stderr)

@@ -54,7 +54,12 @@ def test_cosine_f1_hand_made():
     # 0.999: nothing predicted -> P = 1, R = 0, F1 = 0
     assert f1[2] == 0.0
     empty = {"descriptors0": d0[:1], "descriptors1": d1, "matches0": np.array([-1])}
-    assert cosine_f1([empty], [0.9999])[0] == 1.0  # nothing to find, nothing claimed
+    # nothing to find, nothing claimed: left out by default, 1 or 0 on request
+    assert np.isnan(cosine_f1([empty], [0.9999])[0])
+    assert cosine_f1([empty], [0.9999], empty="one")[0] == 1.0
+    assert cosine_f1([empty], [0.9999], empty="zero")[0] == 0.0
+    both = cosine_f1([s, empty], [0.9, 0.9999])  # the empty sample counts at 0.9
+    assert both[0] == pytest.approx((2 / 3 + 0.0) / 2) and both[1] == 0.0
 
 
 def test_cosine_f1_matches_sga_metrics():

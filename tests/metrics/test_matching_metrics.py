@@ -1,4 +1,5 @@
-"""MatchingMetrics: hand-computed values, empty denominators, m2o subset, DDP merge."""
+"""MatchingMetrics: hand-computed values, the conventions for empty samples and
+denominators, m2o subset, DDP merge."""
 
 from __future__ import annotations
 
@@ -38,13 +39,15 @@ MASK = torch.tensor(
     dtype=torch.bool,
 )
 NAN = float("nan")
-# hand-computed per-sample values (A: TP 1, FP 2, FN 1, TN 1; D: TP 3, FP 1)
+# hand-computed per-sample values (A: TP 1, FP 2, FN 1, TN 1; D: TP 3, FP 1) under
+# the default convention "skip": B (nothing to find, nothing predicted) has no
+# P/R/F1/recall_strict, and accuracy 1
 EXPECTED = {
     "accuracy": [2 / 5, 1.0, 0.0, 3 / 4, NAN],
-    "precision": [1 / 3, 1.0, 1.0, 3 / 4, NAN],
-    "recall": [1 / 2, 1.0, 0.0, 1.0, NAN],
-    "f1": [0.4, 1.0, 0.0, 6 / 7, NAN],
-    "recall_strict": [1 / 3, 1.0, 0.0, 3 / 4, NAN],
+    "precision": [1 / 3, NAN, 1.0, 3 / 4, NAN],
+    "recall": [1 / 2, NAN, 0.0, 1.0, NAN],
+    "f1": [0.4, NAN, 0.0, 6 / 7, NAN],
+    "recall_strict": [1 / 3, NAN, 0.0, 3 / 4, NAN],
     # m2o subset: C nodes {0, 1} (share 4), D nodes {0, 1, 2} (share 2)
     "m2o_accuracy": [NAN, NAN, 0.0, 2 / 3, NAN],
     "m2o_precision": [NAN, NAN, 1.0, 2 / 3, NAN],
@@ -70,12 +73,40 @@ def test_per_sample_hand_computed() -> None:
     assert per["n_m2o"].tolist() == [0, 0, 2, 3, 0]
 
 
+@pytest.mark.parametrize("empty,b", [("skip", NAN), ("one", 1.0), ("zero", 0.0)])
+def test_empty_sample_conventions(empty, b) -> None:
+    """Only sample B (every node a TN) changes; its accuracy is 1 under each."""
+    per = matching_metrics_per_sample(PRED, GT, MASK, empty=empty)
+    for key in ("precision", "recall", "f1", "recall_strict"):
+        want = list(EXPECTED[key])
+        want[1] = b
+        _close(per[key], want)
+    _close(per["accuracy"], EXPECTED["accuracy"])
+    metric = MatchingMetrics(empty=empty)
+    metric.update(PRED, GT, MASK)
+    out = metric.compute()
+    scored = 3 if empty == "skip" else 4
+    assert out["n_samples"] == 4 and out["n_scored"] == scored
+    f1 = [0.4, 0.0, 6 / 7] + ([] if empty == "skip" else [b])
+    torch.testing.assert_close(out["f1"], torch.tensor(f1).double().mean())
+    torch.testing.assert_close(out["accuracy"], torch.tensor(2.15 / 4).double())
+    with pytest.raises(ValueError, match="empty must be one of"):
+        MatchingMetrics(empty="ignore")
+
+
 def test_zero_division_zero() -> None:
+    """zero_division fills the other empty denominators: C predicts nothing but
+    has matches to find (P = 0/0)."""
     per = matching_metrics_per_sample(PRED, GT, MASK, zero_division=0.0)
-    _close(per["precision"], [1 / 3, 0.0, 0.0, 3 / 4, NAN])
-    _close(per["recall"], [1 / 2, 0.0, 0.0, 1.0, NAN])
-    _close(per["f1"], [0.4, 0.0, 0.0, 6 / 7, NAN])
+    _close(per["precision"], [1 / 3, NAN, 0.0, 3 / 4, NAN])
+    _close(per["recall"], [1 / 2, NAN, 0.0, 1.0, NAN])
+    _close(per["f1"], [0.4, NAN, 0.0, 6 / 7, NAN])
     _close(per["accuracy"], EXPECTED["accuracy"])  # never an empty denominator
+    spurious = matching_metrics_per_sample(  # nothing to find, one false claim
+        torch.tensor([[NONE, 0]]), torch.tensor([[NONE, NONE]]), zero_division=0.0
+    )
+    _close(spurious["recall"], [0.0])
+    _close(spurious["precision"], [0.0])
 
 
 def test_class_averages_over_samples() -> None:
@@ -86,6 +117,7 @@ def test_class_averages_over_samples() -> None:
         vals = torch.tensor(want, dtype=torch.float64)
         torch.testing.assert_close(out[key], vals.nanmean())
     assert out["n_samples"] == 4 and out["m2o_n_samples"] == 2
+    assert out["n_scored"] == 3
     assert (out["tp"], out["fp"], out["fn"], out["tn"]) == (4, 3, 4, 4)
 
 

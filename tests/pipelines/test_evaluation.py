@@ -10,9 +10,9 @@ from sga.data.datamodule import ScanNetSGDataModule
 from sga.data.pair import dense_batch
 from sga.evaluate import main as evaluate
 from sga.fit import main as fit
-from sga.metrics import MatchingMetrics
+from sga.metrics import EMPTY, MatchingMetrics
 from sga.models.baselines import run_baseline
-from sga.pipelines.evaluation import size_bins
+from sga.pipelines.evaluation import overlap_bins, size_bins
 from sga.report.tables import matching_tables_markdown as markdown
 
 SMALL = [
@@ -100,6 +100,27 @@ def test_size_bins_average_per_sample_f1_by_frame_size():
     assert got[3] != got[3]  # NaN: no sample of 6-8 nodes
 
 
+def test_overlap_bins_score_empty_samples_by_convention():
+    """Two samples per bin 0.0-0.1 (one empty) and 0.9-1.0; F1 of the empty one
+    is left out, 1 or 0; accuracy never changes."""
+    ps = {
+        "overlap": [0.05, 0.02, 0.95, 1.0],
+        "f1": [0.4, float("nan"), 0.8, 0.6],
+        "accuracy": [0.5, 1.0, 0.9, 0.7],
+        "blank": [False, True, False, False],
+    }
+    for empty, low in (("skip", 0.4), ("one", 0.7), ("zero", 0.2)):
+        bins = overlap_bins(ps, empty)
+        assert len(bins) == 10 and bins[0]["overlap"] == "0.0-0.1"
+        assert (bins[0]["samples"], bins[0]["blank"]) == (2, 1)
+        assert bins[0]["f1"] == pytest.approx(low)
+        assert bins[0]["accuracy"] == pytest.approx(0.75)
+        assert bins[9]["f1"] == pytest.approx(0.7) and bins[9]["samples"] == 2
+        assert bins[5]["samples"] == 0 and bins[5]["f1"] != bins[5]["f1"]  # NaN
+    with pytest.raises(ValueError, match="empty must be one of"):
+        overlap_bins(ps, "none")
+
+
 def test_evaluate_writes_tables_for_checkpoint_and_baselines(tiny_ckpt):
     d, ckpt = tiny_ckpt
     out = d / "out"
@@ -137,16 +158,21 @@ def test_evaluate_writes_tables_for_checkpoint_and_baselines(tiny_ckpt):
     dm.prepare_data()
     dm.setup("test")
     thr = doc["thresholds"]["vlm_bert"]
+    assert doc["empty"] == "skip"
     for group, loader in zip(dm.group_names("test"), dm.test_dataloader()):
-        metric = MatchingMetrics()
+        metric = {e: MatchingMetrics(empty=e) for e in EMPTY}
         for batch in loader:
             dense = dense_batch(batch)
             pred = run_baseline("vlm_bert", dense, threshold=thr)
-            metric.update(pred, dense["matches0"], dense["mask0"])
-        want = {k: float(v) for k, v in metric.compute().items()}
+            for m in metric.values():
+                m.update(pred, dense["matches0"], dense["mask0"])
+        want = {k: float(v) for k, v in metric["skip"].compute().items()}
         got = doc["results"][group]["VLM+Bert CosSim"]
         for k in ("accuracy", "precision", "recall", "f1"):
             assert got[k] == pytest.approx(want[k], abs=1e-6), (group, k)
+        for e, m in metric.items():  # the F1 under every convention, beside
+            assert got[f"f1_{e}"] == pytest.approx(float(m.compute()["f1"]), abs=1e-6)
+        assert got["n_blank"] == want["n_samples"] - want["n_scored"]
     doc = json.loads((out / "results.json").read_text())
     assert doc["results"]["self"].keys() == summary["self"].keys()
     assert "**" in (out / "results.md").read_text()
@@ -156,6 +182,7 @@ def test_evaluate_writes_tables_for_checkpoint_and_baselines(tiny_ckpt):
     by_size = doc["f1_by_frame_size"]["self"]
     assert by_size.keys() == summary["self"].keys()
     assert "F1 by frame size" in (out / "results.md").read_text()
+    assert "F1 by convention" in (out / "results.md").read_text()
 
 
 def test_evaluate_without_vl_needs_a_model_that_reads_it_absent(
@@ -215,8 +242,9 @@ def test_paper_protocol_keeps_the_checkpoints_allocators_tuned_tunes_them(tiny_c
         assert f"protocol: {protocol}" in (out / "results.md").read_text()
         # the baselines are tuned under both protocols, our allocators only under
         # "tuned"
-        assert "baseline-bert" in studies
-        assert (f"{name}-mcf" in studies) == (protocol == "tuned")
+        # (the F1 convention is part of a study's name: never reused across)
+        assert "baseline-bert-empty-skip" in studies
+        assert (f"{name}-empty-skip-mcf" in studies) == (protocol == "tuned")
     # paper: the checkpoint's own values, i.e. the L config's MNN 0.1 and the
     # appendix's MCF values
     assert docs["paper"]["allocator_params"][name] == {

@@ -19,7 +19,7 @@ import numpy as np
 import torch
 
 from sga.data.io import PICKLE_NAME, load_scannet_sg_pickle, read_topology_map
-from sga.metrics.matching import matching_metrics_per_sample
+from sga.metrics.matching import DEFAULT_EMPTY, matching_metrics_per_sample
 
 REAL_GRAPH = (
     Path(__file__).resolve().parents[3].parent
@@ -113,28 +113,34 @@ def _unit_rows(x: np.ndarray) -> np.ndarray:
     return x / np.linalg.norm(x, axis=1, keepdims=True).clip(1e-12)
 
 
-def cosine_f1(samples: Sequence[dict], thresholds: Sequence[float]) -> np.ndarray:
+def cosine_f1(
+    samples: Sequence[dict], thresholds: Sequence[float], empty: str = DEFAULT_EMPTY
+) -> np.ndarray:
     """Zero-shot "VLM CosSim" F1 per threshold `[K]`, averaged over samples.
 
     Each graph-0 node takes the graph-1 node of highest VL cosine if that cosine
-    exceeds the threshold. Per sample (as `sga.metrics`, zero_division = 1):
-    TP = p = g != -1, FP = p != -1 and p != g, FN = g != -1 and p = -1,
-    P = TP / (TP + FP) (1 if nothing predicted), R = TP / (TP + FN) (1 if nothing
-    to find), F1 = 2PR / (P + R) (0 if P + R = 0).
+    exceeds the threshold. Per sample the metric is :mod:`sga.metrics`' (the
+    same code): TP = p = g != -1, FP = p != -1 and p != g, FN = g != -1 and
+    p = -1, F1 = 2PR / (P + R); a sample with nothing to find and nothing
+    predicted is scored by the convention `empty` (default: left out of the
+    mean at that threshold).
     """
     th = np.asarray(thresholds, dtype=np.float64)[:, None]  # [K, 1]
-    f1 = np.zeros(th.shape[0])
+    total, count = np.zeros(th.shape[0]), np.zeros(th.shape[0])
     for s in samples:
         c = _unit_rows(s["descriptors0"]) @ _unit_rows(s["descriptors1"]).T
         best, arg = c.max(1), c.argmax(1)
         g = np.asarray(s["matches0"]).reshape(-1)
         pred = np.where(best[None] > th, arg[None], -1)  # [K, M]
-        m = matching_metrics_per_sample(  # the thresholds as a batch of K
+        f1 = matching_metrics_per_sample(  # the thresholds as a batch of K
             torch.from_numpy(pred),
             torch.from_numpy(np.broadcast_to(g, pred.shape).copy()),
-        )
-        f1 += m["f1"].numpy()
-    return f1 / max(len(samples), 1)
+            empty=empty,
+        )["f1"].numpy()
+        ok = ~np.isnan(f1)
+        total += np.where(ok, f1, 0.0)
+        count += ok
+    return np.where(count > 0, total / np.maximum(count, 1), np.nan)
 
 
 def find_pickles(root: str | Path) -> dict[tuple[str, str], list[Path]]:

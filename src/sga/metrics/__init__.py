@@ -1,9 +1,19 @@
 """Metrics: the paper's node-matching accuracy, precision, recall and F1."""
 
 from sga.metrics.matching import (
+    DEFAULT_EMPTY,
+    EMPTY,
+    EMPTY_MEANING,
     MatchingMetrics,
     many_to_one_mask,
     matching_metrics_per_sample,
 )
 
-__all__ = ["MatchingMetrics", "many_to_one_mask", "matching_metrics_per_sample"]
+__all__ = [
+    "DEFAULT_EMPTY",
+    "EMPTY",
+    "EMPTY_MEANING",
+    "MatchingMetrics",
+    "many_to_one_mask",
+    "matching_metrics_per_sample",
+]

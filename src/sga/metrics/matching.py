@@ -12,12 +12,24 @@ Per sample, over the real nodes of graph 0, with prediction p_i and ground truth
 Then each metric is averaged over samples (paper Sec. 5.1). With every node matched
 accuracy equals precision, as in the paper's tables.
 
-Empty denominators (``zero_division``, default 1): precision is 1 when a sample
-predicts no match (no false claim was made), recall and recall_strict are 1 when it
-has nothing to find, and f1 is 0 when P + R = 0. So a sample whose ground truth and
-prediction are both empty scores 1 everywhere (like its accuracy), a sample that
-predicts nothing but has matches to find scores P = 1, R = 0, F1 = 0. Samples without
-real nodes are skipped (NaN per sample, not counted in ``n_samples``).
+A sample with nothing to find that predicts nothing (TP = FP = FN = 0, every real
+node a TN) is scored by the convention ``empty`` (:data:`EMPTY`):
+
+* ``"skip"`` (the default, :data:`DEFAULT_EMPTY`): it takes no part in the P, R, F1
+  and recall_strict averages (NaN per sample) and counts in accuracy (1). This is
+  the paper's reading: in the S2S analysis true negatives "are reflected in
+  accuracy" but "do not contribute to the F1 score", and F1 falls at low overlap
+  there, which a 1 for such samples would hide;
+* ``"one"``: P = R = F1 = recall_strict = 1 (sklearn's ``zero_division=1``; sga's
+  convention before it was named);
+* ``"zero"``: P = R = F1 = recall_strict = 0.
+
+Other empty denominators (``zero_division``, default 1): precision is 1 when a
+sample predicts no match but has matches to find (P = 1, R = 0, F1 = 0), recall and
+recall_strict are 1 when it has nothing to find but predicts matches (R = 1, P = 0,
+F1 = 0); f1 is 0 when P + R = 0. Samples without real nodes are skipped (NaN per
+sample, not counted in ``n_samples``). The means of P, R, F1 and recall_strict are
+over the samples where they are defined (``n_scored``).
 
 The many-to-one subset (``m2o_*``): nodes of graph 0 whose ground-truth target is
 shared with another real node of graph 0 of the same sample; the same metrics over
@@ -31,6 +43,21 @@ from torchmetrics import Metric
 
 METRICS = ("accuracy", "precision", "recall", "f1", "recall_strict")
 COUNTS = ("tp", "fp", "fn", "tn")
+EMPTY = ("skip", "one", "zero")  # conventions for a sample with nothing to find
+DEFAULT_EMPTY = "skip"
+EMPTY_MEANING = {
+    "skip": "left out of P/R/F1, counted in accuracy",
+    "one": "P = R = F1 = 1",
+    "zero": "P = R = F1 = 0",
+}
+_EMPTY_SCORED = ("precision", "recall", "f1", "recall_strict")
+
+
+def check_empty(empty: str) -> str:
+    """`empty` if it is one of :data:`EMPTY`, else ValueError."""
+    if empty not in EMPTY:
+        raise ValueError(f"empty must be one of {EMPTY}, got {empty!r}")
+    return empty
 
 
 def _ratio(num: torch.Tensor, den: torch.Tensor, empty: float) -> torch.Tensor:
@@ -45,8 +72,10 @@ def _scores(
     tn: torch.Tensor,
     n_gt: torch.Tensor,
     zero_division: float,
+    empty: str,
 ) -> dict[str, torch.Tensor]:
-    """The five metrics `[B]` from per-sample counts (float64); NaN where no node."""
+    """The five metrics `[B]` from per-sample counts (float64); NaN where no node
+    (and, under ``empty="skip"``, P/R/F1/recall_strict of empty samples)."""
     n = tp + fp + fn + tn
     p = _ratio(tp, tp + fp, zero_division)
     r = _ratio(tp, tp + fn, zero_division)
@@ -59,6 +88,10 @@ def _scores(
         "recall_strict": _ratio(tp, n_gt, zero_division),
     }
     nan = torch.full_like(p, float("nan"))
+    blank = (tp + fp + fn) == 0  # nothing to find, nothing predicted
+    fill = {"skip": nan, "one": torch.ones_like(p), "zero": torch.zeros_like(p)}
+    for k in _EMPTY_SCORED:
+        out[k] = torch.where(blank, fill[empty], out[k])
     return {k: torch.where(n > 0, v, nan) for k, v in out.items()}
 
 
@@ -81,6 +114,7 @@ def matching_metrics_per_sample(
     gt0: torch.Tensor,
     mask0: torch.Tensor | None = None,
     zero_division: float = 1.0,
+    empty: str = DEFAULT_EMPTY,
 ) -> dict[str, torch.Tensor]:
     """Per-sample matching metrics (see the module docstring).
 
@@ -89,11 +123,15 @@ def matching_metrics_per_sample(
         gt0: ground-truth matches `[B, M]` long, -1 = none.
         mask0: `[B, M]` bool, True = real node; None = all real (padding must then
             be masked out by the caller: a padded -1/-1 would count as a TN).
-        zero_division: value of a ratio with an empty denominator.
+        zero_division: value of a ratio with an empty denominator (samples with
+            something to find or predicted).
+        empty: convention for samples with nothing to find and nothing predicted
+            (:data:`EMPTY`).
 
     Returns:
         dict of `[B]` tensors: ``accuracy``, ``precision``, ``recall``, ``f1``,
-        ``recall_strict`` (float64, NaN for a sample without real nodes), the same
+        ``recall_strict`` (float64, NaN for a sample without real nodes and where
+        ``empty="skip"`` leaves a sample out), the same
         with prefix ``m2o_`` over the many-to-one subset (NaN where it is empty),
         counts ``tp``, ``fp``, ``fn``, ``tn``, ``n_nodes``, ``n_m2o`` (long).
     """
@@ -101,6 +139,7 @@ def matching_metrics_per_sample(
         raise ValueError(
             f"pred0 {tuple(pred0.shape)} and gt0 {tuple(gt0.shape)} must be [B, M]"
         )
+    check_empty(empty)
     valid = torch.ones_like(gt0, dtype=torch.bool) if mask0 is None else mask0.bool()
     if valid.shape != gt0.shape:
         raise ValueError(f"mask0 {tuple(valid.shape)} must be {tuple(gt0.shape)}")
@@ -117,7 +156,7 @@ def matching_metrics_per_sample(
         c = {k: (v & sel).sum(1).double() for k, v in flags.items()}
         n_gt = ((gt0 >= 0) & sel).sum(1).double()
         for k, v in _scores(
-            c["tp"], c["fp"], c["fn"], c["tn"], n_gt, zero_division
+            c["tp"], c["fp"], c["fn"], c["tn"], n_gt, zero_division, empty
         ).items():
             out[prefix + k] = v
         if not prefix:
@@ -131,12 +170,16 @@ class MatchingMetrics(Metric):
     """Paper metrics averaged over samples, DDP-correct (sums of per-sample values).
 
     ``compute()`` returns ``accuracy``, ``precision``, ``recall``, ``f1``,
-    ``recall_strict``, their ``m2o_`` versions, ``n_samples``, ``m2o_n_samples`` and
-    the total counts ``tp``, ``fp``, ``fn``, ``tn`` (NaN means when no sample was
-    seen). Definitions and the empty-denominator convention: module docstring.
+    ``recall_strict``, their ``m2o_`` versions, ``n_samples``, ``m2o_n_samples``,
+    ``n_scored`` (samples in the P/R/F1 means: fewer than ``n_samples`` under
+    ``empty="skip"``) and the total counts ``tp``, ``fp``, ``fn``, ``tn`` (NaN
+    means when no sample was seen). Definitions and the conventions: module
+    docstring.
 
     Args:
         zero_division: value of a per-sample ratio with an empty denominator.
+        empty: convention for samples with nothing to find and nothing predicted
+            (:data:`EMPTY`; default :data:`DEFAULT_EMPTY`).
         kwargs: passed to :class:`torchmetrics.Metric`.
     """
 
@@ -144,15 +187,21 @@ class MatchingMetrics(Metric):
     higher_is_better = True
     full_state_update = False
 
-    def __init__(self, zero_division: float = 1.0, **kwargs) -> None:
+    def __init__(
+        self, zero_division: float = 1.0, empty: str = DEFAULT_EMPTY, **kwargs
+    ) -> None:
         super().__init__(**kwargs)
         self.zero_division = zero_division
+        self.empty = check_empty(empty)
         for prefix in ("", "m2o_"):
             for name in METRICS:
                 self.add_state(
                     f"sum_{prefix}{name}",
                     torch.tensor(0.0, dtype=torch.float64),
                     dist_reduce_fx="sum",
+                )
+                self.add_state(
+                    f"cnt_{prefix}{name}", torch.tensor(0), dist_reduce_fx="sum"
                 )
             self.add_state(f"{prefix}n_samples", torch.tensor(0), dist_reduce_fx="sum")
         for name in COUNTS:
@@ -162,12 +211,23 @@ class MatchingMetrics(Metric):
         self, pred0: torch.Tensor, gt0: torch.Tensor, mask0: torch.Tensor | None = None
     ) -> None:
         """Add a batch: `pred0`, `gt0` `[B, M]` long (-1 = none), `mask0` `[B, M]`."""
-        per = matching_metrics_per_sample(pred0, gt0, mask0, self.zero_division)
+        per = matching_metrics_per_sample(
+            pred0, gt0, mask0, self.zero_division, self.empty
+        )
         for prefix, ok in (("", per["n_nodes"] > 0), ("m2o_", per["n_m2o"] > 0)):
             for name in METRICS:
-                key = f"sum_{prefix}{name}"
-                value = per[prefix + name][ok].sum().to(getattr(self, key))
-                setattr(self, key, getattr(self, key) + value)
+                v = per[prefix + name][ok]
+                v = v[~v.isnan()]
+                for key, add in (
+                    (f"sum_{prefix}{name}", v.sum()),
+                    (f"cnt_{prefix}{name}", v.numel()),
+                ):
+                    setattr(
+                        self,
+                        key,
+                        getattr(self, key)
+                        + torch.as_tensor(add).to(getattr(self, key)),
+                    )
             key = f"{prefix}n_samples"
             setattr(self, key, getattr(self, key) + ok.sum().to(getattr(self, key)))
         for name in COUNTS:
@@ -180,11 +240,12 @@ class MatchingMetrics(Metric):
         """Sample averages and counts."""
         out: dict[str, torch.Tensor] = {}
         for prefix in ("", "m2o_"):
-            n = getattr(self, f"{prefix}n_samples")
             for name in METRICS:
                 total = getattr(self, f"sum_{prefix}{name}")
+                n = getattr(self, f"cnt_{prefix}{name}")
                 out[prefix + name] = total / n if n > 0 else total * float("nan")
-            out[f"{prefix}n_samples"] = n
+            out[f"{prefix}n_samples"] = getattr(self, f"{prefix}n_samples")
+        out["n_scored"] = self.cnt_f1
         for name in COUNTS:
             out[name] = getattr(self, f"total_{name}")
         return out

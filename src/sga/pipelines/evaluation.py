@@ -23,14 +23,22 @@ from sga.data.errors import DataError
 from sga.data.io import atomic_write, write_json
 from sga.data.pair import dense_batch, remove_modalities
 from sga.metrics import MatchingMetrics
-from sga.metrics.matching import matching_metrics_per_sample
+from sga.metrics.matching import (
+    DEFAULT_EMPTY,
+    EMPTY,
+    EMPTY_MEANING,
+    check_empty,
+    matching_metrics_per_sample,
+)
 from sga.models.baselines import BASELINE_MODALITIES, default_threshold, run_baseline
 from sga.pipelines.aligner import Aligner
 from sga.report.plots import overlap_plot, radar_plot
 from sga.report.tables import (
+    conventions_markdown,
     m2o_markdown,
     matching_tables_markdown,
     models_markdown,
+    overlap_markdown,
     size_markdown,
 )
 
@@ -85,9 +93,9 @@ def _optimize(study: Any, objective: Callable, n_trials: int) -> dict:
     return dict(study.best_params)
 
 
-def _f1(preds: list[tuple[torch.Tensor, dict]]) -> float:
-    """Mean per-sample F1 of `(matches0, dense)` pairs."""
-    m = MatchingMetrics()
+def _f1(preds: list[tuple[torch.Tensor, dict]], empty: str = DEFAULT_EMPTY) -> float:
+    """Mean per-sample F1 of `(matches0, dense)` pairs (convention `empty`)."""
+    m = MatchingMetrics(empty=empty)
     for pred, d in preds:
         m.update(pred, d["matches0"], d["mask0"])
     return float(m.compute()["f1"])
@@ -101,8 +109,10 @@ def tune_allocators(
     study_dir: Path,
     name: str,
     defaults: dict[str, dict],
+    empty: str = DEFAULT_EMPTY,
 ) -> dict[str, dict]:
-    """Optuna search of the allocator parameters for F1 on validation `batches`.
+    """Optuna search of the allocator parameters for F1 on validation `batches`
+    (samples with nothing to find scored by `empty`).
 
     The model runs once per validation batch; trials re-run only the allocator.
     MNN: the threshold; MCF: tau, c_unmatched and lambda (k, max_iter as paper).
@@ -127,7 +137,7 @@ def tune_allocators(
                     "c_unmatched": trial.suggest_float("c_unmatched", 0.1, 5.0),
                     "lam": trial.suggest_float("lam", 0.0, 3.0),
                 }
-            return _f1([(_allocate(alloc, s, d, params), d) for s, d in cached])
+            return _f1([(_allocate(alloc, s, d, params), d) for s, d in cached], empty)
 
         best[alloc] = _optimize(study, objective, n_trials)
     return best
@@ -182,11 +192,18 @@ def model_methods(
     return {f"{name} + {a.upper()}": make(a) for a in allocators}
 
 
-def evaluate_loader(methods: dict[str, Method], loader: Any) -> dict[str, dict]:
-    """Metrics, per-sample F1/accuracy (with overlap ratio) and time per method."""
-    metrics = {name: MatchingMetrics() for name in methods}
+def evaluate_loader(
+    methods: dict[str, Method], loader: Any, empty: str = DEFAULT_EMPTY
+) -> dict[str, dict]:
+    """Metrics under the convention `empty`, the F1 under every convention
+    (``f1_<convention>``), per-sample F1/accuracy (with overlap ratio and whether
+    the sample had nothing to find and predicted nothing: ``blank``) and time
+    per method."""
+    metrics = {name: MatchingMetrics(empty=check_empty(empty)) for name in methods}
+    others = {n: {e: MatchingMetrics(empty=e) for e in EMPTY} for n in methods}
     per_sample: dict[str, dict[str, list]] = {
-        n: {"f1": [], "accuracy": [], "overlap": [], "n0": []} for n in methods
+        n: {"f1": [], "accuracy": [], "overlap": [], "n0": [], "blank": []}
+        for n in methods
     }
     elapsed = dict.fromkeys(methods, 0.0)
     n_pairs = 0
@@ -198,7 +215,13 @@ def evaluate_loader(methods: dict[str, Method], loader: Any) -> dict[str, dict]:
             pred = fn(batch, dense)
             elapsed[name] += time.perf_counter() - t
             metrics[name].update(pred, dense["matches0"], dense["mask0"])
-            ps = matching_metrics_per_sample(pred, dense["matches0"], dense["mask0"])
+            for m in others[name].values():
+                m.update(pred, dense["matches0"], dense["mask0"])
+            ps = matching_metrics_per_sample(
+                pred, dense["matches0"], dense["mask0"], empty=empty
+            )
+            blank = (ps["tp"] + ps["fp"] + ps["fn"]) == 0
+            per_sample[name]["blank"] += blank.tolist()
             per_sample[name]["f1"] += ps["f1"].tolist()
             per_sample[name]["accuracy"] += ps["accuracy"].tolist()
             per_sample[name]["overlap"] += batch.overlap_ratio.tolist()
@@ -206,13 +229,22 @@ def evaluate_loader(methods: dict[str, Method], loader: Any) -> dict[str, dict]:
     out = {}
     for name in methods:
         vals = {k: float(v) for k, v in metrics[name].compute().items()}
+        for e, m in others[name].items():
+            vals[f"f1_{e}"] = float(m.compute()["f1"])
+        ps = per_sample[name]
+        vals["n_blank"] = sum(b and n > 0 for b, n in zip(ps["blank"], ps["n0"]))
         vals["ms_per_pair"] = 1e3 * elapsed[name] / max(n_pairs, 1)
         out[name] = {"metrics": vals, "per_sample": per_sample[name]}
     return out
 
 
 def tune_threshold(
-    name: str, dense: list[dict], n_trials: int, study_dir: Path, tag: str = ""
+    name: str,
+    dense: list[dict],
+    n_trials: int,
+    study_dir: Path,
+    tag: str = "",
+    empty: str = DEFAULT_EMPTY,
 ) -> float:
     """Optuna search of a baseline's threshold for F1 on validation `dense`
     batches (outputs of :func:`sga.data.pair.dense_batch`; saved study
@@ -222,7 +254,7 @@ def tune_threshold(
 
     def objective(trial: Any) -> float:
         thr = trial.suggest_float("threshold", 0.0, 1.0)
-        return _f1([(run_baseline(name, d, threshold=thr), d) for d in dense])
+        return _f1([(run_baseline(name, d, threshold=thr), d) for d in dense], empty)
 
     return float(_optimize(study, objective, n_trials)["threshold"])
 
@@ -244,10 +276,39 @@ def size_bins(per_sample: dict[str, list]) -> list[dict]:
             {
                 "nodes": _bin_label(lo, hi),
                 "samples": int(sel.sum()),
-                "f1": float(f1[sel].mean()) if sel.any() else float("nan"),
+                "f1": _nanmean(f1[sel]),
             }
         )
     return out
+
+
+def _nanmean(x: np.ndarray) -> float:
+    """Mean over the defined values (NaN when none)."""
+    x = x[~np.isnan(x)]
+    return float(x.mean()) if x.size else float("nan")
+
+
+def overlap_bins(per_sample: dict[str, list], empty: str, bins: int = 10) -> list[dict]:
+    """Mean F1 and accuracy per overlap-ratio bin (the paper's S2S line plot), F1
+    of the blank samples scored by convention `empty` (:data:`EMPTY`)."""
+    check_empty(empty)
+    ov = np.asarray(per_sample["overlap"], dtype=np.float64)
+    f1 = np.asarray(per_sample["f1"], dtype=np.float64).copy()
+    blank = np.asarray(per_sample["blank"], dtype=bool)
+    f1[blank] = {"skip": np.nan, "one": 1.0, "zero": 0.0}[empty]
+    acc = np.asarray(per_sample["accuracy"], dtype=np.float64)
+    edges = np.linspace(0.0, 1.0, bins + 1)
+    which = np.clip(np.digitize(ov, edges) - 1, 0, bins - 1)
+    return [
+        {
+            "overlap": f"{edges[i]:.1f}-{edges[i + 1]:.1f}",
+            "samples": int((which == i).sum()),
+            "blank": int(blank[which == i].sum()),
+            "f1": _nanmean(f1[which == i]),
+            "accuracy": _nanmean(acc[which == i]),
+        }
+        for i in range(bins)
+    ]
 
 
 def _chain(loaders: list) -> list:
@@ -284,6 +345,7 @@ def run_evaluation(
     command: str = "sga.pipelines.evaluation.run_evaluation",
     without: Sequence[str] = (),
     protocol: str = "paper",
+    empty: str = DEFAULT_EMPTY,
 ) -> tuple[dict, str]:
     """Evaluate checkpoints and baselines; write results.md/json (and plots) in `out`.
 
@@ -294,7 +356,10 @@ def run_evaluation(
     `without` removes modalities (``"vl"``, ``"text"``) from both graphs of every
     validation and test pair; the baselines that read one are left out (said in
     the tables' header), and a model must read absent features
-    (``learn_missing``).
+    (``learn_missing``). `empty` is the convention for samples with nothing to
+    find and nothing predicted (:mod:`sga.metrics.matching`); the F1 under each
+    convention is reported beside it (``f1_skip``, ``f1_one``, ``f1_zero``, and
+    per overlap bin for S2S).
 
     Returns:
         The summary `{group: {method: metrics}}` and the Markdown tables.
@@ -307,6 +372,7 @@ def run_evaluation(
         raise ValueError(f"protocol must be one of {PROTOCOLS}, got {protocol!r}")
     if protocol == "tuned" and tune_trials <= 0:
         raise ValueError("protocol 'tuned' needs tune_trials > 0")
+    check_empty(empty)
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     dm = ScanNetSGDataModule(
@@ -321,13 +387,14 @@ def run_evaluation(
     skipped = [b for b in baselines if set(BASELINE_MODALITIES[b]) & set(without)]
     # studies of another condition are not reused (the studies' names say which)
     tag = "".join(f"-without-{m}" for m in sorted(without))
+    tag += f"-empty-{empty}"  # F1 under another convention is another objective
     baselines = [b for b in baselines if b not in skipped]
     val_loaders = [_Without(x, without) for x in dm.val_dataloader()]
     val_batches = _chain(val_loaders) if tune_trials > 0 else []
     val_dense = [dense_batch(b) for b in val_batches]
     for b in baselines:
         thresholds[b] = (
-            tune_threshold(b, val_dense, tune_trials, out / "studies", tag)
+            tune_threshold(b, val_dense, tune_trials, out / "studies", tag, empty)
             if tune_trials > 0
             else default_threshold(b)
         )
@@ -356,6 +423,7 @@ def run_evaluation(
                 out / "studies",
                 name + tag,
                 defaults,
+                empty,
             )
         else:
             alloc_params[name] = {
@@ -370,15 +438,22 @@ def run_evaluation(
         else val_loaders
     )
     for name, loader in zip(dm.group_names(split), loaders):
-        results[name] = evaluate_loader(methods, loader)
+        results[name] = evaluate_loader(methods, loader, empty)
         print(f"evaluated {name}: {len(loader.dataset)} pairs", flush=True)
     by_size = {
         g: {n: size_bins(m["per_sample"]) for n, m in ms.items()}
         for g, ms in results.items()
         if g != "subscan"
     }
+    by_overlap = {
+        e: {n: overlap_bins(m["per_sample"], e) for n, m in results["subscan"].items()}
+        for e in EMPTY
+        if "subscan" in results
+    }
     md = (
         matching_tables_markdown(results)
+        + conventions_markdown(results, empty)
+        + overlap_markdown(by_overlap)
         + m2o_markdown(results)
         + size_markdown(by_size)
         + models_markdown(infos)
@@ -388,6 +463,8 @@ def run_evaluation(
         f"protocol: {protocol} (allocators of the models: "
         + ("tuned on validation" if protocol == "tuned" else "the checkpoints' own")
         + ")\n\n"
+        f"samples with nothing to find and nothing predicted: {empty} "
+        f"({EMPTY_MEANING[empty]})\n\n"
         f"data: {dm.data_root}\n\nbaseline thresholds (Optuna on validation,"
         f" {tune_trials} trials): "
         f"{json.dumps({k: round(v, 3) for k, v in thresholds.items()})}\n\n"
@@ -405,11 +482,13 @@ def run_evaluation(
         out / "results.json",
         {
             "protocol": protocol,
+            "empty": empty,
             "thresholds": thresholds,
             "allocator_params": alloc_params,
             "models": infos,
             "results": summary,
             "f1_by_frame_size": by_size,
+            "s2s_by_overlap": by_overlap,
             "data_root": str(dm.data_root),
             "without": list(without),
             "skipped_baselines": skipped,

@@ -341,11 +341,14 @@ def matching_quality(pred0: np.ndarray, gt0: np.ndarray) -> dict[str, float]:
     """Precision and recall of predicted matches `[M]` against the ground truth.
 
     The definitions of :mod:`sga.metrics` (precision; recall as ``recall_strict``
-    = TP / matched ground truth), empty denominators included (they count 1).
+    = TP / matched ground truth), empty denominators included (they count 1: a
+    pair with nothing to find and nothing predicted scores 1, ``empty="one"``, so
+    that every registration row has a value).
     """
     m = matching_metrics_per_sample(
         torch.as_tensor(np.asarray(pred0, dtype=np.int64))[None],
         torch.as_tensor(np.asarray(gt0, dtype=np.int64))[None],
+        empty="one",
     )
     return {
         "precision": float(m["precision"][0]),

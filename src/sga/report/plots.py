@@ -75,7 +75,10 @@ def overlap_plot(methods: dict[str, dict], path: Path) -> None:
         for ax, key in zip(axes, ("accuracy", "f1")):
             v = np.asarray(m["per_sample"][key])
             b = np.clip(np.digitize(ov, edges) - 1, 0, 9)
-            ys = [v[b == i].mean() if (b == i).any() else np.nan for i in range(10)]
+            ys = [  # skipped samples (NaN F1) take no part in a bin's mean
+                np.nanmean(v[b == i]) if np.isfinite(v[b == i]).any() else np.nan
+                for i in range(10)
+            ]
             ax.plot(centres, ys, marker="o", label=name)
             ax.set_xlabel("overlap ratio")
             ax.set_ylabel(key)

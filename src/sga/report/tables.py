@@ -8,6 +8,7 @@ from typing import Any
 import numpy as np
 
 from sga.geometry.registration import GT_SOURCE, SUCCESS_THRESHOLDS
+from sga.metrics.matching import EMPTY
 
 
 def retrieval_tables_markdown(results: dict[str, dict[str, Any]]) -> str:
@@ -81,6 +82,55 @@ def matching_tables_markdown(results: dict[str, dict[str, dict]]) -> str:
             )
         lines.append("")
     return "\n".join(lines) + "\n"
+
+
+def conventions_markdown(results: dict[str, dict[str, dict]], empty: str) -> str:
+    """F1 per group and method under each convention for samples with nothing to
+    find and nothing predicted (``f1_<convention>``, ``n_blank`` of
+    :func:`sga.pipelines.evaluation.evaluate_loader`); `empty` made the tables."""
+    lines = [
+        "### F1 by convention for samples with nothing to find",
+        "",
+        f"The tables above use `{empty}`; `empty samples`: nothing to find and"
+        " nothing predicted.",
+        "",
+        "| Group | Method | "
+        + " | ".join(f"F1 ({e})" for e in EMPTY)
+        + " | empty samples |",
+        "|---|---|" + "---|" * (len(EMPTY) + 1),
+    ]
+    for g, ms in results.items():
+        for n, m in ms.items():
+            v = m["metrics"]
+            f1s = " | ".join(_fmt_or_dash(v.get(f"f1_{e}"), 3) for e in EMPTY)
+            lines.append(f"| {g} | {n} | {f1s} | {int(v.get('n_blank', 0))} |")
+    return "\n".join(lines) + "\n\n"
+
+
+def overlap_markdown(by_overlap: dict[str, dict[str, list[dict]]]) -> str:
+    """S2S F1 per overlap-ratio bin under each convention
+    (`{convention: {method: overlap_bins(...)}}`), the paper's line plot as a table."""
+    lines = []
+    for empty, methods in by_overlap.items():
+        first = next(iter(methods.values()), None)
+        if not first:
+            continue
+        lines += [
+            f"### S2S F1 by overlap ratio (empty samples: {empty})",
+            "",
+            "| Method | "
+            + " | ".join(
+                f"{b['overlap']} ({b['samples']}, {b['blank']} empty)" for b in first
+            )
+            + " |",
+            "|---|" + "---|" * len(first),
+        ]
+        for name, bs in methods.items():
+            lines.append(
+                f"| {name} | " + " | ".join(_fmt_or_dash(b["f1"], 3) for b in bs) + " |"
+            )
+        lines.append("")
+    return "\n".join(lines) + "\n" if lines else ""
 
 
 def m2o_markdown(results: dict[str, dict[str, dict]]) -> str:
