@@ -17,8 +17,6 @@ evaluations in --runs are reused).
 from __future__ import annotations
 
 import argparse
-import json
-import math
 import sys
 from pathlib import Path
 
@@ -26,67 +24,13 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from common import save  # noqa: E402
-from sga.fit import main as fit  # noqa: E402
-from sga.pipelines.evaluation import run_evaluation  # noqa: E402
+from variants import checkpoint, evaluate, model_f1, t_interval  # noqa: E402
 
 PLAIN = [
     "--model.init_args.modality_dropout=null",
     "--model.init_args.encoder.init_args.learn_missing=false",
 ]
-T_975 = {1: 12.706, 2: 4.303, 3: 3.182, 4: 2.776, 5: 2.571}  # t quantiles by dof
-
-
-def checkpoint(runs: Path, variant: str, seed: int) -> Path:
-    """Train (or reuse) one demo variant; its best checkpoint."""
-    root = runs / f"{variant}_s{seed}"
-    done = root / "done.json"
-    if done.exists():
-        return Path(json.loads(done.read_text())["ckpt"])
-    cli = fit(
-        [
-            "fit",
-            "--config",
-            "demo.yaml",
-            f"--seed_everything={seed}",
-            "--trainer.logger=false",
-            "--trainer.enable_progress_bar=false",
-            f"--trainer.default_root_dir={root}",
-            *(PLAIN if variant == "plain" else []),
-        ]
-    )
-    cb = cli.trainer.checkpoint_callback
-    ckpt = cb.best_model_path or cb.last_model_path
-    done.write_text(json.dumps({"ckpt": ckpt}))
-    return Path(ckpt)
-
-
-def evaluate(runs: Path, ckpt: Path, tag: str, without: tuple[str, ...]) -> dict:
-    """`{group: {method: metrics}}` of one checkpoint (reused when present)."""
-    out = runs / "eval" / tag
-    if (out / "results.json").exists():
-        return json.loads((out / "results.json").read_text())["results"]
-    summary, _ = run_evaluation(  # what make demo runs (all baselines, MNN, MCF)
-        [str(ckpt)],
-        out=out,
-        without=without,
-        command=f"bench/bench_modality.py ({tag})",
-    )
-    return summary
-
-
-def model_f1(results: dict, group: str) -> float:
-    """F1 of the one checkpoint's MCF row of a group."""
-    (name,) = [k for k in results[group] if k.endswith("+ MCF")]
-    return results[group][name]["f1"]
-
-
-def t_interval(x: list[float]) -> str:
-    """`mean [lo, hi]` 95 % t-interval over seeds."""
-    a = np.asarray(x, dtype=np.float64)
-    if len(a) < 2:
-        return f"{a.mean():.3f}"
-    half = T_975.get(len(a) - 1, 1.96) * a.std(ddof=1) / math.sqrt(len(a))
-    return f"{a.mean():.3f} [{a.mean() - half:.3f}, {a.mean() + half:.3f}]"
+COMMAND = "bench/bench_modality.py"
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -98,13 +42,13 @@ def main(argv: list[str] | None = None) -> int:
     f1: dict[tuple[str, str, str], list[float]] = {}  # (condition, method, group)
     for seed in a.seeds:
         for variant in ("dropout", "plain"):
-            ckpt = checkpoint(runs, variant, seed)
+            ckpt = checkpoint(runs, variant, seed, PLAIN if variant == "plain" else [])
             conditions = {"with VL": ()}
             if variant == "dropout":
                 conditions["without VL"] = ("vl",)
             for cond, without in conditions.items():
                 tag = f"{variant}_s{seed}_{'novl' if without else 'all'}"
-                res = evaluate(runs, ckpt, tag, without)
+                res = evaluate(runs, ckpt, tag, COMMAND, without)
                 base = "Bert CosSim" if without else "VLM+Bert CosSim"
                 for group in res:
                     key = "demo (dropout)" if variant == "dropout" else "demo (plain)"

@@ -16,7 +16,10 @@ from pathlib import Path
 HERE = Path(__file__).resolve().parent
 ROOT = HERE.parent
 # scripts that train models: run only when named (`python bench/run_all.py modality`)
-OPT_IN = {"bench_modality.py": "trains two demo models per seed, ~45 min per seed"}
+OPT_IN = {
+    "bench_modality.py": "trains two demo models per seed, ~45 min per seed",
+    "bench_variants.py": "trains two demo variants per seed; needs a comparison name",
+}
 
 
 def fmt(v: object) -> str:

@@ -11,10 +11,10 @@ model:
     matcher:
       class_path: sga.models.CosineMatcher
     loss:
-      # InfoNCE as in the paper; the small assignment-NLL term is what trains the
-      # learnable dustbin scores (InfoNCE alone never sees them).
+      # InfoNCE, the paper's loss for L; `init_args: {assignment_weight: 0.1}`
+      # adds the assignment NLL, which also trains the dustbin thresholds
+      # (README, "L loss": measured on the L demo)
       class_path: sga.losses.InfoNCELoss
-      init_args: {assignment_weight: 0.1}
     optimizer:
       class_path: torch.optim.AdamW
       init_args: {lr: 2.0e-4, weight_decay: 0.01}

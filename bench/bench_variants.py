@@ -1,0 +1,90 @@
+"""Demo variants side by side: train each variant of a comparison per seed,
+evaluate as `make demo` does (the `paper` protocol, every feature), report test
+F1 per group with MCF and MNN (mean over seeds, 95 % t-interval) and the
+difference of the first variant minus the second.
+
+Comparisons (:data:`COMPARISONS`):
+
+- ``matchability``: `configs/demo.yaml` (LightGlue3D with LightGlue's
+  matchability dustbins `log sig(-z)`, the default) vs the same with
+  ``dustbins: complement`` (`log(1 - sum)`, sga's form before checkpoint
+  format 4); about 35 min per variant and seed on this 2-core Xeon;
+- ``l_loss``: `configs/demo_l.yaml` (matcher L trained with InfoNCE, the
+  paper's loss, the default) vs InfoNCE + 0.1 x assignment NLL (which also
+  trains L's dustbin thresholds).
+
+Run: ``python bench/bench_variants.py [NAME ...] [--seeds 0 1 2]`` (every
+comparison when none is named; finished runs and evaluations in
+`runs/bench_<NAME>` are reused).
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from common import save  # noqa: E402
+from variants import checkpoint, compare, evaluate, model_f1  # noqa: E402
+
+# name -> (config, {variant: overrides}); the first variant is the default
+COMPARISONS: dict[str, tuple[str, dict[str, list[str]]]] = {
+    "matchability": (
+        "demo.yaml",
+        {
+            "matchability": [],
+            "complement": ["--model.init_args.matcher.init_args.dustbins=complement"],
+        },
+    ),
+    "l_loss": (
+        "demo_l.yaml",
+        {
+            "infonce": [],
+            "infonce+nll": ["--model.init_args.loss.init_args.assignment_weight=0.1"],
+        },
+    ),
+}
+
+
+def run(name: str, seeds: list[int]) -> None:
+    """Train, evaluate and report one comparison (`bench/results/<name>.json`)."""
+    runs = Path(f"runs/bench_{name}")
+    config, variants = COMPARISONS[name]
+    first, second = list(variants)
+    command = f"python bench/bench_variants.py {name} --seeds " + " ".join(
+        map(str, seeds)
+    )
+    results = {}
+    for seed in seeds:
+        for variant, overrides in variants.items():
+            ckpt = checkpoint(runs, variant, seed, overrides, config)
+            results[variant, seed] = evaluate(runs, ckpt, f"{variant}_s{seed}", command)
+    rows = []
+    for allocator in ("MCF", "MNN"):
+        f1: dict[tuple[str, str], list[float]] = {}
+        for (variant, _), res in results.items():
+            for group in res:
+                f1.setdefault((variant, group), []).append(
+                    model_f1(res, group, allocator)
+                )
+        for row in compare(f1, first, second, f"{first} - {second}"):
+            rows.append({"allocator": allocator, **row})
+    save(name, rows, command)
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__)
+    p.add_argument("names", nargs="*", help=f"of {list(COMPARISONS)} (all)")
+    p.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
+    a = p.parse_args(argv)
+    unknown = sorted(set(a.names) - set(COMPARISONS))
+    if unknown:
+        p.error(f"unknown comparisons {unknown}; choose from {list(COMPARISONS)}")
+    for name in a.names or list(COMPARISONS):
+        run(name, a.seeds)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

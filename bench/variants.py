@@ -1,0 +1,100 @@
+"""Shared steps of the benches that train demo variants: train (or reuse) one
+variant per seed, evaluate its checkpoint (reused when present), F1 per group,
+95 % t-intervals over seeds."""
+
+from __future__ import annotations
+
+import json
+import math
+from collections.abc import Sequence
+from pathlib import Path
+
+import numpy as np
+
+from sga.fit import main as fit
+from sga.pipelines.evaluation import run_evaluation
+
+T_975 = {1: 12.706, 2: 4.303, 3: 3.182, 4: 2.776, 5: 2.571}  # t quantiles by dof
+
+
+def checkpoint(
+    runs: Path,
+    variant: str,
+    seed: int,
+    overrides: Sequence[str] = (),
+    config: str = "demo.yaml",
+) -> Path:
+    """Train `config` with `overrides` (or reuse a finished run); its best
+    checkpoint. The run lives in `runs/<variant>_s<seed>`."""
+    root = runs / f"{variant}_s{seed}"
+    done = root / "done.json"
+    if done.exists():
+        return Path(json.loads(done.read_text())["ckpt"])
+    cli = fit(
+        [
+            "fit",
+            "--config",
+            config,
+            f"--seed_everything={seed}",
+            "--trainer.logger=false",
+            "--trainer.enable_progress_bar=false",
+            f"--trainer.default_root_dir={root}",
+            *overrides,
+        ]
+    )
+    cb = cli.trainer.checkpoint_callback
+    ckpt = cb.best_model_path or cb.last_model_path
+    done.write_text(json.dumps({"ckpt": ckpt, "overrides": list(overrides)}))
+    return Path(ckpt)
+
+
+def evaluate(
+    runs: Path, ckpt: Path, tag: str, command: str, without: tuple[str, ...] = ()
+) -> dict:
+    """`{group: {method: metrics}}` of one checkpoint under the `paper` protocol,
+    with every baseline, MNN and MCF, as `make demo` evaluates (reused when
+    `runs/eval/<tag>/results.json` exists)."""
+    out = runs / "eval" / tag
+    if (out / "results.json").exists():
+        return json.loads((out / "results.json").read_text())["results"]
+    summary, _ = run_evaluation(
+        [str(ckpt)], out=out, without=without, command=f"{command} ({tag})"
+    )
+    return summary
+
+
+def model_f1(results: dict, group: str, allocator: str = "MCF") -> float:
+    """F1 of the one checkpoint's row with `allocator` in a group."""
+    (name,) = [k for k in results[group] if k.endswith(f"+ {allocator}")]
+    return results[group][name]["f1"]
+
+
+def t_interval(x: Sequence[float]) -> str:
+    """`mean [lo, hi]` 95 % t-interval over seeds (the mean alone for one)."""
+    a = np.asarray(x, dtype=np.float64)
+    if len(a) < 2:
+        return f"{a.mean():.3f}"
+    half = T_975.get(len(a) - 1, 1.96) * a.std(ddof=1) / math.sqrt(len(a))
+    return f"{a.mean():.3f} [{a.mean() - half:.3f}, {a.mean() + half:.3f}]"
+
+
+def compare(
+    f1: dict[tuple[str, str], list[float]], a: str, b: str, label: str
+) -> list[dict]:
+    """Rows `method, <group>..., mean` for variants `a` and `b` of
+    `f1[(variant, group)]` (one value per seed), then the row `label` = a - b."""
+    groups = sorted({g for _, g in f1})
+    rows = []
+    for v in (a, b):
+        row = {"method": v, **{g: t_interval(f1[v, g]) for g in groups}}
+        row["mean"] = t_interval(np.mean([f1[v, g] for g in groups], axis=0))
+        rows.append(row)
+    diff = {g: np.subtract(f1[a, g], f1[b, g]) for g in groups}
+    rows.append(
+        {
+            "method": label,
+            **{g: t_interval(diff[g]) for g in groups},
+            "mean": t_interval(np.mean([diff[g] for g in groups], axis=0)),
+        }
+    )
+    return rows
