@@ -25,7 +25,7 @@ $(STAMP): pyproject.toml
 	$(BIN)/pip install -q -e ".[dev]"
 	@# optional backends where a wheel exists for this platform; their tests skip
 	@# otherwise: Spark-DSG files, KISS-Matcher registration
-	@for extra in spark-dsg kiss; do $(BIN)/pip install -q -e ".[$$extra]" || \
+	@for extra in spark-dsg kiss faiss; do $(BIN)/pip install -q -e ".[$$extra]" || \
 	  echo "the optional extra $$extra does not install here: its tests will skip"; done
 	@touch $(STAMP)
 

@@ -200,3 +200,62 @@ def tiny_checkpoint(tmp_path):
         return _write_tiny_checkpoint(tmp_path / name, vl_dim, text_dim, **encoder)
 
     return make
+
+
+def _write_retrieval_checkpoints(
+    tmp: Path, matcher: str = "lightglue", shared: bool = False
+) -> tuple[Path, Path]:
+    """Hand-written (alignment, retrieval) checkpoints in the sga.fit format
+    (untrained, width 16); `shared`: the retrieval encoder's weights are the
+    alignment encoder's (as after ``init_from`` + ``freeze_encoder``)."""
+    from sga.pipelines.aligner import Aligner
+    from sga.pipelines.retrieval import build_retrieval_model
+
+    enc = {
+        "class_path": "sga.models.DGSAEncoder",
+        "init_args": {"heads": 2, "layers": 1, "width": 16, "out_dim": 16},
+    }
+    data = {"vl_dim": 256, "text_dim": 384, "k": 4, "max_dist": 3.0}
+    matchers = {
+        "lightglue": {
+            "class_path": "sga.models.LightGlue3D",
+            "init_args": {"layers": 1, "heads": 2},
+        },
+        "cosine": {"class_path": "sga.models.CosineMatcher"},
+    }
+    model_cfg = {
+        "encoder": enc,
+        "matcher": matchers[matcher],
+        "mnn_threshold": 0.2,
+        "data": data,
+    }
+    aligner = Aligner.from_model_config({"init_args": model_cfg}, data)
+    a = tmp / f"align-{matcher}.ckpt"
+    state = {f"model.{k}": v for k, v in aligner.model.state_dict().items()}
+    torch.save({"state_dict": state, "sga_model_config": model_cfg}, a)
+    r_cfg = {
+        "encoder": enc,
+        "embedding": {
+            "class_path": "sga.models.SceneEmbedding",
+            "init_args": {"dim": 16, "heads": 2, "layers": 1},
+        },
+        "data": data,
+    }
+    model = build_retrieval_model(r_cfg)
+    if shared:
+        model.encoder.load_state_dict(aligner.model.encoder.state_dict())
+    r = tmp / f"retrieval-{matcher}.ckpt"
+    state = {f"model.{k}": v for k, v in model.state_dict().items()}
+    torch.save({"state_dict": state, "sga_retrieval_config": r_cfg}, r)
+    return a, r
+
+
+@pytest.fixture
+def retrieval_checkpoints(tmp_path):
+    """`make(matcher="lightglue", shared=False)` -> (alignment, retrieval) paths
+    of tiny untrained checkpoints."""
+
+    def make(matcher: str = "lightglue", shared: bool = False) -> tuple[Path, Path]:
+        return _write_retrieval_checkpoints(tmp_path, matcher, shared)
+
+    return make

@@ -11,7 +11,16 @@ from pathlib import Path
 import pytest
 
 SRC = Path(__file__).resolve().parents[1] / "src" / "sga"
-COMMANDS = {"fit", "evaluate", "align", "register", "build", "retrieval", "demo"}
+COMMANDS = {
+    "fit",
+    "evaluate",
+    "align",
+    "register",
+    "build",
+    "retrieval",
+    "index",
+    "demo",
+}
 TOP = {f"sga.{c}" for c in COMMANDS}
 
 

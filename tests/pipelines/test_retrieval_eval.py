@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import json
-from pathlib import Path
 
 import pytest
 import torch
@@ -269,61 +268,10 @@ def test_scene_retrieval_model_embeds_loose_graphs_like_a_pair_batch():
 
 
 # -- the command line ---------------------------------------------------------------
-def _save_checkpoints(tmp: Path) -> tuple[Path, Path]:
-    """Hand-written checkpoints in the sga.fit format (untrained, small)."""
-    from sga.pipelines.aligner import Aligner
-
-    enc = {
-        "class_path": "sga.models.DGSAEncoder",
-        "init_args": {"heads": 2, "layers": 1, "width": 16, "out_dim": 16},
-    }
-    data = {"vl_dim": 256, "text_dim": 384, "k": 4, "max_dist": 3.0}
-    model_cfg = {
-        "encoder": enc,
-        "matcher": {
-            "class_path": "sga.models.LightGlue3D",
-            "init_args": {"layers": 1, "heads": 2},
-        },
-        "mnn_threshold": 0.2,
-        "data": data,
-    }
-    aligner = Aligner.from_model_config({"init_args": model_cfg}, data)
-    a = tmp / "align.ckpt"
-    torch.save(
-        {
-            "state_dict": {
-                f"model.{k}": v for k, v in aligner.model.state_dict().items()
-            },
-            "sga_model_config": model_cfg,
-        },
-        a,
-    )  # fmt: skip
-    from sga.pipelines.retrieval import build_retrieval_model
-
-    r_cfg = {
-        "encoder": enc,
-        "embedding": {
-            "class_path": "sga.models.SceneEmbedding",
-            "init_args": {"dim": 16, "heads": 2, "layers": 1},
-        },
-        "data": data,
-    }
-    model = build_retrieval_model(r_cfg)
-    r = tmp / "retrieval.ckpt"
-    torch.save(
-        {
-            "state_dict": {f"model.{k}": v for k, v in model.state_dict().items()},
-            "sga_retrieval_config": r_cfg,
-        },
-        r,
-    )
-    return a, r
-
-
-def test_cli_writes_paper_tables(tmp_path):
+def test_cli_writes_paper_tables(tmp_path, retrieval_checkpoints):
     from sga.retrieval import main
 
-    a, rc = _save_checkpoints(tmp_path)
+    a, rc = retrieval_checkpoints()
     res = main(
         [
             "--align-ckpt", str(a), "--retrieval-ckpt", str(rc),

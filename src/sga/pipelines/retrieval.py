@@ -251,6 +251,20 @@ def match_scores(
 
 
 @torch.no_grad()
+def encode_query(
+    pair_model: nn.Module, query: Graph, retrieval_model: SceneRetrievalModel
+) -> tuple[tuple[Tensor, Tensor, Tensor], Tensor]:
+    """The query's dense `(desc [1, M, D], pos [1, M, 3], mask [1, M])` from the
+    alignment encoder and its CLS `[1, Dc]`; a retrieval model that shares the
+    alignment encoder reuses the descriptors (one encoder pass)."""
+    device = next(pair_model.parameters()).device
+    q_desc = _encode(pair_model.encoder, flatten_graphs([query], device))
+    if getattr(retrieval_model, "encoder", None) is pair_model.encoder:
+        return q_desc, retrieval_model.embedding(q_desc[0], q_desc[2])
+    return q_desc, retrieval_model.embed_graphs([query])
+
+
+@torch.no_grad()
 def rerank(
     pair_model: nn.Module,
     query: Graph,
@@ -278,17 +292,15 @@ def rerank(
     """
     t0 = time.perf_counter()
     device = db.desc.device
-    q_desc = _encode(pair_model.encoder, flatten_graphs([query], device))
     if method == "baseline":
+        q_desc = _encode(pair_model.encoder, flatten_graphs([query], device))
         cand = torch.arange(len(db), device=device)
         cos = None
     elif method in ("direct", "weighted"):
         if retrieval_model is None or db.cls is None:
             raise ValueError(f"method {method!r} needs a retrieval model and CLS")
-        if getattr(retrieval_model, "encoder", None) is pair_model.encoder:  # reuse
-            q_cls = retrieval_model.embedding(q_desc[0], q_desc[2])[0]
-        else:
-            q_cls = retrieval_model.embed_graphs([query])[0]  # [Dc]
+        q_desc, q_cls = encode_query(pair_model, query, retrieval_model)
+        q_cls = q_cls[0]  # [Dc]
         sim = db.cls @ q_cls  # [T] (both L2-normalised)
         kk = min(k, len(db))
         order = torch.sort(sim, descending=True, stable=True).indices[:kk]

@@ -241,6 +241,52 @@ def render_scene(
     return summary
 
 
+def scene_graphs(
+    room: Room, feats: Features, cfg: SynthConfig, seed: int, frames: int = 0
+) -> list[tuple[SceneGraph, list[SceneGraph]]]:
+    """The scan graphs of one room without writing anything: per scan, its fused
+    map graph (as the dataset's `topology_map.json`, in the scan's frame) and up
+    to `frames` frame graphs of that scan (camera frame, at least 2 nodes), for
+    uses that need many rooms but no pair files (e.g. ``bench/bench_index.py``).
+    Draws are seeded by (`seed`, room index), like :func:`render_scene`'s but
+    not the same stream."""
+    rnd = SceneRenderer(room, feats, cfg, seed)
+    rng = scene_rng(seed, room.index, 5)
+    wr = _Writer(Path("."), cfg, feats, rng)
+
+    def graph(nodes: list[Node], T: np.ndarray) -> SceneGraph:
+        a = wr.arrays(nodes, T)
+        return SceneGraph(
+            ids=[str(i) for i in range(len(nodes))],
+            names=a["names"],
+            pos=a["pos"],
+            vl=a["vl"],
+            text=a["text"].astype(np.float64),
+            size=a["size"],
+            rot=a["rot"],
+        )
+
+    out = []
+    for s in range(room.num_scans):
+        scan = graph(
+            rnd.map_nodes(s, np.arange(cfg.traj_len), False, fuse=True),
+            room.world_from_room[s],
+        )
+        views = []
+        for t in rng.permutation(cfg.traj_len):
+            if len(views) == frames:
+                break
+            nodes = rnd.frame_nodes(s, int(t), False)
+            if len(nodes) < 2:
+                continue
+            R, cam = rnd.traj[s][0][t], rnd.traj[s][1][t]
+            T = np.eye(4)
+            T[:3, :3], T[:3, 3] = R.T, -R.T @ cam  # room -> camera (OpenCV)
+            views.append(graph(nodes, T))
+        out.append((scan, views))
+    return out
+
+
 def _f2s_group(
     rnd: SceneRenderer,
     room: Room,

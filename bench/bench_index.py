@@ -1,0 +1,310 @@
+"""Scene retrieval at archive scale: the CLS index (exact vs FAISS IVF) at 10^4,
+10^5 and 10^6 stored scenes, and the end-to-end L query on one core.
+
+1. Real encodings: `--rooms` synthetic rooms outside the dataset's scene indices
+   (default-preset rooms, 2-4 scans each: `sga.data.synth.generate.scene_graphs`;
+   1,200 rooms, about 3,500 scans, take ~10 min to render on two cores here),
+   every scan graph and one frame graph per scan encoded by the L alignment
+   checkpoint's encoder, the CLS by a retrieval head on that shared encoder.
+2. The CLS distribution is fitted on those encodings as a two-level Gaussian
+   (room means around the global mean; scans around their room), and 10^5 and
+   10^6 stored vectors are drawn from it (rooms of 3 scans); the 10^4 row uses
+   the real encodings themselves. Queries: the real frame CLS vectors, whose
+   offset from their own scan is added to drawn scans for the larger rows.
+3. For each size: recall of the IVF Top-20 against exact Top-20, ms per query of
+   the filter alone (exact and IVF, batch 1, one thread), and the end-to-end
+   L query (encode + CLS + IVF filter + L rerank of the K = 20 candidates read
+   from the disk index + MCF) with the candidates' graphs taken from the real
+   encoded store (id mod its size); memory and disk per stored scene.
+
+Run: ``python bench/bench_index.py [--sizes 10000 100000 1000000] [--ckpt L.ckpt]
+[--retrieval-ckpt R.ckpt]``. Without `--ckpt` the L demo of
+``bench/bench_variants.py l_loss`` is used when it exists, else an untrained
+L demo encoder (timing is the same; the CLS distribution is then that of an
+untrained encoder and is said so in the result).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import resource
+import statistics
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from common import save  # noqa: E402
+from sga.models.retrieval import SceneRetrievalModel  # noqa: E402
+from sga.pipelines.aligner import Aligner  # noqa: E402
+from sga.pipelines.retrieval import load_retrieval_model, share_encoder  # noqa: E402
+from sga.pipelines.scene_index import (  # noqa: E402
+    SceneIndex,
+    build_index,
+    model_graph,
+    rerank_indexed,
+)
+
+L_DEMO = Path("runs/bench_l_loss/infonce_s0/done.json")
+K = 20
+
+
+_STATE: dict = {}
+
+
+def _init(feats, cfg, seed) -> None:
+    _STATE.update(feats=feats, cfg=cfg, seed=seed)
+
+
+def _graphs_of(room) -> list:
+    from sga.data.synth.generate import scene_graphs
+
+    s = _STATE
+    return scene_graphs(room, s["feats"], s["cfg"], s["seed"], frames=1)
+
+
+def rooms_and_graphs(
+    n_rooms: int, seed: int, workers: int = 2
+) -> tuple[list, list, list[int]]:
+    """Scan SceneGraphs, one frame SceneGraph per scan, and the room of each."""
+    import multiprocessing as mp
+
+    from sga.data.synth.config import make_config
+    from sga.data.synth.generate import label_features
+    from sga.data.synth.room import make_room
+
+    cfg = make_config("default")
+    rooms = [make_room(50_000 + i, "test", seed, cfg, False) for i in range(n_rooms)]
+    strings = sorted(set().union(*(r.strings() for r in rooms)))
+    feats = label_features(strings, seed, cfg)
+    with mp.get_context("spawn").Pool(
+        workers, initializer=_init, initargs=(feats, cfg, seed)
+    ) as pool:
+        per_room = pool.map(_graphs_of, rooms, chunksize=8)
+    scans, frames, room_of = [], [], []
+    for r, graphs in enumerate(per_room):
+        for scan, views in graphs:
+            if len(scan) < 2 or not views:
+                continue
+            scans.append(scan)
+            frames.append(views[0])
+            room_of.append(r)
+    return scans, frames, room_of
+
+
+def models(ckpt: str | None, retrieval_ckpt: str | None) -> tuple:
+    """(aligner, retrieval model sharing its encoder, what they are)."""
+    from sga.models import SceneEmbedding
+
+    if ckpt is None and L_DEMO.exists():
+        ckpt = json.loads(L_DEMO.read_text())["ckpt"]
+    if ckpt is None:
+        from sga.models import CosineMatcher, DGSAEncoder, PairModel
+
+        torch.manual_seed(0)
+        enc = DGSAEncoder(heads=8, layers=2, width=128, out_dim=128, learn_missing=True)
+        aligner = Aligner(PairModel(enc, CosineMatcher(128)))
+        what = "untrained L demo encoder"
+    else:
+        aligner = Aligner.load(ckpt)
+        what = f"L checkpoint {ckpt}"
+    enc = aligner.model.encoder
+    if retrieval_ckpt is not None:
+        rm = load_retrieval_model(retrieval_ckpt)
+        shared = share_encoder(aligner.model, rm)
+        what += f", CLS {retrieval_ckpt} ({'shared' if shared else 'own'} encoder)"
+    else:
+        torch.manual_seed(0)
+        rm = SceneRetrievalModel(enc, SceneEmbedding(enc.out_dim, heads=8, layers=2))
+        what += ", untrained CLS head (seed 0)"
+    return aligner, rm.eval(), what
+
+
+def fit_two_level(cls: np.ndarray, room_of: np.ndarray) -> dict:
+    """Global mean, room-mean covariance and within-room covariance."""
+    rooms = np.unique(room_of)
+    means = np.stack([cls[room_of == r].mean(0) for r in rooms])
+    within = np.concatenate([cls[room_of == r] - means[i] for i, r in enumerate(rooms)])
+    return {
+        "mu": means.mean(0),
+        "between": np.cov(means, rowvar=False),
+        "within": np.cov(within, rowvar=False),
+    }
+
+
+def draw(fit: dict, n: int, rng: np.random.Generator, scans: int = 3) -> np.ndarray:
+    """`n` unit CLS vectors: rooms of `scans` scans from the fitted Gaussians."""
+    d = len(fit["mu"])
+    rooms = -(-n // scans)
+    lb = np.linalg.cholesky(fit["between"] + 1e-9 * np.eye(d))
+    lw = np.linalg.cholesky(fit["within"] + 1e-9 * np.eye(d))
+    centre = fit["mu"] + rng.standard_normal((rooms, d)) @ lb.T
+    x = np.repeat(centre, scans, axis=0)[:n] + rng.standard_normal((n, d)) @ lw.T
+    return (x / np.linalg.norm(x, axis=1, keepdims=True)).astype(np.float32)
+
+
+def unit(x: np.ndarray) -> np.ndarray:
+    return (x / np.linalg.norm(x, axis=1, keepdims=True)).astype(np.float32)
+
+
+def filter_ms(index: SceneIndex, queries: np.ndarray) -> float:
+    """Median ms of one query's Top-K search (batch 1)."""
+    index.search(queries[:1], K)  # builds the structure
+    times = []
+    for q in queries:
+        t = time.perf_counter()
+        index.search(q[None], K)
+        times.append(time.perf_counter() - t)
+    return 1e3 * statistics.median(times)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__)
+    ap.add_argument("--sizes", type=int, nargs="+", default=[10**4, 10**5, 10**6])
+    ap.add_argument("--rooms", type=int, default=1200, help="rooms encoded (real)")
+    ap.add_argument("--workers", type=int, default=2, help="processes rendering rooms")
+    ap.add_argument("--queries", type=int, default=200)
+    ap.add_argument("--e2e-queries", type=int, default=30)
+    ap.add_argument("--ckpt", default=None)
+    ap.add_argument("--retrieval-ckpt", default=None)
+    ap.add_argument("--work", default="runs/bench_index")
+    a = ap.parse_args()
+    torch.set_num_threads(1)
+    import faiss
+
+    faiss.omp_set_num_threads(1)
+    work = Path(a.work)
+    work.mkdir(parents=True, exist_ok=True)
+    rng = np.random.default_rng(0)
+
+    aligner, rm, what = models(a.ckpt, a.retrieval_ckpt)
+    t = time.perf_counter()
+    scans, frames, room_of = rooms_and_graphs(a.rooms, seed=0, workers=a.workers)
+    gen_s = time.perf_counter() - t
+    print(f"{len(scans)} scans of {a.rooms} rooms in {gen_s:.0f} s", flush=True)
+    db_graphs = [model_graph(aligner, g) for g in scans]
+    q_graphs = [model_graph(aligner, g) for g in frames]
+    names = [f"room{r:05d}_scan{i:05d}" for i, r in enumerate(room_of)]
+    t = time.perf_counter()
+    real = build_index(aligner.model, db_graphs, rm, names, kind="flat")
+    enc_s = time.perf_counter() - t
+    real.save(work / "real")
+    real = SceneIndex.load(work / "real")
+    print(f"encoded {len(real)} scans in {enc_s:.0f} s", flush=True)
+    cls = np.asarray(real.vectors())
+    room = np.asarray(room_of)
+    with torch.no_grad():
+        q_cls = torch.cat(
+            [rm(**_flat(q_graphs[i : i + 256])) for i in range(0, len(q_graphs), 256)]
+        ).numpy()
+    offset = q_cls - cls  # frame vs its own scan (one frame per scan)
+    fit = fit_two_level(cls, room)
+    store_bytes = real.disk_bytes() - cls.nbytes  # the graphs' part per scene
+    rows = []
+    for size in a.sizes:
+        if size <= len(cls):
+            vecs, qv = cls[:size], unit(q_cls[: min(a.queries, size)])
+            truth_ids = np.arange(len(qv))
+        else:
+            vecs = draw(fit, size, rng)
+            truth_ids = rng.choice(size, a.queries, replace=False)
+            pick = rng.integers(0, len(offset), a.queries)
+            qv = unit(vecs[truth_ids] + offset[pick])
+        names_s = [str(i) for i in range(size)]
+        flat = SceneIndex(vecs.shape[1], 1, kind="flat")
+        ivf = SceneIndex(vecs.shape[1], 1, kind="ivf")
+        empty = _empty_db(size)
+        for idx in (flat, ivf):
+            idx.add(vecs, names_s, empty)
+        t = time.perf_counter()
+        ivf.search(qv[:1], K)
+        build_s = time.perf_counter() - t
+        ex = flat.search(qv, K)[1].numpy()
+        ap_ = ivf.search(qv, K)[1].numpy()
+        recall = float(np.mean([len(set(x) & set(y)) / K for x, y in zip(ex, ap_)]))
+        hit = float(np.mean([t_ in set(x) for t_, x in zip(truth_ids, ex)]))
+        ms_flat, ms_ivf = filter_ms(flat, qv[:50]), filter_ms(ivf, qv[:50])
+        ivf.save(work / f"ivf_{size}")
+        disk_cls = ivf.disk_bytes() / size
+        # end to end: the IVF filter over `size` vectors, candidates' graphs from
+        # the real encoded store (id mod its size)
+        e2e = []
+        view = _Mod(ivf, real)
+        for qi in range(min(a.e2e_queries, len(q_graphs))):
+            res = rerank_indexed(aligner.model, q_graphs[qi], view, rm, k=K)
+            e2e.append(res["time_s"])
+        rows.append(
+            {
+                "stored scenes": size,
+                "CLS vectors": "real" if size <= len(cls) else "drawn (fit)",
+                "IVF cells / nprobe": f"{len(ivf.centroids)} / {ivf.nprobe}",
+                "recall@20 IVF vs exact": round(recall, 4),
+                "exact top-20 holds the scan": round(hit, 3),
+                "filter ms exact": round(ms_flat, 3),
+                "filter ms IVF": round(ms_ivf, 3),
+                "end-to-end L ms (IVF)": round(1e3 * statistics.median(e2e), 1),
+                "index build s": round(build_s, 1),
+                "disk B/scene (CLS)": round(disk_cls),
+                "disk B/scene (graph)": round(store_bytes / len(real)),
+                "RAM B/scene (CLS)": vecs.shape[1] * 4,
+                "peak RSS GB": round(
+                    resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**20, 2
+                ),
+            }
+        )
+        print(rows[-1], flush=True)
+        del flat, ivf
+    save(
+        "scene_index",
+        [{"models": what, **r} for r in rows],
+        "python bench/bench_index.py --sizes " + " ".join(map(str, a.sizes)),
+    )
+
+
+def _flat(graphs: list[dict]) -> dict:
+    from sga.models.retrieval import flatten_graphs
+
+    f = flatten_graphs(graphs)
+    return {
+        k: f[k]
+        for k in ("pos", "edge_index", "index", "ptr", "vl", "text", "size")
+        if k in f
+    }
+
+
+def _empty_db(n: int):
+    """A Database of `n` one-node graphs (the drawn rows store no real graphs)."""
+    from sga.pipelines.retrieval import Database
+
+    return Database(
+        pos=torch.zeros(n, 1, 3),
+        desc=torch.zeros(n, 1, 1),
+        mask=torch.ones(n, 1, dtype=torch.bool),
+        cls=None,
+    )
+
+
+class _Mod:
+    """An index of `size` CLS vectors whose candidates' graphs are read from the
+    real encoded store (stored id mod its size): the search is the real IVF one,
+    the graphs come from disk as in a full index."""
+
+    def __init__(self, index: SceneIndex, store: SceneIndex) -> None:
+        self.index, self.store = index, store
+
+    def search(self, q, k):
+        scores, ids = self.index.search(q, k)
+        return scores, ids % len(self.store)
+
+    def graphs(self, ids, device="cpu"):
+        return self.store.graphs(ids, device)
+
+
+if __name__ == "__main__":
+    os.environ.setdefault("OMP_NUM_THREADS", "1")
+    main()

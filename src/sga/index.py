@@ -1,0 +1,128 @@
+"""`python -m sga.index`: a scene-retrieval index of your own scene graphs.
+
+``build``: encode scene-graph files (``topology_map.json`` or Spark-DSG; a folder
+is searched for ``topology_map.json``) with an alignment checkpoint (nodes) and
+a retrieval checkpoint (CLS) into an index folder; ``--add`` extends an
+existing one. ``query``: the Top-K stored scenes of a query graph by CLS, then
+reranked by node matching (:mod:`sga.pipelines.scene_index`)::
+
+    python -m sga.index build --align-ckpt A.ckpt --retrieval-ckpt R.ckpt \\
+        --out maps.index maps/
+    python -m sga.index query --index maps.index --align-ckpt A.ckpt \\
+        --retrieval-ckpt R.ckpt frame.json [--k 20] [--out result.json]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from collections.abc import Sequence
+
+from sga.data.errors import exit_on_data_error
+from sga.data.interop import read_scene_graph
+from sga.data.io import write_json
+from sga.pipelines.aligner import Aligner
+from sga.pipelines.retrieval import load_retrieval_model, share_encoder
+from sga.pipelines.scene_index import (
+    KINDS,
+    SceneIndex,
+    build_index,
+    graph_files,
+    model_graph,
+    rerank_indexed,
+    scene_name,
+)
+
+PROG = "python -m sga.index"
+CHUNK = 256  # graph files read and encoded at a time
+
+
+def _models(args: argparse.Namespace) -> tuple[Aligner, object]:
+    aligner = Aligner.load(args.align_ckpt)
+    retrieval = load_retrieval_model(args.retrieval_ckpt).eval()
+    share_encoder(aligner.model, retrieval)  # one encoder pass when weights agree
+    return aligner, retrieval
+
+
+def _build(args: argparse.Namespace) -> dict:
+    aligner, retrieval = _models(args)
+    files = graph_files(args.graphs)
+    if not files:
+        raise SystemExit(f"{PROG}: error: no scene-graph files in {args.graphs}")
+    index = None
+    if args.add:
+        index = SceneIndex.load(args.out)
+        index.check_encoder(aligner.model.encoder)
+    for a in range(0, len(files), CHUNK):
+        chunk = files[a : a + CHUNK]
+        graphs = [model_graph(aligner, read_scene_graph(f)) for f in chunk]
+        index = build_index(
+            aligner.model,
+            graphs,
+            retrieval,
+            [scene_name(f) for f in chunk],
+            kind=args.kind,
+            index=index,
+        )
+        print(f"{PROG}: encoded {min(a + CHUNK, len(files))}/{len(files)}", flush=True)
+    index.save(args.out)
+    summary = {"index": str(args.out), "scenes": len(index), "kind": index.kind}
+    print(json.dumps(summary))
+    return summary
+
+
+def _query(args: argparse.Namespace) -> dict:
+    aligner, retrieval = _models(args)
+    index = SceneIndex.load(args.index)
+    index.check_encoder(aligner.model.encoder)
+    graph = model_graph(aligner, read_scene_graph(args.query))
+    res = rerank_indexed(
+        aligner.model, graph, index, retrieval, k=args.k, method=args.method
+    )
+    names = index.names_of(res["candidates"])
+    out = {
+        "query": str(args.query),
+        "best": res["name"],
+        "candidates": [
+            {"name": n, "score": float(s)}
+            for n, s in sorted(
+                zip(names, res["scores"].tolist(), strict=True), key=lambda x: -x[1]
+            )
+        ],
+        "method": args.method,
+        "ms": 1e3 * res["time_s"],
+        "filter_ms": 1e3 * res["filter_s"],
+    }
+    if args.out:
+        write_json(args.out, out)
+    print(json.dumps(out, indent=1))
+    return out
+
+
+def main(argv: Sequence[str] | None = None) -> dict:
+    """Build or query a scene index (see the module docstring)."""
+    ap = argparse.ArgumentParser(prog=PROG, description=__doc__.split("\n\n")[0])
+    sub = ap.add_subparsers(dest="command", required=True)
+    for name in ("build", "query"):
+        p = sub.add_parser(name)
+        p.add_argument("--align-ckpt", required=True, help="AlignmentModule")
+        p.add_argument("--retrieval-ckpt", required=True, help="RetrievalModule")
+    b = sub.choices["build"]
+    b.add_argument("graphs", nargs="+", help="scene-graph files or folders")
+    b.add_argument("--out", required=True, help="index folder")
+    b.add_argument("--add", action="store_true", help="extend the index at --out")
+    b.add_argument("--kind", default="auto", choices=list(KINDS))
+    q = sub.choices["query"]
+    q.add_argument("query", help="the query scene graph")
+    q.add_argument("--index", required=True)
+    q.add_argument("--k", type=int, default=20, help="CLS candidates reranked")
+    q.add_argument("--method", default="weighted", choices=["weighted", "direct"])
+    q.add_argument("--out", default=None, help="write the result JSON here")
+    args = ap.parse_args(argv)
+    with exit_on_data_error(PROG):
+        return _build(args) if args.command == "build" else _query(args)
+
+
+if __name__ == "__main__":
+    main(sys.argv[1:])

@@ -1,0 +1,650 @@
+"""A scene-retrieval index on disk: CLS descriptors + the database graphs' nodes.
+
+T: stored scenes, Q: queries, K: candidates, Dc: CLS width, D: node descriptor
+width, F: prior-feature width, R: stored nodes of all scenes.
+
+The CLS Top-K filter of :mod:`sga.pipelines.retrieval`, grown to archives of
+10^5-10^6 scene graphs:
+
+- the CLS vectors are searched by an exact inner-product scan (``kind="flat"``)
+  or by FAISS's inverted file (``kind="ivf"``: k-means cells, ``nprobe`` cells
+  scanned per query); ``"auto"`` takes IVF from :data:`IVF_MIN` stored scenes on
+  (``bench/bench_index.py`` measured the crossover and the recall);
+- the database graphs are stored as encoded nodes (the alignment encoder's
+  descriptors, positions and, for a matcher with the zero-shot prior, the prior
+  features), memory-mapped, so the rerank stage reads only its K candidates;
+- :meth:`SceneIndex.add` extends it; :meth:`SceneIndex.save` writes the new
+  scenes as one more segment (a folder written under a temporary name and
+  renamed when complete: an interrupted save leaves the index as it was).
+
+Trust (SECURITY.md): an index folder is data anyone may hand over. FAISS's own
+index reader is not hardened, so no FAISS file is ever read: the vectors (and the
+IVF centroids) are stored as plain ``.npy`` arrays (``allow_pickle=False``),
+checked (dtype, shape, finite, unit norm, monotone pointers) and the FAISS index
+is built from them on the first search. The same data gives the same index: the
+centroids are stored, and a rebuild (:meth:`SceneIndex.rebuild`) trains them
+with a fixed seed.
+
+Layout of an index folder::
+
+    index.json               format, widths, kind, nlist, segments, encoder id
+    centroids.npy            [nlist, Dc] float32 (IVF only)
+    seg-00000/cls.npy        [T_s, Dc] float32, L2-normalised
+    seg-00000/names.json     [T_s] scene names
+    seg-00000/ptr.npy        [T_s + 1] int64 node offsets
+    seg-00000/desc.npy       [R_s, D] float16
+    seg-00000/pos.npy        [R_s, 3] float32
+    seg-00000/feat.npy       [R_s, F] float16 (prior features; only with F > 0)
+"""
+
+from __future__ import annotations
+
+import hashlib
+import math
+import os
+import shutil
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from torch import Tensor, nn
+
+from sga.data.errors import DataError
+from sga.data.io import atomic_write, read_json, remove_stale_temporaries, write_json
+from sga.data.pair import collate
+from sga.data.scene_graph import SceneGraph
+from sga.models.retrieval import graphs_of_batch
+from sga.pipelines.aligner import Aligner
+from sga.pipelines.retrieval import (
+    Database,
+    build_database,
+    encode_query,
+    match_scores,
+)
+
+INDEX_FORMAT = 1
+KINDS = ("auto", "flat", "ivf")
+IVF_MIN = 50_000  # "auto": IVF from this many stored scenes on (bench_index.py)
+NPROBE = 16  # IVF cells scanned per query (bench_index.py: recall@20 >= 0.95)
+NODE_DTYPE = np.float16  # stored descriptors / prior features
+NORM_TOL = 1e-3  # |1 - ||cls||| allowed for a stored CLS vector
+_SEGMENT = "seg-{:05d}"
+
+
+def nlist_for(n: int) -> int:
+    """IVF cells for `n` vectors: about 2 sqrt(n), at least 1 and at most n / 39
+    (FAISS wants 39 training points per cell)."""
+    return max(1, min(int(2 * math.sqrt(n)), n // 39))
+
+
+def encoder_id(encoder: nn.Module) -> str:
+    """A fingerprint of an encoder's weights: an index's node descriptors are
+    only valid for the encoder that made them."""
+    h = hashlib.sha256()
+    for name, t in sorted(encoder.state_dict().items()):
+        h.update(name.encode())
+        h.update(t.detach().cpu().contiguous().float().numpy().tobytes())
+    return h.hexdigest()[:16]
+
+
+@dataclass
+class _Segment:
+    """Arrays of one segment (memory-mapped when loaded, in memory when added)."""
+
+    cls: np.ndarray  # [T_s, Dc] float32
+    names: list[str]
+    ptr: np.ndarray  # [T_s + 1] int64
+    desc: np.ndarray  # [R_s, D]
+    pos: np.ndarray  # [R_s, 3]
+    feat: np.ndarray | None  # [R_s, F]
+    path: Path | None = None  # None: not saved yet
+
+    def __len__(self) -> int:
+        return self.cls.shape[0]
+
+
+class SceneIndex:
+    """CLS descriptors of stored scene graphs, searchable, with their nodes.
+
+    Args:
+        cls_dim: CLS width Dc.
+        desc_dim: node descriptor width D.
+        feat_dim: prior-feature width F (0: the matcher takes no prior).
+        kind: "flat", "ivf" or "auto" (:data:`KINDS`).
+        nprobe: IVF cells scanned per query.
+        encoder: :func:`encoder_id` of the alignment encoder ("" = unchecked).
+    """
+
+    def __init__(
+        self,
+        cls_dim: int,
+        desc_dim: int,
+        feat_dim: int = 0,
+        kind: str = "auto",
+        nprobe: int = NPROBE,
+        encoder: str = "",
+    ) -> None:
+        if kind not in KINDS:
+            raise ValueError(f"kind must be one of {KINDS}, got {kind!r}")
+        self.cls_dim, self.desc_dim, self.feat_dim = cls_dim, desc_dim, feat_dim
+        self.kind, self.nprobe, self.encoder = kind, nprobe, encoder
+        self.segments: list[_Segment] = []
+        self.path: Path | None = None
+        self.centroids: np.ndarray | None = None
+        self._index: Any = None  # the FAISS index, or None until the first search
+        self._flat: np.ndarray | None = None  # exact search: all vectors
+        self._starts = np.zeros(1, dtype=np.int64)  # first scene id per segment
+
+    # ------------------------------------------------------------------ size
+    def __len__(self) -> int:
+        return int(sum(len(s) for s in self.segments))
+
+    @property
+    def resolved_kind(self) -> str:
+        """ "flat" or "ivf": what :meth:`search` runs at the current size."""
+        if self.kind != "auto":
+            return self.kind
+        return "ivf" if len(self) >= IVF_MIN else "flat"
+
+    # ------------------------------------------------------------------ add
+    def add(
+        self,
+        cls: Tensor | np.ndarray,
+        names: Sequence[str],
+        db: Database,
+    ) -> None:
+        """Append scenes: CLS vectors `[T, Dc]` (normalised here), names, and the
+        encoded graphs of a :class:`~sga.pipelines.retrieval.Database` of the same
+        T scenes (its ``cls`` is not read)."""
+        v = np.asarray(torch.as_tensor(cls).detach().cpu().float().numpy())
+        t = v.shape[0] if v.ndim == 2 else -1
+        if v.ndim != 2 or v.shape[1] != self.cls_dim:
+            raise ValueError(f"cls must be [T, {self.cls_dim}], got {v.shape}")
+        if len(names) != t or len(db) != t:
+            raise ValueError(f"{t} vectors, {len(names)} names, {len(db)} graphs")
+        if not np.isfinite(v).all():
+            raise ValueError("cls has non-finite values")
+        v = v / np.linalg.norm(v, axis=1, keepdims=True).clip(1e-12)
+        mask = db.mask.cpu().numpy()
+        counts = mask.sum(1).astype(np.int64)
+        ptr = np.concatenate([[0], np.cumsum(counts)]).astype(np.int64)
+        desc = db.desc.cpu().float().numpy()[mask]
+        if desc.shape[1:] != (self.desc_dim,):
+            raise ValueError(f"descriptors must be {self.desc_dim} wide")
+        feat = None
+        if self.feat_dim:
+            if db.feat is None or db.feat.shape[-1] != self.feat_dim:
+                raise ValueError(f"the index stores {self.feat_dim}-d prior features")
+            feat = db.feat.cpu().float().numpy()[mask].astype(NODE_DTYPE)
+        seg = _Segment(
+            cls=v.astype(np.float32),
+            names=[str(n) for n in names],
+            ptr=ptr,
+            desc=desc.astype(NODE_DTYPE),
+            pos=db.pos.cpu().float().numpy()[mask].astype(np.float32),
+            feat=feat,
+        )
+        self.segments.append(seg)
+        self._starts = np.concatenate([self._starts, [len(self)]])
+        if self._index is not None and self.resolved_kind == "ivf":
+            self._index.add(seg.cls)  # extend the built index incrementally
+        else:  # flat (or "auto" crossing IVF_MIN): built again on the next search
+            self._index, self._flat = None, None
+
+    # ------------------------------------------------------------------ search
+    def vectors(self) -> np.ndarray:
+        """All CLS vectors `[T, Dc]`, read from every segment and checked
+        (finite, unit norm: a stored file may have been edited)."""
+        if not self.segments:
+            return np.zeros((0, self.cls_dim), dtype=np.float32)
+        for seg in self.segments:
+            v = np.asarray(seg.cls)
+            norms = np.linalg.norm(v, axis=1)
+            if not np.isfinite(v).all() or (np.abs(norms - 1.0) > NORM_TOL).any():
+                raise DataError(
+                    "CLS vectors must be finite and of unit norm",
+                    path=None if seg.path is None else seg.path / "cls.npy",
+                )
+        return np.ascontiguousarray(
+            np.concatenate([np.asarray(s.cls) for s in self.segments]),
+            dtype=np.float32,
+        )
+
+    def _build(self) -> None:
+        """Build the search structure from the stored vectors (see the module)."""
+        if self.resolved_kind == "flat":
+            self._flat = self.vectors()
+            self._index = None
+            return
+        faiss = _faiss()
+        x = self.vectors()
+        if self.centroids is None:
+            self.centroids = train_centroids(x, nlist_for(len(x)))
+        quantizer = faiss.IndexFlatIP(self.cls_dim)
+        quantizer.add(self.centroids)
+        index = faiss.IndexIVFFlat(
+            quantizer, self.cls_dim, len(self.centroids), faiss.METRIC_INNER_PRODUCT
+        )
+        index.is_trained = True
+        index.add(x)
+        index.nprobe = min(self.nprobe, len(self.centroids))
+        self._index, self._quantizer = index, quantizer
+
+    def rebuild(self) -> None:
+        """Retrain the IVF centroids on every stored vector (fixed seed) and
+        rebuild: the same stored scenes always give the same index."""
+        self.centroids, self._index, self._flat = None, None, None
+        self._build()
+
+    def search(self, query: Tensor | np.ndarray, k: int) -> tuple[Tensor, Tensor]:
+        """Top-`k` stored scenes of each query by CLS cosine.
+
+        Args:
+            query: `[Q, Dc]` (or `[Dc]`) CLS descriptors (normalised here).
+            k: candidates per query.
+
+        Returns:
+            `(scores [Q, k'], ids [Q, k'])`, best first, `k' = min(k, T)`; ids
+            index the stored scenes in insertion order (:meth:`names_of`).
+        """
+        q = np.asarray(torch.as_tensor(query).detach().cpu().float().numpy())
+        q = np.ascontiguousarray(q.reshape(-1, self.cls_dim), dtype=np.float32)
+        q = q / np.linalg.norm(q, axis=1, keepdims=True).clip(1e-12)
+        kk = min(k, len(self))
+        if kk == 0:
+            empty = torch.zeros(q.shape[0], 0)
+            return empty, empty.long()
+        if self._index is None and self._flat is None:
+            self._build()
+        if self._flat is not None:
+            sim = torch.from_numpy(q) @ torch.from_numpy(self._flat).T  # [Q, T]
+            top = torch.topk(sim, kk, dim=1, sorted=True)
+            return top.values, top.indices
+        scores, ids = self._index.search(q, kk)
+        return torch.from_numpy(scores), torch.from_numpy(ids.astype(np.int64))
+
+    # ------------------------------------------------------------------ graphs
+    def names_of(self, ids: Sequence[int] | Tensor) -> list[str]:
+        """Scene names of stored ids."""
+        out = []
+        for i in torch.as_tensor(ids).reshape(-1).tolist():
+            s, j = self._locate(i)
+            out.append(self.segments[s].names[j])
+        return out
+
+    def _locate(self, i: int) -> tuple[int, int]:
+        if not 0 <= i < len(self):
+            raise IndexError(f"scene id {i} outside [0, {len(self)})")
+        s = int(np.searchsorted(self._starts, i, side="right") - 1)
+        return s, i - int(self._starts[s])
+
+    def graphs(self, ids: Sequence[int] | Tensor, device: str = "cpu") -> Database:
+        """The stored graphs of `ids` as a small padded
+        :class:`~sga.pipelines.retrieval.Database` (only their rows are read)."""
+        rows = []
+        for i in torch.as_tensor(ids).reshape(-1).tolist():
+            s, j = self._locate(i)
+            seg = self.segments[s]
+            a, b = int(seg.ptr[j]), int(seg.ptr[j + 1])
+            parts = [np.asarray(seg.desc[a:b]), np.asarray(seg.pos[a:b])]
+            parts.append(None if seg.feat is None else np.asarray(seg.feat[a:b]))
+            for name, x in zip(("desc", "pos", "feat"), parts, strict=True):
+                if x is not None and not np.isfinite(x).all():
+                    raise DataError(
+                        f"scene {j} has non-finite values",
+                        path=None if seg.path is None else seg.path / f"{name}.npy",
+                    )
+            rows.append(parts)
+        k = len(rows)
+        n = max((r[0].shape[0] for r in rows), default=0)
+        desc = torch.zeros(k, n, self.desc_dim)
+        pos = torch.zeros(k, n, 3)
+        mask = torch.zeros(k, n, dtype=torch.bool)
+        feat = torch.zeros(k, n, self.feat_dim) if self.feat_dim else None
+        for r, (d, p, f) in enumerate(rows):
+            m = d.shape[0]
+            desc[r, :m] = torch.from_numpy(d.astype(np.float32))
+            pos[r, :m] = torch.from_numpy(p.astype(np.float32))
+            mask[r, :m] = True
+            if feat is not None:
+                feat[r, :m] = torch.from_numpy(f.astype(np.float32))
+        return Database(
+            pos=pos.to(device),
+            desc=desc.to(device),
+            mask=mask.to(device),
+            cls=None,
+            names=self.names_of(ids),
+            feat=None if feat is None else feat.to(device),
+        )
+
+    # ------------------------------------------------------------------ disk
+    def save(self, path: str | os.PathLike) -> Path:
+        """Write the scenes added since the last save as a new segment of the
+        index folder `path` (created if needed) and update `index.json`.
+
+        Saving to another folder than the one loaded from writes every segment.
+        """
+        path = Path(path)
+        path.mkdir(parents=True, exist_ok=True)
+        if self.path is not None and path.resolve() != self.path.resolve():
+            for seg in self.segments:
+                seg.path = None  # a copy: write them all
+        names = []
+        for i, seg in enumerate(self.segments):
+            name = _SEGMENT.format(i)
+            if seg.path is None:
+                _write_segment(path / name, seg)
+                seg.path = path / name
+            names.append(name)
+        if self.resolved_kind == "ivf":
+            if self._index is None:
+                self._build()
+            _write_array(path / "centroids.npy", self.centroids)
+        meta = {
+            "format": INDEX_FORMAT,
+            "cls_dim": self.cls_dim,
+            "desc_dim": self.desc_dim,
+            "feat_dim": self.feat_dim,
+            "kind": self.kind,
+            "nprobe": self.nprobe,
+            "encoder": self.encoder,
+            "segments": names,
+            "scenes": len(self),
+            "centroids": self.resolved_kind == "ivf",
+        }
+        write_json(path / "index.json", meta)
+        self.path = path
+        return path
+
+    @classmethod
+    def load(cls, path: str | os.PathLike) -> SceneIndex:
+        """Open an index folder: every array is memory-mapped and checked; the
+        FAISS index is built on the first search.
+
+        Raises:
+            DataError: a missing, malformed or inconsistent file (naming it and
+                the field).
+        """
+        path = Path(path)
+        meta_path = path / "index.json"
+        if not meta_path.is_file():
+            raise DataError("not a scene index (no index.json)", path=meta_path)
+        meta = read_json(meta_path)
+        if not isinstance(meta, dict):
+            raise DataError("expected an object", path=meta_path)
+        if meta.get("format") != INDEX_FORMAT:
+            raise DataError(
+                f"index format {meta.get('format')!r}; this sga reads {INDEX_FORMAT}",
+                path=meta_path,
+                field="format",
+            )
+        for key in ("cls_dim", "desc_dim", "feat_dim", "nprobe", "scenes"):
+            v = meta.get(key)
+            if isinstance(v, bool) or not isinstance(v, int) or v < 0:
+                raise DataError("must be a count", path=meta_path, field=key)
+        if meta["cls_dim"] < 1 or meta["desc_dim"] < 1 or meta["nprobe"] < 1:
+            raise DataError("must be positive", path=meta_path, field="cls_dim")
+        if meta.get("kind") not in KINDS:
+            raise DataError(f"must be one of {KINDS}", path=meta_path, field="kind")
+        if not isinstance(meta.get("encoder"), str):
+            raise DataError("must be a string", path=meta_path, field="encoder")
+        segs = meta.get("segments")
+        if not isinstance(segs, list) or not all(
+            isinstance(s, str) and s == _SEGMENT.format(i) for i, s in enumerate(segs)
+        ):
+            raise DataError(
+                "must list seg-00000, seg-00001, ...", path=meta_path, field="segments"
+            )
+        index = cls(
+            meta["cls_dim"],
+            meta["desc_dim"],
+            meta["feat_dim"],
+            meta["kind"],
+            meta["nprobe"],
+            meta["encoder"],
+        )
+        for s in segs:
+            index.segments.append(_read_segment(path / s, index))
+            index._starts = np.concatenate([index._starts, [len(index)]])
+        if len(index) != meta["scenes"]:
+            raise DataError(
+                f"{len(index)} scenes in the segments", path=meta_path, field="scenes"
+            )
+        if meta.get("centroids") is True:
+            c = _read_array(path / "centroids.npy", np.float32, (None, index.cls_dim))
+            if not 1 <= c.shape[0] <= max(len(index), 1):
+                raise DataError("needs 1 to T centroids", path=path / "centroids.npy")
+            index.centroids = np.array(c, dtype=np.float32)  # small: in memory
+        index.path = path
+        return index
+
+    def check_encoder(self, encoder: nn.Module) -> None:
+        """Refuse (DataError) an alignment encoder other than the one the nodes
+        were encoded with (the stored descriptors would mean nothing to its
+        matcher)."""
+        if self.encoder and encoder_id(encoder) != self.encoder:
+            raise DataError(
+                "this index was built with another alignment encoder: rebuild it "
+                "(build_index) for this checkpoint",
+                path=None if self.path is None else self.path / "index.json",
+                field="encoder",
+            )
+
+    def disk_bytes(self) -> int:
+        """Bytes of the saved folder (0 before :meth:`save`)."""
+        if self.path is None:
+            return 0
+        return sum(p.stat().st_size for p in self.path.rglob("*") if p.is_file())
+
+
+def _faiss() -> Any:
+    try:
+        import faiss
+    except ImportError:
+        raise ImportError(
+            "an IVF scene index needs FAISS: pip install 'sga[faiss]' (faiss-cpu)"
+        ) from None
+    return faiss
+
+
+def train_centroids(x: np.ndarray, nlist: int, seed: int = 0) -> np.ndarray:
+    """Spherical k-means centroids `[nlist, Dc]` of unit vectors `x`, seeded
+    (FAISS's k-means on a seeded sample of at most 64 points per cell)."""
+    faiss = _faiss()
+    km = faiss.Kmeans(
+        x.shape[1],
+        nlist,
+        niter=20,
+        seed=seed,
+        spherical=True,
+        max_points_per_centroid=64,
+        verbose=False,
+    )
+    km.train(np.ascontiguousarray(x, dtype=np.float32))
+    return np.ascontiguousarray(km.centroids, dtype=np.float32)
+
+
+def _write_array(path: Path, a: np.ndarray) -> None:
+    """`.npy` under a temporary name, renamed when complete (a reader that has
+    the old file memory-mapped keeps it)."""
+    with atomic_write(path) as f:
+        np.save(f, a, allow_pickle=False)
+
+
+def _write_segment(path: Path, seg: _Segment) -> None:
+    """One segment folder, written under a temporary name and renamed."""
+    remove_stale_temporaries(path)
+    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
+    shutil.rmtree(tmp, ignore_errors=True)
+    tmp.mkdir(parents=True)
+    arrays = {"cls": seg.cls, "ptr": seg.ptr, "desc": seg.desc, "pos": seg.pos}
+    if seg.feat is not None:
+        arrays["feat"] = seg.feat
+    try:
+        for name, a in arrays.items():
+            _write_array(tmp / f"{name}.npy", np.asarray(a))
+        write_json(tmp / "names.json", seg.names)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    shutil.rmtree(path, ignore_errors=True)
+    os.replace(tmp, path)
+
+
+def _read_array(
+    path: Path, kind: type, shape: tuple[int | None, ...], mmap: bool = True
+) -> np.ndarray:
+    """A checked `.npy` array: no pickles, dtype `kind`, `shape` (None = any)."""
+    try:
+        a = np.load(path, mmap_mode="r" if mmap else None, allow_pickle=False)
+    except Exception as e:  # noqa: BLE001 (missing, truncated, object dtype)
+        raise DataError(
+            f"not a readable array ({type(e).__name__}: {str(e)[:200]})", path=path
+        ) from None
+    ok = a.dtype == np.dtype(kind) and a.ndim == len(shape)
+    ok = ok and all(w is None or a.shape[i] == w for i, w in enumerate(shape))
+    if not ok:
+        want = "[" + ", ".join("*" if w is None else str(w) for w in shape) + "]"
+        raise DataError(
+            f"expected {np.dtype(kind).name} {want}, got {a.dtype.name} "
+            f"{list(a.shape)}",
+            path=path,
+        )
+    return a
+
+
+def _read_segment(path: Path, index: SceneIndex) -> _Segment:
+    """Open and check one segment (pointers, widths, norms; node rows are
+    checked for finiteness when a candidate is read)."""
+    cls = _read_array(path / "cls.npy", np.float32, (None, index.cls_dim))
+    t = cls.shape[0]
+    ptr = _read_array(path / "ptr.npy", np.int64, (t + 1,), mmap=False)
+    r = int(ptr[-1]) if t + 1 else 0
+    if ptr[0] != 0 or (np.diff(ptr) < 0).any():
+        raise DataError(
+            "node offsets must start at 0 and never decrease", path=path / "ptr.npy"
+        )
+    desc = _read_array(path / "desc.npy", NODE_DTYPE, (r, index.desc_dim))
+    pos = _read_array(path / "pos.npy", np.float32, (r, 3))
+    feat = None
+    if index.feat_dim:
+        feat = _read_array(path / "feat.npy", NODE_DTYPE, (r, index.feat_dim))
+    names = read_json(path / "names.json")
+    if (
+        not isinstance(names, list)
+        or len(names) != t
+        or not all(isinstance(n, str) for n in names)
+    ):
+        raise DataError(f"must be a list of {t} strings", path=path / "names.json")
+    return _Segment(cls, names, ptr, desc, pos, feat, path)
+
+
+@torch.no_grad()
+def build_index(
+    pair_model: nn.Module,
+    graphs: Sequence[dict],
+    retrieval_model: nn.Module,
+    names: Sequence[str] | None = None,
+    kind: str = "auto",
+    chunk: int = 256,
+    index: SceneIndex | None = None,
+) -> SceneIndex:
+    """Encode scene graphs (nodes with the alignment encoder, CLS with the
+    retrieval model) `chunk` at a time and add them to `index` (a new one when
+    None: widths and encoder id from the models).
+
+    Args:
+        pair_model: :class:`~sga.models.PairModel` of the rerank.
+        graphs: the scene graphs (``sga.models.retrieval`` graph dicts).
+        retrieval_model: the CLS model (its encoder may be the pair model's).
+        names: a name per graph (default: running numbers).
+        kind: search structure of a new index (:data:`KINDS`).
+        chunk: graphs encoded per call.
+        index: an index to extend.
+    """
+    names = list(names) if names is not None else [str(i) for i in range(len(graphs))]
+    if len(names) != len(graphs):
+        raise ValueError(f"{len(graphs)} graphs but {len(names)} names")
+    for a in range(0, len(graphs), chunk):
+        db = build_database(
+            pair_model, graphs[a : a + chunk], retrieval_model, names[a : a + chunk]
+        )
+        if index is None:
+            index = SceneIndex(
+                db.cls.shape[1],
+                db.desc.shape[2],
+                0 if db.feat is None else db.feat.shape[2],
+                kind,
+                encoder=encoder_id(pair_model.encoder),
+            )
+        index.add(db.cls, db.names, db)
+    if index is None:
+        raise ValueError("no graphs to index")
+    return index
+
+
+@torch.no_grad()
+def rerank_indexed(
+    pair_model: nn.Module,
+    query: dict,
+    index: SceneIndex,
+    retrieval_model: nn.Module,
+    k: int = 20,
+    method: str = "weighted",
+    allocator: str = "mcf",
+    params: dict[str, Any] | None = None,
+) -> dict[str, Any]:
+    """:func:`~sga.pipelines.retrieval.rerank` ("direct" or "weighted") on a
+    :class:`SceneIndex`: encode the query, CLS Top-`k` from the index, match the
+    `k` candidates read from disk, rerank.
+
+    Returns:
+        `best` (stored id), `name`, `candidates` `[K]` ids, `scores` `[K]`,
+        `time_s` and `filter_s` (the CLS search alone).
+    """
+    if method not in ("direct", "weighted"):
+        raise ValueError(f"method must be 'direct' or 'weighted', got {method!r}")
+    t0 = time.perf_counter()
+    q_desc, q_cls = encode_query(pair_model, query, retrieval_model)
+    t1 = time.perf_counter()
+    cos, ids = index.search(q_cls, k)
+    filter_s = time.perf_counter() - t1
+    cos, ids = cos[0], ids[0]
+    db = index.graphs(ids, device=str(q_desc[0].device))
+    cand = torch.arange(len(db), device=q_desc[0].device)
+    s = match_scores(pair_model, query, db, cand, allocator, params, query_desc=q_desc)
+    if method == "weighted":
+        s = cos.to(s.device) * s
+    j = int(s.argmax()) if s.numel() else -1
+    return {
+        "best": int(ids[j]) if j >= 0 else -1,
+        "name": db.names[j] if j >= 0 else None,
+        "candidates": ids,
+        "scores": s,
+        "time_s": time.perf_counter() - t0,
+        "filter_s": filter_s,
+    }
+
+
+def model_graph(aligner: Aligner, graph: SceneGraph) -> dict:
+    """The model's graph dict (:mod:`sga.models.retrieval`) of a SceneGraph, made
+    by the Aligner's own conversion (its kNN edges and feature checks)."""
+    return graphs_of_batch(collate([aligner.pair(graph, graph)]), 1)[0]
+
+
+def graph_files(paths: Sequence[str]) -> list[Path]:
+    """Files as given; folders searched for ``topology_map.json`` (sorted)."""
+    out: list[Path] = []
+    for p in map(Path, paths):
+        out += sorted(p.rglob("topology_map.json")) if p.is_dir() else [p]
+    return out
+
+
+def scene_name(path: Path) -> str:
+    """A stored scene's name: the folder of a ``topology_map.json``, else the
+    file name without its suffix."""
+    return path.parent.name if path.name == "topology_map.json" else path.stem
