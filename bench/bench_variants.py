@@ -10,8 +10,9 @@ Comparisons (:data:`COMPARISONS`):
   ``dustbins: complement`` (`log(1 - sum)`, sga's form before checkpoint
   format 4); about 35 min per variant and seed on this 2-core Xeon;
 - ``l_loss``: `configs/demo_l.yaml` (matcher L trained with InfoNCE, the
-  paper's loss, the default) vs InfoNCE + 0.1 x assignment NLL (which also
-  trains L's dustbin thresholds).
+  paper's loss, the default; its dustbin thresholds stay at 0.5, since InfoNCE
+  gives them no gradient) vs InfoNCE + 0.1 x assignment NLL with learnable
+  thresholds.
 
 Run: ``python bench/bench_variants.py [NAME ...] [--seeds 0 1 2]`` (every
 comparison when none is named; finished runs and evaluations in
@@ -41,7 +42,10 @@ COMPARISONS: dict[str, tuple[str, dict[str, list[str]]]] = {
         "demo_l.yaml",
         {
             "infonce": [],
-            "infonce+nll": ["--model.init_args.loss.init_args.assignment_weight=0.1"],
+            "infonce+nll": [
+                "--model.init_args.loss.init_args.assignment_weight=0.1",
+                "--model.init_args.matcher.init_args.learn_dustbin=true",
+            ],
         },
     ),
 }

@@ -25,6 +25,8 @@ model:
         {heads: 8, layers: 2, dropout: 0.1, width: 128, out_dim: 128, learn_missing: true}
     matcher:
       class_path: sga.models.CosineMatcher
+      # InfoNCE gives the dustbin thresholds no gradient: they stay fixed
+      init_args: {learn_dustbin: false}
     loss:
       class_path: sga.losses.InfoNCELoss
     optimizer:

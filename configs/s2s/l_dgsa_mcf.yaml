@@ -10,10 +10,12 @@ model:
       init_args: {heads: 8, layers: 4, dropout: 0.1, width: 512, out_dim: 512}
     matcher:
       class_path: sga.models.CosineMatcher
+      # InfoNCE gives the dustbin thresholds no gradient: they stay fixed
+      init_args: {learn_dustbin: false}
     loss:
       # InfoNCE, the paper's loss for L; `init_args: {assignment_weight: 0.1}`
-      # adds the assignment NLL, which also trains the dustbin thresholds
-      # (README, "L loss": measured on the L demo)
+      # adds the assignment NLL, which trains the dustbin thresholds too (with
+      # the matcher's learn_dustbin: true; README, "L loss")
       class_path: sga.losses.InfoNCELoss
     optimizer:
       class_path: torch.optim.AdamW

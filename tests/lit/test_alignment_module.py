@@ -212,3 +212,19 @@ def test_init_from_a_model_trained_without_dropout(tiny_checkpoint):
             AssignmentNLLLoss(),
             init_from=str(ckpt),
         )
+
+
+def test_a_loss_that_cannot_train_the_dustbins_needs_them_fixed():
+    """InfoNCE alone gives CosineMatcher's dustbins no gradient: refused at
+    construction when they are learnable (DDP would stop on them mid-fit)."""
+    from sga.losses import InfoNCELoss
+    from sga.models import CosineMatcher
+
+    enc = DGSAEncoder(**ENCODER, layers=1)
+    dim = ENCODER["out_dim"]
+    with pytest.raises(ValueError, match="learn_dustbin: false"):
+        AlignmentModule(enc, CosineMatcher(dim), InfoNCELoss())
+    AlignmentModule(enc, CosineMatcher(dim, learn_dustbin=False), InfoNCELoss())
+    AlignmentModule(enc, CosineMatcher(dim), InfoNCELoss(assignment_weight=0.1))
+    with pytest.raises(ValueError, match="assignment_weight"):
+        InfoNCELoss(assignment_weight=-1.0)

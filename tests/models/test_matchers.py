@@ -407,3 +407,14 @@ def test_blockwise_inference_assignment_equals_the_plain_formulas(monkeypatch):
     )
     la.exp()[:, :-1, :-1].sum().backward()
     assert sim.grad is not None
+
+
+def test_cosine_matcher_dustbins_fixed_or_learned():
+    """learn_dustbin=False keeps the thresholds as a buffer (same state-dict key,
+    so checkpoints of either kind load into the other)."""
+    fixed, learned = CosineMatcher(D, learn_dustbin=False), CosineMatcher(D)
+    names = {n for n, _ in fixed.named_parameters()}
+    assert "dustbin" not in names and "dustbin" in dict(learned.named_parameters())
+    assert fixed.state_dict().keys() == learned.state_dict().keys()
+    fixed.load_state_dict(learned.state_dict())
+    torch.testing.assert_close(fixed.dustbin, torch.full((2,), 0.5))

@@ -134,6 +134,15 @@ class AlignmentModule(CheckedLoad, L.LightningModule):
                 raise ValueError(f"modality_dropout drops {name}: the encoder has none")
             if not self.model.learn_missing:
                 raise ValueError("modality_dropout needs an encoder with learn_missing")
+        if getattr(matcher, "learn_dustbin", False) and not getattr(
+            loss, "trains_assignment", True
+        ):
+            raise ValueError(
+                f"{type(loss).__name__} does not read the assignment, so the "
+                f"{type(matcher).__name__}'s learnable dustbins would get no gradient"
+                " (and DDP would stop on them): give the matcher learn_dustbin: false"
+                " or the loss assignment_weight > 0"
+            )
         self.loss = loss
         self.optimizer_factory = optimizer
         self.scheduler_factory = scheduler

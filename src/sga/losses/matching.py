@@ -88,6 +88,8 @@ class AssignmentNLLLoss(nn.Module):
         confidence_weight: weight of the matcher's ``confidence_loss``.
     """
 
+    trains_assignment = True  # reads log_assignment: trains the dustbins
+
     def __init__(
         self,
         nll_balancing: float = 0.5,
@@ -172,6 +174,8 @@ class InfoNCELoss(nn.Module):
         assignment_weight: float = 0.0,
     ):
         super().__init__()
+        if assignment_weight < 0:
+            raise ValueError("assignment_weight must be >= 0")
         self.assignment_weight = assignment_weight
         self.log_temperature: Tensor | None
         if temperature is None:
@@ -181,6 +185,11 @@ class InfoNCELoss(nn.Module):
         else:
             self.register_buffer("log_temperature", torch.tensor(math.log(temperature)))
         self.nll = AssignmentNLLLoss(deep_supervision=False)
+
+    @property
+    def trains_assignment(self) -> bool:
+        """Whether the loss reads ``log_assignment`` (and so trains dustbins)."""
+        return self.assignment_weight > 0
 
     def forward(
         self, output: dict, matches0: Tensor, mask0: Tensor, mask1: Tensor

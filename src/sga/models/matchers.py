@@ -224,15 +224,18 @@ class CosineMatcher(nn.Module):
 
     `sim = exp(s) * cos(desc0_i, desc1_j)` with a learnable log-scale `s` (CLIP's
     temperature, initialised to `1 / temperature`, capped at `max_scale`); the
-    dustbin logits are `exp(s) * b0`, `exp(s) * b1` with learnable cosine-unit
-    thresholds `b0`, `b1` (:func:`dual_softmax_with_dustbin`).
+    dustbin logits are `exp(s) * b0`, `exp(s) * b1` with cosine-unit thresholds
+    `b0`, `b1` (:func:`dual_softmax_with_dustbin`), learnable unless
+    ``learn_dustbin=False``: InfoNCE alone (the paper's loss for L) gives them no
+    gradient, so the L configs keep them fixed; the assignment NLL trains them.
 
     Args:
         dim: descriptor width D (only checked).
         temperature: initial temperature.
         learn_temperature: make the scale learnable.
         max_scale: upper bound of `exp(s)`.
-        dustbin: initial dustbin threshold in cosine units.
+        dustbin: initial (or fixed) dustbin threshold in cosine units.
+        learn_dustbin: make the thresholds learnable parameters.
     """
 
     def __init__(
@@ -242,6 +245,7 @@ class CosineMatcher(nn.Module):
         learn_temperature: bool = True,
         max_scale: float = 100.0,
         dustbin: float = 0.5,
+        learn_dustbin: bool = True,
     ):
         super().__init__()
         self.dim, self.max_scale = dim, max_scale
@@ -250,7 +254,12 @@ class CosineMatcher(nn.Module):
             self.log_scale = nn.Parameter(log_scale)
         else:
             self.register_buffer("log_scale", log_scale)
-        self.dustbin = nn.Parameter(torch.full((2,), float(dustbin)))
+        bins = torch.full((2,), float(dustbin))
+        self.learn_dustbin = learn_dustbin
+        if learn_dustbin:
+            self.dustbin = nn.Parameter(bins)
+        else:
+            self.register_buffer("dustbin", bins)
 
     @property
     def scale(self) -> Tensor:
