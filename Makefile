@@ -27,6 +27,8 @@ $(STAMP): pyproject.toml
 	@# otherwise: Spark-DSG files, KISS-Matcher registration
 	@for extra in spark-dsg kiss faiss; do $(BIN)/pip install -q -e ".[$$extra]" || \
 	  echo "the optional extra $$extra does not install here: its tests will skip"; done
+	@# the label-embedding table: the synthetic generator then needs no SBERT
+	$(BIN)/python -m sga.data.synth --text-table > /dev/null
 	@touch $(STAMP)
 
 install: $(STAMP)  ## create .venv and install sga with its dev tools (idempotent)

@@ -11,7 +11,10 @@ import time
 from collections.abc import Callable
 from pathlib import Path
 
-RESULTS = Path(__file__).resolve().parent / "results"
+# result files; SGA_BENCH_RESULTS points elsewhere (e.g. a dry run of the GPU recipe)
+RESULTS = Path(
+    os.environ.get("SGA_BENCH_RESULTS", Path(__file__).resolve().parent / "results")
+)
 
 
 def machine() -> dict[str, str | int]:

@@ -39,8 +39,8 @@ from sga.data.io import (
 from sga.data.scene_graph import SceneGraph
 from sga.data.synth.config import PRESETS, SPLITS, SynthConfig, make_config
 from sga.data.synth.render import VL_DIM, Features, Node, SceneRenderer, box_quat
-from sga.data.synth.room import Room, make_room, scene_rng
-from sga.data.text import embed_texts
+from sga.data.synth.room import Room, load_vocabulary, make_room, scene_rng
+from sga.data.text import embed_texts, write_table
 
 GENERATOR_VERSION = 3  # bump when the output of a preset changes
 OPEN_VOCAB_SCANS = "test_open_vocab"
@@ -74,6 +74,27 @@ def make_rooms(cfg: SynthConfig, seed: int) -> list[Room]:
             ov = split == "test" and k < n_ov
             rooms.append(make_room(starts[split] + k, split, seed, cfg, ov))
     return rooms
+
+
+# the label table (sga.data.text.TABLE) holds every string these presets draw
+# with these seeds: make demo, the tests, the calibration and the GPU recipe
+TABLE_PRESETS = ("tiny", "default")
+TABLE_SEEDS = (0, 1, 2)
+
+
+def table_strings() -> set[str]:
+    """Every label string of :data:`TABLE_PRESETS` x :data:`TABLE_SEEDS`, and
+    every name of the vocabulary without attribute words (the labels of any
+    room that is not open-vocabulary)."""
+    vocab = load_vocabulary()
+    out = set(vocab.names) | set(vocab.extra_names)
+    for raw, family in zip(vocab.raw, vocab.family, strict=True):
+        out |= set(raw) | set(family)
+    for preset in TABLE_PRESETS:
+        for seed in TABLE_SEEDS:
+            for room in make_rooms(make_config(preset), seed):
+                out |= room.strings()
+    return out
 
 
 def label_features(strings: list[str], seed: int, cfg: SynthConfig) -> Features:
@@ -573,7 +594,13 @@ def main(argv: list[str] | None = None) -> None:
     p = argparse.ArgumentParser(
         prog="python -m sga.data.synth", description=__doc__.split("\n\n")[0]
     )
-    p.add_argument("--out", required=True, type=Path, help="dataset root to create")
+    p.add_argument("--out", type=Path, help="dataset root to create")
+    p.add_argument(
+        "--text-table",
+        action="store_true",
+        help="write the label-embedding table of the presets' labels (TABLE_PRESETS"
+        " x TABLE_SEEDS) for machines without SBERT, and exit",
+    )
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--preset", default="default", choices=sorted(PRESETS))
     p.add_argument("--workers", type=int, default=1)
@@ -594,6 +621,11 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--overwrite", action="store_true")
     p.add_argument("--no-progress", action="store_true")
     a = p.parse_args(argv)
+    if a.text_table:
+        print(write_table(table_strings()))
+        return
+    if a.out is None:
+        p.error("--out is required")
     overrides: dict = {}
     if a.scenes:
         overrides.update(n_train=a.scenes[0], n_val=a.scenes[1], n_test=a.scenes[2])
