@@ -1,7 +1,7 @@
 """Demo variants side by side: train each variant of a comparison per seed,
 evaluate as `make demo` does (the `paper` protocol, every feature), report test
 F1 per group with MCF and MNN (mean over seeds, 95 % t-interval) and the
-difference of the first variant minus the second.
+difference of the first variant minus each other one.
 
 Comparisons (:data:`COMPARISONS`):
 
@@ -9,6 +9,9 @@ Comparisons (:data:`COMPARISONS`):
   matchability dustbins `log sig(-z)`, the default) vs the same with
   ``dustbins: complement`` (`log(1 - sum)`, sga's form before checkpoint
   format 4); about 35 min per variant and seed on this 2-core Xeon;
+- ``features``: the feature ablation of the paper's Table 10 on the L demo
+  (`configs/ablation/*.yaml` overlays, modality dropout off): every feature
+  (f_vl + f_t + f_g) vs f_vl, f_vl + f_t and f_vl + f_g;
 - ``l_loss``: `configs/demo_l.yaml` (matcher L trained with InfoNCE, the
   paper's loss, the default; its dustbin thresholds stay at 0.5, since InfoNCE
   gives them no gradient) vs InfoNCE + 0.1 x assignment NLL with learnable
@@ -38,6 +41,14 @@ COMPARISONS: dict[str, tuple[str, dict[str, list[str]]]] = {
             "complement": ["--model.init_args.matcher.init_args.dustbins=complement"],
         },
     ),
+    # the paper's Table 10 on the L demo: which features the encoder reads
+    "features": (
+        "demo_l.yaml",
+        {
+            name: ["--config", f"ablation/{name}.yaml"]
+            for name in ("vl_t_g", "vl", "vl_t", "vl_g")
+        },
+    ),
     "l_loss": (
         "demo_l.yaml",
         {
@@ -55,7 +66,7 @@ def run(name: str, seeds: list[int]) -> None:
     """Train, evaluate and report one comparison (`bench/results/<name>.json`)."""
     runs = Path(f"runs/bench_{name}")
     config, variants = COMPARISONS[name]
-    first, second = list(variants)
+    first, *others = list(variants)
     command = f"python bench/bench_variants.py {name} --seeds " + " ".join(
         map(str, seeds)
     )
@@ -72,8 +83,12 @@ def run(name: str, seeds: list[int]) -> None:
                 f1.setdefault((variant, group), []).append(
                     model_f1(res, group, allocator)
                 )
-        for row in compare(f1, first, second, f"{first} - {second}"):
-            rows.append({"allocator": allocator, **row})
+        done = set()
+        for other in others:
+            for row in compare(f1, first, other, f"{first} - {other}"):
+                if row["method"] not in done:  # `first` once, then each other
+                    rows.append({"allocator": allocator, **row})
+                    done.add(row["method"])
     save(name, rows, command)
 
 

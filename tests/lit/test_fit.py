@@ -17,7 +17,7 @@ REPO = Path(__file__).resolve().parents[2]
 CONFIGS = sorted(
     p.relative_to(REPO / "configs").as_posix()
     for p in (REPO / "configs").rglob("*.yaml")
-    if p.parts[-2] not in ("_base", "debug")
+    if p.parts[-2] not in ("_base", "debug", "ablation")  # overlays
 )
 SMALL = [  # keeps CPU tests quick; the architecture is the config's own
     "--model.init_args.encoder.init_args.width=64",
@@ -72,6 +72,39 @@ def test_every_variant_of_the_paper_has_a_config():
             "h_dgsa_mcf",
         ):
             assert f"{task}/{v}.yaml" in CONFIGS
+
+
+@pytest.mark.parametrize(
+    "overlay,flags",
+    [
+        ("vl", (True, False, False)),
+        ("vl_t", (True, True, False)),
+        ("vl_g", (True, False, True)),
+        ("vl_t_g", (True, True, True)),
+    ],
+)
+@pytest.mark.parametrize(
+    "base", ["f2s/l_dgsa_mnn.yaml", "f2s/h_dgsa_mnn.yaml", "demo.yaml"]
+)
+def test_feature_ablation_overlays_stack_on_any_model_config(base, overlay, flags):
+    """configs/ablation/*.yaml (paper Table 10) change only which features the
+    encoder reads (and turn modality dropout off), nothing else of the base."""
+    plain = main(["--config", base, "--trainer.logger=false"], run=False)
+    cli = main(
+        [
+            "--config",
+            base,
+            "--config",
+            f"ablation/{overlay}.yaml",
+            "--trainer.logger=false",
+        ],
+        run=False,
+    )
+    enc, ref = cli.model.model.encoder, plain.model.model.encoder
+    assert (enc.use_vl, enc.use_text, enc.use_size) == flags
+    assert cli.model.modality_dropout == {} and not enc.learn_missing
+    assert len(enc.convs) == len(ref.convs) and enc.out_dim == ref.out_dim
+    assert type(cli.model.model.matcher) is type(plain.model.model.matcher)
 
 
 # fast_dev_run of one config per kind in the default suite, of every config in
