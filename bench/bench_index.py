@@ -11,8 +11,9 @@
    10^6 stored vectors are drawn from it (rooms of 3 scans); the 10^4 row uses
    the real encodings themselves. Queries: the real frame CLS vectors, whose
    offset from their own scan is added to drawn scans for the larger rows.
-3. For each size: recall of the IVF Top-20 against exact Top-20, ms per query of
-   the filter alone (exact and IVF, batch 1, one thread), and the end-to-end
+3. For each size: recall of the IVF Top-20 against exact Top-20 and ms per query
+   of the filter alone (batch 1, one thread) for nprobe 8-256 and for the exact
+   scan; at the smallest nprobe reaching recall 0.95, the end-to-end
    L query (encode + CLS + IVF filter + L rerank of the K = 20 candidates read
    from the disk index + MCF) with the candidates' graphs taken from the real
    encoded store (id mod its size); memory and disk per stored scene.
@@ -21,7 +22,8 @@ Run: ``python bench/bench_index.py [--sizes 10000 100000 1000000] [--ckpt L.ckpt
 [--retrieval-ckpt R.ckpt]``. Without `--ckpt` the L demo of
 ``bench/bench_variants.py l_loss`` is used when it exists, else an untrained
 L demo encoder (timing is the same; the CLS distribution is then that of an
-untrained encoder and is said so in the result).
+untrained encoder and is said so in the result). The rendered and encoded real
+part is kept in `--work` and reused.
 """
 
 from __future__ import annotations
@@ -52,6 +54,7 @@ from sga.pipelines.scene_index import (  # noqa: E402
 
 L_DEMO = Path("runs/bench_l_loss/infonce_s0/done.json")
 K = 20
+NPROBES = (8, 16, 32, 64, 128, 256)  # IVF cells scanned per query, swept
 
 
 _STATE: dict = {}
@@ -61,11 +64,25 @@ def _init(feats, cfg, seed) -> None:
     _STATE.update(feats=feats, cfg=cfg, seed=seed)
 
 
+_FIELDS = ("ids", "names", "pos", "vl", "text", "size", "rot")
+
+
+def _plain(g) -> dict:
+    """A SceneGraph as plain numpy (tensors would cross the pool as shared
+    file descriptors, thousands of them)."""
+    return {
+        k: (v.numpy() if hasattr(v, "numpy") else v)
+        for k in _FIELDS
+        if (v := getattr(g, k)) is not None
+    }
+
+
 def _graphs_of(room) -> list:
     from sga.data.synth.generate import scene_graphs
 
     s = _STATE
-    return scene_graphs(room, s["feats"], s["cfg"], s["seed"], frames=1)
+    out = scene_graphs(room, s["feats"], s["cfg"], s["seed"], frames=1)
+    return [(_plain(scan), [_plain(v) for v in views]) for scan, views in out]
 
 
 def rooms_and_graphs(
@@ -86,13 +103,15 @@ def rooms_and_graphs(
         workers, initializer=_init, initargs=(feats, cfg, seed)
     ) as pool:
         per_room = pool.map(_graphs_of, rooms, chunksize=8)
+    from sga.data.scene_graph import SceneGraph
+
     scans, frames, room_of = [], [], []
     for r, graphs in enumerate(per_room):
         for scan, views in graphs:
-            if len(scan) < 2 or not views:
+            if len(scan["ids"]) < 2 or not views:
                 continue
-            scans.append(scan)
-            frames.append(views[0])
+            scans.append(SceneGraph(**scan))
+            frames.append(SceneGraph(**views[0]))
             room_of.append(r)
     return scans, frames, room_of
 
@@ -163,6 +182,43 @@ def filter_ms(index: SceneIndex, queries: np.ndarray) -> float:
     return 1e3 * statistics.median(times)
 
 
+def real_encodings(aligner, rm, a, work: Path) -> tuple:
+    """(store index of the real scans, query CLS [Q, Dc], room of each scan,
+    the first `a.e2e_queries` query graphs); made once and reused from `work`."""
+    cached = work / "queries.pt"
+    if (work / "real" / "index.json").exists() and cached.exists():
+        doc = torch.load(cached, weights_only=True)
+        real = SceneIndex.load(work / "real")
+        real.check_encoder(aligner.model.encoder)
+        if len(real) == len(doc["room"]) and doc["rooms"] == a.rooms:
+            print(f"reusing {len(real)} encoded scans from {work}", flush=True)
+            return real, doc["q_cls"].numpy(), doc["room"].numpy(), doc["graphs"]
+    t = time.perf_counter()
+    scans, frames, room_of = rooms_and_graphs(a.rooms, seed=0, workers=a.workers)
+    gen_s = time.perf_counter() - t
+    print(f"{len(scans)} scans of {a.rooms} rooms in {gen_s:.0f} s", flush=True)
+    db_graphs = [model_graph(aligner, g) for g in scans]
+    q_graphs = [model_graph(aligner, g) for g in frames]
+    names = [f"room{r:05d}_scan{i:05d}" for i, r in enumerate(room_of)]
+    t = time.perf_counter()
+    real = build_index(aligner.model, db_graphs, rm, names, kind="flat")
+    print(f"encoded {len(real)} scans in {time.perf_counter() - t:.0f} s", flush=True)
+    real.save(work / "real")
+    real = SceneIndex.load(work / "real")
+    with torch.no_grad():
+        q_cls = torch.cat(
+            [rm(**_flat(q_graphs[i : i + 256])) for i in range(0, len(q_graphs), 256)]
+        )
+    doc = {
+        "q_cls": q_cls,
+        "room": torch.tensor(room_of),
+        "rooms": a.rooms,
+        "graphs": q_graphs[: a.e2e_queries],
+    }
+    torch.save(doc, cached)
+    return real, q_cls.numpy(), np.asarray(room_of), doc["graphs"]
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--sizes", type=int, nargs="+", default=[10**4, 10**5, 10**6])
@@ -183,25 +239,8 @@ def main() -> None:
     rng = np.random.default_rng(0)
 
     aligner, rm, what = models(a.ckpt, a.retrieval_ckpt)
-    t = time.perf_counter()
-    scans, frames, room_of = rooms_and_graphs(a.rooms, seed=0, workers=a.workers)
-    gen_s = time.perf_counter() - t
-    print(f"{len(scans)} scans of {a.rooms} rooms in {gen_s:.0f} s", flush=True)
-    db_graphs = [model_graph(aligner, g) for g in scans]
-    q_graphs = [model_graph(aligner, g) for g in frames]
-    names = [f"room{r:05d}_scan{i:05d}" for i, r in enumerate(room_of)]
-    t = time.perf_counter()
-    real = build_index(aligner.model, db_graphs, rm, names, kind="flat")
-    enc_s = time.perf_counter() - t
-    real.save(work / "real")
-    real = SceneIndex.load(work / "real")
-    print(f"encoded {len(real)} scans in {enc_s:.0f} s", flush=True)
+    real, q_cls, room, q_graphs = real_encodings(aligner, rm, a, work)
     cls = np.asarray(real.vectors())
-    room = np.asarray(room_of)
-    with torch.no_grad():
-        q_cls = torch.cat(
-            [rm(**_flat(q_graphs[i : i + 256])) for i in range(0, len(q_graphs), 256)]
-        ).numpy()
     offset = q_cls - cls  # frame vs its own scan (one frame per scan)
     fit = fit_two_level(cls, room)
     store_bytes = real.disk_bytes() - cls.nbytes  # the graphs' part per scene
@@ -225,10 +264,16 @@ def main() -> None:
         ivf.search(qv[:1], K)
         build_s = time.perf_counter() - t
         ex = flat.search(qv, K)[1].numpy()
-        ap_ = ivf.search(qv, K)[1].numpy()
-        recall = float(np.mean([len(set(x) & set(y)) / K for x, y in zip(ex, ap_)]))
         hit = float(np.mean([t_ in set(x) for t_, x in zip(truth_ids, ex)]))
-        ms_flat, ms_ivf = filter_ms(flat, qv[:50]), filter_ms(ivf, qv[:50])
+        ms_flat = filter_ms(flat, qv[:50])
+        sweep = {}
+        for p in NPROBES:
+            ivf.set_nprobe(p)
+            got = ivf.search(qv, K)[1].numpy()
+            rec = float(np.mean([len(set(x) & set(y)) / K for x, y in zip(ex, got)]))
+            sweep[p] = (rec, filter_ms(ivf, qv[:50]))
+        chosen = next((p for p in NPROBES if sweep[p][0] >= 0.95), NPROBES[-1])
+        ivf.set_nprobe(chosen)
         ivf.save(work / f"ivf_{size}")
         disk_cls = ivf.disk_bytes() / size
         # end to end: the IVF filter over `size` vectors, candidates' graphs from
@@ -242,11 +287,15 @@ def main() -> None:
             {
                 "stored scenes": size,
                 "CLS vectors": "real" if size <= len(cls) else "drawn (fit)",
-                "IVF cells / nprobe": f"{len(ivf.centroids)} / {ivf.nprobe}",
-                "recall@20 IVF vs exact": round(recall, 4),
-                "exact top-20 holds the scan": round(hit, 3),
+                "IVF cells": len(ivf.centroids),
+                "recall@20 / filter ms by nprobe": ", ".join(
+                    f"{p}: {r:.3f} / {ms:.2f}" for p, (r, ms) in sweep.items()
+                ),
+                "nprobe (recall >= 0.95)": chosen,
+                "recall@20 IVF vs exact": round(sweep[chosen][0], 4),
+                "filter ms IVF": round(sweep[chosen][1], 3),
                 "filter ms exact": round(ms_flat, 3),
-                "filter ms IVF": round(ms_ivf, 3),
+                "exact top-20 holds the scan": round(hit, 3),
                 "end-to-end L ms (IVF)": round(1e3 * statistics.median(e2e), 1),
                 "index build s": round(build_s, 1),
                 "disk B/scene (CLS)": round(disk_cls),

@@ -234,6 +234,14 @@ class SceneIndex:
         index.nprobe = min(self.nprobe, len(self.centroids))
         self._index, self._quantizer = index, quantizer
 
+    def set_nprobe(self, nprobe: int) -> None:
+        """IVF cells scanned per query (the built index follows at once)."""
+        if nprobe < 1:
+            raise ValueError("nprobe must be >= 1")
+        self.nprobe = nprobe
+        if self._index is not None:
+            self._index.nprobe = min(nprobe, len(self.centroids))
+
     def rebuild(self) -> None:
         """Retrain the IVF centroids on every stored vector (fixed seed) and
         rebuild: the same stored scenes always give the same index."""
