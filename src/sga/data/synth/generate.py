@@ -186,11 +186,10 @@ class _Writer:
             raise RuntimeError("synthetic position outside the declared range")
         return out
 
-    def topology_map(
-        self, a: dict[str, np.ndarray], ids: list[str], path: Path
-    ) -> None:
-        """Write a scan graph as `topology_map.json`."""
-        g = SceneGraph(
+    @staticmethod
+    def scene_graph(a: dict[str, np.ndarray], ids: list[str]) -> SceneGraph:
+        """The SceneGraph of :meth:`arrays`' output (no edges)."""
+        return SceneGraph(
             ids=ids,
             names=a["names"],
             pos=a["pos"],
@@ -199,6 +198,12 @@ class _Writer:
             size=a["size"],
             rot=a["rot"],
         )
+
+    def topology_map(
+        self, a: dict[str, np.ndarray], ids: list[str], path: Path
+    ) -> None:
+        """Write a scan graph as `topology_map.json`."""
+        g = self.scene_graph(a, ids)
         g.knn_edges()
         write_topology_map(g, path)
 
@@ -262,6 +267,14 @@ def render_scene(
     return summary
 
 
+def _camera_from_room(rnd: SceneRenderer, s: int, t: int) -> np.ndarray:
+    """4x4 room -> camera (OpenCV) of pose t of scan s."""
+    R, cam = rnd.traj[s][0][t], rnd.traj[s][1][t]
+    T = np.eye(4)
+    T[:3, :3], T[:3, 3] = R.T, -R.T @ cam
+    return T
+
+
 def scene_graphs(
     room: Room, feats: Features, cfg: SynthConfig, seed: int, frames: int = 0
 ) -> list[tuple[SceneGraph, list[SceneGraph]]]:
@@ -276,16 +289,7 @@ def scene_graphs(
     wr = _Writer(Path("."), cfg, feats, rng)
 
     def graph(nodes: list[Node], T: np.ndarray) -> SceneGraph:
-        a = wr.arrays(nodes, T)
-        return SceneGraph(
-            ids=[str(i) for i in range(len(nodes))],
-            names=a["names"],
-            pos=a["pos"],
-            vl=a["vl"],
-            text=a["text"].astype(np.float64),
-            size=a["size"],
-            rot=a["rot"],
-        )
+        return wr.scene_graph(wr.arrays(nodes, T), [str(i) for i in range(len(nodes))])
 
     out = []
     for s in range(room.num_scans):
@@ -300,10 +304,7 @@ def scene_graphs(
             nodes = rnd.frame_nodes(s, int(t), False)
             if len(nodes) < 2:
                 continue
-            R, cam = rnd.traj[s][0][t], rnd.traj[s][1][t]
-            T = np.eye(4)
-            T[:3, :3], T[:3, 3] = R.T, -R.T @ cam  # room -> camera (OpenCV)
-            views.append(graph(nodes, T))
+            views.append(graph(nodes, _camera_from_room(rnd, s, int(t))))
         out.append((scan, views))
     return out
 
@@ -341,9 +342,7 @@ def _f2s_group(
         if (s, t) not in frame_cache:
             nodes = rnd.frame_nodes(s, t, ov)
             nodes = [nodes[i] for i in rng.permutation(len(nodes))]
-            R, cam = rnd.traj[s][0][t], rnd.traj[s][1][t]
-            T = np.eye(4)
-            T[:3, :3], T[:3, 3] = R.T, -R.T @ cam  # room -> camera (OpenCV)
+            T = _camera_from_room(rnd, s, t)
             frame_cache[s, t] = (nodes, wr.side(wr.arrays(nodes, T), "0"))
         return frame_cache[s, t]
 
