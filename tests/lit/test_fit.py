@@ -89,16 +89,10 @@ def test_every_variant_of_the_paper_has_a_config():
 def test_feature_ablation_overlays_stack_on_any_model_config(base, overlay, flags):
     """configs/ablation/*.yaml (paper Table 10) change only which features the
     encoder reads (and turn modality dropout off), nothing else of the base."""
-    plain = main(["--config", base, "--trainer.logger=false"], run=False)
+    common = [*SMALL, "--trainer.logger=false"]  # small: 24 models are built
+    plain = main(["--config", base, *common], run=False)
     cli = main(
-        [
-            "--config",
-            base,
-            "--config",
-            f"ablation/{overlay}.yaml",
-            "--trainer.logger=false",
-        ],
-        run=False,
+        ["--config", base, "--config", f"ablation/{overlay}.yaml", *common], run=False
     )
     enc, ref = cli.model.model.encoder, plain.model.model.encoder
     assert (enc.use_vl, enc.use_text, enc.use_size) == flags
