@@ -199,8 +199,8 @@ def evaluate_loader(
     (``f1_<convention>``), per-sample F1/accuracy (with overlap ratio and whether
     the sample had nothing to find and predicted nothing: ``blank``) and time
     per method."""
-    metrics = {name: MatchingMetrics(empty=check_empty(empty)) for name in methods}
-    others = {n: {e: MatchingMetrics(empty=e) for e in EMPTY} for n in methods}
+    check_empty(empty)
+    by_empty = {n: {e: MatchingMetrics(empty=e) for e in EMPTY} for n in methods}
     per_sample: dict[str, dict[str, list]] = {
         n: {"f1": [], "accuracy": [], "overlap": [], "n0": [], "blank": []}
         for n in methods
@@ -214,8 +214,7 @@ def evaluate_loader(
             t = time.perf_counter()
             pred = fn(batch, dense)
             elapsed[name] += time.perf_counter() - t
-            metrics[name].update(pred, dense["matches0"], dense["mask0"])
-            for m in others[name].values():
+            for m in by_empty[name].values():
                 m.update(pred, dense["matches0"], dense["mask0"])
             ps = matching_metrics_per_sample(
                 pred, dense["matches0"], dense["mask0"], empty=empty
@@ -228,8 +227,8 @@ def evaluate_loader(
             per_sample[name]["n0"] += dense["mask0"].sum(1).tolist()
     out = {}
     for name in methods:
-        vals = {k: float(v) for k, v in metrics[name].compute().items()}
-        for e, m in others[name].items():
+        vals = {k: float(v) for k, v in by_empty[name][empty].compute().items()}
+        for e, m in by_empty[name].items():
             vals[f"f1_{e}"] = float(m.compute()["f1"])
         ps = per_sample[name]
         vals["n_blank"] = sum(b and n > 0 for b, n in zip(ps["blank"], ps["n0"]))
@@ -495,7 +494,7 @@ def run_evaluation(
         },
     )
     if "subscan" in results:
-        overlap_plot(results["subscan"], out / "s2s_overlap.png")
+        overlap_plot(by_overlap[empty], out / "s2s_overlap.png")
     if infos:
         group = "cross" if "cross" in results else next(iter(results))
         radar_plot(results[group], infos, out / "radar.png")

@@ -293,10 +293,11 @@ class SceneIndex:
     def graphs(self, ids: Sequence[int] | Tensor, device: str = "cpu") -> Database:
         """The stored graphs of `ids` as a small padded
         :class:`~sga.pipelines.retrieval.Database` (only their rows are read)."""
-        rows = []
+        rows, names = [], []
         for i in torch.as_tensor(ids).reshape(-1).tolist():
             s, j = self._locate(i)
             seg = self.segments[s]
+            names.append(seg.names[j])
             a, b = int(seg.ptr[j]), int(seg.ptr[j + 1])
             parts = [np.asarray(seg.desc[a:b]), np.asarray(seg.pos[a:b])]
             parts.append(None if seg.feat is None else np.asarray(seg.feat[a:b]))
@@ -325,7 +326,7 @@ class SceneIndex:
             desc=desc.to(device),
             mask=mask.to(device),
             cls=None,
-            names=self.names_of(ids),
+            names=names,
             feat=None if feat is None else feat.to(device),
         )
 

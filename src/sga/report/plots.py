@@ -60,26 +60,19 @@ def radar_plot(methods: dict[str, dict], infos: dict[str, dict], path: Path) -> 
     plt.close(fig)
 
 
-def overlap_plot(methods: dict[str, dict], path: Path) -> None:
-    """Accuracy and F1 over 10 overlap-ratio bins (the paper's S2S line plot)."""
+def overlap_plot(bins: dict[str, list[dict]], path: Path) -> None:
+    """Accuracy and F1 over the overlap-ratio bins of each method (the paper's S2S
+    line plot), from :func:`sga.pipelines.evaluation.overlap_bins`."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    edges = np.linspace(0, 1, 11)
-    centres = (edges[:-1] + edges[1:]) / 2
     fig, axes = plt.subplots(1, 2, figsize=(10, 4))
-    for name, m in methods.items():
-        ov = np.asarray(m["per_sample"]["overlap"])
+    for name, bs in bins.items():
+        centres = [sum(map(float, b["overlap"].split("-"))) / 2 for b in bs]
         for ax, key in zip(axes, ("accuracy", "f1")):
-            v = np.asarray(m["per_sample"][key])
-            b = np.clip(np.digitize(ov, edges) - 1, 0, 9)
-            ys = [  # skipped samples (NaN F1) take no part in a bin's mean
-                np.nanmean(v[b == i]) if np.isfinite(v[b == i]).any() else np.nan
-                for i in range(10)
-            ]
-            ax.plot(centres, ys, marker="o", label=name)
+            ax.plot(centres, [b[key] for b in bs], marker="o", label=name)
             ax.set_xlabel("overlap ratio")
             ax.set_ylabel(key)
     axes[1].legend(fontsize=7)
