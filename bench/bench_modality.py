@@ -10,8 +10,12 @@ models keep their allocator values (the `paper` protocol), as `make demo` does
 (seed 0 with VL is `make demo`'s run and evaluation). Reported: F1 per group and
 model (mean over seeds), and the F1 loss of dropout with VL present, with a 95 %
 t-interval over seeds. Run: ``python bench/bench_modality.py [--seeds 0 1 2]
-[--runs DIR]`` (about 45 min per seed on this 2-core Xeon; finished runs and
-evaluations in --runs are reused).
+[--dustbins matchability|complement] [--runs DIR]`` (about 45 min per seed on
+this 2-core Xeon; finished runs and evaluations in --runs are reused).
+``--dustbins`` picks LightGlue3D's dustbins for both variants: the demo's
+``matchability`` (runs in `runs/bench_modality_matchability`) or the previous
+release's ``complement`` (runs in `runs/bench_modality`, where its first seed
+was trained before the demo changed).
 """
 
 from __future__ import annotations
@@ -31,18 +35,30 @@ PLAIN = [
     "--model.init_args.encoder.init_args.learn_missing=false",
 ]
 COMMAND = "bench/bench_modality.py"
+# runs folder and result name per dustbins form (complement: the earlier release's)
+RUNS = {
+    "complement": "runs/bench_modality",
+    "matchability": "runs/bench_modality_matchability",
+}
+RESULT = {
+    "complement": "modality_dropout",
+    "matchability": "modality_dropout_matchability",
+}
 
 
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__)
     p.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
-    p.add_argument("--runs", default="runs/bench_modality", help="work folder")
+    p.add_argument("--dustbins", choices=sorted(RUNS), default="matchability")
+    p.add_argument("--runs", help="work folder (default: by --dustbins)")
     a = p.parse_args(argv)
-    runs = Path(a.runs)
+    runs = Path(a.runs or RUNS[a.dustbins])
+    form = [f"--model.init_args.matcher.init_args.dustbins={a.dustbins}"]
     f1: dict[tuple[str, str, str], list[float]] = {}  # (condition, method, group)
     for seed in a.seeds:
         for variant in ("dropout", "plain"):
-            ckpt = checkpoint(runs, variant, seed, PLAIN if variant == "plain" else [])
+            extra = PLAIN if variant == "plain" else []
+            ckpt = checkpoint(runs, variant, seed, [*form, *extra])
             conditions = {"with VL": ()}
             if variant == "dropout":
                 conditions["without VL"] = ("vl",)
@@ -92,10 +108,11 @@ def main(argv: list[str] | None = None) -> int:
     )
     print(f"without VL the dropout demo beats Bert CosSim on every group: {beats}")
     print(f"F1 loss with VL present (plain - dropout): {t_interval(loss.tolist())}")
+    seeds = " ".join(map(str, a.seeds))
     save(
-        "modality_dropout",
+        RESULT[a.dustbins],
         rows,
-        "python bench/bench_modality.py --seeds " + " ".join(map(str, a.seeds)),
+        f"python bench/bench_modality.py --dustbins {a.dustbins} --seeds {seeds}",
     )
     return 0
 
