@@ -179,6 +179,12 @@ def test_evaluate_writes_tables_for_checkpoint_and_baselines(tiny_ckpt):
     assert (out / "studies" / "optuna.db").exists()
     assert set(doc["allocator_params"][next(iter(doc["models"]))]) == {"mnn", "mcf"}
     assert (out / "radar.png").exists()
+    radar = doc["radar"]  # the stated scales fit the learned rows drawn
+    assert radar["group"] == "cross"
+    for name, row in doc["results"]["cross"].items():
+        if name.rsplit(" + ", 1)[0] in doc["models"]:
+            lo, hi = radar["scales"]["ms_per_pair"]
+            assert lo <= row["ms_per_pair"] <= hi
     by_size = doc["f1_by_frame_size"]["self"]
     assert by_size.keys() == summary["self"].keys()
     assert "F1 by frame size" in (out / "results.md").read_text()

@@ -477,6 +477,11 @@ def run_evaluation(
     with atomic_write(out / "results.md", "w") as f:
         f.write(header + md)
     summary = {g: {n: m["metrics"] for n, m in ms.items()} for g, ms in results.items()}
+    radar = {}
+    if infos:  # the learned methods on the cross-scan group (the paper's radar)
+        group = "cross" if "cross" in results else next(iter(results))
+        scales = radar_plot(results[group], infos, out / "radar.png")
+        radar = {"group": group, "scales": scales}
     write_json(
         out / "results.json",
         {
@@ -491,11 +496,9 @@ def run_evaluation(
             "data_root": str(dm.data_root),
             "without": list(without),
             "skipped_baselines": skipped,
+            "radar": radar,
         },
     )
     if "subscan" in results:
         overlap_plot(by_overlap[empty], out / "s2s_overlap.png")
-    if infos:
-        group = "cross" if "cross" in results else next(iter(results))
-        radar_plot(results[group], infos, out / "radar.png")
     return summary, md

@@ -3,16 +3,64 @@ accuracy/F1 over overlap ratio."""
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 
 import numpy as np
 
+# the radar's cost axes: (key, label, unit) -- drawn inverted (inner = costlier)
+RADAR_COSTS = (
+    ("params_m", "Params", "M"),
+    ("train_epoch_time_s", "Train time / epoch", "s"),
+    ("ms_per_pair", "Inference / pair", "ms"),
+)
+_NICE = (1.0, 2.0, 5.0)  # axis bounds are 1-2-5 multiples of a power of ten
 
-def radar_plot(methods: dict[str, dict], infos: dict[str, dict], path: Path) -> None:
-    """The paper's radar plot: accuracy, F1, parameters, training and inference time.
 
-    Costs are drawn inverted and min-max scaled over the plotted models (larger =
-    better on every axis).
+def _nice(x: float, up: bool) -> float:
+    """The smallest 1-2-5 number >= x (up) or the largest <= x (down); x > 0."""
+    e = math.floor(math.log10(x))
+    cands = [m * 10.0**k for k in (e - 1, e, e + 1) for m in _NICE]
+    return min(c for c in cands if c >= x) if up else max(c for c in cands if c <= x)
+
+
+def radar_scales(values: dict[str, list[float]]) -> dict[str, tuple[float, float]]:
+    """A stated range per cost axis that fits the runs shown: 1-2-5 bounds around
+    the positive values (a single value v gets [v / 2, 2 v] rounded outwards, as
+    does a spread under a factor of 2), e.g. 1.99 and 2.03 ms -> [1, 5] ms.
+    Axes with no positive value get no range (drawn at the centre)."""
+    out = {}
+    for key, vals in values.items():
+        pos = [v for v in vals if v > 0 and math.isfinite(v)]
+        if not pos:
+            continue
+        lo, hi = min(pos), max(pos)
+        if hi < 2 * lo:  # close values: a range that does not magnify noise
+            lo, hi = math.sqrt(lo * hi) / 2, math.sqrt(lo * hi) * 2
+        out[key] = (_nice(lo, up=False), _nice(hi, up=True))
+    return out
+
+
+def radar_radius(value: float, lo: float, hi: float) -> float:
+    """Radius of a cost on an inverted axis [lo, hi]: 1 at lo, 0.1 at hi, clipped
+    (a value outside the stated range sits on the rim or the inner ring)."""
+    t = (value - lo) / (hi - lo)
+    return float(1.0 - 0.9 * min(max(t, 0.0), 1.0))
+
+
+def radar_plot(
+    methods: dict[str, dict],
+    infos: dict[str, dict],
+    path: Path,
+    scales: dict[str, tuple[float, float]] | None = None,
+) -> dict[str, tuple[float, float]]:
+    """The paper's radar plot of the learned methods (the models in `infos`):
+    accuracy and F1 on [0, 1], and parameters, training time per epoch and
+    inference time per pair on inverted axes with stated ranges (`scales`, by
+    ``RADAR_COSTS`` key; default :func:`radar_scales` of the runs shown, as the
+    paper states its [5, 100] M, [5, 100] h and [10, 150] ms). The ranges are
+    written into the axis labels and returned; nothing is drawn (and {} is
+    returned) when no model is in `infos`.
     """
     import matplotlib
 
@@ -24,40 +72,40 @@ def radar_plot(methods: dict[str, dict], infos: dict[str, dict], path: Path) -> 
         model = name.rsplit(" + ", 1)[0]
         if model in infos:
             i = infos[model]
-            rows.append(
-                (
-                    name,
-                    m["metrics"]["accuracy"],
-                    m["metrics"]["f1"],
-                    i["params_m"],
-                    i.get("train_epoch_time_s") or 0.0,
-                    m["metrics"]["ms_per_pair"],
-                )
-            )
+            costs = {
+                "params_m": float(i["params_m"]),
+                "train_epoch_time_s": float(i.get("train_epoch_time_s") or 0.0),
+                "ms_per_pair": float(m["metrics"]["ms_per_pair"]),
+            }
+            rows.append((name, m["metrics"]["accuracy"], m["metrics"]["f1"], costs))
     if not rows:
-        return
-    arr = np.asarray([r[1:] for r in rows], dtype=float)
-    for c in (2, 3, 4):  # costs: invert and scale to [0.1, 1]
-        lo, hi = arr[:, c].min(), arr[:, c].max()
-        arr[:, c] = 1.0 if hi == lo else 1 - 0.9 * (arr[:, c] - lo) / (hi - lo)
-    labels = [
-        "Accuracy",
-        "F1",
-        "Params (inv.)",
-        "Train time (inv.)",
-        "Inference (inv.)",
-    ]
+        return {}
+    if scales is None:
+        scales = radar_scales({k: [r[3][k] for r in rows] for k, _, _ in RADAR_COSTS})
+    labels = ["Accuracy [0, 1]", "F1 [0, 1]"]
+    for key, label, unit in RADAR_COSTS:
+        rng = scales.get(key)
+        labels.append(
+            f"{label}\n[{rng[0]:g}, {rng[1]:g}] {unit} (inv.)"
+            if rng
+            else f"{label}\n(not measured)"
+        )
     ang = np.linspace(0, 2 * np.pi, len(labels), endpoint=False)
-    fig = plt.figure(figsize=(5, 5))
+    fig = plt.figure(figsize=(5.5, 5.5))
     ax = fig.add_subplot(polar=True)
-    for r, v in zip(rows, arr):
-        ax.plot(np.append(ang, ang[0]), np.append(v, v[0]), label=r[0])
-    ax.set_xticks(ang, labels, fontsize=8)
+    for name, acc, f1, costs in rows:
+        v = [acc, f1] + [
+            radar_radius(costs[k], *scales[k]) if k in scales else 0.0
+            for k, _, _ in RADAR_COSTS
+        ]
+        ax.plot(np.append(ang, ang[0]), np.append(v, v[0]), label=name)
+    ax.set_xticks(ang, labels, fontsize=7)
     ax.set_ylim(0, 1)
     ax.legend(fontsize=7, loc="lower right")
     fig.tight_layout()
     fig.savefig(path, dpi=120)
     plt.close(fig)
+    return dict(scales)
 
 
 def overlap_plot(bins: dict[str, list[dict]], path: Path) -> None:
