@@ -33,13 +33,14 @@ def test_close_costs_get_a_range_that_does_not_magnify_them():
         ([1.4, 557.0], (1.0, 1000.0)),  # the demo vs the paper's H (M params)
         ([314.0], (100.0, 1000.0)),  # one run: [v / 2, 2 v], rounded outwards
         ([0.03, 0.2], (0.02, 0.2)),
+        ([1.0, 2.0], (0.5, 5.0)),  # within a factor of 4: widened
         ([5.0, 100.0], (5.0, 100.0)),  # 1-2-5 bounds are kept as they are
     ],
 )
 def test_scales_are_1_2_5_bounds_around_the_runs(vals, want):
     lo, hi = radar_scales({"x": vals})["x"]
     assert (lo, hi) == pytest.approx(want)
-    assert lo <= min(vals) and max(vals) <= hi
+    assert lo <= min(vals) and max(vals) <= hi and hi >= 4 * lo
     for b in (lo, hi):
         m = b / 10 ** math.floor(math.log10(b) + 1e-9)
         assert any(math.isclose(m, n) for n in (1, 2, 5))

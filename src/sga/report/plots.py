@@ -26,8 +26,9 @@ def _nice(x: float, up: bool) -> float:
 
 def radar_scales(values: dict[str, list[float]]) -> dict[str, tuple[float, float]]:
     """A stated range per cost axis that fits the runs shown: 1-2-5 bounds around
-    the positive values (a single value v gets [v / 2, 2 v] rounded outwards, as
-    does a spread under a factor of 2), e.g. 1.99 and 2.03 ms -> [1, 5] ms.
+    the positive values, at least a factor of 4 wide (values within a factor of 4
+    get [g / 2, 2 g] around their geometric mean g, rounded outwards), e.g. 1.99
+    and 2.03 ms -> [1, 5] ms.
     Axes with no positive value get no range (drawn at the centre)."""
     out = {}
     for key, vals in values.items():
@@ -35,7 +36,7 @@ def radar_scales(values: dict[str, list[float]]) -> dict[str, tuple[float, float
         if not pos:
             continue
         lo, hi = min(pos), max(pos)
-        if hi < 2 * lo:  # close values: a range that does not magnify noise
+        if hi < 4 * lo:  # close values: a range that does not magnify noise
             lo, hi = math.sqrt(lo * hi) / 2, math.sqrt(lo * hi) * 2
         out[key] = (_nice(lo, up=False), _nice(hi, up=True))
     return out
