@@ -55,7 +55,7 @@ def resolve_config_args(argv: list[str]) -> list[str]:
 # write) and the defining module's are accepted.
 _COMPONENTS = {
     "sga.models.encoders": ("DGSAEncoder", "FFNEncoder", "TGNNEncoder"),
-    "sga.models.matchers": ("CosineMatcher", "LightGlue3D"),
+    "sga.models.matchers": ("CosineMatcher", "LightGlue3D", "OptimalTransportMatcher"),
     "sga.models.scene_embedding": ("SceneEmbedding",),
 }
 MODEL_COMPONENTS: dict[str, tuple[str, str]] = {

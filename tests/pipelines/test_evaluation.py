@@ -266,3 +266,47 @@ def test_tuned_protocol_needs_trials():
         run_evaluation([], protocol="tuned", tune_trials=0)
     with pytest.raises(ValueError, match="protocol"):
         run_evaluation([], protocol="best")
+
+
+def test_an_sgreg_style_checkpoint_is_a_row_beside_ours(tiny_ckpt, tmp_path):
+    """The SG-Reg-style baseline (T-GNN text + box encoder, optimal-transport head)
+    is evaluated like any checkpoint: its rows appear beside ours."""
+    import torch
+
+    from sga.pipelines.aligner import Aligner
+
+    d, ckpt = tiny_ckpt
+    cfg = {
+        "encoder": {
+            "class_path": "sga.models.TGNNEncoder",
+            "init_args": {
+                "heads": 2,
+                "layers": 1,
+                "width": 16,
+                "out_dim": 16,
+                "use_vl": False,
+            },  # fmt: skip
+        },
+        "matcher": {
+            "class_path": "sga.models.OptimalTransportMatcher",
+            "init_args": {"iters": 20},
+        },
+        "allocators": {"mnn": {"threshold": 0.2}},
+        "data": {"vl_dim": 256, "text_dim": 384},
+    }
+    al = Aligner.from_model_config({"init_args": cfg}, cfg["data"])
+    sgreg = tmp_path / "sgreg.ckpt"
+    state = {f"model.{k}": v for k, v in al.model.state_dict().items()}
+    torch.save({"state_dict": state, "sga_model_config": cfg}, sgreg)
+    root = str(d / "cache" / "synth-tiny-seed0")
+    summary = evaluate(
+        ["--ckpt", str(ckpt), "--ckpt", str(sgreg), "--data-root", root,
+         "--baselines", "bert", "--tune-trials", "0", "--max-pairs", "8",
+         "--allocators", "mnn", "--out", str(tmp_path / "o")]
+    )  # fmt: skip
+    rows = set(summary["cross"])
+    assert {"sgreg + MNN", "Bert CosSim"} <= rows and len(rows) == 3
+    assert 0.0 <= summary["cross"]["sgreg + MNN"]["f1"] <= 1.0
+    doc = json.loads((tmp_path / "o" / "results.json").read_text())
+    assert doc["models"]["sgreg"]["params_m"] > 0
+    assert "sgreg + MNN" in (tmp_path / "o" / "results.md").read_text()

@@ -77,7 +77,8 @@ class AlignmentModule(CheckedLoad, L.LightningModule):
 
     Args:
         encoder: node encoder (FFN, T-GNN, DGSA).
-        matcher: CosineMatcher (L) or LightGlue3D (H).
+        matcher: CosineMatcher (L), LightGlue3D (H) or OptimalTransportMatcher
+            (the SG-Reg-style baseline).
         loss: InfoNCELoss (L) or AssignmentNLLLoss (H).
         optimizer: optimizer factory (default AdamW, lr 2e-4).
         scheduler: optional LR scheduler factory.

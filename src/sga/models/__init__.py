@@ -1,13 +1,15 @@
-"""Models: node encoders (FFN, T-GNN, DGSA), matchers (cosine, LightGlue3D), scene
-embedding. Plain torch modules, no Lightning."""
+"""Models: node encoders (FFN, T-GNN, DGSA), matchers (cosine, LightGlue3D, the
+SG-Reg-style optimal transport), scene embedding. Plain torch modules, no Lightning."""
 
 from sga.models.encoders import DGSAEncoder, FFNEncoder, NodeEncoder, TGNNEncoder
 from sga.models.matchers import (
     LOG_ZERO,
     CosineMatcher,
     LightGlue3D,
+    OptimalTransportMatcher,
     assignment_with_dustbins,
     dual_softmax_with_dustbin,
+    log_optimal_transport,
     normalize_positions,
     sigmoid_log_double_softmax,
 )
@@ -21,11 +23,13 @@ __all__ = [
     "FFNEncoder",
     "LightGlue3D",
     "NodeEncoder",
+    "OptimalTransportMatcher",
     "PairModel",
     "SceneEmbedding",
     "TGNNEncoder",
     "assignment_with_dustbins",
     "dual_softmax_with_dustbin",
+    "log_optimal_transport",
     "normalize_positions",
     "sigmoid_log_double_softmax",
 ]

@@ -305,6 +305,117 @@ class CosineMatcher(nn.Module):
         }
 
 
+def log_optimal_transport(
+    scores: Tensor, alpha: Tensor, mask0: Tensor, mask1: Tensor, iters: int
+) -> Tensor:
+    """Entropic optimal transport with a dustbin row and column, in log space
+    (SuperGlue's formulation, which SG-Reg's matching head uses).
+
+    Per pair with m real rows and n real columns: the scores `[M, N]` get a
+    dustbin row and column of the learned logit `alpha`; the marginals are 1 per
+    real node and n (dustbin row) / m (dustbin column), all divided by m + n;
+    `iters` Sinkhorn iterations (rows, then columns) scale the coupling, which
+    is returned multiplied by m + n. Real columns and the dustbin column then sum
+    to exactly 1 (m for the dustbin column), real rows to 1 up to the
+    iterations' tolerance, so every entry is a score in [0, 1]. Padded rows,
+    columns and the corner are :data:`LOG_ZERO`; a graph with no real node gives
+    the other graph's nodes a dustbin score of 1.
+
+    Args:
+        scores: `[B, M, N]` similarity logits (float32 recommended).
+        alpha: 0-d dustbin logit.
+        mask0: `[B, M]` bool, True = real; mask1: `[B, N]`.
+        iters: Sinkhorn iterations.
+
+    Returns:
+        `[B, M+1, N+1]` log-assignment (last row / column = dustbin).
+    """
+    b, m, n = scores.shape
+    dt = scores.dtype
+    rows = torch.cat([mask0, mask0.new_ones(b, 1)], 1)  # [B, M+1]
+    cols = torch.cat([mask1, mask1.new_ones(b, 1)], 1)  # [B, N+1]
+    valid = rows.unsqueeze(-1) & cols.unsqueeze(-2)
+    z = alpha.to(dt).expand(b, m + 1, n + 1).clone()
+    z[:, :m, :n] = scores
+    z = z.masked_fill(~valid, LOG_ZERO)
+    ms, ns = mask0.sum(1).to(dt), mask1.sum(1).to(dt)
+    norm = -(ms + ns).clamp(min=1.0).log()  # [B]
+
+    def marginal(mask: Tensor, other: Tensor) -> Tensor:
+        real = norm.unsqueeze(1).expand(b, mask.shape[1])
+        real = real.masked_fill(~mask, LOG_ZERO)
+        binv = torch.where(other > 0, other.clamp(min=1.0).log() + norm, LOG_ZERO)
+        return torch.cat([real, binv.unsqueeze(1)], 1)
+
+    log_mu, log_nu = marginal(mask0, ns), marginal(mask1, ms)
+    u, v = torch.zeros_like(log_mu), torch.zeros_like(log_nu)
+    for _ in range(iters):
+        u = log_mu - torch.logsumexp(z + v.unsqueeze(1), dim=2)
+        v = log_nu - torch.logsumexp(z + u.unsqueeze(2), dim=1)
+    out = z + u.unsqueeze(2) + v.unsqueeze(1) - norm.view(b, 1, 1)
+    out = out.masked_fill(~valid, LOG_ZERO)
+    out[:, m, n] = LOG_ZERO  # the corner: no pair is "dustbin to dustbin"
+    return out
+
+
+class OptimalTransportMatcher(nn.Module):
+    """SG-Reg-style matching head: projected descriptors, dot-product scores
+    `<W d0_i, W d1_j> / sqrt(D)` and a learnable-dustbin optimal transport
+    (:func:`log_optimal_transport`, SuperGlue's Sinkhorn, as SG-Reg matches its
+    scene-graph nodes). With :class:`~sga.models.TGNNEncoder` reading text and
+    box size only (no VL), it is the SG-Reg-style learned baseline
+    (`configs/f2s/sgreg.yaml`); SG-Reg's point-cloud shape branch is left out:
+    ScanNet-SG pairs carry no per-object points.
+
+    Args:
+        dim: descriptor width D.
+        iters: Sinkhorn iterations (SuperGlue's 100).
+        bin_init: initial dustbin logit.
+    """
+
+    def __init__(self, dim: int = 512, iters: int = 100, bin_init: float = 1.0):
+        super().__init__()
+        if iters < 1:
+            raise ValueError("iters must be >= 1")
+        self.dim, self.iters = dim, iters
+        self.final_proj = nn.Linear(dim, dim)
+        self.bin_score = nn.Parameter(torch.tensor(float(bin_init)))
+
+    def forward(
+        self,
+        desc0: Tensor,
+        desc1: Tensor,
+        pos0: Tensor | None = None,
+        pos1: Tensor | None = None,
+        mask0: Tensor | None = None,
+        mask1: Tensor | None = None,
+    ) -> dict[str, Tensor]:
+        """Match two padded descriptor sets (same interface as
+        :class:`CosineMatcher`; positions are unused: the encoder carries the
+        geometry).
+
+        Returns:
+            ``log_assignment`` `[B, M+1, N+1]`, ``sim`` `[B, M, N]` (scores,
+            padded entries 0), ``matchability0`` `[B, M]`, ``matchability1``
+            `[B, N]`.
+        """
+        if desc0.shape[-1] != self.dim or desc1.shape[-1] != self.dim:
+            raise ValueError(f"descriptors must have width {self.dim}")
+        mask0, mask1 = _masks(desc0, desc1, mask0, mask1)
+        m0 = self.final_proj(desc0.float().masked_fill(~mask0.unsqueeze(-1), 0.0))
+        m1 = self.final_proj(desc1.float().masked_fill(~mask1.unsqueeze(-1), 0.0))
+        sim = torch.einsum("bmd,bnd->bmn", m0, m1) / self.dim**0.5
+        sim = sim.masked_fill(~(mask0.unsqueeze(-1) & mask1.unsqueeze(-2)), 0.0)
+        la = log_optimal_transport(sim, self.bin_score, mask0, mask1, self.iters)
+        p0, p1 = _matchability(la)
+        return {
+            "log_assignment": la,
+            "sim": sim,
+            "matchability0": p0 * mask0,
+            "matchability1": p1 * mask1,
+        }
+
+
 def normalize_positions(
     pos0: Tensor, pos1: Tensor, mask0: Tensor, mask1: Tensor
 ) -> tuple[Tensor, Tensor]:
