@@ -219,6 +219,22 @@ def _matchability(log_assignment: Tensor) -> tuple[Tensor, Tensor]:
     )
 
 
+def _output(la: Tensor, sim: Tensor, mask0: Tensor, mask1: Tensor) -> dict[str, Tensor]:
+    """A matcher's output whose matchability is read off its dustbins."""
+    p0, p1 = _matchability(la)
+    return {
+        "log_assignment": la,
+        "sim": sim,
+        "matchability0": p0 * mask0,
+        "matchability1": p1 * mask1,
+    }
+
+
+def _check_width(desc0: Tensor, desc1: Tensor, dim: int) -> None:
+    if desc0.shape[-1] != dim or desc1.shape[-1] != dim:
+        raise ValueError(f"descriptors must have width {dim}")
+
+
 class CosineMatcher(nn.Module):
     """Efficient matcher "L": scaled cosine similarity with learnable dustbins.
 
@@ -286,8 +302,7 @@ class CosineMatcher(nn.Module):
             ``log_assignment`` `[B, M+1, N+1]`, ``sim`` `[B, M, N]` (scaled cosine,
             padded entries 0), ``matchability0`` `[B, M]`, ``matchability1`` `[B, N]`.
         """
-        if desc0.shape[-1] != self.dim or desc1.shape[-1] != self.dim:
-            raise ValueError(f"descriptors must have width {self.dim}")
+        _check_width(desc0, desc1, self.dim)
         mask0, mask1 = _masks(desc0, desc1, mask0, mask1)
         d0 = F.normalize(desc0.masked_fill(~mask0.unsqueeze(-1), 0.0), dim=-1)
         d1 = F.normalize(desc1.masked_fill(~mask1.unsqueeze(-1), 0.0), dim=-1)
@@ -296,13 +311,7 @@ class CosineMatcher(nn.Module):
         la = dual_softmax_with_dustbin(
             sim, scale * self.dustbin[0], scale * self.dustbin[1], mask0, mask1
         )
-        p0, p1 = _matchability(la)
-        return {
-            "log_assignment": la,
-            "sim": sim,
-            "matchability0": p0 * mask0,
-            "matchability1": p1 * mask1,
-        }
+        return _output(la, sim, mask0, mask1)
 
 
 def log_optimal_transport(
@@ -399,21 +408,14 @@ class OptimalTransportMatcher(nn.Module):
             padded entries 0), ``matchability0`` `[B, M]`, ``matchability1``
             `[B, N]`.
         """
-        if desc0.shape[-1] != self.dim or desc1.shape[-1] != self.dim:
-            raise ValueError(f"descriptors must have width {self.dim}")
+        _check_width(desc0, desc1, self.dim)
         mask0, mask1 = _masks(desc0, desc1, mask0, mask1)
         m0 = self.final_proj(desc0.float().masked_fill(~mask0.unsqueeze(-1), 0.0))
         m1 = self.final_proj(desc1.float().masked_fill(~mask1.unsqueeze(-1), 0.0))
         sim = torch.einsum("bmd,bnd->bmn", m0, m1) / self.dim**0.5
         sim = sim.masked_fill(~(mask0.unsqueeze(-1) & mask1.unsqueeze(-2)), 0.0)
         la = log_optimal_transport(sim, self.bin_score, mask0, mask1, self.iters)
-        p0, p1 = _matchability(la)
-        return {
-            "log_assignment": la,
-            "sim": sim,
-            "matchability0": p0 * mask0,
-            "matchability1": p1 * mask1,
-        }
+        return _output(la, sim, mask0, mask1)
 
 
 def normalize_positions(
