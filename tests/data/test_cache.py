@@ -228,3 +228,50 @@ def test_datamodule_regenerates_a_stale_synthetic_set(tmp_path):
     marker.write_text(json.dumps(stale))
     dm.prepare_data()
     assert json.loads(marker.read_text()) == current
+
+
+def test_a_shard_keeps_only_its_feature_arrays_mapped(fake_root, tmp_path):
+    """One open file per memory-mapped array: only vl and text stay mapped, so a
+    700-shard set opens within a few thousand files."""
+    from sga.data.cache import MAPPED_ARRAYS
+
+    srcs = discover(fake_root)["training"]
+    cache = PairCache(build_cache(srcs, tmp_path / "c", scale=10.0, progress=False))
+    shard = cache.shards[0]
+    for name, a in shard.nodes.items():
+        assert isinstance(a, np.memmap) == (name in MAPPED_ARRAYS), name
+    for a in (shard.edges, shard.matches, shard.graph_ptr, shard.g0, shard.overlap):
+        assert not isinstance(a, np.memmap)
+
+
+def test_open_file_limit_is_raised_up_to_the_hard_limit(monkeypatch):
+    import resource
+
+    import sga.data.cache as cache_mod
+
+    calls = []
+    monkeypatch.setattr(cache_mod, "_open_files", lambda: 10)
+    monkeypatch.setattr(resource, "setrlimit", lambda k, v: calls.append(v))
+    monkeypatch.setattr(resource, "getrlimit", lambda k: (1024, 4096))
+    cache_mod.ensure_open_files(500, "here")  # 10 + 500 + reserve fits in 1024
+    assert calls == []
+    cache_mod.ensure_open_files(1400, "here")  # raised to what is needed
+    assert calls == [(10 + 1400 + cache_mod.OPEN_FILES_RESERVE, 4096)]
+    with pytest.raises(DataError, match="hard limit is 4096") as e:
+        cache_mod.ensure_open_files(5000, "shards/training")
+    assert "shards/training" in str(e.value)
+
+
+def test_running_out_of_open_files_says_so(fake_root, tmp_path, monkeypatch):
+    import errno
+
+    import sga.data.cache as cache_mod
+
+    dirs = build_cache(discover(fake_root)["training"], tmp_path / "c", 10.0, False)
+
+    def full(*a, **k):
+        raise OSError(errno.EMFILE, "Too many open files")
+
+    monkeypatch.setattr(cache_mod.np, "load", full)
+    with pytest.raises(DataError, match="too many open files.*ulimit -n"):
+        PairCache(dirs)

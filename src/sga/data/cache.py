@@ -12,6 +12,7 @@ indexing on memory-mapped arrays, with no per-pair Python objects.
 
 from __future__ import annotations
 
+import errno
 import hashlib
 import json
 import os
@@ -32,6 +33,47 @@ from sga.data.scene_graph import KNN_K, KNN_MAX_DIST, knn_edges
 CACHE_VERSION = 1
 FEATURE_DTYPE = np.float16  # vl / text features: halves the cache, ample precision
 NODE_ARRAYS = ("pos", "vl", "text", "size")
+# the feature arrays, the bulk of a shard's bytes, stay memory-mapped (one open
+# file each while the shard is open); every other array is read into memory
+MAPPED_ARRAYS = ("vl", "text")
+OPEN_FILES_RESERVE = 256  # open files left to everything else when raising the limit
+
+
+def _open_files() -> int:
+    """Files this process has open now (0 where the OS does not list them)."""
+    for d in ("/proc/self/fd", "/dev/fd"):
+        try:
+            return len(os.listdir(d))
+        except OSError:
+            continue
+    return 0
+
+
+def ensure_open_files(n: int, where: str) -> None:
+    """Make room for `n` more open files: raise the soft RLIMIT_NOFILE (up to the
+    hard limit) when needed. A shard keeps one open file per memory-mapped array
+    (:data:`MAPPED_ARRAYS`), and the default synthetic set has 700 shards, more
+    than the common soft limit of 1024 allows for training plus validation.
+
+    Raises:
+        DataError: naming `where` when even the hard limit is too low.
+    """
+    try:
+        import resource
+    except ImportError:  # no rlimits (Windows): nothing to raise
+        return
+    soft, hard = resource.getrlimit(resource.RLIMIT_NOFILE)
+    need = _open_files() + n + OPEN_FILES_RESERVE
+    if soft == resource.RLIM_INFINITY or need <= soft:
+        return
+    if hard != resource.RLIM_INFINITY and need > hard:
+        raise DataError(
+            f"opening these shards needs about {need} open files and the hard "
+            f"limit is {hard}: raise it (`ulimit -Hn`, as root) or open fewer "
+            "groups at once",
+            path=where,
+        )
+    resource.setrlimit(resource.RLIMIT_NOFILE, (need, hard))
 
 
 @dataclass(frozen=True)
@@ -186,13 +228,13 @@ class Shard:
         self.path = path
         self.info = self._info(path / "info.json")
         self.nodes = {a: self._load(a) for a in NODE_ARRAYS}
-        self.graph_ptr = np.asarray(self._load("graph_ptr"))
-        self.edge_ptr = np.asarray(self._load("edge_ptr"))
+        self.graph_ptr = self._load("graph_ptr")
+        self.edge_ptr = self._load("edge_ptr")
         self.edges = self._load("edges")
-        self.g0 = np.asarray(self._load("g0"))
-        self.g1 = np.asarray(self._load("g1"))
+        self.g0 = self._load("g0")
+        self.g1 = self._load("g1")
         self.matches = self._load("matches")
-        self.overlap = np.asarray(self._load("overlap"))
+        self.overlap = self._load("overlap")
         self._check()
         n0 = self.graph_ptr[self.g0 + 1] - self.graph_ptr[self.g0]
         self.match_ptr = np.concatenate([[0], np.cumsum(n0)])
@@ -218,9 +260,22 @@ class Shard:
         return info
 
     def _load(self, name: str) -> np.ndarray:
+        """`name`.npy, memory-mapped if it is one of :data:`MAPPED_ARRAYS`."""
         path = self.path / f"{name}.npy"
+        mmap = "r" if name in MAPPED_ARRAYS else None
         try:
-            return np.load(path, mmap_mode="r", allow_pickle=False)
+            return np.load(path, mmap_mode=mmap, allow_pickle=False)
+        except OSError as e:
+            if e.errno == errno.EMFILE:  # not the file's fault: say what is
+                raise DataError(
+                    "too many open files (each open shard keeps "
+                    f"{len(MAPPED_ARRAYS)}): raise `ulimit -n`",
+                    path=path,
+                ) from None
+            raise DataError(
+                f"not a readable array ({type(e).__name__}: {str(e)[:200]})",
+                path=path,
+            ) from None
         except Exception as e:  # noqa: BLE001 (missing, truncated, object dtype)
             raise DataError(
                 f"not a readable array ({type(e).__name__}: {str(e)[:200]})",
@@ -298,6 +353,9 @@ class PairCache:
     """
 
     def __init__(self, shard_dirs: Sequence[Path]) -> None:
+        if shard_dirs:
+            where = str(Path(shard_dirs[0]).parent)
+            ensure_open_files(len(shard_dirs) * len(MAPPED_ARRAYS), where)
         self.shards = [Shard(Path(p)) for p in shard_dirs]
         sizes = np.asarray([len(s) for s in self.shards], dtype=np.int64)
         self.offsets = np.concatenate([[0], np.cumsum(sizes)])
