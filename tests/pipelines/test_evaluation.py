@@ -268,6 +268,7 @@ def test_tuned_protocol_needs_trials():
         run_evaluation([], protocol="best")
 
 
+@pytest.mark.slow  # the default suite is near its 8-minute budget
 def test_an_sgreg_style_checkpoint_is_a_row_beside_ours(tiny_ckpt, tmp_path):
     """The SG-Reg-style baseline (T-GNN text + box encoder, optimal-transport head)
     is evaluated like any checkpoint: its rows appear beside ours."""
