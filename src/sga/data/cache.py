@@ -265,22 +265,15 @@ class Shard:
         mmap = "r" if name in MAPPED_ARRAYS else None
         try:
             return np.load(path, mmap_mode=mmap, allow_pickle=False)
-        except OSError as e:
-            if e.errno == errno.EMFILE:  # not the file's fault: say what is
-                raise DataError(
-                    "too many open files (each open shard keeps "
-                    f"{len(MAPPED_ARRAYS)}): raise `ulimit -n`",
-                    path=path,
-                ) from None
-            raise DataError(
-                f"not a readable array ({type(e).__name__}: {str(e)[:200]})",
-                path=path,
-            ) from None
         except Exception as e:  # noqa: BLE001 (missing, truncated, object dtype)
-            raise DataError(
-                f"not a readable array ({type(e).__name__}: {str(e)[:200]})",
-                path=path,
-            ) from None
+            if isinstance(e, OSError) and e.errno == errno.EMFILE:
+                msg = (  # not the file's fault: say what is
+                    f"too many open files (each open shard keeps "
+                    f"{len(MAPPED_ARRAYS)}): raise `ulimit -n`"
+                )
+            else:
+                msg = f"not a readable array ({type(e).__name__}: {str(e)[:200]})"
+            raise DataError(msg, path=path) from None
 
     def _fail(self, name: str, msg: str) -> None:
         raise DataError(msg, path=self.path / f"{name}.npy")
