@@ -218,6 +218,7 @@ def test_shared_example_layout_discovers(pkl_example, tmp_path):
     assert len(PairCache(dirs)) == 9
 
 
+@pytest.mark.slow  # 17 s on two cores: generates the tiny set twice
 def test_datamodule_regenerates_a_stale_synthetic_set(tmp_path):
     """A cached synthetic set from another generator version is not reused."""
     dm = ScanNetSGDataModule(cache_dir=str(tmp_path / "c"), synth_preset="tiny")

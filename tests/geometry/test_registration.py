@@ -74,6 +74,26 @@ def test_evaluate_registration_hand_computed() -> None:
     assert ev[0.1]["inlier_rmse"] == pytest.approx(np.sqrt((0.03**2 + 0.08**2) / 2))
 
 
+def test_evaluate_registration_equals_brute_force_distances() -> None:
+    """The bounded nearest-neighbour query gives the all-pairs answer."""
+    from sga.geometry.rigid import apply
+
+    rng = np.random.default_rng(3)
+    src = rng.random((300, 3))
+    T = np.eye(4)
+    T[:3, 3] = [0.5, -0.2, 0.3]
+    tgt = apply(T, src[:200]) + rng.normal(scale=0.02, size=(200, 3))
+    d = np.linalg.norm(apply(T, src)[:, None] - tgt[None], axis=-1)
+    ev = evaluate_registration(src, tgt, T, (0.02, 0.05), voxel=None)
+    for thr in (0.02, 0.05):
+        near = d.min(1) <= thr
+        assert ev[thr]["fitness"] == pytest.approx(near.mean())
+        rmse = np.sqrt((d.min(1)[near] ** 2).mean())
+        assert ev[thr]["inlier_rmse"] == pytest.approx(rmse)
+        assert ev[thr]["overlap"] == pytest.approx((d.min(0) <= thr).mean())
+    assert 0 < ev[0.02]["fitness"] < ev[0.05]["fitness"] < 1
+
+
 def test_synthetic_fpfh_recovers_motion_deterministically() -> None:
     rng = np.random.default_rng(0)
     # an asymmetric "room corner": three planes and a box on the floor

@@ -137,6 +137,7 @@ def test_h_dgsa_default_sizes_are_the_papers(in_workdir):
     assert isinstance(opt, torch.optim.AdamW) and opt.defaults["lr"] == 2e-4
 
 
+@pytest.mark.slow  # 25 s on two cores
 def test_overfit_drives_loss_below_ten_percent(in_workdir):
     cli = main(
         [
@@ -179,6 +180,7 @@ def _run(args: list[str], workdir: Path) -> dict:
     }
 
 
+@pytest.mark.slow  # 16 s on two cores
 def test_resume_continues_like_the_uninterrupted_run(in_workdir):
     ckpt_cb: list[str] = []  # the config's ModelCheckpoint saves last.ckpt
     full = _run(["--trainer.max_epochs=2", "--seed_everything=3"], in_workdir / "full")

@@ -9,6 +9,7 @@ import sys
 from pathlib import Path
 
 import numpy as np
+import pytest
 import torch
 
 import sga.data.scene_graph as sg
@@ -58,6 +59,7 @@ def test_block_wise_knn_edges_equal_one_block(monkeypatch):
     assert torch.equal(sg.knn_edges(pos, k=4, max_dist=2.5), whole)
 
 
+@pytest.mark.slow  # 19 s on two cores
 def test_two_10k_node_graphs_align_zero_shot_in_under_1_gb():
     r = subprocess.run(
         [

@@ -343,15 +343,16 @@ def evaluate_registration(
     Returns:
         threshold -> {"fitness", "inlier_rmse", "overlap"}.
     """
-    from scipy.spatial import cKDTree
-
     T = _check_T(transformation, "transformation")
     s, t = as_points(source_xyz, "source_xyz"), as_points(target_xyz, "target_xyz")
     if voxel:
         s, t = voxel_downsample(s, voxel), voxel_downsample(t, voxel)
     s = apply(T, s)
-    d_st = cKDTree(t).query(s, k=1)[0] if len(t) else np.full(len(s), np.inf)
-    d_ts = cKDTree(s).query(t, k=1)[0] if len(s) else np.full(len(t), np.inf)
+    # distances beyond the largest threshold only need to be known as such (inf):
+    # a bounded query prunes most of the tree when the clouds are far apart
+    bound = max(map(float, thresholds), default=0.0)
+    d_st = _nearest(t, s, bound)
+    d_ts = _nearest(s, t, bound)
     out: dict[float, dict[str, float]] = {}
     for thr in thresholds:
         inl = d_st <= thr
@@ -363,6 +364,16 @@ def evaluate_registration(
             "overlap": float((d_ts <= thr).mean()) if len(t) else 0.0,
         }
     return out
+
+
+def _nearest(ref: np.ndarray, query: np.ndarray, bound: float) -> np.ndarray:
+    """Distance from each `query` point to its nearest `ref` point, `inf` where
+    none lies within `bound`."""
+    from scipy.spatial import cKDTree
+
+    if not len(ref):
+        return np.full(len(query), np.inf)
+    return cKDTree(ref).query(query, k=1, distance_upper_bound=bound)[0]
 
 
 def rre_deg(T_est: np.ndarray, T_gt: np.ndarray) -> float:
