@@ -12,6 +12,10 @@ Comparisons (:data:`COMPARISONS`):
 - ``features``: the feature ablation of the paper's Table 10 on the L demo
   (`configs/ablation/*.yaml` overlays, modality dropout off): every feature
   (f_vl + f_t + f_g) vs f_vl, f_vl + f_t and f_vl + f_g;
+- ``graph``: the scene graph's edges on the L demo: sga's default kNN (k = 4
+  within 3 m) vs every object within 3 m, as the real ScanNet-SG map is built
+  (k = 24, above its largest degree, 20; `bench/bench_graph_edges.py`), and
+  within 2 m, the radius a figure caption of the paper gives;
 - ``l_loss``: `configs/demo_l.yaml` (matcher L trained with InfoNCE, the
   paper's loss, the default; its dustbin thresholds stay at 0.5, since InfoNCE
   gives them no gradient) vs InfoNCE + 0.1 x assignment NLL with learnable
@@ -47,6 +51,15 @@ COMPARISONS: dict[str, tuple[str, dict[str, list[str]]]] = {
         {
             name: ["--config", f"ablation/{name}.yaml"]
             for name in ("vl_t_g", "vl", "vl_t", "vl_g")
+        },
+    ),
+    # the scene graph's edges (README, "Graph construction"): --data.k/max_dist
+    "graph": (
+        "demo_l.yaml",
+        {
+            "k4_3m": [],
+            "k24_3m": ["--data.k=24", "--data.max_dist=3.0"],
+            "k24_2m": ["--data.k=24", "--data.max_dist=2.0"],
         },
     ),
     "l_loss": (

@@ -11,6 +11,7 @@ from sga.data.stats import (
     PAPER,
     cosine_f1,
     dataset_stats,
+    edge_statistics,
     find_pickles,
     many_to_one_ratio,
     pair_stats,
@@ -108,6 +109,39 @@ def test_real_graph_feature_statistics(real_topology_map: Path):
     assert st["diff_mean"] == pytest.approx(PAPER["vl_diff"][0], abs=1e-3)
     assert st["diff_std"] == pytest.approx(PAPER["vl_diff"][1], abs=1e-3)
     assert st["n_same"] == 41
+
+
+def test_edge_statistics_hand_made():
+    # a line: 0 - 1 - 2.5 - 10 m; edges = every pair closer than 2 m
+    pos = np.array([[0.0, 0, 0], [1.0, 0, 0], [2.5, 0, 0], [10.0, 0, 0]])
+    edges = np.array([[0, 1, 1, 2], [1, 0, 2, 1]])  # both directions, read once
+    st = edge_statistics(pos, edges, radii=(2.0, 3.0), ks=(1, 2))
+    assert st["nodes"] == 4 and st["edges"] == 2
+    assert st["length"] == {"median": 1.25, "max": 1.5}
+    assert st["degree"] == {"mean": 1.0, "min": 0, "max": 2}
+    assert st["radius"]["2"] == {
+        "pairs": 2,
+        "share_that_are_edges": 1.0,
+        "edges_longer": 0,
+    }
+    assert st["radius"]["3"]["pairs"] == 3  # 0-2.5 too
+    assert st["radius"]["3"]["share_that_are_edges"] == pytest.approx(2 / 3)
+    # k=1 within 2 m: 0<-1, 1<-0, 2.5<-1: pairs (0,1), (1,2): the graph itself
+    assert st["knn"]["1@2"] == {"pairs": 2, "recall": 1.0, "precision": 1.0}
+    assert st["knn"]["2@3"]["pairs"] == 3
+    assert st["knn"]["2@3"]["precision"] == pytest.approx(2 / 3)
+
+
+def test_the_real_map_is_a_radius_graph_that_knn_4_thins(real_topology_map: Path):
+    """The released map links every object pair closer than 3 m; sga's default
+    kNN (k = 4) keeps about a third of its edges (README, "Graph construction")."""
+    st = real_graph_stats(real_topology_map)["graph"]
+    assert st["edges"] == 335 and st["nodes"] == 48
+    assert st["radius"]["3"]["share_that_are_edges"] > 0.95
+    assert st["radius"]["2"]["share_that_are_edges"] == 1.0
+    assert st["radius"]["2"]["edges_longer"] > 100  # not a 2 m graph
+    assert st["knn"]["4@3"]["recall"] < 0.4
+    assert st["knn"]["16@3"]["recall"] > 0.95
 
 
 def test_stats_on_the_real_flat_layout(pkl_example: Path):

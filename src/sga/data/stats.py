@@ -228,6 +228,82 @@ def map_stats(root: str | Path, max_maps: int | None = None) -> dict[str, dict]:
     return out
 
 
+def _pairs(edge_index: np.ndarray) -> set[tuple[int, int]]:
+    """Undirected node pairs `(i < j)` of directed edges `[2, E]`."""
+    return {
+        (min(a, b), max(a, b)) for a, b in np.asarray(edge_index).T.tolist() if a != b
+    }
+
+
+def edge_statistics(
+    pos: np.ndarray,
+    edge_index: np.ndarray,
+    radii: Sequence[float] = (2.0, 3.0),
+    ks: Sequence[int] = (4, 8, 12, 16),
+) -> dict:
+    """How a graph's edges were made, read from the graph itself.
+
+    Args:
+        pos: node positions `[N, 3]`.
+        edge_index: its edges `[2, E]` (either direction; read as undirected).
+        radii: distances (metres) to test the edges against.
+        ks: kNN sizes to compare with (sga's :func:`sga.data.scene_graph.knn_edges`
+            capped at each radius).
+
+    Returns:
+        `nodes`, `edges` (undirected pairs), `length` (median, max in metres),
+        `degree` (mean, min, max over nodes, undirected), `radius` (per radius: the
+        object pairs closer than it, the share of them that are edges, which is 1.0
+        for a radius graph, and the edges longer than it) and `knn` (per "k@r": the
+        undirected pairs kNN makes, the share of the graph's edges among them
+        (recall) and of them among the graph's edges (precision)).
+    """
+    from sga.data.scene_graph import knn_edges
+
+    pos = np.asarray(pos, dtype=np.float64)
+    n = len(pos)
+    have = _pairs(edge_index)
+    d = np.linalg.norm(pos[:, None] - pos[None], axis=-1)
+    length = np.array([d[a, b] for a, b in have]) if have else np.zeros(0)
+    degree = np.zeros(n, dtype=np.int64)
+    for a, b in have:
+        degree[[a, b]] += 1
+    radius = {}
+    for r in radii:
+        near = {(a, b) for a, b in zip(*np.nonzero(np.triu(d < r, 1)))}
+        radius[f"{r:g}"] = {
+            "pairs": len(near),
+            "share_that_are_edges": len(near & have) / len(near) if near else 1.0,
+            "edges_longer": int((length >= r).sum()),
+        }
+    knn = {}
+    t = torch.as_tensor(pos)
+    for r in radii:
+        for k in ks:
+            made = _pairs(knn_edges(t, k=k, max_dist=r).numpy())
+            both = len(made & have)
+            knn[f"{k}@{r:g}"] = {
+                "pairs": len(made),
+                "recall": both / len(have) if have else 1.0,
+                "precision": both / len(made) if made else 1.0,
+            }
+    return {
+        "nodes": n,
+        "edges": len(have),
+        "length": {
+            "median": float(np.median(length)) if len(length) else 0.0,
+            "max": float(length.max()) if len(length) else 0.0,
+        },
+        "degree": {
+            "mean": float(degree.mean()) if n else 0.0,
+            "min": int(degree.min()) if n else 0,
+            "max": int(degree.max()) if n else 0,
+        },
+        "radius": radius,
+        "knn": knn,
+    }
+
+
 def real_graph_stats(path: Path = REAL_GRAPH) -> dict | None:
     """VL cosine statistics of the real ScanNet-SG graph (None when absent)."""
     if not Path(path).exists():
@@ -236,6 +312,7 @@ def real_graph_stats(path: Path = REAL_GRAPH) -> dict | None:
     return vl_cosine_stats([(g.vl.numpy(), g.names)]) | {
         "nodes": g.num_nodes,
         "labels": len(set(g.names)),
+        "graph": edge_statistics(g.pos.numpy(), g.edge_index.numpy()),
     }
 
 
