@@ -70,4 +70,4 @@ def save(topic: str, rows: list[dict], command: str) -> None:
         print("| " + " | ".join(keys) + " |")
         print("|" + "---|" * len(keys))
         for r in rows:
-            print("| " + " | ".join(str(r[k]) for k in keys) + " |")
+            print("| " + " | ".join(str(r.get(k, "")) for k in keys) + " |")

@@ -14,6 +14,7 @@ from sga.pipelines.registration import (
     load_pairs,
     matching_quality,
     random_rigid,
+    rescan_registration_pair,
     run,
     summarize,
 )
@@ -67,6 +68,27 @@ def test_ground_truth_maps_source_onto_target(built: Path) -> None:
             assert ev0[0.05]["fitness"] < 0.2
         else:
             assert np.allclose(q.perturbation, np.eye(4))
+
+
+def test_subscans_of_the_shared_scan_register_with_their_instance_pairs(shared_scan):
+    """Two partial subscans of the real scan (crops, viewpoints, dropouts) as an
+    S2S registration pair: the ground truth overlays them, and one2one FPFH on the
+    ground-truth instance pairs recovers the random motion."""
+    from sga.geometry.partial import rescan_pair
+
+    scan, names = shared_scan
+    rp = rescan_pair(scan.xyz, scan.instance_ids, names, seed=0, trial=0)
+    q = rescan_registration_pair(rp, "subscan/s0/0")
+    assert q.group == "subscan" and q.scene_graphs() == (rp.graph0, rp.graph1)
+    for c, g in ((q.source, rp.graph0), (q.target, rp.graph1)):
+        assert set(g.ids) <= set(c.instance_ids.tolist()) and c.ids == list(g.ids)
+    on = evaluate_registration(q.source.xyz, q.target.xyz, q.T_gt, (0.05,))[0.05]
+    off = evaluate_registration(q.source.xyz, q.target.xyz, np.eye(4), (0.05,))[0.05]
+    assert on["fitness"] > 0.2 > off["fitness"]
+    (gt_match, reg) = run([q], {}, methods=["one2one_fpfh"])
+    assert gt_match["precision"] == gt_match["recall"] == 1.0
+    assert reg["instance_pairs"] == int((q.matches0 >= 0).sum()) >= 10
+    assert reg["rre_deg"] < 2.0 and reg["rte_m"] < 0.1, reg
 
 
 @pytest.mark.slow  # 110 s on two cores

@@ -35,6 +35,7 @@ from sga.data.io import (
 )
 from sga.data.pair import GraphPair, collate, dense_batch
 from sga.data.scene_graph import KNN_K, KNN_MAX_DIST, SceneGraph
+from sga.geometry.partial import RescanPair
 from sga.geometry.registration import (
     GLOBAL_SOURCE,
     GT_SOURCE,
@@ -87,8 +88,10 @@ class RegistrationPair:
         T_gt: `[4, 4]` ground truth, maps source points onto the target.
         perturbation: `[4, 4]` random motion applied to the source cloud.
         sample: the pickle's arrays (`keypoints0`, `descriptors0`, ...,
-            `matches0` `[M]`).
+            `matches0` `[M]`); only `matches0` when `graphs` is given.
         scale: metres per normalised unit (`meta_data.json`).
+        graphs: both graphs, for a pair not read from a pickle
+            (:func:`rescan_registration_pair`); None = built from `sample`.
     """
 
     group: str
@@ -103,6 +106,7 @@ class RegistrationPair:
     perturbation: np.ndarray
     sample: dict[str, np.ndarray]
     scale: float
+    graphs: tuple[SceneGraph, SceneGraph] | None = None
 
     @property
     def matches0(self) -> np.ndarray:
@@ -117,6 +121,8 @@ class RegistrationPair:
 
     def scene_graphs(self) -> tuple[SceneGraph, SceneGraph]:
         """Both graphs as :class:`~sga.data.SceneGraph` (pickle features, metres)."""
+        if self.graphs is not None:
+            return self.graphs
         s, out = self.sample, []
         for side, c in (("0", self.source), ("1", self.target)):
             out.append(
@@ -130,6 +136,39 @@ class RegistrationPair:
                 )
             )
         return out[0], out[1]
+
+
+def rescan_registration_pair(pair: RescanPair, name: str) -> RegistrationPair:
+    """Two partial rescans (:func:`sga.geometry.partial.rescan_pair`) as an S2S
+    registration pair: subscans cut from a real scan by crops, viewpoints and
+    dropouts, instead of a whole scan moved by a random motion.
+
+    The source is view A's points in A's own frame, the target view B's; their
+    instance ids are the graphs' node ids (objects not in a graph, such as walls
+    and floor, keep ids no node has). `T_gt` is B<-A, `perturbation` the motion
+    that moved A.
+    """
+    clouds = []
+    for g, xyz, ids in (
+        (pair.graph0, pair.points0, pair.ids0),
+        (pair.graph1, pair.points1, pair.ids1),
+    ):
+        clouds.append(Cloud(xyz, np.asarray(ids).astype(str), list(g.ids), g.names))
+    return RegistrationPair(
+        group="subscan",
+        index=0,
+        name=name,
+        frame_id="",
+        scene0="",
+        scene1="",
+        source=clouds[0],
+        target=clouds[1],
+        T_gt=np.asarray(pair.T_true, dtype=np.float64),
+        perturbation=np.linalg.inv(pair.T_true),
+        sample={"matches0": np.asarray(pair.matches0, dtype=np.int64)},
+        scale=1.0,
+        graphs=(pair.graph0, pair.graph1),
+    )
 
 
 # ---------------------------------------------------------------------------
