@@ -10,8 +10,10 @@ models keep their allocator values (the `paper` protocol), as `make demo` does
 (seed 0 with VL is `make demo`'s run and evaluation). Reported: F1 per group and
 model (mean over seeds), and the F1 loss of dropout with VL present, with a 95 %
 t-interval over seeds. Run: ``python bench/bench_modality.py [--seeds 0 1 2]
-[--dustbins matchability|complement] [--runs DIR]`` (about 45 min per seed on
-this 2-core Xeon; finished runs and evaluations in --runs are reused).
+[--dustbins matchability|complement] [--runs DIR] [--workers 2]`` (about 45 min
+per seed on this 2-core Xeon in one process; `--workers 2` runs the fits and
+evaluations in two one-thread processes, about 1.7x sooner; finished runs and
+evaluations in --runs are reused).
 ``--dustbins`` picks LightGlue3D's dustbins for both variants: the demo's
 ``matchability`` (runs in `runs/bench_modality_matchability`) or the previous
 release's ``complement`` (runs in `runs/bench_modality`, where its first seed
@@ -28,7 +30,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from common import save  # noqa: E402
-from variants import checkpoint, evaluate, model_f1, t_interval  # noqa: E402
+from variants import Job, checkpoint, evaluate, model_f1, run_jobs, t_interval  # noqa: E402
 
 PLAIN = [
     "--model.init_args.modality_dropout=null",
@@ -51,9 +53,24 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
     p.add_argument("--dustbins", choices=sorted(RUNS), default="matchability")
     p.add_argument("--runs", help="work folder (default: by --dustbins)")
+    p.add_argument(
+        "--workers",
+        type=int,
+        default=1,
+        help="processes of one thread each for the fits and evaluations",
+    )
     a = p.parse_args(argv)
     runs = Path(a.runs or RUNS[a.dustbins])
     form = [f"--model.init_args.matcher.init_args.dustbins={a.dustbins}"]
+    jobs = []
+    for seed in a.seeds:
+        for variant in ("dropout", "plain"):
+            over = (*form, *(PLAIN if variant == "plain" else []))
+            jobs.append(Job(variant, seed, over))
+            for without in [()] + ([("vl",)] if variant == "dropout" else []):
+                tag = f"{variant}_s{seed}_{'novl' if without else 'all'}"
+                jobs.append(Job(variant, seed, over, tag=tag, without=without))
+    run_jobs(runs, jobs, COMMAND, a.workers)  # then everything below is reused
     f1: dict[tuple[str, str, str], list[float]] = {}  # (condition, method, group)
     for seed in a.seeds:
         for variant in ("dropout", "plain"):

@@ -21,9 +21,10 @@ Comparisons (:data:`COMPARISONS`):
   gives them no gradient) vs InfoNCE + 0.1 x assignment NLL with learnable
   thresholds.
 
-Run: ``python bench/bench_variants.py [NAME ...] [--seeds 0 1 2]`` (every
-comparison when none is named; finished runs and evaluations in
-`runs/bench_<NAME>` are reused).
+Run: ``python bench/bench_variants.py [NAME ...] [--seeds 0 1 2] [--workers 2]``
+(every comparison when none is named; `--workers` runs the fits and evaluations
+in one-thread processes; finished runs and evaluations in `runs/bench_<NAME>`
+are reused).
 """
 
 from __future__ import annotations
@@ -34,7 +35,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from common import save  # noqa: E402
-from variants import checkpoint, compare, evaluate, model_f1  # noqa: E402
+from variants import Job, checkpoint, compare, evaluate, model_f1, run_jobs  # noqa: E402
 
 # name -> (config, {variant: overrides}); the first variant is the default
 COMPARISONS: dict[str, tuple[str, dict[str, list[str]]]] = {
@@ -75,7 +76,7 @@ COMPARISONS: dict[str, tuple[str, dict[str, list[str]]]] = {
 }
 
 
-def run(name: str, seeds: list[int]) -> None:
+def run(name: str, seeds: list[int], workers: int = 1) -> None:
     """Train, evaluate and report one comparison (`bench/results/<name>.json`)."""
     runs = Path(f"runs/bench_{name}")
     config, variants = COMPARISONS[name]
@@ -83,6 +84,16 @@ def run(name: str, seeds: list[int]) -> None:
     command = f"python bench/bench_variants.py {name} --seeds " + " ".join(
         map(str, seeds)
     )
+    jobs = [
+        job
+        for seed in seeds
+        for variant, over in variants.items()
+        for job in (
+            Job(variant, seed, tuple(over), config),
+            Job(variant, seed, tuple(over), config, tag=f"{variant}_s{seed}"),
+        )
+    ]
+    run_jobs(runs, jobs, command, workers)  # then everything below is reused
     results = {}
     for seed in seeds:
         for variant, overrides in variants.items():
@@ -109,12 +120,18 @@ def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__)
     p.add_argument("names", nargs="*", help=f"of {list(COMPARISONS)} (all)")
     p.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
+    p.add_argument(
+        "--workers",
+        type=int,
+        default=1,
+        help="processes of one thread each for the fits and evaluations",
+    )
     a = p.parse_args(argv)
     unknown = sorted(set(a.names) - set(COMPARISONS))
     if unknown:
         p.error(f"unknown comparisons {unknown}; choose from {list(COMPARISONS)}")
     for name in a.names or list(COMPARISONS):
-        run(name, a.seeds)
+        run(name, a.seeds, a.workers)
     return 0
 
 

@@ -1,12 +1,18 @@
 """Shared steps of the benches that train demo variants: train (or reuse) one
 variant per seed, evaluate its checkpoint (reused when present), F1 per group,
-95 % t-intervals over seeds."""
+95 % t-intervals over seeds; :func:`run_jobs` runs the fits and evaluations in
+several one-thread processes."""
 
 from __future__ import annotations
 
 import json
 import math
+import multiprocessing as mp
+import os
+import shutil
+import time
 from collections.abc import Sequence
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -98,3 +104,97 @@ def compare(
         }
     )
     return rows
+
+
+@dataclass(frozen=True)
+class Job:
+    """One fit of a variant (`tag` None) or one evaluation of its checkpoint."""
+
+    variant: str
+    seed: int
+    overrides: tuple[str, ...] = ()
+    config: str = "demo.yaml"
+    tag: str | None = None  # evaluation tag (`runs/eval/<tag>`)
+    without: tuple[str, ...] = ()
+
+    @property
+    def name(self) -> str:
+        return f"eval_{self.tag}" if self.tag else f"fit_{self.variant}_s{self.seed}"
+
+    @property
+    def fit(self) -> str:
+        return f"fit_{self.variant}_s{self.seed}"
+
+
+def do(runs: Path, job: Job, command: str) -> None:
+    """Run (or reuse) one job."""
+    ckpt = checkpoint(runs, job.variant, job.seed, job.overrides, job.config)
+    if job.tag:
+        evaluate(runs, ckpt, job.tag, command, job.without)
+
+
+def _worker(runs: Path, jobs: Sequence[Job], command: str) -> None:
+    """Claim and run jobs until none is left: a fit at once, an evaluation once
+    its fit is done. Claims are files of `runs/claims` (created exclusively)
+    holding `running`, `done` or `failed`."""
+    import torch
+
+    torch.set_num_threads(1)
+    claims = runs / "claims"
+    while True:
+        state = {j.name: _state(claims / j.name) for j in jobs}
+        todo = [j for j in jobs if state[j.name] is None]
+        if not todo:
+            return
+        if any(state.get(j.fit) == "failed" for j in todo):
+            raise RuntimeError(f"a fit failed; see the other worker ({claims})")
+        ready = [j for j in todo if not j.tag or state.get(j.fit, "done") == "done"]
+        if not ready:
+            time.sleep(10)
+            continue
+        job = ready[0]
+        try:
+            os.close(os.open(claims / job.name, os.O_CREAT | os.O_EXCL | os.O_WRONLY))
+        except FileExistsError:
+            continue  # the other worker took it
+        (claims / job.name).write_text("running")
+        try:
+            do(runs, job, command)
+        except BaseException:
+            (claims / job.name).write_text("failed")
+            raise
+        (claims / job.name).write_text("done")
+
+
+def _state(path: Path) -> str | None:
+    try:
+        return path.read_text() or "running"
+    except FileNotFoundError:
+        return None
+
+
+def run_jobs(runs: Path, jobs: Sequence[Job], command: str, workers: int = 1) -> None:
+    """Run `jobs` (fits and evaluations; finished ones are reused) in this
+    process, or in `workers` processes of one thread each. On two cores two
+    one-thread processes get about 1.7x the work of one two-thread process done
+    (the L demo's epoch: 143 s on two threads, 168 s on one beside another job)."""
+    if workers <= 1:
+        for job in jobs:
+            do(runs, job, command)
+        return
+    claims = runs / "claims"
+    shutil.rmtree(claims, ignore_errors=True)  # a crashed run's claims
+    claims.mkdir(parents=True)
+    ctx = mp.get_context("spawn")
+    procs = [
+        ctx.Process(target=_worker, args=(runs, list(jobs), command))
+        for _ in range(workers)
+    ]
+    for p in procs:
+        p.start()
+    for p in procs:
+        p.join()
+    shutil.rmtree(claims, ignore_errors=True)
+    bad = [p.exitcode for p in procs if p.exitcode]
+    if bad:
+        raise RuntimeError(f"{len(bad)} of {workers} workers failed (exit {bad})")
