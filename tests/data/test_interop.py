@@ -22,7 +22,7 @@ from sga.data.interop import (
     to_spark_dsg,
 )
 from sga.data.io import read_topology_map
-from sga.data.pair import collate, dense_batch
+from sga.data.pair import collate, dense_batch, rebuild_edges
 from sga.data.scene_graph import SceneGraph
 
 
@@ -129,6 +129,20 @@ def test_graph_pair_round_trip_and_split():
     assert torch.equal(d1.edge_index, pair.edge_index1) and torch.equal(m3, m)
     with pytest.raises(DataError, match="matches"):
         to_graph_pair(g0, g1, torch.tensor([0]))
+
+
+def test_rebuilt_edges_equal_pairs_built_with_those_edges():
+    g0, g1, g2 = _graph(5, seed=3), _graph(9, seed=4), _graph(6, seed=5)
+    m = torch.tensor([1, -1, 0, 2, -1])
+    pairs = [(g0, g1, m), (g2, g0, torch.tensor([0, 1, -1, 2, 3, 4]))]
+    built = collate([to_graph_pair(a, b, mm, k=4, max_dist=3.0) for a, b, mm in pairs])
+    want = collate([to_graph_pair(a, b, mm, k=2, max_dist=1.5) for a, b, mm in pairs])
+    got = rebuild_edges(built, k=2, max_dist=1.5)
+    for side in ("0", "1"):
+        e = f"edge_index{side}"
+        assert torch.equal(got[e], want[e]), e
+        assert not torch.equal(built[e], want[e])  # the test changes something
+        assert torch.equal(got[f"pos{side}"], built[f"pos{side}"])
 
 
 def test_spark_dsg_missing_gives_a_clear_import_error(monkeypatch, tmp_path):

@@ -311,3 +311,51 @@ def test_an_sgreg_style_checkpoint_is_a_row_beside_ours(tiny_ckpt, tmp_path):
     doc = json.loads((tmp_path / "o" / "results.json").read_text())
     assert doc["models"]["sgreg"]["params_m"] > 0
     assert "sgreg + MNN" in (tmp_path / "o" / "results.md").read_text()
+
+
+def test_a_checkpoint_trained_on_other_edges_is_scored_on_its_own(tiny_checkpoint):
+    """A model trained with --data.k/--data.max_dist other than the data's gets
+    its batches' edges rebuilt with its own values."""
+    import numpy as np
+    import torch
+
+    from sga.data.interop import to_graph_pair
+    from sga.data.pair import collate
+    from sga.data.scene_graph import SceneGraph
+    from sga.pipelines.aligner import Aligner
+    from sga.pipelines.evaluation import model_methods
+
+    rng = np.random.default_rng(0)
+
+    def graph(n: int) -> SceneGraph:
+        return SceneGraph(
+            [str(i) for i in range(n)],
+            ["chair"] * n,
+            rng.uniform(0, 4, size=(n, 3)),
+            rng.normal(size=(n, 256)),
+            rng.normal(size=(n, 384)),
+            size=rng.uniform(0.2, 1.0, size=(n, 3)),
+        )
+
+    g0, g1 = graph(8), graph(10)
+    m = torch.tensor([0, 1, 2, -1, 4, 5, -1, 7])
+    aligner = Aligner.load(tiny_checkpoint())
+    aligner.k, aligner.max_dist = 2, 1.5  # as if trained with these
+    default = collate([to_graph_pair(g0, g1, m)])  # the data's k = 4, 3 m
+    own = collate([to_graph_pair(g0, g1, m, k=2, max_dist=1.5)])
+    assert not torch.equal(default.edge_index0, own.edge_index0)
+    calls = []
+    model = aligner.model
+    real_forward = model.forward
+
+    def spy(batch):
+        calls.append(batch.edge_index0.clone())
+        return real_forward(batch)
+
+    model.forward = spy
+    run = model_methods(aligner, "x", ["mnn"], data_edges=(4, 3.0))["x + MNN"]
+    got = run(default, dense_batch(default))
+    want = model_methods(aligner, "x", ["mnn"], data_edges=(2, 1.5))["x + MNN"](
+        own, dense_batch(own)
+    )
+    assert torch.equal(calls[0], own.edge_index0) and torch.equal(got, want)

@@ -7,7 +7,7 @@ from typing import Any
 import torch
 from torch_geometric.data import Batch, Data
 
-from sga.data.scene_graph import MODALITIES
+from sga.data.scene_graph import MODALITIES, knn_edges
 
 TASKS = ("f2s", "s2s")
 GROUPS = ("self", "cross", "open_vocab", "subscan")
@@ -130,6 +130,25 @@ def _counts(batch: Batch, side: int) -> torch.Tensor:
     """Nodes per pair `[B]` of one side."""
     ptr = batch[f"pos{side}_ptr"]
     return ptr[1:] - ptr[:-1]
+
+
+def rebuild_edges(batch: Batch, k: int, max_dist: float | None) -> Batch:
+    """A copy of `batch` whose graphs carry kNN edges made with `k` and `max_dist`
+    (:func:`sga.data.scene_graph.knn_edges`, per graph), for a model trained on
+    other edges than the data were built with."""
+    out = batch.clone()
+    for side in (0, 1):
+        pos, ptr = batch[f"pos{side}"], batch[f"pos{side}_ptr"].tolist()
+        parts = [
+            knn_edges(pos[a:b], k=k, max_dist=max_dist) + a
+            for a, b in zip(ptr[:-1], ptr[1:])
+        ]
+        out[f"edge_index{side}"] = (
+            torch.cat(parts, dim=1)
+            if parts
+            else torch.empty(2, 0, dtype=torch.long, device=pos.device)
+        )
+    return out
 
 
 def flat_matches0(batch: Batch) -> torch.Tensor:

@@ -21,7 +21,7 @@ from sga.allocators.dispatch import DEFAULT_PARAMS as ALLOCATOR_DEFAULTS
 from sga.data.datamodule import ScanNetSGDataModule
 from sga.data.errors import DataError
 from sga.data.io import atomic_write, write_json
-from sga.data.pair import dense_batch, remove_modalities
+from sga.data.pair import dense_batch, rebuild_edges, remove_modalities
 from sga.metrics import MatchingMetrics
 from sga.metrics.matching import (
     DEFAULT_EMPTY,
@@ -169,13 +169,23 @@ def model_methods(
     name: str,
     allocators: list[str],
     params: dict[str, dict] | None = None,
+    data_edges: tuple[int, float | None] | None = None,
 ) -> dict[str, Method]:
-    """An aligner's model with each allocator (time per pair includes the forward)."""
+    """An aligner's model with each allocator (time per pair includes the forward).
+
+    `data_edges` is the `(k, max_dist)` the batches' edges were built with; when
+    the checkpoint was trained with other values, each batch's edges are rebuilt
+    with the checkpoint's (the time then includes that too).
+    """
     model = aligner.model
     params = params or {}
+    own = (aligner.k, aligner.max_dist)
+    rebuild = data_edges is not None and tuple(data_edges) != own
 
     def scores(batch: Any) -> tuple:
         # no caching across allocators: each method's time includes the forward
+        if rebuild:
+            batch = rebuild_edges(batch, *own)
         with torch.no_grad():
             out, dense = model(batch)
         return out["log_assignment"].exp(), dense
@@ -413,10 +423,13 @@ def run_evaluation(
                 path=ckpt,
                 field="encoder.init_args.learn_missing",
             )
+        own = (aligner.k, aligner.max_dist)
         if protocol == "tuned" and tune_trials > 0:
             alloc_params[name] = tune_allocators(
                 aligner.model,
-                val_batches,
+                val_batches
+                if own == (dm.k, dm.max_dist)
+                else [rebuild_edges(b, *own) for b in val_batches],
                 allocators,
                 tune_trials,
                 out / "studies",
@@ -428,7 +441,11 @@ def run_evaluation(
             alloc_params[name] = {
                 a: {**defaults[a], **aligner.allocators.get(a, {})} for a in allocators
             }
-        methods.update(model_methods(aligner, name, allocators, alloc_params[name]))
+        methods.update(
+            model_methods(
+                aligner, name, allocators, alloc_params[name], (dm.k, dm.max_dist)
+            )
+        )
         infos[name] = info
     results = {}
     loaders = (
