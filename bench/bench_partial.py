@@ -24,15 +24,10 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from common import save  # noqa: E402
-from sga.geometry.labels import instance_names  # noqa: E402
-from sga.geometry.partial import rescan_pair, second_scan  # noqa: E402
+from common import save, shared_rescan_source  # noqa: E402
+from sga.geometry.partial import rescan_pair  # noqa: E402
 from sga.geometry.registration import rre_deg, rte_m  # noqa: E402
-from sga.geometry.scannet import load_scan  # noqa: E402
 from sga.pipelines.align import align, metrics  # noqa: E402
-
-SCANS = Path(__file__).resolve().parents[2] / "shared/data/scannet/scans"
-SCAN, SECOND = SCANS / "scene0000_00", SCANS / "scene0000_01"
 
 
 def interval(x: list[float]) -> str:
@@ -67,24 +62,10 @@ def main(argv: list[str] | None = None) -> int:
         help="make view B from scene0000_01 (registered and associated)",
     )
     a = p.parse_args(argv)
-    for d in (SCAN, SECOND) if a.second_scan else (SCAN,):
-        if not d.is_dir():
-            print(f"skipped: {d} is missing (the shared ScanNet scans)")
-            return 0
-    scan = load_scan(SCAN)
-    names = instance_names(scan.instance_ids, scan.sem_labels)
-    second = None
-    if a.second_scan:
-        other = load_scan(SECOND)
-        second = second_scan(
-            scan.xyz, scan.instance_ids, names,
-            other.xyz, other.instance_ids,
-            instance_names(other.instance_ids, other.sem_labels),
-        )  # fmt: skip
-        print(
-            f"scene0000_01 -> scene0000_00: fitness {second.fitness:.3f}, "
-            f"{second.associated} instances associated"
-        )
+    source = shared_rescan_source(a.second_scan)
+    if source is None:
+        return 0
+    scan, names, second = source
     aligner = None
     if a.ckpt:
         from sga.pipelines.aligner import Aligner

@@ -28,11 +28,9 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from common import save  # noqa: E402
-from sga.geometry.labels import instance_names  # noqa: E402
-from sga.geometry.partial import rescan_pair, second_scan  # noqa: E402
+from common import save, shared_rescan_source  # noqa: E402
+from sga.geometry.partial import rescan_pair  # noqa: E402
 from sga.geometry.rigid import apply  # noqa: E402
-from sga.geometry.scannet import load_scan  # noqa: E402
 from sga.pipelines.registration import (  # noqa: E402
     baseline_source,
     checkpoint_source,
@@ -42,8 +40,6 @@ from sga.pipelines.registration import (  # noqa: E402
 )
 from sga.report.tables import registration_markdown  # noqa: E402
 
-SCANS = Path(__file__).resolve().parents[2] / "shared/data/scannet/scans"
-SCAN, SECOND = SCANS / "scene0000_00", SCANS / "scene0000_01"
 OVERLAP_VOXEL = 0.1  # metres, as the paper's voxel mIoU
 
 
@@ -62,22 +58,10 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--ckpt", default=None, help="a checkpoint of sga.fit")
     p.add_argument("--second-scan", action="store_true")
     a = p.parse_args(argv)
-    if not SCAN.is_dir() or (a.second_scan and not SECOND.is_dir()):
-        print(f"skipped: {SCANS} lacks the shared ScanNet scans")
+    source = shared_rescan_source(a.second_scan)
+    if source is None:
         return 0
-    scan = load_scan(SCAN)
-    names = instance_names(scan.instance_ids, scan.sem_labels)
-    second = None
-    if a.second_scan:
-        other = load_scan(SECOND)
-        second = second_scan(
-            scan.xyz,
-            scan.instance_ids,
-            names,
-            other.xyz,
-            other.instance_ids,
-            instance_names(other.instance_ids, other.sem_labels),
-        )
+    scan, names, second = source
     pairs, overlap = [], []
     for seed in range(a.seeds):
         for trial in range(a.trials):

@@ -71,3 +71,36 @@ def save(topic: str, rows: list[dict], command: str) -> None:
         print("|" + "---|" * len(keys))
         for r in rows:
             print("| " + " | ".join(str(r.get(k, "")) for k in keys) + " |")
+
+
+SHARED_SCANS = Path(__file__).resolve().parents[2] / "shared/data/scannet/scans"
+
+
+def shared_rescan_source(second: bool = False):
+    """The shared scan scene0000_00 with its instance names, and with `second`
+    scene0000_01 registered and associated onto it
+    (:func:`sga.geometry.partial.second_scan`): `(scan, names, second | None)`,
+    or None (said on stdout) when the shared scans are missing."""
+    from sga.geometry.labels import instance_names
+    from sga.geometry.partial import second_scan
+    from sga.geometry.scannet import load_scan
+
+    first, other = SHARED_SCANS / "scene0000_00", SHARED_SCANS / "scene0000_01"
+    for d in (first, other) if second else (first,):
+        if not d.is_dir():
+            print(f"skipped: {d} is missing (the shared ScanNet scans)")
+            return None
+    scan = load_scan(first)
+    names = instance_names(scan.instance_ids, scan.sem_labels)
+    if not second:
+        return scan, names, None
+    o = load_scan(other)
+    s = second_scan(
+        scan.xyz, scan.instance_ids, names,
+        o.xyz, o.instance_ids, instance_names(o.instance_ids, o.sem_labels),
+    )  # fmt: skip
+    print(
+        f"scene0000_01 -> scene0000_00: fitness {s.fitness:.3f}, "
+        f"{s.associated} instances associated"
+    )
+    return scan, names, s
