@@ -12,7 +12,7 @@ model (mean over seeds), and the F1 loss of dropout with VL present, with a 95 %
 t-interval over seeds. Run: ``python bench/bench_modality.py [--seeds 0 1 2]
 [--dustbins matchability|complement] [--runs DIR] [--workers 2]`` (about 45 min
 per seed on this 2-core Xeon in one process; `--workers 2` runs the fits and
-evaluations in two one-thread processes, about 1.7x sooner; finished runs and
+evaluations in two one-thread processes, about 1.2x sooner; finished runs and
 evaluations in --runs are reused).
 ``--dustbins`` picks LightGlue3D's dustbins for both variants: the demo's
 ``matchability`` (runs in `runs/bench_modality_matchability`) or the previous

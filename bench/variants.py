@@ -175,9 +175,9 @@ def _state(path: Path) -> str | None:
 
 def run_jobs(runs: Path, jobs: Sequence[Job], command: str, workers: int = 1) -> None:
     """Run `jobs` (fits and evaluations; finished ones are reused) in this
-    process, or in `workers` processes of one thread each. On two cores two
-    one-thread processes get about 1.7x the work of one two-thread process done
-    (the L demo's epoch: 143 s on two threads, 168 s on one beside another job)."""
+    process, or in `workers` processes of one thread each. On this 2-core Xeon
+    two one-thread processes fit two demo models in 27 min, where one
+    two-thread process fits one in about 16 min: 1.2x the throughput."""
     if workers <= 1:
         for job in jobs:
             do(runs, job, command)
