@@ -141,7 +141,8 @@ def _worker(runs: Path, jobs: Sequence[Job], command: str) -> None:
 
     torch.set_num_threads(1)
     claims = runs / "claims"
-    while True:
+    parent = os.getppid()
+    while os.getppid() == parent:  # a killed bench takes no new job
         state = {j.name: _state(claims / j.name) for j in jobs}
         todo = [j for j in jobs if state[j.name] is None]
         if not todo:
