@@ -26,7 +26,11 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from common import save  # noqa: E402
 from sga.data.io import read_topology_map  # noqa: E402
 from sga.data.scene_graph import knn_edges  # noqa: E402
-from sga.data.stats import REAL_GRAPH, edge_statistics  # noqa: E402
+from sga.data.stats import (  # noqa: E402
+    REAL_GRAPH,
+    edge_statistics,
+    undirected_pairs,
+)
 
 KS = (4, 8, 16, 24)
 RADII = (2.0, 3.0)
@@ -36,7 +40,7 @@ MAX_SYNTH_MAPS = 200
 def _degree(pos: np.ndarray, k: int, r: float) -> float:
     """Mean undirected degree of sga's kNN graph (k within r) on `pos`."""
     e = knn_edges(torch.as_tensor(pos, dtype=torch.float64), k=k, max_dist=r)
-    pairs = {(min(a, b), max(a, b)) for a, b in e.t().tolist()}
+    pairs = undirected_pairs(e.numpy())
     return 2 * len(pairs) / max(len(pos), 1)
 
 

@@ -19,6 +19,7 @@ import numpy as np
 import torch
 
 from sga.data.io import PICKLE_NAME, load_scannet_sg_pickle, read_topology_map
+from sga.data.scene_graph import knn_edges
 from sga.metrics.matching import DEFAULT_EMPTY, matching_metrics_per_sample
 
 REAL_GRAPH = (
@@ -228,7 +229,7 @@ def map_stats(root: str | Path, max_maps: int | None = None) -> dict[str, dict]:
     return out
 
 
-def _pairs(edge_index: np.ndarray) -> set[tuple[int, int]]:
+def undirected_pairs(edge_index: np.ndarray) -> set[tuple[int, int]]:
     """Undirected node pairs `(i < j)` of directed edges `[2, E]`."""
     return {
         (min(a, b), max(a, b)) for a, b in np.asarray(edge_index).T.tolist() if a != b
@@ -258,11 +259,9 @@ def edge_statistics(
         undirected pairs kNN makes, the share of the graph's edges among them
         (recall) and of them among the graph's edges (precision)).
     """
-    from sga.data.scene_graph import knn_edges
-
     pos = np.asarray(pos, dtype=np.float64)
     n = len(pos)
-    have = _pairs(edge_index)
+    have = undirected_pairs(edge_index)
     d = np.linalg.norm(pos[:, None] - pos[None], axis=-1)
     length = np.array([d[a, b] for a, b in have]) if have else np.zeros(0)
     degree = np.zeros(n, dtype=np.int64)
@@ -280,7 +279,7 @@ def edge_statistics(
     t = torch.as_tensor(pos)
     for r in radii:
         for k in ks:
-            made = _pairs(knn_edges(t, k=k, max_dist=r).numpy())
+            made = undirected_pairs(knn_edges(t, k=k, max_dist=r).numpy())
             both = len(made & have)
             knn[f"{k}@{r:g}"] = {
                 "pairs": len(made),

@@ -164,6 +164,18 @@ def load_checkpoint(ckpt: str) -> tuple[Any, dict[str, Any]]:
     return aligner, info
 
 
+def own_edges(
+    aligner: Any, data_edges: tuple[int, float | None] | None
+) -> Callable[[Any], Any]:
+    """batch -> batch with the checkpoint's own kNN edges: unchanged when the data
+    were built with the checkpoint's `(k, max_dist)` (or `data_edges` is None),
+    rebuilt otherwise (:func:`sga.data.pair.rebuild_edges`)."""
+    own = (aligner.k, aligner.max_dist)
+    if data_edges is None or tuple(data_edges) == own:
+        return lambda batch: batch
+    return lambda batch: rebuild_edges(batch, *own)
+
+
 def model_methods(
     aligner: Any,
     name: str,
@@ -179,15 +191,12 @@ def model_methods(
     """
     model = aligner.model
     params = params or {}
-    own = (aligner.k, aligner.max_dist)
-    rebuild = data_edges is not None and tuple(data_edges) != own
+    edges = own_edges(aligner, data_edges)
 
     def scores(batch: Any) -> tuple:
         # no caching across allocators: each method's time includes the forward
-        if rebuild:
-            batch = rebuild_edges(batch, *own)
         with torch.no_grad():
-            out, dense = model(batch)
+            out, dense = model(edges(batch))
         return out["log_assignment"].exp(), dense
 
     def make(alloc: str) -> Method:
@@ -423,13 +432,11 @@ def run_evaluation(
                 path=ckpt,
                 field="encoder.init_args.learn_missing",
             )
-        own = (aligner.k, aligner.max_dist)
         if protocol == "tuned" and tune_trials > 0:
+            edges = own_edges(aligner, (dm.k, dm.max_dist))
             alloc_params[name] = tune_allocators(
                 aligner.model,
-                val_batches
-                if own == (dm.k, dm.max_dist)
-                else [rebuild_edges(b, *own) for b in val_batches],
+                [edges(b) for b in val_batches],
                 allocators,
                 tune_trials,
                 out / "studies",
