@@ -66,7 +66,7 @@ def save(topic: str, rows: list[dict], command: str) -> None:
     }
     (RESULTS / f"{topic}.json").write_text(json.dumps(doc, indent=1))
     if rows:
-        keys = list(rows[0])
+        keys = list(dict.fromkeys(k for r in rows for k in r))  # every row's
         print("| " + " | ".join(keys) + " |")
         print("|" + "---|" * len(keys))
         for r in rows:
