@@ -200,3 +200,24 @@ def test_dense_reference_on_full_knn_graph_and_duplicate_edges(setup):
     torch.testing.assert_close(
         conv(x, pos, dup), dense_reference(conv, x, pos, dup), atol=1e-6, rtol=0
     )
+
+
+@pytest.mark.parametrize("k", [3, 5, 8])
+def test_both_neighbour_pair_paths_equal_the_dense_reference(setup, monkeypatch, k):
+    """Shifts (K <= ROLL_MAX_K) and the batched product (above) are the same
+    attention: each equals the paper's equations on graphs below and above the
+    switch, with padding (in-degree 0..K) and a duplicate edge."""
+    from sga.data import knn_edges
+    from sga.nn import dgsa
+
+    gen, conv, _, _, _ = setup
+    n = 12
+    x = torch.randn(n, 16, generator=gen, dtype=torch.float64)
+    pos = torch.randn(n, 3, generator=gen, dtype=torch.float64) * 2
+    ei = knn_edges(pos, k=k, max_dist=None)
+    ei = ei[:, torch.randperm(ei.shape[1], generator=gen)[: ei.shape[1] - 3]]
+    ei = torch.cat([ei, ei[:, :1]], dim=1)  # padding and a duplicate source
+    want = dense_reference(conv, x, pos, ei)
+    for limit in (10**6, 0):  # shifts everywhere, then the product everywhere
+        monkeypatch.setattr(dgsa, "ROLL_MAX_K", limit)
+        torch.testing.assert_close(conv(x, pos, ei), want, atol=1e-6, rtol=0)

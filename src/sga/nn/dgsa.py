@@ -52,6 +52,11 @@ def neighbour_pairs(edge_index: Tensor, num_nodes: int) -> tuple[Tensor, Tensor]
     return perm[pos1[keep]], perm[pos2[keep]]
 
 
+# DGSAConv's neighbour pairs: elementwise shifts up to this many slots per
+# centre, a batched product above (bench/bench_dgsa_pairs.py)
+ROLL_MAX_K = 5
+
+
 class NeighbourTable(NamedTuple):
     """Edges grouped by centre: `perm [E]` sorts the edges by centre (stable),
     `slot [E]` is the sorted edge's place `i * K + r` in a padded `[N, K]` table of
@@ -236,10 +241,16 @@ class DGSAConv(MessagePassing):
         """o^nn `[N, C]` from per-edge `W'_q h_ij`, `W'_k h_ij`, `W'_v h_ij` `[E, C]`.
 
         The edges (sorted by centre) are laid out in a padded table `[N, K]` of
-        neighbour slots; slot j attends to the slots `(j + r) mod K`, `r = 1..K-1`,
-        i.e. every other neighbour k != j, so all ordered pairs are K-1 shifted
-        elementwise products (no gather of `[T, C]` pair tensors). Padding and
-        duplicate sources are masked.
+        neighbour slots, and each slot attends to every other slot of its centre
+        (no gather of `[T, C]` pair tensors). Padding and duplicate sources are
+        masked. Two equal ways to score the ordered pairs, chosen by K
+        (``bench/bench_dgsa_pairs.py``): up to :data:`ROLL_MAX_K`, K - 1
+        elementwise products with the table shifted by r = 1..K-1 (kNN k = 4,
+        the default: 1.1x on one thread to 1.3x on two faster than a batched
+        product of 4 x 4 blocks); above it, one batched product
+        `[N, H, K, Dh] @ [N, H, Dh, K]` with the diagonal masked (k = 24: about
+        3x faster than the shifts, whose cost and saved tensors grow with
+        K^2 Dh).
         """
         c, h, dh = self.channels, self.heads, self.head_dim
         n = pos.shape[0]
@@ -254,6 +265,19 @@ class DGSAConv(MessagePassing):
             src_pad = src.new_full((n * k,), -1).index_copy(0, slot, src)
         sp = src_pad.view(n, k)
         p_src = pos.new_zeros(n * k, 3).index_copy(0, slot, pos[src]).view(n, k, 3)
+        if k <= ROLL_MAX_K:
+            o = self._pairs_by_shifts(qry, key, val, p_src, sp)
+        else:
+            o = self._pairs_by_matmul(qry, key, val, p_src, sp)
+        deg = (sp >= 0).sum(-1).clamp(min=1).to(o.dtype)
+        return (o / deg.view(n, 1, 1)).reshape(n, c)
+
+    def _pairs_by_shifts(
+        self, qry: Tensor, key: Tensor, val: Tensor, p_src: Tensor, sp: Tensor
+    ) -> Tensor:
+        """Sum over slots j of `sum_k a_jk v_k` `[N, H, Dh]`: slot j attends to
+        the slots `(j + r) mod K`, r = 1..K-1 (all k != j)."""
+        k, dh = sp.shape[1], self.head_dim
         scores, dists, allowed = [], [], []
         for r in range(1, k):
             scores.append((qry * key.roll(-r, dims=1)).sum(-1))  # [N, K, H]
@@ -269,9 +293,26 @@ class DGSAConv(MessagePassing):
         attn = F.dropout(attn, p=self.dropout, training=self.training)
         # sum_j sum_k a_jk v_k = sum_k (sum_j a_jk) v_k: pool the weights first
         w = sum(attn[:, :, r - 1].roll(r, dims=1) for r in range(1, k))  # [N, K, H]
-        o = (w.unsqueeze(-1) * val).sum(1)  # [N, H, Dh]
-        deg = (sp >= 0).sum(-1).clamp(min=1).to(o.dtype)
-        return (o / deg.view(n, 1, 1)).reshape(n, c)
+        return (w.unsqueeze(-1) * val).sum(1)
+
+    def _pairs_by_matmul(
+        self, qry: Tensor, key: Tensor, val: Tensor, p_src: Tensor, sp: Tensor
+    ) -> Tensor:
+        """:meth:`_pairs_by_shifts` as one batched product per centre and head."""
+        qry, key, val = (t.transpose(1, 2) for t in (qry, key, val))  # [N, H, K, Dh]
+        beta = torch.matmul(qry, key.transpose(-1, -2)) / math.sqrt(self.head_dim)
+        dists = (p_src.unsqueeze(2) - p_src.unsqueeze(1)).norm(dim=-1)  # [N, K, K]
+        beta = beta * self.gate(dists).unsqueeze(1)  # [N, H, K, K]
+        real = sp >= 0
+        ok = (
+            real.unsqueeze(2) & real.unsqueeze(1) & (sp.unsqueeze(2) != sp.unsqueeze(1))
+        )
+        beta = beta.masked_fill(~ok.unsqueeze(1), -1e9)
+        attn = torch.softmax(beta, dim=-1)  # over k, per (i, j)
+        attn = attn * ok.any(-1).unsqueeze(1).unsqueeze(-1).to(attn.dtype)
+        attn = F.dropout(attn, p=self.dropout, training=self.training)
+        w = attn.sum(2)  # [N, H, K]: pooled over j, as above
+        return torch.matmul(w.unsqueeze(2), val).squeeze(2)  # [N, H, Dh]
 
     def message(
         self,
