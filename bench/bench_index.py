@@ -1,5 +1,6 @@
-"""Scene retrieval at archive scale: the CLS index (exact vs FAISS IVF) at 10^4,
-10^5 and 10^6 stored scenes, and the end-to-end L query on one core.
+"""Scene retrieval at archive scale: the CLS index (exact vs FAISS IVF vs FAISS
+HNSW) at 10^4, 10^5 and 10^6 stored scenes, and the end-to-end L query on one
+core.
 
 1. Real encodings: `--rooms` synthetic rooms outside the dataset's scene indices
    (default-preset rooms, 2-4 scans each: `sga.data.synth.generate.scene_graphs`;
@@ -11,12 +12,14 @@
    10^6 stored vectors are drawn from it (rooms of 3 scans); the 10^4 row uses
    the real encodings themselves. Queries: the real frame CLS vectors, whose
    offset from their own scan is added to drawn scans for the larger rows.
-3. For each size: recall of the IVF Top-20 against exact Top-20 and ms per query
-   of the filter alone (batch 1, one thread) for nprobe 8-256 and for the exact
-   scan; at the smallest nprobe reaching recall 0.95, the end-to-end
-   L query (encode + CLS + IVF filter + L rerank of the K = 20 candidates read
-   from the disk index + MCF) with the candidates' graphs taken from the real
-   encoded store (id mod its size); memory and disk per stored scene.
+3. For each size: recall of the IVF and HNSW Top-20 against exact Top-20 and ms
+   per query of the filter alone (batch 1, one thread) for nprobe 8-256, for
+   ef_search 16-256 and for the exact scan; at the smallest nprobe / ef_search
+   reaching recall 0.95, the end-to-end L query (encode + CLS + filter + L
+   rerank of the K = 20 candidates read from the disk index + MCF) with the
+   candidates' graphs taken from the real encoded store (id mod its size);
+   build and load time (HNSW: its stored links restored and checked), memory
+   and disk per stored scene.
 
 Run: ``python bench/bench_index.py [--sizes 10000 100000 1000000] [--ckpt L.ckpt]
 [--retrieval-ckpt R.ckpt]``. Without `--ckpt` the L demo of
@@ -55,6 +58,7 @@ from sga.pipelines.scene_index import (  # noqa: E402
 L_DEMO = Path("runs/bench_l_loss/infonce_s0/done.json")
 K = 20
 NPROBES = (8, 16, 32, 64, 128, 256)  # IVF cells scanned per query, swept
+EFS = (16, 32, 64, 128, 256)  # HNSW candidates kept per query, swept
 
 
 _STATE: dict = {}
@@ -240,6 +244,7 @@ def main() -> None:
 
     aligner, rm, what = models(a.ckpt, a.retrieval_ckpt)
     real, q_cls, room, q_graphs = real_encodings(aligner, rm, a, work)
+    a.models, a.q_graphs = (aligner, rm), q_graphs
     cls = np.asarray(real.vectors())
     offset = q_cls - cls  # frame vs its own scan (one frame per scan)
     fit = fit_two_level(cls, room)
@@ -256,49 +261,24 @@ def main() -> None:
             qv = unit(vecs[truth_ids] + offset[pick])
         names_s = [str(i) for i in range(size)]
         flat = SceneIndex(vecs.shape[1], 1, kind="flat")
-        ivf = SceneIndex(vecs.shape[1], 1, kind="ivf")
-        empty = _empty_db(size)
-        for idx in (flat, ivf):
-            idx.add(vecs, names_s, empty)
-        t = time.perf_counter()
-        ivf.search(qv[:1], K)
-        build_s = time.perf_counter() - t
+        flat.add(vecs, names_s, _empty_db(size))
         ex = flat.search(qv, K)[1].numpy()
         hit = float(np.mean([t_ in set(x) for t_, x in zip(truth_ids, ex)]))
         ms_flat = filter_ms(flat, qv[:50])
-        sweep = {}
-        for p in NPROBES:
-            ivf.set_nprobe(p)
-            got = ivf.search(qv, K)[1].numpy()
-            rec = float(np.mean([len(set(x) & set(y)) / K for x, y in zip(ex, got)]))
-            sweep[p] = (rec, filter_ms(ivf, qv[:50]))
-        chosen = next((p for p in NPROBES if sweep[p][0] >= 0.95), NPROBES[-1])
-        ivf.set_nprobe(chosen)
-        ivf.save(work / f"ivf_{size}")
-        disk_cls = ivf.disk_bytes() / size
-        # end to end: the IVF filter over `size` vectors, candidates' graphs from
-        # the real encoded store (id mod its size)
-        e2e = []
-        view = _Mod(ivf, real)
-        for qi in range(min(a.e2e_queries, len(q_graphs))):
-            res = rerank_indexed(aligner.model, q_graphs[qi], view, rm, k=K)
-            e2e.append(res["time_s"])
-        rows.append(
+        del flat
+        row = {
+            "stored scenes": size,
+            "CLS vectors": "real" if size <= len(cls) else "drawn (fit)",
+            "filter ms exact": round(ms_flat, 3),
+            "exact top-20 holds the scan": round(hit, 3),
+        }
+        for kind, knob, values, setter in (
+            ("ivf", "nprobe", NPROBES, SceneIndex.set_nprobe),
+            ("hnsw", "ef_search", EFS, SceneIndex.set_ef_search),
+        ):
+            row.update(bench_kind(kind, knob, values, setter, vecs, qv, ex, a, real))
+        row.update(
             {
-                "stored scenes": size,
-                "CLS vectors": "real" if size <= len(cls) else "drawn (fit)",
-                "IVF cells": len(ivf.centroids),
-                "recall@20 / filter ms by nprobe": ", ".join(
-                    f"{p}: {r:.3f} / {ms:.2f}" for p, (r, ms) in sweep.items()
-                ),
-                "nprobe (recall >= 0.95)": chosen,
-                "recall@20 IVF vs exact": round(sweep[chosen][0], 4),
-                "filter ms IVF": round(sweep[chosen][1], 3),
-                "filter ms exact": round(ms_flat, 3),
-                "exact top-20 holds the scan": round(hit, 3),
-                "end-to-end L ms (IVF)": round(1e3 * statistics.median(e2e), 1),
-                "index build s": round(build_s, 1),
-                "disk B/scene (CLS)": round(disk_cls),
                 "disk B/scene (graph)": round(store_bytes / len(real)),
                 "RAM B/scene (CLS)": vecs.shape[1] * 4,
                 "peak RSS GB": round(
@@ -306,13 +286,68 @@ def main() -> None:
                 ),
             }
         )
+        rows.append(row)
         print(rows[-1], flush=True)
-        del flat, ivf
     save(
         "scene_index",
         [{"models": what, **r} for r in rows],
-        "python bench/bench_index.py --sizes " + " ".join(map(str, a.sizes)),
+        "python bench/bench_index.py --sizes "
+        + " ".join(map(str, a.sizes))
+        + (f" --retrieval-ckpt {a.retrieval_ckpt}" if a.retrieval_ckpt else ""),
     )
+
+
+def bench_kind(kind, knob, values, setter, vecs, qv, ex, a, real) -> dict:
+    """One approximate index over `vecs`: the recall / ms sweep of `knob`, the
+    end-to-end L query at the smallest value reaching recall 0.95, build, save
+    and load times, disk per scene."""
+    size = len(vecs)
+    work = Path(a.work)
+    idx = SceneIndex(vecs.shape[1], 1, kind=kind)
+    idx.add(vecs, [str(i) for i in range(size)], _empty_db(size))
+    t = time.perf_counter()
+    idx.search(qv[:1], K)
+    build_s = time.perf_counter() - t
+    sweep = {}
+    for v in values:
+        setter(idx, v)
+        got = idx.search(qv, K)[1].numpy()
+        rec = float(np.mean([len(set(x) & set(y)) / K for x, y in zip(ex, got)]))
+        sweep[v] = (rec, filter_ms(idx, qv[:50]))
+    chosen = next((v for v in values if sweep[v][0] >= 0.95), values[-1])
+    setter(idx, chosen)
+    t = time.perf_counter()
+    idx.save(work / f"{kind}_{size}")
+    save_s = time.perf_counter() - t
+    disk = idx.disk_bytes() / size
+    del idx
+    t = time.perf_counter()
+    idx = SceneIndex.load(work / f"{kind}_{size}")
+    idx.search(qv[:1], K)  # IVF: vectors added to cells; HNSW: links restored
+    load_s = time.perf_counter() - t
+    # end to end: the filter over `size` vectors, candidates' graphs from the
+    # real encoded store (id mod its size)
+    e2e, view = [], _Mod(idx, real)
+    aligner, rm = a.models
+    for qi in range(min(a.e2e_queries, len(a.q_graphs))):
+        res = rerank_indexed(aligner.model, a.q_graphs[qi], view, rm, k=K)
+        e2e.append(res["time_s"])
+    name = kind.upper()
+    extra = {"IVF cells": len(idx.centroids)} if kind == "ivf" else {}
+    return {
+        **extra,
+        f"{name} recall@20 / filter ms by {knob}": ", ".join(
+            f"{v}: {r:.3f} / {ms:.2f}" for v, (r, ms) in sweep.items()
+        ),
+        f"{name} {knob} (recall >= 0.95)": chosen,
+        f"recall@20 {name} vs exact": round(sweep[chosen][0], 4),
+        f"filter ms {name}": round(sweep[chosen][1], 3),
+        f"end-to-end L ms ({name})": round(1e3 * statistics.median(e2e), 1),
+        f"{name} build s": round(build_s, 1),
+        f"{name} save s": round(save_s, 1),
+        f"{name} load + first search s": round(load_s, 1),
+        f"disk B/scene (CLS + {name})": round(disk),
+    }
 
 
 def _flat(graphs: list[dict]) -> dict:

@@ -1,5 +1,6 @@
-"""SceneIndex: exact and IVF search, disk round trip with segments, rerank on
-candidates read from disk equal to the in-memory rerank, crafted files refused."""
+"""SceneIndex: exact, IVF and HNSW search, disk round trip with segments and
+stored HNSW links, rerank on candidates read from disk equal to the in-memory
+rerank, crafted files (HNSW links included) refused."""
 
 from __future__ import annotations
 
@@ -90,18 +91,67 @@ def test_ivf_recall_and_exactness_when_every_cell_is_scanned():
     assert torch.equal(ivf.search(q, 20)[1], exact)  # all cells: exact
 
 
-def test_auto_switches_to_ivf_at_the_threshold(monkeypatch):
+def test_auto_switches_to_hnsw_at_the_threshold(monkeypatch):
     pytest.importorskip("faiss")
     import sga.pipelines.scene_index as si
 
-    monkeypatch.setattr(si, "IVF_MIN", 500)
+    monkeypatch.setattr(si, "HNSW_MIN", 500)
     idx = index_of(clustered(400), "auto")
     idx.search(clustered(1), 5)
     assert idx.resolved_kind == "flat" and idx._index is None
     idx.add(clustered(200, seed=5), [f"n{i}" for i in range(200)], fake_db(200))
-    assert idx.resolved_kind == "ivf"
+    assert idx.resolved_kind == "hnsw"
     idx.search(clustered(1), 5)
     assert idx._index is not None and idx._index.ntotal == 600
+    assert idx._flat is None
+
+
+def recall(got: torch.Tensor, exact: torch.Tensor) -> float:
+    k = exact.shape[1]
+    pairs = zip(got.tolist(), exact.tolist(), strict=True)
+    return float(np.mean([len(set(a) & set(b)) / k for a, b in pairs]))
+
+
+def test_hnsw_links_are_stored_restored_and_extended(tmp_path):
+    pytest.importorskip("faiss")
+    x = clustered(3000)
+    q = clustered(50, seed=3)
+    exact = index_of(x, "flat").search(q, 20)[1]
+    idx = index_of(x[:2000], "hnsw")
+    first = index_of(x[:2000], "flat").search(q, 20)[1]
+    assert recall(idx.search(q, 20)[1], first) >= 0.8
+    idx.save(tmp_path / "ix")
+    meta = json.loads((tmp_path / "ix" / "index.json").read_text())
+    assert meta["hnsw"].startswith("hnsw-000002000-")
+    loaded = SceneIndex.load(tmp_path / "ix")
+    assert loaded.links is not None and len(loaded.links) == 2000
+    before = idx.search(q, 20)
+    after = loaded.search(q, 20)  # the stored graph, not a new one
+    assert torch.equal(before[1], after[1])
+    torch.testing.assert_close(before[0], after[0])
+    # extended: the stored links for the first 2000, the rest inserted
+    loaded.add(x[2000:], [f"t{i}" for i in range(1000)], fake_db(1000, seed=1))
+    grown = loaded.search(q, 20)[1]
+    assert recall(grown, exact) >= 0.8  # near-equal vectors: see ef_search below
+    loaded.save(tmp_path / "ix")
+    folders = sorted(p.name for p in (tmp_path / "ix").glob("hnsw-*"))
+    assert len(folders) == 1 and folders[0].startswith("hnsw-000003000-")
+    assert torch.equal(SceneIndex.load(tmp_path / "ix").search(q, 20)[1], grown)
+    # a rebuild inserts every vector again, the same way every time
+    a, b = SceneIndex.load(tmp_path / "ix"), SceneIndex.load(tmp_path / "ix")
+    a.rebuild()
+    b.rebuild()
+    assert torch.equal(a.search(q, 20)[1], b.search(q, 20)[1])
+    a.save(tmp_path / "copy")
+    b.save(tmp_path / "copy2")
+    la, lb = (SceneIndex.load(tmp_path / n).links for n in ("copy", "copy2"))
+    np.testing.assert_array_equal(la.neighbors, lb.neighbors)
+    # more candidates per query: recall never falls
+    loaded = SceneIndex.load(tmp_path / "ix")
+    loaded.set_ef_search(16)
+    low = recall(loaded.search(q, 20)[1], exact)
+    loaded.set_ef_search(256)
+    assert recall(loaded.search(q, 20)[1], exact) >= max(low, 0.95)
 
 
 def test_save_load_add_keeps_ids_names_and_results(tmp_path):
@@ -275,6 +325,115 @@ def test_non_finite_stored_nodes_are_refused_when_read(saved):
     idx.graphs([1])  # other scenes read fine
     with pytest.raises(DataError, match="non-finite"):
         idx.graphs([0])
+
+
+@pytest.fixture
+def saved_hnsw(tmp_path):
+    pytest.importorskip("faiss")
+    idx = index_of(clustered(600, dim=8), "hnsw")
+    path = idx.save(tmp_path / "hx")
+    links = json.loads((path / "index.json").read_text())["hnsw"]
+    return path, path / links
+
+
+def _edit_array(name: str, change):
+    def edit(d):
+        a = np.load(d / f"{name}.npy")
+        np.save(d / f"{name}.npy", change(a))
+
+    return edit
+
+
+@pytest.mark.parametrize(
+    "edit,match,where",
+    [
+        (
+            _edit_array("neighbors", lambda a: np.where(a == a.max(), 10**6, a)),
+            "names no stored scene",
+            "neighbors.npy",
+        ),
+        (
+            _edit_array("neighbors", lambda a: a[:-1].copy()),
+            "links, got",
+            "neighbors.npy",
+        ),
+        (
+            _edit_array("levels", lambda a: np.where(np.arange(len(a)) == 0, 99, a)),
+            "levels must lie",
+            "levels.npy",
+        ),
+        (
+            _edit_array("offsets", lambda a: a * 2),
+            "offsets must",
+            "offsets.npy",
+        ),
+        (
+            _edit_array("levels", lambda a: a.astype(np.int64)),
+            "expected int32",
+            "levels.npy",
+        ),
+        ("upper-link", "has no level", "neighbors.npy"),
+        ("entry", "entry point", "graph.json"),
+        (
+            lambda d: (d / "graph.json").write_text('{"m": true}'),
+            "must be a count",
+            "graph.json",
+        ),
+    ],
+)
+def test_crafted_hnsw_links_are_refused(saved_hnsw, edit, match, where):
+    path, links = saved_hnsw
+    graph = json.loads((links / "graph.json").read_text())
+    levels = np.load(links / "levels.npy")
+    if edit == "upper-link":  # a level-1 slot naming a level-0-only scene
+        off, nb = np.load(links / "offsets.npy"), np.load(links / "neighbors.npy")
+        upper = int(np.flatnonzero(levels >= 2)[0])
+        nb[off[upper] + 2 * graph["m"]] = int(np.flatnonzero(levels == 1)[0])
+        np.save(links / "neighbors.npy", nb)
+    elif edit == "entry":
+        graph["entry_point"] = int(np.flatnonzero(levels == 1)[0])
+        (links / "graph.json").write_text(json.dumps(graph))
+    else:
+        edit(links)
+    with pytest.raises(DataError, match=match) as e:
+        SceneIndex.load(path)
+    assert e.value.path.endswith(where)
+
+
+def test_an_index_json_naming_other_links_is_refused(saved_hnsw):
+    path, links = saved_hnsw
+    meta = json.loads((path / "index.json").read_text())
+    meta["hnsw"] = "../../etc"
+    (path / "index.json").write_text(json.dumps(meta))
+    with pytest.raises(DataError, match="must be null or hnsw-") as e:
+        SceneIndex.load(path)
+    assert e.value.field == "hnsw"
+
+
+def test_an_interrupted_hnsw_save_keeps_the_old_links(saved_hnsw, monkeypatch):
+    import sga.pipelines.scene_index as si
+
+    path, links = saved_hnsw
+    q = clustered(5, dim=8, seed=4)
+    want = SceneIndex.load(path).search(q, 5)[1]
+    idx = SceneIndex.load(path)
+    idx.add(clustered(5, dim=8, seed=9), list("abcde"), fake_db(5))
+    idx.search(q, 5)
+    real_write = si._write_array
+
+    def boom(p, a):
+        if p.parent.name.startswith(".hnsw-"):
+            raise KeyboardInterrupt
+        real_write(p, a)
+
+    monkeypatch.setattr(si, "_write_array", boom)
+    with pytest.raises(KeyboardInterrupt):
+        idx.save(path)
+    monkeypatch.undo()
+    again = SceneIndex.load(path)
+    assert len(again) == 600 and links.is_dir()
+    assert torch.equal(again.search(q, 5)[1], want)
+    assert not [p for p in path.iterdir() if p.name.startswith(".")]
 
 
 def test_an_interrupted_save_leaves_the_index_as_it_was(saved, monkeypatch):

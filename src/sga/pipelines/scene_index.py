@@ -6,10 +6,11 @@ width, F: prior-feature width, R: stored nodes of all scenes.
 The CLS Top-K filter of :mod:`sga.pipelines.retrieval`, grown to archives of
 10^5-10^6 scene graphs:
 
-- the CLS vectors are searched by an exact inner-product scan (``kind="flat"``)
-  or by FAISS's inverted file (``kind="ivf"``: k-means cells, ``nprobe`` cells
-  scanned per query); ``"auto"`` takes IVF from :data:`IVF_MIN` stored scenes on
-  (``bench/bench_index.py`` measured the crossover and the recall);
+- the CLS vectors are searched by an exact inner-product scan (``kind="flat"``),
+  by FAISS's inverted file (``kind="ivf"``: k-means cells, ``nprobe`` cells
+  scanned per query) or by FAISS's HNSW graph (``kind="hnsw"``: ``ef_search``
+  candidates kept per query); ``"auto"`` takes HNSW from :data:`HNSW_MIN` stored
+  scenes on (``bench/bench_index.py`` measured the crossover and the recall);
 - the database graphs are stored as encoded nodes (the alignment encoder's
   descriptors, positions and, for a matcher with the zero-shot prior, the prior
   features), memory-mapped, so the rerank stage reads only its K candidates;
@@ -18,17 +19,25 @@ The CLS Top-K filter of :mod:`sga.pipelines.retrieval`, grown to archives of
   renamed when complete: an interrupted save leaves the index as it was).
 
 Trust (SECURITY.md): an index folder is data anyone may hand over. FAISS's own
-index reader is not hardened, so no FAISS file is ever read: the vectors (and the
-IVF centroids) are stored as plain ``.npy`` arrays (``allow_pickle=False``),
-checked (dtype, shape, finite, unit norm, monotone pointers) and the FAISS index
-is built from them on the first search. The same data gives the same index: the
-centroids are stored, and a rebuild (:meth:`SceneIndex.rebuild`) trains them
-with a fixed seed.
+index reader is not hardened, so no FAISS file is ever read: the vectors, the
+IVF centroids and the HNSW links are stored as plain ``.npy`` arrays
+(``allow_pickle=False``), checked (dtype, shape, finite, unit norm, monotone
+pointers; every HNSW link names a stored scene that lives on the link's level,
+so FAISS's graph walk cannot leave the arrays) and the FAISS index is built from
+them on the first search. The same data gives the same index: the centroids and
+links are stored, a rebuild (:meth:`SceneIndex.rebuild`) trains the centroids
+with a fixed seed, and the HNSW graph is built on one thread (FAISS's insertion
+is deterministic there; an HNSW build of 10^6 scenes takes minutes, which is why
+its links are stored rather than rebuilt on load).
 
 Layout of an index folder::
 
     index.json               format, widths, kind, nlist, segments, encoder id
     centroids.npy            [nlist, Dc] float32 (IVF only)
+    hnsw-<T>-<h>/graph.json      M, entry point and top level (HNSW only)
+    hnsw-<T>-<h>/levels.npy      [T] int32, 1 + the top level of each scene
+    hnsw-<T>-<h>/offsets.npy     [T + 1] int64 link offsets
+    hnsw-<T>-<h>/neighbors.npy   [offsets[-1]] int32 links (-1: unused slot)
     seg-00000/cls.npy        [T_s, Dc] float32, L2-normalised
     seg-00000/names.json     [T_s] scene names
     seg-00000/ptr.npy        [T_s + 1] int64 node offsets
@@ -39,12 +48,15 @@ Layout of an index folder::
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
+import json
 import math
 import os
+import re
 import shutil
 import time
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -67,9 +79,12 @@ from sga.pipelines.retrieval import (
 )
 
 INDEX_FORMAT = 1
-KINDS = ("auto", "flat", "ivf")
-IVF_MIN = 50_000  # "auto": IVF from this many stored scenes on (bench_index.py)
+KINDS = ("auto", "flat", "ivf", "hnsw")
+HNSW_MIN = 50_000  # "auto": HNSW from this many stored scenes on (bench_index.py)
 NPROBE = 16  # IVF cells scanned per query (bench_index.py: recall@20 >= 0.95)
+HNSW_M = 16  # HNSW links per scene and level (2 M on the base level)
+EF_CONSTRUCTION = 40  # HNSW candidates kept while inserting
+EF_SEARCH = 64  # HNSW candidates kept per query (bench_index.py: recall@20 >= 0.95)
 NODE_DTYPE = np.float16  # stored descriptors / prior features
 NORM_TOL = 1e-3  # |1 - ||cls||| allowed for a stored CLS vector
 _SEGMENT = "seg-{:05d}"
@@ -114,9 +129,10 @@ class SceneIndex:
         cls_dim: CLS width Dc.
         desc_dim: node descriptor width D.
         feat_dim: prior-feature width F (0: the matcher takes no prior).
-        kind: "flat", "ivf" or "auto" (:data:`KINDS`).
+        kind: "flat", "ivf", "hnsw" or "auto" (:data:`KINDS`).
         nprobe: IVF cells scanned per query.
         encoder: :func:`encoder_id` of the alignment encoder ("" = unchecked).
+        ef_search: HNSW candidates kept per query (at least the k searched).
     """
 
     def __init__(
@@ -127,16 +143,20 @@ class SceneIndex:
         kind: str = "auto",
         nprobe: int = NPROBE,
         encoder: str = "",
+        ef_search: int = EF_SEARCH,
     ) -> None:
         if kind not in KINDS:
             raise ValueError(f"kind must be one of {KINDS}, got {kind!r}")
         self.cls_dim, self.desc_dim, self.feat_dim = cls_dim, desc_dim, feat_dim
         self.kind, self.nprobe, self.encoder = kind, nprobe, encoder
+        self.ef_search = ef_search
+        self.links: HNSWLinks | None = None  # stored HNSW graph (first scenes)
         self.segments: list[_Segment] = []
         self.path: Path | None = None
         self.centroids: np.ndarray | None = None
         self._index: Any = None  # the FAISS index, or None until the first search
         self._flat: np.ndarray | None = None  # exact search: all vectors
+        self._index_kind = ""  # what self._index was built as
         self._starts = np.zeros(1, dtype=np.int64)  # first scene id per segment
 
     # ------------------------------------------------------------------ size
@@ -145,10 +165,10 @@ class SceneIndex:
 
     @property
     def resolved_kind(self) -> str:
-        """ "flat" or "ivf": what :meth:`search` runs at the current size."""
+        """ "flat", "ivf" or "hnsw": what :meth:`search` runs at the current size."""
         if self.kind != "auto":
             return self.kind
-        return "ivf" if len(self) >= IVF_MIN else "flat"
+        return "hnsw" if len(self) >= HNSW_MIN else "flat"
 
     # ------------------------------------------------------------------ add
     def add(
@@ -190,9 +210,10 @@ class SceneIndex:
         )
         self.segments.append(seg)
         self._starts = np.concatenate([self._starts, [len(self)]])
-        if self._index is not None and self.resolved_kind == "ivf":
-            self._index.add(seg.cls)  # extend the built index incrementally
-        else:  # flat (or "auto" crossing IVF_MIN): built again on the next search
+        if self._index is not None and self._index_kind == self.resolved_kind:
+            with _faiss_threads(self.resolved_kind):
+                self._index.add(seg.cls)  # extend the built index incrementally
+        else:  # flat (or "auto" crossing HNSW_MIN): built again on the next search
             self._index, self._flat = None, None
 
     # ------------------------------------------------------------------ search
@@ -218,10 +239,14 @@ class SceneIndex:
         """Build the search structure from the stored vectors (see the module)."""
         if self.resolved_kind == "flat":
             self._flat = self.vectors()
-            self._index = None
+            self._index, self._index_kind = None, "flat"
             return
         faiss = _faiss()
         x = self.vectors()
+        self._flat, self._index_kind = None, self.resolved_kind
+        if self._index_kind == "hnsw":
+            self._index = _hnsw_index(faiss, x, self.links, self.ef_search)
+            return
         if self.centroids is None:
             self.centroids = train_centroids(x, nlist_for(len(x)))
         quantizer = faiss.IndexFlatIP(self.cls_dim)
@@ -239,13 +264,22 @@ class SceneIndex:
         if nprobe < 1:
             raise ValueError("nprobe must be >= 1")
         self.nprobe = nprobe
-        if self._index is not None:
+        if self._index is not None and self._index_kind == "ivf":
             self._index.nprobe = min(nprobe, len(self.centroids))
 
+    def set_ef_search(self, ef: int) -> None:
+        """HNSW candidates kept per query (the built index follows at once)."""
+        if ef < 1:
+            raise ValueError("ef_search must be >= 1")
+        self.ef_search = ef
+        if self._index is not None and self._index_kind == "hnsw":
+            self._index.hnsw.efSearch = ef
+
     def rebuild(self) -> None:
-        """Retrain the IVF centroids on every stored vector (fixed seed) and
-        rebuild: the same stored scenes always give the same index."""
-        self.centroids, self._index, self._flat = None, None, None
+        """Retrain the IVF centroids on every stored vector (fixed seed), or
+        insert every vector into a new HNSW graph (one thread), and rebuild: the
+        same stored scenes always give the same index."""
+        self.centroids, self.links, self._index, self._flat = None, None, None, None
         self._build()
 
     def search(self, query: Tensor | np.ndarray, k: int) -> tuple[Tensor, Tensor]:
@@ -272,7 +306,8 @@ class SceneIndex:
             sim = torch.from_numpy(q) @ torch.from_numpy(self._flat).T  # [Q, T]
             top = torch.topk(sim, kk, dim=1, sorted=True)
             return top.values, top.indices
-        scores, ids = self._index.search(q, kk)
+        with _faiss_threads(self._index_kind):
+            scores, ids = self._index.search(q, kk)
         return torch.from_numpy(scores), torch.from_numpy(ids.astype(np.int64))
 
     # ------------------------------------------------------------------ graphs
@@ -349,10 +384,18 @@ class SceneIndex:
                 _write_segment(path / name, seg)
                 seg.path = path / name
             names.append(name)
-        if self.resolved_kind == "ivf":
-            if self._index is None:
-                self._build()
+        kind = self.resolved_kind
+        if kind in ("ivf", "hnsw") and (self._index is None or self._flat is not None):
+            self._build()
+        if kind == "ivf":
             _write_array(path / "centroids.npy", self.centroids)
+        old_links = sorted(path.glob("hnsw-*"))
+        links = None
+        if kind == "hnsw" and len(self):
+            self.links = HNSWLinks.of(self._index)
+            links = self.links.folder_name()
+            if not (path / links).is_dir():
+                self.links.write(path / links)
         meta = {
             "format": INDEX_FORMAT,
             "cls_dim": self.cls_dim,
@@ -363,9 +406,14 @@ class SceneIndex:
             "encoder": self.encoder,
             "segments": names,
             "scenes": len(self),
-            "centroids": self.resolved_kind == "ivf",
+            "centroids": kind == "ivf",
+            "ef_search": self.ef_search,
+            "hnsw": links,
         }
         write_json(path / "index.json", meta)
+        for old in old_links:  # after index.json names the new graph
+            if old.name != links:
+                shutil.rmtree(old, ignore_errors=True)
         self.path = path
         return path
 
@@ -391,12 +439,14 @@ class SceneIndex:
                 path=meta_path,
                 field="format",
             )
-        for key in ("cls_dim", "desc_dim", "feat_dim", "nprobe", "scenes"):
+        meta.setdefault("ef_search", EF_SEARCH)  # written from format 1's sga 0.x on
+        for key in ("cls_dim", "desc_dim", "feat_dim", "nprobe", "scenes", "ef_search"):
             v = meta.get(key)
             if isinstance(v, bool) or not isinstance(v, int) or v < 0:
                 raise DataError("must be a count", path=meta_path, field=key)
-        if meta["cls_dim"] < 1 or meta["desc_dim"] < 1 or meta["nprobe"] < 1:
-            raise DataError("must be positive", path=meta_path, field="cls_dim")
+        for key in ("cls_dim", "desc_dim", "nprobe", "ef_search"):
+            if meta[key] < 1:
+                raise DataError("must be positive", path=meta_path, field=key)
         if meta.get("kind") not in KINDS:
             raise DataError(f"must be one of {KINDS}", path=meta_path, field="kind")
         if not isinstance(meta.get("encoder"), str):
@@ -415,6 +465,7 @@ class SceneIndex:
             meta["kind"],
             meta["nprobe"],
             meta["encoder"],
+            meta["ef_search"],
         )
         for s in segs:
             index.segments.append(_read_segment(path / s, index))
@@ -428,6 +479,19 @@ class SceneIndex:
             if not 1 <= c.shape[0] <= max(len(index), 1):
                 raise DataError("needs 1 to T centroids", path=path / "centroids.npy")
             index.centroids = np.array(c, dtype=np.float32)  # small: in memory
+        links = meta.get("hnsw")
+        if links is not None:
+            if not (
+                isinstance(links, str)
+                and re.fullmatch(r"hnsw-(\d{9})-[0-9a-f]{12}", links)
+                and int(links[5:14]) == len(index)
+            ):
+                raise DataError(
+                    f"must be null or hnsw-{len(index):09d}-<12 hex digits>",
+                    path=meta_path,
+                    field="hnsw",
+                )
+            index.links = HNSWLinks.read(path / links, len(index))
         index.path = path
         return index
 
@@ -455,9 +519,199 @@ def _faiss() -> Any:
         import faiss
     except ImportError:
         raise ImportError(
-            "an IVF scene index needs FAISS: pip install 'sga[faiss]' (faiss-cpu)"
+            "an IVF or HNSW scene index needs FAISS: pip install 'sga[faiss]' "
+            "(faiss-cpu)"
         ) from None
     return faiss
+
+
+@contextlib.contextmanager
+def _faiss_threads(kind: str) -> Iterator[None]:
+    """FAISS on one OpenMP thread while an HNSW graph is built or searched: its
+    insertion is deterministic only there, and a single query gains nothing
+    from threads. (IVF and flat are left as they are.)"""
+    if kind != "hnsw":
+        yield
+        return
+    faiss = _faiss()
+    before = faiss.omp_get_max_threads()
+    faiss.omp_set_num_threads(1)
+    try:
+        yield
+    finally:
+        faiss.omp_set_num_threads(before)
+
+
+@dataclass
+class HNSWLinks:
+    """The links of a FAISS HNSW graph of T scenes, as plain checked arrays.
+
+    Attributes:
+        levels: `[T]` int32, 1 + the top level of each scene.
+        offsets: `[T + 1]` int64, where each scene's link slots start.
+        neighbors: `[offsets[-1]]` int32 stored-scene ids (-1: an unused slot).
+        m: links per scene and level (2 m on level 0).
+        entry_point: where every search starts, a scene of the top level.
+        max_level: the top level.
+    """
+
+    levels: np.ndarray
+    offsets: np.ndarray
+    neighbors: np.ndarray
+    m: int
+    entry_point: int
+    max_level: int
+
+    def __len__(self) -> int:
+        return int(self.levels.shape[0])
+
+    @classmethod
+    def of(cls, index: Any) -> HNSWLinks:
+        """The links of a built ``faiss.IndexHNSWFlat``."""
+        faiss = _faiss()
+        h = index.hnsw
+        m = int(faiss.vector_to_array(h.cum_nneighbor_per_level)[2]) // 3
+        return cls(
+            faiss.vector_to_array(h.levels).astype(np.int32),
+            faiss.vector_to_array(h.offsets).astype(np.int64),
+            faiss.vector_to_array(h.neighbors).astype(np.int32),
+            m,
+            int(h.entry_point),
+            int(h.max_level),
+        )
+
+    def folder_name(self) -> str:
+        """`hnsw-<T>-<digest>`: a new graph is written beside the old one, so an
+        interrupted save leaves the folder that index.json names intact."""
+        h = hashlib.sha1(json.dumps([self.m, self.entry_point]).encode())
+        for a in (self.levels, self.neighbors):
+            h.update(np.ascontiguousarray(a).tobytes())
+        return f"hnsw-{len(self):09d}-{h.hexdigest()[:12]}"
+
+    def write(self, path: Path) -> None:
+        """The three arrays in folder `path`, written under a temporary name and
+        renamed when complete."""
+        remove_stale_temporaries(path)
+        tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
+        shutil.rmtree(tmp, ignore_errors=True)
+        tmp.mkdir(parents=True)
+        try:
+            for name in ("levels", "offsets", "neighbors"):
+                _write_array(tmp / f"{name}.npy", getattr(self, name))
+            graph = {"m": self.m, "entry_point": self.entry_point}
+            write_json(tmp / "graph.json", {**graph, "max_level": self.max_level})
+        except BaseException:
+            shutil.rmtree(tmp, ignore_errors=True)
+            raise
+        shutil.rmtree(path, ignore_errors=True)
+        os.replace(tmp, path)
+
+    @classmethod
+    def read(cls, path: Path, n: int) -> HNSWLinks:
+        """Read and check the links of `n` stored scenes (see :meth:`check`)."""
+        graph = read_json(path / "graph.json")
+        if not isinstance(graph, dict):
+            raise DataError("expected an object", path=path / "graph.json")
+        for key in ("m", "entry_point", "max_level"):
+            v = graph.get(key)
+            if isinstance(v, bool) or not isinstance(v, int) or v < 0:
+                raise DataError("must be a count", path=path / "graph.json", field=key)
+        if not 2 <= graph["m"] <= 256:
+            raise DataError("must lie in 2..256", path=path / "graph.json", field="m")
+        links = cls(
+            np.array(_read_array(path / "levels.npy", np.int32, (n,))),
+            np.array(_read_array(path / "offsets.npy", np.int64, (n + 1,))),
+            np.array(_read_array(path / "neighbors.npy", np.int32, (None,))),
+            graph["m"],
+            graph["entry_point"],
+            graph["max_level"],
+        )
+        links.check(path)
+        return links
+
+    def check(self, path: Path | None = None) -> None:
+        """DataError unless FAISS can walk these links without leaving them.
+
+        FAISS reads a scene's level-l links at `offsets[i] + cum[l]` up to
+        `cum[l + 1]` (`cum`: the cumulative slots per level of M), follows each
+        id until the first -1 and reads that scene's level-l links next; so
+        levels lie in 1..len(cum) - 1, every scene has exactly its levels'
+        slots, every link of level l is -1 or a scene whose levels exceed l,
+        and the search starts at a scene of the top level.
+        """
+        where = path or Path("<hnsw links>")
+        n = len(self)
+        cum = _hnsw_cum(self.m)
+        lv, off, nb = self.levels, self.offsets, self.neighbors
+        if n and (lv.min() < 1 or lv.max() > len(cum) - 1):
+            raise DataError(
+                f"levels must lie in 1..{len(cum) - 1}", path=where / "levels.npy"
+            )
+        if off[0] != 0 or not np.array_equal(np.diff(off), cum[lv]):
+            raise DataError(
+                f"offsets must give each scene the slots of its levels (M = {self.m})",
+                path=where / "offsets.npy",
+            )
+        if nb.shape[0] != off[-1]:
+            raise DataError(
+                f"expected {int(off[-1])} links, got {nb.shape[0]}",
+                path=where / "neighbors.npy",
+            )
+        if nb.size and (nb.min() < -1 or nb.max() >= n):
+            raise DataError(
+                f"a link names no stored scene (0..{n - 1} or -1)",
+                path=where / "neighbors.npy",
+            )
+        # the level of each slot: its place within its scene, against cum
+        place = np.arange(nb.shape[0], dtype=np.int64) - np.repeat(off[:-1], cum[lv])
+        slot_level = np.searchsorted(cum, place, side="right") - 1
+        real = nb >= 0
+        if (lv[nb[real]] <= slot_level[real]).any():
+            raise DataError(
+                "a link of level l names a scene that has no level l",
+                path=where / "neighbors.npy",
+            )
+        top = int(lv.max()) - 1 if n else -1
+        if self.max_level != top or not (
+            0 <= self.entry_point < n and lv[self.entry_point] - 1 == top
+        ):
+            raise DataError(
+                f"the entry point must be a scene of the top level, {top}",
+                path=where / "graph.json",
+                field="entry_point",
+            )
+
+
+def _hnsw_cum(m: int) -> np.ndarray:
+    """FAISS's cumulative link slots per level for M = `m` (2 M on level 0)."""
+    faiss = _faiss()
+    index = faiss.IndexHNSWFlat(1, m, faiss.METRIC_INNER_PRODUCT)  # kept alive
+    return faiss.vector_to_array(index.hnsw.cum_nneighbor_per_level).astype(np.int64)
+
+
+def _hnsw_index(
+    faiss: Any, x: np.ndarray, links: HNSWLinks | None, ef_search: int
+) -> Any:
+    """An ``IndexHNSWFlat`` (inner product) of the vectors `x`: the stored
+    `links` restored for its first scenes, the rest inserted (one thread)."""
+    m = HNSW_M if links is None else links.m
+    index = faiss.IndexHNSWFlat(x.shape[1], m, faiss.METRIC_INNER_PRODUCT)
+    index.hnsw.efConstruction = EF_CONSTRUCTION
+    index.hnsw.efSearch = ef_search
+    done = 0
+    if links is not None and 0 < len(links) <= len(x):
+        h = index.hnsw
+        faiss.copy_array_to_vector(links.levels, h.levels)
+        faiss.copy_array_to_vector(links.offsets.astype(np.uint64), h.offsets)
+        faiss.copy_array_to_vector(links.neighbors, h.neighbors)
+        h.entry_point, h.max_level = links.entry_point, links.max_level
+        done = len(links)
+        index.storage.add(x[:done])
+        index.ntotal = done
+    with _faiss_threads("hnsw"):
+        if done < len(x):
+            index.add(x[done:])
+    return index
 
 
 def train_centroids(x: np.ndarray, nlist: int, seed: int = 0) -> np.ndarray:
