@@ -157,11 +157,16 @@ class SceneIndex:
         self._index: Any = None  # the FAISS index, or None until the first search
         self._flat: np.ndarray | None = None  # exact search: all vectors
         self._index_kind = ""  # what self._index was built as
-        self._starts = np.zeros(1, dtype=np.int64)  # first scene id per segment
+        # first scene id per segment, then the total: len() without a sum
+        self._starts = np.zeros(1, dtype=np.int64)
 
     # ------------------------------------------------------------------ size
     def __len__(self) -> int:
-        return int(sum(len(s) for s in self.segments))
+        return int(self._starts[-1])
+
+    def _append(self, seg: _Segment) -> None:
+        self.segments.append(seg)
+        self._starts = np.append(self._starts, self._starts[-1] + len(seg))
 
     @property
     def resolved_kind(self) -> str:
@@ -208,8 +213,7 @@ class SceneIndex:
             pos=db.pos.cpu().float().numpy()[mask].astype(np.float32),
             feat=feat,
         )
-        self.segments.append(seg)
-        self._starts = np.concatenate([self._starts, [len(self)]])
+        self._append(seg)
         if self._index is not None and self._index_kind == self.resolved_kind:
             with _faiss_threads(self.resolved_kind):
                 self._index.add(seg.cls)  # extend the built index incrementally
@@ -468,8 +472,7 @@ class SceneIndex:
             meta["ef_search"],
         )
         for s in segs:
-            index.segments.append(_read_segment(path / s, index))
-            index._starts = np.concatenate([index._starts, [len(index)]])
+            index._append(_read_segment(path / s, index))
         if len(index) != meta["scenes"]:
             raise DataError(
                 f"{len(index)} scenes in the segments", path=meta_path, field="scenes"
