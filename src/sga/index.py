@@ -25,6 +25,7 @@ from sga.data.io import write_json
 from sga.pipelines.aligner import Aligner
 from sga.pipelines.retrieval import load_retrieval_model, share_encoder
 from sga.pipelines.scene_index import (
+    EF_SEARCH,
     KINDS,
     SceneIndex,
     build_index,
@@ -66,6 +67,8 @@ def _build(args: argparse.Namespace) -> dict:
             index=index,
         )
         print(f"{PROG}: encoded {min(a + CHUNK, len(files))}/{len(files)}", flush=True)
+    if args.ef_search is not None:
+        index.set_ef_search(args.ef_search)
     index.save(args.out)
     summary = {"index": str(args.out), "scenes": len(index), "kind": index.kind}
     print(json.dumps(summary))
@@ -76,6 +79,8 @@ def _query(args: argparse.Namespace) -> dict:
     aligner, retrieval = _models(args)
     index = SceneIndex.load(args.index)
     index.check_encoder(aligner.model.encoder)
+    if args.ef_search is not None:
+        index.set_ef_search(args.ef_search)
     graph = model_graph(aligner, read_scene_graph(args.query))
     res = rerank_indexed(
         aligner.model, graph, index, retrieval, k=args.k, method=args.method
@@ -113,6 +118,14 @@ def main(argv: Sequence[str] | None = None) -> dict:
     b.add_argument("--out", required=True, help="index folder")
     b.add_argument("--add", action="store_true", help="extend the index at --out")
     b.add_argument("--kind", default="auto", choices=list(KINDS))
+    for p in (b, sub.choices["query"]):
+        p.add_argument(
+            "--ef-search",
+            type=int,
+            default=None,
+            help="HNSW candidates kept per query (stored by build; default "
+            f"{EF_SEARCH}: more is slower and finds more of the exact Top-K)",
+        )
     q = sub.choices["query"]
     q.add_argument("query", help="the query scene graph")
     q.add_argument("--index", required=True)

@@ -4,6 +4,7 @@ rerank, crafted files (HNSW links included) refused."""
 
 from __future__ import annotations
 
+import importlib.util
 import json
 
 import numpy as np
@@ -496,6 +497,14 @@ def test_the_command_builds_extends_and_queries_an_index(
     assert json.loads((tmp_path / "res.json").read_text())["best"] == res["best"]
     # the scene itself is its own best CLS match (same graph, same encoder)
     assert "scene0003_00" in [c["name"] for c in res["candidates"]]
+    if importlib.util.find_spec("faiss") is not None:  # the same on an HNSW index
+        hx = str(tmp_path / "hx")
+        main(["build", *common, "--out", hx, "--kind", "hnsw", "--ef-search", "32",
+              str(tmp_path / "maps")])  # fmt: skip
+        meta = json.loads((tmp_path / "hx" / "index.json").read_text())
+        assert meta["kind"] == "hnsw" and meta["ef_search"] == 32 and meta["hnsw"]
+        res2 = main(["query", *common, "--index", hx, str(query), "--k", "3"])
+        assert res2["candidates"][0]["name"] == res["candidates"][0]["name"]
     # another alignment checkpoint than the index's: a clear error, exit 2
     a2, r2 = retrieval_checkpoints("lightglue")
     capsys.readouterr()

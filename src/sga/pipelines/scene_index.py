@@ -81,10 +81,14 @@ from sga.pipelines.retrieval import (
 INDEX_FORMAT = 1
 KINDS = ("auto", "flat", "ivf", "hnsw")
 HNSW_MIN = 50_000  # "auto": HNSW from this many stored scenes on (bench_index.py)
-NPROBE = 16  # IVF cells scanned per query (bench_index.py: recall@20 >= 0.95)
+# IVF cells scanned per query; bench_index.py, recall@20 against exact search on
+# CLS vectors of rooms of 3 scans: 1.00 at 10^4, 0.98 at 10^5, 0.94 at 10^6
+NPROBE = 128
 HNSW_M = 16  # HNSW links per scene and level (2 M on the base level)
 EF_CONSTRUCTION = 40  # HNSW candidates kept while inserting
-EF_SEARCH = 64  # HNSW candidates kept per query (bench_index.py: recall@20 >= 0.95)
+# HNSW candidates kept per query; bench_index.py, recall@20 as above: 1.00 at
+# 10^4, 0.98 at 10^5 (1.3 ms), 0.91 at 10^6 (2.1 ms; 512 gives 0.97 in 3.5 ms)
+EF_SEARCH = 256
 NODE_DTYPE = np.float16  # stored descriptors / prior features
 NORM_TOL = 1e-3  # |1 - ||cls||| allowed for a stored CLS vector
 _SEGMENT = "seg-{:05d}"
