@@ -58,7 +58,7 @@ from sga.pipelines.scene_index import (  # noqa: E402
 L_DEMO = Path("runs/bench_l_loss/infonce_s0/done.json")
 K = 20
 NPROBES = (8, 16, 32, 64, 128, 256)  # IVF cells scanned per query, swept
-EFS = (16, 32, 64, 128, 256)  # HNSW candidates kept per query, swept
+EFS = (16, 32, 64, 128, 256, 384, 512)  # HNSW candidates kept per query, swept
 
 
 _STATE: dict = {}
@@ -276,7 +276,9 @@ def main() -> None:
             ("ivf", "nprobe", NPROBES, SceneIndex.set_nprobe),
             ("hnsw", "ef_search", EFS, SceneIndex.set_ef_search),
         ):
-            row.update(bench_kind(kind, knob, values, setter, vecs, qv, ex, a, real))
+            row.update(
+                bench_kind(kind, knob, values, setter, vecs, qv, ex, truth_ids, a, real)
+            )
         row.update(
             {
                 "disk B/scene (graph)": round(store_bytes / len(real)),
@@ -297,10 +299,11 @@ def main() -> None:
     )
 
 
-def bench_kind(kind, knob, values, setter, vecs, qv, ex, a, real) -> dict:
+def bench_kind(kind, knob, values, setter, vecs, qv, ex, truth, a, real) -> dict:
     """One approximate index over `vecs`: the recall / ms sweep of `knob`, the
-    end-to-end L query at the smallest value reaching recall 0.95, build, save
-    and load times, disk per scene."""
+    end-to-end L query at the smallest value reaching recall 0.95 (and how often
+    its Top-20 holds the query's own scan, beside the exact search's), build,
+    save and load times, disk per scene."""
     size = len(vecs)
     work = Path(a.work)
     idx = SceneIndex(vecs.shape[1], 1, kind=kind)
@@ -316,6 +319,8 @@ def bench_kind(kind, knob, values, setter, vecs, qv, ex, a, real) -> dict:
         sweep[v] = (rec, filter_ms(idx, qv[:50]))
     chosen = next((v for v in values if sweep[v][0] >= 0.95), values[-1])
     setter(idx, chosen)
+    got = idx.search(qv, K)[1].numpy()
+    holds = float(np.mean([t in set(x) for t, x in zip(truth, got)]))
     t = time.perf_counter()
     idx.save(work / f"{kind}_{size}")
     save_s = time.perf_counter() - t
@@ -342,6 +347,7 @@ def bench_kind(kind, knob, values, setter, vecs, qv, ex, a, real) -> dict:
         f"{name} {knob} (recall >= 0.95)": chosen,
         f"recall@20 {name} vs exact": round(sweep[chosen][0], 4),
         f"filter ms {name}": round(sweep[chosen][1], 3),
+        f"{name} top-20 holds the scan": round(holds, 3),
         f"end-to-end L ms ({name})": round(1e3 * statistics.median(e2e), 1),
         f"{name} build s": round(build_s, 1),
         f"{name} save s": round(save_s, 1),

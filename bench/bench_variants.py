@@ -13,18 +13,21 @@ Comparisons (:data:`COMPARISONS`):
   (`configs/ablation/*.yaml` overlays, modality dropout off): every feature
   (f_vl + f_t + f_g) vs f_vl, f_vl + f_t and f_vl + f_g;
 - ``graph``: the scene graph's edges on the L demo: sga's default kNN (k = 4
-  within 3 m) vs every object within 3 m, as the real ScanNet-SG map is built
-  (k = 24, above its largest degree, 20; `bench/bench_graph_edges.py`), and
-  within 2 m, the radius a figure caption of the paper gives;
+  within 3 m) vs k = 4 within 2 m, the radius a figure caption of the paper
+  gives, and vs k = 16 within 3 m, which keeps 97 % of the real ScanNet-SG
+  map's edges (`bench/bench_graph_edges.py`; its mean degree is 14). A DGSA
+  layer at k = 16 costs about 6x the k = 4 one (`bench/bench_dgsa_pairs.py`),
+  so that fit is hours on two CPU cores: ``--only k4_2m`` runs the rest;
 - ``l_loss``: `configs/demo_l.yaml` (matcher L trained with InfoNCE, the
   paper's loss, the default; its dustbin thresholds stay at 0.5, since InfoNCE
   gives them no gradient) vs InfoNCE + 0.1 x assignment NLL with learnable
   thresholds.
 
-Run: ``python bench/bench_variants.py [NAME ...] [--seeds 0 1 2] [--workers 2]``
-(every comparison when none is named; `--workers` runs the fits and evaluations
-in one-thread processes; finished runs and evaluations in `runs/bench_<NAME>`
-are reused).
+Run: ``python bench/bench_variants.py [NAME ...] [--seeds 0 1 2] [--workers 2]
+[--only VARIANT ...]`` (every comparison when none is named; `--workers` runs
+the fits and evaluations in one-thread processes; `--only` keeps these variants
+and the first, the one the others are compared with; finished runs and
+evaluations in `runs/bench_<NAME>` are reused).
 """
 
 from __future__ import annotations
@@ -59,8 +62,8 @@ COMPARISONS: dict[str, tuple[str, dict[str, list[str]]]] = {
         "demo_l.yaml",
         {
             "k4_3m": [],
-            "k24_3m": ["--data.k=24", "--data.max_dist=3.0"],
-            "k24_2m": ["--data.k=24", "--data.max_dist=2.0"],
+            "k4_2m": ["--data.k=4", "--data.max_dist=2.0"],
+            "k16_3m": ["--data.k=16", "--data.max_dist=3.0"],
         },
     ),
     "l_loss": (
@@ -76,7 +79,9 @@ COMPARISONS: dict[str, tuple[str, dict[str, list[str]]]] = {
 }
 
 
-def run(name: str, seeds: list[int], workers: int = 1) -> None:
+def run(
+    name: str, seeds: list[int], workers: int = 1, only: list[str] | None = None
+) -> None:
     """Train, evaluate and report one comparison (`bench/results/<name>.json`)."""
     runs = Path(f"runs/bench_{name}")
     config, variants = COMPARISONS[name]
@@ -84,6 +89,13 @@ def run(name: str, seeds: list[int], workers: int = 1) -> None:
     command = f"python bench/bench_variants.py {name} --seeds " + " ".join(
         map(str, seeds)
     )
+    if only:
+        unknown = sorted(set(only) - set(variants))
+        if unknown:
+            raise SystemExit(f"{name} has no variants {unknown}: {list(variants)}")
+        others = [v for v in others if v in only]
+        variants = {v: variants[v] for v in [first, *others]}
+        command += " --only " + " ".join(only)
     jobs = [
         job
         for seed in seeds
@@ -126,12 +138,13 @@ def main(argv: list[str] | None = None) -> int:
         default=1,
         help="processes of one thread each for the fits and evaluations",
     )
+    p.add_argument("--only", nargs="+", default=None, help="variants to run")
     a = p.parse_args(argv)
     unknown = sorted(set(a.names) - set(COMPARISONS))
     if unknown:
         p.error(f"unknown comparisons {unknown}; choose from {list(COMPARISONS)}")
     for name in a.names or list(COMPARISONS):
-        run(name, a.seeds, a.workers)
+        run(name, a.seeds, a.workers, a.only)
     return 0
 
 
