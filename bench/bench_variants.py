@@ -17,8 +17,7 @@ Comparisons (:data:`COMPARISONS`):
   gives, and vs k = 16 within 3 m, which keeps 97 % of the real ScanNet-SG
   map's edges (`bench/bench_graph_edges.py`; its mean degree is 14). A DGSA
   layer at k = 16 costs about 6x the k = 4 one (`bench/bench_dgsa_pairs.py`),
-  roughly half an hour per fit on two CPU cores; ``--only k4_2m`` runs the
-  rest;
+  and its fit took 18 min on two CPU cores (k = 4: about 8);
 - ``l_loss``: `configs/demo_l.yaml` (matcher L trained with InfoNCE, the
   paper's loss, the default; its dustbin thresholds stay at 0.5, since InfoNCE
   gives them no gradient) vs InfoNCE + 0.1 x assignment NLL with learnable
