@@ -393,14 +393,15 @@ class SceneIndex:
                 seg.path = path / name
             names.append(name)
         kind = self.resolved_kind
-        if kind in ("ivf", "hnsw") and (self._index is None or self._flat is not None):
+        if kind in ("ivf", "hnsw") and self._index is None:
             self._build()
         if kind == "ivf":
             _write_array(path / "centroids.npy", self.centroids)
         old_links = sorted(path.glob("hnsw-*"))
         links = None
         if kind == "hnsw" and len(self):
-            self.links = HNSWLinks.of(self._index)
+            if self.links is None or len(self.links) != len(self):
+                self.links = HNSWLinks.of(self._index)  # else: as loaded
             links = self.links.folder_name()
             if not (path / links).is_dir():
                 self.links.write(path / links)
@@ -577,12 +578,11 @@ class HNSWLinks:
         """The links of a built ``faiss.IndexHNSWFlat``."""
         faiss = _faiss()
         h = index.hnsw
-        m = int(faiss.vector_to_array(h.cum_nneighbor_per_level)[2]) // 3
         return cls(
             faiss.vector_to_array(h.levels).astype(np.int32),
             faiss.vector_to_array(h.offsets).astype(np.int64),
             faiss.vector_to_array(h.neighbors).astype(np.int32),
-            m,
+            int(h.nb_neighbors(1)),
             int(h.entry_point),
             int(h.max_level),
         )
@@ -598,20 +598,12 @@ class HNSWLinks:
     def write(self, path: Path) -> None:
         """The three arrays in folder `path`, written under a temporary name and
         renamed when complete."""
-        remove_stale_temporaries(path)
-        tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
-        shutil.rmtree(tmp, ignore_errors=True)
-        tmp.mkdir(parents=True)
-        try:
-            for name in ("levels", "offsets", "neighbors"):
-                _write_array(tmp / f"{name}.npy", getattr(self, name))
-            graph = {"m": self.m, "entry_point": self.entry_point}
-            write_json(tmp / "graph.json", {**graph, "max_level": self.max_level})
-        except BaseException:
-            shutil.rmtree(tmp, ignore_errors=True)
-            raise
-        shutil.rmtree(path, ignore_errors=True)
-        os.replace(tmp, path)
+        graph = {"m": self.m, "entry_point": self.entry_point}
+        _write_folder(
+            path,
+            {n: getattr(self, n) for n in ("levels", "offsets", "neighbors")},
+            {"graph": {**graph, "max_level": self.max_level}},
+        )
 
     @classmethod
     def read(cls, path: Path, n: int) -> HNSWLinks:
@@ -747,17 +739,25 @@ def _write_array(path: Path, a: np.ndarray) -> None:
 
 def _write_segment(path: Path, seg: _Segment) -> None:
     """One segment folder, written under a temporary name and renamed."""
+    arrays = {"cls": seg.cls, "ptr": seg.ptr, "desc": seg.desc, "pos": seg.pos}
+    if seg.feat is not None:
+        arrays["feat"] = seg.feat
+    _write_folder(path, arrays, {"names": seg.names})
+
+
+def _write_folder(path: Path, arrays: dict[str, Any], jsons: dict[str, Any]) -> None:
+    """Folder `path` of `<name>.npy` arrays and `<name>.json` documents, written
+    under a temporary name and renamed when complete (an interruption leaves
+    what was there)."""
     remove_stale_temporaries(path)
     tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
     shutil.rmtree(tmp, ignore_errors=True)
     tmp.mkdir(parents=True)
-    arrays = {"cls": seg.cls, "ptr": seg.ptr, "desc": seg.desc, "pos": seg.pos}
-    if seg.feat is not None:
-        arrays["feat"] = seg.feat
     try:
         for name, a in arrays.items():
             _write_array(tmp / f"{name}.npy", np.asarray(a))
-        write_json(tmp / "names.json", seg.names)
+        for name, doc in jsons.items():
+            write_json(tmp / f"{name}.json", doc)
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
         raise
