@@ -232,8 +232,8 @@ def test_datamodule_regenerates_a_stale_synthetic_set(tmp_path):
 
 
 def test_a_shard_keeps_only_its_feature_arrays_mapped(fake_root, tmp_path):
-    """One open file per memory-mapped array: only vl and text stay mapped, so a
-    700-shard set opens within a few thousand files."""
+    """One open file per memory-mapped array: only vl stays mapped (text is a
+    small table), so a 700-shard set opens within a thousand files."""
     from sga.data.cache import MAPPED_ARRAYS
 
     srcs = discover(fake_root)["training"]

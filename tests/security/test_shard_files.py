@@ -70,7 +70,14 @@ CORRUPTIONS = {
     "object dtype": (_edit("overlap", lambda a: a.astype(object)), "overlap"),
     "float matches": (_edit("matches", lambda a: a.astype(float)), "matches"),
     "NaN feature": (_edit("vl", _nan), "vl"),
-    "wrong width": (_edit("text", lambda a: a[:, :2].copy()), "text"),
+    "wrong width": (_edit("text_table", lambda a: a[:, :2].copy()), "text_table"),
+    "NaN text": (_edit("text_table", _nan), "text_table"),
+    "text row outside the table": (_edit("text_index", lambda a: a + 99), "text_index"),
+    "negative text row": (_edit("text_index", lambda a: a - 99), "text_index"),
+    "text index miscounted": (
+        _edit("text_index", lambda a: a[1:].copy()),
+        "text_index",
+    ),
     "truncated array": (_truncate, "vl"),
     "pairs miscounted": (_info(lambda i: i.update(pairs=99)), "info.json"),
     "count of the wrong type": (_info(lambda i: i.update(graphs="2")), "info.json"),
@@ -79,6 +86,33 @@ CORRUPTIONS = {
 
 def test_the_good_shard_opens(shard):
     assert len(Shard(shard)) == 5
+
+
+def test_a_crafted_compact_index_is_a_data_error(shard, tmp_path):
+    """A dataset stored as shards names them in `shards/index.json`: names that
+    leave `shards/<split>/`, unknown groups and bad params are refused."""
+    from sga.data.cache import COMPACT_INDEX, read_compact_index
+
+    params = {"scale": 10.0, "k": 4, "max_dist": 3.0}
+    good = {"format": "sga-shards", "version": 2, "params": params}
+    cases = {
+        "params": {**good, "params": {**params, "k": "4"}},
+        "format": {**good, "format": "other"},
+        "version": {**good, "version": 1},
+        "shards.training[0]": {
+            **good,
+            "shards": {"training": [["../x", "f2s", "self"]]},
+        },
+        "shards.test[0]": {**good, "shards": {"test": [["s", "f2s", "subscan"]]}},
+        "shards": {**good, "shards": {"elsewhere": []}},
+    }
+    for field, doc in cases.items():
+        index = tmp_path / COMPACT_INDEX
+        index.parent.mkdir(parents=True, exist_ok=True)
+        index.write_text(json.dumps({"shards": {}, **doc}))
+        with pytest.raises(DataError) as e:
+            read_compact_index(tmp_path)
+        assert e.value.field == field and "index.json" in e.value.path, field
 
 
 @pytest.mark.parametrize("name", sorted(CORRUPTIONS))

@@ -4,10 +4,13 @@ P: pairs, G: unique graphs, T: nodes of all unique graphs, E: edges, B: batch.
 
 One shard per source pickle (`<cache>/<shard>/`): the unique graphs of that file
 (a scan graph shared by thousands of frame pairs is stored once), their kNN edges,
-and the pairs as graph ids + ground truth. Each shard is written to a temporary
-folder and renamed when complete, so an interrupted conversion resumes where it
-stopped and never leaves a half-written shard. Loading a batch is numpy fancy
-indexing on memory-mapped arrays, with no per-pair Python objects.
+and the pairs as graph ids + ground truth. Text features are stored once per
+distinct vector (`text_table`, in practice one row per label) and indexed per
+node (`text_index`). Each shard is written to a temporary folder and renamed when
+complete, so an interrupted conversion resumes where it stopped and never leaves
+a half-written shard. Loading a batch is numpy fancy indexing on memory-mapped
+arrays, with no per-pair Python objects. The synthetic generator writes shards
+directly (:func:`write_shard`, its ``layout="compact"``), without pickles.
 """
 
 from __future__ import annotations
@@ -26,16 +29,23 @@ import torch
 from torch_geometric.data import Batch
 
 from sga.data.errors import DataError
-from sga.data.io import atomic_write, check_sample, load_scannet_sg_pickle, read_json
+from sga.data.io import (
+    PAIR_KEYS,
+    SPLITS,
+    atomic_write,
+    check_sample,
+    load_scannet_sg_pickle,
+    read_json,
+)
 from sga.data.pair import GraphPair
 from sga.data.scene_graph import KNN_K, KNN_MAX_DIST, knn_edges
 
-CACHE_VERSION = 1
+CACHE_VERSION = 2  # 2: text features as a per-shard table + per-node index
 FEATURE_DTYPE = np.float16  # vl / text features: halves the cache, ample precision
-NODE_ARRAYS = ("pos", "vl", "text", "size")
-# the feature arrays, the bulk of a shard's bytes, stay memory-mapped (one open
-# file each while the shard is open); every other array is read into memory
-MAPPED_ARRAYS = ("vl", "text")
+NODE_ARRAYS = ("pos", "vl", "size", "text_index")
+# the VL features, the bulk of a shard's bytes, stay memory-mapped (one open file
+# while the shard is open); every other array is read into memory
+MAPPED_ARRAYS = ("vl",)
 OPEN_FILES_RESERVE = 256  # open files left to everything else when raising the limit
 
 
@@ -115,15 +125,47 @@ def convert_file(
 ) -> None:
     """Convert one released pickle into a shard folder (atomically)."""
     samples = load_scannet_sg_pickle(src.path)
+    write_shard(samples, shard_dir, scale, k, max_dist, src.task, src.group, src.path)
+
+
+def write_shard(
+    samples: Sequence[dict],
+    shard_dir: Path,
+    scale: float,
+    k: int,
+    max_dist: float | None,
+    task: str,
+    group: str,
+    source: str | os.PathLike,
+) -> None:
+    """Write released-layout pair dicts as one shard folder (atomically).
+
+    Args:
+        samples: pair dicts in the released layout (as a pair pickle holds them);
+            each is validated like a file's (:func:`~sga.data.io.check_sample`).
+        shard_dir: the shard folder to create (replaced if it exists).
+        scale: metres per unit of the samples' positions and boxes.
+        k, max_dist: the kNN edges stored with every graph.
+        task, group: what the pairs are (``f2s``/``s2s``; self, cross, ...).
+        source: where the samples come from; errors name it.
+    """
     graphs: dict[bytes, int] = {}
-    nodes: dict[str, list[np.ndarray]] = {a: [] for a in NODE_ARRAYS}
+    # graphs that are the same objects as an earlier pair's (a generator's or a
+    # pickle's shared scan graph) skip the hash; `samples` keeps them alive, so
+    # their ids are not reused while this runs
+    same_objects: dict[tuple[int, ...], int] = {}
+    nodes: dict[str, list[np.ndarray]] = {a: [] for a in ("pos", "vl", "size")}
+    text_rows: list[np.ndarray] = []
     graph_n: list[int] = []
     edges: list[np.ndarray] = []
     g0, g1, matches, overlap = [], [], [], []
     strings: dict[str, list[str]] = {"frame_id": [], "scene0": [], "scene1": []}
     dims: set[tuple[int, int]] = set()
 
-    def add_graph(arr: dict[str, np.ndarray], side: str, i: int) -> int:
+    def add_graph(s: dict, arr: dict[str, np.ndarray], side: str, i: int) -> int:
+        ident = tuple(id(s.get(f"{key}{side}")) for key in PAIR_KEYS)
+        if ident in same_objects:
+            return same_objects[ident]
         pos = arr[f"keypoints{side}"].astype(np.float64) * scale
         with np.errstate(over="ignore"):  # checked just below
             feats = (
@@ -136,7 +178,7 @@ def convert_file(
             if not np.isfinite(f).all():
                 raise DataError(
                     f"times the scene scale {scale:g} leaves the float32 range",
-                    path=src.path,
+                    path=source,
                     sample=i,
                     field=f"{name}{side}",
                 )
@@ -144,31 +186,30 @@ def convert_file(
         for f in feats:
             h.update(np.ascontiguousarray(f).tobytes())
         key = h.digest()
-        if key in graphs:
-            return graphs[key]
-        gid = len(graph_n)
-        graphs[key] = gid
-        nodes["pos"].append(feats[0])
-        nodes["vl"].append(feats[1].astype(FEATURE_DTYPE))
-        nodes["text"].append(feats[2].astype(FEATURE_DTYPE))
-        nodes["size"].append(feats[3])
-        graph_n.append(pos.shape[0])
-        e = knn_edges(torch.from_numpy(pos), k=k, max_dist=max_dist)
-        edges.append(e.numpy().astype(np.int32))
-        return gid
+        if key not in graphs:
+            graphs[key] = len(graph_n)
+            nodes["pos"].append(feats[0])
+            nodes["vl"].append(feats[1].astype(FEATURE_DTYPE))
+            text_rows.append(feats[2].astype(FEATURE_DTYPE))
+            nodes["size"].append(feats[3])
+            graph_n.append(pos.shape[0])
+            e = knn_edges(torch.from_numpy(pos), k=k, max_dist=max_dist)
+            edges.append(e.numpy().astype(np.int32))
+        same_objects[ident] = graphs[key]
+        return graphs[key]
 
     for i, s in enumerate(samples):
-        arr = check_sample(s, src.path, i)
+        arr = check_sample(s, source, i)
         dims.add((arr["descriptors0"].shape[1], arr["text_embedding0"].shape[1]))
         if len(dims) > 1:
             raise DataError(
                 f"feature dimensions differ between samples: {dims}",
-                path=src.path,
+                path=source,
                 sample=i,
                 field="descriptors0",
             )
-        g0.append(add_graph(arr, "0", i))
-        g1.append(add_graph(arr, "1", i))
+        g0.append(add_graph(s, arr, "0", i))
+        g1.append(add_graph(s, arr, "1", i))
         matches.append(arr["matches0"])
         overlap.append(float(s.get("overlap_ratio", float("nan"))))
         strings["frame_id"].append(str(s.get("frame_id", s.get("subscan_id0", ""))))
@@ -179,37 +220,86 @@ def convert_file(
     tmp = shard_dir.with_name(shard_dir.name + ".tmp")
     shutil.rmtree(tmp, ignore_errors=True)
     tmp.mkdir(parents=True)
-    empty = {"pos": (0, 3), "vl": (0, vl_dim), "text": (0, text_dim), "size": (0, 3)}
-    for a in NODE_ARRAYS:
-        data = (
-            np.concatenate(nodes[a])
-            if nodes[a]
-            else np.zeros(empty[a], dtype=np.float32)
-        )
+    empty = {"pos": (0, 3), "vl": (0, vl_dim), "size": (0, 3)}
+    for a, rows in nodes.items():
+        data = np.concatenate(rows) if rows else np.zeros(empty[a], dtype=np.float32)
         np.save(tmp / f"{a}.npy", data)
+    text = (
+        np.concatenate(text_rows)
+        if text_rows
+        else np.zeros((0, text_dim), FEATURE_DTYPE)
+    )
+    table, index = _row_table(text)
+    np.save(tmp / "text_table.npy", table)
+    np.save(tmp / "text_index.npy", index)
     gn = np.asarray(graph_n, dtype=np.int64)
     np.save(tmp / "graph_ptr.npy", np.concatenate([[0], np.cumsum(gn)]))
-    en = np.asarray([e.shape[1] for e in edges], dtype=np.int64)
-    np.save(tmp / "edge_ptr.npy", np.concatenate([[0], np.cumsum(en)]))
-    np.save(
-        tmp / "edges.npy",
-        np.concatenate(edges, axis=1) if edges else np.zeros((2, 0), dtype=np.int32),
-    )
+    _save_edges(tmp, edges)
     np.save(tmp / "g0.npy", np.asarray(g0, dtype=np.int64))
     np.save(tmp / "g1.npy", np.asarray(g1, dtype=np.int64))
     m = np.concatenate(matches) if matches else np.zeros(0, dtype=np.int64)
     np.save(tmp / "matches.npy", m)
     np.save(tmp / "overlap.npy", np.asarray(overlap, dtype=np.float32))
     info = {
-        "source": str(src.path),
-        "task": src.task,
-        "group": src.group,
+        "source": str(source),
+        "task": task,
+        "group": group,
         "pairs": len(g0),
         "graphs": len(graph_n),
         "vl_dim": vl_dim,
         "text_dim": text_dim,
+        "k": k,
+        "max_dist": max_dist,
         **strings,
     }
+    (tmp / "info.json").write_text(json.dumps(info))
+    shutil.rmtree(shard_dir, ignore_errors=True)
+    os.replace(tmp, shard_dir)
+
+
+def _row_table(x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Distinct rows of `x [T, D]` in first-seen order, and each row's index."""
+    if x.shape[0] == 0:
+        return x, np.zeros(0, dtype=np.int32)
+    _, first, inverse = np.unique(
+        x.view(np.dtype((np.void, x.dtype.itemsize * x.shape[1]))).reshape(-1),
+        return_index=True,
+        return_inverse=True,
+    )
+    order = np.argsort(first)  # unique's order is by bytes: make it first-seen
+    rank = np.empty_like(order)
+    rank[order] = np.arange(order.size)
+    return x[first[order]], rank[inverse.reshape(-1)].astype(np.int32)
+
+
+def _save_edges(folder: Path, edges: list[np.ndarray]) -> None:
+    """`edges.npy [2, E]` and `edge_ptr.npy [G + 1]` of per-graph edge lists."""
+    en = np.asarray([e.shape[1] for e in edges], dtype=np.int64)
+    np.save(folder / "edge_ptr.npy", np.concatenate([[0], np.cumsum(en)]))
+    np.save(
+        folder / "edges.npy",
+        np.concatenate(edges, axis=1) if edges else np.zeros((2, 0), dtype=np.int32),
+    )
+
+
+def reedge_shard(src: Path, shard_dir: Path, k: int, max_dist: float | None) -> None:
+    """Copy the shard `src` to `shard_dir` with kNN edges `(k, max_dist)`."""
+    shard = Shard(src)  # checked
+    tmp = shard_dir.with_name(shard_dir.name + ".tmp")
+    shutil.rmtree(tmp, ignore_errors=True)
+    tmp.mkdir(parents=True)
+    for f in src.iterdir():
+        if f.name not in ("edges.npy", "edge_ptr.npy", "info.json"):
+            shutil.copyfile(f, tmp / f.name)
+    ptr, pos = shard.graph_ptr, shard.nodes["pos"].astype(np.float64)
+    edges = [
+        knn_edges(torch.from_numpy(pos[a:b]), k=k, max_dist=max_dist)
+        .numpy()
+        .astype(np.int32)
+        for a, b in zip(ptr[:-1].tolist(), ptr[1:].tolist())
+    ]
+    _save_edges(tmp, edges)
+    info = {**shard.info, "k": k, "max_dist": max_dist, "source": str(src)}
     (tmp / "info.json").write_text(json.dumps(info))
     shutil.rmtree(shard_dir, ignore_errors=True)
     os.replace(tmp, shard_dir)
@@ -228,6 +318,7 @@ class Shard:
         self.path = path
         self.info = self._info(path / "info.json")
         self.nodes = {a: self._load(a) for a in NODE_ARRAYS}
+        self.text_table = self._load("text_table")
         self.graph_ptr = self._load("graph_ptr")
         self.edge_ptr = self._load("edge_ptr")
         self.edges = self._load("edges")
@@ -282,17 +373,29 @@ class Shard:
         """Dtypes, shapes, pointers and indices agree; features are finite."""
         info = self.info
         n_pairs, n_graphs = info["pairs"], info["graphs"]
-        width = {"pos": 3, "size": 3, "vl": info["vl_dim"], "text": info["text_dim"]}
         rows = self.nodes["pos"].shape[0] if self.nodes["pos"].ndim else -1
-        for name, a in self.nodes.items():
-            if a.dtype.kind != "f" or a.ndim != 2 or a.shape != (rows, width[name]):
+        t = self.text_table
+        shape = {
+            "pos": (rows, 3),
+            "size": (rows, 3),
+            "vl": (rows, info["vl_dim"]),
+            "text_table": (t.shape[0] if t.ndim else -1, info["text_dim"]),
+        }
+        for name, a in (*self.nodes.items(), ("text_table", t)):
+            if name == "text_index":
+                continue
+            if a.dtype.kind != "f" or a.shape != shape[name]:
                 self._fail(
                     name,
-                    f"{a.dtype} {list(a.shape)}, expected float "
-                    f"[{rows}, {width[name]}]",
+                    f"{a.dtype} {list(a.shape)}, expected float {list(shape[name])}",
                 )
             if not np.isfinite(a).all():
                 self._fail(name, "contains NaN or Inf")
+        ti = self.nodes["text_index"]
+        if ti.dtype.kind not in "iu" or ti.shape != (rows,):
+            self._fail("text_index", f"{ti.dtype} {list(ti.shape)}, expected [{rows}]")
+        if ti.size and (ti.min() < 0 or ti.max() >= t.shape[0]):
+            self._fail("text_index", f"row outside the text table 0..{t.shape[0] - 1}")
         for name, ptr, end in (
             ("graph_ptr", self.graph_ptr, rows),
             (
@@ -402,8 +505,11 @@ class PairCache:
                     shard.graph_ptr[g + 1] - shard.graph_ptr[g],
                 )
                 rows = _ranges(starts, counts)
-                for name in NODE_ARRAYS:
+                for name in ("pos", "vl", "size"):
                     parts.setdefault(name + side, []).append(shard.nodes[name][rows])
+                parts.setdefault("text" + side, []).append(
+                    shard.text_table[shard.nodes["text_index"][rows]]
+                )
                 parts.setdefault("count" + side, []).append(counts)
                 es, ec = shard.edge_ptr[g], shard.edge_ptr[g + 1] - shard.edge_ptr[g]
                 parts.setdefault("edges" + side, []).append(
@@ -527,3 +633,139 @@ def build_cache(
             indent=1,
         )
     return dirs
+
+
+# ---------------------------------------------------------------------------
+# a dataset stored as shards (the synthetic generator's compact layout)
+
+COMPACT_INDEX = "shards/index.json"  # under a dataset root: its shards, by split
+COMPACT_FORMAT = "sga-shards"
+SHARD_KINDS = {
+    ("f2s", "self"),
+    ("f2s", "cross"),
+    ("f2s", "open_vocab"),
+    ("s2s", "subscan"),
+}
+
+
+def is_compact(root: str | os.PathLike) -> bool:
+    """Whether the dataset root `root` stores its pairs as shards."""
+    return (Path(root) / COMPACT_INDEX).is_file()
+
+
+def write_compact_index(
+    root: Path, params: dict, shards: Sequence[tuple[str, str, str, str]]
+) -> None:
+    """Write :data:`COMPACT_INDEX`: `params` (scale, k, max_dist) and the shards
+    as (split, folder name, task, group), in order."""
+    by_split: dict[str, list[list[str]]] = {s: [] for s in SPLITS}
+    for split, name, task, group in shards:
+        by_split[split].append([name, task, group])
+    doc = {"format": COMPACT_FORMAT, "version": CACHE_VERSION, "params": params}
+    with atomic_write(root / COMPACT_INDEX, "w") as f:
+        json.dump({**doc, "shards": by_split}, f, indent=1)
+
+
+def read_compact_index(
+    root: str | os.PathLike,
+) -> tuple[dict, dict[str, list[tuple[Path, str, str]]]]:
+    """The params and the shards (folder, task, group) by split of a dataset
+    stored as shards.
+
+    Raises:
+        DataError: naming the file and field for another format or version, bad
+            params, a shard name that is not a plain folder name of
+            `shards/<split>/`, or an unknown task/group.
+    """
+    path = Path(root) / COMPACT_INDEX
+    doc = read_json(path)
+    if not isinstance(doc, dict) or doc.get("format") != COMPACT_FORMAT:
+        raise DataError(f"not an {COMPACT_FORMAT} index", path=path, field="format")
+    if doc.get("version") != CACHE_VERSION:
+        raise DataError(
+            f"shard version {doc.get('version')!r}; this sga reads "
+            f"{CACHE_VERSION}: regenerate the dataset",
+            path=path,
+            field="version",
+        )
+    params = doc.get("params")
+    ok = (
+        isinstance(params, dict)
+        and _positive(params.get("scale"))
+        and isinstance(params.get("k"), int)
+        and not isinstance(params.get("k"), bool)
+        and params["k"] >= 0
+        and (params.get("max_dist") is None or _positive(params.get("max_dist")))
+    )
+    if not ok:
+        raise DataError(
+            "needs scale > 0, an integer k >= 0 and max_dist > 0 or null",
+            path=path,
+            field="params",
+        )
+    shards = doc.get("shards")
+    if not isinstance(shards, dict) or not set(shards) <= set(SPLITS):
+        raise DataError(f"must map splits {SPLITS} to lists", path=path, field="shards")
+    out: dict[str, list[tuple[Path, str, str]]] = {s: [] for s in SPLITS}
+    for split, rows in shards.items():
+        if not isinstance(rows, list):
+            raise DataError("must be a list", path=path, field=f"shards.{split}")
+        for j, row in enumerate(rows):
+            field = f"shards.{split}[{j}]"
+            if (
+                not isinstance(row, list)
+                or len(row) != 3
+                or not all(isinstance(v, str) for v in row)
+            ):
+                raise DataError("must be [name, task, group]", path=path, field=field)
+            name, task, group = row
+            if name in ("", ".", "..") or Path(name).name != name or "\\" in name:
+                raise DataError(
+                    f"{name!r} is not a folder name", path=path, field=field
+                )
+            if (task, group) not in SHARD_KINDS:
+                raise DataError(
+                    f"unknown task/group {task}/{group}", path=path, field=field
+                )
+            out[split].append((path.parent / split / name, task, group))
+    return params, out
+
+
+def _positive(v: object) -> bool:
+    return (
+        isinstance(v, (int, float))
+        and not isinstance(v, bool)
+        and bool(np.isfinite(v))
+        and v > 0
+    )
+
+
+def reedge_cache(
+    shard_dirs: Sequence[Path],
+    cache_dir: str | os.PathLike,
+    k: int,
+    max_dist: float | None,
+    progress: bool = True,
+) -> list[Path]:
+    """Copies of `shard_dirs` under `cache_dir` with kNN edges `(k, max_dist)`;
+    reuses copies already made (named by source, parameters and version)."""
+    cache_dir = Path(cache_dir)
+    cache_dir.mkdir(parents=True, exist_ok=True)
+    out, todo = [], []
+    for src in shard_dirs:
+        st = (src / "info.json").stat()
+        key = json.dumps(
+            [str(src.resolve()), int(st.st_mtime), k, max_dist, CACHE_VERSION]
+        )
+        d = cache_dir / f"{src.name}-{hashlib.sha1(key.encode()).hexdigest()[:12]}"
+        out.append(d)
+        if not (d / "info.json").exists():
+            todo.append((src, d))
+    if todo:
+        from tqdm import tqdm
+
+        for src, d in tqdm(
+            todo, desc=f"re-edging {cache_dir.name}", unit="shard", disable=not progress
+        ):
+            reedge_shard(src, d, k, max_dist)
+    return out

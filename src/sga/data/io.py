@@ -384,6 +384,7 @@ def write_topology_map(graph: SceneGraph, path: str | os.PathLike) -> None:
 # released pickles (read by the exact unpickler of sga.data.safe_pickle)
 
 # `data_list_<kind>_matching_<A>_<B>.pkl`, kind self / cross / subscan
+SPLITS = ("training", "validation", "test")  # the released split folders
 PICKLE_NAME = re.compile(
     r"data_list_(?P<kind>[a-z_]+?)_matching_(?P<a>\d+)_(?P<b>\d+)\.pkl$"
 )
