@@ -19,6 +19,7 @@ ROOT = HERE.parent
 OPT_IN = {
     "bench_modality.py": "trains two demo models per seed, ~45 min per seed",
     "bench_variants.py": "trains two demo variants per seed; needs a comparison name",
+    "bench_synth_paper.py": "generates the paper-size synthetic set, ~30 min",
 }
 
 

@@ -267,3 +267,83 @@ def test_config_overrides_are_type_checked():
         cfg.replace(vl_veiw=0.4)
     with pytest.raises(ValueError, match="subscan_max_views must be >= 1"):
         cfg.replace(subscan_max_views=0)
+
+
+def _shard_arrays(d: Path) -> dict[str, np.ndarray]:
+    return {p.stem: np.load(p) for p in sorted(d.glob("*.npy"))}
+
+
+def _kind_scene(name: str) -> tuple[str, str]:
+    """`data_list_[open_vocab_]<kind>_matching_<A>_<B>` -> (kind, "A_B")."""
+    head, tail = name.split("_matching_")
+    return head.rsplit("_", 1)[1], tail
+
+
+def test_compact_layout_equals_the_converted_released_layout(tiny: Path, tmp_path):
+    """The generator's shards hold exactly what converting its pickles gives:
+    same graphs, edges, features (float16), text table and ground truth."""
+    from sga.data.cache import read_compact_index
+    from sga.data.datamodule import ScanNetSGDataModule
+
+    compact = generate(
+        tmp_path / "compact", seed=3, preset="tiny", layout="compact", progress=False
+    )
+    assert not list(compact.rglob("*.pkl"))
+    assert not list(compact.rglob("topology_map.json"))
+    dm = ScanNetSGDataModule(root=str(tiny), cache_dir=str(tmp_path / "cache"))
+    released = dm._convert()
+    _, by_split = read_compact_index(compact)
+    for split, rows in by_split.items():
+        mine = {(group, _kind_scene(d.name)): d for d, _, group in rows}
+        theirs = {
+            (src.group, _kind_scene(src.path.stem)): d
+            for src, d in zip(dm._sources[split], released.get(split, []), strict=True)
+        }
+        assert mine.keys() == theirs.keys() and mine, split
+        for key, d in mine.items():
+            a, b = _shard_arrays(d), _shard_arrays(theirs[key])
+            assert a.keys() == b.keys()
+            for name in a:
+                np.testing.assert_array_equal(a[name], b[name], err_msg=f"{key} {name}")
+            ia = json.loads((d / "info.json").read_text())
+            ib = json.loads((theirs[key] / "info.json").read_text())
+            for field in ("pairs", "graphs", "frame_id", "scene0", "scene1", "k"):
+                assert ia[field] == ib[field], (key, field)
+
+
+def test_compact_shards_store_each_scan_graph_and_label_once(tmp_path):
+    from sga.data.cache import Shard, read_compact_index
+
+    root = generate(
+        tmp_path / "c", seed=3, preset="tiny", layout="compact", progress=False
+    )
+    _, by_split = read_compact_index(root)
+    d = next(d for d, _, group in by_split["training"] if group == "self")
+    shard = Shard(d)
+    scans = np.unique(shard.g1)
+    assert len(scans) == len(set(shard.info["scene1"]))  # one graph per scan
+    assert shard.info["graphs"] == len(scans) + len(np.unique(shard.g0))
+    # one text row per label string: far fewer rows than nodes
+    assert shard.text_table.shape[0] < shard.nodes["pos"].shape[0] / 3
+
+
+def test_datamodule_trains_from_a_compact_synthetic_set_and_re_edges(tmp_path):
+    from sga.data.datamodule import ScanNetSGDataModule
+
+    kw = dict(cache_dir=str(tmp_path), synth_preset="tiny", batch_size=8)
+    dm = ScanNetSGDataModule(synth_layout="compact", **kw)
+    dm.prepare_data()
+    dm.setup("fit")
+    assert (dm.data_root / "shards" / "index.json").is_file()
+    b = next(iter(dm.train_dataloader()))
+    assert b.num_graphs == 8 and b.text0.shape[1] == 384
+    # another k: the shards are copied with new edges, the stored ones untouched
+    dm8 = ScanNetSGDataModule(synth_layout="compact", k=8, max_dist=None, **kw)
+    dm8.prepare_data()
+    dm8.setup("fit")
+    b8 = dm8.datasets["training"][0].cache.batch(np.arange(8))
+    b4 = dm.datasets["training"][0].cache.batch(np.arange(8))
+    assert b8.edge_index1.shape[1] > b4.edge_index1.shape[1]
+    np.testing.assert_array_equal(b8.vl1.numpy(), b4.vl1.numpy())
+    src = dm.datasets["training"][0].cache.shards[0].path
+    assert json.loads((src / "info.json").read_text())["k"] == 4

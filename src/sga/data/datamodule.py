@@ -14,13 +14,19 @@ import torch
 from lightning.pytorch.utilities import rank_zero_warn
 from torch.utils.data import DataLoader, Dataset, Sampler
 
-from sga.data.cache import PairCache, SourceFile, build_cache
+from sga.data.cache import (
+    PairCache,
+    SourceFile,
+    build_cache,
+    is_compact,
+    read_compact_index,
+    reedge_cache,
+)
 from sga.data.errors import DataError
-from sga.data.io import PICKLE_NAME, read_meta_data
+from sga.data.io import PICKLE_NAME, SPLITS, read_meta_data
 from sga.data.scene_graph import KNN_K, KNN_MAX_DIST
 from sga.data.synth import generate
 
-SPLITS = ("training", "validation", "test")
 _KIND = {
     "self": ("f2s", "self"),
     "cross": ("f2s", "cross"),
@@ -152,6 +158,8 @@ class ScanNetSGDataModule(L.LightningDataModule):
         cache_dir: where converted shards (and synthetic data) go; default
             `$SGA_CACHE_DIR` or `./.cache/sga`.
         synth_preset: size of the synthetic dataset when `root` is None.
+        synth_layout: its layout, "released" or "compact" (native shards, no
+            pickles); None: the preset's own (compact for "paper").
         synth_seed: seed of the synthetic dataset.
         val_fraction: share of training scenes used for validation when the
             dataset has no validation split.
@@ -174,6 +182,7 @@ class ScanNetSGDataModule(L.LightningDataModule):
         text_dim: int = 384,
         cache_dir: str | None = None,
         synth_preset: str = "default",
+        synth_layout: Literal["released", "compact"] | None = None,
         synth_seed: int = 0,
         val_fraction: float = 0.1,
         max_train_pairs: int | None = None,
@@ -194,6 +203,7 @@ class ScanNetSGDataModule(L.LightningDataModule):
         self.vl_dim, self.text_dim = vl_dim, text_dim
         self.cache_dir = Path(cache_dir) if cache_dir else default_cache_dir()
         self.synth_preset, self.synth_seed = synth_preset, synth_seed
+        self.synth_layout = synth_layout
         self.val_fraction = val_fraction
         self.max_train_pairs, self.max_eval_pairs = max_train_pairs, max_eval_pairs
         self.seed = seed
@@ -234,6 +244,7 @@ class ScanNetSGDataModule(L.LightningDataModule):
                 preset=self.synth_preset,
                 workers=max(1, min(os.cpu_count() or 1, 8)),
                 overwrite=True,
+                layout=self.synth_layout,
             )
         self._convert()
 
@@ -241,15 +252,39 @@ class ScanNetSGDataModule(L.LightningDataModule):
         root = self.data_root
         if not root.exists():
             raise DataError("dataset root does not exist", path=root)
-        self._sources = discover(root, self.val_fraction)
-        scale = float(read_meta_data(root)["scale"])
         tag = hashlib.sha1(str(root.resolve()).encode()).hexdigest()[:8]
         shard_root = self.cache_dir / "shards" / f"{root.name}-{tag}"
+        if is_compact(root):
+            return self._compact_shards(root, shard_root)
+        self._sources = discover(root, self.val_fraction)
+        scale = float(read_meta_data(root)["scale"])
         return {
             split: build_cache(srcs, shard_root / split, scale, self.k, self.max_dist)
             for split, srcs in self._sources.items()
             if srcs
         }
+
+    def _compact_shards(self, root: Path, shard_root: Path) -> dict[str, list[Path]]:
+        """The shards of a dataset stored as shards; copies with this module's
+        kNN edges (in the cache folder) where the stored ones differ."""
+        params, by_split = read_compact_index(root)
+        self._sources = {
+            split: [SourceFile(d, task, group) for d, task, group in rows]
+            for split, rows in by_split.items()
+        }
+        same = params["k"] == self.k and params["max_dist"] == self.max_dist
+        out = {}
+        for split, srcs in self._sources.items():
+            if not srcs:
+                continue
+            dirs = [s.path for s in srcs]
+            if not same:
+                tag = f"k{self.k}-d{self.max_dist}"
+                dirs = reedge_cache(
+                    dirs, shard_root / f"{split}-{tag}", self.k, self.max_dist
+                )
+            out[split] = dirs
+        return out
 
     def trains_on(self, source: SourceFile) -> bool:
         """Whether a training file is trained on: its task is this DataModule's,

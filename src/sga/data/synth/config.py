@@ -5,7 +5,7 @@ from __future__ import annotations
 import dataclasses
 from dataclasses import dataclass
 
-SPLITS = ("training", "validation", "test")
+LAYOUTS = ("released", "compact")  # see sga.data.synth.generate
 
 
 def _checked(name: str, value: object, default: object) -> object:
@@ -210,18 +210,27 @@ PRESETS: dict[str, dict] = {
         subscans_per_pair=3,
     ),
     "default": {},
-    # ~557k F2S training pairs: 560 scenes x ~2.3 scans x 2 x 216 frames
+    # the paper's ScanNet-SG-509: scenes 0-599 (here 560 training + 40
+    # validation) with 2.13 scans each, 106 test scenes, about 557k F2S training
+    # pairs. Like the paper, which pairs every third frame of a sequence, every
+    # frame that qualifies becomes a pair (frames_per_scan is only a cap); the
+    # trajectory length sets the count (bench/bench_synth_paper.py measures it)
     "paper": dict(
         n_train=560,
         n_val=40,
         n_test=106,
         n_open_vocab=20,
         p_three_scans=0.13,
-        traj_len=300,
-        frames_per_scan=216,
+        traj_len=390,
+        frames_per_scan=400,
         subscans_per_pair=11,
     ),
 }
+
+
+# the layout a preset is written in unless told: the paper-size set in the
+# released layout would take about 10 GB (the pickles repeat the scan graph)
+PRESET_LAYOUT: dict[str, str] = {"paper": "compact"}
 
 
 def make_config(preset: str = "default", **overrides: object) -> SynthConfig:

@@ -1,15 +1,21 @@
-"""Synthetic ScanNet-SG in the released layout (F2S self/cross/open-vocab, S2S).
+"""Synthetic ScanNet-SG (F2S self/cross/open-vocab, S2S), released or compact layout.
 
 N: nodes of a graph, D: VL feature dim (256), Dt: text dim (384), L: label strings.
 
 Usage::
 
     python -m sga.data.synth --out DIR --seed 0 [--preset default|paper|tiny]
-        [--workers N] [--scenes TRAIN VAL TEST] [--set key=value ...]
+        [--layout released|compact] [--workers N] [--scenes TRAIN VAL TEST]
+        [--set key=value ...]
 
 Phase 1 (parent) furnishes every room and lists every label text; SBERT embeds them
 once; phase 2 renders each scene in a worker process (trajectories, visibility,
-fused scan graphs, frames, subscans) and writes its files. Output bytes depend only
+fused scan graphs, frames, subscans) and writes its files. The released layout
+is the dataset's own (pair pickles that repeat the scan graph in every pair,
+`scans/*/topology_map.json`); the compact layout writes the native shards
+(:mod:`sga.data.cache`) directly: each graph once per file, features float16,
+text as an index into a per-shard table, no pickles and no topology maps. Its
+shards equal those that converting the released layout gives. Output bytes depend only
 on (seed, preset, overrides), not on the number of workers; the dataset appears
 under `out` only when complete (built in a temporary folder, then renamed).
 """
@@ -29,15 +35,23 @@ from pathlib import Path
 
 import numpy as np
 
+from sga.data.cache import write_compact_index, write_shard
 from sga.data.io import (
+    SPLITS,
     atomic_write,
     pickle_name,
     released_side,
     remove_stale_temporaries,
     write_topology_map,
 )
-from sga.data.scene_graph import SceneGraph
-from sga.data.synth.config import PRESETS, SPLITS, SynthConfig, make_config
+from sga.data.scene_graph import KNN_K, KNN_MAX_DIST, SceneGraph
+from sga.data.synth.config import (
+    LAYOUTS,
+    PRESET_LAYOUT,
+    PRESETS,
+    SynthConfig,
+    make_config,
+)
 from sga.data.synth.render import VL_DIM, Features, Node, SceneRenderer, box_quat
 from sga.data.synth.room import Room, load_vocabulary, make_room, scene_rng
 from sga.data.text import embed_texts, write_table
@@ -146,11 +160,17 @@ class _Writer:
     """Turns nodes into released-layout arrays and writes one scene's files."""
 
     def __init__(
-        self, root: Path, cfg: SynthConfig, feats: Features, rng: np.random.Generator
+        self,
+        root: Path,
+        cfg: SynthConfig,
+        feats: Features,
+        rng: np.random.Generator,
+        layout: str = "released",
     ) -> None:
         self.root, self.cfg, self.feats, self.rng = root, cfg, feats, rng
-        b = cfg.bound * 1.1
-        self.lo, self.scale = -b, 2 * b
+        self.layout = layout
+        self.lo, self.scale = _frame_range(cfg)
+        self.written: list[tuple[str, str, str, str]] = []  # compact: the shards
 
     def arrays(self, nodes: list[Node], T: np.ndarray) -> dict[str, np.ndarray]:
         """Positions/boxes moved by the rigid `T` (room -> output frame)."""
@@ -202,10 +222,36 @@ class _Writer:
     def topology_map(
         self, a: dict[str, np.ndarray], ids: list[str], path: Path
     ) -> None:
-        """Write a scan graph as `topology_map.json`."""
+        """Write a scan graph as `topology_map.json` (released layout only)."""
+        if self.layout != "released":
+            return
         g = self.scene_graph(a, ids)
         g.knn_edges()
         write_topology_map(g, path)
+
+    def pairs(
+        self, samples: list[dict], split: str, kind: str, index: int, ov: bool
+    ) -> None:
+        """Write one scene's pairs of one kind (self, cross, subscan) of a split:
+        pickles in the released layout, a shard in the compact one."""
+        if self.layout == "released":
+            folder = "pkl_open_vocab/test" if ov else f"pkl/{split}"
+            self.pickles(samples, folder, kind, index)
+            return
+        task = "s2s" if kind == "subscan" else "f2s"
+        group = "open_vocab" if ov else kind
+        name = pickle_name(f"open_vocab_{kind}" if ov else kind, index, 0)[:-4]
+        write_shard(
+            samples,
+            self.root / "shards" / split / name,
+            self.scale,
+            KNN_K,
+            KNN_MAX_DIST,
+            task,
+            group,
+            f"synthetic scene {index} ({group})",
+        )
+        self.written.append((split, name, task, group))
 
     def pickles(
         self, samples: list[dict], folder: str, kind: str, index: int
@@ -220,17 +266,29 @@ class _Writer:
         return names
 
 
+def _frame_range(cfg: SynthConfig) -> tuple[float, float]:
+    """Lower bound and span (m) of the released normalised positions."""
+    b = cfg.bound * 1.1
+    return -b, 2 * b
+
+
 def render_scene(
-    room: Room, feats: Features, cfg: SynthConfig, seed: int, root: Path
+    room: Room,
+    feats: Features,
+    cfg: SynthConfig,
+    seed: int,
+    root: Path,
+    layout: str = "released",
 ) -> dict:
-    """Phase 2 for one scene: write its scan graphs and pair pickles under root.
+    """Phase 2 for one scene: write its scan graphs and pairs under root.
 
     Returns:
-        counts of written samples per group and the files written.
+        counts of written samples per group and, in the compact layout, the
+        shards written as (split, name, task, group).
     """
     rnd = SceneRenderer(room, feats, cfg, seed)
     rng = scene_rng(seed, room.index, 4)
-    wr = _Writer(root, cfg, feats, rng)
+    wr = _Writer(root, cfg, feats, rng, layout)
     summary: dict = {"scene": room.index, "split": room.split, "counts": {}}
 
     for ov in [False, True] if room.open_vocab else [False]:
@@ -262,8 +320,9 @@ def render_scene(
                 "scene_graph_id": scan_id(room.index, s1),
             }
         )
-    wr.pickles(samples, f"pkl/{room.split}", "subscan", room.index)
+    wr.pairs(samples, room.split, "subscan", room.index, False)
     summary["counts"]["subscan"] = len(samples)
+    summary["shards"] = wr.written
     return summary
 
 
@@ -382,9 +441,8 @@ def _f2s_group(
     cross_s = [
         p for s in range(S) for s2 in range(S) if s2 != s for p in pairs(s, s2, n_cross)
     ]
-    folder = "pkl_open_vocab/test" if ov else f"pkl/{room.split}"
-    wr.pickles(self_s, folder, "self", room.index)
-    wr.pickles(cross_s, folder, "cross", room.index)
+    wr.pairs(self_s, room.split, "self", room.index, ov)
+    wr.pairs(cross_s, room.split, "cross", room.index, ov)
     return len(self_s), len(cross_s)
 
 
@@ -431,14 +489,18 @@ def _subscans(
 _STATE: dict = {}
 
 
-def _init_worker(feats: Features, cfg: SynthConfig, seed: int, root: str) -> None:
-    _STATE.update(feats=feats, cfg=cfg, seed=seed, root=Path(root))
+def _init_worker(
+    feats: Features, cfg: SynthConfig, seed: int, root: str, layout: str
+) -> None:
+    _STATE.update(feats=feats, cfg=cfg, seed=seed, root=Path(root), layout=layout)
 
 
 def _work(room: Room) -> dict:
     st = _STATE
     with _one_blas_thread():
-        return render_scene(room, st["feats"], st["cfg"], st["seed"], st["root"])
+        return render_scene(
+            room, st["feats"], st["cfg"], st["seed"], st["root"], st["layout"]
+        )
 
 
 def _one_blas_thread() -> contextlib.AbstractContextManager:
@@ -450,14 +512,17 @@ def _one_blas_thread() -> contextlib.AbstractContextManager:
     return threadpool_limits(1)
 
 
-def _description(cfg: SynthConfig, seed: int, preset: str) -> dict:
-    return {
+def _description(cfg: SynthConfig, seed: int, preset: str, layout: str) -> dict:
+    desc = {
         "generator": "sga.data.synth",
         "version": GENERATOR_VERSION,
         "seed": seed,
         "preset": preset,
         "config": cfg.to_dict(),
     }
+    if layout != "released":  # released sets made before layouts keep their marker
+        desc["layout"] = layout
+    return desc
 
 
 def _same_dataset(marker: Path, desc: dict) -> bool:
@@ -475,9 +540,10 @@ def generate(
     workers: int = 1,
     progress: bool = True,
     overwrite: bool = False,
+    layout: str | None = None,
     **overrides: object,
 ) -> Path:
-    """Generate a synthetic ScanNet-SG dataset in the released layout.
+    """Generate a synthetic ScanNet-SG dataset.
 
     Args:
         out: dataset root to create. If it already holds the same dataset (same
@@ -488,6 +554,9 @@ def generate(
         workers: processes rendering scenes in parallel (bytes do not depend on it).
         progress: show a tqdm bar on stderr.
         overwrite: replace an existing different dataset at `out`.
+        layout: "released" (the dataset's pickles and topology maps) or
+            "compact" (native shards only; see the module docstring); None: the
+            preset's (:data:`~sga.data.synth.config.PRESET_LAYOUT`).
         **overrides: any :class:`~sga.data.synth.config.SynthConfig` field.
 
     Returns:
@@ -497,8 +566,11 @@ def generate(
         FileExistsError: `out` exists, is not empty and holds another dataset.
     """
     cfg = make_config(preset, **overrides)
+    layout = PRESET_LAYOUT.get(preset, "released") if layout is None else layout
+    if layout not in LAYOUTS:
+        raise ValueError(f"unknown layout {layout!r}; choose from {LAYOUTS}")
     out = Path(out)
-    desc = _description(cfg, seed, preset)
+    desc = _description(cfg, seed, preset, layout)
     marker = out / "meta_data" / "generator.json"
     remove_stale_temporaries(out)
     if out.exists():
@@ -518,8 +590,13 @@ def generate(
         rooms = make_rooms(cfg, seed)
         strings = sorted(set().union(*(r.strings() for r in rooms)))
         feats = label_features(strings, seed, cfg)
-        _run(rooms, feats, cfg, seed, tmp, workers, progress)
-        b = cfg.bound * 1.1
+        results = _run(rooms, feats, cfg, seed, tmp, workers, progress, layout)
+        lo, span = _frame_range(cfg)
+        if layout == "compact":
+            params = {"scale": span, "k": KNN_K, "max_dist": KNN_MAX_DIST}
+            shards = [tuple(x) for r in results for x in r["shards"]]
+            write_compact_index(tmp, params, shards)
+        b = -lo
         meta = {
             "x": [-b, b],
             "y": [-b, b],
@@ -549,6 +626,7 @@ def _run(
     root: Path,
     workers: int,
     progress: bool,
+    layout: str,
 ) -> list[dict]:
     from tqdm import tqdm
 
@@ -564,14 +642,14 @@ def _run(
         if workers <= 1:
             with _one_blas_thread():
                 for room in rooms:
-                    results.append(render_scene(room, feats, cfg, seed, root))
+                    results.append(render_scene(room, feats, cfg, seed, root, layout))
                     bar.update()
         else:
             ctx = mp.get_context("spawn")
             with ctx.Pool(
                 workers,
                 initializer=_init_worker,
-                initargs=(feats, cfg, seed, str(root)),
+                initargs=(feats, cfg, seed, str(root), layout),
             ) as pool:
                 for r in pool.imap_unordered(_work, rooms):
                     results.append(r)
@@ -602,6 +680,11 @@ def main(argv: list[str] | None = None) -> None:
     )
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--preset", default="default", choices=sorted(PRESETS))
+    p.add_argument(
+        "--layout",
+        choices=LAYOUTS,
+        help="released (pickles) or compact (native shards); default: the preset's",
+    )
     p.add_argument("--workers", type=int, default=1)
     p.add_argument(
         "--scenes",
@@ -639,6 +722,7 @@ def main(argv: list[str] | None = None) -> None:
             workers=a.workers,
             progress=not a.no_progress,
             overwrite=a.overwrite,
+            layout=a.layout,
             **overrides,
         )
     except FileExistsError as e:
