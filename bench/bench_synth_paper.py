@@ -107,9 +107,16 @@ def _loading(root: Path) -> list[dict]:
     torch.set_num_threads(1)
     _, by_split = read_compact_index(root)
     dirs = [d for d, task, g in by_split["training"] if g in ("self", "cross")]
+    before = _tree_rss(os.getpid())
     cache = PairCache(dirs)
+    opened = _tree_rss(os.getpid()) - before
     rng = np.random.default_rng(0)
-    rows = []
+    rows = [
+        {
+            "what": f"memory of the opened F2S training cache ({len(dirs)} shards)",
+            "value": f"{opened / 2**20:,.0f} MiB resident (VL features stay mapped)",
+        }
+    ]
     for b in (1, 64):
         batches = [
             rng.integers(0, len(cache), size=b) for _ in range(max(2000 // b, 20))

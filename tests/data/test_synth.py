@@ -311,6 +311,22 @@ def test_compact_layout_equals_the_converted_released_layout(tiny: Path, tmp_pat
                 assert ia[field] == ib[field], (key, field)
 
 
+def test_statistics_of_a_compact_set_equal_the_released_ones(tiny: Path, tmp_path):
+    compact = generate(
+        tmp_path / "compact", seed=3, preset="tiny", layout="compact", progress=False
+    )
+    mine, theirs = dataset_stats(compact), dataset_stats(tiny)
+    assert mine["groups"].keys() == theirs["groups"].keys()
+    assert {g for _, g in mine["groups"]} >= {"self", "cross", "subscan"}
+    for key, a in mine["groups"].items():
+        b = theirs["groups"][key]
+        for field in ("pairs", "n0", "n1", "m2o", "matched_frac0", "overlap_hist"):
+            assert a.get(field) == pytest.approx(b.get(field)), (key, field)
+        # VL features are stored as float16
+        assert a["match_cos"] == pytest.approx(b["match_cos"], abs=1e-3), key
+    assert mine["maps"] == {}  # the compact layout has no topology maps
+
+
 def test_compact_shards_store_each_scan_graph_and_label_once(tmp_path):
     from sga.data.cache import Shard, read_compact_index
 

@@ -97,6 +97,9 @@ class SourceFile:
 
 def _ranges(starts: np.ndarray, counts: np.ndarray) -> np.ndarray:
     """Concatenate `arange(s, s + c)` for every (s, c), vectorised."""
+    if counts.size == 1:  # a run of one pair: most runs of a shuffled batch
+        s = int(starts[0])
+        return np.arange(s, s + int(counts[0]))
     total = int(counts.sum())
     if total == 0:
         return np.zeros(0, dtype=np.int64)
@@ -559,7 +562,8 @@ def _assemble(
         ptr[1:] = torch.cumsum(counts, 0)
         for name, d in (("pos", 3), ("vl", vl_dim), ("text", text_dim), ("size", 3)):
             x = _cat(parts, name + side, (0, d))
-            out[name + side] = torch.from_numpy(np.ascontiguousarray(x, np.float32))
+            # torch widens float16 about 10x faster than numpy's astype here
+            out[name + side] = torch.from_numpy(np.ascontiguousarray(x)).float()
             slice_dict[name + side] = ptr
             inc_dict[name + side] = torch.zeros(b, dtype=torch.long)
         ecounts = torch.from_numpy(_cat(parts, "ecount" + side, (0,), np.int64))

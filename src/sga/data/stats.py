@@ -7,6 +7,8 @@ Markdown tables: per split and group the pair counts, node counts of graph 0 and
 graph 1, the many-to-one ratio, the S2S overlap-ratio histogram, the matched-pair VL
 cosine; per split the distinct labels and VL cosine statistics of the scan graphs
 (topology maps), next to the paper's numbers and the real ScanNet-SG graph's.
+A set in the compact layout (``shards/index.json``) is read from its shards; it
+has no topology maps, so its scan-graph table is empty.
 """
 
 from __future__ import annotations
@@ -18,6 +20,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from sga.data.cache import Shard, is_compact, read_compact_index
 from sga.data.io import PICKLE_NAME, load_scannet_sg_pickle, read_topology_map
 from sga.data.scene_graph import knn_edges
 from sga.metrics.matching import DEFAULT_EMPTY, matching_metrics_per_sample
@@ -202,6 +205,44 @@ def _load(path: Path) -> list[dict]:
     return load_scannet_sg_pickle(path)
 
 
+def shard_samples(shard: Shard) -> list[dict]:
+    """The fields :func:`pair_stats` reads, for every pair of a shard (views of
+    its arrays: VL features as stored, float16)."""
+    ptr, vl = shard.graph_ptr, shard.nodes["vl"]
+    out = []
+    for i in range(len(shard)):
+        g0, g1 = int(shard.g0[i]), int(shard.g1[i])
+        a, b = int(shard.match_ptr[i]), int(shard.match_ptr[i + 1])
+        s = {
+            "keypoints0": range(ptr[g0 + 1] - ptr[g0]),  # only its length is read
+            "keypoints1": range(ptr[g1 + 1] - ptr[g1]),
+            "descriptors0": vl[ptr[g0] : ptr[g0 + 1]],
+            "descriptors1": vl[ptr[g1] : ptr[g1 + 1]],
+            "matches0": shard.matches[a:b],
+        }
+        if shard.info["task"] == "s2s":
+            s["overlap_ratio"] = float(shard.overlap[i])
+        out.append(s)
+    return out
+
+
+def _compact_groups(root: Path, max_files: int | None) -> dict:
+    """:func:`pair_stats` per (split, group) of a compact set's shards."""
+    _, by_split = read_compact_index(root)
+    dirs: dict[tuple[str, str], list[Path]] = {}
+    for split, rows in by_split.items():
+        for d, _, _ in rows:
+            m = PICKLE_NAME.search(d.name + ".pkl")  # groups as find_pickles names them
+            if m is not None:
+                dirs.setdefault((split, m["kind"]), []).append(d)
+    groups = {}
+    for key, ds in sorted(dirs.items()):
+        ds = ds[:max_files] if max_files is not None else ds
+        samples = [s for d in ds for s in shard_samples(Shard(d))]
+        groups[key] = pair_stats(samples) | {"files": len(ds)}
+    return groups
+
+
 def map_stats(root: str | Path, max_maps: int | None = None) -> dict[str, dict]:
     """Per scan folder (`<split>/scans`, `test_open_vocab/scans`): labels, nodes, VL."""
     root = Path(root)
@@ -320,6 +361,13 @@ def dataset_stats(
 ) -> dict:
     """All statistics of a dataset root (see the module docstring)."""
     root = Path(root)
+    if is_compact(root):
+        return {
+            "root": str(root),
+            "groups": _compact_groups(root, max_files),
+            "maps": {},
+            "real": real_graph_stats(),
+        }
     groups = {}
     for key, files in sorted(find_pickles(root).items()):
         if max_files is not None:
@@ -448,7 +496,7 @@ def main(argv: list[str] | None = None) -> None:
         "--max-files",
         type=int,
         default=None,
-        help="read at most this many pkl files per group",
+        help="read at most this many pkl files (or shards) per group",
     )
     p.add_argument(
         "--max-maps",

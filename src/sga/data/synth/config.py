@@ -211,19 +211,21 @@ PRESETS: dict[str, dict] = {
     ),
     "default": {},
     # the paper's ScanNet-SG-509: scenes 0-599 (here 560 training + 40
-    # validation) with 2.13 scans each, 106 test scenes, about 557k F2S training
-    # pairs. Like the paper, which pairs every third frame of a sequence, every
-    # frame that qualifies becomes a pair (frames_per_scan is only a cap); the
-    # trajectory length sets the count (bench/bench_synth_paper.py measures it)
+    # validation) with 2.13 scans each, 106 test scenes; about 557k F2S and
+    # 13.4k S2S training pairs, 26.9k open-vocabulary test pairs. Like the
+    # paper, which pairs every third frame of a sequence, every frame that
+    # qualifies becomes a pair (frames_per_scan is only a cap): the trajectory
+    # length sets the F2S count (traj_len 378 gave 546k, 390 gave 573k;
+    # bench/bench_synth_paper.py measures it)
     "paper": dict(
         n_train=560,
         n_val=40,
         n_test=106,
-        n_open_vocab=20,
+        n_open_vocab=23,
         p_three_scans=0.13,
-        traj_len=390,
+        traj_len=383,
         frames_per_scan=400,
-        subscans_per_pair=11,
+        subscans_per_pair=19,
     ),
 }
 
