@@ -6,7 +6,8 @@ F2S pairs/s/core).
 Run: `python bench/bench_synth_paper.py` (about half an hour on two cores; the
 set is written to the DataModule's synthetic root, `.cache/sga/synth-paper-seed0`,
 where `--data.synth_preset paper` then finds it). `--scenes TRAIN VAL TEST`
-measures a smaller sample instead (not written to the cache). Peak memory is the
+measures a smaller sample instead (not written to the cache); `--loading-only`
+measures loading from the set a full run left. Peak memory is the
 largest sum of the resident sets of this process and its workers, sampled every
 0.2 s from /proc (Linux).
 """
@@ -27,7 +28,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from common import median_time, save  # noqa: E402
-from sga.data.cache import PairCache, read_compact_index  # noqa: E402
+from sga.data.cache import PairCache, is_compact, read_compact_index  # noqa: E402
 from sga.data.datamodule import ScanNetSGDataModule  # noqa: E402
 from sga.data.synth import generate  # noqa: E402
 
@@ -60,6 +61,16 @@ def _tree_rss(root: int) -> int:
         except OSError:
             continue
     return total
+
+
+def _own_rss() -> tuple[int, int]:
+    """(private, file-backed) resident bytes of this process (RssAnon, RssFile)."""
+    got = {}
+    for line in Path("/proc/self/status").read_text().splitlines():
+        key, _, rest = line.partition(":")
+        if key in ("RssAnon", "RssFile"):
+            got[key] = int(rest.split()[0]) * 1024
+    return got.get("RssAnon", 0), got.get("RssFile", 0)
 
 
 class PeakRSS:
@@ -107,14 +118,16 @@ def _loading(root: Path) -> list[dict]:
     torch.set_num_threads(1)
     _, by_split = read_compact_index(root)
     dirs = [d for d, task, g in by_split["training"] if g in ("self", "cross")]
-    before = _tree_rss(os.getpid())
+    anon0, file0 = _own_rss()
     cache = PairCache(dirs)
-    opened = _tree_rss(os.getpid()) - before
+    anon1, file1 = _own_rss()
     rng = np.random.default_rng(0)
     rows = [
         {
             "what": f"memory of the opened F2S training cache ({len(dirs)} shards)",
-            "value": f"{opened / 2**20:,.0f} MiB resident (VL features stay mapped)",
+            "value": f"{(anon1 - anon0) / 2**20:,.0f} MiB private; the mapped VL "
+            f"files add {(file1 - file0) / 2**20:,.0f} MiB of page cache (shared, "
+            "reclaimable; the finiteness check reads them once)",
         }
     ]
     for b in (1, 64):
@@ -142,7 +155,19 @@ def main() -> None:
     p.add_argument("--workers", type=int, default=2)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--scenes", type=int, nargs=3, metavar=("TRAIN", "VAL", "TEST"))
+    p.add_argument(
+        "--loading-only",
+        action="store_true",
+        help="only measure loading from the set an earlier run generated",
+    )
     a = p.parse_args()
+    if a.loading_only:
+        root = ScanNetSGDataModule(synth_preset="paper", synth_seed=a.seed).data_root
+        if not is_compact(root):
+            sys.exit(f"{root} holds no compact set: run without --loading-only first")
+        cmd = "python bench/bench_synth_paper.py --loading-only"
+        save("synth_paper_loading", _loading(root), cmd)
+        return
     over = {}
     if a.scenes:
         over = dict(n_train=a.scenes[0], n_val=a.scenes[1], n_test=a.scenes[2])
