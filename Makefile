@@ -24,8 +24,8 @@ $(STAMP): pyproject.toml
 	$(BIN)/pip install -q "torch==2.13.0"
 	$(BIN)/pip install -q -e ".[dev]"
 	@# optional backends where a wheel exists for this platform; their tests skip
-	@# otherwise: Spark-DSG files, KISS-Matcher registration
-	@for extra in spark-dsg kiss faiss; do $(BIN)/pip install -q -e ".[$$extra]" || \
+	@# otherwise: Spark-DSG files, KISS-Matcher registration, small_gicp ICP, FAISS
+	@for extra in spark-dsg kiss gicp faiss; do $(BIN)/pip install -q -e ".[$$extra]" || \
 	  echo "the optional extra $$extra does not install here: its tests will skip"; done
 	@# the label-embedding table: the synthetic generator then needs no SBERT
 	$(BIN)/python -m sga.data.synth --text-table > /dev/null

@@ -233,3 +233,50 @@ def test_kiss_without_the_package_is_a_clear_import_error(monkeypatch) -> None:
     pts = np.random.default_rng(0).random((200, 3))
     with pytest.raises(ImportError, match="pip install kiss-matcher"):
         register(pts, pts, "kiss")
+
+
+def _rotation_about(axis: np.ndarray, deg: float) -> np.ndarray:
+    return Rotation.from_rotvec(
+        np.deg2rad(deg) * axis / np.linalg.norm(axis)
+    ).as_matrix()
+
+
+def test_small_gicp_refinement_converges_from_a_perturbed_start() -> None:
+    """From starts 3-4 deg / 10 cm off, GICP lands on the half scan's true pose;
+    the exact half-scan motion is the ground truth (the scan itself)."""
+    pytest.importorskip("small_gicp", reason="the optional small-gicp package")
+    from sga.geometry.registration import refine_icp
+
+    a = _scan("scene0000_00")
+    half = a.xyz[a.xyz[:, 0] < np.median(a.xyz[:, 0])]
+    rng = np.random.default_rng(0)
+    for seed in (0, 1):
+        M = _rigid(seed)
+        T_gt = np.linalg.inv(M)
+        off = np.eye(4)
+        off[:3, :3] = _rotation_about(rng.normal(size=3), rng.uniform(3, 4))
+        off[:3, 3] = rng.normal(size=3) * 0.06
+        r = refine_icp(_move(half, M), a.xyz, off @ T_gt, backend="small_gicp")
+        assert rre_deg(r.transformation, T_gt) < 0.5, seed
+        assert rte_m(r.transformation, T_gt) < 0.03, seed
+        assert r.fitness > 0.9 and r.method == "icp"
+
+
+def test_icp_backend_is_checked_and_a_missing_package_is_a_clear_error(
+    monkeypatch,
+) -> None:
+    import builtins
+
+    pts = np.random.default_rng(0).random((200, 3))
+    with pytest.raises(ValueError, match="icp_backend"):
+        register(pts, pts, "points", icp_backend="gicp")
+    real = builtins.__import__
+
+    def no_gicp(name, *args, **kwargs):  # noqa: ANN002, ANN003
+        if name == "small_gicp":
+            raise ImportError("No module named 'small_gicp'")
+        return real(name, *args, **kwargs)
+
+    monkeypatch.setattr(builtins, "__import__", no_gicp)
+    with pytest.raises(ImportError, match="pip install small-gicp"):
+        register(pts, pts, "points", icp_backend="small_gicp", voxel=0.1)

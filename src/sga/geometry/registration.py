@@ -25,6 +25,11 @@ VOXEL = 0.05  # metres: registration voxel
 RANSAC_MAX_ITERATION = 100_000
 METHODS = ("points", "fpfh", "kiss")  # global: no correspondences
 KISS_VOXEL_FACTOR = 2.0  # KISS-Matcher's voxel, relative to the registration voxel
+# the final refinement: open3d point-to-point ICP, or small_gicp's GICP (the
+# optional package small-gicp; correspondences up to GICP_DISTANCE_FACTOR x the
+# ICP threshold): python bench/bench_registration.py --icp compares them
+ICP_BACKENDS = ("open3d", "small_gicp")
+GICP_DISTANCE_FACTOR = 2.0
 INSTANCE_METHODS = ("points", "fpfh", "one2one_fpfh", "cropped_fpfh")
 METHOD_LABELS = {
     "points": "Global Points",
@@ -184,6 +189,7 @@ def register(
     icp_iterations: int = 50,
     init: np.ndarray | None = None,
     max_keypoints: int | None = 5000,
+    icp_backend: str = "open3d",
 ) -> Registration:
     """Global registration of two point clouds, refined by ICP.
 
@@ -201,12 +207,15 @@ def register(
             order of its parallel iterations).
         max_iteration: RANSAC iterations.
         confidence: RANSAC early-stop confidence.
-        icp: refine with point-to-point ICP.
+        icp: refine with ICP.
         icp_threshold: ICP correspondence distance (default `voxel`).
         icp_iterations: ICP iterations.
         init: initial source-to-target transform `[4, 4]` applied before `"points"`.
         max_keypoints: source points (seeded random subset) that seek a
             correspondence; None = all (exact 33-d nearest neighbours are slow).
+        icp_backend: `"open3d"` (point-to-point ICP) or `"small_gicp"` (GICP of
+            the optional package small-gicp, one thread), see
+            :data:`ICP_BACKENDS`.
 
     Returns:
         A :class:`Registration` (fitness/RMSE of the final ICP, or of the RANSAC
@@ -214,6 +223,7 @@ def register(
     """
     if method not in METHODS:
         raise ValueError(f"method {method!r}, expected one of {METHODS}")
+    _check_backend(icp_backend)
     t0 = time.perf_counter()
     o3d = _o3d()
     o3d.utility.random.seed(int(seed))
@@ -238,8 +248,44 @@ def register(
         if len(corr) < 3:
             T = T0
     return _finish(
-        src, tgt, T, method, len(corr), t0, icp, icp_threshold or voxel, icp_iterations
+        src,
+        tgt,
+        T,
+        method,
+        len(corr),
+        t0,
+        icp,
+        icp_threshold or voxel,
+        icp_iterations,
+        backend=icp_backend,
     )
+
+
+def _check_backend(backend: str) -> None:
+    if backend not in ICP_BACKENDS:
+        raise ValueError(f"icp_backend {backend!r}, expected one of {ICP_BACKENDS}")
+
+
+def _gicp(src, tgt, init: np.ndarray, threshold: float, iterations: int) -> np.ndarray:
+    """small_gicp's GICP on the downsampled clouds; the source-to-target `[4, 4]`."""
+    try:
+        import small_gicp
+    except ImportError as e:
+        raise ImportError(
+            "icp_backend='small_gicp' needs the optional package small-gicp "
+            f"(pip install small-gicp): {e}"
+        ) from e
+    res = small_gicp.align(
+        np.asarray(tgt.points, dtype=np.float64),
+        np.asarray(src.points, dtype=np.float64),
+        np.asarray(init, dtype=np.float64),
+        registration_type="GICP",
+        downsampling_resolution=threshold,
+        max_correspondence_distance=GICP_DISTANCE_FACTOR * threshold,
+        num_threads=1,
+        max_iterations=iterations,
+    )
+    return np.asarray(res.T_target_source, dtype=np.float64)
 
 
 def _kiss(source_xyz: np.ndarray, target_xyz: np.ndarray, voxel: float):
@@ -275,11 +321,17 @@ def _finish(
     thr: float,
     iterations: int,
     info: dict | None = None,
+    backend: str = "open3d",
 ) -> Registration:
-    """Optional ICP, then package a Registration."""
+    """Optional ICP (`backend` of :data:`ICP_BACKENDS`), then package a
+    Registration; fitness and RMSE are open3d's at `thr` for either backend."""
     reg = _o3d().pipelines.registration
-    if icp:
+    if icp and backend == "open3d":
         res = _icp(src, tgt, T, thr, iterations)
+    elif icp:
+        res = reg.evaluate_registration(
+            src, tgt, thr, _gicp(src, tgt, T, thr, iterations)
+        )
     else:
         res = reg.evaluate_registration(src, tgt, thr, T)
     return Registration(
@@ -299,13 +351,17 @@ def refine_icp(
     init: np.ndarray,
     voxel: float = VOXEL,
     iterations: int = 50,
+    backend: str = "open3d",
 ) -> Registration:
-    """Point-to-point ICP from `init` on the `voxel`-downsampled clouds (threshold
-    `voxel`), as the last step of every method here."""
+    """ICP from `init` on the `voxel`-downsampled clouds (threshold `voxel`), as
+    the last step of every method here; `backend` of :data:`ICP_BACKENDS`."""
+    _check_backend(backend)
     t0 = time.perf_counter()
     src = _prepare(source_xyz, voxel, "source_xyz")
     tgt = _prepare(target_xyz, voxel, "target_xyz")
-    return _finish(src, tgt, init, "icp", 0, t0, True, voxel, iterations)
+    return _finish(
+        src, tgt, init, "icp", 0, t0, True, voxel, iterations, backend=backend
+    )
 
 
 def _check_T(T: np.ndarray, name: str) -> np.ndarray:
