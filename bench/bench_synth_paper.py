@@ -5,7 +5,8 @@ F2S pairs/s/core).
 
 Run: `python bench/bench_synth_paper.py` (about half an hour on two cores; the
 set is written to the DataModule's synthetic root, `.cache/sga/synth-paper-seed0`,
-where `--data.synth_preset paper` then finds it). `--scenes TRAIN VAL TEST`
+where `--data.synth_preset paper` then finds it; a set already there is deleted
+first, to time a generation from nothing). `--scenes TRAIN VAL TEST`
 measures a smaller sample instead (not written to the cache); `--loading-only`
 measures loading from the set a full run left. Peak memory is the
 largest sum of the resident sets of this process and its workers, sampled every

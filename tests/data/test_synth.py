@@ -363,3 +363,19 @@ def test_datamodule_trains_from_a_compact_synthetic_set_and_re_edges(tmp_path):
     np.testing.assert_array_equal(b8.vl1.numpy(), b4.vl1.numpy())
     src = dm.datasets["training"][0].cache.shards[0].path
     assert json.loads((src / "info.json").read_text())["k"] == 4
+
+
+def test_each_synthetic_layout_has_its_own_folder(tmp_path):
+    """Switching layouts never regenerates over the other one."""
+    from sga.data.datamodule import ScanNetSGDataModule
+
+    def name(preset: str, layout: str | None) -> str:
+        dm = ScanNetSGDataModule(
+            cache_dir=str(tmp_path), synth_preset=preset, synth_layout=layout
+        )
+        return dm.data_root.name
+
+    assert name("paper", None) == name("paper", "compact") == "synth-paper-seed0"
+    assert name("paper", "released") == "synth-paper-released-seed0"
+    assert name("default", None) == name("default", "released")
+    assert name("default", "compact") == "synth-default-compact-seed0"

@@ -61,7 +61,22 @@ def _nan(a):  # noqa: ANN001
     return a
 
 
+def _wrapping(a):  # noqa: ANN001
+    """Pointers whose differences all look positive once np.diff wraps around:
+    +q, +2q, +3q on entries 1-3 (4q = 2^64 = 0)."""
+    p = a.astype(np.int64).view(np.uint64).copy()
+    for i in (1, 2, 3):
+        p[i] += np.uint64(i * 2**62)
+    assert (np.diff(p.view(np.int64)) > 0).all()  # what a diff-only check saw
+    return p.view(np.int64)
+
+
 CORRUPTIONS = {
+    "wrapping pointer": (_edit("graph_ptr", _wrapping), "graph_ptr"),
+    "unsigned pointer past int64": (
+        _edit("graph_ptr", lambda a: a.astype(np.uint64) + np.uint64(2**63)),
+        "graph_ptr",
+    ),
     "edge outside its graph": (_edit("edges", lambda a: a + 100), "edges"),
     "negative edge": (_edit("edges", lambda a: a - 100), "edges"),
     "match outside graph 1": (_edit("matches", lambda a: a + 50), "matches"),
@@ -81,6 +96,10 @@ CORRUPTIONS = {
     "truncated array": (_truncate, "vl"),
     "pairs miscounted": (_info(lambda i: i.update(pairs=99)), "info.json"),
     "count of the wrong type": (_info(lambda i: i.update(graphs="2")), "info.json"),
+    "frame ids not strings": (
+        _info(lambda i: i.update(frame_id=[1] * i["pairs"])),
+        "info.json",
+    ),
 }
 
 
@@ -106,13 +125,66 @@ def test_a_crafted_compact_index_is_a_data_error(shard, tmp_path):
         "shards.test[0]": {**good, "shards": {"test": [["s", "f2s", "subscan"]]}},
         "shards": {**good, "shards": {"elsewhere": []}},
     }
+    one = ["s", "f2s", "self"]
+    (tmp_path / "shards" / "training").mkdir(parents=True)
+    (tmp_path / "shards" / "test").mkdir()
+    shutil.copytree(shard, tmp_path / "shards" / "training" / "s")
+    (tmp_path / "shards" / "test" / "t").symlink_to("../training/s")
+    cases |= {
+        "version ": {**good, "version": 2.0},
+        "shards.training[0] ": {**good, "shards": {"training": [["a\x00b", *one[1:]]]}},
+        "shards.training[0]  ": {**good, "shards": {"training": [["nope", *one[1:]]]}},
+        "shards.training[1]": {**good, "shards": {"training": [one, one]}},
+        "shards.test[0] ": {
+            **good,
+            "shards": {"training": [one], "test": [["t", *one[1:]]]},
+        },
+    }
     for field, doc in cases.items():
         index = tmp_path / COMPACT_INDEX
-        index.parent.mkdir(parents=True, exist_ok=True)
         index.write_text(json.dumps({"shards": {}, **doc}))
         with pytest.raises(DataError) as e:
             read_compact_index(tmp_path)
-        assert e.value.field == field and "index.json" in e.value.path, field
+        assert e.value.field == field.strip(), field
+        assert "index.json" in e.value.path, field
+    good["shards"] = {"training": [one]}
+    index.write_text(json.dumps(good))
+    assert len(read_compact_index(tmp_path)[1]["training"]) == 1
+    # what the index says of a shard must be what the shard says of itself
+    for field, doc in {
+        "group": {**good, "shards": {"training": [["s", "f2s", "cross"]]}},
+        "k": {**good, "params": {**params, "k": 8}},
+        "max_dist": {**good, "params": {**params, "max_dist": None}},
+    }.items():
+        index.write_text(json.dumps(doc))
+        with pytest.raises(DataError) as e:
+            read_compact_index(tmp_path)
+        assert e.value.field == field and "info.json" in e.value.path, field
+
+
+def test_re_edging_copies_only_the_shards_regular_arrays(shard, tmp_path):
+    """Re-edging copies a shard (when k or max_dist differ): a link to a device
+    or to a file outside is never followed, a missing info.json is a DataError."""
+    from sga.data.cache import reedge_cache, reedge_shard
+
+    folder = tmp_path / "s"
+    shutil.copytree(shard, folder)
+    (folder / "zzz").symlink_to("/dev/zero")
+    (folder / "stolen.txt").symlink_to("/etc/hostname")
+    (folder / "sub").mkdir()
+    reedge_shard(folder, tmp_path / "out", 6, 3.0)
+    assert len(Shard(tmp_path / "out")) == 5
+    assert not {"zzz", "stolen.txt", "sub"} & {
+        p.name for p in (tmp_path / "out").iterdir()
+    }
+    (folder / "overlap.npy").rename(tmp_path / "elsewhere.npy")
+    (folder / "overlap.npy").symlink_to(tmp_path / "elsewhere.npy")
+    with pytest.raises(DataError, match="not a regular file"):
+        reedge_shard(folder, tmp_path / "out2", 6, 3.0)
+    (folder / "info.json").unlink()
+    with pytest.raises(DataError) as e:
+        reedge_cache([folder], tmp_path / "cache", 6, 3.0, progress=False)
+    assert "info.json" in e.value.path
 
 
 @pytest.mark.parametrize("name", sorted(CORRUPTIONS))

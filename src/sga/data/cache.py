@@ -20,6 +20,7 @@ import hashlib
 import json
 import os
 import shutil
+import stat
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -43,6 +44,8 @@ from sga.data.scene_graph import KNN_K, KNN_MAX_DIST, knn_edges
 CACHE_VERSION = 2  # 2: text features as a per-shard table + per-node index
 FEATURE_DTYPE = np.float16  # vl / text features: halves the cache, ample precision
 NODE_ARRAYS = ("pos", "vl", "size", "text_index")
+# the other arrays of a shard besides its edges (edges.npy, edge_ptr.npy)
+PAIR_ARRAYS = ("text_table", "graph_ptr", "g0", "g1", "matches", "overlap")
 # the VL features, the bulk of a shard's bytes, stay memory-mapped (one open file
 # while the shard is open); every other array is read into memory
 MAPPED_ARRAYS = ("vl",)
@@ -291,9 +294,13 @@ def reedge_shard(src: Path, shard_dir: Path, k: int, max_dist: float | None) -> 
     tmp = shard_dir.with_name(shard_dir.name + ".tmp")
     shutil.rmtree(tmp, ignore_errors=True)
     tmp.mkdir(parents=True)
-    for f in src.iterdir():
-        if f.name not in ("edges.npy", "edge_ptr.npy", "info.json"):
-            shutil.copyfile(f, tmp / f.name)
+    # only the shard's own arrays, and only regular files (a crafted folder may
+    # hold links to devices or to files outside it)
+    for name in (*NODE_ARRAYS, *PAIR_ARRAYS):
+        f = src / f"{name}.npy"
+        if not stat.S_ISREG(f.lstat().st_mode):
+            raise DataError("not a regular file", path=f)
+        shutil.copyfile(f, tmp / f.name)
     ptr, pos = shard.graph_ptr, shard.nodes["pos"].astype(np.float64)
     edges = [
         knn_edges(torch.from_numpy(pos[a:b]), k=k, max_dist=max_dist)
@@ -347,7 +354,11 @@ class Shard:
                 raise DataError("must be a string", path=path, field=key)
         for key in ("frame_id", "scene0", "scene1"):
             v = info.get(key)
-            if not isinstance(v, list) or len(v) != info["pairs"]:
+            if (
+                not isinstance(v, list)
+                or len(v) != info["pairs"]
+                or not all(isinstance(x, str) for x in v)
+            ):
                 raise DataError(
                     f"must be a list of {info['pairs']} strings", path=path, field=key
                 )
@@ -413,8 +424,17 @@ class Shard:
                     f"{ptr.dtype} {list(ptr.shape)}, expected "
                     f"integers [{n_graphs + 1}]",
                 )
-            if ptr[0] != 0 or ptr[-1] != end or (np.diff(ptr) < 0).any():
+            # bounds first: np.diff of unbounded integers can wrap around
+            p = ptr.astype(np.int64, casting="unsafe")
+            if (
+                p[0] != 0
+                or p[-1] != end
+                or (p < 0).any()
+                or (p > end).any()
+                or (np.diff(p) < 0).any()
+            ):
                 self._fail(name, f"must rise from 0 to {end}")
+            setattr(self, name, p)  # int64 from here on, whatever it was stored as
         e = self.edges
         if e.dtype.kind not in "iu" or e.ndim != 2 or e.shape[0] != 2:
             self._fail("edges", f"{e.dtype} {list(e.shape)}, expected integers [2, E]")
@@ -685,9 +705,10 @@ def read_compact_index(
     doc = read_json(path)
     if not isinstance(doc, dict) or doc.get("format") != COMPACT_FORMAT:
         raise DataError(f"not an {COMPACT_FORMAT} index", path=path, field="format")
-    if doc.get("version") != CACHE_VERSION:
+    version = doc.get("version")
+    if type(version) is not int or version != CACHE_VERSION:
         raise DataError(
-            f"shard version {doc.get('version')!r}; this sga reads "
+            f"shard version {version!r}; this sga reads "
             f"{CACHE_VERSION}: regenerate the dataset",
             path=path,
             field="version",
@@ -711,6 +732,7 @@ def read_compact_index(
     if not isinstance(shards, dict) or not set(shards) <= set(SPLITS):
         raise DataError(f"must map splits {SPLITS} to lists", path=path, field="shards")
     out: dict[str, list[tuple[Path, str, str]]] = {s: [] for s in SPLITS}
+    seen: dict[Path, str] = {}
     for split, rows in shards.items():
         if not isinstance(rows, list):
             raise DataError("must be a list", path=path, field=f"shards.{split}")
@@ -723,7 +745,12 @@ def read_compact_index(
             ):
                 raise DataError("must be [name, task, group]", path=path, field=field)
             name, task, group = row
-            if name in ("", ".", "..") or Path(name).name != name or "\\" in name:
+            if (
+                name in ("", ".", "..")
+                or Path(name).name != name
+                or "\\" in name
+                or "\x00" in name
+            ):
                 raise DataError(
                     f"{name!r} is not a folder name", path=path, field=field
                 )
@@ -731,8 +758,40 @@ def read_compact_index(
                 raise DataError(
                     f"unknown task/group {task}/{group}", path=path, field=field
                 )
-            out[split].append((path.parent / split / name, task, group))
+            d = path.parent / split / name
+            where = seen.setdefault(_resolved(d, path, field), field)
+            if where != field:  # a shard counted twice, or shared between splits
+                raise DataError(f"the same shard as {where}", path=path, field=field)
+            _agrees(d, task, group, params, path, field)
+            out[split].append((d, task, group))
     return params, out
+
+
+def _resolved(d: Path, index: Path, field: str) -> Path:
+    try:
+        return d.resolve(strict=True)
+    except (OSError, RuntimeError) as e:
+        msg = f"no shard folder {d.name!r} ({type(e).__name__})"
+        raise DataError(msg, path=index, field=field) from None
+
+
+def _agrees(
+    d: Path, task: str, group: str, params: dict, index: Path, field: str
+) -> None:
+    """The shard's own info.json says what the index says of it."""
+    info = Shard._info(d / "info.json")
+    for key, want in (
+        ("task", task),
+        ("group", group),
+        ("k", params["k"]),
+        ("max_dist", params["max_dist"]),
+    ):
+        if info.get(key) != want:
+            raise DataError(
+                f"{key} {info.get(key)!r} but the index says {want!r}",
+                path=d / "info.json",
+                field=key,
+            )
 
 
 def _positive(v: object) -> bool:
@@ -757,7 +816,10 @@ def reedge_cache(
     cache_dir.mkdir(parents=True, exist_ok=True)
     out, todo = [], []
     for src in shard_dirs:
-        st = (src / "info.json").stat()
+        try:
+            st = (src / "info.json").lstat()
+        except OSError as e:
+            raise DataError(f"missing ({e.strerror})", path=src / "info.json") from None
         key = json.dumps(
             [str(src.resolve()), int(st.st_mtime), k, max_dist, CACHE_VERSION]
         )

@@ -26,6 +26,7 @@ from sga.data.errors import DataError
 from sga.data.io import PICKLE_NAME, SPLITS, read_meta_data
 from sga.data.scene_graph import KNN_K, KNN_MAX_DIST
 from sga.data.synth import generate
+from sga.data.synth.config import PRESET_LAYOUT
 
 _KIND = {
     "self": ("f2s", "self"),
@@ -144,8 +145,9 @@ class ScanNetSGDataModule(L.LightningDataModule):
     """ScanNet-SG F2S / S2S pairs as :class:`~sga.data.GraphPair` batches.
 
     Args:
-        root: dataset root in the released layout; None generates the default
-            synthetic ScanNet-SG once into the cache folder and uses it.
+        root: dataset root in the released layout, or a set stored as shards
+            (`shards/index.json`, the generator's compact layout); None
+            generates the synthetic ScanNet-SG once into the cache folder.
         task: "f2s" (frame-to-scan), "s2s" (subscan-to-subscan) or "all".
         batch_size: pairs per batch.
         num_workers: DataLoader worker processes.
@@ -215,7 +217,12 @@ class ScanNetSGDataModule(L.LightningDataModule):
         """The dataset root actually used (the synthetic one when root is None)."""
         if self.root is not None:
             return Path(self.root)
-        return self.cache_dir / f"synth-{self.synth_preset}-seed{self.synth_seed}"
+        # a layout other than the preset's own gets its own folder, so switching
+        # layouts never regenerates over (and deletes) the other one
+        own = PRESET_LAYOUT.get(self.synth_preset, "released")
+        layout = self.synth_layout or own
+        tag = "" if layout == own else f"-{layout}"
+        return self.cache_dir / f"synth-{self.synth_preset}{tag}-seed{self.synth_seed}"
 
     def _groups(self, split: str) -> list[tuple[str, str]]:
         tasks = {"f2s": ("f2s",), "s2s": ("s2s",), "all": ("f2s", "s2s")}[self.task]

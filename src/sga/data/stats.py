@@ -231,10 +231,11 @@ def _compact_groups(root: Path, max_files: int | None) -> dict:
     _, by_split = read_compact_index(root)
     dirs: dict[tuple[str, str], list[Path]] = {}
     for split, rows in by_split.items():
-        for d, _, _ in rows:
-            m = PICKLE_NAME.search(d.name + ".pkl")  # groups as find_pickles names them
-            if m is not None:
-                dirs.setdefault((split, m["kind"]), []).append(d)
+        for d, _, group in rows:
+            # groups as find_pickles names them (open_vocab_self, ...); other
+            # names by the index's group
+            m = PICKLE_NAME.search(d.name + ".pkl")
+            dirs.setdefault((split, m["kind"] if m else group), []).append(d)
     groups = {}
     for key, ds in sorted(dirs.items()):
         ds = ds[:max_files] if max_files is not None else ds
