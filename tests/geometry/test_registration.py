@@ -219,17 +219,22 @@ def test_kiss_matcher_recovers_random_motions_of_half_scan() -> None:
         assert r.method == "kiss" and r.num_correspondences > 10
 
 
-def test_kiss_without_the_package_is_a_clear_import_error(monkeypatch) -> None:
+def _hide_module(monkeypatch, module: str) -> None:  # noqa: ANN001
+    """Make `import module` fail as if the optional package were not installed."""
     import builtins
 
     real = builtins.__import__
 
-    def no_kiss(name, *args, **kwargs):  # noqa: ANN002, ANN003
-        if name == "kiss_matcher":
-            raise ImportError("No module named 'kiss_matcher'")
+    def hidden(name, *args, **kwargs):  # noqa: ANN002, ANN003
+        if name == module:
+            raise ImportError(f"No module named {module!r}")
         return real(name, *args, **kwargs)
 
-    monkeypatch.setattr(builtins, "__import__", no_kiss)
+    monkeypatch.setattr(builtins, "__import__", hidden)
+
+
+def test_kiss_without_the_package_is_a_clear_import_error(monkeypatch) -> None:
+    _hide_module(monkeypatch, "kiss_matcher")
     pts = np.random.default_rng(0).random((200, 3))
     with pytest.raises(ImportError, match="pip install kiss-matcher"):
         register(pts, pts, "kiss")
@@ -265,18 +270,9 @@ def test_small_gicp_refinement_converges_from_a_perturbed_start() -> None:
 def test_icp_backend_is_checked_and_a_missing_package_is_a_clear_error(
     monkeypatch,
 ) -> None:
-    import builtins
-
     pts = np.random.default_rng(0).random((200, 3))
     with pytest.raises(ValueError, match="icp_backend"):
         register(pts, pts, "points", icp_backend="gicp")
-    real = builtins.__import__
-
-    def no_gicp(name, *args, **kwargs):  # noqa: ANN002, ANN003
-        if name == "small_gicp":
-            raise ImportError("No module named 'small_gicp'")
-        return real(name, *args, **kwargs)
-
-    monkeypatch.setattr(builtins, "__import__", no_gicp)
+    _hide_module(monkeypatch, "small_gicp")
     with pytest.raises(ImportError, match="pip install small-gicp"):
         register(pts, pts, "points", icp_backend="small_gicp", voxel=0.1)
