@@ -290,12 +290,16 @@ def main() -> None:
         )
         rows.append(row)
         print(rows[-1], flush=True)
+    # an untrained model's CLS vectors are another distribution (timing carries
+    # over, recall does not): kept apart from the trained models' result
+    trained = a.retrieval_ckpt is not None
     save(
-        "scene_index",
+        "scene_index" if trained else "scene_index_untrained",
         [{"models": what, **r} for r in rows],
         "python bench/bench_index.py --sizes "
         + " ".join(map(str, a.sizes))
-        + (f" --retrieval-ckpt {a.retrieval_ckpt}" if a.retrieval_ckpt else ""),
+        + (f" --rooms {a.rooms}" if a.rooms != 1200 else "")
+        + (f" --retrieval-ckpt {a.retrieval_ckpt}" if trained else ""),
     )
 
 
