@@ -33,6 +33,7 @@ from sga.data.errors import DataError
 from sga.data.io import (
     PAIR_KEYS,
     SPLITS,
+    atomic_folder,
     atomic_write,
     check_sample,
     load_scannet_sg_pickle,
@@ -199,8 +200,7 @@ def write_shard(
             text_rows.append(feats[2].astype(FEATURE_DTYPE))
             nodes["size"].append(feats[3])
             graph_n.append(pos.shape[0])
-            e = knn_edges(torch.from_numpy(pos), k=k, max_dist=max_dist)
-            edges.append(e.numpy().astype(np.int32))
+            edges.append(_graph_edges(pos, k, max_dist))
         same_objects[ident] = graphs[key]
         return graphs[key]
 
@@ -223,44 +223,42 @@ def write_shard(
         strings["scene1"].append(str(s.get("scene_graph_id", s.get("subscan_id1", ""))))
 
     vl_dim, text_dim = dims.pop() if dims else (0, 0)
-    tmp = shard_dir.with_name(shard_dir.name + ".tmp")
-    shutil.rmtree(tmp, ignore_errors=True)
-    tmp.mkdir(parents=True)
-    empty = {"pos": (0, 3), "vl": (0, vl_dim), "size": (0, 3)}
-    for a, rows in nodes.items():
-        data = np.concatenate(rows) if rows else np.zeros(empty[a], dtype=np.float32)
-        np.save(tmp / f"{a}.npy", data)
-    text = (
-        np.concatenate(text_rows)
-        if text_rows
-        else np.zeros((0, text_dim), FEATURE_DTYPE)
-    )
-    table, index = _row_table(text)
-    np.save(tmp / "text_table.npy", table)
-    np.save(tmp / "text_index.npy", index)
-    gn = np.asarray(graph_n, dtype=np.int64)
-    np.save(tmp / "graph_ptr.npy", np.concatenate([[0], np.cumsum(gn)]))
-    _save_edges(tmp, edges)
-    np.save(tmp / "g0.npy", np.asarray(g0, dtype=np.int64))
-    np.save(tmp / "g1.npy", np.asarray(g1, dtype=np.int64))
-    m = np.concatenate(matches) if matches else np.zeros(0, dtype=np.int64)
-    np.save(tmp / "matches.npy", m)
-    np.save(tmp / "overlap.npy", np.asarray(overlap, dtype=np.float32))
-    info = {
-        "source": str(source),
-        "task": task,
-        "group": group,
-        "pairs": len(g0),
-        "graphs": len(graph_n),
-        "vl_dim": vl_dim,
-        "text_dim": text_dim,
-        "k": k,
-        "max_dist": max_dist,
-        **strings,
-    }
-    (tmp / "info.json").write_text(json.dumps(info))
-    shutil.rmtree(shard_dir, ignore_errors=True)
-    os.replace(tmp, shard_dir)
+    with atomic_folder(shard_dir) as tmp:
+        empty = {"pos": (0, 3), "vl": (0, vl_dim), "size": (0, 3)}
+        for a, rows in nodes.items():
+            data = (
+                np.concatenate(rows) if rows else np.zeros(empty[a], dtype=np.float32)
+            )
+            np.save(tmp / f"{a}.npy", data)
+        text = (
+            np.concatenate(text_rows)
+            if text_rows
+            else np.zeros((0, text_dim), FEATURE_DTYPE)
+        )
+        table, index = _row_table(text)
+        np.save(tmp / "text_table.npy", table)
+        np.save(tmp / "text_index.npy", index)
+        gn = np.asarray(graph_n, dtype=np.int64)
+        np.save(tmp / "graph_ptr.npy", np.concatenate([[0], np.cumsum(gn)]))
+        _save_edges(tmp, edges)
+        np.save(tmp / "g0.npy", np.asarray(g0, dtype=np.int64))
+        np.save(tmp / "g1.npy", np.asarray(g1, dtype=np.int64))
+        m = np.concatenate(matches) if matches else np.zeros(0, dtype=np.int64)
+        np.save(tmp / "matches.npy", m)
+        np.save(tmp / "overlap.npy", np.asarray(overlap, dtype=np.float32))
+        info = {
+            "source": str(source),
+            "task": task,
+            "group": group,
+            "pairs": len(g0),
+            "graphs": len(graph_n),
+            "vl_dim": vl_dim,
+            "text_dim": text_dim,
+            "k": k,
+            "max_dist": max_dist,
+            **strings,
+        }
+        (tmp / "info.json").write_text(json.dumps(info))
 
 
 def _row_table(x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -278,6 +276,12 @@ def _row_table(x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return x[first[order]], rank[inverse.reshape(-1)].astype(np.int32)
 
 
+def _graph_edges(pos: np.ndarray, k: int, max_dist: float | None) -> np.ndarray:
+    """kNN edges `[2, E]` int32 of one graph's float64 positions `[N, 3]`."""
+    e = knn_edges(torch.from_numpy(pos), k=k, max_dist=max_dist)
+    return e.numpy().astype(np.int32)
+
+
 def _save_edges(folder: Path, edges: list[np.ndarray]) -> None:
     """`edges.npy [2, E]` and `edge_ptr.npy [G + 1]` of per-graph edge lists."""
     en = np.asarray([e.shape[1] for e in edges], dtype=np.int64)
@@ -291,28 +295,22 @@ def _save_edges(folder: Path, edges: list[np.ndarray]) -> None:
 def reedge_shard(src: Path, shard_dir: Path, k: int, max_dist: float | None) -> None:
     """Copy the shard `src` to `shard_dir` with kNN edges `(k, max_dist)`."""
     shard = Shard(src)  # checked
-    tmp = shard_dir.with_name(shard_dir.name + ".tmp")
-    shutil.rmtree(tmp, ignore_errors=True)
-    tmp.mkdir(parents=True)
-    # only the shard's own arrays, and only regular files (a crafted folder may
-    # hold links to devices or to files outside it)
-    for name in (*NODE_ARRAYS, *PAIR_ARRAYS):
-        f = src / f"{name}.npy"
-        if not stat.S_ISREG(f.lstat().st_mode):
-            raise DataError("not a regular file", path=f)
-        shutil.copyfile(f, tmp / f.name)
-    ptr, pos = shard.graph_ptr, shard.nodes["pos"].astype(np.float64)
-    edges = [
-        knn_edges(torch.from_numpy(pos[a:b]), k=k, max_dist=max_dist)
-        .numpy()
-        .astype(np.int32)
-        for a, b in zip(ptr[:-1].tolist(), ptr[1:].tolist())
-    ]
-    _save_edges(tmp, edges)
-    info = {**shard.info, "k": k, "max_dist": max_dist, "source": str(src)}
-    (tmp / "info.json").write_text(json.dumps(info))
-    shutil.rmtree(shard_dir, ignore_errors=True)
-    os.replace(tmp, shard_dir)
+    with atomic_folder(shard_dir) as tmp:
+        # only the shard's own arrays, and only regular files (a crafted folder
+        # may hold links to devices or to files outside it)
+        for name in (*NODE_ARRAYS, *PAIR_ARRAYS):
+            f = src / f"{name}.npy"
+            if not stat.S_ISREG(f.lstat().st_mode):
+                raise DataError("not a regular file", path=f)
+            shutil.copyfile(f, tmp / f.name)
+        ptr, pos = shard.graph_ptr, shard.nodes["pos"].astype(np.float64)
+        edges = [
+            _graph_edges(pos[a:b], k, max_dist)
+            for a, b in zip(ptr[:-1].tolist(), ptr[1:].tolist())
+        ]
+        _save_edges(tmp, edges)
+        info = {**shard.info, "k": k, "max_dist": max_dist, "source": str(src)}
+        (tmp / "info.json").write_text(json.dumps(info))
 
 
 class Shard:

@@ -50,6 +50,25 @@ def atomic_write(path: str | os.PathLike, mode: str = "wb") -> Iterator[Any]:
         raise
 
 
+@contextmanager
+def atomic_folder(path: str | os.PathLike) -> Iterator[Path]:
+    """Build the folder `path` in `.<name>.tmp-<pid>` beside it (yielded); on
+    success it replaces `path`, on any failure it is removed, so an interrupted
+    job leaves what was there. (Callers that may leave such folders from killed
+    runs call :func:`remove_stale_temporaries` first.)"""
+    path = Path(path)
+    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
+    shutil.rmtree(tmp, ignore_errors=True)
+    tmp.mkdir(parents=True)
+    try:
+        yield tmp
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    shutil.rmtree(path, ignore_errors=True)
+    os.replace(tmp, path)
+
+
 def remove_stale_temporaries(target: str | os.PathLike) -> list[Path]:
     """Remove the `.<name>.tmp-<pid>` folders/files beside `target` that a killed
     run left behind (those whose process no longer exists); returns them.

@@ -66,7 +66,13 @@ import torch
 from torch import Tensor, nn
 
 from sga.data.errors import DataError
-from sga.data.io import atomic_write, read_json, remove_stale_temporaries, write_json
+from sga.data.io import (
+    atomic_folder,
+    atomic_write,
+    read_json,
+    remove_stale_temporaries,
+    write_json,
+)
 from sga.data.pair import collate
 from sga.data.scene_graph import SceneGraph
 from sga.models.retrieval import graphs_of_batch
@@ -750,19 +756,11 @@ def _write_folder(path: Path, arrays: dict[str, Any], jsons: dict[str, Any]) -> 
     under a temporary name and renamed when complete (an interruption leaves
     what was there)."""
     remove_stale_temporaries(path)
-    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
-    shutil.rmtree(tmp, ignore_errors=True)
-    tmp.mkdir(parents=True)
-    try:
+    with atomic_folder(path) as tmp:
         for name, a in arrays.items():
             _write_array(tmp / f"{name}.npy", np.asarray(a))
         for name, doc in jsons.items():
             write_json(tmp / f"{name}.json", doc)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
-    shutil.rmtree(path, ignore_errors=True)
-    os.replace(tmp, path)
 
 
 def _read_array(
