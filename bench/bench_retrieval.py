@@ -1,4 +1,4 @@
-"""Scene retrieval time per query: CLS Top-K filter + weighted rerank (paper Table 8).
+"""Scene retrieval time per query: CLS Top-K filter + weighted rerank (paper Table 7).
 
 Ours L (DGSA + cosine matcher) and Ours H (DGSA + LightGlue3D) at paper width (512,
 8 heads, 4 DGSA layers; H: 9 matcher layers), CLS module of 2 layers (on its own

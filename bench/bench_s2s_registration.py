@@ -1,5 +1,5 @@
 """S2S point-cloud registration between subscans of the shared scans (the paper's
-Table 12, `tab:registration_results_s2s`).
+Table 14, `tab:registration_results_s2s`).
 
 Each trial cuts two subscans from `shared/data/scannet/scans/scene0000_00`
 (:func:`sga.geometry.partial.rescan_pair`: a contiguous crop of the room each,

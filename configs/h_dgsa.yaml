@@ -1,5 +1,7 @@
-# The high-performance default: Ours H DGSA + MCF on F2S (see f2s/ and s2s/ for
-# every variant of the paper's ablation table).
+# The high-performance default, the paper's Final model: Ours H DGSA + MCF on F2S
+# (see f2s/ and s2s/ for every variant of the paper's ablation table). MCF is the
+# first allocator: val/f1 (monitored) and the Aligner's default are MCF's; MNN is
+# logged beside it as val/mnn/....
 seed_everything: 0
 trainer: _base/trainer.yaml
 model:
@@ -16,7 +18,7 @@ model:
     optimizer:
       class_path: torch.optim.AdamW
       init_args: {lr: 2.0e-4, weight_decay: 0.01}
-    allocators: {mnn: {threshold: 0.2}, mcf: {}}
+    allocators: {mcf: {}, mnn: {threshold: 0.2}}
 data:
   task: f2s
   batch_size: 64

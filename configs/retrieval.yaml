@@ -1,9 +1,9 @@
-# Global scene retrieval (paper "Global scene embeddings", Tables 7-8): the DGSA
+# Global scene retrieval (paper "Global scene embeddings", Tables 6-7): the DGSA
 # encoder of Ours H/L + a CLS token over a 2-layer, 8-head self-attention module,
 # trained on F2S pairs with the hardest-negative triplet loss (frame graph = anchor,
 # its scan graph = positive). Start from a trained alignment model's encoder with
 #   --model.init_args.init_from=runs/.../last.ckpt  [--model.init_args.freeze_encoder=true]
-# Evaluate (Tables 7 and 8) with
+# Evaluate (Tables 6 and 7) with
 #   python -m sga.retrieval --align-ckpt A.ckpt --retrieval-ckpt R.ckpt --out DIR
 seed_everything: 0
 trainer:

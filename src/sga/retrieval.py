@@ -1,4 +1,4 @@
-"""`python -m sga.retrieval`: Tables 7 and 8 (CLS Recall@K, reranked retrieval).
+"""`python -m sga.retrieval`: Tables 6 and 7 (CLS Recall@K, reranked retrieval).
 
 ``python -m sga.retrieval --align-ckpt A --retrieval-ckpt R --out DIR`` writes
 ``retrieval.md`` and ``retrieval.json``. The method (CLS filter, Top-K rerank by
@@ -20,7 +20,7 @@ from sga.report.tables import retrieval_tables_markdown
 
 
 def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
-    """`python -m sga.retrieval`: Tables 7 and 8 for trained checkpoints."""
+    """`python -m sga.retrieval`: Tables 6 and 7 for trained checkpoints."""
     ap = argparse.ArgumentParser(prog="python -m sga.retrieval", description=__doc__)
     ap.add_argument("--align-ckpt", nargs="+", required=True, help="AlignmentModule")
     ap.add_argument(

@@ -40,12 +40,42 @@ def test_penalty_kicks_out_geometrically_inconsistent_match() -> None:
         assert f(p, LINE0, pos1).tolist() == [0, 1, 2]
         assert f(p, LINE0, pos1, lam=0.0).tolist() == [0, 1, 3]  # no penalty
     # a gross outlier (x = 10) penalises everyone: nodes 0 and 1 drop out in
-    # iteration 2 and the solution oscillates; max_iter bounds it
+    # iteration 2 ([-1, -1, 2]) and iteration 3 is iteration 1 again ([0, 1, 3]):
+    # a cycle. Its own cost: [0, 1, 3] pays .11 + 8 + .11 + 7 + .51 + 8 (pen
+    # against itself), [-1, -1, 2] pays 2 + 2 + .69 (no other match): the latter
     far = pos1.copy()
     far[3, 0] = 10.0
-    assert mcf_single(p, LINE0, far, max_iter=2).tolist() == [-1, -1, 2]
-    assert mcf_single(p, LINE0, far, max_iter=3).tolist() == [0, 1, 3]
-    assert mcf_networkx(p, LINE0, far, max_iter=4).tolist() == [-1, -1, 2]
+    for f in (mcf_single, mcf_networkx):
+        for max_iter in (3, 4, 5, 6):  # no parity: the cycle is detected
+            assert f(p, LINE0, far, max_iter=max_iter).tolist() == [-1, -1, 2]
+        assert f(p, LINE0, far, max_iter=1).tolist() == [0, 1, 3]  # cut short
+
+
+def test_repeated_state_stops_with_the_cheaper_state(solver) -> None:
+    # two rows 3 m apart on one column: both match (no penalty yet), then the
+    # penalty |3 - 0| = 3 sends both to the sink, then both match again, ...
+    p = np.array([[0.9], [0.9]])
+    pos0 = np.array([[0.0, 0, 0], [3.0, 0, 0]])
+    pos1 = np.zeros((1, 3))
+    # own costs: [0, 0] = 2 (-log .9 + 3) = 6.2 > [-1, -1] = 2 C_unm = 4
+    for max_iter in (2, 3, 4, 5, 9):
+        for f in (mcf_single, mcf_networkx):
+            assert f(p, pos0, pos1, max_iter=max_iter).tolist() == [-1, -1]
+    # with C_unm = 4 the matched state is the cheaper one (6.2 < 8)
+    for max_iter in (2, 3, 4, 5):
+        for f in (mcf_single, mcf_networkx):
+            got = f(p, pos0, pos1, max_iter=max_iter, c_unmatched=4.0)
+            assert got.tolist() == [0, 0]
+    # the batched entry point, padded beside a converging problem, agrees
+    scores = torch.zeros(2, 3, 3)
+    scores[0, :2, :1] = torch.tensor([[0.9], [0.9]])
+    scores[1, :2, :2] = torch.tensor([[0.9, 0.0], [0.0, 0.9]])
+    pa = torch.tensor([[[0.0, 0, 0], [3, 0, 0]], [[0, 0, 0], [1, 0, 0]]])
+    pb = torch.tensor([[[0.0, 0, 0], [9, 9, 9]], [[0, 0, 0], [1, 0, 0]]])
+    mask1 = torch.tensor([[True, False], [True, True]])
+    for max_iter in (2, 3, 4):
+        out = mcf(scores, pa, pb, mask1=mask1, max_iter=max_iter)
+        assert out.tolist() == [[-1, -1], [0, 1]]
 
 
 def test_candidates_tau_topk_and_unmatched_cost() -> None:

@@ -10,6 +10,21 @@ sink at cost ``c_unmatched``; node j of graph 1 forwards at most ``cap_max`` uni
 is empty, in particular in the first iteration). The problem is re-solved with the
 penalty of the previous matches until they stop changing or ``max_iter`` solves.
 
+Two choices the paper leaves open, made here (README, "MCF"):
+
+* ``k != i``: a node's own previous match is not part of its penalty. The paper's
+  max over all of ``M_prev`` would include ``(i, m_prev(i))``, i.e. the term
+  ``d1(j, m_prev(i))``: a penalty for moving away from the previous match that
+  grows with the distance moved, which makes the iteration sticky rather than
+  geometric.
+* **Cycles.** The iteration can oscillate (e.g. two far-apart rows on one column:
+  both matched, then both unmatched by the penalty, then both matched again), and
+  with a fixed ``max_iter`` the answer would depend on its parity. A state seen
+  before ends the iteration; of the states of the cycle, the one with the lowest
+  rounded cost *with its penalty taken against itself* (the cost it would have
+  as a fixed point; unmatched rows ``c_unmatched``) is returned, the first
+  visited on ties. A fixed point is the cycle of one state.
+
 The problem is defined on integers so that this solver and the networkx reference
 (:func:`sga.allocators.mcf_networkx`, which needs integer costs) solve *the same*
 problem and the optimum is reproducible:
@@ -133,6 +148,34 @@ def _pairwise_dist(pos: np.ndarray) -> np.ndarray:
     """Distances `[B, N, N]` of `[B, N, 3]` as sqrt((dx*dx + dy*dy) + dz*dz)."""
     d = [pos[:, :, None, c] - pos[:, None, :, c] for c in range(3)]
     return np.sqrt(d[0] * d[0] + d[1] * d[1] + d[2] * d[2])
+
+
+def _state_cost(
+    state: np.ndarray,
+    p: np.ndarray,
+    pos0: np.ndarray,
+    pos1: np.ndarray,
+    mask0: np.ndarray,
+    lam: float,
+    cunm: float,
+) -> float:
+    """The rounded cost of matches `state` `[M]` of one problem, its penalty taken
+    against itself (what the flow would cost at a fixed point); `cunm` rounded."""
+    d0 = _pairwise_dist(pos0[None])[0]
+    d1 = _pairwise_dist(pos1[None])[0]
+    total = 0.0
+    for i in np.flatnonzero(mask0):
+        j = int(state[i])
+        if j < 0:
+            total += cunm
+            continue
+        pen = 0.0
+        for q in np.flatnonzero(state >= 0):
+            if q != i:
+                pen = max(pen, abs(d0[i, q] - d1[j, state[q]]))
+        nl = -np.log(min(max(float(p[i, j]), P_EPS), 1.0))
+        total += float(np.rint((nl + lam * pen) * COST_SCALE))
+    return total
 
 
 def _key_grid(m: int, n: int, c_unmatched: float) -> tuple[float, float]:
@@ -281,6 +324,7 @@ def _mcf_numpy(
     lin = (lb * m + ci) * (n + 1) + cj  # flat index of each edge into key [S, M, N+1]
     template = np.full((b, m, n + 1), np.inf)
     template[:, :, n] = cunm * span
+    history = [prev.copy()]  # the states so far `[B, M]` each, the start first
     for _ in range(max_iter):
         cur = prev[sidx]  # [S, M]
         prevc = np.where(cur < 0, n, cur)[lb]  # [C, M]
@@ -310,7 +354,18 @@ def _mcf_numpy(
                     r = _tiebreak_cached(m, n)  # dense, like this exact solve
                     new[s] = _assign_capped_one(chat_d, ok_d, r, cunm, cap_max)
         changed = (new != cur).any(axis=1)  # [S]
+        # a state seen before, not the last one: a cycle; keep its cheapest state
+        seen = np.stack(history)[:, sidx]  # [T, S, M]
+        cyc = (seen == new[None]).all(axis=2)  # [T, S]
+        for s in np.flatnonzero(cyc.any(axis=0) & changed):
+            cycle = seen[int(np.argmax(cyc[:, s])) :, s]
+            g = int(sidx[s])
+            sample = (p[g], pos0[g], pos1[g], mask0[g])
+            costs = [_state_cost(st, *sample, lam, cunm) for st in cycle]
+            new[s] = cycle[int(np.argmin(costs))]  # ties: the first visited
+            changed[s] = False
         prev[sidx] = new
+        history.append(prev.copy())
         if not changed.any():
             break
         if not changed.all():  # converged samples are final: drop their edges

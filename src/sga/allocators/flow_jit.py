@@ -2,7 +2,8 @@
 
 The same problem and arithmetic as the numpy core of :mod:`sga.allocators.flow`
 (candidates, ``-log`` of clipped scores, the penalty of the previous matches,
-rounding to the integer cost grid, lexicographic (cost, priority) keys), written
+rounding to the integer cost grid, lexicographic (cost, priority) keys, the end on
+a repeated state with the cheapest state of its cycle), written
 as plain loops so that one F2S problem costs a few microseconds instead of a few
 dozen numpy calls. Only the row-wise optimum is computed here: it is the exact
 optimum with unlimited capacity; with a capacity it is exact while no node of
@@ -69,6 +70,50 @@ def _dist(a: np.ndarray, i: int, b: np.ndarray, q: int) -> float:
     return math.sqrt((dx * dx + dy * dy) + dz * dz)
 
 
+def _state_cost(
+    state: np.ndarray,
+    s: int,
+    cand_j: np.ndarray,
+    cand_nl: np.ndarray,
+    ncand: np.ndarray,
+    mask0: np.ndarray,
+    a0: np.ndarray,
+    a1: np.ndarray,
+    d0: np.ndarray,
+    d1: np.ndarray,
+    tables: bool,
+    cunm: float,
+    lam: float,
+    scale: float,
+) -> float:
+    """Rounded cost of matches `state` `[M]`, its penalty taken against itself."""
+    m = state.shape[0]
+    total = 0.0
+    for i in range(m):
+        if not mask0[i]:
+            continue
+        j = state[i]
+        if j < 0:
+            total += cunm
+            continue
+        nl = 0.0
+        for c in range(ncand[i]):
+            if cand_j[i, c] == j:
+                nl = cand_nl[i, c]
+        pen = 0.0
+        for q in range(m):
+            ell = state[q]
+            if q != i and ell >= 0:
+                if tables:
+                    v = abs(d0[i, q] - d1[j, ell])
+                else:
+                    v = abs(_dist(a0, i, a0, q) - _dist(a1, j, a1, ell))
+                if v > pen:
+                    pen = v
+        total += np.rint((nl + lam * pen) * scale)
+    return total
+
+
 def rowwise_mcf(
     p: np.ndarray,
     pos0: np.ndarray,
@@ -116,6 +161,7 @@ def rowwise_mcf(
     prev = np.empty(m, dtype=np.int64)
     new = np.empty(m, dtype=np.int64)
     load = np.zeros(n, dtype=np.int64)
+    hist = np.empty((max_iter + 1, m), dtype=np.int64)  # the states so far
     for s in range(b):
         status[s] = OK
         for i in range(m):
@@ -157,6 +203,8 @@ def rowwise_mcf(
         a0, a1 = pos0[s], pos1[s]
         for i in range(m):
             prev[i] = -1
+            hist[0, i] = -1
+        nhist = 1
         for _ in range(max_iter):
             for i in range(m):
                 best_key = sink_key  # the sink: priority 0, wins ties
@@ -190,13 +238,45 @@ def rowwise_mcf(
                 if over:
                     status[s] = NEEDS_EXACT
                     break
-            changed = False
-            for i in range(m):
-                if new[i] != prev[i]:
-                    changed = True
-                prev[i] = new[i]
-            if not changed:
+            # a state seen before ends the iteration (the last one: converged)
+            seen = -1
+            for t in range(nhist):
+                same = True
+                for i in range(m):
+                    if hist[t, i] != new[i]:
+                        same = False
+                        break
+                if same:
+                    seen = t
+                    break
+            if seen >= 0:
+                best_t, best_cost = seen, np.inf
+                for t in range(seen, nhist):  # a cycle: its cheapest state
+                    c = _state_cost(
+                        hist[t],
+                        s,
+                        cand_j,
+                        cand_nl,
+                        ncand,
+                        mask0[s],
+                        a0,
+                        a1,
+                        d0,
+                        d1,
+                        tables,
+                        sink_key / span,
+                        lam,
+                        scale,
+                    )
+                    if c < best_cost:
+                        best_t, best_cost = t, c
+                for i in range(m):
+                    prev[i] = hist[best_t, i]
                 break
+            for i in range(m):
+                prev[i] = new[i]
+                hist[nhist, i] = new[i]
+            nhist += 1
         if status[s] == OK:
             for i in range(m):
                 out[s, i] = prev[i]
@@ -206,4 +286,5 @@ if AVAILABLE:
     priority = numba.njit(cache=True, nogil=True)(priority)
     _dist = numba.njit(cache=True, nogil=True)(_dist)
     _distances = numba.njit(cache=True, nogil=True)(_distances)
+    _state_cost = numba.njit(cache=True, nogil=True)(_state_cost)
     rowwise_mcf = numba.njit(cache=True, nogil=True)(rowwise_mcf)

@@ -125,19 +125,28 @@ def mcf_networkx(
     r = tiebreak_priority(m, n)
     c_unm = round(c_unmatched * COST_SCALE)
 
-    prev = [-1] * m
+    def cost(i: int, j: int, matches: list[int]) -> int:
+        pen = 0.0  # max over the matches (q, l) of `matches`, q != i
+        for q in range(m):
+            ell = matches[q]
+            if q != i and ell != -1:
+                pen = max(pen, abs(d0[i][q] - d1[j][ell]))
+        return round((nlogp[i][j] + lam * pen) * COST_SCALE)
+
+    def objective(matches: list[int]) -> int:
+        # a state's own cost: its penalty taken against itself
+        return sum(
+            c_unm if j == -1 else cost(i, j, matches) for i, j in enumerate(matches)
+        )
+
+    history = [[-1] * m]
     for _ in range(max_iter):
-        costs: dict[tuple[int, int], int] = {}
-        for i in range(m):
-            for j in cand[i]:
-                pen = 0.0  # max over previous matches (q, l), q != i
-                for q in range(m):
-                    ell = prev[q]
-                    if q != i and ell != -1:
-                        pen = max(pen, abs(d0[i][q] - d1[j][ell]))
-                costs[(i, j)] = round((nlogp[i][j] + lam * pen) * COST_SCALE)
+        prev = history[-1]
+        costs = {(i, j): cost(i, j, prev) for i in range(m) for j in cand[i]}
         new = solve_flow_networkx(m, n, costs, r, c_unm, cap_max).tolist()
-        if new == prev:
-            break
-        prev = new
-    return np.asarray(prev, dtype=np.int64)
+        if new in history:  # converged (new == prev) or a cycle: stop
+            cycle = history[history.index(new) :]
+            scores = [objective(state) for state in cycle]
+            return np.asarray(cycle[scores.index(min(scores))], dtype=np.int64)
+        history.append(new)
+    return np.asarray(history[-1], dtype=np.int64)

@@ -3,7 +3,7 @@
 Q: queries, T: database graphs, K: candidates kept by the CLS filter, M/N: nodes of
 the query/a database graph, D: descriptor width.
 
-The paper's Section "Global scene embeddings" and Tables 7-8: a query (frame) graph
+The paper's Section "Global scene embeddings" and Tables 6-7: a query (frame) graph
 is looked up in a database of scan graphs by the cosine of their CLS embeddings
 (:func:`recall_at_k`); the Top-K candidates are then matched node-to-node with the
 alignment model and reranked by the summed match probability
@@ -275,7 +275,7 @@ def rerank(
     allocator: str = "mcf",
     params: dict[str, Any] | None = None,
 ) -> dict[str, Any]:
-    """Retrieve the database graph of one query (paper Table 8).
+    """Retrieve the database graph of one query (paper Table 7).
 
     Methods:
         "baseline": match the query against every database graph and take the
@@ -453,7 +453,7 @@ def run_retrieval(
     baseline: bool = True,
     device: str = "cpu",
 ) -> dict[str, Any]:
-    """Tables 7 and 8 for pairs of (alignment, retrieval) checkpoints.
+    """Tables 6 and 7 for pairs of (alignment, retrieval) checkpoints.
 
     For each pair: the F2S frames of `split` (the `groups`, all by default) query
     a database of their scan graphs (one per room or per scan, `level`); the

@@ -1,5 +1,5 @@
 """The paper's tables as Markdown: matching (per test group, many-to-one, frame size,
-models), retrieval (Tables 7-8) and downstream registration."""
+models), retrieval (Tables 6-7) and downstream registration."""
 
 from __future__ import annotations
 
@@ -12,8 +12,8 @@ from sga.metrics.matching import EMPTY
 
 
 def retrieval_tables_markdown(results: dict[str, dict[str, Any]]) -> str:
-    """Paper-style Tables 7 (Recall@K of CLS) and 8 (rerank Recall@1 and time)."""
-    lines = ["## Retrieval accuracy of the global scene descriptors (Table 7)", ""]
+    """Paper-style Tables 6 (Recall@K of CLS) and 7 (rerank Recall@1 and time)."""
+    lines = ["## Retrieval accuracy of the global scene descriptors (Table 6)", ""]
     ks = sorted({k for r in results.values() for k in r["recall"]})
     lines.append("| Method | " + " | ".join(f"Recall@{k}" for k in ks) + " |")
     lines.append("|---|" + "---|" * len(ks))
@@ -22,7 +22,7 @@ def retrieval_tables_markdown(results: dict[str, dict[str, Any]]) -> str:
         lines.append(f"| {name} | {vals} |")
     lines += [
         "",
-        "## Correct scene graph retrieval and time per query (Table 8)",
+        "## Correct scene graph retrieval and time per query (Table 7)",
         "",
         "| Method | Recall@1 | Time (s) |",
         "|---|---|---|",
