@@ -29,7 +29,7 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
-from sga.nn.attention import CrossBlock, Linear, SelfBlock, key_mask
+from sga.nn.attention import CrossBlock, Linear, SelfBlock, Tokens, key_mask
 from sga.nn.positional import LearnableFourierPositionalEncoding
 
 LOG_ZERO = -1e9  # "log 0" for padded entries: finite, exp() == 0
@@ -612,25 +612,31 @@ class LightGlue3D(nn.Module):
             return_layers = self.training
         bias = self._prior_bias(prior, mask0, mask1)
         dtype = self.log_assignment[0].matchability.weight.dtype
-        x0 = self.input_proj(desc0.to(dtype).masked_fill(~mask0.unsqueeze(-1), 0.0))
-        x1 = self.input_proj(desc1.to(dtype).masked_fill(~mask1.unsqueeze(-1), 0.0))
-        p0, p1 = normalize_positions(pos0, pos1, mask0, mask1)
-        enc0, enc1 = self.posenc(p0.to(x0.dtype)), self.posenc(p1.to(x1.dtype))
+        b, m, n = desc0.shape[0], desc0.shape[1], desc1.shape[1]
         full = bool(mask0.all()) and bool(mask1.all())
+        # position-wise layers on the real tokens only, attention padded (Tokens)
+        tokens = Tokens.of(None if full else mask0, None if full else mask1, b, m, n)
+        x = self.input_proj(tokens.pack(desc0.to(dtype), desc1.to(dtype)))
+        p0, p1 = normalize_positions(pos0, pos1, mask0, mask1)
+        enc = self.posenc(tokens.pack(p0, p1).to(x.dtype)[None])  # [2, 1, 1, T, Dh]
+        enc = enc.view(2, -1, 1, enc.shape[-1])  # packed: [2, T, 1, Dh]
         am0, has0 = key_mask(None if full else mask0)
         am1, has1 = key_mask(None if full else mask1)
-        m, n = x0.shape[1], x1.shape[1]
         num_real = int(mask0.sum() + mask1.sum())
         layers_la: list[Tensor] = []
         conf_logits: list[tuple[Tensor, Tensor]] = []
         stop = self.n_layers
+        x0 = x1 = x  # padded views, made where a head reads them
         for i in range(self.n_layers):
             if m and n:
-                x0, x1 = self.self_blocks[i](x0, x1, enc0, enc1, am0, am1)
-                x0, x1 = self.cross_blocks[i](x0, x1, am0, am1, has0, has1)
+                x = self.self_blocks[i].packed(x, tokens, enc, am0, am1)
+                x = self.cross_blocks[i].packed(x, tokens, am0, am1, has0, has1)
             elif m or n:  # one graph empty: self-attention only
-                x0, x1 = self.self_blocks[i](x0, x1, enc0, enc1, am0, am1)
-            if i == self.n_layers - 1:
+                x = self.self_blocks[i].packed(x, tokens, enc, am0, am1)
+            last = i == self.n_layers - 1
+            if last or return_layers or (self.adaptive_depth and not self.training):
+                x0, x1 = tokens.pad(x)
+            if last:
                 break
             if return_layers:
                 layers_la.append(self.log_assignment[i](x0, x1, mask0, mask1, bias)[0])

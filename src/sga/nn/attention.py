@@ -4,6 +4,7 @@ D: width, H: heads, Dh: head dim."""
 from __future__ import annotations
 
 import math
+from typing import NamedTuple
 
 import torch
 import torch.nn.functional as F
@@ -167,15 +168,67 @@ class _FusedUpdate:
         return x + self.ffn[1:](h)
 
 
-def _cat_tokens(x0: Tensor, x1: Tensor) -> Tensor:
-    """Flatten two `[B, *, D]` token sets into one `[B*M + B*N, D]` matrix."""
-    return torch.cat([x0.reshape(-1, x0.shape[-1]), x1.reshape(-1, x1.shape[-1])])
+class Tokens(NamedTuple):
+    """Where the real tokens of two padded graphs `[B, M, *]`, `[B, N, *]` sit in
+    one packed matrix `[T0 + T1, *]` (graph 0's first).
+
+    Position-wise layers (projections, FFN) run on the packed real tokens only,
+    attention on the padded layout: on a padded batch of frame/scan pairs most
+    rows are padding (e.g. 820 real of 2080 padded tokens at batch 32), and the
+    padding's result is never read. `index0`/`index1` are the flat positions
+    `[T0]`, `[T1]` of the real tokens in `[B*M]`, `[B*N]`; None when every token
+    is real (then packing is a reshape).
+    """
+
+    b: int
+    m: int
+    n: int
+    index0: Tensor | None
+    index1: Tensor | None
+
+    @classmethod
+    def of(cls, mask0: Tensor | None, mask1: Tensor | None, b: int, m: int, n: int):
+        """The layout of masks `[B, M]`, `[B, N]` (None = all real)."""
+        if mask0 is None or mask1 is None or bool(mask0.all() & mask1.all()):
+            return cls(b, m, n, None, None)
+        idx0 = mask0.reshape(-1).nonzero().squeeze(1)
+        idx1 = mask1.reshape(-1).nonzero().squeeze(1)
+        return cls(b, m, n, idx0, idx1)
+
+    @property
+    def count0(self) -> int:
+        """Real tokens of graph 0 (T0)."""
+        return self.b * self.m if self.index0 is None else int(self.index0.numel())
+
+    def pack(self, x0: Tensor, x1: Tensor) -> Tensor:
+        """`[B, M, D]`, `[B, N, D]` -> packed real tokens `[T0 + T1, D]`."""
+        f0, f1 = x0.reshape(-1, x0.shape[-1]), x1.reshape(-1, x1.shape[-1])
+        if self.index0 is not None:
+            f0, f1 = f0.index_select(0, self.index0), f1.index_select(0, self.index1)
+        return torch.cat([f0, f1])
+
+    def split(self, x: Tensor) -> tuple[Tensor, Tensor]:
+        """Packed `[T0 + T1, D]` -> `(t0 [T0, D], t1 [T1, D])`."""
+        t = self.count0
+        return x[:t], x[t:]
+
+    def pad(self, x: Tensor) -> tuple[Tensor, Tensor]:
+        """Packed `[T0 + T1, *]` -> padded `[B, M, *]`, `[B, N, *]` (padding 0)."""
+        t0, t1 = self.split(x)
+        rest = x.shape[1:]
+        if self.index0 is None:
+            return t0.view(self.b, self.m, *rest), t1.view(self.b, self.n, *rest)
+        p0 = x.new_zeros(self.b * self.m, *rest).index_copy(0, self.index0, t0)
+        p1 = x.new_zeros(self.b * self.n, *rest).index_copy(0, self.index1, t1)
+        return p0.view(self.b, self.m, *rest), p1.view(self.b, self.n, *rest)
 
 
-def _split_tokens(x: Tensor, b: int, m: int, n: int) -> tuple[Tensor, Tensor]:
-    """Inverse of :func:`_cat_tokens`."""
-    d = x.shape[-1]
-    return x[: b * m].view(b, m, d), x[b * m :].view(b, n, d)
+def dense_rotary(enc0: Tensor, enc1: Tensor) -> Tensor:
+    """Rotary tables `[2, B, 1, M, Dh]`, `[2, B, 1, N, Dh]` of two unpadded token
+    sets -> the packed table `[2, B*M + B*N, 1, Dh]` of :meth:`SelfBlock.packed`."""
+    return torch.cat(
+        [e.transpose(2, 3).reshape(2, -1, 1, e.shape[-1]) for e in (enc0, enc1)], 1
+    )
 
 
 class SelfBlock(_FusedUpdate, nn.Module):
@@ -198,15 +251,6 @@ class SelfBlock(_FusedUpdate, nn.Module):
         self.out_proj = Linear(dim, dim)
         self.ffn = _ffn(dim)
 
-    def _attend(self, qkv: Tensor, enc: Tensor, mask: Tensor | None) -> Tensor:
-        """`[B, N, 3D]` (q, k, v blocks of H heads) -> context `[B, N, D]`."""
-        b, n = qkv.shape[:2]
-        dh = qkv.shape[-1] // (3 * self.heads)
-        qkv = qkv.view(b, n, 3, self.heads, dh).permute(2, 0, 3, 1, 4)  # [3,B,H,N,Dh]
-        qk = apply_rotary(enc, qkv[:2])  # q and k in one op
-        ctx = F.scaled_dot_product_attention(qk[0], qk[1], qkv[2], attn_mask=mask)
-        return ctx.transpose(1, 2).flatten(start_dim=-2)
-
     def forward(
         self,
         x0: Tensor,
@@ -217,15 +261,35 @@ class SelfBlock(_FusedUpdate, nn.Module):
         mask1: Tensor | None = None,
     ) -> tuple[Tensor, Tensor]:
         """Update `x0 [B, M, D]`, `x1 [B, N, D]` (rotary tables `[2, B, 1, *, Dh]`,
-        SDPA masks from :func:`key_mask`)."""
-        b, m, n = x0.shape[0], x0.shape[1], x1.shape[1]
-        x = _cat_tokens(x0, x1)
-        qkv0, qkv1 = _split_tokens(self.Wqkv(x), b, m, n)
-        ctx = _cat_tokens(
-            self._attend(qkv0, enc0, mask0), self._attend(qkv1, enc1, mask1)
-        )
-        x = self._update(x, ctx, self.out_proj)
-        return _split_tokens(x, b, m, n)
+        SDPA masks from :func:`key_mask`; every token is updated)."""
+        tokens = Tokens(x0.shape[0], x0.shape[1], x1.shape[1], None, None)
+        enc = dense_rotary(enc0, enc1)
+        return tokens.pad(self.packed(tokens.pack(x0, x1), tokens, enc, mask0, mask1))
+
+    def packed(
+        self,
+        x: Tensor,
+        tokens: Tokens,
+        enc: Tensor,
+        mask0: Tensor | None = None,
+        mask1: Tensor | None = None,
+    ) -> Tensor:
+        """Update packed real tokens `x [T0 + T1, D]` (layout `tokens`, rotary
+        table `enc [2, T0 + T1, 1, Dh]`); as :meth:`forward` on the real tokens."""
+        t, h = x.shape[0], self.heads
+        qkv = self.Wqkv(x).view(t, 3, h, -1)  # [T, 3, H, Dh]
+        qk = apply_rotary(enc, qkv[:, :2].transpose(0, 1))  # q and k: [2, T, H, Dh]
+        qkv = torch.cat([qk.transpose(0, 1), qkv[:, 2:]], 1)  # [T, 3, H, Dh]
+        ctx = [
+            F.scaled_dot_product_attention(
+                *qkv_.permute(2, 0, 3, 1, 4),
+                attn_mask=mask,  # [3, B, H, *, Dh]
+            )
+            .transpose(1, 2)
+            .flatten(start_dim=-2)
+            for qkv_, mask in zip(tokens.pad(qkv), (mask0, mask1), strict=True)
+        ]
+        return self._update(x, tokens.pack(*ctx), self.out_proj)
 
 
 class CrossBlock(_FusedUpdate, nn.Module):
@@ -255,9 +319,22 @@ class CrossBlock(_FusedUpdate, nn.Module):
         has1: Tensor | None = None,
     ) -> tuple[Tensor, Tensor]:
         """Update `x0 [B, M, D]`, `x1 [B, N, D]`; masks/flags from :func:`key_mask`."""
-        b, m, n = x0.shape[0], x0.shape[1], x1.shape[1]
-        x = _cat_tokens(x0, x1)
-        qkv0, qkv1 = _split_tokens(self.to_qkv(x), b, m, n)
+        tokens = Tokens(x0.shape[0], x0.shape[1], x1.shape[1], None, None)
+        x = self.packed(tokens.pack(x0, x1), tokens, mask0, mask1, has0, has1)
+        return tokens.pad(x)
+
+    def packed(
+        self,
+        x: Tensor,
+        tokens: Tokens,
+        mask0: Tensor | None = None,
+        mask1: Tensor | None = None,
+        has0: Tensor | None = None,
+        has1: Tensor | None = None,
+    ) -> Tensor:
+        """Update packed real tokens `x [T0 + T1, D]` (layout `tokens`); as
+        :meth:`forward` on the real tokens."""
+        qkv0, qkv1 = tokens.pad(self.to_qkv(x))
 
         def heads(t: Tensor) -> tuple[Tensor, Tensor]:
             bb, nn_ = t.shape[:2]
@@ -270,13 +347,17 @@ class CrossBlock(_FusedUpdate, nn.Module):
         m1 = F.scaled_dot_product_attention(qk1, qk0, v0, attn_mask=mask0)
         m0 = m0.transpose(1, 2).flatten(start_dim=-2)  # [B, M, D]
         m1 = m1.transpose(1, 2).flatten(start_dim=-2)
-        y0, y1 = _split_tokens(
-            self._update(x, _cat_tokens(m0, m1), self.to_out), b, m, n
-        )
+        y = self._update(x, tokens.pack(m0, m1), self.to_out)
         # a pair whose other graph is empty gets no cross update at all, as when
         # that pair is matched alone (LightGlue3D then runs self-attention only)
-        if has1 is not None:
-            y0 = torch.where(has1.view(-1, 1, 1), y0, x0)
-        if has0 is not None:
-            y1 = torch.where(has0.view(-1, 1, 1), y1, x1)
-        return y0, y1
+        if has0 is None and has1 is None:
+            return y
+        keep0, keep1 = (
+            torch.ones(tokens.b, dtype=torch.bool, device=x.device) if h is None else h
+            for h in (has1, has0)
+        )
+        keep = tokens.pack(
+            keep0.view(-1, 1, 1).expand(-1, tokens.m, 1),
+            keep1.view(-1, 1, 1).expand(-1, tokens.n, 1),
+        )  # [T0 + T1, 1]
+        return torch.where(keep, y, x)

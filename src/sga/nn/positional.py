@@ -92,5 +92,6 @@ def rotate_half(x: Tensor) -> Tensor:
 
 
 def apply_rotary(freqs: Tensor, t: Tensor) -> Tensor:
-    """Apply a rotary table `[2, B, 1, N, Dh]` to `t` `[*, B, H, N, Dh]`."""
+    """Apply a rotary table `[2, B, 1, N, Dh]` to `t` `[*, B, H, N, Dh]` (or a
+    packed table `[2, T, 1, Dh]` to `t` `[*, T, H, Dh]`)."""
     return t * freqs[0] + rotate_half(t) * freqs[1]
