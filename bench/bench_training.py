@@ -1,118 +1,226 @@
-"""Training throughput of the L and H models (paper sizes: width 512, batch 64).
+"""Training throughput: the demo model, the paper's L and H models; this code and a
+baseline commit side by side in one run.
 
-One optimiser step = encoder on both graphs + matcher + loss + backward + AdamW,
-on real batches of the default synthetic F2S set straight from the cache loader.
-Reports pairs/s, the projected time of a 557k-pair F2S epoch, and peak GPU memory
-when run on CUDA.
+One optimiser step = encoder on both graphs + matcher + loss + backward + gradient
+clipping + AdamW, as ``AlignmentModule.training_step`` does (the demo model with
+its modality dropout), on batches of the default synthetic F2S set from each
+code's own training loader. Each (code, model, threads) runs in its own
+subprocess; the baseline's ``src/`` is taken from git (``git archive``) into a
+temporary folder and put first on its ``PYTHONPATH``, so both codes run the same
+script on the same machine in the same run. Each worker also reports the loss
+and gradient norm of one fixed batch in eval mode (no dropout) from a seed-0
+initialisation: equal within float tolerance when the change is a pure speed-up.
 
-Run: `python bench/bench_training.py [--device cuda] [--steps 10] [--threads 1]`
+Run: `python bench/bench_training.py [--baseline REF] [--models demo H]
+[--threads 1 2] [--steps 6] [--device cuda] [--amp]`
 """
 
 from __future__ import annotations
 
 import argparse
+import json
+import os
+import subprocess
 import sys
+import tarfile
+import tempfile
 import time
 from pathlib import Path
 
-import torch
-
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-from common import save  # noqa: E402
-from sga.data.datamodule import ScanNetSGDataModule  # noqa: E402
-from sga.lit import PairModel  # noqa: E402
-from sga.losses import AssignmentNLLLoss, InfoNCELoss  # noqa: E402
-from sga.models import CosineMatcher, DGSAEncoder, LightGlue3D  # noqa: E402
-
+ROOT = Path(__file__).resolve().parent.parent
 PAPER_EPOCH = 557_000
+MODELS = ("demo", "L", "H")
 
 
-def build(kind: str) -> tuple[PairModel, torch.nn.Module]:
-    """The paper's L (DGSA + cosine) or H (DGSA + LightGlue3D) model and its loss."""
+def build(kind: str):  # noqa: ANN201 (returns the model, its loss and dropout)
+    """The demo model (configs/demo.yaml), or the paper's L / H model, its loss and
+    the modality dropout of its config."""
+    from sga.losses import AssignmentNLLLoss, InfoNCELoss
+    from sga.models import CosineMatcher, DGSAEncoder, LightGlue3D
+    from sga.models.pair import PairModel
+
+    if kind == "demo":
+        enc = DGSAEncoder(
+            heads=8, layers=2, dropout=0.1, width=128, out_dim=128, learn_missing=True
+        )
+        mat = LightGlue3D(128, layers=3, heads=4, zero_shot_prior=True)
+        return PairModel(enc, mat), AssignmentNLLLoss(), {"vl": 0.3, "text": 0.1}
     enc = DGSAEncoder(width=512, out_dim=512, heads=8, layers=4)
     if kind == "L":
-        return PairModel(enc, CosineMatcher(512)), InfoNCELoss(assignment_weight=0.1)
-    return PairModel(enc, LightGlue3D(512, layers=9, heads=4)), AssignmentNLLLoss()
+        loss = InfoNCELoss(assignment_weight=0.1)
+        return PairModel(enc, CosineMatcher(512)), loss, {}
+    return PairModel(enc, LightGlue3D(512, layers=9, heads=4)), AssignmentNLLLoss(), {}
 
 
-def train_step(
-    b,
-    model: PairModel,
-    loss_fn: torch.nn.Module,  # noqa: ANN001
-    opt: torch.optim.Optimizer,
-    dev: torch.device,
-    amp: bool,
-) -> None:
-    """One optimiser step on batch `b`."""
-    b = b.to(dev, non_blocking=True)
-    with torch.autocast(dev.type, dtype=torch.bfloat16, enabled=amp):
-        out, d = model(b)
-        loss = loss_fn(out, d["matches0"], d["mask0"], d["mask1"])["total"]
-    opt.zero_grad(set_to_none=True)
-    loss.float().mean().backward()
-    opt.step()
+def worker(
+    kind: str, threads: int, steps: int, device: str, batch_size: int, amp: bool
+) -> dict:
+    """Measure one model with the `sga` on the path; returns the result row."""
+    import torch
+
+    from sga.data.datamodule import ScanNetSGDataModule
+    from sga.data.pair import collate, drop_modalities
+
+    torch.set_num_threads(threads)
+    dev = torch.device(device)
+    dm = ScanNetSGDataModule(batch_size=batch_size, num_workers=0)
+    dm.prepare_data()
+    dm.setup("fit")
+    torch.manual_seed(0)
+    batches = []
+    for b in dm.train_dataloader():
+        batches.append(b)
+        if len(batches) == steps + 2:
+            break
+    ds = dm.train_dataloader().dataset
+    fixed = collate([ds[i] for i in range(batch_size)])  # the same in every code
+    torch.manual_seed(0)
+    model, loss_fn, dropout = build(kind)
+    model.to(dev)
+    loss_fn.to(dev)
+
+    # the loss and gradient norm of a fixed batch, no dropout, seed-0 weights
+    model.eval()
+    out, d = model(fixed.to(dev))
+    fixed_loss = loss_fn(out, d["matches0"], d["mask0"], d["mask1"])["total"].mean()
+    fixed_loss.backward()
+    grads = [p.grad.double() for p in model.parameters() if p.grad is not None]
+    grad = torch.sqrt(sum((g**2).sum() for g in grads))
+    model.zero_grad(set_to_none=True)
+    model.train()
+    params = list(model.parameters()) + list(loss_fn.parameters())
+    opt = torch.optim.AdamW(params, lr=2e-4, weight_decay=0.01)
+
+    def step(b) -> None:  # noqa: ANN001
+        b = b.to(dev, non_blocking=True)
+        if dropout:
+            b = drop_modalities(b, dropout)
+        with torch.autocast(dev.type, dtype=torch.bfloat16, enabled=amp):
+            out, d = model(b)
+            loss = loss_fn(out, d["matches0"], d["mask0"], d["mask1"])["total"]
+        opt.zero_grad(set_to_none=True)
+        loss.float().mean().backward()
+        torch.nn.utils.clip_grad_norm_(params, 1.0)
+        opt.step()
+
+    for b in batches[:2]:
+        step(b)
+    if dev.type == "cuda":
+        torch.cuda.synchronize()
+    t = time.perf_counter()
+    pairs = 0
+    for b in batches[2:]:
+        step(b)
+        pairs += b.num_graphs
+    if dev.type == "cuda":
+        torch.cuda.synchronize()
+    rate = pairs / (time.perf_counter() - t)
+    import sga
+
+    return {
+        "sga": str(Path(sga.__file__).resolve().parent.parent),
+        "pairs/s": round(rate, 1),
+        "fixed-batch loss": float(fixed_loss),
+        "fixed-batch grad norm": float(grad),
+    }
+
+
+def baseline_tree(ref: str, into: Path) -> Path:
+    """`src/` of commit `ref` extracted under `into`; returns that `src`."""
+    blob = subprocess.run(
+        ["git", "-C", str(ROOT), "archive", ref, "src"],
+        check=True,
+        capture_output=True,
+    ).stdout
+    tar = into / "src.tar"
+    tar.write_bytes(blob)
+    with tarfile.open(tar) as t:
+        t.extractall(into, filter="data")
+    return into / "src"
+
+
+def run_worker(src: Path, kind: str, threads: int, args: argparse.Namespace) -> dict:
+    """One measurement in a subprocess with `src` first on the path."""
+    env = {**os.environ, "PYTHONPATH": str(src)}
+    cmd = [sys.executable, __file__, "--worker", kind, "--threads", str(threads)]
+    cmd += ["--steps", str(args.steps), "--device", args.device]
+    cmd += ["--amp"] if args.amp else []
+    cmd += ["--batch-size", str(args.batch_size or (32 if kind == "demo" else 64))]
+    res = subprocess.run(cmd, env=env, capture_output=True, text=True)
+    if res.returncode:
+        raise RuntimeError(f"{' '.join(cmd)} failed:\n{res.stderr[-3000:]}")
+    row = json.loads(res.stdout.strip().splitlines()[-1])
+    if Path(row.pop("sga")) != src.resolve():  # the code measured is the one asked
+        raise RuntimeError(f"the worker imported sga from elsewhere than {src}")
+    return row
 
 
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__)
     p.add_argument("--device", default="cpu")
     p.add_argument("--steps", type=int, default=6)
-    p.add_argument("--threads", type=int, default=1)
-    p.add_argument("--batch-size", type=int, default=64)
+    p.add_argument("--threads", type=int, nargs="+", default=[1, 2])
+    p.add_argument("--models", nargs="+", default=["demo", "H"], choices=MODELS)
+    p.add_argument("--batch-size", type=int, default=None, help="default: config's")
+    p.add_argument("--baseline", default=None, help="git ref to compare with")
     p.add_argument("--amp", action="store_true", help="bf16 autocast (CUDA)")
+    p.add_argument("--worker", default=None, help=argparse.SUPPRESS)
     args = p.parse_args()
-    torch.set_num_threads(args.threads)
-    dev = torch.device(args.device)
-    dm = ScanNetSGDataModule(batch_size=args.batch_size, num_workers=0)
-    dm.prepare_data()
-    dm.setup("fit")
-    loader = dm.train_dataloader()
-    batches = []
-    for b in loader:
-        batches.append(b)
-        if len(batches) == args.steps + 2:
-            break
-    rows = []
-    for kind in ("L", "H"):
-        model, loss_fn = build(kind)
-        model.to(dev).train()
-        loss_fn.to(dev)
-        opt = torch.optim.AdamW(
-            list(model.parameters()) + list(loss_fn.parameters()), lr=2e-4
+    if args.worker:
+        row = worker(
+            args.worker,
+            args.threads[0],
+            args.steps,
+            args.device,
+            args.batch_size,
+            args.amp,
         )
-        if dev.type == "cuda":
-            torch.cuda.reset_peak_memory_stats()
+        print(json.dumps(row))
+        return
+    sys.path.insert(0, str(Path(__file__).resolve().parent))
+    from common import save
 
-        def step(b, model=model, loss_fn=loss_fn, opt=opt) -> None:  # noqa: ANN001
-            train_step(b, model, loss_fn, opt, dev, args.amp)
-
-        for b in batches[:2]:
-            step(b)
-        if dev.type == "cuda":
-            torch.cuda.synchronize()
-        t = time.perf_counter()
-        pairs = 0
-        for b in batches[2:]:
-            step(b)
-            pairs += b.num_graphs
-        if dev.type == "cuda":
-            torch.cuda.synchronize()
-        dt = time.perf_counter() - t
-        rate = pairs / dt
-        row = {
-            "model": f"{kind} (DGSA + {'cosine' if kind == 'L' else 'LightGlue3D'})",
-            "device": args.device + (" bf16" if args.amp else ""),
-            "threads": args.threads,
-            "batch": args.batch_size,
-            "pairs/s": round(rate, 1),
-            "557k-pair epoch (min)": round(PAPER_EPOCH / rate / 60, 1),
-        }
-        if dev.type == "cuda":
-            row["peak GPU memory (GiB)"] = round(
-                torch.cuda.max_memory_allocated() / 2**30, 2
-            )
-        rows.append(row)
-    topic = "training" if dev.type == "cpu" else "training_gpu"
+    head = subprocess.run(
+        ["git", "-C", str(ROOT), "rev-parse", "--short", "HEAD"],
+        capture_output=True,
+        text=True,
+    ).stdout.strip()
+    dirty = subprocess.run(
+        ["git", "-C", str(ROOT), "status", "--porcelain", "src"],
+        capture_output=True,
+        text=True,
+    ).stdout.strip()
+    codes = [(f"{head}{'+' if dirty else ''} (this tree)", ROOT / "src")]
+    rows = []
+    with tempfile.TemporaryDirectory() as tmp:
+        if args.baseline:
+            src = baseline_tree(args.baseline, Path(tmp))
+            codes.insert(0, (f"{args.baseline} (baseline)", src))
+        for kind in args.models:
+            for threads in args.threads:
+                base = None
+                for code, src in codes:
+                    r = run_worker(src, kind, threads, args)
+                    row = {
+                        "model": kind,
+                        "code": code,
+                        "device": args.device + (" bf16" if args.amp else ""),
+                        "threads": threads,
+                        **r,
+                        "557k-pair epoch (min)": round(
+                            PAPER_EPOCH / r["pairs/s"] / 60, 1
+                        ),
+                    }
+                    if base is None:
+                        base = r
+                    else:
+                        row["speed-up"] = round(r["pairs/s"] / base["pairs/s"], 2)
+                        row["loss diff"] = abs(
+                            r["fixed-batch loss"] - base["fixed-batch loss"]
+                        )
+                    rows.append(row)
+                    print(json.dumps(row), flush=True)
+    topic = "training" if args.device == "cpu" else "training_gpu"
     topic += "_bf16" if args.amp else ""
     save(topic, rows, "python " + " ".join(sys.argv))
 

@@ -34,7 +34,7 @@ model:
     optimizer:
       class_path: torch.optim.AdamW
       init_args: {lr: 5.0e-4, weight_decay: 0.01}
-    allocators: {mnn: {threshold: 0.2}, mcf: {}}
+    allocators: {mcf: {}, mnn: {threshold: 0.2}}
     modality_dropout: {vl: 0.3, text: 0.1}
 data:
   task: f2s

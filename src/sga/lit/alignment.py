@@ -12,6 +12,7 @@ from torch import Tensor, nn
 from torch_geometric.data import Batch
 
 from sga.allocators import allocate, allocator_params
+from sga.allocators.tuning import TUNE_TRIALS, tune
 from sga.checkpoint import read_checkpoint, stamp, state_dict
 from sga.data.pair import check_modality_probs, drop_modalities
 from sga.lit._checkpoint import CheckedLoad, data_config, load_rng, save_rng
@@ -97,6 +98,16 @@ class AlignmentModule(CheckedLoad, L.LightningModule):
             one per pair; :func:`sga.data.pair.drop_modalities`), e.g.
             `{"vl": 0.3, "text": 0.1}`. Needs an encoder with ``learn_missing``.
             None = off (the paper).
+        tune_allocators: Optuna trials per allocator that choose its parameters
+            for F1 on the validation set at the end of every validation epoch
+            (:func:`sga.allocators.tuning.tune`, the first trial being the
+            current parameters); the validation metrics are then those of the
+            chosen parameters, and the checkpoint stores them with the weights,
+            so that the `paper` evaluation protocol and :class:`sga.Aligner`
+            use parameters that fit this model's score scale (the paper tunes
+            every method's thresholds with Optuna). Validation then runs the
+            allocators once per epoch on the cached scores, not per batch. 0 =
+            off: `allocators` as given.
     """
 
     def __init__(
@@ -109,6 +120,7 @@ class AlignmentModule(CheckedLoad, L.LightningModule):
         allocators: dict[str, dict[str, float] | None] | None = None,
         init_from: str | None = None,
         modality_dropout: dict[str, float] | None = None,
+        tune_allocators: int = TUNE_TRIALS,
     ) -> None:
         super().__init__()
         # Under LightningCLI the hyper-parameters are the plain config (class_path
@@ -149,6 +161,11 @@ class AlignmentModule(CheckedLoad, L.LightningModule):
         self.scheduler_factory = scheduler
         self.allocators = allocator_params(allocators)
         self.primary = next(iter(self.allocators))
+        if tune_allocators < 0:
+            raise ValueError(f"tune_allocators must be >= 0, got {tune_allocators}")
+        self.tune_trials = tune_allocators
+        # group -> cached (scores, dense) of the validation epoch (with tuning)
+        self._val_cache: dict[str, list[tuple[Tensor, dict[str, Tensor]]]] = {}
         # (stage, allocator, group) -> metric; created on first use on the
         # module's device (their states are not part of the checkpoint)
         self.metrics: dict[tuple[str, str, str], MatchingMetrics] = {}
@@ -237,10 +254,37 @@ class AlignmentModule(CheckedLoad, L.LightningModule):
             add_dataloader_idx=False,
             sync_dist=True,
         )
+        if stage == "val" and self.tune_trials:  # allocated at the epoch's end
+            keys = ("pos0", "pos1", "mask0", "mask1", "matches0")
+            kept = {k: dense[k].detach().cpu() for k in keys}
+            self._val_cache.setdefault(group, []).append((scores.detach().cpu(), kept))
+            return
         for name in self.allocators:
             pred = self.allocate(name, scores.detach(), dense)
             metric = self.metric(stage, group, name)
             metric.update(pred, dense["matches0"], dense["mask0"])
+
+    def _tune_and_allocate(self) -> None:
+        """Choose the allocators' parameters on the cached validation scores (not
+        in the sanity check), then feed the validation metrics with them."""
+        cache, self._val_cache = self._val_cache, {}
+        sanity = self._trainer is not None and self.trainer.sanity_checking
+        if not sanity and cache:
+            chained = [c for group in cache.values() for c in group]
+            for name in self.allocators:
+                params, _ = tune(name, chained, self.tune_trials, self.allocators[name])
+                if self._trainer is not None:  # one choice for every DDP rank
+                    params = self.trainer.strategy.broadcast(params, src=0)
+                self.allocators[name] = params
+                for k, v in params.items():
+                    self.log(f"val/{name}/{k}", float(v), sync_dist=False)
+        for group, batches in cache.items():
+            for name in self.allocators:
+                metric = self.metric("val", group, name)
+                for scores, dense in batches:
+                    dense = {k: v.to(self.device) for k, v in dense.items()}
+                    pred = self.allocate(name, scores.to(self.device), dense)
+                    metric.update(pred, dense["matches0"], dense["mask0"])
 
     def validation_step(
         self, batch: Batch, batch_idx: int, dataloader_idx: int = 0
@@ -279,6 +323,8 @@ class AlignmentModule(CheckedLoad, L.LightningModule):
             self.log(name, torch.stack(vals).float().mean(), prog_bar=True)
 
     def on_validation_epoch_end(self) -> None:
+        if self.tune_trials:
+            self._tune_and_allocate()
         self._log_metrics("val")
 
     def on_test_epoch_end(self) -> None:
@@ -310,6 +356,14 @@ class AlignmentModule(CheckedLoad, L.LightningModule):
 
     def on_load_checkpoint(self, checkpoint: dict[str, Any]) -> None:
         load_rng(checkpoint)
+        stored = checkpoint.get("sga_model_config", {}).get("allocators")
+        if (
+            self.tune_trials
+            and isinstance(stored, dict)
+            and stored.keys() == self.allocators.keys()
+        ):
+            # a resumed run continues from the parameters chosen so far (checked)
+            self.allocators = allocator_params(stored)
 
     def configure_optimizers(self) -> Any:
         opt = self.optimizer_factory(self.parameters())

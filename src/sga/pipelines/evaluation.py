@@ -18,6 +18,7 @@ import torch
 
 from sga.allocators import allocate
 from sga.allocators.dispatch import DEFAULT_PARAMS as ALLOCATOR_DEFAULTS
+from sga.allocators.tuning import f1_of, objective_for
 from sga.data.datamodule import ScanNetSGDataModule
 from sga.data.errors import DataError
 from sga.data.io import atomic_write, write_json
@@ -93,14 +94,6 @@ def _optimize(study: Any, objective: Callable, n_trials: int) -> dict:
     return dict(study.best_params)
 
 
-def _f1(preds: list[tuple[torch.Tensor, dict]], empty: str = DEFAULT_EMPTY) -> float:
-    """Mean per-sample F1 of `(matches0, dense)` pairs (convention `empty`)."""
-    m = MatchingMetrics(empty=empty)
-    for pred, d in preds:
-        m.update(pred, d["matches0"], d["mask0"])
-    return float(m.compute()["f1"])
-
-
 def tune_allocators(
     model: torch.nn.Module,
     batches: list,
@@ -115,7 +108,8 @@ def tune_allocators(
     (samples with nothing to find scored by `empty`).
 
     The model runs once per validation batch; trials re-run only the allocator.
-    MNN: the threshold; MCF: tau, c_unmatched and lambda (k, max_iter as paper).
+    MNN: the threshold; MCF: tau, c_unmatched and lambda (k, max_iter as paper;
+    the search space is :data:`sga.allocators.tuning.SPACE`).
     """
     with torch.no_grad():
         cached = []
@@ -128,18 +122,7 @@ def tune_allocators(
         if not study.trials:
             study.enqueue_trial(defaults[alloc])
 
-        def objective(trial: Any, alloc: str = alloc) -> float:
-            if alloc == "mnn":
-                params = {"threshold": trial.suggest_float("threshold", 0.01, 0.9)}
-            else:
-                params = {
-                    "tau": trial.suggest_float("tau", 0.01, 0.9),
-                    "c_unmatched": trial.suggest_float("c_unmatched", 0.1, 5.0),
-                    "lam": trial.suggest_float("lam", 0.0, 3.0),
-                }
-            return _f1([(_allocate(alloc, s, d, params), d) for s, d in cached], empty)
-
-        best[alloc] = _optimize(study, objective, n_trials)
+        best[alloc] = _optimize(study, objective_for(alloc, cached, empty), n_trials)
     return best
 
 
@@ -272,7 +255,7 @@ def tune_threshold(
 
     def objective(trial: Any) -> float:
         thr = trial.suggest_float("threshold", 0.0, 1.0)
-        return _f1([(run_baseline(name, d, threshold=thr), d) for d in dense], empty)
+        return f1_of([(run_baseline(name, d, threshold=thr), d) for d in dense], empty)
 
     return float(_optimize(study, objective, n_trials)["threshold"])
 
