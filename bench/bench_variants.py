@@ -21,7 +21,10 @@ Comparisons (:data:`COMPARISONS`):
 - ``l_loss``: `configs/demo_l.yaml` (matcher L trained with InfoNCE, the
   paper's loss, the default; its dustbin thresholds stay at 0.5, since InfoNCE
   gives them no gradient) vs InfoNCE + 0.1 x assignment NLL with learnable
-  thresholds.
+  thresholds;
+- ``budget``, ``width``, ``prior``: the demo recipe (`configs/demo.yaml`) at 1x,
+  2x and 4x its training epochs, at width 256, and without the zero-shot prior
+  (docs/demo_analysis.md).
 
 Run: ``python bench/bench_variants.py [NAME ...] [--seeds 0 1 2] [--workers 2]
 [--only VARIANT ...]`` (every comparison when none is named; `--workers` runs
@@ -74,6 +77,33 @@ COMPARISONS: dict[str, tuple[str, dict[str, list[str]]]] = {
                 "--model.init_args.loss.init_args.assignment_weight=0.1",
                 "--model.init_args.matcher.init_args.learn_dustbin=true",
             ],
+        },
+    ),
+    # the analysis of the demo recipe (docs/demo_analysis.md): training budget,
+    # width and the zero-shot prior, each against `make demo`'s config
+    "budget": (
+        "demo.yaml",
+        {
+            "epochs3": [],
+            "epochs6": ["--trainer.max_epochs=6"],
+            "epochs12": ["--trainer.max_epochs=12"],
+        },
+    ),
+    "width": (
+        "demo.yaml",
+        {
+            "width128": [],
+            "width256": [
+                "--model.init_args.encoder.init_args.width=256",
+                "--model.init_args.encoder.init_args.out_dim=256",  # matcher: linked
+            ],
+        },
+    ),
+    "prior": (
+        "demo.yaml",
+        {
+            "prior": [],
+            "no_prior": ["--model.init_args.matcher.init_args.zero_shot_prior=false"],
         },
     ),
 }

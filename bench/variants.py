@@ -6,7 +6,6 @@ several one-thread processes."""
 from __future__ import annotations
 
 import json
-import math
 import multiprocessing as mp
 import os
 import shutil
@@ -18,9 +17,8 @@ from pathlib import Path
 import numpy as np
 
 from sga.fit import main as fit
+from sga.metrics.intervals import format_interval
 from sga.pipelines.evaluation import run_evaluation
-
-T_975 = {1: 12.706, 2: 4.303, 3: 3.182, 4: 2.776, 5: 2.571}  # t quantiles by dof
 
 
 def checkpoint(
@@ -77,11 +75,7 @@ def model_f1(results: dict, group: str, allocator: str = "MCF") -> float:
 
 def t_interval(x: Sequence[float]) -> str:
     """`mean [lo, hi]` 95 % t-interval over seeds (the mean alone for one)."""
-    a = np.asarray(x, dtype=np.float64)
-    if len(a) < 2:
-        return f"{a.mean():.3f}"
-    half = T_975.get(len(a) - 1, 1.96) * a.std(ddof=1) / math.sqrt(len(a))
-    return f"{a.mean():.3f} [{a.mean() - half:.3f}, {a.mean() + half:.3f}]"
+    return format_interval(x)
 
 
 def compare(

@@ -1,5 +1,6 @@
 """AlignmentModule: its allocators are configuration, validated, run on every
-validation batch, logged per (allocator, group) and stored in the checkpoint."""
+validation batch (or chosen on validation, ``tune_allocators``), logged per
+(allocator, group) and stored in the checkpoint."""
 
 from __future__ import annotations
 
@@ -44,13 +45,14 @@ ENCODER = {"vl_dim": 16, "text_dim": 8, "width": 16, "out_dim": 16, "heads": 2}
 MATCHER = {"dim": 16, "layers": 1, "heads": 2}
 
 
-def _module() -> AlignmentModule:
+def _module(tune_allocators: int = 0, allocators: dict = ALLOCATORS) -> AlignmentModule:
     torch.manual_seed(0)
     m = AlignmentModule(
         DGSAEncoder(**ENCODER, layers=1),
         LightGlue3D(**MATCHER),
         AssignmentNLLLoss(),
-        allocators=ALLOCATORS,
+        allocators=allocators,
+        tune_allocators=tune_allocators,
     )
     # what LightningCLI leaves in the hyper-parameters: the plain config
     m.hparams["encoder"] = {
@@ -64,17 +66,17 @@ def _module() -> AlignmentModule:
     return m
 
 
-@pytest.fixture(scope="module")
-def validated(tmp_path_factory, fake_root_shared):
+def _validate(
+    tmp_path_factory, root, model: AlignmentModule, fit_steps: int = 0
+) -> tuple:
     dm = ScanNetSGDataModule(
-        root=str(fake_root_shared),
+        root=str(root),
         cache_dir=str(tmp_path_factory.mktemp("am") / "cache"),
         batch_size=8,
         max_eval_pairs=16,
         vl_dim=16,
         text_dim=8,
     )
-    model = _module()
     trainer = L.Trainer(
         accelerator="cpu",
         devices=1,
@@ -83,24 +85,32 @@ def validated(tmp_path_factory, fake_root_shared):
         enable_progress_bar=False,
         enable_model_summary=False,
         default_root_dir=str(tmp_path_factory.mktemp("am_run")),
+        max_steps=fit_steps,
+        num_sanity_val_steps=0,
     )
+    if fit_steps:  # a few steps: scores with some signal
+        trainer.fit(model, datamodule=dm)
     trainer.validate(model, datamodule=dm, verbose=False)
     return dm, model, trainer
 
 
-def test_each_configured_allocator_is_logged_with_its_own_matches(validated):
-    dm, model, trainer = validated
-    logged = trainer.callback_metrics
-    groups = dm.group_names("validation")
-    # the reference: the same forward, each allocator called directly
+@pytest.fixture(scope="module")
+def validated(tmp_path_factory, fake_root_shared):
+    return _validate(tmp_path_factory, fake_root_shared, _module())
+
+
+def _reference(model: AlignmentModule, dm, allocators: dict) -> dict:
+    """`(allocator, group) -> MatchingMetrics` of the same forward, each allocator
+    called directly with `allocators`' parameters."""
     ref: dict[tuple[str, str], MatchingMetrics] = defaultdict(MatchingMetrics)
     model.eval()
+    groups = dm.group_names("validation")
     with torch.no_grad():
         for group, loader in zip(groups, dm.val_dataloader(), strict=True):
             for batch in loader:
                 out, dense = model(batch)
                 scores = out["log_assignment"].exp()
-                for name, params in ALLOCATORS.items():
+                for name, params in allocators.items():
                     pred = allocate(
                         name,
                         scores,
@@ -110,9 +120,20 @@ def test_each_configured_allocator_is_logged_with_its_own_matches(validated):
                         dense["mask1"],
                         **params,
                     )
-                    ref[(name, group)].update(pred, dense["matches0"], dense["mask0"])
+                    for key in ((name, group), (name, "pooled")):
+                        ref[key].update(pred, dense["matches0"], dense["mask0"])
+    return ref
+
+
+def test_each_configured_allocator_is_logged_with_its_own_matches(validated):
+    dm, model, trainer = validated
+    logged = trainer.callback_metrics
+    groups = dm.group_names("validation")
+    ref = _reference(model, dm, ALLOCATORS)
     f1 = defaultdict(list)
     for (name, group), m in ref.items():
+        if group == "pooled":
+            continue
         want = m.compute()
         prefix = f"val/{group}" if name == "mcf" else f"val/{name}/{group}"
         for k in ("accuracy", "precision", "recall", "f1"):
@@ -228,3 +249,50 @@ def test_a_loss_that_cannot_train_the_dustbins_needs_them_fixed():
     AlignmentModule(enc, CosineMatcher(dim), InfoNCELoss(assignment_weight=0.1))
     with pytest.raises(ValueError, match="assignment_weight"):
         InfoNCELoss(assignment_weight=-1.0)
+
+
+def test_allocators_chosen_on_validation_are_logged_and_stored(
+    tmp_path_factory, fake_root_shared, tmp_path, monkeypatch
+):
+    # the search itself is tests/allocators/test_tuning.py's; here it returns
+    # fixed choices (far from the start) and records what it was given
+    import sga.lit.alignment as alignment
+
+    chosen = {
+        "mcf": {"tau": 0.0, "c_unmatched": 9.0, "lam": 0.5},
+        "mnn": {"threshold": 0.0},
+    }
+    calls = []
+
+    def fake_tune(name, cached, n_trials, start):  # noqa: ANN001, ANN202
+        calls.append((name, len(cached), n_trials, dict(start)))
+        return dict(chosen[name]), 0.0
+
+    monkeypatch.setattr(alignment, "tune", fake_tune)
+    dm, model, trainer = _validate(
+        tmp_path_factory, fake_root_shared, _module(tune_allocators=7)
+    )
+    n_batches = sum(len(x) for x in dm.val_dataloader())
+    assert calls == [
+        ("mcf", n_batches, 7, allocator_params(ALLOCATORS)["mcf"]),
+        ("mnn", n_batches, 7, allocator_params(ALLOCATORS)["mnn"]),
+    ]  # every validation batch of every group, from the current values
+    tuned = model.allocators
+    assert tuned == chosen and list(tuned) == ["mcf", "mnn"]  # order kept
+    logged = trainer.callback_metrics
+    for name, params in tuned.items():
+        for k, v in params.items():
+            assert float(logged[f"val/{name}/{k}"]) == pytest.approx(v)
+    # the logged metrics are those of the chosen parameters
+    ref = _reference(model, dm, tuned)
+    for (name, group), m in ref.items():
+        if group != "pooled":
+            prefix = f"val/{group}" if name == "mcf" else f"val/{name}/{group}"
+            want = m.compute()["f1"].float()
+            torch.testing.assert_close(logged[f"{prefix}/f1"], want)
+    # the checkpoint carries them to the Aligner
+    path = tmp_path / "tuned.ckpt"
+    trainer.save_checkpoint(path)
+    aligner = Aligner.load(path)
+    assert aligner.allocators["mcf"] == tuned["mcf"]
+    assert aligner.allocators["mnn"] == tuned["mnn"]

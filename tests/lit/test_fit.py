@@ -135,6 +135,11 @@ def test_h_dgsa_default_sizes_are_the_papers(in_workdir):
     )
     opt = cli.model.configure_optimizers()
     assert isinstance(opt, torch.optim.AdamW) and opt.defaults["lr"] == 2e-4
+    # the paper's Final model: MCF is the primary allocator (val/f1, the
+    # checkpoint's monitor, is MCF's), MNN logged beside it; both chosen on
+    # validation at the end of each validation epoch
+    assert list(cli.model.allocators) == ["mcf", "mnn"] and cli.model.primary == "mcf"
+    assert cli.model.tune_trials > 0
 
 
 @pytest.mark.slow  # 25 s on two cores
