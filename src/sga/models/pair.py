@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import torch
 from torch import Tensor, nn
 from torch_geometric.data import Batch
 
@@ -100,6 +101,38 @@ class PairModel(nn.Module):
         """Whether the encoder reads absent features as such (``learn_missing``)."""
         return bool(getattr(self.encoder, "learn_missing", False))
 
+    def _encode_both(self, batch: Batch) -> tuple[Tensor, Tensor]:
+        """Node descriptors of graph 0 `[n0, D]` and graph 1 `[n1, D]` from one
+        encoder call on both flat graph sets at once (the encoder's input is a
+        flat batch of graphs whose edges never cross; one call on twice the
+        nodes runs about half the ops of two)."""
+        n0 = batch["pos0"].shape[0]
+
+        def both(key: str, fill: bool | None = None) -> Tensor | None:
+            a, b = batch.get(f"{key}0"), batch.get(f"{key}1")
+            if a is None and b is None:
+                return None
+            if a is None or b is None:  # one side's mask only: the other all present
+                if fill is None:
+                    raise ValueError(f"{key}0 and {key}1 must both be given or not")
+                n = batch["pos1"].shape[0] if b is None else n0
+                ref = a if b is None else b
+                other = torch.full((n,), fill, dtype=torch.bool, device=ref.device)
+                a, b = (a, other) if b is None else (other, b)
+            return torch.cat([a, b])
+
+        edge_index = torch.cat([batch["edge_index0"], batch["edge_index1"] + n0], 1)
+        desc = self.encoder(
+            both("pos"),
+            edge_index,
+            vl=both("vl"),
+            text=both("text"),
+            size=both("size"),
+            vl_mask=both("vl_mask", fill=True),
+            text_mask=both("text_mask", fill=True),
+        )
+        return desc[:n0], desc[n0:]
+
     def forward(self, batch: Batch) -> tuple[dict[str, Tensor], dict[str, Tensor]]:
         """Returns the matcher output (`log_assignment [B, M+1, N+1]`, ...) and the
         dense batch (`pos0 [B, M, 3]`, `mask0 [B, M]`, `matches0 [B, M]`, ...)."""
@@ -108,19 +141,11 @@ class PairModel(nn.Module):
         masked = any(f"{m}_mask{s}" in batch for m in MODALITIES for s in "01")
         feats: dict[str, Tensor] = {}
         parts: dict[str, list[tuple[Tensor, Tensor]]] = {}
+        descs = self._encode_both(batch)
         for side in "01":
             masks = {m: batch.get(f"{m}_mask{side}") for m in MODALITIES}
-            desc = self.encoder(
-                batch[f"pos{side}"],
-                batch[f"edge_index{side}"],
-                vl=batch.get(f"vl{side}"),
-                text=batch.get(f"text{side}"),
-                size=batch.get(f"size{side}"),
-                vl_mask=masks["vl"],
-                text_mask=masks["text"],
-            )
             index, ptr = batch[f"pos{side}_batch"], batch[f"pos{side}_ptr"]
-            dense[f"desc{side}"], present = to_dense(desc, index, ptr)
+            dense[f"desc{side}"], present = to_dense(descs[int(side)], index, ptr)
             if prior and masked:
                 parts[side] = [
                     (
