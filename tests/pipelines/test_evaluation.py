@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 
 import pytest
+import torch
 
 from sga.data.datamodule import ScanNetSGDataModule
 from sga.data.pair import dense_batch
@@ -251,12 +252,14 @@ def test_paper_protocol_keeps_the_checkpoints_allocators_tuned_tunes_them(tiny_c
         # (the F1 convention is part of a study's name: never reused across)
         assert "baseline-bert-empty-skip" in studies
         assert (f"{name}-empty-skip-mcf" in studies) == (protocol == "tuned")
-    # paper: the checkpoint's own values, i.e. the L config's MNN 0.1 and the
-    # appendix's MCF values
+    # paper: the checkpoint's own values, those its fit chose on validation
+    # (tune_allocators, from the L config's MNN 0.1 and the appendix's MCF values)
+    stored = torch.load(ckpt, weights_only=True)["sga_model_config"]["allocators"]
     assert docs["paper"]["allocator_params"][name] == {
-        "mnn": {"threshold": 0.1},
-        "mcf": DEFAULT_PARAMS["mcf"],
+        "mnn": stored["mnn"],
+        "mcf": stored["mcf"],
     }
+    assert set(stored["mcf"]) == set(DEFAULT_PARAMS["mcf"])
 
 
 def test_tuned_protocol_needs_trials():
