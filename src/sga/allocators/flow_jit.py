@@ -70,6 +70,30 @@ def _dist(a: np.ndarray, i: int, b: np.ndarray, q: int) -> float:
     return math.sqrt((dx * dx + dy * dy) + dz * dz)
 
 
+def _penalty(
+    i: int,
+    j: int,
+    matches: np.ndarray,
+    a0: np.ndarray,
+    a1: np.ndarray,
+    d0: np.ndarray,
+    d1: np.ndarray,
+    tables: bool,
+) -> float:
+    """``max_{q != i, matches[q] >= 0} |d0(i, q) - d1(j, matches[q])|`` (0 if none)."""
+    pen = 0.0
+    for q in range(matches.shape[0]):
+        ell = matches[q]
+        if q != i and ell >= 0:
+            if tables:
+                v = abs(d0[i, q] - d1[j, ell])
+            else:
+                v = abs(_dist(a0, i, a0, q) - _dist(a1, j, a1, ell))
+            if v > pen:
+                pen = v
+    return pen
+
+
 def _state_cost(
     state: np.ndarray,
     s: int,
@@ -100,16 +124,7 @@ def _state_cost(
         for c in range(ncand[i]):
             if cand_j[i, c] == j:
                 nl = cand_nl[i, c]
-        pen = 0.0
-        for q in range(m):
-            ell = state[q]
-            if q != i and ell >= 0:
-                if tables:
-                    v = abs(d0[i, q] - d1[j, ell])
-                else:
-                    v = abs(_dist(a0, i, a0, q) - _dist(a1, j, a1, ell))
-                if v > pen:
-                    pen = v
+        pen = _penalty(i, j, state, a0, a1, d0, d1, tables)
         total += np.rint((nl + lam * pen) * scale)
     return total
 
@@ -211,16 +226,7 @@ def rowwise_mcf(
                 best_j = -1
                 for c in range(ncand[i]):
                     j = cand_j[i, c]
-                    pen = 0.0
-                    for q in range(m):
-                        ell = prev[q]
-                        if q != i and ell >= 0:
-                            if tables:
-                                v = abs(d0[i, q] - d1[j, ell])
-                            else:
-                                v = abs(_dist(a0, i, a0, q) - _dist(a1, j, a1, ell))
-                            if v > pen:
-                                pen = v
+                    pen = _penalty(i, j, prev, a0, a1, d0, d1, tables)
                     chat = np.rint((cand_nl[i, c] + lam * pen) * scale)
                     key = chat * span + priority(i, j, tie_span)
                     if key < best_key:
@@ -286,5 +292,6 @@ if AVAILABLE:
     priority = numba.njit(cache=True, nogil=True)(priority)
     _dist = numba.njit(cache=True, nogil=True)(_dist)
     _distances = numba.njit(cache=True, nogil=True)(_distances)
+    _penalty = numba.njit(cache=True, nogil=True, inline="always")(_penalty)
     _state_cost = numba.njit(cache=True, nogil=True)(_state_cost)
     rowwise_mcf = numba.njit(cache=True, nogil=True)(rowwise_mcf)
