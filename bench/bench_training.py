@@ -222,6 +222,8 @@ def main() -> None:
                     print(json.dumps(row), flush=True)
     topic = "training" if args.device == "cpu" else "training_gpu"
     topic += "_bf16" if args.amp else ""
+    if args.models != p.get_default("models"):  # another model set: its own file
+        topic += "_" + "_".join(args.models)
     save(topic, rows, "python " + " ".join(sys.argv))
 
 
