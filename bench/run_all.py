@@ -1,4 +1,5 @@
-"""`make bench`: run every bench/bench_*.py in turn, then write BENCHMARKS.md.
+"""`make bench`: run every bench/bench_*.py in turn, then write BENCHMARKS.md
+(`python bench/run_all.py --render`: only write it).
 
 Each script writes `bench/results/<topic>.json` (machine, command, rows); this
 file only runs them one after another (so they do not compete for the cores) and
@@ -20,6 +21,8 @@ OPT_IN = {
     "bench_modality.py": "trains two demo models per seed, ~45 min per seed",
     "bench_variants.py": "trains two demo variants per seed; needs a comparison name",
     "bench_synth_paper.py": "generates the paper-size synthetic set, ~30 min",
+    "bench_seeds.py": "trains the demo recipe on 3 seeds, ~15 min per seed",
+    "bench_mcf_analysis.py": "needs --ckpt CKPT (a trained checkpoint)",
 }
 
 
@@ -57,7 +60,9 @@ def render(doc: dict) -> str:
 def main(argv: list[str]) -> int:
     """Run the scripts (or only those named in argv) and write BENCHMARKS.md."""
     scripts = sorted(HERE.glob("bench_*.py"))
-    if argv:
+    if argv == ["--render"]:  # only write BENCHMARKS.md from the result files
+        scripts = []
+    elif argv:
         scripts = [s for s in scripts if any(a in s.name for a in argv)]
     else:
         for s in [s for s in scripts if s.name in OPT_IN]:
