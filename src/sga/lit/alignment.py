@@ -356,14 +356,16 @@ class AlignmentModule(CheckedLoad, L.LightningModule):
 
     def on_load_checkpoint(self, checkpoint: dict[str, Any]) -> None:
         load_rng(checkpoint)
-        stored = checkpoint.get("sga_model_config", {}).get("allocators")
+        config = checkpoint.get("sga_model_config")
+        stored = config.get("allocators") if isinstance(config, dict) else None
         if (
             self.tune_trials
             and isinstance(stored, dict)
             and stored.keys() == self.allocators.keys()
         ):
-            # a resumed run continues from the parameters chosen so far (checked)
-            self.allocators = allocator_params(stored)
+            # a resumed run continues from the parameters chosen so far (checked;
+            # the configured order, i.e. the primary allocator, is kept)
+            self.allocators = allocator_params({k: stored[k] for k in self.allocators})
 
     def configure_optimizers(self) -> Any:
         opt = self.optimizer_factory(self.parameters())
