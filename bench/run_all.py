@@ -72,7 +72,8 @@ def main(argv: list[str]) -> int:
     for s in scripts:
         print(f"== {s.name}", flush=True)
         t = time.perf_counter()
-        r = subprocess.run([sys.executable, str(s)], cwd=ROOT)
+        # relative to the root (its cwd): the commands the scripts record are too
+        r = subprocess.run([sys.executable, str(s.relative_to(ROOT))], cwd=ROOT)
         print(f"   {time.perf_counter() - t:.0f} s, exit {r.returncode}", flush=True)
         if r.returncode:
             failed.append(s.name)
