@@ -18,7 +18,6 @@ Run: ``python bench/bench_seeds.py [--seeds 0 1 2] [--protocol paper tuned]
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 from pathlib import Path
 
@@ -27,22 +26,11 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from common import save  # noqa: E402
 from sga.metrics.intervals import t_interval as interval  # noqa: E402
-from sga.pipelines.evaluation import BASELINES, run_evaluation  # noqa: E402
-from variants import Job, checkpoint, run_jobs, t_interval  # noqa: E402
+from sga.pipelines.evaluation import BASELINES  # noqa: E402
+from variants import Job, checkpoint, evaluate, run_jobs, t_interval  # noqa: E402
 
 COMMAND = "bench/bench_seeds.py"
 OURS = "MCF"  # the paper's Final allocator
-
-
-def evaluate(runs: Path, ckpt: Path, tag: str, protocol: str) -> dict:
-    """`{group: {method: metrics}}` of one checkpoint (reused when present)."""
-    out = runs / "eval" / f"{tag}_{protocol}"
-    if (out / "results.json").exists():
-        return json.loads((out / "results.json").read_text())["results"]
-    summary, _ = run_evaluation(
-        [str(ckpt)], out=out, protocol=protocol, command=f"{COMMAND} ({tag})"
-    )
-    return summary
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -63,7 +51,8 @@ def main(argv: list[str] | None = None) -> int:
         m2o: dict[tuple[str, str], list[float]] = {}
         for seed in a.seeds:
             ckpt = checkpoint(runs, "demo", seed)
-            res = evaluate(runs, ckpt, f"demo_s{seed}", protocol)
+            tag = f"demo_s{seed}_{protocol}"
+            res = evaluate(runs, ckpt, tag, COMMAND, protocol=protocol)
             for group, methods in res.items():
                 for name, metrics in methods.items():
                     label = name

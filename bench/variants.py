@@ -53,16 +53,25 @@ def checkpoint(
 
 
 def evaluate(
-    runs: Path, ckpt: Path, tag: str, command: str, without: tuple[str, ...] = ()
+    runs: Path,
+    ckpt: Path,
+    tag: str,
+    command: str,
+    without: tuple[str, ...] = (),
+    protocol: str = "paper",
 ) -> dict:
-    """`{group: {method: metrics}}` of one checkpoint under the `paper` protocol,
-    with every baseline, MNN and MCF, as `make demo` evaluates (reused when
-    `runs/eval/<tag>/results.json` exists)."""
+    """`{group: {method: metrics}}` of one checkpoint under `protocol` (default
+    `paper`), with every baseline, MNN and MCF, as `make demo` evaluates (reused
+    when `runs/eval/<tag>/results.json` exists)."""
     out = runs / "eval" / tag
     if (out / "results.json").exists():
         return json.loads((out / "results.json").read_text())["results"]
     summary, _ = run_evaluation(
-        [str(ckpt)], out=out, without=without, command=f"{command} ({tag})"
+        [str(ckpt)],
+        out=out,
+        without=without,
+        protocol=protocol,
+        command=f"{command} ({tag})",
     )
     return summary
 

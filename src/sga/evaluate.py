@@ -13,6 +13,7 @@ from __future__ import annotations
 import argparse
 import sys
 
+from sga.allocators.tuning import TUNE_TRIALS
 from sga.data.errors import DataError
 from sga.data.scene_graph import MODALITIES
 from sga.metrics.matching import DEFAULT_EMPTY, EMPTY
@@ -41,7 +42,7 @@ def main(argv: list[str] | None = None) -> dict:
     p.add_argument(
         "--tune-trials",
         type=int,
-        default=20,
+        default=TUNE_TRIALS,
         help="Optuna trials per tuned parameter set on validation (0: defaults)",
     )
     p.add_argument(

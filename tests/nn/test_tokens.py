@@ -13,14 +13,14 @@ def test_pack_pad_round_trip_and_padding_is_zero() -> None:
     mask0 = torch.tensor([[True, True, False], [True, False, False]])
     mask1 = torch.tensor([[True, False], [True, True]])
     x0, x1 = torch.randn(2, 3, 4), torch.randn(2, 2, 4)
-    t = Tokens.of(mask0, mask1, 2, 3, 2)
+    t = Tokens.of(mask0, mask1)
     packed = t.pack(x0, x1)
     assert packed.shape == (3 + 3, 4) and t.count0 == 3
     p0, p1 = t.pad(packed)
     assert torch.equal(p0[mask0], x0[mask0]) and torch.equal(p1[mask1], x1[mask1])
     assert not p0[~mask0].any() and not p1[~mask1].any()
     full = Tokens.of(
-        torch.ones(2, 3, dtype=torch.bool), torch.ones(2, 2, dtype=torch.bool), 2, 3, 2
+        torch.ones(2, 3, dtype=torch.bool), torch.ones(2, 2, dtype=torch.bool)
     )
     assert full.index0 is None and torch.equal(full.pad(full.pack(x0, x1))[0], x0)
 

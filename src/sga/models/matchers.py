@@ -612,10 +612,9 @@ class LightGlue3D(nn.Module):
             return_layers = self.training
         bias = self._prior_bias(prior, mask0, mask1)
         dtype = self.log_assignment[0].matchability.weight.dtype
-        b, m, n = desc0.shape[0], desc0.shape[1], desc1.shape[1]
-        full = bool(mask0.all()) and bool(mask1.all())
         # position-wise layers on the real tokens only, attention padded (Tokens)
-        tokens = Tokens.of(None if full else mask0, None if full else mask1, b, m, n)
+        tokens = Tokens.of(mask0, mask1)
+        m, n, full = tokens.m, tokens.n, tokens.full
         x = self.input_proj(tokens.pack(desc0.to(dtype), desc1.to(dtype)))
         p0, p1 = normalize_positions(pos0, pos1, mask0, mask1)
         enc = self.posenc(tokens.pack(p0, p1).to(x.dtype)[None])  # [2, 1, 1, T, Dh]
@@ -626,8 +625,7 @@ class LightGlue3D(nn.Module):
         layers_la: list[Tensor] = []
         conf_logits: list[tuple[Tensor, Tensor]] = []
         stop = self.n_layers
-        x0 = x1 = x  # padded views, made where a head reads them
-        for i in range(self.n_layers):
+        for i in range(self.n_layers):  # x0, x1: padded, made where a head reads them
             if m and n:
                 x = self.self_blocks[i].packed(x, tokens, enc, am0, am1)
                 x = self.cross_blocks[i].packed(x, tokens, am0, am1, has0, has1)

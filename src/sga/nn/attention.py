@@ -187,13 +187,19 @@ class Tokens(NamedTuple):
     index1: Tensor | None
 
     @classmethod
-    def of(cls, mask0: Tensor | None, mask1: Tensor | None, b: int, m: int, n: int):
-        """The layout of masks `[B, M]`, `[B, N]` (None = all real)."""
-        if mask0 is None or mask1 is None or bool(mask0.all() & mask1.all()):
+    def of(cls, mask0: Tensor, mask1: Tensor) -> Tokens:
+        """The layout of masks `[B, M]`, `[B, N]` (True = real token)."""
+        (b, m), n = mask0.shape, mask1.shape[1]
+        if bool(mask0.all() & mask1.all()):
             return cls(b, m, n, None, None)
         idx0 = mask0.reshape(-1).nonzero().squeeze(1)
         idx1 = mask1.reshape(-1).nonzero().squeeze(1)
         return cls(b, m, n, idx0, idx1)
+
+    @property
+    def full(self) -> bool:
+        """Whether every token is real (no padding)."""
+        return self.index0 is None
 
     @property
     def count0(self) -> int:

@@ -18,7 +18,7 @@ import torch
 
 from sga.allocators import allocate
 from sga.allocators.dispatch import DEFAULT_PARAMS as ALLOCATOR_DEFAULTS
-from sga.allocators.tuning import f1_of, objective_for
+from sga.allocators.tuning import TUNE_TRIALS, f1_of, tune
 from sga.data.datamodule import ScanNetSGDataModule
 from sga.data.errors import DataError
 from sga.data.io import atomic_write, write_json
@@ -116,14 +116,17 @@ def tune_allocators(
         for batch in batches:
             out, d = model(batch)
             cached.append((out["log_assignment"].exp(), d))
-    best = {}
-    for alloc in allocators:
-        study = _study(study_dir, f"{name}-{alloc}")
-        if not study.trials:
-            study.enqueue_trial(defaults[alloc])
-
-        best[alloc] = _optimize(study, objective_for(alloc, cached, empty), n_trials)
-    return best
+    return {
+        alloc: tune(
+            alloc,
+            cached,
+            n_trials,
+            start=defaults[alloc],
+            empty=empty,
+            study=_study(study_dir, f"{name}-{alloc}"),
+        )[0]
+        for alloc in allocators
+    }
 
 
 def load_checkpoint(ckpt: str) -> tuple[Any, dict[str, Any]]:
@@ -339,7 +342,7 @@ def run_evaluation(
     task: str = "f2s",
     baselines: Sequence[str] = tuple(BASELINES),
     allocators: Sequence[str] = ("mnn", "mcf"),
-    tune_trials: int = 20,
+    tune_trials: int = TUNE_TRIALS,
     max_pairs: int | None = None,
     batch_size: int = 64,
     split: str = "test",
