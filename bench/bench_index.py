@@ -207,7 +207,7 @@ def real_encodings(aligner, rm, a, work: Path) -> tuple:
     t = time.perf_counter()
     real = build_index(aligner.model, db_graphs, rm, names, kind="flat")
     print(f"encoded {len(real)} scans in {time.perf_counter() - t:.0f} s", flush=True)
-    real.save(work / "real")
+    real.save(work / "real", overwrite=True)
     real = SceneIndex.load(work / "real")
     with torch.no_grad():
         q_cls = torch.cat(
@@ -310,7 +310,7 @@ def bench_kind(kind, knob, values, setter, vecs, qv, ex, truth, a, real) -> dict
     save and load times, disk per scene."""
     size = len(vecs)
     work = Path(a.work)
-    idx = SceneIndex(vecs.shape[1], 1, kind=kind)
+    idx = SceneIndex(vecs.shape[1], 1, kind=kind, encoder="0" * 16)  # no encoder
     idx.add(vecs, [str(i) for i in range(size)], _empty_db(size))
     t = time.perf_counter()
     idx.search(qv[:1], K)
@@ -326,7 +326,7 @@ def bench_kind(kind, knob, values, setter, vecs, qv, ex, truth, a, real) -> dict
     got = idx.search(qv, K)[1].numpy()
     holds = float(np.mean([t in set(x) for t, x in zip(truth, got)]))
     t = time.perf_counter()
-    idx.save(work / f"{kind}_{size}")
+    idx.save(work / f"{kind}_{size}", overwrite=True)
     save_s = time.perf_counter() - t
     disk = idx.disk_bytes() / size
     del idx

@@ -40,6 +40,7 @@ from sga.config import (
     link_model_config,
 )
 from sga.data.errors import DataError
+from sga.data.safe_files import CHECKPOINT_MAX_BYTES, open_regular
 
 # 1: sga.fit checkpoints before the stamp (same content, read as they are)
 # 2: `sga_format_version` stamped by the LightningModules' on_save_checkpoint
@@ -114,10 +115,15 @@ def read_checkpoint(
             or a class path outside the registry.
     """
     p = str(path)
-    if not Path(p).is_file():
+    if not Path(p).exists():
         raise CheckpointError("checkpoint not found", path=p)
     try:
-        ckpt = torch.load(p, map_location=map_location, weights_only=True)
+        f = open_regular(p, CHECKPOINT_MAX_BYTES, what="checkpoint")
+    except DataError as e:
+        raise CheckpointError(str(e).split(": ", 1)[-1], path=p) from None
+    try:
+        with f:
+            ckpt = torch.load(f, map_location=map_location, weights_only=True)
     except Exception as e:  # noqa: BLE001 (torch raises many kinds here)
         raise CheckpointError(
             f"not a loadable checkpoint ({type(e).__name__}: {str(e)[:300]})", path=p

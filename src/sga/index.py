@@ -3,7 +3,9 @@
 ``build``: encode scene-graph files (``topology_map.json`` or Spark-DSG; a folder
 is searched for ``topology_map.json``) with an alignment checkpoint (nodes) and
 a retrieval checkpoint (CLS) into an index folder; ``--add`` extends an
-existing one. ``query``: the Top-K stored scenes of a query graph by CLS, then
+existing one (under its writer lock, so concurrent adds all land) and
+``--overwrite`` replaces one; without either an existing ``--out`` is refused.
+``query``: the Top-K stored scenes of a query graph by CLS, then
 reranked by node matching (:mod:`sga.pipelines.scene_index`)::
 
     python -m sga.index build --align-ckpt A.ckpt --retrieval-ckpt R.ckpt \\
@@ -18,8 +20,10 @@ import argparse
 import json
 import sys
 from collections.abc import Sequence
+from pathlib import Path
 
-from sga.data.errors import exit_on_data_error
+from sga.data.durable import writer_lock
+from sga.data.errors import DataError, exit_on_data_error
 from sga.data.interop import read_scene_graph
 from sga.data.io import write_json
 from sga.pipelines.aligner import Aligner
@@ -47,29 +51,46 @@ def _models(args: argparse.Namespace) -> tuple[Aligner, object]:
 
 
 def _build(args: argparse.Namespace) -> dict:
+    out = Path(args.out)
+    if (
+        not args.add
+        and not args.overwrite
+        and out.exists()
+        and (not out.is_dir() or any(out.iterdir()))
+    ):
+        raise DataError(
+            "exists: pass --overwrite to replace it or --add to extend it", path=out
+        )
     aligner, retrieval = _models(args)
     files = graph_files(args.graphs)
     if not files:
         raise SystemExit(f"{PROG}: error: no scene-graph files in {args.graphs}")
-    index = None
-    if args.add:
-        index = SceneIndex.load(args.out)
-        index.check_encoder(aligner.model.encoder)
+    fresh = None
     for a in range(0, len(files), CHUNK):
         chunk = files[a : a + CHUNK]
         graphs = [model_graph(aligner, read_scene_graph(f)) for f in chunk]
-        index = build_index(
+        fresh = build_index(
             aligner.model,
             graphs,
             retrieval,
             [scene_name(f) for f in chunk],
             kind=args.kind,
-            index=index,
+            index=fresh,
         )
         print(f"{PROG}: encoded {min(a + CHUNK, len(files))}/{len(files)}", flush=True)
-    if args.ef_search is not None:
-        index.set_ef_search(args.ef_search)
-    index.save(args.out)
+    if args.add:  # read the index under its lock: concurrent adds all land
+        with writer_lock(out):
+            index = SceneIndex.load(out)
+            index.check_encoder(aligner.model.encoder)
+            index.extend(fresh)
+            if args.ef_search is not None:
+                index.set_ef_search(args.ef_search)
+            index.save(out)
+    else:
+        index = fresh
+        if args.ef_search is not None:
+            index.set_ef_search(args.ef_search)
+        index.save(out, overwrite=True)  # refused above unless --overwrite
     summary = {"index": str(args.out), "scenes": len(index), "kind": index.kind}
     print(json.dumps(summary))
     return summary
@@ -116,7 +137,11 @@ def main(argv: Sequence[str] | None = None) -> dict:
     b = sub.choices["build"]
     b.add_argument("graphs", nargs="+", help="scene-graph files or folders")
     b.add_argument("--out", required=True, help="index folder")
-    b.add_argument("--add", action="store_true", help="extend the index at --out")
+    how = b.add_mutually_exclusive_group()
+    how.add_argument("--add", action="store_true", help="extend the index at --out")
+    how.add_argument(
+        "--overwrite", action="store_true", help="replace what is at --out"
+    )
     b.add_argument("--kind", default="auto", choices=list(KINDS))
     for p in (b, sub.choices["query"]):
         p.add_argument(

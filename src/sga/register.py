@@ -44,8 +44,9 @@ import argparse
 from collections.abc import Sequence
 from pathlib import Path
 
+from sga.data.durable import atomic_write
 from sga.data.errors import exit_on_data_error
-from sga.data.io import atomic_write, write_json
+from sga.data.io import write_json
 from sga.geometry.registration import (
     GT_SOURCE,
     INSTANCE_METHODS,

@@ -13,8 +13,9 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
+from sga.data.durable import atomic_write
 from sga.data.errors import DataError
-from sga.data.io import atomic_write, write_json
+from sga.data.io import write_json
 from sga.pipelines.retrieval import run_retrieval
 from sga.report.tables import retrieval_tables_markdown
 

@@ -111,11 +111,11 @@ def test_conversion_resumes_after_interruption(fake_root, tmp_path, monkeypatch)
     real = cache_mod.convert_file
     calls = []
 
-    def flaky(src, d, *a):
+    def flaky(src, d, *a, **kw):
         calls.append(src.path.name)
         if len(calls) == 2:
             raise KeyboardInterrupt
-        return real(src, d, *a)
+        return real(src, d, *a, **kw)
 
     monkeypatch.setattr(cache_mod, "convert_file", flaky)
     with pytest.raises(KeyboardInterrupt):
@@ -127,7 +127,7 @@ def test_conversion_resumes_after_interruption(fake_root, tmp_path, monkeypatch)
     monkeypatch.setattr(
         cache_mod,
         "convert_file",
-        lambda src, d, *a: (calls.append(src.path.name), real(src, d, *a)),
+        lambda src, d, *a, **kw: (calls.append(src.path.name), real(src, d, *a, **kw)),
     )
     dirs = build_cache(srcs, tmp_path / "c", scale=1.0, progress=False)
     assert len(calls) == 2 and len(PairCache(dirs)) == 60

@@ -6,11 +6,13 @@ from __future__ import annotations
 
 import importlib.util
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
 import torch
 
+from sga.data.durable import COMPLETE
 from sga.data.errors import DataError
 from sga.data.scene_graph import knn_edges
 from sga.models import (
@@ -56,8 +58,11 @@ def fake_db(t: int, nodes: int = 3, desc_dim: int = 4, seed: int = 0):
     )
 
 
+ENCODER = "0123456789abcdef"  # an encoder_id (these indexes have no encoder)
+
+
 def index_of(x: np.ndarray, kind: str, **kw) -> SceneIndex:
-    idx = SceneIndex(x.shape[1], 4, kind=kind, **kw)
+    idx = SceneIndex(x.shape[1], 4, kind=kind, **{"encoder": ENCODER, **kw})
     idx.add(x, [f"s{i}" for i in range(len(x))], fake_db(len(x)))
     return idx
 
@@ -257,7 +262,7 @@ def test_an_object_array_is_refused_without_running_it(saved, tmp_path):
     arr = np.empty(1, dtype=object)
     arr[0] = Boom()
     np.save(saved / "seg-00000" / "desc.npy", arr, allow_pickle=True)
-    with pytest.raises(DataError, match="not a readable array") as e:
+    with pytest.raises(DataError, match="not a plain numeric dtype") as e:
         SceneIndex.load(saved)
     assert e.value.path.endswith("desc.npy") and not sentinel.exists()
 
@@ -420,21 +425,21 @@ def test_an_interrupted_hnsw_save_keeps_the_old_links(saved_hnsw, monkeypatch):
     idx = SceneIndex.load(path)
     idx.add(clustered(5, dim=8, seed=9), list("abcde"), fake_db(5))
     idx.search(q, 5)
-    real_write = si._write_array
+    real_save = si.np.save
 
-    def boom(p, a):
-        if p.parent.name.startswith(".hnsw-"):
+    def boom(p, a, **kw):
+        if Path(p).parent.name.startswith(".hnsw-"):
             raise KeyboardInterrupt
-        real_write(p, a)
+        real_save(p, a, **kw)
 
-    monkeypatch.setattr(si, "_write_array", boom)
+    monkeypatch.setattr(si.np, "save", boom)
     with pytest.raises(KeyboardInterrupt):
         idx.save(path)
     monkeypatch.undo()
     again = SceneIndex.load(path)
     assert len(again) == 600 and links.is_dir()
     assert torch.equal(again.search(q, 5)[1], want)
-    assert not [p for p in path.iterdir() if p.name.startswith(".")]
+    assert [p.name for p in path.iterdir() if p.name.startswith(".")] == [COMPLETE]
 
 
 def test_an_interrupted_save_leaves_the_index_as_it_was(saved, monkeypatch):
@@ -443,16 +448,16 @@ def test_an_interrupted_save_leaves_the_index_as_it_was(saved, monkeypatch):
     idx = SceneIndex.load(saved)
     idx.add(clustered(5, dim=8, seed=9), list("abcde"), fake_db(5))
 
-    def boom(path, a):
+    def boom(path, a, **kw):
         raise KeyboardInterrupt
 
-    monkeypatch.setattr(si, "_write_array", boom)
+    monkeypatch.setattr(si.np, "save", boom)
     with pytest.raises(KeyboardInterrupt):
         idx.save(saved)
     monkeypatch.undo()
     again = SceneIndex.load(saved)
     assert len(again) == 50 and not (saved / "seg-00001").exists()
-    assert not [p for p in saved.iterdir() if p.name.startswith(".")]
+    assert [p.name for p in saved.iterdir() if p.name.startswith(".")] == [COMPLETE]
 
 
 def test_the_command_builds_extends_and_queries_an_index(

@@ -10,6 +10,7 @@ import os
 import pickle
 import subprocess
 import sys
+import textwrap
 
 import numpy as np
 import pytest
@@ -231,27 +232,46 @@ def test_a_keypoint_times_the_scale_beyond_float32_is_refused(tmp_path):
     assert not (tmp_path / "shard").exists()
 
 
-def test_a_killed_runs_temporaries_are_removed_by_the_next_run(tmp_path):
-    """generate() first removes `.<out>.tmp-<pid>` of processes that are gone
-    (a SIGKILLed run cannot clean up after itself), and keeps a live one's."""
+def test_temporaries_are_removed_by_the_lock_holder_not_by_pid(tmp_path, monkeypatch):
+    """A temporary folder of a writer is removed only by the next holder of its
+    target's lock, whatever PID its name carries (a writer in another container
+    may have ours); while another process holds the lock, nothing is touched and
+    the second writer gives up with a clear error after its timeout."""
+    import sga.data.durable as durable
     from sga.data.synth import generate
 
-    gone = subprocess.run(
-        [sys.executable, "-c", "import os; print(os.getpid())"],
-        capture_output=True,
-        text=True,
-    )
-    stale = tmp_path / f".ds.tmp-{int(gone.stdout)}"
+    out = tmp_path / "ds"
+    stale = tmp_path / f".ds.tmp-{os.getpid()}"  # "our" PID: not a reason to keep
     (stale / "pkl").mkdir(parents=True)
     (stale / "pkl" / "part.pkl").write_bytes(b"x" * 1000)
-    live = tmp_path / f".ds.tmp-{os.getppid()}"  # pytest's parent: alive
-    live.mkdir()
-    out = tmp_path / "ds"
+    one = tmp_path / ".ds.tmp-1"  # PID 1, alive in every container
+    one.mkdir()
+    holder = subprocess.Popen(
+        [sys.executable, "-c", textwrap.dedent(f"""
+            import sys, time
+            from filelock import FileLock
+            lock = FileLock({str(durable.lock_path(out))!r})
+            lock.acquire()
+            print("held", flush=True)
+            time.sleep(60)
+        """)],
+        stdout=subprocess.PIPE,
+        text=True,
+    )  # fmt: skip
+    try:
+        assert holder.stdout.readline().strip() == "held"
+        monkeypatch.setattr(durable, "LOCK_TIMEOUT", 0.5)
+        with pytest.raises(DataError, match="another process is writing it"):
+            generate(out, preset="tiny", progress=False)
+        assert stale.exists() and one.exists()  # the holder's, perhaps: kept
+    finally:
+        holder.kill()
+        holder.wait()
     out.mkdir()
     (out / "other.txt").write_text("another dataset")
     with pytest.raises(FileExistsError):
         generate(out, preset="tiny", progress=False)
-    assert not stale.exists() and live.exists()
+    assert not stale.exists() and not one.exists()
 
 
 def test_generating_over_another_dataset_is_a_one_line_error(tmp_path):
@@ -265,4 +285,4 @@ def test_generating_over_another_dataset_is_a_one_line_error(tmp_path):
     assert "holds another dataset" in r.stderr and "Traceback" not in r.stderr
     assert len(r.stderr.strip().splitlines()) == 1
     assert (out / "something.txt").read_text() == "mine"
-    assert os.listdir(tmp_path) == ["ds"]
+    assert sorted(os.listdir(tmp_path)) == [".ds.lock", "ds"]  # the lock stays

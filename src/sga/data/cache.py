@@ -6,22 +6,25 @@ One shard per source pickle (`<cache>/<shard>/`): the unique graphs of that file
 (a scan graph shared by thousands of frame pairs is stored once), their kNN edges,
 and the pairs as graph ids + ground truth. Text features are stored once per
 distinct vector (`text_table`, in practice one row per label) and indexed per
-node (`text_index`). Each shard is written to a temporary folder and renamed when
-complete, so an interrupted conversion resumes where it stopped and never leaves
-a half-written shard. Loading a batch is numpy fancy indexing on memory-mapped
-arrays, with no per-pair Python objects. The synthetic generator writes shards
-directly (:func:`write_shard`, its ``layout="compact"``), without pickles.
+node (`text_index`). Each shard is written by the crash-safe folder replace of
+:mod:`sga.data.durable` (completion marker last), and a converter holds the
+cache folder's writer lock: an interrupted conversion resumes where it stopped,
+a concurrent one waits and then reuses, and a half-written shard is never used.
+Loading a batch is numpy fancy indexing on memory-mapped arrays, with no
+per-pair Python objects. The synthetic generator writes shards directly
+(:func:`write_shard`, its ``layout="compact"``), without pickles.
 """
 
 from __future__ import annotations
 
+import contextlib
 import errno
 import hashlib
 import json
 import os
 import shutil
 import stat
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -29,12 +32,18 @@ import numpy as np
 import torch
 from torch_geometric.data import Batch
 
+from sga.data.durable import (
+    atomic_write,
+    is_complete,
+    recover_for_reading,
+    replace_folder,
+    tidy_folder,
+    writer_lock,
+)
 from sga.data.errors import DataError
 from sga.data.io import (
     PAIR_KEYS,
     SPLITS,
-    atomic_folder,
-    atomic_write,
     check_sample,
     load_scannet_sg_pickle,
     read_json,
@@ -128,11 +137,19 @@ def _shard_name(src: SourceFile, params: dict) -> str:
 
 
 def convert_file(
-    src: SourceFile, shard_dir: Path, scale: float, k: int, max_dist: float | None
+    src: SourceFile,
+    shard_dir: Path,
+    scale: float,
+    k: int,
+    max_dist: float | None,
+    lock: bool = True,
 ) -> None:
-    """Convert one released pickle into a shard folder (atomically)."""
+    """Convert one released pickle into a shard folder (crash-safely; `lock`:
+    as :func:`write_shard`)."""
     samples = load_scannet_sg_pickle(src.path)
-    write_shard(samples, shard_dir, scale, k, max_dist, src.task, src.group, src.path)
+    write_shard(
+        samples, shard_dir, scale, k, max_dist, src.task, src.group, src.path, lock
+    )
 
 
 def write_shard(
@@ -144,8 +161,11 @@ def write_shard(
     task: str,
     group: str,
     source: str | os.PathLike,
+    lock: bool = True,
+    private: bool = False,
 ) -> None:
-    """Write released-layout pair dicts as one shard folder (atomically).
+    """Write released-layout pair dicts as one shard folder, crash-safely
+    (:func:`~sga.data.durable.replace_folder`).
 
     Args:
         samples: pair dicts in the released layout (as a pair pickle holds them);
@@ -155,6 +175,10 @@ def write_shard(
         k, max_dist: the kNN edges stored with every graph.
         task, group: what the pairs are (``f2s``/``s2s``; self, cross, ...).
         source: where the samples come from; errors name it.
+        lock: hold the shard folder's writer lock (False: the caller holds one
+            that covers it).
+        private: `shard_dir` lies in a temporary folder that its writer replaces
+            as a whole (the synthetic generator's): write the files directly.
     """
     graphs: dict[bytes, int] = {}
     # graphs that are the same objects as an earlier pair's (a generator's or a
@@ -223,7 +247,7 @@ def write_shard(
         strings["scene1"].append(str(s.get("scene_graph_id", s.get("subscan_id1", ""))))
 
     vl_dim, text_dim = dims.pop() if dims else (0, 0)
-    with atomic_folder(shard_dir) as tmp:
+    with _private(shard_dir) if private else replace_folder(shard_dir, lock) as tmp:
         empty = {"pos": (0, 3), "vl": (0, vl_dim), "size": (0, 3)}
         for a, rows in nodes.items():
             data = (
@@ -258,7 +282,14 @@ def write_shard(
             "max_dist": max_dist,
             **strings,
         }
-        (tmp / "info.json").write_text(json.dumps(info))
+        (tmp / "info.json").write_text(json.dumps(info), encoding="utf-8")
+
+
+@contextlib.contextmanager
+def _private(folder: Path) -> Iterator[Path]:
+    """`folder`, created, to write into directly (see :func:`write_shard`)."""
+    folder.mkdir(parents=True)
+    yield folder
 
 
 def _row_table(x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -292,10 +323,13 @@ def _save_edges(folder: Path, edges: list[np.ndarray]) -> None:
     )
 
 
-def reedge_shard(src: Path, shard_dir: Path, k: int, max_dist: float | None) -> None:
-    """Copy the shard `src` to `shard_dir` with kNN edges `(k, max_dist)`."""
+def reedge_shard(
+    src: Path, shard_dir: Path, k: int, max_dist: float | None, lock: bool = True
+) -> None:
+    """Copy the shard `src` to `shard_dir` with kNN edges `(k, max_dist)`
+    (crash-safely; `lock`: as :func:`write_shard`)."""
     shard = Shard(src)  # checked
-    with atomic_folder(shard_dir) as tmp:
+    with replace_folder(shard_dir, lock=lock) as tmp:
         # only the shard's own arrays, and only regular files (a crafted folder
         # may hold links to devices or to files outside it)
         for name in (*NODE_ARRAYS, *PAIR_ARRAYS):
@@ -310,7 +344,7 @@ def reedge_shard(src: Path, shard_dir: Path, k: int, max_dist: float | None) -> 
         ]
         _save_edges(tmp, edges)
         info = {**shard.info, "k": k, "max_dist": max_dist, "source": str(src)}
-        (tmp / "info.json").write_text(json.dumps(info))
+        (tmp / "info.json").write_text(json.dumps(info), encoding="utf-8")
 
 
 class Shard:
@@ -324,6 +358,7 @@ class Shard:
 
     def __init__(self, path: Path) -> None:
         self.path = path
+        recover_for_reading(path)  # a replacement that a kill interrupted
         self.info = self._info(path / "info.json")
         self.nodes = {a: self._load(a) for a in NODE_ARRAYS}
         self.text_table = self._load("text_table")
@@ -625,12 +660,25 @@ def build_cache(
     """
     cache_dir = Path(cache_dir)
     cache_dir.mkdir(parents=True, exist_ok=True)
+    with writer_lock(cache_dir):  # a second converter waits, then reuses
+        return _build_cache(sources, cache_dir, scale, k, max_dist, progress)
+
+
+def _build_cache(
+    sources: Sequence[SourceFile],
+    cache_dir: Path,
+    scale: float,
+    k: int,
+    max_dist: float | None,
+    progress: bool,
+) -> list[Path]:
+    tidy_folder(cache_dir)  # what a killed conversion left
     params = {"scale": scale, "k": k, "max_dist": max_dist}
     dirs, todo = [], []
     for src in sources:
         d = cache_dir / _shard_name(src, params)
         dirs.append(d)
-        if not (d / "info.json").exists():
+        if not is_complete(d):
             todo.append((src, d))
     if todo:
         from tqdm import tqdm
@@ -642,7 +690,7 @@ def build_cache(
             disable=not progress,
             leave=False,
         ):
-            convert_file(src, d, scale, k, max_dist)
+            convert_file(src, d, scale, k, max_dist, lock=False)
     with atomic_write(cache_dir / "index.json", "w") as f:
         json.dump(
             {
@@ -812,6 +860,18 @@ def reedge_cache(
     reuses copies already made (named by source, parameters and version)."""
     cache_dir = Path(cache_dir)
     cache_dir.mkdir(parents=True, exist_ok=True)
+    with writer_lock(cache_dir):
+        return _reedge_cache(shard_dirs, cache_dir, k, max_dist, progress)
+
+
+def _reedge_cache(
+    shard_dirs: Sequence[Path],
+    cache_dir: Path,
+    k: int,
+    max_dist: float | None,
+    progress: bool,
+) -> list[Path]:
+    tidy_folder(cache_dir)
     out, todo = [], []
     for src in shard_dirs:
         try:
@@ -823,7 +883,7 @@ def reedge_cache(
         )
         d = cache_dir / f"{src.name}-{hashlib.sha1(key.encode()).hexdigest()[:12]}"
         out.append(d)
-        if not (d / "info.json").exists():
+        if not is_complete(d):
             todo.append((src, d))
     if todo:
         from tqdm import tqdm
@@ -831,5 +891,5 @@ def reedge_cache(
         for src, d in tqdm(
             todo, desc=f"re-edging {cache_dir.name}", unit="shard", disable=not progress
         ):
-            reedge_shard(src, d, k, max_dist)
+            reedge_shard(src, d, k, max_dist, lock=False)
     return out

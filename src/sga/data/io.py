@@ -8,100 +8,17 @@ from __future__ import annotations
 import json
 import os
 import re
-import shutil
-import tempfile
-from collections.abc import Iterator
-from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import torch
 
+from sga.data.durable import atomic_write
 from sga.data.errors import DataError
+from sga.data.safe_files import JSON_MAX_BYTES, read_bytes
 from sga.data.safe_pickle import load_plain_pickle
 from sga.data.scene_graph import SceneGraph
-
-# ---------------------------------------------------------------------------
-# atomic writes
-
-
-@contextmanager
-def atomic_write(path: str | os.PathLike, mode: str = "wb") -> Iterator[Any]:
-    """Open a temporary file beside `path`; rename it over `path` only on success.
-
-    An interrupted job therefore never leaves a half-written file under the real
-    name: either the old file (or nothing) or the complete new one is there.
-    """
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, mode) as f:
-            yield f
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        try:
-            os.unlink(tmp)
-        except FileNotFoundError:
-            pass
-        raise
-
-
-@contextmanager
-def atomic_folder(path: str | os.PathLike) -> Iterator[Path]:
-    """Build the folder `path` in `.<name>.tmp-<pid>` beside it (yielded); on
-    success it replaces `path`, on any failure it is removed, so an interrupted
-    job leaves what was there. (Callers that may leave such folders from killed
-    runs call :func:`remove_stale_temporaries` first.)"""
-    path = Path(path)
-    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
-    shutil.rmtree(tmp, ignore_errors=True)
-    tmp.mkdir(parents=True)
-    try:
-        yield tmp
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
-    shutil.rmtree(path, ignore_errors=True)
-    os.replace(tmp, path)
-
-
-def remove_stale_temporaries(target: str | os.PathLike) -> list[Path]:
-    """Remove the `.<name>.tmp-<pid>` folders/files beside `target` that a killed
-    run left behind (those whose process no longer exists); returns them.
-
-    Writers that build `target` under such a temporary name and rename it on
-    success call this first, so a rerun cleans up after an interrupted one.
-    """
-    target = Path(target)
-    removed = []
-    if not target.parent.is_dir():
-        return removed
-    for tmp in target.parent.glob(f".{target.name}.tmp-*"):
-        pid = tmp.name.rsplit("-", 1)[-1]
-        if not pid.isdigit() or _alive(int(pid)):
-            continue
-        if tmp.is_dir() and not tmp.is_symlink():
-            shutil.rmtree(tmp, ignore_errors=True)
-        else:
-            tmp.unlink(missing_ok=True)
-        removed.append(tmp)
-    return removed
-
-
-def _alive(pid: int) -> bool:
-    if pid == os.getpid():
-        return False  # our own leftover from an earlier, failed attempt
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    except PermissionError:
-        return True
-    return True
 
 
 def json_safe(x: Any) -> Any:
@@ -204,9 +121,17 @@ def _str(x: Any, path: Path, sample: str, field: str) -> str:
     return str(x)
 
 
-def read_json(path: str | os.PathLike) -> Any:
+def read_json(
+    path: str | os.PathLike,
+    root: str | os.PathLike | None = None,
+    max_bytes: int = JSON_MAX_BYTES,
+) -> Any:
     """Parse a JSON file strictly: duplicate keys, NaN/Infinity tokens, bad UTF-8
-    and pathological nesting are a :class:`DataError` naming the file."""
+    and pathological nesting are a :class:`DataError` naming the file.
+
+    The file is read by :func:`~sga.data.safe_files.read_bytes`: a regular file
+    of at most `max_bytes`, inside the folder `root` when given (links may not
+    leave it)."""
     path = Path(path)
 
     def pairs(items: list[tuple[str, Any]]) -> dict[str, Any]:
@@ -221,7 +146,7 @@ def read_json(path: str | os.PathLike) -> Any:
         raise DataError(f"{name} is not a JSON number", path=path)
 
     try:
-        text = path.read_bytes().decode("utf-8")
+        text = read_bytes(path, max_bytes, root, "JSON file").decode("utf-8")
     except OSError as e:
         raise DataError(f"cannot read ({e})", path=path) from None
     except UnicodeDecodeError as e:

@@ -35,6 +35,7 @@ from typing import Any
 import numpy as np
 
 from sga.data.errors import DataError
+from sga.data.safe_files import PICKLE_MAX_BYTES, read_bytes
 
 MAX_DEPTH = 64  # containers nested deeper than this are refused
 MAX_ITEMS = 20_000_000  # container entries + scalars, counted as a tree
@@ -379,7 +380,7 @@ def load_plain_pickle(
     """
     path = Path(path)
     try:
-        raw = path.read_bytes()
+        raw = read_bytes(path, PICKLE_MAX_BYTES, what="pickle")
     except OSError as e:
         raise DataError(f"cannot read ({e})", path=path) from None
     return loads_plain(raw, path, max_depth, max_items)

@@ -114,7 +114,7 @@ def embed_texts(texts: list[str]) -> np.ndarray:
 def write_table(strings: Iterable[str], path: str | os.PathLike = TABLE) -> Path:
     """Embed `strings` with SBERT and write them as a label table (atomically);
     strings already in the table at `path` are kept, not redone."""
-    from sga.data.io import atomic_write
+    from sga.data.durable import atomic_write
 
     path = Path(path)
     have = read_table(path)

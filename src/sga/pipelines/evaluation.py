@@ -20,8 +20,9 @@ from sga.allocators import allocate
 from sga.allocators.dispatch import DEFAULT_PARAMS as ALLOCATOR_DEFAULTS
 from sga.allocators.tuning import TUNE_TRIALS, f1_of, tune
 from sga.data.datamodule import ScanNetSGDataModule
+from sga.data.durable import atomic_write
 from sga.data.errors import DataError
-from sga.data.io import atomic_write, write_json
+from sga.data.io import write_json
 from sga.data.pair import dense_batch, rebuild_edges, remove_modalities
 from sga.metrics import MatchingMetrics
 from sga.metrics.matching import (

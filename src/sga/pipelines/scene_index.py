@@ -65,15 +65,17 @@ import numpy as np
 import torch
 from torch import Tensor, nn
 
-from sga.data.errors import DataError
-from sga.data.io import (
-    atomic_folder,
+from sga.data.durable import (
     atomic_write,
-    read_json,
-    remove_stale_temporaries,
-    write_json,
+    recover_for_reading,
+    replace_folder,
+    tidy_folder,
+    writer_lock,
 )
+from sga.data.errors import DataError
+from sga.data.io import json_safe, read_json, write_json
 from sga.data.pair import collate
+from sga.data.safe_files import inside, read_npy
 from sga.data.scene_graph import SceneGraph
 from sga.models.retrieval import graphs_of_batch
 from sga.pipelines.aligner import Aligner
@@ -95,6 +97,12 @@ EF_CONSTRUCTION = 40  # HNSW candidates kept while inserting
 # HNSW candidates kept per query; bench_index.py, recall@20 as above: 1.00 at
 # 10^4, 0.98 at 10^5 (1.3 ms), 0.91 at 10^6 (2.1 ms; 512 gives 0.97 in 3.5 ms)
 EF_SEARCH = 256
+# the ranges an index file's parameters must lie in (SECURITY.md): beyond them a
+# search would allocate for nothing (FAISS keeps ef_search candidates per query)
+EF_SEARCH_MAX = 1 << 14
+NPROBE_MAX = 1 << 16
+WIDTH_MAX = 1 << 16  # CLS, descriptor and prior-feature widths
+POS_MAX = 1e6  # |stored position| in metres
 NODE_DTYPE = np.float16  # stored descriptors / prior features
 NORM_TOL = 1e-3  # |1 - ||cls||| allowed for a stored CLS vector
 _SEGMENT = "seg-{:05d}"
@@ -141,7 +149,8 @@ class SceneIndex:
         feat_dim: prior-feature width F (0: the matcher takes no prior).
         kind: "flat", "ivf", "hnsw" or "auto" (:data:`KINDS`).
         nprobe: IVF cells scanned per query.
-        encoder: :func:`encoder_id` of the alignment encoder ("" = unchecked).
+        encoder: :func:`encoder_id` of the alignment encoder ("": unchecked,
+            in memory only: :meth:`save` needs it).
         ef_search: HNSW candidates kept per query (at least the k searched).
     """
 
@@ -274,17 +283,19 @@ class SceneIndex:
         self._index, self._quantizer = index, quantizer
 
     def set_nprobe(self, nprobe: int) -> None:
-        """IVF cells scanned per query (the built index follows at once)."""
-        if nprobe < 1:
-            raise ValueError("nprobe must be >= 1")
+        """IVF cells scanned per query, 1..:data:`NPROBE_MAX` (the built index
+        follows at once)."""
+        if not 1 <= nprobe <= NPROBE_MAX:
+            raise ValueError(f"nprobe must lie in 1..{NPROBE_MAX}")
         self.nprobe = nprobe
         if self._index is not None and self._index_kind == "ivf":
             self._index.nprobe = min(nprobe, len(self.centroids))
 
     def set_ef_search(self, ef: int) -> None:
-        """HNSW candidates kept per query (the built index follows at once)."""
-        if ef < 1:
-            raise ValueError("ef_search must be >= 1")
+        """HNSW candidates kept per query, 1..:data:`EF_SEARCH_MAX` (the built
+        index follows at once)."""
+        if not 1 <= ef <= EF_SEARCH_MAX:
+            raise ValueError(f"ef_search must lie in 1..{EF_SEARCH_MAX}")
         self.ef_search = ef
         if self._index is not None and self._index_kind == "hnsw":
             self._index.hnsw.efSearch = ef
@@ -306,6 +317,9 @@ class SceneIndex:
         Returns:
             `(scores [Q, k'], ids [Q, k'])`, best first, `k' = min(k, T)`; ids
             index the stored scenes in insertion order (:meth:`names_of`).
+            Where FAISS finds fewer than `k'` scenes for a query (its id -1:
+            an HNSW graph with unreachable scenes, an IVF with empty cells),
+            `k'` is the fewest found for any query.
         """
         q = np.asarray(torch.as_tensor(query).detach().cpu().float().numpy())
         q = np.ascontiguousarray(q.reshape(-1, self.cls_dim), dtype=np.float32)
@@ -322,6 +336,8 @@ class SceneIndex:
             return top.values, top.indices
         with _faiss_threads(self._index_kind):
             scores, ids = self._index.search(q, kk)
+        found = int((ids >= 0).all(0).sum())  # FAISS sorts its -1s last
+        scores, ids = scores[:, :found], ids[:, :found]
         return torch.from_numpy(scores), torch.from_numpy(ids.astype(np.int64))
 
     # ------------------------------------------------------------------ graphs
@@ -356,6 +372,11 @@ class SceneIndex:
                         f"scene {j} has non-finite values",
                         path=None if seg.path is None else seg.path / f"{name}.npy",
                     )
+            if parts[1].size and np.abs(parts[1]).max() > POS_MAX:
+                raise DataError(
+                    f"scene {j} has positions beyond {POS_MAX:g} m",
+                    path=None if seg.path is None else seg.path / "pos.npy",
+                )
             rows.append(parts)
         k = len(rows)
         n = max((r[0].shape[0] for r in rows), default=0)
@@ -380,17 +401,55 @@ class SceneIndex:
         )
 
     # ------------------------------------------------------------------ disk
-    def save(self, path: str | os.PathLike) -> Path:
-        """Write the scenes added since the last save as a new segment of the
-        index folder `path` (created if needed) and update `index.json`.
+    def save(self, path: str | os.PathLike, overwrite: bool = False) -> Path:
+        """Write the index to the folder `path`, crash-safely (SECURITY.md,
+        "Writers"), holding its writer lock.
 
-        Saving to another folder than the one loaded from writes every segment.
+        Saving to the folder the index was loaded from (or last saved to) adds
+        the scenes added since as a new segment and then updates `index.json`:
+        a kill leaves the index as it was. Any other folder gets a complete copy
+        that replaces the folder in one step (:func:`~sga.data.durable.replace_folder`).
+
+        Args:
+            path: the index folder.
+            overwrite: replace a folder at `path` that is not this index's.
+
+        Raises:
+            FileExistsError: `path` exists, is not empty and is not this index's
+                folder, and `overwrite` is False.
         """
         path = Path(path)
-        path.mkdir(parents=True, exist_ok=True)
-        if self.path is not None and path.resolve() != self.path.resolve():
-            for seg in self.segments:
-                seg.path = None  # a copy: write them all
+        if not re.fullmatch(r"[0-9a-f]{16}", self.encoder):
+            raise ValueError(
+                "an index on disk names the encoder of its node descriptors: "
+                "construct it with encoder=encoder_id(...)"
+            )
+        if self.path is not None and path.resolve() == self.path.resolve():
+            with writer_lock(path):
+                tidy_folder(path)  # what a killed save left
+                self._write(path)
+            return path
+        if (
+            path.exists()
+            and not overwrite
+            and (not path.is_dir() or any(path.iterdir()))
+        ):
+            raise FileExistsError(
+                f"{path} exists: pass overwrite=True (--overwrite) to replace it, "
+                "or load it and add to it (--add)"
+            )
+        for seg in self.segments:
+            seg.path = None  # a copy: write them all
+        with replace_folder(path) as tmp:
+            self._write(tmp)
+        for seg in self.segments:
+            seg.path = path / seg.path.name
+        self.path = path
+        return path
+
+    def _write(self, path: Path) -> None:
+        """Unsaved segments, the search structure and `index.json` into the
+        folder `path` (whose writer lock is held)."""
         names = []
         for i, seg in enumerate(self.segments):
             name = _SEGMENT.format(i)
@@ -430,7 +489,23 @@ class SceneIndex:
             if old.name != links:
                 shutil.rmtree(old, ignore_errors=True)
         self.path = path
-        return path
+
+    def extend(self, other: SceneIndex) -> None:
+        """Append the scenes of `other` (same widths and encoder) after these."""
+        mine = (self.cls_dim, self.desc_dim, self.feat_dim, self.encoder)
+        theirs = (other.cls_dim, other.desc_dim, other.feat_dim, other.encoder)
+        if mine != theirs:
+            raise DataError(
+                f"widths and encoder (cls, desc, feat, encoder) {mine}; the scenes "
+                f"to add have {theirs}",
+                path=None if self.path is None else self.path / "index.json",
+            )
+        for seg in other.segments:
+            seg = _Segment(
+                seg.cls, seg.names, seg.ptr, seg.desc, seg.pos, seg.feat, None
+            )
+            self._append(seg)
+        self._index, self._flat = None, None
 
     @classmethod
     def load(cls, path: str | os.PathLike) -> SceneIndex:
@@ -442,10 +517,11 @@ class SceneIndex:
                 the field).
         """
         path = Path(path)
+        recover_for_reading(path)  # a replacement (--overwrite) that a kill cut
         meta_path = path / "index.json"
         if not meta_path.is_file():
             raise DataError("not a scene index (no index.json)", path=meta_path)
-        meta = read_json(meta_path)
+        meta = read_json(meta_path, root=path)
         if not isinstance(meta, dict):
             raise DataError("expected an object", path=meta_path)
         if meta.get("format") != INDEX_FORMAT:
@@ -459,13 +535,27 @@ class SceneIndex:
             v = meta.get(key)
             if isinstance(v, bool) or not isinstance(v, int) or v < 0:
                 raise DataError("must be a count", path=meta_path, field=key)
-        for key in ("cls_dim", "desc_dim", "nprobe", "ef_search"):
-            if meta[key] < 1:
-                raise DataError("must be positive", path=meta_path, field=key)
+        limits = {"cls_dim": WIDTH_MAX, "desc_dim": WIDTH_MAX, "feat_dim": WIDTH_MAX}
+        limits.update(nprobe=NPROBE_MAX, ef_search=EF_SEARCH_MAX)
+        for key, most in limits.items():
+            least = 0 if key == "feat_dim" else 1
+            if not least <= meta[key] <= most:
+                raise DataError(
+                    f"must lie in {least}..{most}, got {meta[key]}",
+                    path=meta_path,
+                    field=key,
+                )
         if meta.get("kind") not in KINDS:
             raise DataError(f"must be one of {KINDS}", path=meta_path, field="kind")
-        if not isinstance(meta.get("encoder"), str):
-            raise DataError("must be a string", path=meta_path, field="encoder")
+        if not (
+            isinstance(meta.get("encoder"), str)
+            and re.fullmatch(r"[0-9a-f]{16}", meta["encoder"])
+        ):  # the check of the encoder cannot be switched off by the file
+            raise DataError(
+                "must be the 16 hex digits of encoder_id",
+                path=meta_path,
+                field="encoder",
+            )
         segs = meta.get("segments")
         if not isinstance(segs, list) or not all(
             isinstance(s, str) and s == _SEGMENT.format(i) for i, s in enumerate(segs)
@@ -483,15 +573,23 @@ class SceneIndex:
             meta["ef_search"],
         )
         for s in segs:
-            index._append(_read_segment(path / s, index))
+            index._append(_read_segment(path / s, index, path))
         if len(index) != meta["scenes"]:
             raise DataError(
                 f"{len(index)} scenes in the segments", path=meta_path, field="scenes"
             )
         if meta.get("centroids") is True:
-            c = _read_array(path / "centroids.npy", np.float32, (None, index.cls_dim))
+            c = _read_array(
+                path / "centroids.npy", np.float32, (None, index.cls_dim), root=path
+            )
             if not 1 <= c.shape[0] <= max(len(index), 1):
                 raise DataError("needs 1 to T centroids", path=path / "centroids.npy")
+            norms = np.linalg.norm(c, axis=1)
+            if not np.isfinite(c).all() or (np.abs(norms - 1.0) > NORM_TOL).any():
+                raise DataError(
+                    "centroids must be finite and of unit norm",
+                    path=path / "centroids.npy",
+                )
             index.centroids = np.array(c, dtype=np.float32)  # small: in memory
         links = meta.get("hnsw")
         if links is not None:
@@ -505,7 +603,7 @@ class SceneIndex:
                     path=meta_path,
                     field="hnsw",
                 )
-            index.links = HNSWLinks.read(path / links, len(index))
+            index.links = HNSWLinks.read(path / links, len(index), root=path)
         index.path = path
         return index
 
@@ -513,6 +611,14 @@ class SceneIndex:
         """Refuse (DataError) an alignment encoder other than the one the nodes
         were encoded with (the stored descriptors would mean nothing to its
         matcher)."""
+        width = getattr(encoder, "out_dim", self.desc_dim)
+        if width != self.desc_dim:
+            raise DataError(
+                f"the index stores {self.desc_dim}-d node descriptors, this "
+                f"alignment encoder makes {width}-d ones: rebuild the index",
+                path=None if self.path is None else self.path / "index.json",
+                field="desc_dim",
+            )
         if self.encoder and encoder_id(encoder) != self.encoder:
             raise DataError(
                 "this index was built with another alignment encoder: rebuild it "
@@ -612,9 +718,12 @@ class HNSWLinks:
         )
 
     @classmethod
-    def read(cls, path: Path, n: int) -> HNSWLinks:
-        """Read and check the links of `n` stored scenes (see :meth:`check`)."""
-        graph = read_json(path / "graph.json")
+    def read(cls, path: Path, n: int, root: Path | None = None) -> HNSWLinks:
+        """Read and check the links of `n` stored scenes (see :meth:`check`)
+        from the folder `path` of the index folder `root`."""
+        root = path if root is None else root
+        inside(path, root)
+        graph = read_json(path / "graph.json", root=root)
         if not isinstance(graph, dict):
             raise DataError("expected an object", path=path / "graph.json")
         for key in ("m", "entry_point", "max_level"):
@@ -624,9 +733,9 @@ class HNSWLinks:
         if not 2 <= graph["m"] <= 256:
             raise DataError("must lie in 2..256", path=path / "graph.json", field="m")
         links = cls(
-            np.array(_read_array(path / "levels.npy", np.int32, (n,))),
-            np.array(_read_array(path / "offsets.npy", np.int64, (n + 1,))),
-            np.array(_read_array(path / "neighbors.npy", np.int32, (None,))),
+            np.array(_read_array(path / "levels.npy", np.int32, (n,), root=root)),
+            np.array(_read_array(path / "offsets.npy", np.int64, (n + 1,), root=root)),
+            np.array(_read_array(path / "neighbors.npy", np.int32, (None,), root=root)),
             graph["m"],
             graph["entry_point"],
             graph["max_level"],
@@ -753,26 +862,27 @@ def _write_segment(path: Path, seg: _Segment) -> None:
 
 def _write_folder(path: Path, arrays: dict[str, Any], jsons: dict[str, Any]) -> None:
     """Folder `path` of `<name>.npy` arrays and `<name>.json` documents, written
-    under a temporary name and renamed when complete (an interruption leaves
-    what was there)."""
-    remove_stale_temporaries(path)
-    with atomic_folder(path) as tmp:
+    by :func:`~sga.data.durable.replace_folder` (the caller holds the index's
+    writer lock)."""
+    with replace_folder(path, lock=False) as tmp:
         for name, a in arrays.items():
-            _write_array(tmp / f"{name}.npy", np.asarray(a))
+            np.save(tmp / f"{name}.npy", np.asarray(a), allow_pickle=False)
         for name, doc in jsons.items():
-            write_json(tmp / f"{name}.json", doc)
+            text = json.dumps(json_safe(doc), allow_nan=False)
+            (tmp / f"{name}.json").write_text(text, encoding="utf-8")
 
 
 def _read_array(
-    path: Path, kind: type, shape: tuple[int | None, ...], mmap: bool = True
+    path: Path,
+    kind: type,
+    shape: tuple[int | None, ...],
+    mmap: bool = True,
+    root: Path | None = None,
 ) -> np.ndarray:
-    """A checked `.npy` array: no pickles, dtype `kind`, `shape` (None = any)."""
-    try:
-        a = np.load(path, mmap_mode="r" if mmap else None, allow_pickle=False)
-    except Exception as e:  # noqa: BLE001 (missing, truncated, object dtype)
-        raise DataError(
-            f"not a readable array ({type(e).__name__}: {str(e)[:200]})", path=path
-        ) from None
+    """A checked `.npy` array (:func:`~sga.data.safe_files.read_npy`: a regular
+    file inside `root`, its header checked against its size): dtype `kind`,
+    `shape` (None = any)."""
+    a = read_npy(path, mmap=mmap, root=root)
     ok = a.dtype == np.dtype(kind) and a.ndim == len(shape)
     ok = ok and all(w is None or a.shape[i] == w for i, w in enumerate(shape))
     if not ok:
@@ -785,23 +895,27 @@ def _read_array(
     return a
 
 
-def _read_segment(path: Path, index: SceneIndex) -> _Segment:
-    """Open and check one segment (pointers, widths, norms; node rows are
-    checked for finiteness when a candidate is read)."""
-    cls = _read_array(path / "cls.npy", np.float32, (None, index.cls_dim))
+def _read_segment(path: Path, index: SceneIndex, root: Path) -> _Segment:
+    """Open and check one segment folder of the index folder `root` (pointers,
+    widths, norms; node rows are checked for finiteness when a candidate is
+    read)."""
+    inside(path, root)
+    cls = _read_array(path / "cls.npy", np.float32, (None, index.cls_dim), root=root)
     t = cls.shape[0]
-    ptr = _read_array(path / "ptr.npy", np.int64, (t + 1,), mmap=False)
+    ptr = _read_array(path / "ptr.npy", np.int64, (t + 1,), mmap=False, root=root)
     r = int(ptr[-1]) if t + 1 else 0
     if ptr[0] != 0 or (np.diff(ptr) < 0).any():
         raise DataError(
             "node offsets must start at 0 and never decrease", path=path / "ptr.npy"
         )
-    desc = _read_array(path / "desc.npy", NODE_DTYPE, (r, index.desc_dim))
-    pos = _read_array(path / "pos.npy", np.float32, (r, 3))
+    desc = _read_array(path / "desc.npy", NODE_DTYPE, (r, index.desc_dim), root=root)
+    pos = _read_array(path / "pos.npy", np.float32, (r, 3), root=root)
     feat = None
     if index.feat_dim:
-        feat = _read_array(path / "feat.npy", NODE_DTYPE, (r, index.feat_dim))
-    names = read_json(path / "names.json")
+        feat = _read_array(
+            path / "feat.npy", NODE_DTYPE, (r, index.feat_dim), root=root
+        )
+    names = read_json(path / "names.json", root=root)
     if (
         not isinstance(names, list)
         or len(names) != t

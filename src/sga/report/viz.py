@@ -18,7 +18,7 @@ from typing import Any
 
 import numpy as np
 
-from sga.data.io import atomic_write
+from sga.data.durable import atomic_write
 from sga.data.scene_graph import SceneGraph
 from sga.geometry.rigid import apply
 from sga.report.tables import matching_tables_markdown

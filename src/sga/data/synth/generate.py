@@ -17,7 +17,9 @@ is the dataset's own (pair pickles that repeat the scan graph in every pair,
 text as an index into a per-shard table, no pickles and no topology maps. Its
 shards equal those that converting the released layout gives. Output bytes depend only
 on (seed, preset, overrides), not on the number of workers; the dataset appears
-under `out` only when complete (built in a temporary folder, then renamed).
+under `out` only when complete (:func:`~sga.data.durable.replace_folder`, under
+the folder's writer lock: a kill leaves the old dataset or the new one, and a
+second run waits and then finds the dataset made).
 """
 
 from __future__ import annotations
@@ -29,19 +31,24 @@ import json
 import multiprocessing as mp
 import os
 import pickle
-import shutil
 import sys
 from pathlib import Path
 
 import numpy as np
 
 from sga.data.cache import write_compact_index, write_shard
+from sga.data.durable import (
+    atomic_write,
+    is_complete,
+    recover,
+    remove_stale_temporaries,
+    replace_folder,
+    writer_lock,
+)
 from sga.data.io import (
     SPLITS,
-    atomic_write,
     pickle_name,
     released_side,
-    remove_stale_temporaries,
     write_topology_map,
 )
 from sga.data.scene_graph import KNN_K, KNN_MAX_DIST, SceneGraph
@@ -250,6 +257,7 @@ class _Writer:
             task,
             group,
             f"synthetic scene {index} ({group})",
+            private=True,  # in the dataset's temporary folder
         )
         self.written.append((split, name, task, group))
 
@@ -563,7 +571,10 @@ def generate(
         The dataset root `out`.
 
     Raises:
-        FileExistsError: `out` exists, is not empty and holds another dataset.
+        FileExistsError: `out` exists, is not empty and holds another dataset
+            (or one whose writer was killed before it finished).
+        DataError: another process held `out`'s writer lock for longer than
+            :data:`~sga.data.durable.LOCK_TIMEOUT`.
     """
     cfg = make_config(preset, **overrides)
     layout = PRESET_LAYOUT.get(preset, "released") if layout is None else layout
@@ -571,51 +582,58 @@ def generate(
         raise ValueError(f"unknown layout {layout!r}; choose from {LAYOUTS}")
     out = Path(out)
     desc = _description(cfg, seed, preset, layout)
-    marker = out / "meta_data" / "generator.json"
-    remove_stale_temporaries(out)
-    if out.exists():
-        if _same_dataset(marker, desc):
-            return out
-        if not out.is_dir() or (any(out.iterdir()) and not overwrite):
-            raise FileExistsError(
-                f"{out} exists and holds another dataset "
-                "(pass overwrite=True / --overwrite)"
-            )
     out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = out.parent / f".{out.name}.tmp-{os.getpid()}"
-    if tmp.exists():
-        shutil.rmtree(tmp)
-    tmp.mkdir()
-    try:
-        rooms = make_rooms(cfg, seed)
-        strings = sorted(set().union(*(r.strings() for r in rooms)))
-        feats = label_features(strings, seed, cfg)
-        results = _run(rooms, feats, cfg, seed, tmp, workers, progress, layout)
-        lo, span = _frame_range(cfg)
-        if layout == "compact":
-            params = {"scale": span, "k": KNN_K, "max_dist": KNN_MAX_DIST}
-            shards = [tuple(x) for r in results for x in r["shards"]]
-            write_compact_index(tmp, params, shards)
-        b = -lo
-        meta = {
-            "x": [-b, b],
-            "y": [-b, b],
-            "z": [-b, b],
-            "feature_dim": VL_DIM,
-            "scale": 2 * b,
-        }
-        (tmp / "meta_data").mkdir(exist_ok=True)
-        (tmp / "meta_data" / "meta_data.json").write_text(json.dumps(meta) + "\n")
-        (tmp / "meta_data" / "generator.json").write_text(
-            json.dumps(desc, indent=1, sort_keys=True) + "\n"
-        )
-        if out.exists():
-            shutil.rmtree(out)
-        os.replace(tmp, out)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
+    with writer_lock(out):  # a second run waits, then finds the dataset
+        recover(out)  # a swap that a kill interrupted: finish or undo it
+        remove_stale_temporaries(out)
+        if out.exists() or out.is_symlink():
+            if is_complete(out) and _same_dataset(
+                out / "meta_data" / "generator.json", desc
+            ):
+                return out
+            if not out.is_dir() or (any(out.iterdir()) and not overwrite):
+                what = "" if is_complete(out) else " (or an unfinished one)"
+                raise FileExistsError(
+                    f"{out} exists and holds another dataset{what} "
+                    "(pass overwrite=True / --overwrite)"
+                )
+        with replace_folder(out, lock=False) as tmp:
+            _build(tmp, cfg, seed, desc, workers, progress, layout)
     return out
+
+
+def _build(
+    tmp: Path,
+    cfg: SynthConfig,
+    seed: int,
+    desc: dict,
+    workers: int,
+    progress: bool,
+    layout: str,
+) -> None:
+    """The dataset's files in the temporary folder `tmp`."""
+    rooms = make_rooms(cfg, seed)
+    strings = sorted(set().union(*(r.strings() for r in rooms)))
+    feats = label_features(strings, seed, cfg)
+    results = _run(rooms, feats, cfg, seed, tmp, workers, progress, layout)
+    lo, span = _frame_range(cfg)
+    if layout == "compact":
+        params = {"scale": span, "k": KNN_K, "max_dist": KNN_MAX_DIST}
+        shards = [tuple(x) for r in results for x in r["shards"]]
+        write_compact_index(tmp, params, shards)
+    b = -lo
+    meta = {
+        "x": [-b, b],
+        "y": [-b, b],
+        "z": [-b, b],
+        "feature_dim": VL_DIM,
+        "scale": 2 * b,
+    }
+    (tmp / "meta_data").mkdir(exist_ok=True)
+    (tmp / "meta_data" / "meta_data.json").write_text(json.dumps(meta) + "\n")
+    (tmp / "meta_data" / "generator.json").write_text(
+        json.dumps(desc, indent=1, sort_keys=True) + "\n"
+    )
 
 
 def _run(

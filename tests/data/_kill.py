@@ -1,0 +1,328 @@
+"""Kill a writer after its N-th filesystem call, for every N.
+
+Run as ``python tests/data/_kill.py ROOT STRIDE SCENARIO...``: prints one JSON
+line with, per scenario, the number of calls the writer makes and, for every N
+(every STRIDE-th before the first commit, every one from there on), what the
+target held
+after the kill (read the way the next run reads it, which may finish or undo an
+interrupted swap) and whether a rerun then completed. The writer runs in a
+forked child (this process has imported sga once, and uses no thread pool
+before forking) that SIGKILLs itself right after its N-th call to one of
+:data:`CALLS`: the state a power cut or ``kill -9`` at that moment leaves.
+"""
+
+from __future__ import annotations
+
+import builtins
+import io
+import json
+import os
+import shutil
+import signal
+import sys
+from collections.abc import Callable
+from pathlib import Path
+
+import numpy as np
+
+# the calls by which a writer changes what is on disk (and open, the start of
+# every file written): a kill right after each is a distinct on-disk state
+CALLS = (
+    (os, "open"),
+    (os, "replace"),
+    (os, "rename"),
+    (os, "fsync"),
+    (os, "unlink"),
+    (os, "rmdir"),
+    (os, "mkdir"),
+    (builtins, "open"),
+    (io, "open"),
+)
+
+
+def _install(kill_at: int | None, counter: list[int]) -> None:
+    """Wrap :data:`CALLS`: count them in ``counter[0]``, and note in
+    ``counter[1]`` the first that touches a swap journal (the start of a
+    commit); SIGKILL after call number `kill_at`."""
+    for mod, name in CALLS:
+        real = getattr(mod, name)
+
+        def wrapped(*a, _real=real, **kw):
+            out = _real(*a, **kw)
+            counter[0] += 1
+            if not counter[1] and a and ".swap" in str(a[0]):
+                counter[1] = counter[0]
+            if kill_at is not None and counter[0] >= kill_at:
+                os.kill(os.getpid(), signal.SIGKILL)
+            return out
+
+        setattr(mod, name, wrapped)
+
+
+def _in_child(fn: Callable[[], None], kill_at: int | None) -> tuple[str, list[int]]:
+    """Run `fn` in a forked child; ("killed" | "exit 0" | "exit N", [calls,
+    first journal call])."""
+    r, w = os.pipe()
+    pid = os.fork()
+    if pid == 0:  # the child
+        os.close(r)
+        counter = [0, 0]
+        code = 0
+        try:
+            _install(kill_at, counter)
+            fn()
+        except BaseException as e:  # noqa: BLE001 (reported through the exit code)
+            sys.stderr.write(f"writer failed: {type(e).__name__}: {e}\n")
+            code = 3
+        os.write(w, f"{counter[0]} {counter[1]}".encode())
+        os._exit(code)
+    os.close(w)
+    with os.fdopen(r) as f:
+        calls = f.read()
+    _, status = os.waitpid(pid, 0)
+    counts = [int(c) for c in calls.split()] or [-1, 0]
+    if os.WIFSIGNALED(status):
+        return "killed", counts
+    return f"exit {os.WEXITSTATUS(status)}", counts
+
+
+def every_step(scenario: dict, root: Path, stride: int = 1) -> dict:
+    """The kill-at-every-step loop of one scenario: ``prepare(dir)`` puts the
+    old content in a folder (once: copied for every N), ``write(dir)`` writes
+    the new, ``state(dir)`` says "old" or "new" (reading as the next run does)
+    or raises; ``after(got)``: the states a rerun may leave after a kill left
+    `got` (default: "new"). With `stride` > 1, only every stride-th N is
+    killed before the first commit (the calls before it write temporaries
+    only), and every N from a few calls before it. Returns the report."""
+    prepare, write, state = scenario["prepare"], scenario["write"], scenario["state"]
+    after = scenario.get("after", lambda got: {"new"})
+    template = root / "template"
+    prepare(template)
+
+    def fresh(name: str) -> Path:
+        work = root / name
+        shutil.copytree(template, work, symlinks=True)
+        return work
+
+    work = fresh("count")
+    how, (total, commit) = _in_child(lambda: write(work), None)
+    assert how == "exit 0", f"the writer fails without a kill: {how}"
+    assert commit, "the writer never wrote a swap journal"
+    assert state(work) == "new"
+    shutil.rmtree(work)
+    seen: dict[str, int] = {}
+    bad = []
+    first = max(1, commit - 5)
+    steps = [n for n in range(1, total + 1) if n % stride == 0 or n >= first]
+    for n in steps:
+        work = fresh(f"kill-{n}")
+        how, _ = _in_child(lambda work=work: write(work), n)
+        got = _state(state, work)
+        seen[got] = seen.get(got, 0) + 1
+        again, _ = _in_child(lambda work=work: write(work), None)  # the next run
+        final = _state(state, work) if again == "exit 0" else again
+        if how not in ("killed", "exit 0") or got not in ("old", "new"):
+            bad.append({"n": n, "run": how, "after kill": got})
+        elif final not in after(got):
+            bad.append({"n": n, "rerun": again, "after rerun": final})
+        leftovers = [
+            p.name
+            for p in _tree(work)
+            if ".tmp" in p.name or ".old-" in p.name or p.name.endswith(".swap")
+        ]
+        if leftovers:
+            bad.append({"n": n, "left after the rerun": leftovers[:5]})
+        shutil.rmtree(work)
+    return {
+        "calls": total,
+        "commit_from": commit,
+        "killed": len(steps),
+        "states": seen,
+        "bad": bad,
+    }
+
+
+def _state(state: Callable[[Path], str], work: Path) -> str:
+    try:
+        return state(work)
+    except Exception as e:  # noqa: BLE001 (reported)
+        return f"{type(e).__name__}: {str(e)[:300]}"
+
+
+def _tree(folder: Path) -> list[Path]:
+    return [Path(r) / n for r, ds, fs in os.walk(folder) for n in ds + fs]
+
+
+# ---------------------------------------------------------------------------
+# scenarios: one per writer
+
+
+def _index(kind: str, add: bool) -> dict:
+    from sga.pipelines.retrieval import Database
+    from sga.pipelines.scene_index import SceneIndex
+
+    rng = np.random.default_rng(0)
+
+    def scenes(t: int, first: int) -> SceneIndex:
+        import torch
+
+        idx = SceneIndex(8, 4, kind=kind, encoder="0123456789abcdef")
+        mask = torch.ones(t, 3, dtype=torch.bool)
+        db = Database(
+            pos=torch.from_numpy(rng.standard_normal((t, 3, 3)).astype(np.float32)),
+            desc=torch.from_numpy(rng.standard_normal((t, 3, 4)).astype(np.float32)),
+            mask=mask,
+            cls=None,
+            names=[],
+        )
+        v = rng.standard_normal((t, 8)).astype(np.float32)
+        idx.add(v, [f"s{first + i}" for i in range(t)], db)
+        return idx
+
+    old_n, new_n = 60, 75
+
+    extra, whole = scenes(new_n - old_n, old_n), scenes(new_n, 0)
+
+    def prepare(work: Path) -> None:
+        scenes(old_n, 0).save(work / "ix")
+
+    def write(work: Path) -> None:
+        if add:  # sga.index build --add: load under the lock, extend, save
+            from sga.data.durable import writer_lock
+
+            with writer_lock(work / "ix"):
+                idx = SceneIndex.load(work / "ix")
+                idx.extend(extra)
+                idx.save(work / "ix")
+        else:  # sga.index build --overwrite: a new index in place of the old
+            whole.save(work / "ix", overwrite=True)
+
+    def state(work: Path) -> str:
+        idx = SceneIndex.load(work / "ix")
+        names = idx.names_of(list(range(len(idx))))
+        idx.vectors()  # every array is readable and checked
+        if kind == "hnsw" and len(idx) == new_n:
+            assert idx.links is not None and len(idx.links) == new_n
+        want = {old_n: "old", new_n: "new", 2 * new_n - old_n: "added twice"}
+        expect = [f"s{i}" for i in range(new_n)]
+        assert names == (expect + expect[old_n:])[: len(idx)], names[:3]
+        return want[len(idx)]
+
+    def after_rerun(got: str) -> set[str]:  # an add that landed, added again
+        return {"added twice"} if add and got == "new" else {"new"}
+
+    return {"prepare": prepare, "write": write, "state": state, "after": after_rerun}
+
+
+def _samples(n: int, seed: int) -> list[dict]:
+    rng = np.random.default_rng(seed)
+    out = []
+    for _ in range(n):
+        s = {}
+        for side, m in (("0", 3), ("1", 5)):
+            s[f"keypoints{side}"] = rng.uniform(0, 1, (m, 3))
+            s[f"descriptors{side}"] = rng.standard_normal((m, 4))
+            s[f"text_embedding{side}"] = rng.standard_normal((m, 6)).astype(np.float32)
+            s[f"bbox{side}"] = rng.uniform(0, 0.2, (m, 3))
+        s["matches0"] = np.array([0, -1, 2])
+        out.append(s)
+    return out
+
+
+def _shard() -> dict:
+    from sga.data.cache import Shard, write_shard
+
+    def prepare(work: Path) -> None:
+        write_shard(_samples(2, 0), work / "shard", 1.0, 2, None, "f2s", "self", "old")
+
+    def write(work: Path) -> None:
+        write_shard(_samples(3, 1), work / "shard", 1.0, 2, None, "f2s", "self", "new")
+
+    def state(work: Path) -> str:
+        return {2: "old", 3: "new"}[len(Shard(work / "shard"))]
+
+    return {"prepare": prepare, "write": write, "state": state}
+
+
+def _cache() -> dict:
+    import pickle
+
+    from sga.data.cache import PairCache, SourceFile, build_cache
+
+    def prepare(work: Path) -> None:
+        work.mkdir(parents=True)
+        for i in range(2):
+            p = work / f"data_list_self_matching_{i}_0.pkl"
+            p.write_bytes(pickle.dumps(_samples(2 + i, i)))
+            os.utime(p, (1e9, 1e9))  # the shard names hash the mtime: fixed
+
+    def write(work: Path) -> None:
+        srcs = [
+            SourceFile(work / f"data_list_self_matching_{i}_0.pkl", "f2s", "self")
+            for i in range(2)
+        ]
+        build_cache(srcs, work / "cache", 1.0, progress=False)
+
+    def state(work: Path) -> str:
+        from sga.data.durable import is_complete
+
+        cache = work / "cache"
+        done = [
+            d for d in (cache.iterdir() if cache.exists() else []) if is_complete(d)
+        ]
+        for d in done:
+            PairCache([d])  # a shard that says it is complete must be whole
+        if len(done) == 2 and (cache / "index.json").exists():
+            return "new"
+        return "old"  # nothing, or some shards: the next run converts the rest
+
+    return {"prepare": prepare, "write": write, "state": state}
+
+
+def _synth() -> dict:
+    from sga.data.durable import is_complete, recover, writer_lock
+    from sga.data.synth import generate
+
+    small = dict(n_train=1, n_val=0, n_test=0, traj_len=12, frames_per_scan=2)
+    small.update(subscans_per_pair=1, layout="compact")
+
+    def prepare(work: Path) -> None:
+        generate(work / "ds", seed=0, preset="tiny", progress=False, **small)
+
+    def write(work: Path) -> None:
+        generate(
+            work / "ds", seed=1, preset="tiny", progress=False, overwrite=True, **small
+        )
+
+    def state(work: Path) -> str:
+        out = work / "ds"
+        with writer_lock(out):  # what generate() does first
+            recover(out)
+        assert is_complete(out), sorted(p.name for p in out.parent.iterdir())
+        desc = json.loads((out / "meta_data" / "generator.json").read_text())
+        return {0: "old", 1: "new"}[desc["seed"]]
+
+    return {"prepare": prepare, "write": write, "state": state}
+
+
+SCENARIOS = {
+    "index-add": lambda: _index("flat", add=True),
+    "index-overwrite": lambda: _index("flat", add=False),
+    "index-hnsw-add": lambda: _index("hnsw", add=True),
+    "index-ivf-add": lambda: _index("ivf", add=True),
+    "shard": _shard,
+    "cache": _cache,
+    "synth": _synth,
+}
+
+
+def main(argv: list[str]) -> dict:
+    """``ROOT STRIDE SCENARIO...``: run each scenario under ROOT/<name>."""
+    root, stride = Path(argv[0]), int(argv[1])
+    return {
+        name: every_step(SCENARIOS[name](), root / name, stride) for name in argv[2:]
+    }
+
+
+if __name__ == "__main__":
+    print(json.dumps(main(sys.argv[1:])))
