@@ -273,6 +273,6 @@ def test_running_out_of_open_files_says_so(fake_root, tmp_path, monkeypatch):
     def full(*a, **k):
         raise OSError(errno.EMFILE, "Too many open files")
 
-    monkeypatch.setattr(cache_mod.np, "load", full)
+    monkeypatch.setattr(cache_mod, "read_npy", full)
     with pytest.raises(DataError, match="too many open files.*ulimit -n"):
         PairCache(dirs)

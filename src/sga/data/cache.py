@@ -49,6 +49,7 @@ from sga.data.io import (
     read_json,
 )
 from sga.data.pair import GraphPair
+from sga.data.safe_files import inside, read_npy
 from sga.data.scene_graph import KNN_K, KNN_MAX_DIST, knn_edges
 
 CACHE_VERSION = 2  # 2: text features as a per-shard table + per-node index
@@ -375,7 +376,7 @@ class Shard:
 
     @staticmethod
     def _info(path: Path) -> dict:
-        info = read_json(path)
+        info = read_json(path, root=path.parent)
         if not isinstance(info, dict):
             raise DataError("expected a JSON object", path=path)
         for key in ("pairs", "graphs", "vl_dim", "text_dim"):
@@ -400,11 +401,10 @@ class Shard:
     def _load(self, name: str) -> np.ndarray:
         """`name`.npy, memory-mapped if it is one of :data:`MAPPED_ARRAYS`."""
         path = self.path / f"{name}.npy"
-        mmap = "r" if name in MAPPED_ARRAYS else None
-        try:
-            return np.load(path, mmap_mode=mmap, allow_pickle=False)
-        except Exception as e:  # noqa: BLE001 (missing, truncated, object dtype)
-            if isinstance(e, OSError) and e.errno == errno.EMFILE:
+        try:  # a regular file inside the shard, its header checked first
+            return read_npy(path, mmap=name in MAPPED_ARRAYS, root=self.path)
+        except OSError as e:
+            if e.errno == errno.EMFILE:
                 msg = (  # not the file's fault: say what is
                     f"too many open files (each open shard keeps "
                     f"{len(MAPPED_ARRAYS)}): raise `ulimit -n`"
@@ -748,7 +748,7 @@ def read_compact_index(
             `shards/<split>/`, or an unknown task/group.
     """
     path = Path(root) / COMPACT_INDEX
-    doc = read_json(path)
+    doc = read_json(path, root=root)
     if not isinstance(doc, dict) or doc.get("format") != COMPACT_FORMAT:
         raise DataError(f"not an {COMPACT_FORMAT} index", path=path, field="format")
     version = doc.get("version")
@@ -805,6 +805,7 @@ def read_compact_index(
                     f"unknown task/group {task}/{group}", path=path, field=field
                 )
             d = path.parent / split / name
+            inside(d, root)  # a shard folder may not link out of the dataset
             where = seen.setdefault(_resolved(d, path, field), field)
             if where != field:  # a shard counted twice, or shared between splits
                 raise DataError(f"the same shard as {where}", path=path, field=field)

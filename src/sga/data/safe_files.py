@@ -18,6 +18,7 @@ before open3d sees the file.
 
 from __future__ import annotations
 
+import errno
 import fcntl
 import math
 import os
@@ -85,6 +86,7 @@ def open_regular(
     Raises:
         DataError: naming the file, for a missing file, a FIFO, device, socket
             or folder, a link out of `root`, or more bytes than the cap.
+        OSError: too many open files (the process's limit, not the file).
     """
     path = Path(path)
     if root is not None:
@@ -93,6 +95,8 @@ def open_regular(
     try:
         fd = os.open(path, flags)
     except OSError as e:
+        if e.errno in (errno.EMFILE, errno.ENFILE):
+            raise  # not the file's fault: the caller says what is
         raise DataError(f"cannot read ({e.strerror})", path=path) from None
     try:
         st = os.fstat(fd)

@@ -15,6 +15,7 @@ from pathlib import Path
 import numpy as np
 
 from sga.data.errors import DataError
+from sga.data.safe_files import CLOUD_MAX_BYTES, read_npy
 
 
 @dataclass
@@ -55,7 +56,7 @@ def load_scan(scan_dir: str | Path) -> Scan:
             if required:
                 raise DataError("file missing", path=str(p))
             return None
-        return np.load(p, allow_pickle=False)
+        return read_npy(p, max_bytes=CLOUD_MAX_BYTES)
 
     vert = _load("vert_all")
     if vert.ndim != 2 or vert.shape[1] < 3:

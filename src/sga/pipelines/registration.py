@@ -14,6 +14,7 @@ methods ignore correspondences and run once per pair. :func:`summarize` scores e
 from __future__ import annotations
 
 import time
+import zipfile
 import zlib
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
@@ -34,6 +35,7 @@ from sga.data.io import (
     read_topology_map,
 )
 from sga.data.pair import GraphPair, collate, dense_batch
+from sga.data.safe_files import CLOUD_MAX_BYTES, open_regular, read_npy
 from sga.data.scene_graph import KNN_K, KNN_MAX_DIST, SceneGraph
 from sga.geometry.partial import RescanPair
 from sga.geometry.registration import (
@@ -179,17 +181,22 @@ def load_cloud(folder: Path) -> Cloud:
     """Topology map node order + `instance_clouds.npz` of a scan or frame folder."""
     g = read_topology_map(folder / "topology_map.json")
     path = folder / "instance_clouds.npz"
-    try:
-        z = np.load(path)
-    except OSError as e:
-        raise DataError(f"cannot read instance clouds ({e})", path=path) from None
-    with z:
-        missing = [i for i in g.ids if i not in z.files]
-        if missing:
+    with open_regular(path, CLOUD_MAX_BYTES, what="instance-cloud archive") as f:
+        try:
+            z = np.load(f, allow_pickle=False)
+            missing = [i for i in g.ids if i not in z.files]
+            if missing:
+                raise DataError(
+                    f"no points for node ids {missing[:5]}", path=path, field=missing[0]
+                )
+            parts = [np.asarray(z[i], dtype=np.float64).reshape(-1, 3) for i in g.ids]
+        except (OSError, ValueError, EOFError, MemoryError, zipfile.BadZipFile) as e:
+            if isinstance(e, DataError):
+                raise
             raise DataError(
-                f"no points for node ids {missing[:5]}", path=path, field=missing[0]
-            )
-        parts = [np.asarray(z[i], dtype=np.float64).reshape(-1, 3) for i in g.ids]
+                f"cannot read instance clouds ({type(e).__name__}: {str(e)[:200]})",
+                path=path,
+            ) from None
     xyz = np.concatenate(parts) if parts else np.zeros((0, 3))
     ins = np.repeat(np.array(g.ids, dtype=object), [len(p) for p in parts])
     return Cloud(xyz, ins.astype(str), list(g.ids), list(g.names))
@@ -199,7 +206,7 @@ def _to_00(root: Path, scene: str) -> np.ndarray:
     """Transform of scan `scene` onto the `_00` scan of its room `[4, 4]`."""
     p = root / "scans" / scene / "transformation.npy"
     if p.is_file():
-        T = np.load(p).astype(np.float64)
+        T = read_npy(p, max_bytes=1 << 16).astype(np.float64)
         if T.shape != (4, 4) or not np.isfinite(T).all():
             raise DataError("expected a finite 4x4", path=p)
         return T
@@ -260,7 +267,9 @@ def _ground_truth(root: Path, sc0: str, sc1: str, frame_dir: Path | None) -> np.
         raise DataError("graphs of different rooms: no ground truth")
     T = np.linalg.inv(_to_00(root, sc1)) @ _to_00(root, sc0)
     if frame_dir is not None:
-        T = T @ np.load(frame_dir / "cam_to_world.npy").astype(np.float64)
+        T = T @ read_npy(frame_dir / "cam_to_world.npy", max_bytes=1 << 16).astype(
+            np.float64
+        )
     return T
 
 
