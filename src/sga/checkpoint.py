@@ -23,7 +23,7 @@ LightningModules run :func:`read_checkpoint` before Lightning sees the file.
 from __future__ import annotations
 
 import os
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from pathlib import Path
 from typing import Any
 
@@ -241,6 +241,8 @@ def build_components(
     for name in names:
         if name not in cfg:
             raise CheckpointError("missing", path=path, field=f"{key}.{name}")
+        if not trusted:
+            check_int_args(cfg[name], path, f"{key}.{name}")
         try:
             component_spec(cfg[name], name)
         except ConfigError as e:
@@ -297,8 +299,68 @@ def _all_tensors(d: Any) -> bool:
     )
 
 
-def load_weights(module: nn.Module, state: Mapping[str, Tensor], path: str) -> None:
-    """`module.load_state_dict(state)` (strict), mismatches as CheckpointError.
+# the integer arguments of a stored model config, bounded before any module is
+# built (a hostile config of registered classes could otherwise ask for 10^5
+# layers or a width of 2^20): per argument name, else INT_ARG_MAX
+INT_ARG_LIMITS = {"layers": 32, "heads": 64, "iters": 1000}
+INT_ARG_MAX = 1 << 13  # widths and dims (the paper's widest is 768)
+
+
+def check_int_args(value: Any, path: str | None, field: str) -> None:
+    """Refuse integer arguments beyond :data:`INT_ARG_LIMITS` / :data:`INT_ARG_MAX`
+    anywhere in a stored component spec (nested specs included).
+
+    Raises:
+        CheckpointError: naming the field of the first one.
+    """
+    if isinstance(value, Mapping):
+        for k, v in value.items():
+            where = f"{field}.{k}"
+            if isinstance(v, int) and not isinstance(v, bool):
+                most = INT_ARG_LIMITS.get(str(k), INT_ARG_MAX)
+                if not -most <= v <= most:
+                    raise CheckpointError(
+                        f"{v} is beyond {most}: not a model sga builds",
+                        path=path,
+                        field=where,
+                    )
+            else:
+                check_int_args(v, path, where)
+    elif isinstance(value, list | tuple):
+        for i, v in enumerate(value):
+            check_int_args(v, path, f"{field}[{i}]")
+
+
+def check_model_specs(value: Any, path: str | None, field: str) -> None:
+    """:func:`check_int_args` on every sga model component spec (a mapping with
+    a ``class_path`` of :data:`~sga.config.MODEL_COMPONENTS`) within `value`."""
+    if isinstance(value, Mapping):
+        if value.get("class_path") in MODEL_COMPONENTS:
+            check_int_args(value.get("init_args"), path, f"{field}.init_args")
+        for k, v in value.items():
+            check_model_specs(v, path, f"{field}.{k}")
+    elif isinstance(value, list | tuple):
+        for i, v in enumerate(value):
+            check_model_specs(v, path, f"{field}[{i}]")
+
+
+def probe_fit(
+    build: Callable[[], nn.Module], state: Mapping[str, Tensor], path: str
+) -> None:
+    """Build the stored config's model on the ``meta`` device (no memory, no
+    initialisation) and check that the weights fit it, before the real build.
+
+    Raises:
+        CheckpointError: as :func:`load_weights`, or a config that cannot be
+            built (naming the field where the builder does).
+    """
+    with torch.device("meta"):
+        probe = build()
+    check_fit(probe, state, path)
+
+
+def check_fit(module: nn.Module, state: Mapping[str, Tensor], path: str) -> None:
+    """The keys and shapes of `state` are exactly `module`'s.
 
     Raises:
         CheckpointError: missing/unexpected keys or shapes that differ from the
@@ -327,6 +389,15 @@ def load_weights(module: nn.Module, state: Mapping[str, Tensor], path: str) -> N
             path=path,
             field="state_dict",
         )
+
+
+def load_weights(module: nn.Module, state: Mapping[str, Tensor], path: str) -> None:
+    """`module.load_state_dict(state)` (strict), mismatches as CheckpointError.
+
+    Raises:
+        CheckpointError: as :func:`check_fit`, or weights that do not load.
+    """
+    check_fit(module, state, path)
     try:
         module.load_state_dict(state)
     except RuntimeError as e:  # e.g. a dtype that cannot be copied

@@ -83,7 +83,7 @@ def test_bad_spark_dsg_files_are_data_errors(tmp_path):
     with pytest.raises(DataError) as e:
         read_scene_graph(bad)
     assert str(bad) in str(e.value)
-    with pytest.raises(DataError, match="no such file"):
+    with pytest.raises(DataError, match="No such file"):
         read_scene_graph(tmp_path / "missing.sparkdsg")
     with pytest.raises(ValueError, match="sparkdsg"):
         write_scene_graph(from_spark_dsg(hydra_like_graph()), tmp_path / "g.dsg")

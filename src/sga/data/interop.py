@@ -26,8 +26,13 @@ import numpy as np
 import torch
 
 from sga.data.errors import DataError
-from sga.data.io import read_topology_map, write_topology_map
+from sga.data.io import (
+    read_json,
+    topology_map_of,
+    write_topology_map,
+)
 from sga.data.pair import GraphPair
+from sga.data.safe_files import DSG_MAX_BYTES, open_regular
 from sga.data.scene_graph import (
     KNN_K,
     KNN_MAX_DIST,
@@ -251,25 +256,82 @@ def _is_spark_file(path: Path) -> bool:
     return path.suffix in SPARK_SUFFIXES or path.name.endswith(".dsg.json")
 
 
+SPARK_MAGIC = b"SPARK_DSG"  # near the start of a binary .sparkdsg file
+DSG_KEYS = ("nodes", "edges")  # what every Spark-DSG JSON document holds (lists)
+
+
+def _looks_like_json(path: Path) -> bool:
+    """Whether the file starts (after white space) with a JSON object."""
+    with open_regular(path, DSG_MAX_BYTES, what="Spark-DSG file") as f:
+        return f.read(64).lstrip()[:1] == b"{"
+
+
+def check_spark_file(path: str | os.PathLike, doc: Any = None) -> None:
+    """What a file must be before spark_dsg's native parser sees it: a regular
+    file of at most :data:`~sga.data.safe_files.DSG_MAX_BYTES`, and either a
+    JSON document (`doc`, parsed by the strict reader) with list-valued
+    ``nodes`` and ``edges``, a BSON document whose length prefix is the file's
+    size, or a binary ``.sparkdsg`` with its header.
+
+    Raises:
+        DataError: naming the file and field.
+    """
+    path = Path(path)
+    if doc is not None:
+        if not isinstance(doc, dict) or not all(
+            isinstance(doc.get(k), list) for k in DSG_KEYS
+        ):
+            missing = next(
+                (k for k in DSG_KEYS if not isinstance(doc, dict) or k not in doc),
+                "nodes",
+            )
+            raise DataError(
+                "neither a ScanNet-SG topology map (no 'object_nodes') nor a "
+                "Spark-DSG graph (lists 'nodes' and 'edges')",
+                path=path,
+                field=missing if missing else "object_nodes",
+            )
+        return
+    with open_regular(path, DSG_MAX_BYTES, what="Spark-DSG file") as f:
+        size = os.fstat(f.fileno()).st_size
+        head = f.read(32)
+        if size:
+            f.seek(size - 1)
+        last = f.read(1)
+    if SPARK_MAGIC in head[:16]:
+        return
+    if (
+        path.suffix == ".bson"
+        and len(head) >= 5
+        and int.from_bytes(head[:4], "little") == size
+        and last == b"\x00"
+    ):
+        return
+    raise DataError(
+        "not a Spark-DSG file (no SPARK_DSG header, not a BSON document of its "
+        "size, not a JSON object)",
+        path=path,
+    )
+
+
 def read_scene_graph(path: str | os.PathLike) -> SceneGraph:
     """Read a ScanNet-SG `topology_map.json`, or a Spark-DSG file when installed
     (`.sparkdsg`, `.bson`, `.dsg.json`, or a `.json` without `object_nodes`).
 
-    Spark-DSG files are parsed by spark_dsg's own (C++) reader: the
-    checks of :mod:`sga.data.io` apply to what it returns, not to the bytes.
+    Spark-DSG files are parsed by spark_dsg's own (C++) reader, which sees only
+    files that :func:`check_spark_file` passed (size, and JSON of the DSG's
+    shape or a binary header); the checks of :mod:`sga.data.io` apply to what
+    it returns.
 
     Raises:
         DataError: naming the file when it cannot be read as either.
     """
     path = Path(path)
-    not_a_map: DataError | None = None
-    if not _is_spark_file(path):
-        try:
-            return read_topology_map(path)
-        except DataError as e:
-            if e.field != "object_nodes":
-                raise
-            not_a_map = e
+    doc = None
+    if not _is_spark_file(path) or _looks_like_json(path):
+        doc = read_json(path, max_bytes=DSG_MAX_BYTES)
+        if isinstance(doc, dict) and "object_nodes" in doc:
+            return topology_map_of(doc, path)
     try:
         dsg = _spark_dsg()
     except ImportError:
@@ -279,18 +341,10 @@ def read_scene_graph(path: str | os.PathLike) -> SceneGraph:
             path=path,
             field="object_nodes",
         ) from None
-    if not path.is_file():
-        raise DataError("no such file", path=path)
+    check_spark_file(path, doc)  # the native parser sees only checked files
     try:
         G = dsg.DynamicSceneGraph.load(str(path))
     except Exception as e:  # noqa: BLE001 (the bindings raise many kinds)
-        if not_a_map is not None:
-            raise DataError(
-                "not a ScanNet-SG topology map (no 'object_nodes') and not a "
-                f"Spark-DSG graph either ({e})",
-                path=path,
-                field="object_nodes",
-            ) from None
         raise DataError(f"not a Spark-DSG graph ({e})", path=path) from None
     try:
         g = from_spark_dsg(G)

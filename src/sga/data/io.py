@@ -179,7 +179,13 @@ def read_topology_map(path: str | os.PathLike) -> SceneGraph:
             features of different widths, edges to unknown nodes.
     """
     path = Path(path)
-    doc = _obj(read_json(path), path, "(root)")
+    return topology_map_of(read_json(path), path)
+
+
+def topology_map_of(doc: Any, path: str | os.PathLike) -> SceneGraph:
+    """:func:`read_topology_map` of a document already parsed from `path`."""
+    path = Path(path)
+    doc = _obj(doc, path, "(root)")
     nodes = _obj(_req(_req(doc, "object_nodes", path), "nodes", path), path, "nodes")
     ids, names, pos, vl, text, size, rot = [], [], [], [], [], [], []
     for key, node in nodes.items():

@@ -32,7 +32,7 @@ from sga.data.errors import DataError
 
 # size caps per kind of file (bytes); a real file of the kind is far smaller
 JSON_MAX_BYTES = 64 << 20  # topology maps, index / shard metadata (real: <= 3 MB)
-DSG_MAX_BYTES = 1 << 30  # Spark-DSG files, meshes included
+DSG_MAX_BYTES = 256 << 20  # Spark-DSG files, meshes included (real: <= 3 MB)
 PICKLE_MAX_BYTES = 16 << 30  # released pair pickles (read into memory)
 CHECKPOINT_MAX_BYTES = 16 << 30
 NPY_MAX_BYTES = 1 << 40  # memory-mapped index and shard arrays: the disk's size

@@ -3,11 +3,12 @@
 from __future__ import annotations
 
 import io
+import warnings
 from typing import Any
 
 import torch
 
-from sga.checkpoint import read_checkpoint
+from sga.checkpoint import CheckpointError, check_model_specs, read_checkpoint
 
 
 class CheckedLoad:
@@ -18,10 +19,30 @@ class CheckedLoad:
 
     @classmethod
     def load_from_checkpoint(cls, checkpoint_path: Any, *args: Any, **kwargs: Any):  # noqa: ANN206
-        """Lightning's ``load_from_checkpoint`` on the checked copy (see the class)."""
+        """Lightning's ``load_from_checkpoint`` on the checked copy (see the class).
+
+        The module is first built on the ``meta`` device (no memory) and the
+        weights checked against it, so a stored config of registered classes
+        with hostile sizes fails before anything is allocated."""
+        path = str(checkpoint_path)
         ckpt = read_checkpoint(checkpoint_path)
+        check_model_specs(ckpt.get("hyper_parameters"), path, "hyper_parameters")
         buf = io.BytesIO()
         torch.save(ckpt, buf)
+        try:
+            with torch.device("meta"), warnings.catch_warnings():
+                warnings.simplefilter("ignore")  # "copying into a meta parameter"
+                buf.seek(0)
+                super().load_from_checkpoint(buf, *args, **kwargs)
+        except Exception as e:  # noqa: BLE001 (Lightning raises many kinds)
+            if isinstance(e, CheckpointError):
+                raise
+            raise CheckpointError(
+                f"the stored module does not fit its weights "
+                f"({type(e).__name__}: {str(e)[:300]})",
+                path=path,
+                field="hyper_parameters",
+            ) from None
         buf.seek(0)
         return super().load_from_checkpoint(buf, *args, **kwargs)
 

@@ -21,6 +21,7 @@ from sga.checkpoint import (
     build_components,
     load_weights,
     model_config,
+    probe_fit,
     read_checkpoint,
     state_dict,
 )
@@ -208,10 +209,16 @@ class Aligner:
         path = str(ckpt_path)
         ckpt = read_checkpoint(path, map_location)
         cfg = model_config(ckpt, "sga_model_config", path)
-        aligner = cls.from_model_config(
-            {"init_args": cfg}, cfg.get("data"), trusted=False, source=path
-        )
-        load_weights(aligner.model, state_dict(ckpt, path), path)
+        state = state_dict(ckpt, path)
+
+        def build() -> Aligner:
+            return cls.from_model_config(
+                {"init_args": cfg}, cfg.get("data"), trusted=False, source=path
+            )
+
+        probe_fit(lambda: build().model, state, path)  # sizes, before memory
+        aligner = build()
+        load_weights(aligner.model, state, path)
         set_matcher_dtype(aligner.model, matcher_dtype, check_dtype)
         for key in ("train_epoch_time_s", "train_pairs_per_epoch"):
             if isinstance(cfg.get(key), int | float):

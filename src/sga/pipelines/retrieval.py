@@ -30,6 +30,7 @@ from sga.checkpoint import (
     build_components,
     load_weights,
     model_config,
+    probe_fit,
     read_checkpoint,
     state_dict,
 )
@@ -61,8 +62,10 @@ def load_retrieval_model(
     path = str(ckpt_path)
     ckpt = read_checkpoint(path, map_location)
     cfg = model_config(ckpt, "sga_retrieval_config", path)
+    state = state_dict(ckpt, path)
+    probe_fit(lambda: build_retrieval_model(cfg, source=path), state, path)
     model = build_retrieval_model(cfg, source=path)
-    load_weights(model, state_dict(ckpt, path), path)
+    load_weights(model, state, path)
     return model.eval()
 
 
