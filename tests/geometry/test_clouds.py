@@ -43,7 +43,10 @@ def test_read_cloud_formats(tmp_path):
         (lambda p: np.save(p, np.array([[0, 0, np.nan]] * 4)), "non-finite"),
         (lambda p: np.save(p, np.c_[np.zeros((4, 3)), [1.5] * 4]), "integer node"),
         (lambda p: np.save(p, np.zeros((2, 3))), "at least 3"),
-        (lambda p: np.save(p, np.array([{"a": 1}] * 4)), "cannot read|numeric|plain numeric"),
+        (
+            lambda p: np.save(p, np.array([{"a": 1}] * 4)),
+            "cannot read|numeric",
+        ),
         (lambda p: p.write_bytes(b"\x93NUMPY garbage"), "not a .npy array"),
     ],
 )
