@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import importlib.util
 import json
+import os
 from pathlib import Path
 
 import numpy as np
@@ -519,3 +520,71 @@ def test_the_command_builds_extends_and_queries_an_index(
     assert e.value.code == 2
     err = capsys.readouterr().err
     assert "another alignment encoder" in err and "index.json" in err
+
+
+def test_two_concurrent_adds_keep_every_scene(tmp_path, retrieval_checkpoints):
+    """Two real `sga.index build --add` processes on one index at once: each
+    reads the index under its writer lock, so both runs' scenes are kept
+    (before the lock, one run's scenes were lost)."""
+    import subprocess
+    import sys
+    import time
+
+    from sga.data.durable import writer_lock
+    from sga.data.io import write_topology_map
+    from sga.data.scene_graph import SceneGraph
+    from sga.index import main
+
+    a, r = retrieval_checkpoints("cosine", shared=True)
+    rng = np.random.default_rng(0)
+
+    def write(folder: str, name: str) -> None:
+        n = int(rng.integers(4, 9))
+        g = SceneGraph(
+            ids=[str(i) for i in range(n)],
+            names=["chair"] * n,
+            pos=rng.uniform(0, 4, (n, 3)),
+            vl=rng.standard_normal((n, 256)),
+            text=rng.standard_normal((n, 384)),
+            size=rng.uniform(0.2, 1, (n, 3)),
+        )
+        write_topology_map(g, tmp_path / folder / name / "topology_map.json")
+
+    sizes = {"base": 3, "one": 4, "two": 5}
+    for part, n in sizes.items():
+        for i in range(n):
+            write(part, f"{part}{i}")
+    common = ["--align-ckpt", str(a), "--retrieval-ckpt", str(r)]
+    ix = str(tmp_path / "ix")
+    main(["build", *common, "--out", ix, str(tmp_path / "base")])
+    cmd = [sys.executable, "-m", "sga.index", "build", *common, "--out", ix, "--add"]
+    # both runs start while the index is locked (as by a third writer), so both
+    # are past their start-up when it is released: without the lock around
+    # load-extend-save, both would extend the 3-scene index and one would lose
+    logs = [tmp_path / f"{part}.log" for part in ("one", "two")]
+    with writer_lock(ix):
+        procs = [
+            subprocess.Popen(
+                [*cmd, str(tmp_path / part)],
+                stdout=subprocess.DEVNULL,
+                stderr=log.open("w"),
+                env={**os.environ, "OMP_NUM_THREADS": "1"},
+            )
+            for part, log in zip(("one", "two"), logs)
+        ]
+        deadline = time.monotonic() + 300
+        while not all("waiting for another process" in g.read_text() for g in logs):
+            assert time.monotonic() < deadline, [g.read_text()[-500:] for g in logs]
+            assert all(p.poll() is None for p in procs), [g.read_text() for g in logs]
+            time.sleep(0.2)
+    for p, log in zip(procs, logs):
+        assert p.wait(timeout=300) == 0, log.read_text()[-2000:]
+    idx = SceneIndex.load(ix)
+    names = idx.names_of(range(len(idx)))
+    assert sorted(names) == sorted(
+        f"{k}{i}" for k, n in sizes.items() for i in range(n)
+    )
+    # and without --add or --overwrite an existing index is refused
+    with pytest.raises(SystemExit) as e:
+        main(["build", *common, "--out", ix, str(tmp_path / "one")])
+    assert e.value.code == 2
