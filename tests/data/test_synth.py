@@ -379,3 +379,44 @@ def test_each_synthetic_layout_has_its_own_folder(tmp_path):
     assert name("paper", "released") == "synth-paper-released-seed0"
     assert name("default", None) == name("default", "released")
     assert name("default", "compact") == "synth-default-compact-seed0"
+
+
+def test_two_concurrent_runs_to_one_folder_never_replace_each_other(tmp_path):
+    """Two `sga.data.synth` runs of different datasets to one folder at once,
+    without --overwrite (started while the folder is locked, so both are past
+    their start-up when it is released): the first makes its dataset, the
+    second then finds another dataset there and refuses (exit 2). Before the
+    lock both passed the emptiness check and the later replaced the earlier."""
+    import os
+    import subprocess
+    import sys
+    import time
+
+    from sga.data.durable import is_complete, writer_lock
+
+    out = tmp_path / "ds"
+    cmd = [sys.executable, "-m", "sga.data.synth", "--out", str(out)]
+    cmd += ["--preset", "tiny", "--scenes", "1", "0", "0", "--no-progress"]
+    logs = [tmp_path / f"{i}.log" for i in range(2)]
+    with writer_lock(out):
+        procs = [
+            subprocess.Popen(
+                [*cmd, "--seed", str(seed)],
+                stdout=subprocess.DEVNULL,
+                stderr=log.open("w"),
+                env={**os.environ, "OMP_NUM_THREADS": "1"},
+            )
+            for seed, log in enumerate(logs)
+        ]
+        deadline = time.monotonic() + 300
+        while not all("waiting for another process" in g.read_text() for g in logs):
+            assert time.monotonic() < deadline, [g.read_text()[-500:] for g in logs]
+            assert all(p.poll() is None for p in procs), [g.read_text() for g in logs]
+            time.sleep(0.2)
+    codes = [p.wait(timeout=300) for p in procs]
+    assert sorted(codes) == [0, 2], [g.read_text()[-1000:] for g in logs]
+    winner = codes.index(0)
+    assert "holds another dataset" in logs[1 - winner].read_text()
+    assert is_complete(out)
+    desc = json.loads((out / "meta_data" / "generator.json").read_text())
+    assert desc["seed"] == winner
