@@ -157,7 +157,8 @@ def read_npy(
     """A ``.npy`` array, its header checked before any data is read.
 
     The header is parsed with :mod:`numpy.lib.format`; the dtype must be plain
-    (no objects, no structured or subarray dtypes), and the bytes the shape
+    numeric (bool, integer, float, complex: no objects, bytes, void, structured
+    or subarray dtypes), and the bytes the shape
     declares must be exactly the bytes after the header.
 
     Args:
@@ -185,9 +186,11 @@ def read_npy(
         except (ValueError, OSError, EOFError, SyntaxError, TypeError) as e:
             what = "empty" if size == 0 else f"not a .npy array ({str(e)[:200]})"
             raise DataError(what, path=path) from None
-        if dtype.hasobject or dtype.fields is not None or dtype.subdtype is not None:
+        if dtype.kind not in "biufc" or dtype.fields is not None or dtype.subdtype:
             raise DataError(f"dtype {dtype} is not a plain numeric dtype", path=path)
         offset = f.tell()
+        if math.prod(int(d) or 1 for d in shape) * dtype.itemsize >= 1 << 62:
+            raise DataError(f"shape {list(shape)} is beyond any array", path=path)
         count = math.prod(int(d) for d in shape)
         need = count * dtype.itemsize
         if need != size - offset:
