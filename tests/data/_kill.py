@@ -25,6 +25,9 @@ from pathlib import Path
 
 import numpy as np
 
+sys.path.insert(0, str(Path(__file__).parents[1]))  # tests/: the shared helpers
+from _pairs import tiny_samples  # noqa: E402
+
 # the calls by which a writer changes what is on disk (and open, the start of
 # every file written): a kill right after each is a distinct on-disk state
 CALLS = (
@@ -214,29 +217,18 @@ def _index(kind: str, add: bool) -> dict:
     return {"prepare": prepare, "write": write, "state": state, "after": after_rerun}
 
 
-def _samples(n: int, seed: int) -> list[dict]:
-    rng = np.random.default_rng(seed)
-    out = []
-    for _ in range(n):
-        s = {}
-        for side, m in (("0", 3), ("1", 5)):
-            s[f"keypoints{side}"] = rng.uniform(0, 1, (m, 3))
-            s[f"descriptors{side}"] = rng.standard_normal((m, 4))
-            s[f"text_embedding{side}"] = rng.standard_normal((m, 6)).astype(np.float32)
-            s[f"bbox{side}"] = rng.uniform(0, 0.2, (m, 3))
-        s["matches0"] = np.array([0, -1, 2])
-        out.append(s)
-    return out
-
-
 def _shard() -> dict:
     from sga.data.cache import Shard, write_shard
 
     def prepare(work: Path) -> None:
-        write_shard(_samples(2, 0), work / "shard", 1.0, 2, None, "f2s", "self", "old")
+        write_shard(
+            tiny_samples(2, 0), work / "shard", 1.0, 2, None, "f2s", "self", "old"
+        )
 
     def write(work: Path) -> None:
-        write_shard(_samples(3, 1), work / "shard", 1.0, 2, None, "f2s", "self", "new")
+        write_shard(
+            tiny_samples(3, 1), work / "shard", 1.0, 2, None, "f2s", "self", "new"
+        )
 
     def state(work: Path) -> str:
         return {2: "old", 3: "new"}[len(Shard(work / "shard"))]
@@ -253,7 +245,7 @@ def _cache() -> dict:
         work.mkdir(parents=True)
         for i in range(2):
             p = work / f"data_list_self_matching_{i}_0.pkl"
-            p.write_bytes(pickle.dumps(_samples(2 + i, i)))
+            p.write_bytes(pickle.dumps(tiny_samples(2 + i, i)))
             os.utime(p, (1e9, 1e9))  # the shard names hash the mtime: fixed
 
     def write(work: Path) -> None:

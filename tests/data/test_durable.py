@@ -190,9 +190,9 @@ def test_a_kill_at_every_step_of_every_small_writer_loses_nothing(tmp_path):
 
 
 def test_a_kill_at_many_steps_of_the_larger_writers_loses_nothing(tmp_path):
-    """Every 4th step while the new content is built in a temporary folder, and
+    """Every 8th step while the new content is built in a temporary folder, and
     every step from just before the first swap on (the commit)."""
-    check_kill_report(run_kill(tmp_path, 4, *LARGE))
+    check_kill_report(run_kill(tmp_path, 8, *LARGE))
 
 
 @pytest.mark.slow

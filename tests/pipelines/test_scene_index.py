@@ -461,10 +461,27 @@ def test_an_interrupted_save_leaves_the_index_as_it_was(saved, monkeypatch):
     assert [p.name for p in saved.iterdir() if p.name.startswith(".")] == [COMPLETE]
 
 
+def write_chairs(path: Path, rng: np.random.Generator):
+    """A random graph of 4-8 chairs (256-d VL, 384-d text) written to `path`."""
+    from sga.data.io import write_topology_map
+    from sga.data.scene_graph import SceneGraph
+
+    n = int(rng.integers(4, 9))
+    g = SceneGraph(
+        ids=[str(i) for i in range(n)],
+        names=["chair"] * n,
+        pos=rng.uniform(0, 4, (n, 3)),
+        vl=rng.standard_normal((n, 256)),
+        text=rng.standard_normal((n, 384)),
+        size=rng.uniform(0.2, 1, (n, 3)),
+    )
+    write_topology_map(g, path)
+    return g
+
+
 def test_the_command_builds_extends_and_queries_an_index(
     tmp_path, retrieval_checkpoints, capsys
 ):
-    from sga.data.io import write_topology_map
     from sga.data.scene_graph import SceneGraph
     from sga.index import main
 
@@ -472,17 +489,7 @@ def test_the_command_builds_extends_and_queries_an_index(
     rng = np.random.default_rng(0)
 
     def write(name: str) -> SceneGraph:
-        n = int(rng.integers(4, 9))
-        g = SceneGraph(
-            ids=[str(i) for i in range(n)],
-            names=["chair"] * n,
-            pos=rng.uniform(0, 4, (n, 3)),
-            vl=rng.standard_normal((n, 256)),
-            text=rng.standard_normal((n, 384)),
-            size=rng.uniform(0.2, 1, (n, 3)),
-        )
-        write_topology_map(g, tmp_path / "maps" / name / "topology_map.json")
-        return g
+        return write_chairs(tmp_path / "maps" / name / "topology_map.json", rng)
 
     graphs = {f"scene{i:04d}_00": write(f"scene{i:04d}_00") for i in range(6)}
     common = ["--align-ckpt", str(a), "--retrieval-ckpt", str(r)]
@@ -531,24 +538,13 @@ def test_two_concurrent_adds_keep_every_scene(tmp_path, retrieval_checkpoints):
     import time
 
     from sga.data.durable import writer_lock
-    from sga.data.io import write_topology_map
-    from sga.data.scene_graph import SceneGraph
     from sga.index import main
 
     a, r = retrieval_checkpoints("cosine", shared=True)
     rng = np.random.default_rng(0)
 
     def write(folder: str, name: str) -> None:
-        n = int(rng.integers(4, 9))
-        g = SceneGraph(
-            ids=[str(i) for i in range(n)],
-            names=["chair"] * n,
-            pos=rng.uniform(0, 4, (n, 3)),
-            vl=rng.standard_normal((n, 256)),
-            text=rng.standard_normal((n, 384)),
-            size=rng.uniform(0.2, 1, (n, 3)),
-        )
-        write_topology_map(g, tmp_path / folder / name / "topology_map.json")
+        write_chairs(tmp_path / folder / name / "topology_map.json", rng)
 
     sizes = {"base": 3, "one": 4, "two": 5}
     for part, n in sizes.items():

@@ -20,6 +20,7 @@ import pytest
 import torch
 from _limits import run_code
 
+from _pairs import tiny_samples
 from sga.data.cache import write_shard
 from sga.data.errors import DataError
 from sga.pipelines.retrieval import Database
@@ -41,21 +42,6 @@ def small_index(path: Path, kind: str = "flat", t: int = 60) -> Path:
     )
     idx.add(rng.standard_normal((t, 8)), [f"s{i}" for i in range(t)], db)
     return idx.save(path)
-
-
-def samples(n: int = 2) -> list[dict]:
-    rng = np.random.default_rng(1)
-    out = []
-    for _ in range(n):
-        s = {}
-        for side, m in (("0", 3), ("1", 4)):
-            s[f"keypoints{side}"] = rng.uniform(0, 1, (m, 3))
-            s[f"descriptors{side}"] = rng.standard_normal((m, 4))
-            s[f"text_embedding{side}"] = rng.standard_normal((m, 6)).astype(np.float32)
-            s[f"bbox{side}"] = rng.uniform(0, 0.2, (m, 3))
-        s["matches0"] = np.array([0, -1, 2])
-        out.append(s)
-    return out
 
 
 def edit_json(path: Path, **changes) -> None:
@@ -93,7 +79,7 @@ def build_cases(tmp: Path, tiny_checkpoint) -> dict[str, tuple[str, str, str]]:
     # 7. FIFOs block forever if opened for reading
     index_case("fifo segment", lambda p: fifo_at(p / "seg-00000" / "cls.npy"), "FIFO")
     d = tmp / "fifo shard"
-    write_shard(samples(), d, 1.0, 2, None, "f2s", "self", "test")
+    write_shard(tiny_samples(2), d, 1.0, 2, None, "f2s", "self", "test")
     fifo_at(d / "pos.npy")
     cases["fifo shard array"] = ("shard", str(d), "FIFO")
     fifo = tmp / "fifo.json"
@@ -106,7 +92,7 @@ def build_cases(tmp: Path, tiny_checkpoint) -> dict[str, tuple[str, str, str]]:
         "leads out of",
     )
     d = tmp / "endless shard"
-    write_shard(samples(), d, 1.0, 2, None, "f2s", "self", "test")
+    write_shard(tiny_samples(2), d, 1.0, 2, None, "f2s", "self", "test")
     zero_link_at(d / "info.json")
     cases["endless shard info.json"] = ("shard", str(d), "leads out of")
     endless = tmp / "endless.json"

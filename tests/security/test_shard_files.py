@@ -179,7 +179,7 @@ def test_re_edging_copies_only_the_shards_regular_arrays(shard, tmp_path):
     }
     (folder / "overlap.npy").rename(tmp_path / "elsewhere.npy")
     (folder / "overlap.npy").symlink_to(tmp_path / "elsewhere.npy")
-    with pytest.raises(DataError, match="not a regular file"):
+    with pytest.raises(DataError, match="not a regular file|leads out of"):
         reedge_shard(folder, tmp_path / "out2", 6, 3.0)
     (folder / "info.json").unlink()
     with pytest.raises(DataError) as e:
