@@ -271,6 +271,29 @@ def _cache() -> dict:
     return {"prepare": prepare, "write": write, "state": state}
 
 
+def _reedge() -> dict:
+    from sga.data.cache import PairCache, reedge_cache, write_shard
+    from sga.data.durable import is_complete
+
+    def prepare(work: Path) -> None:
+        for i in range(2):
+            d = work / "src" / f"shard{i}"
+            write_shard(tiny_samples(2 + i, i), d, 1.0, 2, None, "f2s", "self", "x")
+            os.utime(d / "info.json", (1e9, 1e9))  # the copies' names hash it
+
+    def write(work: Path) -> None:
+        srcs = [work / "src" / f"shard{i}" for i in range(2)]
+        reedge_cache(srcs, work / "cache", 3, 2.0, progress=False)
+
+    def state(work: Path) -> str:
+        done = [d for d in (work / "cache").glob("*") if is_complete(d)]
+        for d in done:  # a copy that says it is complete must be whole, re-edged
+            assert PairCache([d]).shards[0].info["k"] == 3
+        return "new" if len(done) == 2 else "old"
+
+    return {"prepare": prepare, "write": write, "state": state}
+
+
 def _synth() -> dict:
     from sga.data.durable import is_complete, recover, writer_lock
     from sga.data.synth import generate
@@ -304,6 +327,7 @@ SCENARIOS = {
     "index-ivf-add": lambda: _index("ivf", add=True),
     "shard": _shard,
     "cache": _cache,
+    "reedge": _reedge,
     "synth": _synth,
 }
 

@@ -180,9 +180,10 @@ def check_kill_report(report: dict) -> None:
 
 
 # the writers: index --add (flat, IVF, HNSW links), index --overwrite, a shard,
-# a cache conversion, a synthetic dataset; a kill after every filesystem call
+# a cache conversion, re-edged copies, a synthetic dataset; a kill after every
+# filesystem call
 SMALL = ("shard", "index-add", "index-overwrite", "cache")
-LARGE = ("index-hnsw-add", "index-ivf-add", "synth")
+LARGE = ("index-hnsw-add", "index-ivf-add", "reedge", "synth")
 
 
 def test_a_kill_at_every_step_of_every_small_writer_loses_nothing(tmp_path):
