@@ -120,7 +120,7 @@ def read_checkpoint(
     try:
         f = open_regular(p, CHECKPOINT_MAX_BYTES, what="checkpoint")
     except DataError as e:
-        raise CheckpointError(str(e).split(": ", 1)[-1], path=p) from None
+        raise CheckpointError(e.message, path=p) from None
     try:
         with f:
             ckpt = torch.load(f, map_location=map_location, weights_only=True)

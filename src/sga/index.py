@@ -22,7 +22,7 @@ import sys
 from collections.abc import Sequence
 from pathlib import Path
 
-from sga.data.durable import writer_lock
+from sga.data.durable import occupied, writer_lock
 from sga.data.errors import DataError, exit_on_data_error
 from sga.data.interop import read_scene_graph
 from sga.data.io import write_json
@@ -52,12 +52,7 @@ def _models(args: argparse.Namespace) -> tuple[Aligner, object]:
 
 def _build(args: argparse.Namespace) -> dict:
     out = Path(args.out)
-    if (
-        not args.add
-        and not args.overwrite
-        and out.exists()
-        and (not out.is_dir() or any(out.iterdir()))
-    ):
+    if not args.add and not args.overwrite and occupied(out):  # before the models
         raise DataError(
             "exists: pass --overwrite to replace it or --add to extend it", path=out
         )

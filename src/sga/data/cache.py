@@ -24,7 +24,7 @@ import json
 import os
 import shutil
 import stat
-from collections.abc import Iterator, Sequence
+from collections.abc import Callable, Iterable, Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -658,39 +658,52 @@ def build_cache(
     Returns the shard folders in the order of `sources`. A conversion that was
     interrupted resumes: finished shards are kept, the unfinished one is redone.
     """
+    params = {"scale": scale, "k": k, "max_dist": max_dist}
+    with _cache_folder(cache_dir) as cache_dir:
+        dirs = [cache_dir / _shard_name(src, params) for src in sources]
+        _make_missing(
+            zip(sources, dirs),
+            lambda src, d: convert_file(src, d, scale, k, max_dist, lock=False),
+            f"caching {cache_dir.name}",
+            "file",
+            progress,
+        )
+        _write_cache_index(cache_dir, params, dirs, sources)
+    return dirs
+
+
+@contextlib.contextmanager
+def _cache_folder(cache_dir: str | os.PathLike) -> Iterator[Path]:
+    """`cache_dir`, created and held under its writer lock (a second converter
+    waits, then reuses), with what a killed conversion left tidied away."""
     cache_dir = Path(cache_dir)
     cache_dir.mkdir(parents=True, exist_ok=True)
-    with writer_lock(cache_dir):  # a second converter waits, then reuses
-        return _build_cache(sources, cache_dir, scale, k, max_dist, progress)
+    with writer_lock(cache_dir):
+        tidy_folder(cache_dir)
+        yield cache_dir
 
 
-def _build_cache(
-    sources: Sequence[SourceFile],
-    cache_dir: Path,
-    scale: float,
-    k: int,
-    max_dist: float | None,
+def _make_missing(
+    jobs: Iterable[tuple[object, Path]],
+    make: Callable[[object, Path], None],
+    desc: str,
+    unit: str,
     progress: bool,
-) -> list[Path]:
-    tidy_folder(cache_dir)  # what a killed conversion left
-    params = {"scale": scale, "k": k, "max_dist": max_dist}
-    dirs, todo = [], []
-    for src in sources:
-        d = cache_dir / _shard_name(src, params)
-        dirs.append(d)
-        if not is_complete(d):
-            todo.append((src, d))
+) -> None:
+    """`make(source, folder)` for each job whose folder is not complete."""
+    todo = [(src, d) for src, d in jobs if not is_complete(d)]
     if todo:
         from tqdm import tqdm
 
         for src, d in tqdm(
-            todo,
-            desc=f"caching {cache_dir.name}",
-            unit="file",
-            disable=not progress,
-            leave=False,
+            todo, desc=desc, unit=unit, disable=not progress, leave=False
         ):
-            convert_file(src, d, scale, k, max_dist, lock=False)
+            make(src, d)
+
+
+def _write_cache_index(
+    cache_dir: Path, params: dict, dirs: list[Path], sources: Sequence[SourceFile]
+) -> None:
     with atomic_write(cache_dir / "index.json", "w") as f:
         json.dump(
             {
@@ -702,7 +715,6 @@ def _build_cache(
             f,
             indent=1,
         )
-    return dirs
 
 
 # ---------------------------------------------------------------------------
@@ -859,38 +871,23 @@ def reedge_cache(
 ) -> list[Path]:
     """Copies of `shard_dirs` under `cache_dir` with kNN edges `(k, max_dist)`;
     reuses copies already made (named by source, parameters and version)."""
-    cache_dir = Path(cache_dir)
-    cache_dir.mkdir(parents=True, exist_ok=True)
-    with writer_lock(cache_dir):
-        return _reedge_cache(shard_dirs, cache_dir, k, max_dist, progress)
-
-
-def _reedge_cache(
-    shard_dirs: Sequence[Path],
-    cache_dir: Path,
-    k: int,
-    max_dist: float | None,
-    progress: bool,
-) -> list[Path]:
-    tidy_folder(cache_dir)
-    out, todo = [], []
-    for src in shard_dirs:
-        try:
-            st = (src / "info.json").lstat()
-        except OSError as e:
-            raise DataError(f"missing ({e.strerror})", path=src / "info.json") from None
-        key = json.dumps(
-            [str(src.resolve()), int(st.st_mtime), k, max_dist, CACHE_VERSION]
+    with _cache_folder(cache_dir) as cache_dir:
+        out = [cache_dir / _copy_name(src, k, max_dist) for src in shard_dirs]
+        _make_missing(
+            zip(shard_dirs, out),
+            lambda src, d: reedge_shard(src, d, k, max_dist, lock=False),
+            f"re-edging {cache_dir.name}",
+            "shard",
+            progress,
         )
-        d = cache_dir / f"{src.name}-{hashlib.sha1(key.encode()).hexdigest()[:12]}"
-        out.append(d)
-        if not is_complete(d):
-            todo.append((src, d))
-    if todo:
-        from tqdm import tqdm
-
-        for src, d in tqdm(
-            todo, desc=f"re-edging {cache_dir.name}", unit="shard", disable=not progress
-        ):
-            reedge_shard(src, d, k, max_dist, lock=False)
     return out
+
+
+def _copy_name(src: Path, k: int, max_dist: float | None) -> str:
+    """The re-edged copy's folder name: source, its info.json's mtime, params."""
+    try:
+        st = (src / "info.json").lstat()
+    except OSError as e:
+        raise DataError(f"missing ({e.strerror})", path=src / "info.json") from None
+    key = json.dumps([str(src.resolve()), int(st.st_mtime), k, max_dist, CACHE_VERSION])
+    return f"{src.name}-{hashlib.sha1(key.encode()).hexdigest()[:12]}"

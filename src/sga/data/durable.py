@@ -39,13 +39,25 @@ from typing import Any
 from filelock import FileLock, Timeout
 
 from sga.data.errors import DataError
+from sga.data.safe_files import read_bytes
 
 COMPLETE = ".complete"  # the marker a finished folder holds, written last
 LOCK_TIMEOUT = 3600.0  # seconds a writer waits for another writer of its target
 LOCK_NOTICE_S = 1.0  # a writer still waiting after this long says why
-# what this module leaves under a temporary name: folders being built or put
-# aside (.<name>.tmp-<r>, .<name>.old-<r>) and files of atomic_write (.<name>.<r>.tmp)
-_TEMPORARY = re.compile(r"\..+\.(?:(?:tmp|old)-[A-Za-z0-9_]+|[A-Za-z0-9_]+\.tmp)")
+
+
+def _temporaries(name: str) -> re.Pattern:
+    """What this module leaves beside a target named by the regex `name` under
+    a temporary name: folders being built or put aside (.<name>.tmp-<r>,
+    .<name>.old-<r>) and atomic_write's files for it or its journal
+    (.<name>.<r>.tmp, ..<name>.swap.<r>.tmp)."""
+    return re.compile(
+        rf"\.{name}\.(?:tmp|old)-[A-Za-z0-9_]+"
+        rf"|\.\.?{name}(?:\.swap)?\.[A-Za-z0-9_]+\.tmp"
+    )
+
+
+_TEMPORARY = _temporaries(".+")  # those of any target
 _log = logging.getLogger("sga.durable")
 _locks: dict[tuple[int, str], FileLock] = {}  # (pid, lock file): re-entrant
 _locks_guard = threading.Lock()
@@ -110,12 +122,6 @@ def atomic_write(path: str | os.PathLike, mode: str = "wb") -> Iterator[Any]:
     fsync_dir(path.parent)
 
 
-def write_text(path: str | os.PathLike, text: str) -> None:
-    """`text` into `path` atomically (:func:`atomic_write`)."""
-    with atomic_write(path, "w") as f:
-        f.write(text)
-
-
 # ---------------------------------------------------------------------------
 # locks
 
@@ -175,6 +181,15 @@ def writer_lock(
 # folders
 
 
+def occupied(path: str | os.PathLike) -> bool:
+    """Whether `path` exists and is not an empty folder (a writer asks for
+    ``overwrite`` before it replaces such a path)."""
+    path = Path(path)
+    if not (path.exists() or path.is_symlink()):
+        return False
+    return not path.is_dir() or any(path.iterdir())
+
+
 def is_complete(folder: str | os.PathLike) -> bool:
     """Whether `folder` is a real folder that a finished writer left (its
     :data:`COMPLETE` marker is there)."""
@@ -231,8 +246,10 @@ def recover(target: str | os.PathLike) -> str | None:
     if not journal.exists():
         return None
     try:
-        doc = json.loads(journal.read_text(encoding="utf-8"))
+        doc = json.loads(read_bytes(journal, 1 << 12, what="swap journal"))
         names = [doc["new"], doc["old"]]
+    except DataError:
+        raise
     except (OSError, ValueError, TypeError, KeyError):
         raise DataError("not a swap journal that sga wrote", path=journal) from None
     prefix = f".{target.name}."
@@ -270,11 +287,7 @@ def remove_stale_temporaries(target: str | os.PathLike) -> list[Path]:
     removed = []
     if not target.parent.is_dir():
         return removed
-    name = re.escape(target.name)
-    own = re.compile(
-        rf"\.{name}\.(?:tmp|old)-[A-Za-z0-9_]+"  # folders being built, put aside
-        rf"|\.\.?{name}(?:\.swap)?\.[A-Za-z0-9_]+\.tmp"  # atomic_write's files
-    )
+    own = _temporaries(re.escape(target.name))
     for p in target.parent.iterdir():
         if own.fullmatch(p.name):
             _remove(p)

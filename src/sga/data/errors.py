@@ -22,6 +22,7 @@ class DataError(ValueError):
         sample: int | str | None = None,
         field: str | None = None,
     ) -> None:
+        self.message = message  # without the file/sample/field prefix
         self.path = None if path is None else str(path)
         self.sample = sample
         self.field = field

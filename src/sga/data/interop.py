@@ -278,18 +278,14 @@ def check_spark_file(path: str | os.PathLike, doc: Any = None) -> None:
     """
     path = Path(path)
     if doc is not None:
-        if not isinstance(doc, dict) or not all(
-            isinstance(doc.get(k), list) for k in DSG_KEYS
-        ):
-            missing = next(
-                (k for k in DSG_KEYS if not isinstance(doc, dict) or k not in doc),
-                "nodes",
-            )
+        got = doc if isinstance(doc, dict) else {}
+        bad = [k for k in DSG_KEYS if not isinstance(got.get(k), list)]
+        if bad:
             raise DataError(
                 "neither a ScanNet-SG topology map (no 'object_nodes') nor a "
                 "Spark-DSG graph (lists 'nodes' and 'edges')",
                 path=path,
-                field=missing if missing else "object_nodes",
+                field=bad[0],
             )
         return
     with open_regular(path, DSG_MAX_BYTES, what="Spark-DSG file") as f:

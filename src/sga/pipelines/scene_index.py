@@ -49,6 +49,7 @@ Layout of an index folder::
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import hashlib
 import json
 import math
@@ -67,6 +68,7 @@ from torch import Tensor, nn
 
 from sga.data.durable import (
     atomic_write,
+    occupied,
     recover_for_reading,
     replace_folder,
     tidy_folder,
@@ -103,6 +105,7 @@ EF_SEARCH_MAX = 1 << 14
 NPROBE_MAX = 1 << 16
 WIDTH_MAX = 1 << 16  # CLS, descriptor and prior-feature widths
 POS_MAX = 1e6  # |stored position| in metres
+ENCODER_ID = re.compile(r"[0-9a-f]{16}")  # what encoder_id returns
 NODE_DTYPE = np.float16  # stored descriptors / prior features
 NORM_TOL = 1e-3  # |1 - ||cls||| allowed for a stored CLS vector
 _SEGMENT = "seg-{:05d}"
@@ -419,7 +422,7 @@ class SceneIndex:
                 folder, and `overwrite` is False.
         """
         path = Path(path)
-        if not re.fullmatch(r"[0-9a-f]{16}", self.encoder):
+        if not ENCODER_ID.fullmatch(self.encoder):
             raise ValueError(
                 "an index on disk names the encoder of its node descriptors: "
                 "construct it with encoder=encoder_id(...)"
@@ -429,11 +432,7 @@ class SceneIndex:
                 tidy_folder(path)  # what a killed save left
                 self._write(path)
             return path
-        if (
-            path.exists()
-            and not overwrite
-            and (not path.is_dir() or any(path.iterdir()))
-        ):
+        if occupied(path) and not overwrite:
             raise FileExistsError(
                 f"{path} exists: pass overwrite=True (--overwrite) to replace it, "
                 "or load it and add to it (--add)"
@@ -501,10 +500,7 @@ class SceneIndex:
                 path=None if self.path is None else self.path / "index.json",
             )
         for seg in other.segments:
-            seg = _Segment(
-                seg.cls, seg.names, seg.ptr, seg.desc, seg.pos, seg.feat, None
-            )
-            self._append(seg)
+            self._append(dataclasses.replace(seg, path=None))  # not saved here
         self._index, self._flat = None, None
 
     @classmethod
@@ -549,7 +545,7 @@ class SceneIndex:
             raise DataError(f"must be one of {KINDS}", path=meta_path, field="kind")
         if not (
             isinstance(meta.get("encoder"), str)
-            and re.fullmatch(r"[0-9a-f]{16}", meta["encoder"])
+            and ENCODER_ID.fullmatch(meta["encoder"])
         ):  # the check of the encoder cannot be switched off by the file
             raise DataError(
                 "must be the 16 hex digits of encoder_id",

@@ -40,6 +40,7 @@ from sga.data.cache import write_compact_index, write_shard
 from sga.data.durable import (
     atomic_write,
     is_complete,
+    occupied,
     recover,
     remove_stale_temporaries,
     replace_folder,
@@ -591,7 +592,7 @@ def generate(
                 out / "meta_data" / "generator.json", desc
             ):
                 return out
-            if not out.is_dir() or (any(out.iterdir()) and not overwrite):
+            if not out.is_dir() or (occupied(out) and not overwrite):
                 what = "" if is_complete(out) else " (or an unfinished one)"
                 raise FileExistsError(
                     f"{out} exists and holds another dataset{what} "
