@@ -45,15 +45,10 @@ import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from common import save  # noqa: E402
-from sga.models.retrieval import SceneRetrievalModel  # noqa: E402
+from sga.index import SceneIndex, build_index, rerank  # noqa: E402
+from sga.models.retrieval_model import SceneRetrievalModel  # noqa: E402
 from sga.pipelines.aligner import Aligner  # noqa: E402
-from sga.pipelines.retrieval import load_retrieval_model, share_encoder  # noqa: E402
-from sga.pipelines.scene_index import (  # noqa: E402
-    SceneIndex,
-    build_index,
-    model_graph,
-    rerank_indexed,
-)
+from sga.pipelines.retrieval_eval import load_retrieval_model, share_encoder  # noqa: E402
 
 L_DEMO = Path("runs/bench_l_loss/infonce_s0/done.json")
 K = 20
@@ -95,8 +90,8 @@ def rooms_and_graphs(
     """Scan SceneGraphs, one frame SceneGraph per scan, and the room of each."""
     import multiprocessing as mp
 
-    from sga.data.synth.config import make_config
     from sga.data.synth.generate import label_features
+    from sga.data.synth.presets import make_config
     from sga.data.synth.room import make_room
 
     cfg = make_config("default")
@@ -201,8 +196,8 @@ def real_encodings(aligner, rm, a, work: Path) -> tuple:
     scans, frames, room_of = rooms_and_graphs(a.rooms, seed=0, workers=a.workers)
     gen_s = time.perf_counter() - t
     print(f"{len(scans)} scans of {a.rooms} rooms in {gen_s:.0f} s", flush=True)
-    db_graphs = [model_graph(aligner, g) for g in scans]
-    q_graphs = [model_graph(aligner, g) for g in frames]
+    db_graphs = [aligner.graph_data(g) for g in scans]
+    q_graphs = [aligner.graph_data(g) for g in frames]
     names = [f"room{r:05d}_scan{i:05d}" for i, r in enumerate(room_of)]
     t = time.perf_counter()
     real = build_index(aligner.model, db_graphs, rm, names, kind="flat")
@@ -211,7 +206,10 @@ def real_encodings(aligner, rm, a, work: Path) -> tuple:
     real = SceneIndex.load(work / "real")
     with torch.no_grad():
         q_cls = torch.cat(
-            [rm(**_flat(q_graphs[i : i + 256])) for i in range(0, len(q_graphs), 256)]
+            [
+                rm.embed_graphs(q_graphs[i : i + 256])
+                for i in range(0, len(q_graphs), 256)
+            ]
         )
     doc = {
         "q_cls": q_cls,
@@ -339,7 +337,9 @@ def bench_kind(kind, knob, values, setter, vecs, qv, ex, truth, a, real) -> dict
     e2e, view = [], _Mod(idx, real)
     aligner, rm = a.models
     for qi in range(min(a.e2e_queries, len(a.q_graphs))):
-        res = rerank_indexed(aligner.model, a.q_graphs[qi], view, rm, k=K)
+        res = rerank(
+            aligner.model, a.q_graphs[qi], view, "weighted", k=K, retrieval_model=rm
+        )
         e2e.append(res["time_s"])
     name = kind.upper()
     extra = {"IVF cells": len(idx.centroids)} if kind == "ivf" else {}
@@ -360,20 +360,9 @@ def bench_kind(kind, knob, values, setter, vecs, qv, ex, truth, a, real) -> dict
     }
 
 
-def _flat(graphs: list[dict]) -> dict:
-    from sga.models.retrieval import flatten_graphs
-
-    f = flatten_graphs(graphs)
-    return {
-        k: f[k]
-        for k in ("pos", "edge_index", "index", "ptr", "vl", "text", "size")
-        if k in f
-    }
-
-
 def _empty_db(n: int):
     """A Database of `n` one-node graphs (the drawn rows store no real graphs)."""
-    from sga.pipelines.retrieval import Database
+    from sga.index import Database
 
     return Database(
         pos=torch.zeros(n, 1, 3),

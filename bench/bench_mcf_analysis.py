@@ -25,7 +25,7 @@ from sga.allocators.tuning import allocate_cached  # noqa: E402
 from sga.data.datamodule import ScanNetSGDataModule  # noqa: E402
 from sga.metrics import MatchingMetrics  # noqa: E402
 from sga.pipelines.aligner import Aligner  # noqa: E402
-from sga.pipelines.evaluation import own_edges  # noqa: E402
+from sga.pipelines.matching_eval import own_edges  # noqa: E402
 
 
 def metrics(preds: list) -> dict:

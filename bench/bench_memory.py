@@ -18,7 +18,7 @@ CASE = textwrap.dedent(
     """
     import json, resource, sys, time
     import numpy as np, torch
-    from sga.pipelines.align import align
+    from sga.pipelines.align_graphs import align
     from sga.data.scene_graph import SceneGraph
     torch.set_num_threads(1)
 

@@ -2,7 +2,7 @@
 
 Trains `configs/demo.yaml` (the `make demo` model: modality dropout on) and the
 same config with dropout off, for each seed, then evaluates every checkpoint
-with `sga.pipelines.evaluation.run_evaluation` on the synthetic test groups
+with `sga.pipelines.matching_eval.run_evaluation` on the synthetic test groups
 twice: with VL features removed from both graphs (against Bert CosSim, the
 text-only zero-shot baseline) and with every feature (against the plain demo).
 Baseline thresholds are tuned on validation under the same condition and the

@@ -26,11 +26,10 @@ from common import save  # noqa: E402
 from sga.geometry.registration import (  # noqa: E402
     ICP_BACKENDS,
     register,
-    rre_deg,
-    rte_m,
 )
 from sga.geometry.rigid import apply, random_motion  # noqa: E402
 from sga.geometry.scannet import load_scan  # noqa: E402
+from sga.metrics.registration import rre_deg, rte_m  # noqa: E402
 
 SCANS = Path(__file__).resolve().parents[2] / "shared/data/scannet/scans"
 

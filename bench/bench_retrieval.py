@@ -23,10 +23,10 @@ import torch
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from common import save  # noqa: E402
 from sga.data.scene_graph import knn_edges  # noqa: E402
+from sga.index import build_database, rerank  # noqa: E402
 from sga.lit import PairModel  # noqa: E402
 from sga.models import CosineMatcher, DGSAEncoder, LightGlue3D, SceneEmbedding  # noqa: E402
-from sga.models.retrieval import SceneRetrievalModel  # noqa: E402
-from sga.pipelines.retrieval import build_database, rerank  # noqa: E402
+from sga.models.retrieval_model import SceneRetrievalModel  # noqa: E402
 
 
 def random_graph(n: int, g: torch.Generator) -> dict[str, torch.Tensor]:

@@ -6,7 +6,7 @@ Each trial cuts two subscans from `shared/data/scannet/scans/scene0000_00`
 objects seen from 1-3 viewpoints, 10 % dropped; with ``--second-scan`` subscan B
 comes from `scene0000_01`, registered onto `_00` and associated by IoU), moves
 subscan A by a random rigid motion (any rotation, up to 5 m) and registers A
-onto B with every method of :func:`sga.pipelines.registration.run`: global
+onto B with every method of :func:`sga.pipelines.registration_eval.run`: global
 points and global FPFH (no correspondences), and one2one / cropped FPFH guided
 by the ground-truth instance pairs and, with ``--ckpt``, by a checkpoint's
 matches (and always by VLM+Bert CosSim). All followed by ICP. The table is the
@@ -31,7 +31,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from common import save, shared_rescan_source  # noqa: E402
 from sga.geometry.partial import rescan_pair  # noqa: E402
 from sga.geometry.rigid import apply  # noqa: E402
-from sga.pipelines.registration import (  # noqa: E402
+from sga.pipelines.registration_eval import (  # noqa: E402
     baseline_source,
     checkpoint_source,
     rescan_registration_pair,

@@ -26,7 +26,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from common import save  # noqa: E402
 from sga.metrics.intervals import t_interval as interval  # noqa: E402
-from sga.pipelines.evaluation import BASELINES  # noqa: E402
+from sga.pipelines.matching_eval import BASELINES  # noqa: E402
 from variants import Job, checkpoint, evaluate, run_jobs, t_interval  # noqa: E402
 
 COMMAND = "bench/bench_seeds.py"

@@ -37,7 +37,7 @@ def build(kind: str):  # noqa: ANN201 (returns the model, its loss and dropout)
     the modality dropout of its config."""
     from sga.losses import AssignmentNLLLoss, InfoNCELoss
     from sga.models import CosineMatcher, DGSAEncoder, LightGlue3D
-    from sga.models.pair import PairModel
+    from sga.models.pair_model import PairModel
 
     if kind == "demo":
         enc = DGSAEncoder(

@@ -18,7 +18,7 @@ import numpy as np
 
 from sga.fit import main as fit
 from sga.metrics.intervals import format_interval
-from sga.pipelines.evaluation import run_evaluation
+from sga.pipelines.matching_eval import run_evaluation
 
 
 def checkpoint(

@@ -209,7 +209,7 @@ def _write_retrieval_checkpoints(
     (untrained, width 16); `shared`: the retrieval encoder's weights are the
     alignment encoder's (as after ``init_from`` + ``freeze_encoder``)."""
     from sga.pipelines.aligner import Aligner
-    from sga.pipelines.retrieval import build_retrieval_model
+    from sga.pipelines.retrieval_eval import build_retrieval_model
 
     enc = {
         "class_path": "sga.models.DGSAEncoder",

@@ -87,7 +87,7 @@ def test_models_load_without_lightning_and_the_data_api_is_exported_lazily():
     uses them alone); `from sga.data import ScanNetSGDataModule` still works (it
     lived only in a submodule). One interpreter for both: each start costs ~12 s."""
     code = (
-        "import sys, sga.models, sga.pipelines.aligner, sga.pipelines.align, "
+        "import sys, sga.models, sga.pipelines.aligner, sga.pipelines.align_graphs, "
         "sga.data; print('lightning' in sys.modules); "
         "from sga.data import ScanNetSGDataModule, GraphPair, read_topology_map; "
         "import sga.data.datamodule as d; print(ScanNetSGDataModule is d."

@@ -52,7 +52,7 @@ from sga.geometry.verification import (
     KEEP_SCORE,
     MIN_SIMILARITY,
 )
-from sga.pipelines.align import (
+from sga.pipelines.align_graphs import (
     TOPK,
     ZERO_SHOT_THRESHOLD,
     align,

@@ -1,5 +1,5 @@
 """Build a mini ScanNet-SG from ScanNet scans: `python -m sga.build --scans --out`
-(the library side: :mod:`sga.pipelines.build`).
+(the library side: :mod:`sga.pipelines.dataset_from_scans`).
 
 Input: scan folders in the array layout of `shared/data/scannet/scans`
 (see :mod:`sga.geometry.scannet`), optionally posed frames in an
@@ -23,7 +23,7 @@ scan (FPFH + RANSAC + ICP) and their instances associated by voxel 3D IoU + labe
 The S2S pairs use whole scans as the "subscans" (no frame sequences are available
 here). Without vision-language features, `descriptors` are zeros. The `frames/`
 folder (not part of the released layout) gives the ground-truth poses and partial
-points that `python -m sga.register` needs; the pickles are unchanged.
+points that `python -m sga.evaluate_registration` needs; the pickles are unchanged.
 """
 
 from __future__ import annotations
@@ -34,9 +34,9 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from sga.data.errors import exit_on_data_error
-from sga.geometry.pointcloud import CLEAN_VOXEL
+from sga.geometry.instance_geometry import CLEAN_VOXEL
 from sga.geometry.registration import VOXEL
-from sga.pipelines.build import build
+from sga.pipelines.dataset_from_scans import build
 
 
 def main(argv: Sequence[str] | None = None) -> None:

@@ -17,7 +17,7 @@ from sga.allocators.tuning import TUNE_TRIALS
 from sga.data.errors import DataError
 from sga.data.scene_graph import MODALITIES
 from sga.metrics.matching import DEFAULT_EMPTY, EMPTY
-from sga.pipelines.evaluation import BASELINES, PROTOCOLS, run_evaluation
+from sga.pipelines.matching_eval import BASELINES, PROTOCOLS, run_evaluation
 
 
 def main(argv: list[str] | None = None) -> dict:

@@ -161,8 +161,7 @@ def _tree(folder: Path) -> list[Path]:
 
 
 def _index(kind: str, add: bool) -> dict:
-    from sga.pipelines.retrieval import Database
-    from sga.pipelines.scene_index import SceneIndex
+    from sga.index import Database, SceneIndex
 
     rng = np.random.default_rng(0)
 

@@ -11,7 +11,7 @@ import pytest
 from sga.data.io import load_scannet_sg_pickle, read_meta_data, read_topology_map
 from sga.data.stats import dataset_stats, find_pickles
 from sga.data.synth import generate
-from sga.data.synth.config import make_config
+from sga.data.synth.presets import make_config
 from sga.data.synth.render import rot_z, trajectory, visibility
 from sga.data.synth.room import load_vocabulary, make_room
 

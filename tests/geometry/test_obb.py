@@ -8,8 +8,13 @@ import torch
 
 from sga.data import DataError
 from sga.data.scene_graph import quat_to_matrix
+from sga.geometry.instance_geometry import (
+    clean_instance,
+    largest_cluster,
+    pca_obb,
+    voxel_iou,
+)
 from sga.geometry.labels import NYU40_NAMES, instance_names
-from sga.geometry.pointcloud import clean_instance, largest_cluster, pca_obb, voxel_iou
 
 
 def _rotation(rng: np.random.Generator) -> np.ndarray:

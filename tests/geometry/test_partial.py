@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 
 from sga.geometry.partial import rescan_pair, second_scan
-from sga.geometry.registration import rre_deg, rte_m
-from sga.pipelines.align import align, metrics
+from sga.metrics.registration import rre_deg, rte_m
+from sga.pipelines.align_graphs import align, metrics
 
 
 @pytest.mark.slow  # one FPFH registration of the two full scans (~25 s)

@@ -14,10 +14,8 @@ from sga.geometry.registration import (
     evaluate_registration,
     register,
     register_with_instances,
-    registration_metrics,
-    rre_deg,
-    rte_m,
 )
+from sga.metrics.registration import registration_metrics, rre_deg, rte_m
 
 SCANS = Path(__file__).resolve().parents[2].parent / "shared" / "data" / "scannet"
 SCANS = SCANS / "scans"

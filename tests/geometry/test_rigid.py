@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from sga.geometry.registration import rre_deg, rte_m
 from sga.geometry.rigid import apply, kabsch, ransac_rigid
+from sga.metrics.registration import rre_deg, rte_m
 
 
 def _random_T(seed: int, max_t: float = 5.0) -> np.ndarray:

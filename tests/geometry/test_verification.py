@@ -7,7 +7,6 @@ from __future__ import annotations
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from sga.geometry.registration import rre_deg, rte_m
 from sga.geometry.rigid import apply
 from sga.geometry.verification import (
     consistency,
@@ -16,6 +15,7 @@ from sga.geometry.verification import (
     tolerances,
     verify,
 )
+from sga.metrics.registration import rre_deg, rte_m
 
 
 def _motion(seed: int) -> np.ndarray:
@@ -142,7 +142,7 @@ def test_partial_rescans_of_the_shared_scan(shared_scan):
     verified matches are never worse than the matcher's own, and the pose from
     box centres alone is within a few degrees (bench/bench_partial.py: 60 trials)."""
     from sga.geometry.partial import rescan_pair
-    from sga.pipelines.align import align, metrics
+    from sga.pipelines.align_graphs import align, metrics
 
     scan, names = shared_scan
     for trial in range(3):
@@ -165,7 +165,7 @@ def test_same_place_on_rescans_and_not_on_other_rooms(shared_scan, tmp_path_fact
     from sga.data import ScanNetSGDataModule
     from sga.data.interop import graphs_from_pair
     from sga.geometry.partial import rescan_pair
-    from sga.pipelines.align import align
+    from sga.pipelines.align_graphs import align
 
     scan, names = shared_scan
     views = [

@@ -16,7 +16,7 @@ from sga.lit.callbacks import LossHistory
 from sga.losses import AssignmentNLLLoss, TripletLoss
 from sga.metrics.retrieval import recall_at_k
 from sga.models import DGSAEncoder, LightGlue3D, SceneEmbedding
-from sga.pipelines.retrieval import collect, load_retrieval_model
+from sga.pipelines.retrieval_eval import collect, load_retrieval_model
 
 W = 32  # small width keeps the CPU tests quick
 

@@ -5,7 +5,7 @@ from __future__ import annotations
 import pytest
 
 from sga.fit import main as fit
-from sga.pipelines.evaluation import run_evaluation
+from sga.pipelines.matching_eval import run_evaluation
 
 # one epoch of the L demo (configs/demo_l.yaml: DGSA width 128 + the cosine
 # matcher, InfoNCE) on the default synthetic set, seed 0: about 2.5 min on two

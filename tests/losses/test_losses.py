@@ -154,9 +154,20 @@ def test_deep_supervision_weights():
     final = AssignmentNLLLoss(deep_supervision=False)(layers, MATCHES0, MASK0, MASK1)
     deep = AssignmentNLLLoss()(layers, MATCHES0, MASK0, MASK1)
     torch.testing.assert_close(deep["total"], final["total"] / 2, atol=1e-6, rtol=0)
-    conf = {**layers, "confidence_loss": torch.ones(2, dtype=torch.float64)}
+    # token confidence: logits 0 give BCE log 2 on every real node, whatever
+    # the target, so the mean over nodes and layers is log 2
+    zeros = [
+        (
+            torch.zeros(MASK0.shape, dtype=la.dtype),
+            torch.zeros(MASK1.shape, dtype=la.dtype),
+        )
+    ]
+    conf = {**layers, "confidence_logits": zeros}
     with_conf = AssignmentNLLLoss()(conf, MATCHES0, MASK0, MASK1)
-    torch.testing.assert_close(with_conf["total"], deep["total"] + 1)
+    torch.testing.assert_close(
+        with_conf["confidence"], torch.full_like(deep["total"], math.log(2))
+    )
+    torch.testing.assert_close(with_conf["total"], deep["total"] + math.log(2))
 
 
 def test_triplet_loss():

@@ -169,7 +169,7 @@ def test_lightglue3d_layers_and_adaptive_depth():
     )
     model.train()
     tr = model(d0, d1, p0, p1, mask0, mask1)
-    assert tr["stop_layer"] == 3 and tr["confidence_loss"].shape == (3,)
+    assert tr["stop_layer"] == 3 and len(tr["confidence_logits"]) == 2
 
 
 def lightglue_dense(sim, z0, z1, mask0, mask1):
@@ -366,7 +366,7 @@ def test_zero_shot_prior_is_required_exactly_when_on():
 
 def test_blockwise_inference_assignment_equals_the_plain_formulas(monkeypatch):
     """Large no-grad problems are assembled in row blocks; same numbers."""
-    import sga.models.matchers as mm
+    import sga.models.assignment as mm
 
     g = torch.Generator().manual_seed(0)
     for b, m, n in ((1, 37, 53), (3, 20, 9), (2, 1, 40)):

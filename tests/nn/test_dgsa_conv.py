@@ -8,7 +8,7 @@ import pytest
 import torch
 
 from sga.nn import DGSAConv, neighbour_pairs
-from sga.nn.triplet import TripletConv, anticlockwise_triplets
+from sga.nn.triplet_conv import TripletConv, anticlockwise_triplets
 
 
 def random_rotation(gen: torch.Generator) -> torch.Tensor:

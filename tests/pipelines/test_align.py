@@ -16,8 +16,8 @@ from scipy.spatial.transform import Rotation
 from sga.align import main
 from sga.data.io import read_topology_map, write_topology_map
 from sga.data.scene_graph import SceneGraph
-from sga.geometry.registration import rre_deg, rte_m
-from sga.pipelines.align import (
+from sga.metrics.registration import rre_deg, rte_m
+from sga.pipelines.align_graphs import (
     align,
     ground_truth,
     metrics,

@@ -1,4 +1,5 @@
-"""`python -m sga.register` on a mini ScanNet-SG built from the shared scans."""
+"""`python -m sga.evaluate_registration` on a mini ScanNet-SG built from the
+shared scans."""
 
 from __future__ import annotations
 
@@ -8,8 +9,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from sga.evaluate_registration import main
 from sga.geometry.registration import GT_SOURCE, evaluate_registration
-from sga.pipelines.registration import (
+from sga.pipelines.registration_eval import (
     instance_pairs,
     load_pairs,
     matching_quality,
@@ -18,7 +20,6 @@ from sga.pipelines.registration import (
     run,
     summarize,
 )
-from sga.register import main
 from sga.report.tables import registration_markdown as markdown
 
 DATA = Path(__file__).resolve().parents[2].parent / "shared" / "data" / "scannet"

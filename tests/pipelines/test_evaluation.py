@@ -13,7 +13,7 @@ from sga.evaluate import main as evaluate
 from sga.fit import main as fit
 from sga.metrics import EMPTY, MatchingMetrics
 from sga.models.baselines import run_baseline
-from sga.pipelines.evaluation import overlap_bins, size_bins
+from sga.pipelines.matching_eval import overlap_bins, size_bins
 from sga.report.tables import matching_tables_markdown as markdown
 
 SMALL = [
@@ -217,7 +217,7 @@ def test_evaluate_without_vl_needs_a_model_that_reads_it_absent(
     dm = ScanNetSGDataModule(root=root, task="f2s", max_eval_pairs=8)
     dm.prepare_data()
     dm.setup("test")
-    from sga.pipelines.evaluation import _Without
+    from sga.pipelines.matching_eval import _Without
 
     batch = next(iter(_Without(dm.test_dataloader()[0], ["vl"])))
     assert not batch.vl0.any() and not batch.vl_mask1.any() and batch.text0.any()
@@ -263,7 +263,7 @@ def test_paper_protocol_keeps_the_checkpoints_allocators_tuned_tunes_them(tiny_c
 
 
 def test_tuned_protocol_needs_trials():
-    from sga.pipelines.evaluation import run_evaluation
+    from sga.pipelines.matching_eval import run_evaluation
 
     with pytest.raises(ValueError, match="tune_trials"):
         run_evaluation([], protocol="tuned", tune_trials=0)
@@ -326,7 +326,7 @@ def test_a_checkpoint_trained_on_other_edges_is_scored_on_its_own(tiny_checkpoin
     from sga.data.pair import collate
     from sga.data.scene_graph import SceneGraph
     from sga.pipelines.aligner import Aligner
-    from sga.pipelines.evaluation import model_methods
+    from sga.pipelines.matching_eval import model_methods
 
     rng = np.random.default_rng(0)
 

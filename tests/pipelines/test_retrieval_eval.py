@@ -1,4 +1,5 @@
-"""sga.retrieval: Recall@K, batched rerank, the match-all baseline and the CLI."""
+"""sga.evaluate_retrieval: Recall@K, batched rerank, the match-all baseline and
+the CLI."""
 
 from __future__ import annotations
 
@@ -9,15 +10,16 @@ import torch
 from torch import Tensor, nn
 
 from sga.allocators import mcf, mnn
+from sga.data.graph import side_graphs
 from sga.data.pair import GraphPair, collate
 from sga.data.scene_graph import knn_edges
 from sga.data.scene_ids import database_rows, room_of, scene_ids
+from sga.index import build_database, match_scores, rerank
 from sga.lit import PairModel
 from sga.metrics.retrieval import ranks, recall_at_k
 from sga.models import DGSAEncoder, LightGlue3D, SceneEmbedding
-from sga.models.matchers import dual_softmax_with_dustbin
-from sga.models.retrieval import SceneRetrievalModel, graphs_of_batch
-from sga.pipelines.retrieval import build_database, match_scores, rerank
+from sga.models.assignment import dual_softmax_with_dustbin
+from sga.models.retrieval_model import SceneRetrievalModel
 
 
 # -- Recall@K -------------------------------------------------------------------
@@ -238,7 +240,7 @@ def test_graphs_of_batch_splits_a_pair_batch_back():
         ]
     )
     for side, ref in ((0, g0s), (1, g1s)):
-        for got, want in zip(graphs_of_batch(batch, side), ref):
+        for got, want in zip(side_graphs(batch, side), ref):
             for k in want:
                 assert torch.equal(got[k], want[k]), (side, k)
 
@@ -269,7 +271,7 @@ def test_scene_retrieval_model_embeds_loose_graphs_like_a_pair_batch():
 
 # -- the command line ---------------------------------------------------------------
 def test_cli_writes_paper_tables(tmp_path, retrieval_checkpoints):
-    from sga.retrieval import main
+    from sga.evaluate_retrieval import main
 
     a, rc = retrieval_checkpoints()
     res = main(
@@ -317,7 +319,7 @@ def test_cli_writes_paper_tables(tmp_path, retrieval_checkpoints):
 def test_an_equal_encoder_is_shared_and_gives_the_same_retrieval():
     import copy
 
-    from sga.pipelines.retrieval import share_encoder
+    from sga.pipelines.retrieval_eval import share_encoder
 
     torch.manual_seed(0)
     enc = DGSAEncoder(heads=2, layers=1, width=16, out_dim=16, vl_dim=8, text_dim=2)

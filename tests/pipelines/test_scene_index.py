@@ -16,6 +16,14 @@ import torch
 from sga.data.durable import COMPLETE
 from sga.data.errors import DataError
 from sga.data.scene_graph import knn_edges
+from sga.index import (
+    SceneIndex,
+    build_database,
+    build_index,
+    encoder_id,
+    nlist_for,
+    rerank,
+)
 from sga.models import (
     CosineMatcher,
     DGSAEncoder,
@@ -23,15 +31,7 @@ from sga.models import (
     PairModel,
     SceneEmbedding,
 )
-from sga.models.retrieval import SceneRetrievalModel
-from sga.pipelines.retrieval import build_database, rerank
-from sga.pipelines.scene_index import (
-    SceneIndex,
-    build_index,
-    encoder_id,
-    nlist_for,
-    rerank_indexed,
-)
+from sga.models.retrieval_model import SceneRetrievalModel
 
 D = 16
 
@@ -46,7 +46,7 @@ def clustered(n: int, dim: int = 32, rooms: int = 40, seed: int = 0) -> np.ndarr
 
 def fake_db(t: int, nodes: int = 3, desc_dim: int = 4, seed: int = 0):
     """A Database of `t` graphs with 1..nodes real nodes (random values)."""
-    from sga.pipelines.retrieval import Database
+    from sga.index import Database
 
     g = torch.Generator().manual_seed(seed)
     counts = torch.randint(1, nodes + 1, (t,), generator=g)
@@ -100,7 +100,7 @@ def test_ivf_recall_and_exactness_when_every_cell_is_scanned():
 
 def test_auto_switches_to_hnsw_at_the_threshold(monkeypatch):
     pytest.importorskip("faiss")
-    import sga.pipelines.scene_index as si
+    import sga.index.store as si
 
     monkeypatch.setattr(si, "HNSW_MIN", 500)
     idx = index_of(clustered(400), "auto")
@@ -235,7 +235,7 @@ def test_rerank_on_the_index_equals_the_in_memory_rerank(tmp_path, matcher):
         query = {k: v for k, v in graphs[qi].items()}
         query["pos"] = query["pos"] + 0.01
         ref = rerank(pair, query, db, "weighted", k=6, retrieval_model=cls_model)
-        got = rerank_indexed(pair, query, loaded, cls_model, k=6)
+        got = rerank(pair, query, loaded, "weighted", k=6, retrieval_model=cls_model)
         assert got["candidates"].tolist() == ref["candidates"].tolist()
         assert got["best"] == ref["best"] and got["name"] == names[ref["best"]]
         # float16 storage of the node descriptors: scores agree closely
@@ -418,7 +418,7 @@ def test_an_index_json_naming_other_links_is_refused(saved_hnsw):
 
 
 def test_an_interrupted_hnsw_save_keeps_the_old_links(saved_hnsw, monkeypatch):
-    import sga.pipelines.scene_index as si
+    import sga.index.store as si
 
     path, links = saved_hnsw
     q = clustered(5, dim=8, seed=4)
@@ -444,7 +444,7 @@ def test_an_interrupted_hnsw_save_keeps_the_old_links(saved_hnsw, monkeypatch):
 
 
 def test_an_interrupted_save_leaves_the_index_as_it_was(saved, monkeypatch):
-    import sga.pipelines.scene_index as si
+    import sga.index.store as si
 
     idx = SceneIndex.load(saved)
     idx.add(clustered(5, dim=8, seed=9), list("abcde"), fake_db(5))
@@ -483,7 +483,7 @@ def test_the_command_builds_extends_and_queries_an_index(
     tmp_path, retrieval_checkpoints, capsys
 ):
     from sga.data.scene_graph import SceneGraph
-    from sga.index import main
+    from sga.index.cli import main
 
     a, r = retrieval_checkpoints("cosine", shared=True)
     rng = np.random.default_rng(0)
@@ -538,7 +538,7 @@ def test_two_concurrent_adds_keep_every_scene(tmp_path, retrieval_checkpoints):
     import time
 
     from sga.data.durable import writer_lock
-    from sga.index import main
+    from sga.index.cli import main
 
     a, r = retrieval_checkpoints("cosine", shared=True)
     rng = np.random.default_rng(0)

@@ -23,8 +23,7 @@ from _limits import run_code
 from _pairs import tiny_samples
 from sga.data.cache import write_shard
 from sga.data.errors import DataError
-from sga.pipelines.retrieval import Database
-from sga.pipelines.scene_index import SceneIndex
+from sga.index import Database, SceneIndex
 
 ENCODER = "0123456789abcdef"
 HAS_FAISS = importlib.util.find_spec("faiss") is not None
@@ -203,7 +202,7 @@ from sga.data.cache import Shard
 from sga.data.interop import read_scene_graph
 from sga.geometry.clouds import read_cloud
 from sga.pipelines.aligner import Aligner
-from sga.pipelines.scene_index import SceneIndex
+from sga.index import SceneIndex
 
 def index_graphs(p):
     idx = SceneIndex.load(p)

@@ -97,7 +97,7 @@ def test_load_from_checkpoint_checks_first(
 
 
 def test_retrieval_loader_refuses_foreign_class_paths(ckpt, tmp_path):
-    from sga.pipelines.retrieval import load_retrieval_model
+    from sga.pipelines.retrieval_eval import load_retrieval_model
 
     doc = copy.deepcopy(ckpt)
     doc["sga_retrieval_config"] = {

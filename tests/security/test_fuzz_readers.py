@@ -18,8 +18,7 @@ from hypothesis import strategies as st
 from sga.data.errors import DataError
 from sga.data.io import read_json, read_topology_map
 from sga.data.safe_files import check_pcd, check_ply, read_npy
-from sga.pipelines.retrieval import Database
-from sga.pipelines.scene_index import SceneIndex
+from sga.index import Database, SceneIndex
 
 QUICK, LONG = 40, 2000  # examples per reader: default suite, slow
 

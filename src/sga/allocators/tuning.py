@@ -7,7 +7,7 @@ matcher of another size or training budget produces another scale, and the same
 values then cut its recall. So a model's allocator parameters are chosen on
 validation once its weights are fixed, and stored with them in the checkpoint
 (:class:`sga.lit.AlignmentModule` with ``tune_allocators``); the evaluation's
-``tuned`` protocol runs the same search (:mod:`sga.pipelines.evaluation`).
+``tuned`` protocol runs the same search (:mod:`sga.pipelines.matching_eval`).
 """
 
 from __future__ import annotations

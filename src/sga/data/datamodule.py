@@ -26,7 +26,7 @@ from sga.data.errors import DataError
 from sga.data.io import PICKLE_NAME, SPLITS, read_meta_data
 from sga.data.scene_graph import KNN_K, KNN_MAX_DIST
 from sga.data.synth import generate
-from sga.data.synth.config import PRESET_LAYOUT
+from sga.data.synth.presets import PRESET_LAYOUT
 
 _KIND = {
     "self": ("f2s", "self"),

@@ -26,6 +26,7 @@ import numpy as np
 import torch
 
 from sga.data.errors import DataError
+from sga.data.graph import graph_data
 from sga.data.io import (
     read_json,
     topology_map_of,
@@ -434,35 +435,16 @@ def to_graph_pair(
     Raises:
         DataError: a modality neither graph has, with no width in `dims`.
     """
-    dims = dims or {}
-    absent = {
-        (name, side): not g.has(name)
-        for name in MODALITIES
-        for side, g in (("0", graph0), ("1", graph1))
-    }
-
-    def width(name: str) -> int:
-        for g, side in ((graph0, "0"), (graph1, "1")):
-            if not absent[name, side]:
-                return int(getattr(g, name).shape[1])
-        if name in dims:
-            return int(dims[name])
-        raise DataError(f"neither graph has {name} features", field=name)
-
-    def side(g: SceneGraph, s: str) -> dict[str, torch.Tensor]:
-        pos = g.pos.float()
-        out = {"pos": pos, "size": g.size.float()}
-        for name in MODALITIES:
-            out[name] = (
-                torch.zeros(g.num_nodes, width(name))
-                if absent[name, s]
-                else getattr(g, name).float()
-            )
-            if absent[name, "0"] or absent[name, "1"]:
-                out[f"{name}_mask"] = torch.full((g.num_nodes,), not absent[name, s])
-        out["edge_index"] = knn_edges(pos, k, max_dist)
-        return out
-
+    dims = dict(dims or {})
+    graphs = (graph0, graph1)
+    for name in MODALITIES:  # a modality one graph lacks: the other's width
+        have = [g for g in graphs if g.has(name)]
+        if have and len(have) < 2:
+            dims[name] = int(getattr(have[0], name).shape[1])
+        elif not have and name not in dims:
+            raise DataError(f"neither graph has {name} features", field=name)
+    masks = [name for name in MODALITIES if not all(g.has(name) for g in graphs)]
+    a, b = (graph_data(g, k, max_dist, dims, masks) for g in graphs)
     m = (
         torch.full((graph0.num_nodes,), -1, dtype=torch.long)
         if matches0 is None
@@ -472,10 +454,9 @@ def to_graph_pair(
         raise DataError(
             f"{m.numel()} matches for {graph0.num_nodes} nodes", field="matches0"
         )
-    a, b = side(graph0, "0"), side(graph1, "1")
     return GraphPair(
-        **{f"{key}0": v for key, v in a.items()},
-        **{f"{key}1": v for key, v in b.items()},
+        **{f"{key}0": v for key, v in a.to_dict().items()},
+        **{f"{key}1": v for key, v in b.to_dict().items()},
         matches0=m,
     )
 

@@ -9,18 +9,21 @@ from sga.geometry.graph import (
     instance_clouds,
     max_extent,
 )
+from sga.geometry.instance_geometry import (
+    OrientedBox,
+    clean_instance,
+    pca_obb,
+    voxel_iou,
+)
 from sga.geometry.labels import NYU40_NAMES, instance_names, nyu40_name
-from sga.geometry.pointcloud import OrientedBox, clean_instance, pca_obb, voxel_iou
 from sga.geometry.registration import (
     Registration,
     evaluate_registration,
     register,
     register_with_instances,
-    registration_metrics,
-    rre_deg,
-    rte_m,
 )
 from sga.geometry.scannet import Scan, load_scan
+from sga.metrics.registration import registration_metrics, rre_deg, rte_m
 
 __all__ = [
     "CameraFrame",

@@ -13,7 +13,7 @@ from collections.abc import Mapping
 import numpy as np
 
 from sga.data.errors import DataError
-from sga.geometry.pointcloud import IOU_VOXEL, _as_void, as_points, voxel_keys
+from sga.geometry.instance_geometry import IOU_VOXEL, _as_void, as_points, voxel_keys
 from sga.geometry.rigid import apply
 
 MIN_IOU = 0.1  # smallest voxel IoU of an associated instance pair

@@ -25,7 +25,7 @@ import numpy as np
 from sga.data.errors import DataError
 from sga.data.safe_files import CLOUD_MAX_BYTES, check_pcd, check_ply, read_npy
 from sga.data.scene_graph import SceneGraph
-from sga.geometry.pointcloud import _o3d
+from sga.geometry.instance_geometry import _o3d
 from sga.geometry.registration import (
     VOXEL,
     Registration,

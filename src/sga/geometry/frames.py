@@ -20,7 +20,7 @@ from sga.data.errors import DataError
 from sga.data.io import load_plain_pickle
 from sga.data.scene_graph import KNN_K, KNN_MAX_DIST, SceneGraph
 from sga.geometry.graph import graph_from_instances, instance_clouds, max_extent
-from sga.geometry.pointcloud import CLEAN_VOXEL, as_points
+from sga.geometry.instance_geometry import CLEAN_VOXEL, as_points
 from sga.geometry.rigid import apply
 
 #: ScanNet colour image size (width, height).

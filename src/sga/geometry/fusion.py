@@ -20,7 +20,7 @@ import numpy as np
 
 from sga.data.scene_graph import KNN_K, KNN_MAX_DIST, SceneGraph
 from sga.geometry.graph import graph_from_instances
-from sga.geometry.pointcloud import (
+from sga.geometry.instance_geometry import (
     CLEAN_VOXEL,
     IOU_VOXEL,
     as_points,

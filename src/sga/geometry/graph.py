@@ -17,7 +17,12 @@ import torch
 from sga.data.errors import DataError
 from sga.data.scene_graph import KNN_K, KNN_MAX_DIST, SceneGraph
 from sga.data.text import TEXT_DIM, embed_texts
-from sga.geometry.pointcloud import CLEAN_VOXEL, as_points, clean_instance, pca_obb
+from sga.geometry.instance_geometry import (
+    CLEAN_VOXEL,
+    as_points,
+    clean_instance,
+    pca_obb,
+)
 
 #: Skip reasons counted in `graph.meta["skipped"]`.
 SKIP_TOO_FEW = "too_few_points"

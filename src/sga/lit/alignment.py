@@ -17,7 +17,7 @@ from sga.checkpoint import read_checkpoint, stamp, state_dict
 from sga.data.pair import check_modality_probs, drop_modalities
 from sga.lit._checkpoint import CheckedLoad, data_config, load_rng, save_rng
 from sga.metrics import MatchingMetrics
-from sga.models.pair import PairModel
+from sga.models.pair_model import PairModel
 
 LOGGED_METRICS = (
     "accuracy",

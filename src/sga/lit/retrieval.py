@@ -16,7 +16,7 @@ from sga.lit._checkpoint import CheckedLoad, data_config, load_rng, save_rng
 from sga.lit.alignment import _adamw, _is_plain, load_prefixed_state
 from sga.losses.triplet import TripletLoss
 from sga.metrics.retrieval import recall_at_k
-from sga.models.retrieval import SceneRetrievalModel
+from sga.models.retrieval_model import SceneRetrievalModel
 
 
 class RetrievalModule(CheckedLoad, L.LightningModule):
@@ -198,7 +198,7 @@ class RetrievalModule(CheckedLoad, L.LightningModule):
     # -- checkpoints ----------------------------------------------------------
     def on_save_checkpoint(self, checkpoint: dict[str, Any]) -> None:
         """Store the plain model config (read by
-        :func:`sga.pipelines.retrieval.load_retrieval_model`) and the torch RNG
+        :func:`sga.pipelines.retrieval_eval.load_retrieval_model`) and the torch RNG
         state (resumed runs draw the same dropout masks)."""
         save_rng(checkpoint)
         stamp(checkpoint)

@@ -8,7 +8,8 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
-LOG_ZERO = -1e9
+from sga.losses.confidence import token_confidence_loss
+from sga.models.assignment import LOG_ZERO
 
 
 def gt_assignment(
@@ -78,14 +79,15 @@ class AssignmentNLLLoss(nn.Module):
     positives vs negatives. With deep supervision and
     ``output["log_assignment_layers"]`` present, the loss is the weighted mean
     over layers, weight `gamma^(L-1-l)` (gamma=1: plain mean, LightGlue's default);
-    ``output["confidence_loss"]`` (token confidence) is added when present.
+    ``output["confidence_logits"]`` (token confidence,
+    :func:`~sga.losses.confidence.token_confidence_loss`) is added when present.
 
     Args:
         nll_balancing: weight of the positive term.
         deep_supervision: average over every layer's assignment.
         gamma: layer weight decay (1 = uniform).
         share_columns: many-to-one correction of the positive term.
-        confidence_weight: weight of the matcher's ``confidence_loss``.
+        confidence_weight: weight of the token-confidence loss.
     """
 
     trains_assignment = True  # reads log_assignment: trains the dustbins
@@ -139,9 +141,15 @@ class AssignmentNLLLoss(nn.Module):
             "nll_neg": nll_neg,
             "row_norm": (row_mass * m0).sum(1) / m0.sum(1).clamp(min=1.0),
         }
-        if "confidence_loss" in output and self.confidence_weight:
-            out["confidence"] = output["confidence_loss"]
-            total = total + self.confidence_weight * output["confidence_loss"]
+        if "confidence_logits" in output and self.confidence_weight:
+            out["confidence"] = token_confidence_loss(
+                output["confidence_logits"],
+                output["log_assignment_layers"][:-1],
+                output["log_assignment"],
+                mask0,
+                mask1,
+            )
+            total = total + self.confidence_weight * out["confidence"]
         out["total"] = total
         return out
 

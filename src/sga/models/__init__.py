@@ -1,19 +1,21 @@
 """Models: node encoders (FFN, T-GNN, DGSA), matchers (cosine, LightGlue3D, the
 SG-Reg-style optimal transport), scene embedding. Plain torch modules, no Lightning."""
 
-from sga.models.encoders import DGSAEncoder, FFNEncoder, NodeEncoder, TGNNEncoder
-from sga.models.matchers import (
+from sga.models.assignment import (
     LOG_ZERO,
-    CosineMatcher,
-    LightGlue3D,
-    OptimalTransportMatcher,
     assignment_with_dustbins,
     dual_softmax_with_dustbin,
     log_optimal_transport,
-    normalize_positions,
     sigmoid_log_double_softmax,
 )
-from sga.models.pair import PairModel
+from sga.models.encoders import DGSAEncoder, FFNEncoder, NodeEncoder, TGNNEncoder
+from sga.models.matchers import (
+    CosineMatcher,
+    LightGlue3D,
+    OptimalTransportMatcher,
+    normalize_positions,
+)
+from sga.models.pair_model import PairModel
 from sga.models.scene_embedding import SceneEmbedding
 
 __all__ = [

@@ -7,7 +7,7 @@ import torch
 from torch import Tensor, nn
 
 from sga.nn.dgsa import DGSAConv, neighbour_table
-from sga.nn.triplet import TripletConv, anticlockwise_triplets
+from sga.nn.triplet_conv import TripletConv, anticlockwise_triplets
 
 
 class NodeEncoder(nn.Module):
@@ -326,7 +326,7 @@ class TGNNEncoder(_ContextEncoder):
 
     Args:
         heads: attention heads per layer.
-        layers: :class:`~sga.nn.triplet.TripletConv` layers.
+        layers: :class:`~sga.nn.triplet_conv.TripletConv` layers.
         dropout: attention and head dropout.
         pe_dim: distance / angle encoding width.
         pe_scale: distance scale before the sinusoidal encoding.

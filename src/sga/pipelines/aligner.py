@@ -14,6 +14,7 @@ from typing import Any, Literal
 import torch
 import yaml
 from torch import Tensor, nn
+from torch_geometric.data import Data
 
 from sga.allocators import allocate, allocator_params
 from sga.checkpoint import (
@@ -27,6 +28,7 @@ from sga.checkpoint import (
 )
 from sga.config import resolve_config
 from sga.data.errors import DataError
+from sga.data.graph import graph_data
 from sga.data.interop import to_graph_pair
 from sga.data.pair import GraphPair, collate
 from sga.data.scene_graph import (
@@ -36,7 +38,7 @@ from sga.data.scene_graph import (
     shared_modalities,
 )
 from sga.hardware import bf16_support
-from sga.models.pair import PairModel
+from sga.models.pair_model import PairModel
 
 
 def _load_yaml(path: Path) -> dict[str, Any]:
@@ -242,6 +244,35 @@ class Aligner:
         the box size is always read when the encoder uses it)."""
         return shared_modalities(graph0, graph1, self.model.modalities)
 
+    def _check(self, name: str, graph: SceneGraph) -> None:
+        """Refuse features of the wrong width, or missing ones the model cannot
+        read as absent."""
+        for field, dim in zip(("vl", "text"), self.dims, strict=True):
+            if field not in self.model.modalities:
+                continue  # the encoder does not read it (feature ablation)
+            if not graph.has(field):
+                if self.model.learn_missing:
+                    continue
+                raise DataError(
+                    f"{name} has no {field} features and this checkpoint was"
+                    " trained without modality dropout (learn_missing); use a"
+                    " checkpoint trained with it (make demo's) or zero-shot",
+                    field=field,
+                    path=graph.meta.get("source"),
+                )
+            x = getattr(graph, field)
+            if x.shape[1] != dim:
+                raise DataError(
+                    f"{name} has {field} dimension {x.shape[1]}, the model"
+                    f" expects {dim}",
+                    field=field,
+                    path=graph.meta.get("source"),
+                )
+
+    def _widths(self) -> dict[str, int]:
+        vl_dim, text_dim = self.dims
+        return {"vl": vl_dim, "text": text_dim}
+
     def pair(self, graph0: SceneGraph, graph1: SceneGraph) -> GraphPair:
         """The GraphPair the model sees for two graphs (kNN edges built here).
 
@@ -252,36 +283,22 @@ class Aligner:
             DataError: features of the wrong width, or missing ones the model
                 cannot read as absent.
         """
-        vl_dim, text_dim = self.dims
-        for name, g in (("graph0", graph0), ("graph1", graph1)):
-            for field, dim in (("vl", vl_dim), ("text", text_dim)):
-                if field not in self.model.modalities:
-                    continue  # the encoder does not read it (feature ablation)
-                x = getattr(g, field)
-                if not g.has(field):
-                    if self.model.learn_missing:
-                        continue
-                    raise DataError(
-                        f"{name} has no {field} features and this checkpoint was"
-                        " trained without modality dropout (learn_missing); use a"
-                        " checkpoint trained with it (make demo's) or zero-shot",
-                        field=field,
-                        path=g.meta.get("source"),
-                    )
-                if x.shape[1] != dim:
-                    raise DataError(
-                        f"{name} has {field} dimension {x.shape[1]}, the model"
-                        f" expects {dim}",
-                        field=field,
-                        path=g.meta.get("source"),
-                    )
+        self._check("graph0", graph0)
+        self._check("graph1", graph1)
         return to_graph_pair(
-            graph0,
-            graph1,
-            k=self.k,
-            max_dist=self.max_dist,
-            dims={"vl": vl_dim, "text": text_dim},
+            graph0, graph1, k=self.k, max_dist=self.max_dist, dims=self._widths()
         )
+
+    def graph_data(self, graph: SceneGraph) -> Data:
+        """One graph as the model sees it (:func:`sga.data.graph.graph_data`, this
+        aligner's kNN edges and feature checks): what a scene index stores and a
+        query is.
+
+        Raises:
+            DataError: as :meth:`pair`.
+        """
+        self._check("graph", graph)
+        return graph_data(graph, self.k, self.max_dist, dims=self._widths())
 
     @torch.no_grad()
     def match(

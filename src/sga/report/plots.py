@@ -111,7 +111,7 @@ def radar_plot(
 
 def overlap_plot(bins: dict[str, list[dict]], path: Path) -> None:
     """Accuracy and F1 over the overlap-ratio bins of each method (the paper's S2S
-    line plot), from :func:`sga.pipelines.evaluation.overlap_bins`."""
+    line plot), from :func:`sga.pipelines.matching_eval.overlap_bins`."""
     import matplotlib
 
     matplotlib.use("Agg")

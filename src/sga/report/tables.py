@@ -7,8 +7,9 @@ from typing import Any
 
 import numpy as np
 
-from sga.geometry.registration import GT_SOURCE, SUCCESS_THRESHOLDS
+from sga.geometry.registration import GT_SOURCE
 from sga.metrics.matching import EMPTY
+from sga.metrics.registration import SUCCESS_THRESHOLDS
 
 
 def retrieval_tables_markdown(results: dict[str, dict[str, Any]]) -> str:
@@ -87,7 +88,7 @@ def matching_tables_markdown(results: dict[str, dict[str, dict]]) -> str:
 def conventions_markdown(results: dict[str, dict[str, dict]], empty: str) -> str:
     """F1 per group and method under each convention for samples with nothing to
     find and nothing predicted (``f1_<convention>``, ``n_blank`` of
-    :func:`sga.pipelines.evaluation.evaluate_loader`); `empty` made the tables."""
+    :func:`sga.pipelines.matching_eval.evaluate_loader`); `empty` made the tables."""
     lines = [
         "### F1 by convention for samples with nothing to find",
         "",
@@ -215,7 +216,7 @@ def _fmt_or_dash(x: float | None, digits: int) -> str:
 def registration_markdown(summary: dict) -> str:
     """The paper's registration tables, one per group; best non-GT row in bold.
 
-    `summary` is :func:`sga.pipelines.registration.summarize`'s.
+    `summary` is :func:`sga.pipelines.registration_eval.summarize`'s.
 
     Ground-truth rows (an upper bound) and rows whose every run failed are left
     out of the bolding (ground truth in italics); a success rate of 0 is never

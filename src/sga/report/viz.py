@@ -289,7 +289,7 @@ def save_alignment_figure(
     result: Any,
     gt0: Any | None = None,
 ) -> None:
-    """Draw an :class:`~sga.pipelines.align.Alignment` (A moved by its transform)
+    """Draw an :class:`~sga.pipelines.align_graphs.Alignment` (A moved by its transform)
     into a PNG at `path`."""
     import matplotlib
 

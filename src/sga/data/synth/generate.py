@@ -53,7 +53,7 @@ from sga.data.io import (
     write_topology_map,
 )
 from sga.data.scene_graph import KNN_K, KNN_MAX_DIST, SceneGraph
-from sga.data.synth.config import (
+from sga.data.synth.presets import (
     LAYOUTS,
     PRESET_LAYOUT,
     PRESETS,
@@ -565,8 +565,8 @@ def generate(
         overwrite: replace an existing different dataset at `out`.
         layout: "released" (the dataset's pickles and topology maps) or
             "compact" (native shards only; see the module docstring); None: the
-            preset's (:data:`~sga.data.synth.config.PRESET_LAYOUT`).
-        **overrides: any :class:`~sga.data.synth.config.SynthConfig` field.
+            preset's (:data:`~sga.data.synth.presets.PRESET_LAYOUT`).
+        **overrides: any :class:`~sga.data.synth.presets.SynthConfig` field.
 
     Returns:
         The dataset root `out`.

@@ -11,7 +11,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from sga.data.synth.config import SynthConfig
+from sga.data.synth.presets import SynthConfig
 from sga.data.synth.room import Room, scene_rng
 
 VL_DIM = 256

@@ -14,7 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
-from sga.data.synth.config import SynthConfig
+from sga.data.synth.presets import SynthConfig
 
 VOCAB_PATH = Path(__file__).with_name("vocabulary.json")
 FLOOR, WALL, ON_TOP = "floor", "wall", "on_top"

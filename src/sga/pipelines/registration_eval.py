@@ -1,5 +1,6 @@
 """Downstream point-cloud registration guided by matched instances (the library side
-of ``python -m sga.register``). P: points, M/N: nodes of graph 0 (source) / 1 (target).
+of ``python -m sga.evaluate_registration``). P: points, M/N: nodes of graph 0
+(source) / 1 (target).
 
 For every pair of a dataset written by ``python -m sga.build``
 (:func:`load_pairs`), the instance correspondences of each *correspondence source*
@@ -8,7 +9,8 @@ For every pair of a dataset written by ``python -m sga.build``
 methods ignore correspondences and run once per pair. :func:`summarize` scores each
 (source, method) row against the ground truth; the tables are
 :func:`sga.report.tables.registration_markdown`. The command's docstring
-(:mod:`sga.register`) says where each pair's clouds and ground truth come from.
+(:mod:`sga.evaluate_registration`) says where each pair's clouds and ground truth
+come from.
 """
 
 from __future__ import annotations
@@ -45,13 +47,11 @@ from sga.geometry.registration import (
     METHOD_LABELS,
     VOXEL,
     register_with_instances,
-    registration_metrics,
-    rre_deg,
-    rte_m,
 )
 from sga.geometry.registration import METHODS as GLOBAL_METHODS
 from sga.geometry.rigid import apply, random_rigid
 from sga.metrics.matching import matching_metrics_per_sample
+from sga.metrics.registration import registration_metrics, rre_deg, rte_m
 from sga.models.baselines import BASELINES, run_baseline
 from sga.pipelines.aligner import Aligner
 

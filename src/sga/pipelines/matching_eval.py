@@ -347,7 +347,7 @@ def run_evaluation(
     max_pairs: int | None = None,
     batch_size: int = 64,
     split: str = "test",
-    command: str = "sga.pipelines.evaluation.run_evaluation",
+    command: str = "sga.pipelines.matching_eval.run_evaluation",
     without: Sequence[str] = (),
     protocol: str = "paper",
     empty: str = DEFAULT_EMPTY,

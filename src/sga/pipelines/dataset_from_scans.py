@@ -35,8 +35,8 @@ from sga.data.text import TEXT_DIM
 from sga.geometry.association import MIN_IOU, associate_instances
 from sga.geometry.frames import frame_graph, load_posed_frames
 from sga.geometry.graph import graph_from_labelled_points
+from sga.geometry.instance_geometry import CLEAN_VOXEL
 from sga.geometry.labels import instance_names
-from sga.geometry.pointcloud import CLEAN_VOXEL
 from sga.geometry.registration import VOXEL, evaluate_registration, register
 from sga.geometry.scannet import Scan, load_scan
 

@@ -8,15 +8,11 @@ from __future__ import annotations
 from collections.abc import Sequence
 from typing import Any
 
-import torch
 from torch import Tensor, nn
+from torch_geometric.data import Data
 
+from sga.data.graph import batch_graphs
 from sga.data.pair import to_dense
-
-Graph = dict[str, Tensor]  # pos [n, 3], vl, text, size, edge_index [2, e]
-
-
-GRAPH_KEYS = ("pos", "vl", "text", "size", "edge_index")
 
 
 class SceneRetrievalModel(nn.Module):
@@ -68,56 +64,15 @@ class SceneRetrievalModel(nn.Module):
             size=batch.get(f"size{s}"),
         )
 
-    def embed_graphs(self, graphs: Sequence[Graph]) -> Tensor:
+    def embed_graphs(self, graphs: Sequence[Data]) -> Tensor:
         """CLS `[len(graphs), D]` of loose graphs, in one batch."""
-        flat = flatten_graphs(graphs, next(self.parameters()).device)
+        flat = batch_graphs(graphs, next(self.parameters()).device)
         return self(
             flat["pos"],
             flat["edge_index"],
-            flat["index"],
+            flat["batch"],
             flat["ptr"],
             vl=flat.get("vl"),
             text=flat.get("text"),
             size=flat.get("size"),
         )
-
-
-def flatten_graphs(
-    graphs: Sequence[Graph], device: torch.device | str = "cpu"
-) -> Graph:
-    """Concatenate loose graphs into one flat batch (edge indices offset)."""
-    counts = torch.tensor([g["pos"].shape[0] for g in graphs], dtype=torch.long)
-    ptr = torch.zeros(len(graphs) + 1, dtype=torch.long)
-    ptr[1:] = counts.cumsum(0)
-    out: Graph = {
-        "ptr": ptr.to(device),
-        "index": torch.repeat_interleave(torch.arange(len(graphs)), counts).to(device),
-        "edge_index": torch.cat(
-            [g["edge_index"].long() + int(ptr[i]) for i, g in enumerate(graphs)]
-            or [torch.zeros(2, 0, dtype=torch.long)],
-            dim=1,
-        ).to(device),
-    }
-    for key in ("pos", "vl", "text", "size"):
-        if graphs and graphs[0].get(key) is not None:
-            out[key] = torch.cat([g[key].float() for g in graphs]).to(device)
-    return out
-
-
-def graphs_of_batch(batch: Any, side: int | str) -> list[Graph]:
-    """Split graph 0 or 1 of every pair of a GraphPair batch into loose graphs."""
-    s = str(side)
-    ptr = batch[f"pos{s}_ptr"].tolist()
-    index = batch[f"pos{s}_batch"]
-    ei = batch[f"edge_index{s}"]
-    owner = index[ei[1]] if ei.numel() else ei.new_zeros(0)
-    out: list[Graph] = []
-    for b in range(len(ptr) - 1):
-        a, z = ptr[b], ptr[b + 1]
-        g: Graph = {"edge_index": ei[:, owner == b] - a}
-        for key in ("pos", "vl", "text", "size"):
-            x = batch.get(f"{key}{s}")
-            if x is not None:
-                g[key] = x[a:z]
-        out.append(g)
-    return out

@@ -6,7 +6,7 @@ a retrieval checkpoint (CLS) into an index folder; ``--add`` extends an
 existing one (under its writer lock, so concurrent adds all land) and
 ``--overwrite`` replaces one; without either an existing ``--out`` is refused.
 ``query``: the Top-K stored scenes of a query graph by CLS, then
-reranked by node matching (:mod:`sga.pipelines.scene_index`)::
+reranked by node matching (:mod:`sga.index`)::
 
     python -m sga.index build --align-ckpt A.ckpt --retrieval-ckpt R.ckpt \\
         --out maps.index maps/
@@ -18,7 +18,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import sys
 from collections.abc import Sequence
 from pathlib import Path
 
@@ -26,21 +25,26 @@ from sga.data.durable import occupied, writer_lock
 from sga.data.errors import DataError, exit_on_data_error
 from sga.data.interop import read_scene_graph
 from sga.data.io import write_json
+from sga.index import EF_SEARCH, KINDS, SceneIndex, build_index, rerank
 from sga.pipelines.aligner import Aligner
-from sga.pipelines.retrieval import load_retrieval_model, share_encoder
-from sga.pipelines.scene_index import (
-    EF_SEARCH,
-    KINDS,
-    SceneIndex,
-    build_index,
-    graph_files,
-    model_graph,
-    rerank_indexed,
-    scene_name,
-)
+from sga.pipelines.retrieval_eval import load_retrieval_model, share_encoder
 
 PROG = "python -m sga.index"
 CHUNK = 256  # graph files read and encoded at a time
+
+
+def graph_files(paths: Sequence[str]) -> list[Path]:
+    """Files as given; folders searched for ``topology_map.json`` (sorted)."""
+    out: list[Path] = []
+    for p in map(Path, paths):
+        out += sorted(p.rglob("topology_map.json")) if p.is_dir() else [p]
+    return out
+
+
+def scene_name(path: Path) -> str:
+    """A stored scene's name: the folder of a ``topology_map.json``, else the
+    file name without its suffix."""
+    return path.parent.name if path.name == "topology_map.json" else path.stem
 
 
 def _models(args: argparse.Namespace) -> tuple[Aligner, object]:
@@ -63,7 +67,7 @@ def _build(args: argparse.Namespace) -> dict:
     fresh = None
     for a in range(0, len(files), CHUNK):
         chunk = files[a : a + CHUNK]
-        graphs = [model_graph(aligner, read_scene_graph(f)) for f in chunk]
+        graphs = [aligner.graph_data(read_scene_graph(f)) for f in chunk]
         fresh = build_index(
             aligner.model,
             graphs,
@@ -97,9 +101,9 @@ def _query(args: argparse.Namespace) -> dict:
     index.check_encoder(aligner.model.encoder)
     if args.ef_search is not None:
         index.set_ef_search(args.ef_search)
-    graph = model_graph(aligner, read_scene_graph(args.query))
-    res = rerank_indexed(
-        aligner.model, graph, index, retrieval, k=args.k, method=args.method
+    graph = aligner.graph_data(read_scene_graph(args.query))
+    res = rerank(
+        aligner.model, graph, index, args.method, k=args.k, retrieval_model=retrieval
     )
     names = index.names_of(res["candidates"])
     out = {
@@ -155,7 +159,3 @@ def main(argv: Sequence[str] | None = None) -> dict:
     args = ap.parse_args(argv)
     with exit_on_data_error(PROG):
         return _build(args) if args.command == "build" else _query(args)
-
-
-if __name__ == "__main__":
-    main(sys.argv[1:])

@@ -1,0 +1,115 @@
+"""One scene graph as the models read it: a PyG ``Data``, batched by PyG.
+
+N: nodes, E: edges, B: graphs, Dv/Dt: visual/text feature widths.
+
+The one path from a file to a model is ``SceneGraph`` (:mod:`sga.data.scene_graph`)
+-> :func:`graph_data` (one graph) or :func:`sga.data.pair.to_graph_pair` (two
+graphs and their correspondences) -> ``Batch.from_data_list``
+(:func:`batch_graphs`, :func:`sga.data.pair.collate`). A graph's fields:
+
+- ``pos`` `[N, 3]`, ``size`` `[N, 3]` (box extents), ``vl`` `[N, Dv]`,
+  ``text`` `[N, Dt]`, all float32; ``edge_index`` `[2, E]` (source j -> centre i);
+- ``vl_mask`` / ``text_mask`` `[N]` bool where a modality is missing (False on
+  the nodes without it; its rows are zeros).
+
+Read the fields by key (``g["size"]``): ``g.size`` is PyG's own method.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable, Sequence
+from typing import Any
+
+import torch
+from torch_geometric.data import Batch, Data
+
+from sga.data.errors import DataError
+from sga.data.scene_graph import (
+    KNN_K,
+    KNN_MAX_DIST,
+    MODALITIES,
+    SceneGraph,
+    knn_edges,
+)
+
+NODE_KEYS = ("pos", "vl", "text", "size")  # the node fields the encoders read
+
+
+def graph_data(
+    graph: SceneGraph,
+    k: int = KNN_K,
+    max_dist: float | None = KNN_MAX_DIST,
+    dims: dict[str, int] | None = None,
+    masks: Iterable[str] = (),
+) -> Data:
+    """One scene graph as a PyG ``Data`` with kNN edges (``k``, ``max_dist``).
+
+    Args:
+        graph: the scene graph.
+        k: neighbours per node of the kNN edges.
+        max_dist: longest edge in metres (None: no limit).
+        dims: the width of a modality the graph lacks (None or 0 columns): it
+            becomes zeros of that width with a False ``{name}_mask``.
+        masks: modalities that get a ``{name}_mask`` even where the graph has
+            them (all True): a pair needs both sides' masks when one lacks it.
+
+    Raises:
+        DataError: a modality the graph lacks, with no width in `dims`.
+    """
+    dims = dims or {}
+    masks = set(masks)
+    n = graph.num_nodes
+    pos = graph.pos.float()
+    out: dict[str, Any] = {"pos": pos, "size": graph.size.float()}
+    for name in MODALITIES:
+        absent = not graph.has(name)
+        if absent and name not in dims:
+            raise DataError(
+                f"the graph has no {name} features and no width is given",
+                field=name,
+                path=graph.meta.get("source"),
+            )
+        out[name] = (
+            torch.zeros(n, int(dims[name])) if absent else getattr(graph, name).float()
+        )
+        if absent or name in masks:
+            out[f"{name}_mask"] = torch.full((n,), not absent)
+    out["edge_index"] = knn_edges(pos, k, max_dist)
+    return Data(**out)
+
+
+def batch_graphs(graphs: Sequence[Data], device: torch.device | str = "cpu") -> Batch:
+    """Graphs in one PyG batch (``Batch.from_data_list``: edge indices offset,
+    ``batch`` `[sum N]` and ``ptr`` `[B + 1]` added) on `device`.
+
+    Only the node fields the encoders read (:data:`NODE_KEYS`) and the edges
+    are kept: the retrieval path does not read modality masks.
+    """
+    kept = [
+        Data(
+            edge_index=g["edge_index"].long(),
+            **{key: g[key].float() for key in NODE_KEYS if g.get(key) is not None},
+        )
+        for g in graphs
+    ]
+    return Batch.from_data_list(kept).to(device)
+
+
+def side_graphs(batch: Any, side: int | str) -> list[Data]:
+    """Graph 0 or 1 of every pair of a GraphPair batch, as loose graphs (node
+    fields of :data:`NODE_KEYS` and edges)."""
+    s = str(side)
+    ptr = batch[f"pos{s}_ptr"].tolist()
+    index = batch[f"pos{s}_batch"]
+    ei = batch[f"edge_index{s}"]
+    owner = index[ei[1]] if ei.numel() else ei.new_zeros(0)
+    out: list[Data] = []
+    for b in range(len(ptr) - 1):
+        a, z = ptr[b], ptr[b + 1]
+        fields = {
+            key: batch[f"{key}{s}"][a:z]
+            for key in NODE_KEYS
+            if batch.get(f"{key}{s}") is not None
+        }
+        out.append(Data(edge_index=ei[:, owner == b] - a, **fields))
+    return out
