@@ -4,7 +4,7 @@
 # its scan graph = positive). Start from a trained alignment model's encoder with
 #   --model.init_args.init_from=runs/.../last.ckpt  [--model.init_args.freeze_encoder=true]
 # Evaluate (Tables 6 and 7) with
-#   python -m sga.retrieval --align-ckpt A.ckpt --retrieval-ckpt R.ckpt --out DIR
+#   python -m sga.evaluate_retrieval --align-ckpt A.ckpt --retrieval-ckpt R.ckpt --out DIR
 seed_everything: 0
 trainer:
   max_epochs: 10

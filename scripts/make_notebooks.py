@@ -83,7 +83,7 @@ from sga.data.datamodule import ScanNetSGDataModule
 from sga.data.interop import graphs_from_pair
 from sga.data.pair import collate, dense_batch
 from sga.models.baselines import run_baseline
-from sga.pipelines.align import align
+from sga.pipelines.align_graphs import align
 from sga.report.viz import plot_matches
 
 dm = ScanNetSGDataModule(synth_preset="tiny", task="all")
