@@ -80,7 +80,7 @@ if REAL_GRAPH.exists():
             "code",
             """\
 from sga.data.datamodule import ScanNetSGDataModule
-from sga.data.interop import graphs_from_pair
+from sga.data.pair import graphs_from_pair
 from sga.data.pair import collate, dense_batch
 from sga.models.baselines import run_baseline
 from sga.pipelines.align_graphs import align

@@ -42,10 +42,8 @@ import sys
 import torch
 
 from sga.data.errors import exit_on_data_error
-from sga.data.interop import read_scene_graph
-from sga.data.io import write_json
+from sga.data.io import read_cloud, read_scene_graph, write_json
 from sga.data.scene_graph import SceneGraph
-from sga.geometry.clouds import read_cloud
 from sga.geometry.verification import (
     EXTENT_FACTOR,
     INLIER_THRESHOLD,

@@ -18,8 +18,8 @@ from sga.data.pair import collate, dense_batch, flat_matches0
 def _reference_pairs(srcs, scale: float) -> list:
     """GraphPairs built straight from the pickles (independent of the cache):
     positions and boxes times the scene scale, kNN edges by the scene-graph code."""
-    from sga.data.interop import to_graph_pair
     from sga.data.io import check_sample
+    from sga.data.pair import to_graph_pair
     from sga.data.scene_graph import SceneGraph
 
     pairs = []

@@ -7,13 +7,14 @@ import pytest
 import torch
 
 from sga.data.errors import DataError
-from sga.data.interop import graphs_from_pair, to_graph_pair
 from sga.data.pair import (
     GraphPair,
     check_modality_probs,
     collate,
     drop_modalities,
+    graphs_from_pair,
     remove_modalities,
+    to_graph_pair,
 )
 from sga.data.scene_graph import SceneGraph, knn_edges
 

@@ -11,13 +11,13 @@ import torch
 
 from sga.align import main as align_main
 from sga.data.errors import DataError
-from sga.data.interop import (
+from sga.data.io import (
     from_spark_dsg,
     read_scene_graph,
+    read_topology_map,
     to_spark_dsg,
     write_scene_graph,
 )
-from sga.data.io import read_topology_map
 
 dsg = pytest.importorskip(
     "spark_dsg", reason="spark-dsg has no wheel for this platform (optional extra)"

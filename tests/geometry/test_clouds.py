@@ -9,8 +9,9 @@ import numpy as np
 import pytest
 
 from sga.data.errors import DataError
+from sga.data.io import read_cloud
 from sga.data.scene_graph import SceneGraph
-from sga.geometry.clouds import assign_to_nodes, read_cloud
+from sga.geometry.clouds import assign_to_nodes
 from sga.metrics.registration import rre_deg, rte_m
 
 

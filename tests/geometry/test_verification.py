@@ -163,7 +163,7 @@ def test_same_place_on_rescans_and_not_on_other_rooms(shared_scan, tmp_path_fact
     """Partial rescans of one room are the same place; a view of the shared scan
     against synthetic rooms, and two different synthetic rooms, are not."""
     from sga.data import ScanNetSGDataModule
-    from sga.data.interop import graphs_from_pair
+    from sga.data.pair import graphs_from_pair
     from sga.geometry.partial import rescan_pair
     from sga.pipelines.align_graphs import align
 

@@ -322,8 +322,7 @@ def test_a_checkpoint_trained_on_other_edges_is_scored_on_its_own(tiny_checkpoin
     import numpy as np
     import torch
 
-    from sga.data.interop import to_graph_pair
-    from sga.data.pair import collate
+    from sga.data.pair import collate, to_graph_pair
     from sga.data.scene_graph import SceneGraph
     from sga.pipelines.aligner import Aligner
     from sga.pipelines.matching_eval import model_methods

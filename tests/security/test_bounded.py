@@ -199,8 +199,8 @@ import json, resource, time
 from pathlib import Path
 from sga.data.errors import DataError
 from sga.data.cache import Shard
-from sga.data.interop import read_scene_graph
-from sga.geometry.clouds import read_cloud
+from sga.data.io import read_scene_graph
+from sga.data.io import read_cloud
 from sga.pipelines.aligner import Aligner
 from sga.index import SceneIndex
 
@@ -268,7 +268,7 @@ def test_faiss_no_result_ids_are_dropped(tmp_path):
 
 
 def test_int64_node_ids_stay_exact(tmp_path):
-    from sga.geometry.clouds import read_cloud
+    from sga.data.io import read_cloud
 
     big = np.iinfo(np.int64).max
     p = tmp_path / "ids.npy"

@@ -23,8 +23,8 @@ _LAZY = {
     "write_topology_map": "sga.data.io",
     "load_scannet_sg_pickle": "sga.data.io",
     "read_meta_data": "sga.data.io",
-    "read_scene_graph": "sga.data.interop",
-    "to_graph_pair": "sga.data.interop",
+    "read_scene_graph": "sga.data.io",
+    "to_graph_pair": "sga.data.pair",
     "load_plain_pickle": "sga.data.safe_pickle",
     "embed_texts": "sga.data.text",
 }

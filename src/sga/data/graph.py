@@ -113,3 +113,42 @@ def side_graphs(batch: Any, side: int | str) -> list[Data]:
         }
         out.append(Data(edge_index=ei[:, owner == b] - a, **fields))
     return out
+
+
+def to_pyg(
+    graph: SceneGraph, k: int = KNN_K, max_dist: float | None = KNN_MAX_DIST
+) -> Any:
+    """One graph as `torch_geometric.data.Data` (float32).
+
+    Fields: `pos` `[N, 3]`, `x` `[N, Dv + Dt]` (vl and text concatenated, the
+    parts that exist; `[N, 0]` when neither does), `vl` `[N, Dv]`, `text`
+    `[N, Dt]`, `box_size` `[N, 3]` (`Data.size` is a method), `rot` `[N, 4]`,
+    `edge_index` `[2, E]` (the graph's, or kNN edges built with `k`/`max_dist`
+    when it has none), `ids`, `names`.
+    """
+    from torch_geometric.data import Data
+
+    pos = graph.pos.float()
+    parts = [
+        getattr(graph, f).float()
+        for f in ("vl", "text")
+        if getattr(graph, f) is not None
+    ]
+    ei = (
+        graph.edge_index
+        if graph.edge_index is not None
+        else knn_edges(pos, k, max_dist)
+    )
+    data = Data(
+        x=torch.cat(parts, dim=1) if parts else pos.new_zeros(len(pos), 0),
+        pos=pos,
+        box_size=graph.size.float(),
+        rot=graph.rot.float(),
+        edge_index=ei.clone(),
+        num_nodes=graph.num_nodes,
+    )
+    for f in ("vl", "text"):
+        if getattr(graph, f) is not None:
+            data[f] = getattr(graph, f).float()
+    data.ids, data.names = list(graph.ids), list(graph.names)
+    return data

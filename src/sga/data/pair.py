@@ -4,10 +4,19 @@ from __future__ import annotations
 
 from typing import Any
 
+import numpy as np
 import torch
 from torch_geometric.data import Batch, Data
 
-from sga.data.scene_graph import MODALITIES, knn_edges
+from sga.data.errors import DataError
+from sga.data.graph import graph_data, to_pyg
+from sga.data.scene_graph import (
+    KNN_K,
+    KNN_MAX_DIST,
+    MODALITIES,
+    SceneGraph,
+    knn_edges,
+)
 
 TASKS = ("f2s", "s2s")
 GROUPS = ("self", "cross", "open_vocab", "subscan")
@@ -192,3 +201,93 @@ def dense_batch(
     m, _ = to_dense(batch.matches0, batch.pos0_batch, batch.pos0_ptr, fill=-1)
     out["matches0"] = m
     return out
+
+
+def to_graph_pair(
+    graph0: SceneGraph,
+    graph1: SceneGraph,
+    matches0: torch.Tensor | np.ndarray | None = None,
+    k: int = KNN_K,
+    max_dist: float | None = KNN_MAX_DIST,
+    dims: dict[str, int] | None = None,
+) -> Any:
+    """A :class:`~sga.data.pair.GraphPair` of two graphs (kNN edges built here).
+
+    A graph without vl or text features (None or 0 columns) gets zeros of the
+    other graph's width (or `dims[name]`) and a False `{name}_mask` on its nodes
+    (the other graph's mask is True): a model with ``learn_missing`` reads the
+    feature as absent, one without refuses it. `matches0` `[M]` (index into
+    graph 1, -1 = none) defaults to all -1.
+
+    Raises:
+        DataError: a modality neither graph has, with no width in `dims`.
+    """
+    dims = dict(dims or {})
+    graphs = (graph0, graph1)
+    for name in MODALITIES:  # a modality one graph lacks: the other's width
+        have = [g for g in graphs if g.has(name)]
+        if have and len(have) < 2:
+            dims[name] = int(getattr(have[0], name).shape[1])
+        elif not have and name not in dims:
+            raise DataError(f"neither graph has {name} features", field=name)
+    masks = [name for name in MODALITIES if not all(g.has(name) for g in graphs)]
+    a, b = (graph_data(g, k, max_dist, dims, masks) for g in graphs)
+    m = (
+        torch.full((graph0.num_nodes,), -1, dtype=torch.long)
+        if matches0 is None
+        else torch.as_tensor(np.asarray(matches0), dtype=torch.long).reshape(-1)
+    )
+    if m.numel() != graph0.num_nodes:
+        raise DataError(
+            f"{m.numel()} matches for {graph0.num_nodes} nodes", field="matches0"
+        )
+    return GraphPair(
+        **{f"{key}0": v for key, v in a.to_dict().items()},
+        **{f"{key}1": v for key, v in b.to_dict().items()},
+        matches0=m,
+    )
+
+
+def _present(pair: Any, name: str, side: str) -> torch.Tensor | None:
+    """A side's features of a modality, None where it has none (absent or all
+    masked as missing: :func:`to_graph_pair`)."""
+    if f"{name}{side}" not in pair:
+        return None
+    mask = pair.get(f"{name}_mask{side}")
+    if mask is not None and not bool(mask.any()):
+        return None
+    return pair[f"{name}{side}"]
+
+
+def graphs_from_pair(pair: Any) -> tuple[SceneGraph, SceneGraph, torch.Tensor]:
+    """(graph0, graph1, matches0 `[M]`) of one :class:`~sga.data.pair.GraphPair`.
+
+    Node ids are the indices ("0", "1", ...); names are empty (pairs carry none).
+    """
+    out = []
+    for s in (0, 1):
+        pos = pair[f"pos{s}"]
+        n = pos.shape[0]
+        out.append(
+            SceneGraph(
+                ids=[str(i) for i in range(n)],
+                names=[""] * n,
+                pos=pos,
+                vl=_present(pair, "vl", s),
+                text=_present(pair, "text", s),
+                size=pair[f"size{s}"] if f"size{s}" in pair else None,
+                edge_index=pair[f"edge_index{s}"] if f"edge_index{s}" in pair else None,
+                meta={
+                    k: pair[k]
+                    for k in ("task", "group", f"scene{s}", "frame_id")
+                    if k in pair
+                },
+            )
+        )
+    return out[0], out[1], pair.matches0.clone()
+
+
+def split_pair(pair: Any) -> tuple[Any, Any, torch.Tensor]:
+    """A GraphPair as two plain PyG `Data` graphs (`x` = vl ++ text) + matches0."""
+    g0, g1, m = graphs_from_pair(pair)
+    return to_pyg(g0), to_pyg(g1), m

@@ -23,8 +23,7 @@ from pathlib import Path
 
 from sga.data.durable import occupied, writer_lock
 from sga.data.errors import DataError, exit_on_data_error
-from sga.data.interop import read_scene_graph
-from sga.data.io import write_json
+from sga.data.io import read_scene_graph, write_json
 from sga.index import EF_SEARCH, KINDS, SceneIndex, build_index, rerank
 from sga.pipelines.aligner import Aligner
 from sga.pipelines.retrieval_eval import load_retrieval_model, share_encoder

@@ -29,8 +29,7 @@ from sga.checkpoint import (
 from sga.config import resolve_config
 from sga.data.errors import DataError
 from sga.data.graph import graph_data
-from sga.data.interop import to_graph_pair
-from sga.data.pair import GraphPair, collate
+from sga.data.pair import GraphPair, collate, to_graph_pair
 from sga.data.scene_graph import (
     KNN_K,
     KNN_MAX_DIST,

@@ -29,14 +29,13 @@ import torch
 from sga.data.cache import SourceFile
 from sga.data.datamodule import discover
 from sga.data.errors import DataError
-from sga.data.interop import to_graph_pair
 from sga.data.io import (
     check_sample,
     load_scannet_sg_pickle,
     read_meta_data,
     read_topology_map,
 )
-from sga.data.pair import GraphPair, collate, dense_batch
+from sga.data.pair import GraphPair, collate, dense_batch, to_graph_pair
 from sga.data.safe_files import CLOUD_MAX_BYTES, open_regular, read_npy
 from sga.data.scene_graph import KNN_K, KNN_MAX_DIST, SceneGraph
 from sga.geometry.partial import RescanPair

@@ -11,18 +11,22 @@ import torch
 from torch_geometric.data import Data
 
 from sga.data.errors import DataError
-from sga.data.interop import (
+from sga.data.graph import to_pyg
+from sga.data.io import (
     from_networkx,
-    graphs_from_pair,
     read_scene_graph,
-    split_pair,
-    to_graph_pair,
+    read_topology_map,
     to_networkx,
-    to_pyg,
     to_spark_dsg,
 )
-from sga.data.io import read_topology_map
-from sga.data.pair import collate, dense_batch, rebuild_edges
+from sga.data.pair import (
+    collate,
+    dense_batch,
+    graphs_from_pair,
+    rebuild_edges,
+    split_pair,
+    to_graph_pair,
+)
 from sga.data.scene_graph import SceneGraph
 
 
