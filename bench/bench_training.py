@@ -27,6 +27,8 @@ import tempfile
 import time
 from pathlib import Path
 
+from sga.data.pair import pair_count
+
 ROOT = Path(__file__).resolve().parent.parent
 PAPER_EPOCH = 557_000
 MODELS = ("demo", "L", "H")
@@ -111,7 +113,7 @@ def worker(
     pairs = 0
     for b in batches[2:]:
         step(b)
-        pairs += b.num_graphs
+        pairs += pair_count(b)
     if dev.type == "cuda":
         torch.cuda.synchronize()
     rate = pairs / (time.perf_counter() - t)

@@ -12,7 +12,7 @@ import torch
 from sga.data import DataError
 from sga.data.cache import PairCache, build_cache
 from sga.data.datamodule import ScanNetSGDataModule, discover
-from sga.data.pair import collate, dense_batch, flat_matches0
+from sga.data.pair import collate, dense_batch, flat_matches0, pair_count
 
 
 def _reference_pairs(srcs, scale: float) -> list:
@@ -66,7 +66,7 @@ def test_batch_equals_collate_of_pairs_built_from_the_pickles(fake_root, tmp_pat
         tol = 2e-2 if key.startswith(("vl", "text")) else 1e-5  # float16 features
         assert torch.allclose(fast[key].float(), ref[key].float(), atol=tol), key
     assert fast.group == ["cross", "subscan", "cross", "self", "subscan", "cross"]
-    assert fast.num_graphs == 6
+    assert pair_count(fast) == 6
     # edges never cross pairs, and stay inside each graph's node range
     src, dst = fast.edge_index1
     assert torch.equal(fast.pos1_batch[src], fast.pos1_batch[dst])
@@ -105,10 +105,10 @@ def test_many_to_one_survives_batching_with_offsets(fake_root, tmp_path):
 
 
 def test_conversion_resumes_after_interruption(fake_root, tmp_path, monkeypatch):
-    import sga.data.cache as cache_mod
+    import sga.data.cache.folders as folders_mod
 
     srcs = discover(fake_root)["training"]
-    real = cache_mod.convert_file
+    real = folders_mod.convert_file
     calls = []
 
     def flaky(src, d, *a, **kw):
@@ -117,15 +117,15 @@ def test_conversion_resumes_after_interruption(fake_root, tmp_path, monkeypatch)
             raise KeyboardInterrupt
         return real(src, d, *a, **kw)
 
-    monkeypatch.setattr(cache_mod, "convert_file", flaky)
+    monkeypatch.setattr(folders_mod, "convert_file", flaky)
     with pytest.raises(KeyboardInterrupt):
         build_cache(srcs, tmp_path / "c", scale=1.0, progress=False)
     done = [p for p in (tmp_path / "c").iterdir() if p.is_dir()]
     assert len(done) == 1 and not done[0].name.endswith(".tmp")
-    monkeypatch.setattr(cache_mod, "convert_file", real)
+    monkeypatch.setattr(folders_mod, "convert_file", real)
     calls.clear()
     monkeypatch.setattr(
-        cache_mod,
+        folders_mod,
         "convert_file",
         lambda src, d, *a, **kw: (calls.append(src.path.name), real(src, d, *a, **kw)),
     )
@@ -162,7 +162,7 @@ def test_datamodule_reads_released_layout(fake_root, tmp_path):
     assert dm.group_names("validation") == ["self", "cross"]
     assert dm.group_names("test") == ["self", "cross"]
     batch = next(iter(dm.train_dataloader()))
-    assert batch.num_graphs == 8 and set(batch.group) <= {"self", "cross"}
+    assert pair_count(batch) == 8 and set(batch.group) <= {"self", "cross"}
     assert sum(len(loader.dataset) for loader in dm.val_dataloader()) == 40
     s2s = ScanNetSGDataModule(
         root=str(fake_root),
@@ -249,9 +249,10 @@ def test_open_file_limit_is_raised_up_to_the_hard_limit(monkeypatch):
     import resource
 
     import sga.data.cache as cache_mod
+    import sga.data.cache.format as format_mod
 
     calls = []
-    monkeypatch.setattr(cache_mod, "_open_files", lambda: 10)
+    monkeypatch.setattr(format_mod, "_open_files", lambda: 10)
     monkeypatch.setattr(resource, "setrlimit", lambda k, v: calls.append(v))
     monkeypatch.setattr(resource, "getrlimit", lambda k: (1024, 4096))
     cache_mod.ensure_open_files(500, "here")  # 10 + 500 + reserve fits in 1024
@@ -266,13 +267,13 @@ def test_open_file_limit_is_raised_up_to_the_hard_limit(monkeypatch):
 def test_running_out_of_open_files_says_so(fake_root, tmp_path, monkeypatch):
     import errno
 
-    import sga.data.cache as cache_mod
+    import sga.data.cache.shard as shard_mod
 
     dirs = build_cache(discover(fake_root)["training"], tmp_path / "c", 10.0, False)
 
     def full(*a, **k):
         raise OSError(errno.EMFILE, "Too many open files")
 
-    monkeypatch.setattr(cache_mod, "read_npy", full)
+    monkeypatch.setattr(shard_mod, "read_npy", full)
     with pytest.raises(DataError, match="too many open files.*ulimit -n"):
         PairCache(dirs)

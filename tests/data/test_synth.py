@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 
 from sga.data.io import load_scannet_sg_pickle, read_meta_data, read_topology_map
+from sga.data.pair import pair_count
 from sga.data.stats import dataset_stats, find_pickles
 from sga.data.synth import generate
 from sga.data.synth.presets import make_config
@@ -352,7 +353,7 @@ def test_datamodule_trains_from_a_compact_synthetic_set_and_re_edges(tmp_path):
     dm.setup("fit")
     assert (dm.data_root / "shards" / "index.json").is_file()
     b = next(iter(dm.train_dataloader()))
-    assert b.num_graphs == 8 and b.text0.shape[1] == 384
+    assert pair_count(b) == 8 and b.text0.shape[1] == 384
     # another k: the shards are copied with new edges, the stored ones untouched
     dm8 = ScanNetSGDataModule(synth_layout="compact", k=8, max_dist=None, **kw)
     dm8.prepare_data()

@@ -74,6 +74,12 @@ def collate(pairs: list[GraphPair]) -> Batch:
     return Batch.from_data_list(pairs, follow_batch=FOLLOW_BATCH)
 
 
+def pair_count(batch: Batch) -> int:
+    """Pairs in a batch of GraphPairs, from either collate (:func:`collate` or
+    :meth:`sga.data.cache.PairCache.batch`)."""
+    return int(batch["pos0_ptr"].numel()) - 1
+
+
 def _check_modality(name: str) -> None:
     if name not in MODALITIES:
         raise ValueError(f"unknown modality {name!r}; expected one of {MODALITIES}")
@@ -122,7 +128,7 @@ def drop_modalities(
             probabilities sum to at most 1 (the rest: drop nothing).
         generator: random source (default: torch's global one).
     """
-    u = torch.rand(batch.num_graphs, generator=generator)  # one draw per pair
+    u = torch.rand(pair_count(batch), generator=generator)  # one draw per pair
     lo = 0.0
     for name, p in check_modality_probs(probs).items():
         drop = (u >= lo) & (u < lo + p)  # [B]

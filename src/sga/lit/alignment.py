@@ -14,7 +14,7 @@ from torch_geometric.data import Batch
 from sga.allocators import allocate, allocator_params
 from sga.allocators.tuning import TUNE_TRIALS, tune
 from sga.checkpoint import read_checkpoint, stamp, state_dict
-from sga.data.pair import check_modality_probs, drop_modalities
+from sga.data.pair import check_modality_probs, drop_modalities, pair_count
 from sga.lit._checkpoint import CheckedLoad, data_config, load_rng, save_rng
 from sga.metrics import MatchingMetrics
 from sga.models.pair_model import PairModel
@@ -224,7 +224,7 @@ class AlignmentModule(CheckedLoad, L.LightningModule):
             batch = drop_modalities(batch, self.modality_dropout)
         out, dense = self(batch)
         losses = self._loss(out, dense)
-        b = batch.num_graphs
+        b = pair_count(batch)
         for k, v in losses.items():
             self.log(
                 f"train/loss/{k}" if k != "total" else "train/loss",
@@ -250,7 +250,7 @@ class AlignmentModule(CheckedLoad, L.LightningModule):
         self.log(
             f"{stage}/{group}/loss",
             losses["total"].mean(),
-            batch_size=batch.num_graphs,
+            batch_size=pair_count(batch),
             add_dataloader_idx=False,
             sync_dist=True,
         )

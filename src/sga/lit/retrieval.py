@@ -11,6 +11,7 @@ from torch import Tensor, nn
 from torch_geometric.data import Batch
 
 from sga.checkpoint import stamp
+from sga.data.pair import pair_count
 from sga.data.scene_ids import database_rows, scene_ids
 from sga.lit._checkpoint import CheckedLoad, data_config, load_rng, save_rng
 from sga.lit.alignment import _adamw, _is_plain, load_prefixed_state
@@ -119,7 +120,7 @@ class RetrievalModule(CheckedLoad, L.LightningModule):
     def training_step(self, batch: Batch, batch_idx: int) -> Tensor:
         anchor, positive = self(batch)
         losses = self.loss(anchor, positive, labels=self._labels(batch))
-        b = batch.num_graphs
+        b = pair_count(batch)
         self.log("train/loss", losses["total"].mean(), batch_size=b, prog_bar=True)
         self.log("train/loss/d_ap", losses["d_ap"].mean(), batch_size=b)
         d_an = losses["d_an"][torch.isfinite(losses["d_an"])]

@@ -23,7 +23,7 @@ from sga.data.datamodule import ScanNetSGDataModule
 from sga.data.durable import atomic_write
 from sga.data.errors import DataError
 from sga.data.io import write_json
-from sga.data.pair import dense_batch, rebuild_edges, remove_modalities
+from sga.data.pair import dense_batch, pair_count, rebuild_edges, remove_modalities
 from sga.metrics import MatchingMetrics
 from sga.metrics.matching import (
     DEFAULT_EMPTY,
@@ -215,7 +215,7 @@ def evaluate_loader(
     n_pairs = 0
     for batch in loader:
         dense = dense_batch(batch)
-        n_pairs += batch.num_graphs
+        n_pairs += pair_count(batch)
         for name, fn in methods.items():
             t = time.perf_counter()
             pred = fn(batch, dense)
