@@ -77,7 +77,7 @@ def _plain(g) -> dict:
 
 
 def _graphs_of(room) -> list:
-    from sga.data.synth.generate import scene_graphs
+    from sga.data.synth.scenes import scene_graphs
 
     s = _STATE
     out = scene_graphs(room, s["feats"], s["cfg"], s["seed"], frames=1)
@@ -90,7 +90,7 @@ def rooms_and_graphs(
     """Scan SceneGraphs, one frame SceneGraph per scan, and the room of each."""
     import multiprocessing as mp
 
-    from sga.data.synth.generate import label_features
+    from sga.data.synth.features import label_features
     from sga.data.synth.presets import make_config
     from sga.data.synth.room import make_room
 

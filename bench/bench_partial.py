@@ -27,7 +27,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from common import save, shared_rescan_source  # noqa: E402
 from sga.geometry.partial import rescan_pair  # noqa: E402
 from sga.metrics.registration import rre_deg, rte_m  # noqa: E402
-from sga.pipelines.align_graphs import align, metrics  # noqa: E402
+from sga.pipelines.align_graphs import align  # noqa: E402
+from sga.pipelines.align_report import metrics  # noqa: E402
 
 
 def interval(x: list[float]) -> str:

@@ -50,14 +50,9 @@ from sga.geometry.verification import (
     KEEP_SCORE,
     MIN_SIMILARITY,
 )
-from sga.pipelines.align_graphs import (
-    TOPK,
-    ZERO_SHOT_THRESHOLD,
-    align,
-    ground_truth,
-    read_pairs,
-    to_json,
-)
+from sga.pipelines.align_candidates import TOPK, ZERO_SHOT_THRESHOLD
+from sga.pipelines.align_graphs import align
+from sga.pipelines.align_report import ground_truth, read_pairs, to_json
 from sga.pipelines.aligner import Aligner
 from sga.report.viz import save_alignment_figure
 

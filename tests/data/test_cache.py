@@ -249,7 +249,7 @@ def test_open_file_limit_is_raised_up_to_the_hard_limit(monkeypatch):
     import resource
 
     import sga.data.cache as cache_mod
-    import sga.data.cache.format as format_mod
+    import sga.data.cache.arrays as format_mod
 
     calls = []
     monkeypatch.setattr(format_mod, "_open_files", lambda: 10)

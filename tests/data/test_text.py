@@ -43,8 +43,8 @@ def test_table_strings_need_no_sbert_and_agree_with_it(fresh, monkeypatch):
 
 def test_the_synthetic_generator_runs_without_sbert(fresh, monkeypatch, tmp_path):
     from sga.data.synth import generate
-    from sga.data.synth.generate import make_rooms
     from sga.data.synth.presets import make_config
+    from sga.data.synth.scenes import make_rooms
 
     strings = set().union(*(r.strings() for r in make_rooms(make_config("tiny"), 0)))
     text.write_table(strings, fresh)

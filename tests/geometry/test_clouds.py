@@ -11,7 +11,7 @@ import pytest
 from sga.data.errors import DataError
 from sga.data.io import read_cloud
 from sga.data.scene_graph import SceneGraph
-from sga.geometry.clouds import assign_to_nodes
+from sga.geometry.cloud_pose import assign_to_nodes
 from sga.metrics.registration import rre_deg, rte_m
 
 
@@ -127,7 +127,8 @@ def test_graphs_without_visual_features_align_zero_shot(rescan):
     verify, and the matches are far better than chance."""
     from dataclasses import replace
 
-    from sga.pipelines.align_graphs import align, metrics
+    from sga.pipelines.align_graphs import align
+    from sga.pipelines.align_report import metrics
 
     g0 = replace(rescan.graph0, vl=None)
     g1 = replace(rescan.graph1, vl=None)

@@ -7,7 +7,8 @@ import pytest
 
 from sga.geometry.partial import rescan_pair, second_scan
 from sga.metrics.registration import rre_deg, rte_m
-from sga.pipelines.align_graphs import align, metrics
+from sga.pipelines.align_graphs import align
+from sga.pipelines.align_report import metrics
 
 
 @pytest.mark.slow  # one FPFH registration of the two full scans (~25 s)

@@ -142,7 +142,8 @@ def test_partial_rescans_of_the_shared_scan(shared_scan):
     verified matches are never worse than the matcher's own, and the pose from
     box centres alone is within a few degrees (bench/bench_partial.py: 60 trials)."""
     from sga.geometry.partial import rescan_pair
-    from sga.pipelines.align_graphs import align, metrics
+    from sga.pipelines.align_graphs import align
+    from sga.pipelines.align_report import metrics
 
     scan, names = shared_scan
     for trial in range(3):

@@ -17,13 +17,9 @@ from sga.align import main
 from sga.data.io import read_topology_map, write_topology_map
 from sga.data.scene_graph import SceneGraph
 from sga.metrics.registration import rre_deg, rte_m
-from sga.pipelines.align_graphs import (
-    align,
-    ground_truth,
-    metrics,
-    with_text_dim,
-    zero_shot_similarity,
-)
+from sga.pipelines.align_candidates import with_text_dim, zero_shot_similarity
+from sga.pipelines.align_graphs import align
+from sga.pipelines.align_report import ground_truth, metrics
 
 REPO = Path(__file__).resolve().parents[2]
 

@@ -3,7 +3,7 @@
 from sga.geometry.association import associate_instances, iou_matrix
 from sga.geometry.frames import CameraFrame, frame_graph, load_posed_frames
 from sga.geometry.fusion import FusionConfig, Instance, fuse_instances, fused_graph
-from sga.geometry.graph import (
+from sga.geometry.graph_from_points import (
     graph_from_instances,
     graph_from_labelled_points,
     instance_clouds,

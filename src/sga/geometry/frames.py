@@ -19,7 +19,11 @@ import numpy as np
 from sga.data.errors import DataError
 from sga.data.safe_pickle import load_plain_pickle
 from sga.data.scene_graph import KNN_K, KNN_MAX_DIST, SceneGraph
-from sga.geometry.graph import graph_from_instances, instance_clouds, max_extent
+from sga.geometry.graph_from_points import (
+    graph_from_instances,
+    instance_clouds,
+    max_extent,
+)
 from sga.geometry.instance_geometry import CLEAN_VOXEL, as_points
 from sga.geometry.rigid import apply
 

@@ -19,7 +19,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from sga.data.scene_graph import KNN_K, KNN_MAX_DIST, SceneGraph
-from sga.geometry.graph import graph_from_instances
+from sga.geometry.graph_from_points import graph_from_instances
 from sga.geometry.instance_geometry import (
     CLEAN_VOXEL,
     IOU_VOXEL,

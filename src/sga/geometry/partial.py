@@ -38,7 +38,7 @@ import numpy as np
 
 from sga.data.scene_graph import SceneGraph
 from sga.geometry.association import associate_instances
-from sga.geometry.graph import graph_from_labelled_points
+from sga.geometry.graph_from_points import graph_from_labelled_points
 from sga.geometry.registration import register
 from sga.geometry.rigid import apply, random_motion
 

@@ -34,7 +34,7 @@ from sga.data.scene_graph import SceneGraph
 from sga.data.text import TEXT_DIM
 from sga.geometry.association import MIN_IOU, associate_instances
 from sga.geometry.frames import frame_graph, load_posed_frames
-from sga.geometry.graph import graph_from_labelled_points
+from sga.geometry.graph_from_points import graph_from_labelled_points
 from sga.geometry.instance_geometry import CLEAN_VOXEL
 from sga.geometry.labels import instance_names
 from sga.geometry.registration import VOXEL, evaluate_registration, register

@@ -14,13 +14,23 @@ Loading a batch is numpy fancy indexing on memory-mapped arrays, with no
 per-pair Python objects. The synthetic generator writes shards directly
 (:func:`write_shard`, its ``layout="compact"``), without pickles.
 
-The package: :mod:`~.format` (arrays, version, open-file budget),
+The package: :mod:`~.arrays` (arrays, version, open-file budget),
 :mod:`~.write` (pickles and pairs into shards), :mod:`~.shard` (one shard,
 opened and checked), :mod:`~.batches` (:class:`PairCache` and its collate),
 :mod:`~.folders` (a cache folder built under its lock), :mod:`~.compact` (the
 compact dataset layout's ``shards/index.json``).
 """
 
+from sga.data.cache.arrays import (
+    CACHE_VERSION,
+    FEATURE_DTYPE,
+    MAPPED_ARRAYS,
+    NODE_ARRAYS,
+    OPEN_FILES_RESERVE,
+    PAIR_ARRAYS,
+    SourceFile,
+    ensure_open_files,
+)
 from sga.data.cache.batches import PairCache
 from sga.data.cache.compact import (
     COMPACT_FORMAT,
@@ -31,16 +41,6 @@ from sga.data.cache.compact import (
     write_compact_index,
 )
 from sga.data.cache.folders import build_cache, reedge_cache
-from sga.data.cache.format import (
-    CACHE_VERSION,
-    FEATURE_DTYPE,
-    MAPPED_ARRAYS,
-    NODE_ARRAYS,
-    OPEN_FILES_RESERVE,
-    PAIR_ARRAYS,
-    SourceFile,
-    ensure_open_files,
-)
 from sga.data.cache.shard import Shard
 from sga.data.cache.write import convert_file, reedge_shard, write_shard
 

@@ -20,7 +20,7 @@ import numpy as np
 import torch
 from torch_geometric.data import Batch
 
-from sga.data.cache.format import MAPPED_ARRAYS, _ranges, ensure_open_files
+from sga.data.cache.arrays import MAPPED_ARRAYS, _ranges, ensure_open_files
 from sga.data.cache.shard import Shard
 from sga.data.errors import DataError
 from sga.data.pair import GraphPair

@@ -11,7 +11,7 @@ from pathlib import Path
 
 import numpy as np
 
-from sga.data.cache.format import CACHE_VERSION
+from sga.data.cache.arrays import CACHE_VERSION
 from sga.data.cache.shard import Shard
 from sga.data.durable import (
     atomic_write,

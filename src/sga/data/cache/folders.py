@@ -11,7 +11,7 @@ import os
 from collections.abc import Callable, Iterable, Iterator, Sequence
 from pathlib import Path
 
-from sga.data.cache.format import CACHE_VERSION, SourceFile
+from sga.data.cache.arrays import CACHE_VERSION, SourceFile
 from sga.data.cache.write import _shard_name, convert_file, reedge_shard
 from sga.data.durable import (
     atomic_write,

@@ -9,7 +9,7 @@ from pathlib import Path
 
 import numpy as np
 
-from sga.data.cache.format import (
+from sga.data.cache.arrays import (
     MAPPED_ARRAYS,
     NODE_ARRAYS,
 )

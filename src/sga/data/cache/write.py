@@ -17,7 +17,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from sga.data.cache.format import (
+from sga.data.cache.arrays import (
     CACHE_VERSION,
     FEATURE_DTYPE,
     NODE_ARRAYS,

@@ -1,5 +1,5 @@
 """`python -m sga.data.synth`: see :mod:`sga.data.synth.generate`."""
 
-from sga.data.synth.generate import main
+from sga.data.synth.cli import main
 
 main()

@@ -1,0 +1,136 @@
+"""A user's ground truth for :func:`sga.pipelines.align_graphs.align` (an
+``{id_a: id_b}`` file or equal node ids), its per-pair metrics, and an alignment
+as JSON. M: nodes of graph A.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from sga.data.errors import DataError
+from sga.data.io import read_json
+from sga.data.scene_graph import SceneGraph
+from sga.metrics.matching import matching_metrics_per_sample
+from sga.pipelines.align_candidates import _source
+from sga.pipelines.align_graphs import Alignment
+
+
+def read_pairs(path: str | Path) -> dict[str, str]:
+    """A ground-truth file: a JSON object {id_a: id_b} (strict JSON).
+
+    Raises:
+        DataError: unreadable, not JSON, or not an object of strings/numbers.
+    """
+    doc = read_json(path)
+    if not isinstance(doc, dict) or not all(
+        isinstance(v, str | int) and not isinstance(v, bool) for v in doc.values()
+    ):
+        raise DataError("must be a JSON object {id_a: id_b}", path=path)
+    return {str(k): str(v) for k, v in doc.items()}
+
+
+def ground_truth(
+    graph0: SceneGraph,
+    graph1: SceneGraph,
+    pairs: dict[str, str] | None = None,
+    by_id: bool = False,
+    source: str | None = None,
+) -> np.ndarray:
+    """Ground-truth matches0 `[M]` from an {id_a: id_b} dict or from equal node ids.
+
+    Raises:
+        DataError: an id of `pairs` that is not in its graph (naming `source`).
+    """
+    gt = np.full(graph0.num_nodes, -1, dtype=np.int64)
+    i0 = {n: i for i, n in enumerate(graph0.ids)}
+    i1 = {n: i for i, n in enumerate(graph1.ids)}
+    if pairs is not None:
+        for a, b in pairs.items():
+            if str(a) not in i0 or str(b) not in i1:
+                missing = str(a) if str(a) not in i0 else str(b)
+                side = "A" if str(a) not in i0 else "B"
+                raise DataError(
+                    f"node id '{missing}' is not in graph {side}", path=source
+                )
+            gt[i0[str(a)]] = i1[str(b)]
+    elif by_id:
+        for n, i in i0.items():
+            gt[i] = i1.get(n, -1)
+    return gt
+
+
+def metrics(pred0: np.ndarray, gt0: np.ndarray) -> dict[str, float]:
+    """Accuracy, precision, recall, F1 of one pair (:mod:`sga.metrics` definitions)."""
+    m = matching_metrics_per_sample(
+        torch.as_tensor(pred0)[None], torch.as_tensor(gt0)[None]
+    )
+    return {k: float(m[k][0]) for k in ("accuracy", "precision", "recall", "f1")}
+
+
+def _num(x: float) -> float | None:
+    return None if not np.isfinite(x) else float(x)
+
+
+def to_json(
+    result: Alignment,
+    graph0: SceneGraph,
+    graph1: SceneGraph,
+    gt0: np.ndarray | None = None,
+) -> dict[str, Any]:
+    """The result as plain JSON-able data (see the module docstring)."""
+    matches = []
+    for i in np.flatnonzero(result.matches0 >= 0):
+        j = int(result.matches0[i])
+        matches.append(
+            {
+                "id_a": graph0.ids[i],
+                "id_b": graph1.ids[j],
+                "index_a": int(i),
+                "index_b": j,
+                "name_a": graph0.names[i],
+                "name_b": graph1.names[j],
+                "score": _num(result.scores[i]),
+                "similarity": _num(result.similarity[i]),
+                "distance": _num(result.distance[i]),
+                "tolerance": _num(result.tolerance[i]),
+                "verification": str(result.status[i]),
+            }
+        )
+    model_matches = [
+        {
+            "id_a": graph0.ids[i],
+            "id_b": graph1.ids[int(result.model_matches0[i])],
+            "index_a": int(i),
+            "index_b": int(result.model_matches0[i]),
+            "score": _num(result.model_scores[i]),
+            "kept": bool(result.matches0[i] == result.model_matches0[i]),
+        }
+        for i in np.flatnonzero(result.model_matches0 >= 0)
+    ]
+    doc: dict[str, Any] = {
+        "graph_a": _source(graph0, "graph A"),
+        "graph_b": _source(graph1, "graph B"),
+        "num_nodes_a": graph0.num_nodes,
+        "num_nodes_b": graph1.num_nodes,
+        "matches": matches,
+        "num_matches": len(matches),
+        "model_matches": model_matches,
+        "num_model_matches": len(model_matches),
+        "transform_b_from_a": None
+        if result.transformation is None
+        else result.transformation.tolist(),
+        "num_inliers": result.num_inliers,
+        "num_candidates": result.num_candidates,
+        "verified": result.verified,
+        "confidence": result.confidence,
+        "same_place": result.same_place,
+        **result.info,
+    }
+    if gt0 is not None:
+        doc["metrics"] = metrics(result.matches0, gt0)
+        doc["model_metrics"] = metrics(result.model_matches0, gt0)
+    return doc
