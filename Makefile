@@ -9,7 +9,7 @@ export TRANSFORMERS_OFFLINE := 1
 export WANDB_MODE ?= offline
 export WANDB_SILENT := true
 
-.PHONY: help install test test-all demo bench lint format clean
+.PHONY: help install test test-all demo bench docs lint format clean
 
 help:  ## list the targets
 	@grep -E '^[a-z-]+:.*## ' $(MAKEFILE_LIST) | sed 's/:.*## /\t/' | column -t -s $$'\t'
@@ -42,9 +42,12 @@ test-all: install  ## run every test, slow ones included (not the gpu ones)
 demo: install  ## synthetic data + a short fit + evaluation (the main job)
 	$(BIN)/python -m sga.demo
 
-bench: install  ## run every bench/ script and write BENCHMARKS.md
+bench: install  ## run every bench/ script and write docs/benchmark-results.md
 	@$(BIN)/python -c "import kornia" 2>/dev/null || $(BIN)/pip install -q -e ".[bench]"  # kornia: its LightGlue beside ours
 	$(BIN)/python bench/run_all.py
+
+docs: install  ## build the documentation site into site/ (mkdocs, strict)
+	NO_MKDOCS_2_WARNING=1 $(BIN)/python -m mkdocs build --strict
 
 lint: install  ## ruff lint + format check
 	$(BIN)/ruff check src tests bench

@@ -90,7 +90,7 @@ def rooms_and_graphs(
     """Scan SceneGraphs, one frame SceneGraph per scan, and the room of each."""
     import multiprocessing as mp
 
-    from sga.data.synth.features import label_features
+    from sga.data.synth.label_features import label_features
     from sga.data.synth.presets import make_config
     from sga.data.synth.room import make_room
 

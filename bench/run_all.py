@@ -1,4 +1,4 @@
-"""`make bench`: run every bench/bench_*.py in turn, then write BENCHMARKS.md
+"""`make bench`: run every bench/bench_*.py in turn, then write docs/benchmark-results.md
 (`python bench/run_all.py --render`: only write it).
 
 Each script writes `bench/results/<topic>.json` (machine, command, rows); this
@@ -16,6 +16,7 @@ from pathlib import Path
 
 HERE = Path(__file__).resolve().parent
 ROOT = HERE.parent
+RESULTS = ROOT / "docs" / "benchmark-results.md"  # the generated page of the docs
 # scripts that train models: run only when named (`python bench/run_all.py modality`)
 OPT_IN = {
     "bench_modality.py": "trains two demo models per seed, ~45 min per seed",
@@ -58,9 +59,9 @@ def render(doc: dict) -> str:
 
 
 def main(argv: list[str]) -> int:
-    """Run the scripts (or only those named in argv) and write BENCHMARKS.md."""
+    """Run the scripts (or only those named in argv) and write docs/benchmark-results.md."""
     scripts = sorted(HERE.glob("bench_*.py"))
-    if argv == ["--render"]:  # only write BENCHMARKS.md from the result files
+    if argv == ["--render"]:  # only write docs/benchmark-results.md from the result files
         scripts = []
     elif argv:
         scripts = [s for s in scripts if any(a in s.name for a in argv)]
@@ -81,15 +82,16 @@ def main(argv: list[str]) -> int:
         json.loads(p.read_text()) for p in sorted((HERE / "results").glob("*.json"))
     ]
     text = [
-        "# Benchmarks",
+        "# Benchmark results (generated)",
         "",
         "Written by `make bench` (`python bench/run_all.py`) from "
         "`bench/results/*.json`; timings are medians of repeated runs, quality numbers "
         "say their trials and seeds.",
         "",
     ] + [render(d) for d in docs]
-    (ROOT / "BENCHMARKS.md").write_text("\n".join(text))
-    print(f"wrote {ROOT / 'BENCHMARKS.md'}" + (f"; failed: {failed}" if failed else ""))
+    # a command line names files relative to the repository, never a machine's path
+    RESULTS.write_text("\n".join(text).replace(f"{ROOT}/", ""))
+    print(f"wrote {RESULTS}" + (f"; failed: {failed}" if failed else ""))
     return 1 if failed else 0
 
 

@@ -10,18 +10,30 @@ from pathlib import Path
 
 import pytest
 
-SRC = Path(__file__).resolve().parents[1] / "src" / "sga"
+ROOT = Path(__file__).resolve().parents[1]
+SRC = ROOT / "src" / "sga"
+ARCHITECTURE = ROOT / "docs" / "architecture.md"
+#: command modules (name -> file): argument parsing and a call into the library
 COMMANDS = {
-    "fit",
-    "evaluate",
-    "align",
-    "register",
-    "build",
-    "retrieval",
-    "index",
-    "demo",
+    "sga.fit": "fit.py",
+    "sga.evaluate": "evaluate.py",
+    "sga.evaluate_retrieval": "evaluate_retrieval.py",
+    "sga.evaluate_registration": "evaluate_registration.py",
+    "sga.align": "align.py",
+    "sga.build": "build.py",
+    "sga.demo": "demo.py",
+    "sga.index.cli": "index/cli.py",
+    "sga.data.synth.cli": "data/synth/cli.py",
 }
-TOP = {f"sga.{c}" for c in COMMANDS}
+#: entry points and deprecated aliases: they only import a command's `main`
+ENTRY_POINTS = {
+    "sga.retrieval",
+    "sga.register",
+    "sga.index.__main__",
+    "sga.data.synth.__main__",
+}
+TOP = set(COMMANDS) | ENTRY_POINTS
+DATA_CORE = "sga.data (core)"
 
 
 def _module(path: Path) -> str:
@@ -47,6 +59,65 @@ MODULES = {_module(p): p for p in SRC.rglob("*.py")}
 GRAPH = {
     m: {i for i in _imports(p) if i in MODULES and i != m} for m, p in MODULES.items()
 }
+
+
+def _rules() -> list[tuple[str, set[str]]]:
+    """(package, packages it may import) of each row of the architecture table,
+    bottom row first."""
+    rows = []
+    lines = ARCHITECTURE.read_text().splitlines()
+    start = lines.index("<!-- the layout table: tests/test_layout.py parses it -->")
+    for line in lines[start + 3 :]:
+        if not line.startswith("|"):
+            break
+        package, _, allowed = (c.strip() for c in line.strip("|").split("|"))
+        rows.append((package.strip("`"), allowed))
+    out: list[tuple[str, set[str]]] = []
+    for package, allowed in rows:
+        if allowed == "anything":
+            names = {p for p, _ in rows}
+        elif allowed.startswith("every package above but"):
+            but = {n.strip("` ") for n in allowed.split("but", 1)[1].split(",")}
+            names = {p for p, _ in out} - but
+        else:
+            names = {n.strip("` ") for n in allowed.split(",") if n.strip()}
+        out.append((package, names))
+    return out
+
+
+RULES = dict(_rules())
+ROW_PACKAGES = sorted((p for p in RULES if p not in (DATA_CORE, "commands")), key=len)
+
+
+def _row(module: str) -> str:
+    """The architecture row a module belongs to."""
+    if module in TOP or module == "sga":  # `sga` only re-exports lazily
+        return "commands"
+    if module.startswith("sga.data.") and module.count(".") == 2:
+        if module.split(".")[2] not in ("datamodule", "stats", "io", "cache", "synth"):
+            return DATA_CORE
+    best = [p for p in ROW_PACKAGES if module == p or module.startswith(p + ".")]
+    assert best, f"{module} is in no row of docs/architecture.md"
+    return max(best, key=len)
+
+
+def test_the_architecture_table_names_every_package():
+    assert "commands" in RULES and DATA_CORE in RULES, sorted(RULES)
+    for module in MODULES:
+        _row(module)  # asserts
+    for package in RULES:
+        if package not in ("commands", DATA_CORE):
+            assert package in MODULES, f"docs/architecture.md names {package}"
+
+
+@pytest.mark.parametrize("module", sorted(MODULES))
+def test_imports_follow_the_architecture_table(module):
+    """Each sga import of `module` is allowed by its row of docs/architecture.md
+    (or stays inside its own row)."""
+    row = _row(module)
+    allowed = RULES[row] | {row}
+    bad = sorted(d for d in GRAPH[module] if _row(d) not in allowed)
+    assert not bad, f"{module} ({row}) may not import {bad}: see docs/architecture.md"
 
 
 @pytest.mark.parametrize("module", sorted(m for m in MODULES if m not in TOP))
@@ -107,7 +178,7 @@ CLI_NAMES = {"SGACLI", "find_last_checkpoint", "check_checkpoint"}
 def test_commands_are_thin(command):
     """A command parses arguments and calls the library: its only public function
     is `main` (the library code it runs lives in pipelines/ and below)."""
-    tree = ast.parse((SRC / f"{command}.py").read_text())
+    tree = ast.parse((SRC / COMMANDS[command]).read_text())
     public = {
         n.name
         for n in tree.body
@@ -117,4 +188,34 @@ def test_commands_are_thin(command):
     assert public - {"main"} <= CLI_NAMES, sorted(public - {"main"})
     code = [n for n in tree.body if not isinstance(n, ast.Expr | ast.Import)]
     lines = sum(n.end_lineno - n.lineno + 1 for n in code)
-    assert lines <= 150, f"{command}.py: {lines} lines of code besides the docstring"
+    assert lines <= 150, f"{command}: {lines} lines of code besides the docstring"
+
+
+@pytest.mark.parametrize("module", sorted(ENTRY_POINTS))
+def test_entry_points_only_run_a_command(module):
+    """`python -m` entry points and deprecated aliases import one command's main."""
+    deps = GRAPH[module]
+    assert deps and deps <= set(COMMANDS) | {f"{c}.main" for c in COMMANDS}, deps
+
+
+def test_no_two_source_files_share_a_name_unless_the_map_says_why():
+    from collections import Counter
+
+    names = Counter(p.name for p in SRC.rglob("*.py"))
+    doc = ARCHITECTURE.read_text()
+    section = doc.split("## Names that appear twice, on purpose", 1)[1].split("\n## ")[
+        0
+    ]
+    for name, n in names.items():
+        if n > 1:
+            assert f"{name}" in section, f"{n} files are called {name}"
+
+
+def test_no_source_file_past_500_lines_unless_the_map_says_why():
+    doc = ARCHITECTURE.read_text()
+    section = doc.split("## Files past ~500 lines", 1)[1]
+    for p in SRC.rglob("*.py"):
+        n = len(p.read_text().splitlines())
+        if n > 520:
+            rel = str(p.relative_to(SRC))
+            assert rel in section, f"{rel}: {n} lines"

@@ -199,51 +199,47 @@ def _as_tensor(x, name: str, shape: tuple[int | None, ...]) -> torch.Tensor:
     return t
 
 
-def matrix_to_quat(R: torch.Tensor) -> torch.Tensor:
-    """Rotation matrix `[3, 3]` -> unit quaternion `[4]` (x, y, z, w)."""
-    m = R.double()
-    tr = m.trace()
+def matrix_to_quat(R: torch.Tensor | np.ndarray) -> torch.Tensor | np.ndarray:
+    """Rotation matrix `[3, 3]` -> unit quaternion `[4]` (x, y, z, w), float64; a
+    tensor in gives a tensor out (computed in numpy: the one implementation)."""
+    if isinstance(R, torch.Tensor):
+        return torch.from_numpy(matrix_to_quat(R.detach().double().cpu().numpy()))
+    m = np.asarray(R, dtype=np.float64)
+    tr = np.trace(m)
     if tr > 0:
-        s = torch.sqrt(tr + 1.0) * 2
-        q = torch.stack(
-            [
-                (m[2, 1] - m[1, 2]) / s,
-                (m[0, 2] - m[2, 0]) / s,
-                (m[1, 0] - m[0, 1]) / s,
-                0.25 * s,
-            ]
-        )
+        s = np.sqrt(tr + 1.0) * 2
+        q = [
+            (m[2, 1] - m[1, 2]) / s,
+            (m[0, 2] - m[2, 0]) / s,
+            (m[1, 0] - m[0, 1]) / s,
+            0.25 * s,
+        ]
     elif m[0, 0] > m[1, 1] and m[0, 0] > m[2, 2]:
-        s = torch.sqrt(1.0 + m[0, 0] - m[1, 1] - m[2, 2]) * 2
-        q = torch.stack(
-            [
-                0.25 * s,
-                (m[0, 1] + m[1, 0]) / s,
-                (m[0, 2] + m[2, 0]) / s,
-                (m[2, 1] - m[1, 2]) / s,
-            ]
-        )
+        s = np.sqrt(1.0 + m[0, 0] - m[1, 1] - m[2, 2]) * 2
+        q = [
+            0.25 * s,
+            (m[0, 1] + m[1, 0]) / s,
+            (m[0, 2] + m[2, 0]) / s,
+            (m[2, 1] - m[1, 2]) / s,
+        ]
     elif m[1, 1] > m[2, 2]:
-        s = torch.sqrt(1.0 + m[1, 1] - m[0, 0] - m[2, 2]) * 2
-        q = torch.stack(
-            [
-                (m[0, 1] + m[1, 0]) / s,
-                0.25 * s,
-                (m[1, 2] + m[2, 1]) / s,
-                (m[0, 2] - m[2, 0]) / s,
-            ]
-        )
+        s = np.sqrt(1.0 + m[1, 1] - m[0, 0] - m[2, 2]) * 2
+        q = [
+            (m[0, 1] + m[1, 0]) / s,
+            0.25 * s,
+            (m[1, 2] + m[2, 1]) / s,
+            (m[0, 2] - m[2, 0]) / s,
+        ]
     else:
-        s = torch.sqrt(1.0 + m[2, 2] - m[0, 0] - m[1, 1]) * 2
-        q = torch.stack(
-            [
-                (m[0, 2] + m[2, 0]) / s,
-                (m[1, 2] + m[2, 1]) / s,
-                0.25 * s,
-                (m[1, 0] - m[0, 1]) / s,
-            ]
-        )
-    return q / q.norm()
+        s = np.sqrt(1.0 + m[2, 2] - m[0, 0] - m[1, 1]) * 2
+        q = [
+            (m[0, 2] + m[2, 0]) / s,
+            (m[1, 2] + m[2, 1]) / s,
+            0.25 * s,
+            (m[1, 0] - m[0, 1]) / s,
+        ]
+    q = np.array(q)
+    return q / np.linalg.norm(q)
 
 
 def quat_to_matrix(q: torch.Tensor) -> torch.Tensor:

@@ -110,9 +110,7 @@ class OrientedBox:
     @property
     def quat(self) -> np.ndarray:
         """Orientation as a unit quaternion `[4]` (x, y, z, w)."""
-        import torch
-
-        return matrix_to_quat(torch.from_numpy(self.rotation)).numpy()
+        return matrix_to_quat(self.rotation)
 
 
 def pca_obb(

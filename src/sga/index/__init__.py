@@ -53,7 +53,7 @@ The package:
 - :mod:`~sga.index.files`: the bounded, checked array and segment IO;
 - :mod:`~sga.index.database`: graphs encoded in memory (:class:`Database`);
 - :mod:`~sga.index.encode`: graphs into an index (:func:`build_index`);
-- :mod:`~sga.index.rerank`: the one rerank by node matching (:func:`rerank`);
+- :mod:`~sga.index.reranking`: the one rerank by node matching (:func:`rerank`);
 - :mod:`~sga.index.cli`: ``python -m sga.index``.
 """
 
@@ -61,7 +61,7 @@ from sga.index.backends import HNSWLinks, nlist_for, train_centroids
 from sga.index.database import Database, build_database, encode_query, match_scores
 from sga.index.encode import build_index
 from sga.index.format import EF_SEARCH, KINDS, encoder_id
-from sga.index.rerank import METHODS, rerank
+from sga.index.reranking import METHODS, rerank
 from sga.index.store import SceneIndex
 
 __all__ = [

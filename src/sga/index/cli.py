@@ -32,7 +32,7 @@ PROG = "python -m sga.index"
 CHUNK = 256  # graph files read and encoded at a time
 
 
-def graph_files(paths: Sequence[str]) -> list[Path]:
+def _graph_files(paths: Sequence[str]) -> list[Path]:
     """Files as given; folders searched for ``topology_map.json`` (sorted)."""
     out: list[Path] = []
     for p in map(Path, paths):
@@ -40,7 +40,7 @@ def graph_files(paths: Sequence[str]) -> list[Path]:
     return out
 
 
-def scene_name(path: Path) -> str:
+def _scene_name(path: Path) -> str:
     """A stored scene's name: the folder of a ``topology_map.json``, else the
     file name without its suffix."""
     return path.parent.name if path.name == "topology_map.json" else path.stem
@@ -60,7 +60,7 @@ def _build(args: argparse.Namespace) -> dict:
             "exists: pass --overwrite to replace it or --add to extend it", path=out
         )
     aligner, retrieval = _models(args)
-    files = graph_files(args.graphs)
+    files = _graph_files(args.graphs)
     if not files:
         raise SystemExit(f"{PROG}: error: no scene-graph files in {args.graphs}")
     fresh = None
@@ -71,7 +71,7 @@ def _build(args: argparse.Namespace) -> dict:
             aligner.model,
             graphs,
             retrieval,
-            [scene_name(f) for f in chunk],
+            [_scene_name(f) for f in chunk],
             kind=args.kind,
             index=fresh,
         )

@@ -38,6 +38,8 @@ that subset, averaged over the samples where it is not empty (``m2o_n_samples``)
 
 from __future__ import annotations
 
+from typing import Any
+
 import torch
 from torchmetrics import Metric
 
@@ -180,7 +182,7 @@ class MatchingMetrics(Metric):
         zero_division: value of a per-sample ratio with an empty denominator.
         empty: convention for samples with nothing to find and nothing predicted
             (:data:`EMPTY`; default :data:`DEFAULT_EMPTY`).
-        kwargs: passed to :class:`torchmetrics.Metric`.
+        **kwargs: passed to :class:`torchmetrics.Metric`.
     """
 
     is_differentiable = False
@@ -188,7 +190,7 @@ class MatchingMetrics(Metric):
     full_state_update = False
 
     def __init__(
-        self, zero_division: float = 1.0, empty: str = DEFAULT_EMPTY, **kwargs
+        self, zero_division: float = 1.0, empty: str = DEFAULT_EMPTY, **kwargs: Any
     ) -> None:
         super().__init__(**kwargs)
         self.zero_division = zero_division

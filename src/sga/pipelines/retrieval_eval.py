@@ -38,7 +38,7 @@ from sga.data.datamodule import ScanNetSGDataModule
 from sga.data.graph import side_graphs
 from sga.data.scene_ids import database_rows, scene_ids
 from sga.index import Database, build_database, rerank
-from sga.index.rerank import Method
+from sga.index.reranking import Method
 from sga.metrics.retrieval import recall_at_k
 from sga.models.retrieval_model import SceneRetrievalModel
 from sga.pipelines.aligner import Aligner

@@ -89,8 +89,10 @@ def write_shard(
             each is validated like a file's (:func:`~sga.data.io.check_sample`).
         shard_dir: the shard folder to create (replaced if it exists).
         scale: metres per unit of the samples' positions and boxes.
-        k, max_dist: the kNN edges stored with every graph.
-        task, group: what the pairs are (``f2s``/``s2s``; self, cross, ...).
+        k: neighbours of the kNN edges stored with every graph.
+        max_dist: their longest edge (None: no limit).
+        task: what the pairs are (``f2s``/``s2s``).
+        group: their group (self, cross, ...).
         source: where the samples come from; errors name it.
         lock: hold the shard folder's writer lock (False: the caller holds one
             that covers it).

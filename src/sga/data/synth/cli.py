@@ -15,8 +15,8 @@ import argparse
 import json
 from pathlib import Path
 
-from sga.data.synth.features import table_strings
 from sga.data.synth.generate import generate
+from sga.data.synth.label_features import table_strings
 from sga.data.synth.presets import (
     LAYOUTS,
     PRESETS,

@@ -41,7 +41,7 @@ from sga.data.durable import (
     writer_lock,
 )
 from sga.data.scene_graph import KNN_K, KNN_MAX_DIST
-from sga.data.synth.features import label_features
+from sga.data.synth.label_features import label_features
 from sga.data.synth.presets import (
     LAYOUTS,
     PRESET_LAYOUT,

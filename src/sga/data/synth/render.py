@@ -11,6 +11,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from sga.data.scene_graph import matrix_to_quat
 from sga.data.synth.presets import SynthConfig
 from sga.data.synth.room import Room, scene_rng
 
@@ -384,43 +385,4 @@ def box_quat(size: np.ndarray, rot: np.ndarray) -> tuple[np.ndarray, np.ndarray]
     R = rot[:, perm].copy()
     if np.linalg.det(R) < 0:
         R[:, 2] *= -1
-    return size[perm], matrix_to_quat_np(R)
-
-
-def matrix_to_quat_np(m: np.ndarray) -> np.ndarray:
-    """Rotation matrix `[3, 3]` -> unit quaternion `[4]` (x, y, z, w)."""
-    tr = np.trace(m)
-    if tr > 0:
-        s = np.sqrt(tr + 1.0) * 2
-        q = [
-            (m[2, 1] - m[1, 2]) / s,
-            (m[0, 2] - m[2, 0]) / s,
-            (m[1, 0] - m[0, 1]) / s,
-            0.25 * s,
-        ]
-    elif m[0, 0] > m[1, 1] and m[0, 0] > m[2, 2]:
-        s = np.sqrt(1.0 + m[0, 0] - m[1, 1] - m[2, 2]) * 2
-        q = [
-            0.25 * s,
-            (m[0, 1] + m[1, 0]) / s,
-            (m[0, 2] + m[2, 0]) / s,
-            (m[2, 1] - m[1, 2]) / s,
-        ]
-    elif m[1, 1] > m[2, 2]:
-        s = np.sqrt(1.0 + m[1, 1] - m[0, 0] - m[2, 2]) * 2
-        q = [
-            (m[0, 1] + m[1, 0]) / s,
-            0.25 * s,
-            (m[1, 2] + m[2, 1]) / s,
-            (m[0, 2] - m[2, 0]) / s,
-        ]
-    else:
-        s = np.sqrt(1.0 + m[2, 2] - m[0, 0] - m[1, 1]) * 2
-        q = [
-            (m[0, 2] + m[2, 0]) / s,
-            (m[1, 2] + m[2, 1]) / s,
-            0.25 * s,
-            (m[1, 0] - m[0, 1]) / s,
-        ]
-    q = np.array(q)
-    return q / np.linalg.norm(q)
+    return size[perm], matrix_to_quat(R)
