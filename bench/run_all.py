@@ -1,5 +1,5 @@
-"""`make bench`: run every bench/bench_*.py in turn, then write docs/benchmark-results.md
-(`python bench/run_all.py --render`: only write it).
+"""`make bench`: run every bench/bench_*.py in turn, then write
+docs/benchmark-results.md (`python bench/run_all.py --render`: only write it).
 
 Each script writes `bench/results/<topic>.json` (machine, command, rows); this
 file only runs them one after another (so they do not compete for the cores) and
@@ -59,9 +59,9 @@ def render(doc: dict) -> str:
 
 
 def main(argv: list[str]) -> int:
-    """Run the scripts (or only those named in argv) and write docs/benchmark-results.md."""
+    """Run the scripts (or only those named in argv) and write the results page."""
     scripts = sorted(HERE.glob("bench_*.py"))
-    if argv == ["--render"]:  # only write docs/benchmark-results.md from the result files
+    if argv == ["--render"]:  # only write the results page from the result files
         scripts = []
     elif argv:
         scripts = [s for s in scripts if any(a in s.name for a in argv)]
