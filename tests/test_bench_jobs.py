@@ -49,8 +49,26 @@ def test_a_failed_fit_is_marked_and_stops_the_next_worker(tmp_path, monkeypatch)
         variants._worker(tmp_path, _jobs(), "cmd")
 
 
-def test_one_worker_runs_the_jobs_in_order(tmp_path, monkeypatch):
-    done = []
-    monkeypatch.setattr(variants, "do", lambda r, j, c: done.append(j.name))
+def test_one_worker_fits_each_model_once_and_evaluates_its_checkpoint(
+    tmp_path, monkeypatch
+):
+    """In one process the jobs run in list order: an evaluation listed before its
+    fit fits on demand, the fit job then reuses that checkpoint, and every
+    evaluation reads the checkpoint of its own variant and seed."""
+    fits, evals = [], []
+
+    def checkpoint(runs, variant, seed, overrides, config):  # noqa: ANN001, ANN202
+        path = runs / f"{variant}_s{seed}.ckpt"
+        if not path.exists():  # a fit
+            fits.append((variant, seed))
+            path.write_text("weights")
+        return path
+
+    def evaluate(runs, ckpt, tag, command, without):  # noqa: ANN001, ANN202
+        evals.append((tag, ckpt.name))
+
+    monkeypatch.setattr(variants, "checkpoint", checkpoint)
+    monkeypatch.setattr(variants, "evaluate", evaluate)
     variants.run_jobs(tmp_path, _jobs(), "cmd", workers=1)
-    assert done == ["eval_a_s0", "fit_a_s0", "fit_b_s1", "eval_b_s1"]
+    assert fits == [("a", 0), ("b", 1)]  # once each, though two jobs name each
+    assert evals == [("a_s0", "a_s0.ckpt"), ("b_s1", "b_s1.ckpt")]

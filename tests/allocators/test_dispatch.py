@@ -2,13 +2,15 @@
 
 from __future__ import annotations
 
+import inspect
+
 import pytest
 import torch
 
+from _paper import mcf_parameters, mnn_thresholds
 from sga.allocators import allocate, mcf, mnn
 from sga.allocators.dispatch import ALLOCATORS, DEFAULT_PARAMS
 from sga.allocators.nearest import MNN_THRESHOLD
-from sga.allocators.problem import C_UNMATCHED, LAM, TAU
 
 
 def _problem(seed: int = 0):  # noqa: ANN202
@@ -29,10 +31,16 @@ def test_allocate_equals_the_allocators_called_directly():
 
 
 def test_defaults_are_the_papers_and_unknown_names_fail():
+    """The defaults are the values the paper's appendix states, read from its text:
+    MCF's tau, K, C_unmatched, lambda and iterations, and H's MNN threshold."""
+    paper = mcf_parameters()
     assert ALLOCATORS == ("mnn", "mcf")
-    assert DEFAULT_PARAMS["mnn"] == {"threshold": 0.2} == {"threshold": MNN_THRESHOLD}
-    assert DEFAULT_PARAMS["mcf"] == {"tau": TAU, "c_unmatched": C_UNMATCHED, "lam": LAM}
-    assert (TAU, C_UNMATCHED, LAM) == (0.3, 2.0, 1.0)
+    assert DEFAULT_PARAMS["mcf"] == {k: paper[k] for k in ("tau", "c_unmatched", "lam")}
+    sig = inspect.signature(mcf).parameters
+    assert (
+        sig["k"].default == paper["k"] and sig["max_iter"].default == paper["max_iter"]
+    )
+    assert DEFAULT_PARAMS["mnn"] == {"threshold": mnn_thresholds()["H"]}
     s, p0, p1 = _problem()
     with pytest.raises(ValueError, match="unknown allocator"):
         allocate("hungarian", s, p0, p1)

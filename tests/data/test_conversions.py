@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import builtins
+import json
 
 import networkx as nx
 import numpy as np
@@ -168,5 +169,20 @@ def test_spark_dsg_missing_gives_a_clear_import_error(monkeypatch, tmp_path):
 
 
 def test_read_scene_graph_reads_topology_maps(real_topology_map):
+    """The suffix dispatch reads a topology map as the topology-map reader does,
+    and both agree with the file's own JSON (ids, names, centres, features)."""
     g = read_scene_graph(real_topology_map)
-    assert g.num_nodes == 48 and g.vl.shape == (48, 256)
+    ref = read_topology_map(real_topology_map)
+    assert g.ids == ref.ids and g.names == ref.names
+    for f in ("pos", "size", "vl", "text"):
+        assert torch.equal(getattr(g, f), getattr(ref, f)), f
+    nodes = json.loads(real_topology_map.read_text())["object_nodes"]["nodes"]
+    assert g.num_nodes == len(nodes) == 48 and g.vl.shape == (48, 256)
+    by_id = {str(n["id"]): n for n in nodes.values()}
+    for i, node_id in enumerate(g.ids):
+        n = by_id[node_id]
+        assert g.names[i] == n["name"]
+        want = torch.tensor(n["position"], dtype=torch.float64)
+        torch.testing.assert_close(g.pos[i].double(), want, rtol=0, atol=1e-6)
+        want = torch.tensor(n["visual_embedding"], dtype=torch.float64)
+        torch.testing.assert_close(g.vl[i].double(), want, rtol=0, atol=1e-6)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import os
 import subprocess
 import sys
@@ -11,6 +12,7 @@ from pathlib import Path
 import pytest
 import torch
 
+from _paper import training
 from sga.fit import main, resolve_config, resolve_config_args
 
 REPO = Path(__file__).resolve().parents[2]
@@ -122,19 +124,25 @@ def test_config_runs_fast_dev_run_on_cpu(config, in_workdir):
 
 
 def test_h_dgsa_default_sizes_are_the_papers(in_workdir):
+    """h_dgsa.yaml builds the paper's H model and training recipe, as the paper's
+    text states them (Sec. 5 and the appendix), read from the paper itself."""
+    paper = training()
     cli = main(["--config", "h_dgsa.yaml"], run=False)
     enc, matcher = cli.model.model.encoder, cli.model.model.matcher
-    assert type(enc).__name__ == "DGSAEncoder" and len(enc.convs) == 4
-    assert enc.convs[0].heads == 8 and enc.out_dim == 512
-    assert type(matcher).__name__ == "LightGlue3D"
-    assert matcher.dim == 512 and matcher.n_layers == 9
-    assert cli.datamodule.batch_size == 64 and cli.trainer.max_epochs == 10
+    assert type(enc).__name__ == "DGSAEncoder" and len(enc.convs) == paper["layers"]
+    assert enc.convs[0].heads == paper["heads"] and enc.out_dim == paper["width"]
+    assert enc.convs[0].dropout == paper["dropout"]
+    assert type(matcher).__name__ == "LightGlue3D" and matcher.dim == paper["width"]
+    assert matcher.n_layers == 9  # LightGlue's depth; the paper gives no number
+    assert cli.datamodule.batch_size == paper["batch_size"]
+    assert cli.trainer.max_epochs == paper["epochs"]
     assert (cli.datamodule.vl_dim, cli.datamodule.text_dim) == (
         enc.vl_dim,
         enc.text_dim,
     )
     opt = cli.model.configure_optimizers()
-    assert isinstance(opt, torch.optim.AdamW) and opt.defaults["lr"] == 2e-4
+    assert type(opt).__name__ == paper["optimizer"]
+    assert opt.defaults["lr"] == pytest.approx(paper["lr"])
     # the paper's Final model: MCF is the primary allocator (val/f1, the
     # checkpoint's monitor, is MCF's), MNN logged beside it; both chosen on
     # validation at the end of each validation epoch
@@ -233,14 +241,46 @@ def test_checkpoint_loads_with_weights_only(in_workdir):
     assert aligner.dims == (256, 384)
 
 
+DDP_PROBE = """
+import hashlib, json
+from lightning.pytorch.callbacks import Callback
+
+class RecordRank(Callback):
+    def __init__(self, out: str):
+        self.out, self.seen = out, []
+
+    def on_train_batch_start(self, trainer, pl_module, batch, batch_idx):
+        self.seen += [f"{a}|{b}|{c}" for a, b, c in
+                      zip(batch.scene0, batch.scene1, batch.frame_id)]
+
+    def on_train_end(self, trainer, pl_module):
+        h = hashlib.sha256()
+        for k, v in sorted(pl_module.state_dict().items()):
+            h.update(k.encode()); h.update(v.detach().cpu().numpy().tobytes())
+        doc = {"world": trainer.world_size, "seen": self.seen,
+               "weights": h.hexdigest(), "step": trainer.global_step}
+        with open(f"{self.out}/rank{trainer.global_rank}.json", "w") as f:
+            json.dump(doc, f)
+"""
+
+
 @pytest.mark.slow  # 45 s: two processes, each importing Lightning
-def test_two_process_ddp_fit_on_cpu(workdir):
-    """A real 2-process gloo DDP fit, in a subprocess so pytest is not relaunched."""
+def test_two_process_ddp_fit_on_cpu(workdir, tmp_path):
+    """A real 2-process gloo DDP fit, in a subprocess so pytest is not relaunched:
+    the two ranks train on disjoint pairs and end with the same weights (the
+    gradients were all-reduced), after the configured number of steps."""
+    (tmp_path / "ddp_probe.py").write_text(DDP_PROBE)
     env = {
         **os.environ,
         "SGA_CACHE_DIR": os.environ["SGA_CACHE_DIR"],
         "OMP_NUM_THREADS": "1",
+        "PYTHONPATH": os.pathsep.join(
+            [str(tmp_path), os.environ.get("PYTHONPATH", "")]
+        ),
     }
+    probe = json.dumps(
+        {"class_path": "ddp_probe.RecordRank", "init_args": {"out": str(tmp_path)}}
+    )
     cmd = [
         sys.executable,
         "-m",
@@ -258,12 +298,19 @@ def test_two_process_ddp_fit_on_cpu(workdir):
         "--trainer.devices=2",
         "--trainer.strategy=ddp",
         "--trainer.logger=false",
+        f"--trainer.callbacks+={probe}",
     ]
     r = subprocess.run(
         cmd, cwd=workdir, env=env, capture_output=True, text=True, timeout=600
     )
     assert r.returncode == 0, r.stderr[-3000:]
     assert "distributed_backend=gloo" in r.stderr + r.stdout
+    ranks = [json.loads((tmp_path / f"rank{i}.json").read_text()) for i in (0, 1)]
+    assert [d["world"] for d in ranks] == [2, 2]
+    assert [d["step"] for d in ranks] == [2, 2]
+    seen0, seen1 = (set(d["seen"]) for d in ranks)
+    assert seen0 and seen1 and not seen0 & seen1  # each rank its own shard
+    assert ranks[0]["weights"] == ranks[1]["weights"]  # synchronised updates
 
 
 def test_ckpt_path_last_finds_the_previous_versioned_run(in_workdir):

@@ -126,7 +126,27 @@ def test_padding_ignored_and_gradients_finite(loss):
     torch.testing.assert_close(res2["total"], res["total"].detach())
 
 
-def test_no_matches_and_empty_pairs():
+def test_no_matches_are_dustbin_negatives_and_empty_pairs_cost_nothing():
+    # no ground-truth match, zero similarities and dustbin logits, M=2, N=3: the
+    # row softmax gives each column 1/4 (3 columns + dustbin), the column softmax
+    # 1/3 (2 rows + dustbin), so p_ij = 1/12, the row dustbin 1 - 3/12 = 3/4 and
+    # the column dustbin 1 - 2/12 = 5/6; every node is an unmatched negative
+    ones = (torch.ones(1, 2, dtype=torch.bool), torch.ones(1, 3, dtype=torch.bool))
+    z = torch.tensor(0.0, dtype=torch.float64)
+    sim = torch.zeros(1, 2, 3, dtype=torch.float64)
+    la = dual_softmax_with_dustbin(sim, z, z, *ones)
+    none = torch.full((1, 2), -1)
+    res = AssignmentNLLLoss()({"log_assignment": la}, none, *ones)
+    want = -(2 * math.log(3 / 4) + 3 * math.log(5 / 6)) / 5
+    torch.testing.assert_close(
+        res["nll_neg"], torch.tensor([want], dtype=torch.float64)
+    )
+    assert res["nll_pos"].item() == 0.0
+    torch.testing.assert_close(res["total"], 0.5 * res["nll_neg"])
+    res = InfoNCELoss()({"log_assignment": la, "sim": sim}, none, *ones)
+    assert res["total"].item() == 0.0  # no anchor: nothing to classify
+    # an empty graph 0: each column's only outlet is its dustbin (mass 1, -log 1
+    # = 0), so both losses are exactly 0 and finite
     la = dual_softmax_with_dustbin(
         torch.zeros(1, 0, 3),
         torch.tensor(0.0),
@@ -143,7 +163,7 @@ def test_no_matches_and_empty_pairs():
         res = loss(
             {"log_assignment": la, "sim": torch.zeros(1, 0, 3)}, m0, mask0, mask1
         )
-        assert torch.isfinite(res["total"]).all() and res["total"].shape == (1,)
+        assert res["total"].shape == (1,) and res["total"].item() == 0.0
 
 
 def test_deep_supervision_weights():

@@ -8,6 +8,7 @@ import math
 import pytest
 import torch
 
+from _paper import training
 from sga.data import knn_edges
 from sga.models import DGSAEncoder, FFNEncoder, NodeEncoder, TGNNEncoder
 
@@ -179,14 +180,18 @@ def test_absent_features_are_refused_without_learn_missing(cls):
 
 
 def test_default_paper_config_shapes():
+    """DGSAEncoder() is the paper's encoder: heads, layers, dropout and width as
+    its appendix states them (read from the paper), on 256-d VL + 384-d SBERT."""
+    paper = training()
     torch.manual_seed(0)
-    enc = DGSAEncoder()  # 256 vl + 384 text + size, width 512, 8 heads, 4 layers
-    assert len(enc.convs) == 4 and enc.convs[0].heads == 8
+    enc = DGSAEncoder()
+    assert len(enc.convs) == paper["layers"] and enc.convs[0].heads == paper["heads"]
+    assert enc.convs[0].dropout == paper["dropout"] and enc.out_dim == paper["width"]
     pos = torch.randn(6, 3)
     out = enc(
         pos, knn_edges(pos), torch.randn(6, 256), torch.randn(6, 384), torch.rand(6, 3)
     )
-    assert out.shape == (6, 512)
+    assert out.shape == (6, paper["width"])
 
 
 def test_real_topology_map_rigid_invariance(real_topology_map):

@@ -228,8 +228,15 @@ def test_too_few_candidates_returns_unverified_matches():
 def test_checkpoint_path_reembeds_text_and_runs(
     real_map, moved_files, tmp_path, capsys, tiny_checkpoint
 ):
+    """The released maps' 768-d text is re-embedded from the label names (SBERT,
+    384-d), and the command's model matches and scores are the checkpoint's own:
+    ``Aligner.match`` on the re-embedded graphs, for each allocator."""
+    from sga.pipelines.aligner import Aligner
+
     ckpt = tiny_checkpoint()
     path, _, n = moved_files[0]
+    g0, g1 = (with_text_dim(read_topology_map(p), 384) for p in (path, real_map))
+    aligner = Aligner.load(ckpt)
     out = tmp_path / "r.json"
     for alloc in ("mcf", "mnn"):
         rc = main(
@@ -240,8 +247,19 @@ def test_checkpoint_path_reembeds_text_and_runs(
         doc = json.loads(out.read_text())
         assert doc["checkpoint"] == str(ckpt) and doc["allocator"] == alloc
         assert doc["num_nodes_a"] == n
+        ref = aligner.match(g0, g1, allocator=alloc)
+        got = np.full(n, -1)
+        for m in doc["model_matches"]:
+            got[m["index_a"]] = m["index_b"]
+            p = float(ref["scores"][m["index_a"], m["index_b"]])
+            assert m["score"] == pytest.approx(p, abs=1e-6)
+        np.testing.assert_array_equal(got, ref["matches0"].numpy())
+        # the final (verified or re-associated) matches carry the checkpoint's
+        # probability of their pair, whatever decided them
+        assert doc["matches"], "the moved copy has geometry enough to match"
         for m in doc["matches"]:
-            assert m["score"] is None or 0.0 <= m["score"] <= 1.0
+            p = float(ref["scores"][m["index_a"], m["index_b"]])
+            assert m["score"] == pytest.approx(p, abs=1e-6)
     err = capsys.readouterr().err
     assert "re-embedded from the label names with SBERT (384-d)" in err
 

@@ -33,7 +33,22 @@ def test_from_config_matches_two_graphs():
         text=torch.randn(5, 8),
         size=torch.rand(5, 3),
     )
-    out = al.match(g, g, allocator="mnn")
-    assert out["matches0"].shape == (5,)
+    # B is A with its nodes permuted: the untrained demo matcher (its zero-shot
+    # prior on the raw features is the configured part that knows anything)
+    # must find the permutation, through the config's encoder, matcher and MNN
+    # (mutual nearest neighbours, no score threshold)
+    perm = torch.tensor([3, 0, 4, 1, 2])
+    b = SceneGraph(
+        ids=[g.ids[i] for i in perm],
+        names=[g.names[i] for i in perm],
+        pos=g.pos[perm],
+        vl=g.vl[perm],
+        text=g.text[perm],
+        size=g.size[perm],
+    )
+    out = al.match(g, b, allocator="mnn", threshold=0.0)  # untrained: low scores
+    want = torch.argsort(perm)  # node i of A is node want[i] of B
+    assert out["matches0"].tolist() == want.tolist()
     assert out["scores"].shape == (6, 6)
-    assert torch.isfinite(out["scores"]).all()
+    p = out["scores"][:-1, :-1]
+    assert (p[torch.arange(5), want] == p.max(1).values).all()

@@ -310,9 +310,27 @@ def test_an_sgreg_style_checkpoint_is_a_row_beside_ours(tiny_ckpt, tmp_path):
     )  # fmt: skip
     rows = set(summary["cross"])
     assert {"sgreg + MNN", "Bert CosSim"} <= rows and len(rows) == 3
-    assert 0.0 <= summary["cross"]["sgreg + MNN"]["f1"] <= 1.0
     doc = json.loads((tmp_path / "o" / "results.json").read_text())
-    assert doc["models"]["sgreg"]["params_m"] > 0
+    n_params = sum(p.numel() for p in Aligner.load(sgreg).model.parameters())
+    assert doc["models"]["sgreg"]["params_m"] == pytest.approx(n_params / 1e6, abs=0.01)
+    # its row is its own matches: the checkpoint loaded as an Aligner, pair by
+    # pair, MNN at the checkpoint's 0.2, scored by MatchingMetrics, gives the F1
+    # of the table
+    from sga.data.pair import graphs_from_pair
+
+    aligner = Aligner.load(sgreg)
+    dm = ScanNetSGDataModule(root=root, task="f2s", max_eval_pairs=8)
+    dm.prepare_data()
+    dm.setup("test")
+    (loader,) = [ld for ld in dm.test_dataloader() if ld.dataset.name == "cross"]
+    metric = MatchingMetrics()
+    for i in range(len(loader.dataset)):
+        g0, g1, gt0 = graphs_from_pair(loader.dataset[i])
+        pred = aligner.match(g0, g1, allocator="mnn")["matches0"]
+        metric.update(pred[None], gt0[None], torch.ones(1, len(gt0), dtype=torch.bool))
+    want = float(metric.compute()["f1"])
+    assert summary["cross"]["sgreg + MNN"]["f1"] == pytest.approx(want, abs=1e-6)
+    assert want != summary["cross"]["Bert CosSim"]["f1"]  # a row of its own
     assert "sgreg + MNN" in (tmp_path / "o" / "results.md").read_text()
 
 

@@ -10,6 +10,7 @@ import torch
 from torch import Tensor, nn
 
 from sga.allocators import mcf, mnn
+from sga.data.datamodule import ScanNetSGDataModule
 from sga.data.graph import side_graphs
 from sga.data.pair import GraphPair, collate
 from sga.data.scene_graph import knn_edges
@@ -314,6 +315,33 @@ def test_cli_writes_paper_tables(tmp_path, retrieval_checkpoints):
     (scan,) = res.values()
     assert scan["database"] >= 2 and scan["groups"] == ["self"]
     assert [row["method"] for row in scan["rerank"]] == ["direct", "weighted"]
+    # at scan level a wrong answer is possible: the command's Recall@1 is the
+    # share of frames whose CLS is closest to their own scan's, recomputed here
+    # from the CLS model alone (no database, no rerank code)
+    from sga.pipelines.aligner import Aligner
+    from sga.pipelines.retrieval_eval import collect, load_retrieval_model
+
+    aligner = Aligner.load(a)
+    dm = ScanNetSGDataModule(
+        task="f2s",
+        k=aligner.k,
+        max_dist=aligner.max_dist,
+        cache_dir=str(tmp_path / "cache"),
+        synth_preset="tiny",
+    )
+    dm.prepare_data()
+    dm.setup("test")
+    loaders = [
+        ld for ld, g in zip(dm.test_dataloader(), dm.group_names("test")) if g == "self"
+    ]
+    queries, targets, db_graphs, _ = collect(loaders, "scan")
+    rm = load_retrieval_model(rc)
+    with torch.no_grad():
+        sim = rm.embed_graphs(queries) @ rm.embed_graphs(db_graphs).T  # [Q, T]
+    top1 = sim.argmax(1)
+    want = float((top1 == targets).float().mean())
+    assert len(db_graphs) == scan["database"] and len(queries) == scan["queries"]
+    assert scan["recall"][1] == pytest.approx(want, abs=1e-9)
 
 
 def test_an_equal_encoder_is_shared_and_gives_the_same_retrieval():

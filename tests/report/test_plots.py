@@ -15,6 +15,22 @@ from sga.report.plots import (
 )
 
 
+@pytest.fixture
+def saved(monkeypatch) -> list:
+    """The figures the plot functions save, kept for inspection (a PNG's bytes
+    say little about what was drawn)."""
+    from matplotlib.figure import Figure
+
+    figures, real = [], Figure.savefig
+
+    def keep(self, *a, **k):  # noqa: ANN001, ANN202
+        figures.append(self)
+        return real(self, *a, **k)
+
+    monkeypatch.setattr(Figure, "savefig", keep)
+    return figures
+
+
 def _row(acc: float, f1: float, ms: float) -> dict:
     return {"metrics": {"accuracy": acc, "f1": f1, "ms_per_pair": ms}}
 
@@ -58,7 +74,7 @@ def test_radius_is_inverted_and_clipped():
     assert radar_radius(20, 5, 100) > radar_radius(50, 5, 100)
 
 
-def test_radar_plot_draws_the_learned_methods_on_the_stated_scales(tmp_path):
+def test_radar_plot_draws_the_learned_methods_on_the_stated_scales(tmp_path, saved):
     methods = {
         "demo + MNN": _row(0.6, 0.7, 1.99),
         "demo + MCF": _row(0.55, 0.68, 2.03),
@@ -66,16 +82,41 @@ def test_radar_plot_draws_the_learned_methods_on_the_stated_scales(tmp_path):
     }
     infos = {"demo": {"params_m": 1.4, "train_epoch_time_s": 314.0}}
     scales = radar_plot(methods, infos, tmp_path / "r.png")
-    assert (tmp_path / "r.png").stat().st_size > 0
     assert set(scales) == {k for k, _, _ in RADAR_COSTS}
     assert scales["ms_per_pair"] == (1.0, 5.0)  # the baseline's 0.15 ms is not shown
+    (fig,) = saved
+    (ax,) = fig.axes
+    lines = {ln.get_label(): ln.get_ydata() for ln in ax.get_lines()}
+    assert set(lines) == {"demo + MNN", "demo + MCF"}  # no zero-shot baseline
+    keys = [k for k, _, _ in RADAR_COSTS]
+    for name, (acc, f1, ms) in {"demo + MNN": (0.6, 0.7, 1.99),
+                                "demo + MCF": (0.55, 0.68, 2.03)}.items():  # fmt: skip
+        r = lines[name]
+        assert r[0] == r[-1]  # a closed polygon
+        assert (r[0], r[1]) == pytest.approx((acc, f1))
+        i = 2 + keys.index("ms_per_pair")
+        assert r[i] == pytest.approx(radar_radius(ms, *scales["ms_per_pair"]))
+    tick_labels = [t.get_text() for t in ax.get_xticklabels()]
+    assert any("[1, 5]" in s for s in tick_labels)  # the stated scale, on the axis
     fixed = {"params_m": (5.0, 100.0), "ms_per_pair": (10.0, 150.0)}
     assert radar_plot(methods, infos, tmp_path / "f.png", scales=fixed) == fixed
     assert radar_plot({"x": _row(1, 1, 1)}, infos, tmp_path / "n.png") == {}
     assert not (tmp_path / "n.png").exists()
 
 
-def test_overlap_plot_writes_a_figure(tmp_path):
-    bins = {"m": [{"overlap": "0.0-0.1", "accuracy": 0.5, "f1": 0.4}]}
+def test_overlap_plot_draws_accuracy_and_f1_over_the_bin_centres(tmp_path, saved):
+    bins = {
+        "m": [
+            {"overlap": "0.0-0.1", "accuracy": 0.5, "f1": 0.4},
+            {"overlap": "0.4-0.6", "accuracy": 0.9, "f1": 0.8},
+        ]
+    }
     overlap_plot(bins, tmp_path / "o.png")
-    assert (tmp_path / "o.png").stat().st_size > 0
+    assert (tmp_path / "o.png").is_file()
+    (fig,) = saved
+    acc_ax, f1_ax = fig.axes
+    for ax, key, want in ((acc_ax, "accuracy", (0.5, 0.9)), (f1_ax, "f1", (0.4, 0.8))):
+        (line,) = ax.get_lines()
+        assert ax.get_ylabel() == key and line.get_label() == "m"
+        assert list(line.get_xdata()) == pytest.approx([0.05, 0.5])
+        assert list(line.get_ydata()) == pytest.approx(list(want))
