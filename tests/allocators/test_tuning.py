@@ -34,11 +34,14 @@ def test_the_search_leaves_a_start_that_finds_nothing(name) -> None:
     before = f1_of(
         [(torch.full((4, 5), -1), d) for _, d in cached]  # what 0.95 predicts
     )
-    params, f1 = tune(name, cached, n_trials=10, start=start)
+    # optuna says the start lies outside the searched range, as it does
+    with pytest.warns(UserWarning, match="out of range for distribution"):
+        params, f1 = tune(name, cached, n_trials=10, start=start)
     assert before == 0.0 and f1 == 1.0
     assert params[key] < 0.6  # below the true scores
     assert set(params) == set(DEFAULT_PARAMS[name])  # completed with the rest
-    again, _ = tune(name, cached, n_trials=10, start=start)
+    with pytest.warns(UserWarning, match="out of range for distribution"):
+        again, _ = tune(name, cached, n_trials=10, start=start)
     assert again == params  # seeded: the same search each run
 
 

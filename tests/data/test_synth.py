@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import json
 from pathlib import Path
 
@@ -399,12 +400,12 @@ def test_two_concurrent_runs_to_one_folder_never_replace_each_other(tmp_path):
     cmd = [sys.executable, "-m", "sga.data.synth", "--out", str(out)]
     cmd += ["--preset", "tiny", "--scenes", "1", "0", "0", "--no-progress"]
     logs = [tmp_path / f"{i}.log" for i in range(2)]
-    with writer_lock(out):
+    with contextlib.ExitStack() as stack, writer_lock(out):
         procs = [
             subprocess.Popen(
                 [*cmd, "--seed", str(seed)],
                 stdout=subprocess.DEVNULL,
-                stderr=log.open("w"),
+                stderr=stack.enter_context(log.open("w")),
                 env={**os.environ, "OMP_NUM_THREADS": "1"},
             )
             for seed, log in enumerate(logs)

@@ -150,7 +150,7 @@ def test_partial_rescans_of_the_shared_scan(shared_scan):
         pair = rescan_pair(scan.xyz, scan.instance_ids, names, seed=0, trial=trial)
         # the views really are partial: boxes of matched objects changed
         gt = pair.matches0
-        moved = np.abs(pair.graph0.size[gt >= 0] - pair.graph1.size[gt[gt >= 0]])
+        moved = (pair.graph0.size[gt >= 0] - pair.graph1.size[gt[gt >= 0]]).abs()
         assert float(moved.max()) > 0.3
         r = align(pair.graph0, pair.graph1)
         raw = metrics(r.model_matches0, gt)["f1"]

@@ -205,7 +205,9 @@ def test_modality_dropout_needs_learn_missing_and_trains_the_missing_vectors(
         modality_dropout={"vl": 1.0},  # every pair loses its VL features
     )
     batch = next(iter(dm.val_dataloader()[0]))
-    loss = model.training_step(batch, 0)
+    # called without a Trainer: Lightning warns that the step's logs go nowhere
+    with pytest.warns(UserWarning, match="reference is not registered"):
+        loss = model.training_step(batch, 0)
     assert torch.isfinite(loss)
     loss.backward()
     assert enc.missing_vl.grad.abs().sum() > 0  # the stand-in took part

@@ -328,7 +328,9 @@ def test_ckpt_path_last_finds_the_previous_versioned_run(in_workdir):
     ]
     first = main([*common, "--trainer.max_epochs=1"])
     assert first.trainer.global_step == 2
-    again = main([*common, "--trainer.max_epochs=2", "--ckpt_path=last"])
+    # the resumed run logs into a new version: Lightning notes the new dirpath
+    with pytest.warns(UserWarning, match="The dirpath has changed"):
+        again = main([*common, "--trainer.max_epochs=2", "--ckpt_path=last"])
     assert again.trainer.global_step == 4  # continued, not restarted
     assert again.trainer.logger.version == 1
 

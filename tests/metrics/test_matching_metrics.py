@@ -162,7 +162,8 @@ def test_ddp_merge_equals_single_pass() -> None:
 
 
 def test_empty_metric_and_bad_shapes() -> None:
-    out = MatchingMetrics().compute()
+    with pytest.warns(UserWarning, match="was called before the ``update`` method"):
+        out = MatchingMetrics().compute()  # torchmetrics says so; sga gives NaN
     assert torch.isnan(out["f1"]) and out["n_samples"] == 0
     with pytest.raises(ValueError):
         matching_metrics_per_sample(torch.zeros(2, 3), torch.zeros(2, 4))

@@ -24,8 +24,8 @@ def test_build_writes_loadable_scannet_sg(shared_build: Path, tmp_path: Path) ->
     assert reg["quality"]["0.05"]["fitness"] >= 0.6
     g0 = read_topology_map(out / "scans" / "scene0000_00" / "topology_map.json")
     assert len(g0) == rep["scans"]["scene0000_00"]["nodes"] and g0.text.shape[1] == 384
-    clouds = np.load(out / "scans" / "scene0000_00" / "instance_clouds.npz")
-    assert sorted(clouds.files) == sorted(g0.ids)
+    with np.load(out / "scans" / "scene0000_00" / "instance_clouds.npz") as clouds:
+        assert sorted(clouds.files) == sorted(g0.ids)
     T = np.load(out / "scans" / "scene0000_01" / "transformation.npy")
     assert T.shape == (4, 4) and np.allclose(T[:3, :3] @ T[:3, :3].T, np.eye(3))
     with open(
@@ -64,7 +64,8 @@ def test_build_writes_loadable_scannet_sg(shared_build: Path, tmp_path: Path) ->
         root=str(out), task="all", batch_size=4, cache_dir=str(tmp_path / "cache")
     )
     dm.prepare_data()
-    dm.setup("fit")
+    with pytest.warns(UserWarning, match="held out training pairs by pair"):
+        dm.setup("fit")  # two scans of one room: no validation or test scene
     batch = next(iter(dm.train_dataloader()))
     assert batch.pos0.shape[1] == 3 and batch.text0.shape[1] == 384
     assert torch.isfinite(batch.pos1).all() and (batch.matches0 >= 0).any()

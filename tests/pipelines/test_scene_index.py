@@ -4,6 +4,7 @@ rerank, crafted files (HNSW links included) refused."""
 
 from __future__ import annotations
 
+import contextlib
 import importlib.util
 import json
 import os
@@ -558,12 +559,12 @@ def test_two_concurrent_adds_keep_every_scene(tmp_path, retrieval_checkpoints):
     # are past their start-up when it is released: without the lock around
     # load-extend-save, both would extend the 3-scene index and one would lose
     logs = [tmp_path / f"{part}.log" for part in ("one", "two")]
-    with writer_lock(ix):
+    with contextlib.ExitStack() as stack, writer_lock(ix):
         procs = [
             subprocess.Popen(
                 [*cmd, str(tmp_path / part)],
                 stdout=subprocess.DEVNULL,
-                stderr=log.open("w"),
+                stderr=stack.enter_context(log.open("w")),
                 env={**os.environ, "OMP_NUM_THREADS": "1"},
             )
             for part, log in zip(("one", "two"), logs)

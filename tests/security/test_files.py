@@ -267,6 +267,7 @@ def test_temporaries_are_removed_by_the_lock_holder_not_by_pid(tmp_path, monkeyp
     finally:
         holder.kill()
         holder.wait()
+        holder.stdout.close()
     out.mkdir()
     (out / "other.txt").write_text("another dataset")
     with pytest.raises(FileExistsError):

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import time
+import warnings
 from typing import Any
 
 import lightning as L
@@ -126,7 +127,14 @@ class AlignmentModule(CheckedLoad, L.LightningModule):
         # Under LightningCLI the hyper-parameters are the plain config (class_path
         # dicts); objects passed directly are dropped so that checkpoints hold
         # plain data only and load with weights_only=True.
-        self.save_hyperparameters(logger=False)
+        with warnings.catch_warnings():
+            # modules passed as objects (not under LightningCLI) are dropped
+            # from the hyper-parameters just below: Lightning's advice to
+            # ignore them is what the next lines do
+            warnings.filterwarnings(
+                "ignore", message="Attribute '.*' is an instance of `nn.Module`"
+            )
+            self.save_hyperparameters(logger=False)
         for key in [k for k, v in self.hparams.items() if not _is_plain(v)]:
             del self.hparams[key]
         self.model = PairModel(encoder, matcher)

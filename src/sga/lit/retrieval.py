@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import warnings
 from typing import Any, Literal
 
 import lightning as L
@@ -67,7 +68,14 @@ class RetrievalModule(CheckedLoad, L.LightningModule):
     ) -> None:
         super().__init__()
         # plain hparams only (see AlignmentModule): checkpoints load weights_only
-        self.save_hyperparameters(logger=False)
+        with warnings.catch_warnings():
+            # modules passed as objects (not under LightningCLI) are dropped
+            # from the hyper-parameters just below: Lightning's advice to
+            # ignore them is what the next lines do
+            warnings.filterwarnings(
+                "ignore", message="Attribute '.*' is an instance of `nn.Module`"
+            )
+            self.save_hyperparameters(logger=False)
         for key in [k for k, v in self.hparams.items() if not _is_plain(v)]:
             del self.hparams[key]
         if level not in ("scan", "room"):
