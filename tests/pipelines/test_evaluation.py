@@ -295,7 +295,9 @@ def test_an_sgreg_style_checkpoint_is_a_row_beside_ours(tiny_ckpt, tmp_path):
             "class_path": "sga.models.OptimalTransportMatcher",
             "init_args": {"iters": 20},
         },
-        "allocators": {"mnn": {"threshold": 0.2}},
+        # an untrained optimal-transport head scores about 1 / (N + 1): a low
+        # threshold gives it matches, so its F1 below is not a trivial 0
+        "allocators": {"mnn": {"threshold": 0.02}},
         "data": {"vl_dim": 256, "text_dim": 384},
     }
     al = Aligner.from_model_config({"init_args": cfg}, cfg["data"])
@@ -314,7 +316,7 @@ def test_an_sgreg_style_checkpoint_is_a_row_beside_ours(tiny_ckpt, tmp_path):
     n_params = sum(p.numel() for p in Aligner.load(sgreg).model.parameters())
     assert doc["models"]["sgreg"]["params_m"] == pytest.approx(n_params / 1e6, abs=0.01)
     # its row is its own matches: the checkpoint loaded as an Aligner, pair by
-    # pair, MNN at the checkpoint's 0.2, scored by MatchingMetrics, gives the F1
+    # pair, MNN at the checkpoint's 0.02, scored by MatchingMetrics, gives the F1
     # of the table
     from sga.data.pair import graphs_from_pair
 
@@ -330,6 +332,7 @@ def test_an_sgreg_style_checkpoint_is_a_row_beside_ours(tiny_ckpt, tmp_path):
         metric.update(pred[None], gt0[None], torch.ones(1, len(gt0), dtype=torch.bool))
     want = float(metric.compute()["f1"])
     assert summary["cross"]["sgreg + MNN"]["f1"] == pytest.approx(want, abs=1e-6)
+    assert 0.0 < want < 1.0  # a score that can be wrong either way
     assert want != summary["cross"]["Bert CosSim"]["f1"]  # a row of its own
     assert "sgreg + MNN" in (tmp_path / "o" / "results.md").read_text()
 
