@@ -7,6 +7,7 @@ from typing import Any
 import numpy as np
 import torch
 from torch_geometric.data import Batch, Data
+from torch_geometric.utils import to_dense_batch
 
 from sga.data.errors import DataError
 from sga.data.graph import graph_data, to_pyg
@@ -176,16 +177,19 @@ def flat_matches0(batch: Batch) -> torch.Tensor:
 def to_dense(
     x: torch.Tensor, index: torch.Tensor, ptr: torch.Tensor, fill: float = 0.0
 ) -> tuple[torch.Tensor, torch.Tensor]:
-    """Scatter flat rows `[sum N, *]` into `[B, Nmax, *]` + bool mask `[B, Nmax]`."""
+    """Flat rows `[sum N, *]` as `[B, Nmax, *]` + bool mask `[B, Nmax]`.
+
+    PyG's ``to_dense_batch``, with the batch size and the largest graph taken
+    from `ptr` (`index` is the sorted graph of each row), and empty batches (no
+    graph, or no node) answered with `[B, 0, *]`, where PyG's raises.
+    """
     b = ptr.numel() - 1
     counts = ptr[1:] - ptr[:-1]
     nmax = int(counts.max()) if b > 0 and counts.numel() else 0
-    local = torch.arange(x.shape[0], device=x.device) - ptr[index]
-    out = x.new_full((b, nmax, *x.shape[1:]), fill)
-    out[index, local] = x
-    mask = torch.zeros(b, nmax, dtype=torch.bool, device=x.device)
-    mask[index, local] = True
-    return out, mask
+    if nmax == 0:
+        mask = torch.zeros(b, 0, dtype=torch.bool, device=x.device)
+        return x.new_full((b, 0, *x.shape[1:]), fill), mask
+    return to_dense_batch(x, index, fill_value=fill, max_num_nodes=nmax, batch_size=b)
 
 
 def dense_batch(
