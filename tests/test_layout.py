@@ -219,3 +219,5 @@ def test_no_source_file_past_500_lines_unless_the_map_says_why():
         if n > 520:
             rel = str(p.relative_to(SRC))
             assert rel in section, f"{rel}: {n} lines"
+            doc = ast.get_docstring(ast.parse(p.read_text())) or ""
+            assert "past 500 lines on purpose" in doc, f"{rel}: its docstring says why"

@@ -2,6 +2,10 @@
 encoded nodes, in segments on disk (the folder layout: :mod:`sga.index`).
 
 T: stored scenes, Q: queries, K: candidates, Dc: CLS width.
+
+One file past 500 lines on purpose: :class:`SceneIndex` is one class (add,
+search, save, load and their checks share its state); its format, backends and
+array IO are their own modules.
 """
 
 from __future__ import annotations

@@ -2,7 +2,8 @@
 
 B: pairs, M/N: nodes of graph 0/1. Library functions: tuning on validation
 (Optuna), per-group metrics, F1 by frame size; ``python -m sga.evaluate`` is the
-command around :func:`run_evaluation`.
+command around :func:`run_evaluation`. One file past 500 lines on purpose: one
+evaluation (tuning, per-group metrics, the bins of its tables) read top-down.
 """
 
 from __future__ import annotations

@@ -10,7 +10,8 @@ methods ignore correspondences and run once per pair. :func:`summarize` scores e
 (source, method) row against the ground truth; the tables are
 :func:`sga.report.tables.registration_markdown`. The command's docstring
 (:mod:`sga.evaluate_registration`) says where each pair's clouds and ground truth
-come from.
+come from. One file past 500 lines on purpose: one benchmark, its sources,
+its perturbations and its table rows, which only make sense together.
 """
 
 from __future__ import annotations
