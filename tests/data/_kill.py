@@ -43,6 +43,9 @@ CALLS = (
 )
 
 
+WORKERS = 2  # processes that share the kill points
+
+
 def _install(kill_at: int | None, counter: list[int]) -> None:
     """Wrap :data:`CALLS`: count them in ``counter[0]``, and note in
     ``counter[1]`` the first that touches a swap journal (the start of a
@@ -113,10 +116,46 @@ def every_step(scenario: dict, root: Path, stride: int = 1) -> dict:
     assert commit, "the writer never wrote a swap journal"
     assert state(work) == "new"
     shutil.rmtree(work)
-    seen: dict[str, int] = {}
-    bad = []
     first = max(1, commit - 5)
     steps = [n for n in range(1, total + 1) if n % stride == 0 or n >= first]
+    seen: dict[str, int] = {}
+    bad: list[dict] = []
+    # the kill points are independent (a folder each): two processes share them
+    # on a machine with two cores, the harness's one cost
+    workers = min(WORKERS, len(os.sched_getaffinity(0)))
+    part = root / "part.json"
+    pids = []
+    for w in range(1, workers):
+        pid = os.fork()
+        if pid == 0:  # a worker: its share, written for the parent
+            s, b = _kill_steps(steps[w::workers], fresh, write, state, after)
+            part.with_suffix(f".{w}").write_text(json.dumps([s, b]))
+            os._exit(0)
+        pids.append(pid)
+    s, b = _kill_steps(steps[0::workers], fresh, write, state, after)
+    parts = [(s, b)]
+    for w, pid in enumerate(pids, start=1):
+        _, status = os.waitpid(pid, 0)
+        assert os.waitstatus_to_exitcode(status) == 0, f"kill worker {w} failed"
+        parts.append(tuple(json.loads(part.with_suffix(f".{w}").read_text())))
+    for s, b in parts:
+        for k, v in s.items():
+            seen[k] = seen.get(k, 0) + v
+        bad += b
+    bad.sort(key=lambda x: x["n"])
+    return {
+        "calls": total,
+        "commit_from": commit,
+        "killed": len(steps),
+        "states": seen,
+        "bad": bad,
+    }
+
+
+def _kill_steps(steps, fresh, write, state, after):  # noqa: ANN001, ANN202
+    """Kill the writer at each of `steps`, read the state, rerun, check."""
+    seen: dict[str, int] = {}
+    bad = []
     for n in steps:
         work = fresh(f"kill-{n}")
         how, _ = _in_child(lambda work=work: write(work), n)
@@ -136,13 +175,7 @@ def every_step(scenario: dict, root: Path, stride: int = 1) -> dict:
         if leftovers:
             bad.append({"n": n, "left after the rerun": leftovers[:5]})
         shutil.rmtree(work)
-    return {
-        "calls": total,
-        "commit_from": commit,
-        "killed": len(steps),
-        "states": seen,
-        "bad": bad,
-    }
+    return seen, bad
 
 
 def _state(state: Callable[[Path], str], work: Path) -> str:
