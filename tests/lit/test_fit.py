@@ -152,16 +152,18 @@ def test_h_dgsa_default_sizes_are_the_papers(in_workdir):
 
 @pytest.mark.slow  # 25 s on two cores
 def test_overfit_drives_loss_below_ten_percent(in_workdir):
-    cli = main(
-        [
-            "fit",
-            "--config",
-            "f2s/l_dgsa_mnn.yaml",
-            "--config",
-            "debug/overfit.yaml",
-            *SMALL,
-        ]
-    )
+    # overfit_batches: Lightning turns the training shuffle off, and says so
+    with pytest.warns(UserWarning, match="turning off the train dataloader shuffling"):
+        cli = main(
+            [
+                "fit",
+                "--config",
+                "f2s/l_dgsa_mnn.yaml",
+                "--config",
+                "debug/overfit.yaml",
+                *SMALL,
+            ]
+        )
     (hist,) = [c for c in cli.trainer.callbacks if type(c).__name__ == "LossHistory"]
     first, last = hist.losses[0], min(hist.losses[-5:])
     assert last < 0.1 * first, (first, last)
@@ -201,15 +203,17 @@ def test_resume_continues_like_the_uninterrupted_run(in_workdir):
         ["--trainer.max_epochs=1", "--seed_everything=3", *ckpt_cb], in_workdir / "part"
     )
     last = next((in_workdir / "part").rglob("last.ckpt"))
-    resumed = _run(
-        [
-            "--trainer.max_epochs=2",
-            "--seed_everything=3",
-            *ckpt_cb,
-            f"--ckpt_path={last}",
-        ],
-        in_workdir / "part2",
-    )
+    # resumed into another folder: Lightning notes the checkpoint's dirpath changed
+    with pytest.warns(UserWarning, match="The dirpath has changed"):
+        resumed = _run(
+            [
+                "--trainer.max_epochs=2",
+                "--seed_everything=3",
+                *ckpt_cb,
+                f"--ckpt_path={last}",
+            ],
+            in_workdir / "part2",
+        )
     assert resumed["val/loss"] == pytest.approx(full["val/loss"], abs=1e-6)
     assert resumed["val/f1"] == pytest.approx(full["val/f1"], abs=1e-9)
     for k, v in full["state"].items():

@@ -370,7 +370,8 @@ def _demo_checkpoint(tmp_path: Path, monkeypatch) -> tuple[Path, bool]:
             f"--trainer.default_root_dir={tmp_path / 'fit'}",
         ]
     )
-    return next((tmp_path / "fit").rglob("last.ckpt")), False
+    # the debug overlay has no callbacks: Lightning's default checkpoint is saved
+    return next((tmp_path / "fit").rglob("*.ckpt")), False
 
 
 @pytest.mark.slow
