@@ -86,7 +86,7 @@ def rerank(
     db = store.graphs(ids, device=str(device))
     cand = torch.arange(len(db), device=db.desc.device)
     s = match_scores(pair_model, query, db, cand, allocator, params, query_desc=q_desc)
-    if cos is not None and method == "weighted":
+    if method == "weighted":  # cos: the CLS filter's, set for direct and weighted
         s = cos.to(s.device) * s
     j = int(s.argmax()) if s.numel() else -1
     return {
