@@ -33,6 +33,12 @@ def shared_data() -> Path:
 
 
 @pytest.fixture(scope="session")
+def hydra() -> Path:
+    """The shared Hydra / Spark-DSG graphs, label spaces and the MP3D house."""
+    return _need(SHARED_DATA / "hydra")
+
+
+@pytest.fixture(scope="session")
 def real_topology_map() -> Path:
     """The real ScanNet-SG scene graph scene0000_00/topology_map.json."""
     return _need(SHARED_DATA / "scannet-sg" / "scene0000_00" / "topology_map.json")

@@ -161,11 +161,14 @@ def test_spark_dsg_missing_gives_a_clear_import_error(monkeypatch, tmp_path):
     monkeypatch.setattr(builtins, "__import__", no_spark)
     with pytest.raises(ImportError, match="pip install spark-dsg"):
         to_spark_dsg(_graph())
-    other = tmp_path / "dsg.json"
-    other.write_text('{"nodes": []}')
+    other = tmp_path / "dsg.json"  # a Spark-DSG JSON is read without spark-dsg
+    other.write_text('{"nodes": [], "edges": []}')
+    assert read_scene_graph(other).num_nodes == 0
+    binary = tmp_path / "dsg.sparkdsg"  # a binary one needs it
+    binary.write_bytes(b"SPARK_DSG\x00\x01")
     with pytest.raises(DataError, match="spark-dsg") as e:
-        read_scene_graph(other)
-    assert str(other) in str(e.value)
+        read_scene_graph(binary)
+    assert str(binary) in str(e.value)
 
 
 def test_read_scene_graph_reads_topology_maps(real_topology_map):

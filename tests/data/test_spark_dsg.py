@@ -10,7 +10,7 @@ import pytest
 import torch
 
 from sga.align import main as align_main
-from sga.data.errors import DataError
+from sga.data.errors import DataError, DataWarning
 from sga.data.io import (
     from_spark_dsg,
     read_scene_graph,
@@ -45,9 +45,11 @@ def hydra_like_graph():
 
 
 def test_a_graph_built_with_the_spark_dsg_api_reads_as_a_scene_graph():
-    g = from_spark_dsg(hydra_like_graph())
+    with pytest.warns(DataWarning, match="1 of 4 nodes"):
+        g = from_spark_dsg(hydra_like_graph())
     assert g.num_nodes == 4
-    assert g.names == ["chair", "table", "5", "lamp"]  # empty name: the label id
+    assert g.names == ["chair", "table", "label 5", "lamp"]  # no name: the label
+    assert g.meta["semantic_labels"] == [3, 4, 5, 6]
     assert torch.allclose(g.pos[2].double(), torch.tensor([2.0, 4.0, 0.5]).double())
     assert torch.allclose(g.size[3].double(), torch.tensor([0.5, 0.4, 3.9]).double())
     assert g.vl.shape == (4, 6) and g.text is None
@@ -86,7 +88,8 @@ def test_bad_spark_dsg_files_are_data_errors(tmp_path):
     with pytest.raises(DataError, match="No such file"):
         read_scene_graph(tmp_path / "missing.sparkdsg")
     with pytest.raises(ValueError, match="sparkdsg"):
-        write_scene_graph(from_spark_dsg(hydra_like_graph()), tmp_path / "g.dsg")
+        with pytest.warns(DataWarning):
+            write_scene_graph(from_spark_dsg(hydra_like_graph()), tmp_path / "g.dsg")
 
 
 def test_align_reads_a_spark_dsg_file_end_to_end(real_topology_map, tmp_path):

@@ -37,6 +37,11 @@ class DataError(ValueError):
         super().__init__(f"{prefix}: {message}" if prefix else message)
 
 
+class DataWarning(UserWarning):
+    """Input that was read, with parts skipped or guessed (said once per file,
+    with counts): a dangling edge, a label no label space names."""
+
+
 @contextmanager
 def exit_on_data_error(prog: str, notes: Sequence[str] = ()) -> Iterator[None]:
     """A command's guard: a :class:`DataError` becomes one line on stderr and exit 2.

@@ -16,6 +16,10 @@ MODALITIES = ("vl", "text")  # node features a graph may lack (the box size it h
 KNN_K = 4  # neighbours per node
 KNN_MAX_DIST = 3.0  # longest edge in metres
 _KNN_BLOCK = 1 << 22  # distance entries per block of knn_edges
+#: `meta` entries that hold one value per node (kept in step by `subgraph`)
+NODE_META = ("semantic_labels", "node_layers", "object_rot")
+#: `meta` flag: the graph's z axis is the gravity axis (a ground robot's map)
+UPRIGHT = "upright"
 
 
 def knn_edges(
@@ -65,7 +69,9 @@ class SceneGraph:
         rot: box orientation as quaternions `[N, 4]` in (x, y, z, w) order.
         edge_index: `[2, E]` long, or None when the edges have not been built.
         edge_attrs: per-edge extra attributes kept for round trips (JSON maps).
-        meta: free-form plain metadata (scene id, frame id, ...).
+        meta: free-form plain metadata (scene id, frame id, ...); the lists of
+            :data:`NODE_META` hold one value per node; ``meta["upright"]``
+            says that z is the gravity axis (:data:`UPRIGHT`).
     """
 
     ids: list[str]
@@ -152,7 +158,10 @@ class SceneGraph:
                     d = torch.tensor(a["direction"], dtype=torch.float64) @ R.T
                     a["direction"] = d.tolist()
                 attrs.append(a)
-        return replace(self, pos=pos, rot=rot, edge_attrs=attrs, meta=dict(self.meta))
+        meta = dict(self.meta)
+        if meta.get(UPRIGHT) and abs(float(R[2, 2]) - 1.0) > 1e-6:
+            del meta[UPRIGHT]  # tilted: z is no longer the gravity axis
+        return replace(self, pos=pos, rot=rot, edge_attrs=attrs, meta=meta)
 
     def subgraph(self, index: Sequence[int] | torch.Tensor) -> SceneGraph:
         """Return the graph induced by the nodes `index` (in that order)."""
@@ -180,7 +189,10 @@ class SceneGraph:
             rot=self.rot[idx],
             edge_index=ei,
             edge_attrs=attrs,
-            meta=dict(self.meta),
+            meta={
+                k: [v[i] for i in il] if k in NODE_META and v is not None else v
+                for k, v in self.meta.items()
+            },
         )
 
 

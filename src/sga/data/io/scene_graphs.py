@@ -1,85 +1,176 @@
-"""Any scene-graph file in, by its suffix: a topology map (``.json``) or a Spark-DSG
-file (``.sparkdsg``, ``.bson``, ``.dsg.json``); and out.
+"""Any scene-graph file in, by its suffix: a topology map (``.json``), a Spark-DSG
+file (``.sparkdsg``, ``.bson``, ``.dsg.json``, or a ``.json`` holding a DSG), a
+Matterport3D ``.house`` annotation; and out.
 """
 
 from __future__ import annotations
 
 import os
+import tempfile
+import warnings
+from collections.abc import Sequence
 from pathlib import Path
+from typing import Any, Literal
 
-from sga.data.errors import DataError
+from sga.data.durable import fsync_dir
+from sga.data.errors import DataError, DataWarning
 from sga.data.io.json_files import read_json
-from sga.data.io.spark_dsg import (
+from sga.data.io.labelspace import (
+    DEFAULT_LAYERS,
+    LabelSpace,
+    layer_ids,
+    read_labelspace,
+)
+from sga.data.io.mp3d_house import HOUSE_SUFFIX, read_house
+from sga.data.io.spark_dsg import dsg_json_graph, from_spark_dsg, to_spark_dsg
+from sga.data.io.spark_files import (
     SPARK_SUFFIXES,
     _is_spark_file,
     _looks_like_json,
-    _spark_dsg,
     check_spark_file,
-    from_spark_dsg,
-    to_spark_dsg,
 )
 from sga.data.io.topology_map import topology_map_of, write_topology_map
 from sga.data.safe_files import DSG_MAX_BYTES
 from sga.data.scene_graph import SceneGraph
 
 
-def read_scene_graph(path: str | os.PathLike) -> SceneGraph:
-    """Read a ScanNet-SG `topology_map.json`, or a Spark-DSG file when installed
-    (`.sparkdsg`, `.bson`, `.dsg.json`, or a `.json` without `object_nodes`).
+def _installed_spark_dsg() -> Any | None:
+    try:
+        import spark_dsg
+    except ImportError:
+        return None
+    return spark_dsg
 
-    Spark-DSG files are parsed by spark_dsg's own (C++) reader, which sees only
-    files that :func:`check_spark_file` passed (size, and JSON of the DSG's
-    shape or a binary header); the checks of :mod:`sga.data.io` apply to what
-    it returns.
+
+def read_scene_graph(
+    path: str | os.PathLike,
+    labelspace: LabelSpace | str | os.PathLike | None = None,
+    layers: Sequence[str] = DEFAULT_LAYERS,
+    vocabulary: str = "mpcat40",
+) -> SceneGraph:
+    """Read a scene-graph file of any supported format.
+
+    - a ScanNet-SG ``topology_map.json`` (a ``.json`` with ``object_nodes``);
+    - a Spark-DSG / Hydra graph: JSON is read by spark-dsg when it is installed,
+      and directly (:func:`~sga.data.io.spark_dsg.dsg_json_graph`) when it is
+      not, or when spark-dsg refuses the file (Hydra writes files with an edge to
+      a node they do not hold; a :class:`~sga.data.errors.DataWarning` says
+      which reader was used and why). Binary ``.sparkdsg`` / ``.bson`` need
+      spark-dsg; its native parser sees only files that
+      :func:`~sga.data.io.spark_dsg.check_spark_file` passed;
+    - a Matterport3D ``.house`` annotation (:func:`~sga.data.io.mp3d_house.read_house`).
+
+    Args:
+        path: the file.
+        labelspace: names of the integer semantic labels (a
+            :class:`~sga.data.io.labelspace.LabelSpace` or a file for
+            :func:`~sga.data.io.labelspace.read_labelspace`); Spark-DSG: before
+            the file's own; ``.house``: its ``object_labels`` choose the classes.
+        layers: Spark-DSG layers to read (``objects``, ``places``, ``rooms``,
+            ``buildings``).
+        vocabulary: ``.house`` names: ``mpcat40`` or ``raw`` categories.
 
     Raises:
-        DataError: naming the file when it cannot be read as either.
+        DataError: naming the file (and field) when it cannot be read.
     """
     path = Path(path)
+    if labelspace is not None and not isinstance(labelspace, LabelSpace):
+        labelspace = read_labelspace(labelspace)
+    layers = tuple(layers)
+    layer_ids(layers)
+    if path.suffix == HOUSE_SUFFIX:
+        g = read_house(path, vocabulary, labelspace)
+        g.meta["source"] = str(path)
+        return g
     doc = None
     if not _is_spark_file(path) or _looks_like_json(path):
         doc = read_json(path, max_bytes=DSG_MAX_BYTES)
         if isinstance(doc, dict) and "object_nodes" in doc:
             return topology_map_of(doc, path)
-    try:
-        dsg = _spark_dsg()
-    except ImportError:
-        raise DataError(
-            "not a ScanNet-SG topology map (no 'object_nodes'); Spark-DSG scene "
-            "graphs need the optional package spark_dsg (pip install spark-dsg)",
-            path=path,
-            field="object_nodes",
-        ) from None
     check_spark_file(path, doc)  # the native parser sees only checked files
-    try:
-        G = dsg.DynamicSceneGraph.load(str(path))
-    except Exception as e:  # noqa: BLE001 (the bindings raise many kinds)
-        raise DataError(f"not a Spark-DSG graph ({e})", path=path) from None
-    try:
-        g = from_spark_dsg(G)
-    except (
-        DataError, ValueError, TypeError, AttributeError, KeyError, IndexError,
-        RuntimeError,
-    ) as e:  # fmt: skip
-        raise DataError(f"Spark-DSG objects layer: {e}", path=path) from None
+    dsg = _installed_spark_dsg()
+    if dsg is None and doc is None:
+        raise DataError(
+            "binary Spark-DSG files need the optional package spark_dsg "
+            "(pip install spark-dsg)",
+            path=path,
+        )
+    g = None
+    if dsg is not None:
+        try:
+            G = dsg.DynamicSceneGraph.load(str(path))
+        except Exception as e:  # noqa: BLE001 (the bindings raise many kinds)
+            if doc is None:
+                raise DataError(f"not a Spark-DSG graph ({e})", path=path) from None
+            warnings.warn(
+                f"{path}: spark-dsg refuses the file ({str(e)[:200]}); its "
+                "JSON is read directly",
+                DataWarning,
+                stacklevel=2,
+            )
+        else:
+            try:
+                g = from_spark_dsg(G, labelspace, layers, str(path))
+            except (
+                DataError, ValueError, TypeError, AttributeError, KeyError,
+                IndexError, RuntimeError,
+            ) as e:  # fmt: skip
+                raise DataError(f"Spark-DSG objects layer: {e}", path=path) from None
+    if g is None:
+        g = dsg_json_graph(doc, path, labelspace, layers)
     g.meta["source"] = str(path)
     return g
 
 
-def write_scene_graph(graph: SceneGraph, path: str | os.PathLike) -> None:
-    """Write a topology map (`.json`) or a Spark-DSG file (`.sparkdsg`, `.bson`,
-    `.dsg.json`).
+def _save_spark(G: Any, path: Path) -> None:
+    """spark-dsg's own writer, crash-safely: it picks the format by suffix, so it
+    writes a temporary of the same suffix beside `path`, fsynced, renamed over it."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(
+        prefix=f".{path.name}.", suffix=path.suffix, dir=path.parent
+    )
+    os.close(fd)
+    try:
+        G.save(tmp)
+        with open(tmp, "rb") as f:
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+    fsync_dir(path.parent)
+
+
+def write_scene_graph(
+    graph: SceneGraph,
+    path: str | os.PathLike,
+    form: Literal["topology_map", "spark_dsg"] | None = None,
+    **spark: Any,
+) -> None:
+    """Write a topology map or a Spark-DSG file, crash-safely.
+
+    Args:
+        graph: the graph.
+        path: the file; its suffix chooses the form unless `form` does:
+            ``.json`` a topology map, ``.sparkdsg`` / ``.bson`` / ``.dsg.json``
+            Spark-DSG.
+        form: ``"spark_dsg"`` writes Spark-DSG JSON under a plain ``.json``.
+        spark: for :func:`~sga.data.io.spark_dsg.to_spark_dsg` (label space,
+            node and graph metadata).
 
     Raises:
-        ValueError: another suffix.
+        ValueError: another suffix, or `spark` options for a topology map.
     """
     path = Path(path)
-    if _is_spark_file(path):
-        to_spark_dsg(graph).save(str(path))
-    elif path.suffix == ".json":
+    if form is None:
+        form = "spark_dsg" if _is_spark_file(path) else "topology_map"
+    if form == "spark_dsg" and (_is_spark_file(path) or path.suffix == ".json"):
+        _save_spark(to_spark_dsg(graph, **spark), path)
+    elif form == "topology_map" and path.suffix == ".json" and not spark:
         write_topology_map(graph, path)
     else:
         raise ValueError(
             f"{path}: write .json (topology map) or a Spark-DSG "
-            f"{', '.join((*SPARK_SUFFIXES, '.dsg.json'))} file"
+            f"{', '.join((*SPARK_SUFFIXES, '.dsg.json'))} file (Spark-DSG options "
+            "need a Spark-DSG file)"
         )
