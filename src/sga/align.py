@@ -42,8 +42,8 @@ import sys
 import torch
 
 from sga.data.errors import exit_on_data_error
-from sga.data.io import read_cloud, read_scene_graph, write_json
-from sga.data.scene_graph import SceneGraph
+from sga.data.io import read_cloud, write_json
+from sga.data.io.options import add_reading_options, label_space, read_graph
 from sga.geometry.verification import (
     EXTENT_FACTOR,
     INLIER_THRESHOLD,
@@ -52,15 +52,21 @@ from sga.geometry.verification import (
 )
 from sga.pipelines.align_candidates import TOPK, ZERO_SHOT_THRESHOLD
 from sga.pipelines.align_graphs import align
-from sga.pipelines.align_report import ground_truth, read_pairs, to_json
+from sga.pipelines.align_report import (
+    ground_truth,
+    place_word,
+    read_pairs,
+    to_json,
+    write_alignment_dsg,
+)
 from sga.pipelines.aligner import Aligner
 from sga.report.viz import save_alignment_figure
 
-
-def _read(path: str) -> SceneGraph:
-    g = read_scene_graph(path)
-    g.meta.setdefault("source", str(path))
-    return g
+#: the options that go to :func:`sga.pipelines.align_graphs.align` as they are
+_ALIGN_OPTIONS = (
+    *("allocator", "threshold", "topk", "inlier_threshold", "extent_factor"),
+    *("min_similarity", "keep_score", "keep_text", "upright"),
+)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -69,8 +75,21 @@ def main(argv: list[str] | None = None) -> int:
         prog="python -m sga.align",
         description="Match two scene graphs and estimate the rigid transform B<-A.",
     )
-    p.add_argument("graph_a", help="graph A: topology_map.json (or Spark-DSG)")
-    p.add_argument("graph_b", help="graph B: topology_map.json (or Spark-DSG)")
+    formats = "topology_map.json, Spark-DSG / Hydra (.json, .sparkdsg, ...) or .house"
+    p.add_argument("graph_a", help=f"graph A: {formats}")
+    p.add_argument("graph_b", help=f"graph B: {formats}")
+    add_reading_options(p)
+    p.add_argument(
+        "--upright",
+        action=argparse.BooleanOptionalAction,
+        help="the frames share their z (gravity) axis: fit yaw + translation "
+        "(default: when both files are mappers' maps, Spark-DSG or .house)",
+    )
+    p.add_argument(
+        "--out-dsg",
+        help="also write graph A as Spark-DSG (.json, .dsg.json, .sparkdsg, .bson): "
+        "matches in node metadata, the transform in the graph's",
+    )
     how = p.add_mutually_exclusive_group()
     how.add_argument("--ckpt", help="checkpoint written by sga.fit")
     how.add_argument(
@@ -120,12 +139,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--out", required=True, help="result JSON")
     p.add_argument("--png", help="draw the graphs and correspondences")
     gt = p.add_mutually_exclusive_group()
-    gt.add_argument(
-        "--gt", help="ground truth JSON {id_a: id_b}; unlisted nodes have no partner"
-    )
-    gt.add_argument(
-        "--gt-by-id", action="store_true", help="equal node ids are ground truth"
-    )
+    gt.add_argument("--gt", help="ground truth JSON {id_a: id_b}; others: none")
+    gt.add_argument("--gt-by-id", action="store_true", help="equal ids are truth")
     args = p.parse_args(argv)
     if (args.cloud_a is None) != (args.cloud_b is None):
         p.error("--cloud-a and --cloud-b go together")
@@ -134,7 +149,8 @@ def main(argv: list[str] | None = None) -> int:
 
     notes: list[str] = []
     with exit_on_data_error("sga.align", notes):
-        g0, g1 = _read(args.graph_a), _read(args.graph_b)
+        g0 = read_graph(args.graph_a, args, "a", notes)
+        g1 = read_graph(args.graph_b, args, "b", notes)
         pairs = read_pairs(args.gt) if args.gt else None
         gt0 = ground_truth(g0, g1, pairs, args.gt_by_id, args.gt)
         clouds = (None, None)
@@ -146,22 +162,12 @@ def main(argv: list[str] | None = None) -> int:
             aligner = Aligner.load(
                 args.ckpt, matcher_dtype=torch.bfloat16 if args.bf16 else None
             )
+        options = {k: getattr(args, k) for k in _ALIGN_OPTIONS}
         result = align(
-            g0,
-            g1,
-            aligner,
-            allocator=args.allocator,
-            threshold=args.threshold,
-            topk=args.topk,
-            inlier_threshold=args.inlier_threshold,
-            extent_factor=args.extent_factor,
-            min_similarity=args.min_similarity,
-            keep_score=args.keep_score,
-            keep_text=args.keep_text,
-            notes=notes,
-            cloud0=clouds[0],
-            cloud1=clouds[1],
+            g0, g1, aligner, notes=notes, cloud0=clouds[0], cloud1=clouds[1], **options
         )
+        if args.out_dsg:
+            write_alignment_dsg(args.out_dsg, g0, g1, result, label_space(args, "a"))
     for n in notes:
         print(f"sga.align: {n}", file=sys.stderr)
     doc = to_json(result, g0, g1, gt0 if has_gt else None)
@@ -173,7 +179,7 @@ def main(argv: list[str] | None = None) -> int:
     line = (
         f"{doc['num_matches']} matches of {g0.num_nodes} nodes, "
         f"{result.num_inliers}/{result.num_candidates} candidates consistent, "
-        f"same place: {'yes' if result.same_place else 'no'}"
+        f"same place: {place_word(result.same_place)}"
     )
     if "cloud_registration" in doc:
         cr = doc["cloud_registration"]

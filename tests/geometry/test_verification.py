@@ -7,11 +7,14 @@ from __future__ import annotations
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from sga.geometry.rigid import apply
+from sga.geometry.rigid import apply, kabsch, kabsch_upright, random_yaw_motion
 from sga.geometry.verification import (
+    best_hypothesis,
+    chance_consistent,
     consistency,
     gnc_tls_pose,
     max_consistent_set,
+    place_decision,
     tolerances,
     verify,
 )
@@ -192,6 +195,71 @@ def test_same_place_on_rescans_and_not_on_other_rooms(shared_scan, tmp_path_fact
     synth = list(rooms.values())
     for g in synth:
         r = align(views[0].graph0, g)
-        assert not r.same_place, (r.num_inliers, r.confidence)
+        assert r.same_place is not True, (r.num_inliers, r.chance)
     r = align(synth[0], synth[1], keep_text=True)
-    assert not r.same_place, (r.num_inliers, r.confidence)
+    assert r.same_place is not True, (r.num_inliers, r.chance)
+
+
+def test_kabsch_upright_recovers_a_yaw_motion_and_matches_kabsch():
+    rng = np.random.default_rng(3)
+    src = rng.uniform(-4, 4, (12, 3))
+    T = random_yaw_motion(rng)
+    dst = apply(T, src)
+    for fit in (kabsch_upright, kabsch):
+        got = fit(src, dst)
+        assert rre_deg(got, T) < 1e-6 and rte_m(got, T) < 1e-9
+    # three nearly coplanar objects: any rotation may tilt; upright cannot
+    flat = np.array([[0.0, 0, 1], [2.0, 0, 1.02], [0, 3.0, 0.98]])
+    noisy = apply(T, flat) + rng.normal(scale=0.05, size=(3, 3))
+    got = kabsch_upright(flat, noisy)
+    assert abs(got[2, 2] - 1.0) < 1e-12 and rre_deg(got, T) < 5.0
+
+
+def test_upright_consistency_keeps_height_differences_apart():
+    pos0 = np.array([[0.0, 0, 0], [1.0, 0, 0]])
+    pos1 = np.array([[0.0, 0, 0], [0.6, 0, 0.8]])  # same distance, tilted
+    pairs = np.array([[0, 0], [1, 1]])
+    tol = np.full(2, 0.05)
+    assert consistency(pos0, pos1, pairs, tol)[0, 1]
+    assert not consistency(pos0, pos1, pairs, tol, upright=True)[0, 1]
+    level = np.array([[3.0, 1, 0], [3.0, 2, 0]])  # a yaw and a shift
+    assert consistency(pos0, level, pairs, tol, upright=True)[0, 1]
+
+
+def test_the_best_supported_clique_beats_a_heavier_chance_clique():
+    """Labels alone: a chance set agrees in distances as well as the true one;
+    the pose of the true one explains more of the candidates."""
+    rng = np.random.default_rng(5)
+    pos0 = rng.uniform(0, 8, (10, 3))
+    T = random_yaw_motion(rng)
+    pos1 = apply(T, pos0)
+    true = np.stack([np.arange(10), np.arange(10)], 1)
+    wrong = np.stack([np.arange(10), rng.permutation(10)], 1)
+    pairs = np.concatenate([true, wrong])
+    tol = np.full(len(pairs), 0.1)
+    scores = np.r_[np.full(10, 0.5), np.full(10, 1.0)]  # the wrong ones look better
+    c = best_hypothesis(pos0, pos1, pairs, tol, scores, upright=True)
+    assert set(c.tolist()) <= set(range(10)) and len(c) >= 8
+
+
+def test_chance_level_grows_with_repeated_labels():
+    rng = np.random.default_rng(0)
+    pos0, pos1 = rng.uniform(0, 6, (8, 3)), rng.uniform(0, 6, (30, 3))
+    every = np.array([(i, j) for i in range(8) for j in range(30)])  # one label
+    few = np.stack([np.arange(8), np.arange(8)], 1)  # distinctive objects
+    many = chance_consistent(
+        pos0, pos1, every, np.full(len(every), 0.5), np.ones(len(every))
+    )
+    one = chance_consistent(pos0, pos1, few, np.full(8, 0.5), np.ones(8))
+    assert many >= 4 > one
+
+
+def test_place_decision_has_three_answers():
+    verified = np.array(["verified"] * 8 + [""] * 2, dtype=object)
+    assert place_decision(8, 2, verified, 10, 30)[1] is True
+    assert place_decision(8, 5, verified, 10, 30)[1] is None  # not 2x chance
+    assert place_decision(4, 5, verified, 10, 30)[1] is False  # chance does it
+    assert place_decision(0, 0, verified, 10, 30) == (0.0, False)
+    assert place_decision(0, 0, verified[:3], 3, 30) == (0.0, None)  # too small
+    none = np.full(10, "", dtype=object)
+    assert place_decision(8, 2, none, 10, 30)[1] is None  # nothing agrees

@@ -131,7 +131,7 @@ def test_zero_shot_cli_recovers_correspondences_and_transform(
         assert all(0 <= m["distance"] < 0.2 for m in doc["matches"])
         assert len(gt) == len(doc["matches"])
     err = capsys.readouterr().err
-    assert "re-embedded" in err and "768-d" in err
+    assert "768-d text features; the label names embedded" in err
 
 
 def test_geometric_verification_is_what_recovers_the_matches(real_map):
@@ -261,7 +261,7 @@ def test_checkpoint_path_reembeds_text_and_runs(
             p = float(ref["scores"][m["index_a"], m["index_b"]])
             assert m["score"] == pytest.approx(p, abs=1e-6)
     err = capsys.readouterr().err
-    assert "re-embedded from the label names with SBERT (384-d)" in err
+    assert "768-d text features; the label names embedded with SBERT (384-d)" in err
 
 
 def test_bf16_matcher_scores_like_float32(

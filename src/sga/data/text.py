@@ -41,6 +41,9 @@ def _model():
             f"{TABLE} can be embedded (python -m sga.data.synth --text-table "
             "writes it where SBERT is installed)"
         ) from None
+    from transformers.utils import logging as hf_logging
+
+    hf_logging.disable_progress_bar()  # no "Loading weights" bar on a command's stderr
     return SentenceTransformer(str(get_model_path()), device="cpu")
 
 

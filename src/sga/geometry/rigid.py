@@ -45,6 +45,32 @@ def kabsch(
     return T
 
 
+def kabsch_upright(
+    source: np.ndarray, target: np.ndarray, weights: np.ndarray | None = None
+) -> np.ndarray:
+    """Least-squares rigid transform `[4, 4]` about the z axis only (yaw and a
+    translation): :func:`kabsch` for two frames that share their gravity axis,
+    as a ground robot's maps do. The yaw is the angle of the weighted 2-D
+    cross-covariance of the horizontal coordinates (closed form)."""
+    s = np.asarray(source, dtype=np.float64).reshape(-1, 3)
+    t = np.asarray(target, dtype=np.float64).reshape(-1, 3)
+    if s.shape != t.shape:
+        raise DataError(f"{len(s)} source vs {len(t)} target points", field="target")
+    T = np.eye(4)
+    if len(s) == 0:
+        return T
+    w = np.ones(len(s)) if weights is None else np.asarray(weights, np.float64)
+    w = w / max(w.sum(), 1e-300)
+    cs, ct = w @ s, w @ t
+    a, b = (s - cs)[:, :2] * w[:, None], (t - ct)[:, :2]
+    yaw = np.arctan2((a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0]).sum(), (a * b).sum())
+    c, n = np.cos(yaw), np.sin(yaw)
+    R = np.array([[c, -n, 0.0], [n, c, 0.0], [0.0, 0.0, 1.0]])
+    T[:3, :3] = R
+    T[:3, 3] = ct - R @ cs
+    return T
+
+
 def apply(T: np.ndarray, points: np.ndarray) -> np.ndarray:
     """Points `[P, 3]` moved by the 4x4 transform `T`."""
     p = np.asarray(points, dtype=np.float64).reshape(-1, 3)
@@ -171,4 +197,16 @@ def random_motion(rng: np.random.Generator, max_translation: float = 5.0) -> np.
     T[:3, :3] = Rotation.random(random_state=rng).as_matrix()
     d = rng.normal(size=3)
     T[:3, 3] = d / np.linalg.norm(d) * rng.uniform(0, max_translation)
+    return T
+
+
+def random_yaw_motion(
+    rng: np.random.Generator, max_translation: float = 5.0
+) -> np.ndarray:
+    """A random motion of a mobile robot `[4, 4]`: any yaw about z, a horizontal
+    translation up to the bound (maps of one mapper share their gravity axis)."""
+    T = np.eye(4)
+    T[:3, :3] = Rotation.from_euler("z", rng.uniform(-np.pi, np.pi)).as_matrix()
+    a = rng.uniform(-np.pi, np.pi)
+    T[:2, 3] = np.array([np.cos(a), np.sin(a)]) * rng.uniform(0, max_translation)
     return T

@@ -43,7 +43,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from sga.geometry.rigid import apply, kabsch
+from sga.geometry.rigid import apply, kabsch, kabsch_upright
 
 INLIER_THRESHOLD = 0.2  # metres: the tolerance `base` of a point-like object
 EXTENT_FACTOR = 0.5  # beta: share of the half box diagonal a centre may move
@@ -52,12 +52,18 @@ KEEP_SCORE = 0.8  # a model match this confident gets twice the room to be kept
 KEEP_FACTOR = 1.0  # tolerances within which a match agrees with the pose
 REJECT_FACTOR = 3.0  # tolerances beyond which even a confident match is dropped
 MAX_CANDIDATES = 600  # candidates in the consistency graph (highest scores first)
-GREEDY_STARTS = 8  # greedy cliques tried, from the best-ranked candidates
+GREEDY_STARTS = 32  # greedy cliques tried, from the best-ranked candidates
+CHANCE_ROUNDS = 3  # shuffles of B that measure the chance consistent set
+CHANCE_STARTS = 8  # greedy cliques tried per shuffle
 STATUSES = ("verified", "kept", "reassociated", "unverified")
-#: "same place" needs a consistent set this large (3 fix a pose, a 4th checks it)
-SAME_PLACE_MIN_CONSISTENT = 4
-#: ... and this share of the smaller graph's nodes verified by the pose
+#: "same place" needs a consistent set this many times the chance level ...
+SAME_PLACE_CHANCE_FACTOR = 2.0
+#: ... and this many matches above it ...
+SAME_PLACE_CHANCE_MARGIN = 2
+#: ... and this share of the smaller graph's nodes agreeing with the pose
 SAME_PLACE_MIN_CONFIDENCE = 0.15
+#: a graph this small cannot say "not the same place": the answer is unsure
+SAME_PLACE_MIN_NODES = 3
 
 
 @dataclass
@@ -71,6 +77,8 @@ class Verification:
         distance: `[M]` residual |T p_i - q_j| of each match (NaN = none / no pose).
         tolerance: `[M]` the match's tolerance e_ij (NaN = none).
         consistent: `[K, 2]` the maximum consistent set (i, j).
+        chance: the consistent set chance gives these candidates
+            (:func:`chance_consistent`).
     """
 
     transformation: np.ndarray | None
@@ -79,6 +87,7 @@ class Verification:
     distance: np.ndarray
     tolerance: np.ndarray
     consistent: np.ndarray
+    chance: int = 0
 
 
 def half_diagonals(size: np.ndarray) -> np.ndarray:
@@ -94,24 +103,45 @@ def tolerances(
 
 
 def consistency(
-    pos0: np.ndarray, pos1: np.ndarray, pairs: np.ndarray, tol: np.ndarray
+    pos0: np.ndarray,
+    pos1: np.ndarray,
+    pairs: np.ndarray,
+    tol: np.ndarray,
+    upright: bool = False,
 ) -> np.ndarray:
-    """Pairwise consistency `[C, C]` bool of candidates `[C, 2]` (step 1)."""
+    """Pairwise consistency `[C, C]` bool of candidates `[C, 2]` (step 1).
+
+    `upright`: the frames share their z (gravity) axis, so a motion keeps the
+    horizontal distance and the height difference of two objects apart, a
+    much stronger test than their distance alone.
+    """
     i, j = pairs[:, 0], pairs[:, 1]
+    e = tol[:, None] + tol[None]
+    ok = (i[:, None] != i[None]) & (j[:, None] != j[None])
+    if upright:  # horizontal distances, and signed height differences
+        p, q = pos0[i], pos1[j]
+        h0 = np.linalg.norm(p[:, None, :2] - p[None, :, :2], axis=-1)
+        h1 = np.linalg.norm(q[:, None, :2] - q[None, :, :2], axis=-1)
+        z0, z1 = p[:, None, 2] - p[None, :, 2], q[:, None, 2] - q[None, :, 2]
+        return ok & (np.abs(h0 - h1) <= e) & (np.abs(z0 - z1) <= e)
     d0 = np.linalg.norm(pos0[i][:, None] - pos0[i][None], axis=-1)
     d1 = np.linalg.norm(pos1[j][:, None] - pos1[j][None], axis=-1)
-    ok = np.abs(d0 - d1) <= tol[:, None] + tol[None]
-    ok &= (i[:, None] != i[None]) & (j[:, None] != j[None])
-    return ok
+    return ok & (np.abs(d0 - d1) <= e)
 
 
-def max_consistent_set(
+def consistent_sets(
     ok: np.ndarray, scores: np.ndarray, starts: int = GREEDY_STARTS
-) -> np.ndarray:
-    """Indices of a heavy clique of the consistency graph `ok` `[C, C]` (step 2)."""
+) -> list[np.ndarray]:
+    """Cliques of the consistency graph `ok` `[C, C]` (step 2), heaviest first.
+
+    The leading eigenvector of the score-weighted consistency matrix ranks the
+    candidates; from each of the `starts` best-ranked ones, a greedy pass in
+    that order keeps a candidate when it is consistent with all kept ones. Each
+    distinct clique is returned once (sorted candidate indices).
+    """
     c = len(ok)
     if c == 0:
-        return np.zeros(0, dtype=np.int64)
+        return [np.zeros(0, dtype=np.int64)]
     w = np.clip(np.asarray(scores, dtype=np.float64), 1e-6, None)
     a = ok * np.sqrt(w[:, None] * w[None])
     np.fill_diagonal(a, w)
@@ -127,18 +157,104 @@ def max_consistent_set(
             break
         u = v
     order = np.lexsort((np.arange(c), -u))  # by eigenvector, ties by index
-    best, best_weight = np.zeros(0, dtype=np.int64), -1.0
+    found: dict[tuple[int, ...], float] = {}
     for s in order[: max(1, starts)]:
         chosen = [s]
         member = ok[s].copy()  # consistent with every chosen candidate
-        for t in order:
+        for t in order[member[order]]:
             if member[t]:
                 chosen.append(t)
                 member &= ok[t]
-        weight = float(w[chosen].sum())
-        if weight > best_weight:
-            best, best_weight = np.array(chosen, dtype=np.int64), weight
-    return np.sort(best)
+        key = tuple(sorted(int(x) for x in chosen))
+        found.setdefault(key, float(w[list(key)].sum()))
+    ranked = sorted(found.items(), key=lambda kv: (-kv[1], kv[0]))
+    return [np.array(k, dtype=np.int64) for k, _ in ranked]
+
+
+def max_consistent_set(
+    ok: np.ndarray, scores: np.ndarray, starts: int = GREEDY_STARTS
+) -> np.ndarray:
+    """Indices of the heaviest clique of :func:`consistent_sets`."""
+    return consistent_sets(ok, scores, starts)[0]
+
+
+def support(
+    T: np.ndarray,
+    pos0: np.ndarray,
+    pos1: np.ndarray,
+    pairs: np.ndarray,
+    tol: np.ndarray,
+) -> float:
+    """How well a pose explains the candidates: each node of A scores its best
+    candidate by the truncated quadratic ``max(0, 1 - (r / e)^2)`` (MSAC), summed
+    over the nodes of A."""
+    r = np.linalg.norm(apply(T, pos0[pairs[:, 0]]) - pos1[pairs[:, 1]], axis=1)
+    s = np.clip(1.0 - (r / tol) ** 2, 0.0, None)
+    best = np.zeros(len(pos0))
+    np.maximum.at(best, pairs[:, 0], s)
+    return float(best.sum())
+
+
+def best_hypothesis(
+    pos0: np.ndarray,
+    pos1: np.ndarray,
+    pairs: np.ndarray,
+    tol: np.ndarray,
+    scores: np.ndarray,
+    upright: bool = False,
+    starts: int = GREEDY_STARTS,
+) -> np.ndarray:
+    """The clique (candidate indices) whose pose best explains all candidates.
+
+    The heaviest clique is not always the right one: with objects named by
+    labels alone, a chance set of chairs and tables can agree in distances as
+    well as the true one. Every clique of :func:`consistent_sets` with at least
+    3 members fits a pose (weighted Kabsch), scored by :func:`support` over all
+    candidates; ties go to the heavier clique.
+    """
+    ok = consistency(pos0, pos1, pairs, tol, upright)
+    sets = consistent_sets(ok, scores, starts)
+    fit = kabsch_upright if upright else kabsch
+    best, best_score = sets[0], -1.0
+    for c in sets:
+        if len(c) < 3:
+            continue
+        T = fit(pos0[pairs[c, 0]], pos1[pairs[c, 1]], 1.0 / tol[c] ** 2)
+        score = support(T, pos0, pos1, pairs, tol)
+        if score > best_score + 1e-9:
+            best, best_score = c, score
+    return best
+
+
+def chance_consistent(
+    pos0: np.ndarray,
+    pos1: np.ndarray,
+    pairs: np.ndarray,
+    tol: np.ndarray,
+    scores: np.ndarray,
+    upright: bool = False,
+    rounds: int = CHANCE_ROUNDS,
+    starts: int = CHANCE_STARTS,
+) -> int:
+    """The consistent set that chance alone gives these candidates: the largest
+    clique found when B's node centres are shuffled among B's nodes (`rounds`
+    seeded permutations), so that every candidate keeps its labels, score and
+    tolerance but no geometry relates the two graphs.
+
+    Labels alone decide how many candidates there are, and box sizes how loose
+    the test is: 7 objects of three labels against 27 can agree by chance on 4
+    or 5 matches, 65 distinctive objects hardly on 3. This is the level a true
+    consistent set must clear (:func:`place_decision`).
+    """
+    if len(pairs) < 3 or len(pos1) < 2:
+        return 0
+    rng = np.random.default_rng([len(pos0), len(pos1), len(pairs)])
+    best = 0
+    for _ in range(rounds):
+        shuffled = pos1[rng.permutation(len(pos1))]
+        ok = consistency(pos0, shuffled, pairs, tol, upright)
+        best = max(best, len(consistent_sets(ok, scores, starts)[0]))
+    return best
 
 
 def gnc_tls_pose(
@@ -147,6 +263,7 @@ def gnc_tls_pose(
     tol: np.ndarray,
     iterations: int = 100,
     mu_factor: float = 1.4,
+    upright: bool = False,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Robust rigid fit `[4, 4]` and inlier mask `[C]` by GNC-TLS (step 3).
 
@@ -155,10 +272,12 @@ def gnc_tls_pose(
     residual of the weighted Kabsch fit) and raises mu by `mu_factor` per
     iteration towards the truncated cost, re-weighting by the closed-form TLS
     weights each time; Kabsch weights also carry ``1 / tol^2``, so large,
-    uncertain objects count less.
+    uncertain objects count less. `upright`: yaw and translation only
+    (:func:`sga.geometry.rigid.kabsch_upright`).
     """
+    kabsch_ = kabsch_upright if upright else kabsch
     prior = 1.0 / tol**2
-    T = kabsch(src, dst, prior)
+    T = kabsch_(src, dst, prior)
     c2 = tol**2
     r2 = ((apply(T, src) - dst) ** 2).sum(1)
     ratio = float(np.max(r2 / c2))
@@ -174,7 +293,7 @@ def gnc_tls_pose(
         if (w_new > 0).sum() < 3:
             break
         w = w_new
-        T = kabsch(src, dst, w * prior)
+        T = kabsch_(src, dst, w * prior)
         r2 = ((apply(T, src) - dst) ** 2).sum(1)
         if np.all((w == 0) | (w == 1)) and mu > 1.0:
             break  # binary weights: the truncated cost is reached
@@ -246,6 +365,7 @@ def verify(
     reject_factor: float = REJECT_FACTOR,
     max_candidates: int = MAX_CANDIDATES,
     structural0: np.ndarray | None = None,
+    upright: bool = False,
 ) -> Verification:
     """Verify candidates and model matches (module docstring).
 
@@ -270,6 +390,9 @@ def verify(
             :data:`sga.geometry.labels.STRUCTURE_LABELS`). They take no part in
             the consistency graph, and their model matches are kept unjudged
             (``"unverified"``), never re-associated.
+        upright: the two frames share their z (gravity) axis: consistency
+            tests horizontal distances and height differences apart, and the
+            pose is a yaw and a translation.
     """
     m = len(pos0)
     pos0 = np.asarray(pos0, np.float64)
@@ -284,8 +407,9 @@ def verify(
         keep = np.lexsort((np.arange(len(cs)), -cs))[:max_candidates]
         cand, cs = cand[np.sort(keep)], cs[np.sort(keep)]
     tol_c = tolerances(r0, r1, cand, base, beta)
-    clique = max_consistent_set(consistency(pos0, pos1, cand, tol_c), cs)
+    clique = best_hypothesis(pos0, pos1, cand, tol_c, cs, upright)
     consistent = cand[clique]
+    chance = chance_consistent(pos0, pos1, cand, tol_c, cs, upright)
     status = np.full(m, "", dtype=object)
     model = np.asarray(model_matches0, np.int64)
     has = np.flatnonzero(model >= 0)
@@ -293,8 +417,12 @@ def verify(
         status[has] = "unverified"
         tol = none.copy()
         tol[has] = tolerances(r0, r1, np.stack([has, model[has]], 1), base, beta)
-        return Verification(None, model.copy(), status, none.copy(), tol, consistent)
-    T, _ = gnc_tls_pose(pos0[consistent[:, 0]], pos1[consistent[:, 1]], tol_c[clique])
+        return Verification(
+            None, model.copy(), status, none.copy(), tol, consistent, chance
+        )
+    T, _ = gnc_tls_pose(
+        pos0[consistent[:, 0]], pos1[consistent[:, 1]], tol_c[clique], upright=upright
+    )
     moved = apply(T, pos0)
     # the geometric choice of every node: nearest similar B node within tolerance
     radius = base + beta * r0  # the B node's size is not known before the search
@@ -329,27 +457,53 @@ def verify(
     status[rows] = "reassociated"
     if len(rows):
         tol[rows] = tolerances(r0, r1, np.stack([rows, geo[rows]], 1), base, beta)
-    return Verification(T, out, status, dist, tol, consistent)
+    return Verification(T, out, status, dist, tol, consistent, chance)
 
 
-def place_confidence(
-    num_consistent: int, status: np.ndarray, num0: int, num1: int
-) -> tuple[float, bool]:
-    """(confidence, same_place) of a verification.
+def place_decision(
+    num_consistent: int,
+    chance: int,
+    status: np.ndarray,
+    num0: int,
+    num1: int,
+) -> tuple[float, bool | None]:
+    """(confidence, same_place) of a verification; same_place is True, False or
+    None ("unsure": the graphs do not hold the information to tell).
 
-    The confidence is the share of the smaller graph's nodes whose match the
-    pose verified (0 without a pose). Two graphs are taken for the same place
-    when the maximum consistent set has at least
-    :data:`SAME_PLACE_MIN_CONSISTENT` matches and the confidence is at least
-    :data:`SAME_PLACE_MIN_CONFIDENCE`. Measured on negatives (different
-    synthetic rooms; a partial view of the shared scan against synthetic rooms)
-    the consistent set stays at 0, on partial rescans of one room at 14-47.
+    The confidence is the share of the smaller graph's nodes whose final match
+    agrees with the pose (``"verified"`` or ``"reassociated"``; 0 without a
+    pose). The decision weighs the maximum consistent set `num_consistent`
+    against the one chance gives the same candidates (`chance`,
+    :func:`chance_consistent`), which grows with repeated labels and loose
+    tolerances and shrinks with distinctive objects:
+
+    - **same** when the consistent set is at least
+      :data:`SAME_PLACE_CHANCE_FACTOR` times the chance level, at least
+      :data:`SAME_PLACE_CHANCE_MARGIN` above it and at least 3 (so three
+      distinctive objects can carry a pose), and the confidence is at least
+      :data:`SAME_PLACE_MIN_CONFIDENCE`;
+    - **unsure** when a pose exists and its set is larger than chance's, or
+      when the smaller graph has at most :data:`SAME_PLACE_MIN_NODES` nodes;
+    - **not the same** otherwise.
+
+    Measured by ``bench/bench_same_place.py`` (docs/benchmark-results.md):
+    negatives (Hydra graphs against other houses and synthetic rooms, synthetic
+    rooms against each other) reach at most 1.75x chance; positives (two Hydra
+    runs of one apartment with a checkpoint, a Hydra DSG against its house's
+    annotation, partial rescans of a real scan) 2x and more.
     """
-    if num_consistent < 3 or min(num0, num1) == 0:
-        return 0.0, False
-    confidence = float((np.asarray(status) == "verified").sum()) / min(num0, num1)
-    same = (
-        num_consistent >= SAME_PLACE_MIN_CONSISTENT
-        and confidence >= SAME_PLACE_MIN_CONFIDENCE
+    n = min(num0, num1)
+    if num_consistent < 3 or n == 0:
+        return 0.0, None if n <= SAME_PLACE_MIN_NODES else False
+    agree = np.isin(np.asarray(status), ("verified", "reassociated")).sum()
+    confidence = min(float(agree) / n, 1.0)
+    need = max(
+        3.0,
+        SAME_PLACE_CHANCE_FACTOR * chance,
+        chance + SAME_PLACE_CHANCE_MARGIN,
     )
-    return min(confidence, 1.0), bool(same)
+    if num_consistent >= need and confidence >= SAME_PLACE_MIN_CONFIDENCE:
+        return confidence, True
+    if num_consistent > chance or n <= SAME_PLACE_MIN_NODES:
+        return confidence, None
+    return confidence, False

@@ -26,6 +26,7 @@ ZERO_SHOT_THRESHOLD = default_threshold("vlm_bert")  # VLM+Bert cosine
 
 
 TOPK = 3  # candidates per node of A
+TIE = 1e-3  # cosines this close to a node's TOPK-th best are candidates too
 
 
 def _source(graph: SceneGraph, default: str) -> str:
@@ -57,9 +58,9 @@ def with_text_dim(
             field="text_embedding",
         )
     if notes is not None:
+        what = "no text features" if got is None else f"{got}-d text features"
         notes.append(
-            f"{src}: {got}-d text features re-embedded from the label names "
-            f"with SBERT ({TEXT_DIM}-d)"
+            f"{src}: {what}; the label names embedded with SBERT ({TEXT_DIM}-d)"
         )
     text = torch.from_numpy(embed_texts(graph.names)).to(graph.pos.dtype)
     return replace(graph, text=text, meta=dict(graph.meta))
@@ -116,13 +117,23 @@ def zero_shot_similarity(graph0: SceneGraph, graph1: SceneGraph) -> torch.Tensor
     return cosine_matrix(f0[None], f1[None])[0]
 
 
-def candidates_topk(sim: torch.Tensor, threshold: float, topk: int) -> np.ndarray:
-    """Candidate pairs `[C, 2]` (i, j): the `topk` best j per i with sim > threshold."""
+def candidates_topk(
+    sim: torch.Tensor, threshold: float, topk: int, tie: float | None = None
+) -> np.ndarray:
+    """Candidate pairs `[C, 2]` (i, j): the `topk` best j per i with sim > threshold.
+
+    With `tie`, every j within `tie` of row i's `topk`-th best similarity is a
+    candidate too: graphs named by labels alone give every chair of B the same
+    cosine to a chair of A, and the right one must not be cut by index order.
+    """
     m, n = sim.shape
     if m == 0 or n == 0 or topk <= 0:
         return np.zeros((0, 2), dtype=np.int64)
     k = min(topk, n)
     val, idx = sim.topk(k, dim=1)  # [M, K]
+    if tie is not None:
+        keep = (sim >= val[:, -1:] - tie) & (sim > threshold)  # [M, N]
+        return keep.nonzero().numpy().astype(np.int64)
     i = torch.arange(m)[:, None].expand(m, k)
     keep = val > threshold
     return torch.stack([i[keep], idx[keep]], dim=1).numpy().astype(np.int64)
@@ -160,7 +171,7 @@ def _zero_shot_candidates(
         graph1 = with_text_dim(graph1, TEXT_DIM, "graph B", notes)
     sim = zero_shot_similarity(graph0, graph1)
     cand = _Candidates(
-        candidates=candidates_topk(sim, threshold, topk),
+        candidates=candidates_topk(sim, threshold, topk, TIE),
         first=candidates_topk(sim, threshold, 1),
         scores=sim.numpy(),  # the same array as the gate: no copy
         similarity=sim.numpy(),

@@ -38,7 +38,7 @@ from typing import Any, Literal
 import numpy as np
 
 from sga.data.errors import DataError
-from sga.data.scene_graph import SceneGraph, shared_modalities
+from sga.data.scene_graph import UPRIGHT, SceneGraph, shared_modalities
 from sga.geometry.cloud_pose import CloudPose, assign_to_nodes, refine_pose
 from sga.geometry.labels import STRUCTURE_LABELS
 from sga.geometry.verification import (
@@ -47,7 +47,7 @@ from sga.geometry.verification import (
     KEEP_SCORE,
     MIN_SIMILARITY,
     Verification,
-    place_confidence,
+    place_decision,
     verify,
 )
 from sga.pipelines.align_candidates import (
@@ -85,9 +85,11 @@ class Alignment:
         model_matches0: `[M]` the matcher's own matches before verification
             (allocator output; zero-shot: the best cosine above the threshold).
         model_scores: `[M]` their scores (NaN where none).
-        confidence: share of the smaller graph's nodes verified by the pose.
-        same_place: whether the two graphs are taken to show the same place
-            (:func:`sga.geometry.verification.place_confidence`).
+        confidence: share of the smaller graph's nodes whose match agrees with
+            the pose.
+        same_place: whether the two graphs are taken to show the same place:
+            True, False, or None when unsure
+            (:func:`sga.geometry.verification.place_decision`).
         info: plain details (method, thresholds, notes).
     """
 
@@ -104,8 +106,9 @@ class Alignment:
     model_matches0: np.ndarray
     model_scores: np.ndarray
     confidence: float = 0.0
-    same_place: bool = False
+    same_place: bool | None = False
     info: dict = field(default_factory=dict)
+    chance: int = 0  # the consistent set chance gives these candidates
 
 
 # ---------------------------------------------------------------------------
@@ -131,6 +134,7 @@ def align(
     notes: list[str] | None = None,
     cloud0: Cloud | None = None,
     cloud1: Cloud | None = None,
+    upright: bool | None = None,
 ) -> Alignment:
     """Match graph A (`graph0`) to graph B (`graph1`) and fit the transform B<-A.
 
@@ -157,6 +161,10 @@ def align(
             `cloud1`, the pose is refined by instance-guided registration of
             the clouds (:func:`sga.geometry.cloud_pose.refine_pose`).
         cloud1: graph B's cloud, in B's frame.
+        upright: the two frames share their z (gravity) axis, so the pose is a
+            yaw and a translation (:func:`sga.geometry.verification.verify`);
+            None: when both graphs say so (``meta["upright"]``: Spark-DSG and
+            ``.house`` files are mappers' world frames).
 
     Returns:
         An :class:`Alignment`.
@@ -174,8 +182,11 @@ def align(
                 path=_source(g, name),
                 field="object_nodes.nodes",
             )
+    if upright is None:
+        upright = bool(graph0.meta.get(UPRIGHT) and graph1.meta.get(UPRIGHT))
     info: dict[str, Any] = {
         "method": "zero_shot_vlm_bert" if aligner is None else "checkpoint",
+        "upright": upright,
         "inlier_threshold": inlier_threshold,
         "extent_factor": extent_factor,
         "min_similarity": min_similarity,
@@ -217,6 +228,7 @@ def align(
         min_similarity=min_similarity,
         keep_score=keep_score,
         structural0=np.array([n in STRUCTURE_LABELS for n in graph0.names], bool),
+        upright=upright,
     )
     verified = v.transformation is not None
     if not verified:
@@ -225,13 +237,14 @@ def align(
             f"{len(v.consistent)} mutually consistent): returning the unverified "
             "matches"
         )
-    confidence, same_place = place_confidence(
-        len(v.consistent), v.status, graph0.num_nodes, graph1.num_nodes
+    confidence, same_place = place_decision(
+        len(v.consistent), v.chance, v.status, graph0.num_nodes, graph1.num_nodes
     )
     if not same_place:
         notes.append(
-            f"not taken for the same place ({len(v.consistent)} mutually "
-            f"consistent matches, confidence {confidence:.2f})"
+            f"{'unsure whether' if same_place is None else 'not taken for'} the "
+            f"same place ({len(v.consistent)} mutually consistent matches, "
+            f"{v.chance} by chance, confidence {confidence:.2f})"
         )
     T = v.transformation
     if cloud0 is not None:
@@ -262,6 +275,7 @@ def align(
         confidence=confidence,
         same_place=same_place,
         info=info,
+        chance=v.chance,
     )
 
 

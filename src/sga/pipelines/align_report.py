@@ -12,11 +12,16 @@ import numpy as np
 import torch
 
 from sga.data.errors import DataError
-from sga.data.io import read_json
+from sga.data.io import LabelSpace, read_json, write_scene_graph
 from sga.data.scene_graph import SceneGraph
 from sga.metrics.matching import matching_metrics_per_sample
 from sga.pipelines.align_candidates import _source
 from sga.pipelines.align_graphs import Alignment
+
+
+def place_word(same_place: bool | None) -> str:
+    """``same`` / ``unsure`` / ``different`` of an alignment's same_place."""
+    return "unsure" if same_place is None else ("same" if same_place else "different")
 
 
 def read_pairs(path: str | Path) -> dict[str, str]:
@@ -60,6 +65,43 @@ def ground_truth(
     elif by_id:
         for n, i in i0.items():
             gt[i] = i1.get(n, -1)
+    return gt
+
+
+def label_ground_truth(
+    graph0: SceneGraph,
+    graph1: SceneGraph,
+    transform: np.ndarray,
+    max_dist: float = 1.0,
+) -> np.ndarray:
+    """Ground-truth matches0 `[M]` of two graphs of one place in a known relation:
+    each node of A is matched to the nearest node of B of the same semantic label
+    (``meta["semantic_labels"]`` when both graphs carry them, else the names)
+    whose centre is at most `max_dist` away once A is moved by `transform`
+    (B<-A); none within it: no partner. Many-to-one is allowed, as in ScanNet-SG
+    (a mapper that splits one object in two has two correct matches).
+    """
+
+    def labels(g: SceneGraph) -> list:
+        got = g.meta.get("semantic_labels")
+        return list(got) if got is not None and None not in got else list(g.names)
+
+    l0, l1 = labels(graph0), labels(graph1)
+    if (graph0.meta.get("semantic_labels") is None) != (
+        graph1.meta.get("semantic_labels") is None
+    ):
+        l0, l1 = list(graph0.names), list(graph1.names)
+    T = np.asarray(transform, np.float64)
+    p0 = graph0.pos.double().numpy() @ T[:3, :3].T + T[:3, 3]
+    p1 = graph1.pos.double().numpy()
+    d = np.linalg.norm(p0[:, None] - p1[None], axis=-1)  # [M, N]
+    same = np.array([[a == b for b in l1] for a in l0], bool).reshape(d.shape)
+    d = np.where(same & (d <= max_dist), d, np.inf)
+    gt = np.full(graph0.num_nodes, -1, dtype=np.int64)
+    if d.size:
+        best = d.argmin(axis=1)
+        ok = np.isfinite(d[np.arange(len(d)), best])
+        gt[ok] = best[ok]
     return gt
 
 
@@ -127,10 +169,58 @@ def to_json(
         "num_candidates": result.num_candidates,
         "verified": result.verified,
         "confidence": result.confidence,
+        "num_consistent_by_chance": result.chance,
         "same_place": result.same_place,
+        "place": place_word(result.same_place),
         **result.info,
     }
     if gt0 is not None:
         doc["metrics"] = metrics(result.matches0, gt0)
         doc["model_metrics"] = metrics(result.model_matches0, gt0)
     return doc
+
+
+def write_alignment_dsg(
+    path: str | Path,
+    graph0: SceneGraph,
+    graph1: SceneGraph,
+    result: Alignment,
+    labelspace: LabelSpace | None = None,
+) -> None:
+    """Graph A as a Spark-DSG file (its objects layer, labels and label space)
+    with the alignment: each matched node's metadata holds ``sga_match`` (B's
+    node id, score, verification status); the graph's metadata holds
+    ``sga_alignment`` (graph B's file, the transform B<-A, same_place,
+    confidence). Written crash-safely; spark-dsg reads it back.
+    """
+    per_node = []
+    for i in range(graph0.num_nodes):
+        j = int(result.matches0[i])
+        per_node.append(
+            {}
+            if j < 0
+            else {
+                "sga_match": {
+                    "id_b": graph1.ids[j],
+                    "score": _num(result.scores[i]),
+                    "verification": str(result.status[i]),
+                }
+            }
+        )
+    T = result.transformation
+    meta = {
+        "sga_alignment": {
+            "graph_b": _source(graph1, "graph B"),
+            "transform_b_from_a": None if T is None else T.tolist(),
+            "same_place": place_word(result.same_place),
+            "confidence": result.confidence,
+        }
+    }
+    write_scene_graph(
+        graph0,
+        path,
+        "spark_dsg",
+        labelspace=labelspace,
+        node_metadata=per_node,
+        metadata=meta,
+    )
