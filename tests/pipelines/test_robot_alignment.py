@@ -101,3 +101,31 @@ def test_graphs_of_different_places_are_never_the_same_place(hydra, tmp_path):
         out = tmp_path / "r.json"
         assert main([str(hydra / a), str(hydra / b), "--out", str(out)]) == 0
         assert json.loads(out.read_text())["same_place"] is not True, (a, b)
+
+
+def test_the_text_path_matches_across_vocabularies():
+    """Raw categories against mpcat40 names: each raw name's best partner."""
+    import torch
+
+    from sga.data.scene_graph import SceneGraph
+    from sga.geometry.verification import MIN_SIMILARITY
+    from sga.pipelines.align_candidates import (
+        ZERO_SHOT_THRESHOLD,
+        candidates_topk,
+        with_text_dim,
+        zero_shot_similarity,
+    )
+
+    raw = ["kitchen cabinet", "dining chair", "coffee table", "shelf", "tv"]
+    mpcat40 = ["cabinet", "chair", "table", "shelving", "tv monitor", "sofa"]
+
+    def graph(names):
+        g = SceneGraph(ids=names, names=names, pos=torch.zeros(len(names), 3))
+        return with_text_dim(g, 384)
+
+    sim = zero_shot_similarity(graph(raw), graph(mpcat40))
+    assert sim.argmax(1).tolist() == [0, 1, 2, 3, 4]
+    # candidates before the pose; after it, re-association takes the others
+    first = candidates_topk(sim, ZERO_SHOT_THRESHOLD, 1)
+    assert {(0, 0), (1, 1)} <= {tuple(x) for x in first.tolist()}
+    assert (sim.diagonal() >= MIN_SIMILARITY).all()
