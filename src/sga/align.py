@@ -39,10 +39,7 @@ from __future__ import annotations
 import argparse
 import sys
 
-import torch
-
 from sga.data.errors import exit_on_data_error
-from sga.data.io import read_cloud, write_json
 from sga.data.io.options import add_reading_options, label_space, read_graph
 from sga.geometry.verification import (
     EXTENT_FACTOR,
@@ -50,17 +47,6 @@ from sga.geometry.verification import (
     KEEP_SCORE,
     MIN_SIMILARITY,
 )
-from sga.pipelines.align_candidates import TOPK, ZERO_SHOT_THRESHOLD
-from sga.pipelines.align_graphs import align
-from sga.pipelines.align_report import (
-    ground_truth,
-    place_word,
-    read_pairs,
-    to_json,
-    write_alignment_dsg,
-)
-from sga.pipelines.aligner import Aligner
-from sga.report.viz import save_alignment_figure
 
 #: the options that go to :func:`sga.pipelines.align_graphs.align` as they are
 _ALIGN_OPTIONS = (
@@ -69,8 +55,8 @@ _ALIGN_OPTIONS = (
 )
 
 
-def main(argv: list[str] | None = None) -> int:
-    """The command line (see the module docstring); returns the exit status."""
+def _parser() -> argparse.ArgumentParser:
+    """The flags; light imports only, so ``--help`` answers at once."""
     p = argparse.ArgumentParser(
         prog="python -m sga.align",
         description="Match two scene graphs and estimate the rigid transform B<-A.",
@@ -104,8 +90,12 @@ def main(argv: list[str] | None = None) -> int:
         help="run the matcher in bfloat16 where that is native (CPUs with AMX or"
         " AVX512-BF16, bf16 GPUs); elsewhere it stays float32, with a note",
     )
-    p.add_argument("--threshold", type=float, default=ZERO_SHOT_THRESHOLD)
-    p.add_argument("--topk", type=int, default=TOPK, help="candidates per node")
+    p.add_argument(
+        "--threshold",
+        type=float,
+        help="zero-shot cosine of a candidate (default: the VLM+Bert baseline's)",
+    )
+    p.add_argument("--topk", type=int, help="candidates per node (default: 3)")
     p.add_argument(
         "--inlier-threshold",
         type=float,
@@ -141,11 +131,27 @@ def main(argv: list[str] | None = None) -> int:
     gt = p.add_mutually_exclusive_group()
     gt.add_argument("--gt", help="ground truth JSON {id_a: id_b}; others: none")
     gt.add_argument("--gt-by-id", action="store_true", help="equal ids are truth")
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    """The command line (see the module docstring); returns the exit status."""
+    p = _parser()
     args = p.parse_args(argv)
     if (args.cloud_a is None) != (args.cloud_b is None):
         p.error("--cloud-a and --cloud-b go together")
     if args.bf16 and not args.ckpt:
         p.error("--bf16 runs a checkpoint's matcher in bfloat16: it needs --ckpt")
+
+    from sga.data.io import read_cloud, write_json
+    from sga.pipelines.align_graphs import align
+    from sga.pipelines.align_report import (
+        ground_truth,
+        read_pairs,
+        summary_line,
+        to_json,
+        write_alignment_dsg,
+    )
 
     notes: list[str] = []
     with exit_on_data_error("sga.align", notes):
@@ -159,10 +165,15 @@ def main(argv: list[str] | None = None) -> int:
         has_gt = args.gt is not None or args.gt_by_id
         aligner = None
         if args.ckpt:
+            import torch
+
+            from sga.pipelines.aligner import Aligner
+
             aligner = Aligner.load(
                 args.ckpt, matcher_dtype=torch.bfloat16 if args.bf16 else None
             )
         options = {k: getattr(args, k) for k in _ALIGN_OPTIONS}
+        options = {k: v for k, v in options.items() if v is not None}  # None: default
         result = align(
             g0, g1, aligner, notes=notes, cloud0=clouds[0], cloud1=clouds[1], **options
         )
@@ -175,18 +186,10 @@ def main(argv: list[str] | None = None) -> int:
         doc["checkpoint"] = str(args.ckpt)
     write_json(args.out, doc)
     if args.png:
+        from sga.report.viz import save_alignment_figure
+
         save_alignment_figure(args.png, g0, g1, result, gt0 if has_gt else None)
-    line = (
-        f"{doc['num_matches']} matches of {g0.num_nodes} nodes, "
-        f"{result.num_inliers}/{result.num_candidates} candidates consistent, "
-        f"same place: {place_word(result.same_place)}"
-    )
-    if "cloud_registration" in doc:
-        cr = doc["cloud_registration"]
-        line += f", clouds: {cr['method']} fitness {cr['fitness']:.3f}"
-    if has_gt:
-        line += ", " + ", ".join(f"{k} {v:.3f}" for k, v in doc["metrics"].items())
-    print(f"{line} -> {args.out}")
+    print(f"{summary_line(doc)} -> {args.out}")
     return 0
 
 

@@ -11,8 +11,8 @@ import numpy as np
 import pytest
 
 from sga.data import DataError
+from sga.data.durable import atomic_write
 from sga.data.io import (
-    atomic_write,
     check_sample,
     load_scannet_sg_pickle,
     read_topology_map,

@@ -3,21 +3,12 @@
 - :func:`mnn`: mutual nearest neighbours above a threshold (one-to-one).
 - :func:`mcf`: the paper's iterative min-cost flow (many-to-one), batched and exact;
   :func:`mcf_single` for one problem, :func:`mcf_networkx` the networkx reference.
+
+The names are loaded on first use (:mod:`lazy_loader`; the imports are in
+``__init__.pyi``), so importing one module of the package loads only what
+that module needs.
 """
 
-from sga.allocators.dispatch import ALLOCATORS, allocate, allocator_params
-from sga.allocators.flow import COST_SCALE, mcf, mcf_single, tiebreak_priority
-from sga.allocators.flow_reference import mcf_networkx
-from sga.allocators.nearest import mnn
+import lazy_loader as _lazy
 
-__all__ = [
-    "allocator_params",
-    "ALLOCATORS",
-    "allocate",
-    "COST_SCALE",
-    "mcf",
-    "mcf_networkx",
-    "mcf_single",
-    "mnn",
-    "tiebreak_priority",
-]
+__getattr__, __dir__, __all__ = _lazy.attach_stub(__name__, __file__)

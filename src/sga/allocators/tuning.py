@@ -18,7 +18,8 @@ from typing import Any
 import torch
 
 from sga.allocators.dispatch import DEFAULT_PARAMS, allocate
-from sga.metrics.matching import DEFAULT_EMPTY, MatchingMetrics
+from sga.metrics.accumulators import MatchingMetrics
+from sga.metrics.matching import DEFAULT_EMPTY
 
 # the search space of each allocator's parameters (MCF's K and max_iter stay the
 # paper's); the paper's values are tried first

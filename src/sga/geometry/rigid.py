@@ -11,7 +11,6 @@ import itertools
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.spatial.transform import Rotation
 
 from sga.data.errors import DataError
 
@@ -186,6 +185,8 @@ def random_rigid(
     angle = np.radians(rng.uniform(0.0, max_rotation_deg))
     d = rng.normal(size=3)
     T = np.eye(4)
+    from scipy.spatial.transform import Rotation  # scipy.spatial: 0.4 s
+
     T[:3, :3] = Rotation.from_rotvec(axis * angle).as_matrix()
     T[:3, 3] = d / np.linalg.norm(d) * rng.uniform(0.0, max_m)
     return T
@@ -194,6 +195,8 @@ def random_rigid(
 def random_motion(rng: np.random.Generator, max_translation: float = 5.0) -> np.ndarray:
     """A random rigid motion `[4, 4]`: any rotation, translation up to the bound."""
     T = np.eye(4)
+    from scipy.spatial.transform import Rotation  # scipy.spatial: 0.4 s
+
     T[:3, :3] = Rotation.random(random_state=rng).as_matrix()
     d = rng.normal(size=3)
     T[:3, 3] = d / np.linalg.norm(d) * rng.uniform(0, max_translation)
@@ -206,7 +209,50 @@ def random_yaw_motion(
     """A random motion of a mobile robot `[4, 4]`: any yaw about z, a horizontal
     translation up to the bound (maps of one mapper share their gravity axis)."""
     T = np.eye(4)
+    from scipy.spatial.transform import Rotation  # scipy.spatial: 0.4 s
+
     T[:3, :3] = Rotation.from_euler("z", rng.uniform(-np.pi, np.pi)).as_matrix()
     a = rng.uniform(-np.pi, np.pi)
     T[:2, 3] = np.array([np.cos(a), np.sin(a)]) * rng.uniform(0, max_translation)
     return T
+
+
+def _skew(v: np.ndarray) -> np.ndarray:
+    """Cross-product matrices `[K, 3, 3]` of vectors `[K, 3]`."""
+    x, y, z = v[:, 0], v[:, 1], v[:, 2]
+    o = np.zeros_like(x)
+    return np.stack(
+        [np.stack([o, -z, y], -1), np.stack([z, o, -x], -1), np.stack([-y, x, o], -1)],
+        axis=1,
+    )
+
+
+def pose_covariance(
+    moved: np.ndarray,
+    residuals: np.ndarray,
+    noise_floor: float,
+    upright: bool = False,
+) -> np.ndarray:
+    """Covariance `[6, 6]` of a least-squares pose (rotation vector in radians,
+    then translation in metres, both in the target frame) from its
+    correspondences, by linearisation: ``sigma^2 (J^T J)^-1``.
+
+    Args:
+        moved: `[K, 3]` the source points moved by the pose.
+        residuals: `[K, 3]` moved minus target.
+        noise_floor: the least per-axis noise in metres (a fit of 3 points is
+            exact, which says nothing of its error).
+        upright: the pose has yaw and translation only: roll and pitch get zero
+            variance.
+    """
+    k = len(moved)
+    J = np.concatenate([-_skew(moved), np.broadcast_to(np.eye(3), (k, 3, 3))], 2)
+    J = J.reshape(3 * k, 6)  # [3K, 6]
+    free = [2, 3, 4, 5] if upright else list(range(6))
+    dof = 3 * k - len(free)
+    s2 = float((residuals**2).sum()) / max(dof, 1)
+    s2 = max(s2, noise_floor**2)
+    A = J[:, free].T @ J[:, free]
+    cov = np.zeros((6, 6))
+    cov[np.ix_(free, free)] = s2 * np.linalg.pinv(A)
+    return cov

@@ -55,28 +55,12 @@ The package:
 - :mod:`~sga.index.encode`: graphs into an index (:func:`build_index`);
 - :mod:`~sga.index.reranking`: the one rerank by node matching (:func:`rerank`);
 - :mod:`~sga.index.cli`: ``python -m sga.index``.
+
+The names are loaded on first use (:mod:`lazy_loader`; the imports are in
+``__init__.pyi``), so importing one module of the package loads only what
+that module needs.
 """
 
-from sga.index.backends import HNSWLinks, nlist_for, train_centroids
-from sga.index.database import Database, build_database, encode_query, match_scores
-from sga.index.encode import build_index
-from sga.index.format import EF_SEARCH, KINDS, encoder_id
-from sga.index.reranking import METHODS, rerank
-from sga.index.store import SceneIndex
+import lazy_loader as _lazy
 
-__all__ = [
-    "EF_SEARCH",
-    "KINDS",
-    "METHODS",
-    "Database",
-    "HNSWLinks",
-    "SceneIndex",
-    "build_database",
-    "build_index",
-    "encode_query",
-    "encoder_id",
-    "match_scores",
-    "nlist_for",
-    "rerank",
-    "train_centroids",
-]
+__getattr__, __dir__, __all__ = _lazy.attach_stub(__name__, __file__)

@@ -23,10 +23,10 @@ from pathlib import Path
 
 from sga.data.durable import occupied, writer_lock
 from sga.data.errors import DataError, exit_on_data_error
-from sga.data.io import read_scene_graph, write_json
-from sga.index import EF_SEARCH, KINDS, SceneIndex, build_index, rerank
-from sga.pipelines.aligner import Aligner
-from sga.pipelines.retrieval_eval import load_retrieval_model, share_encoder
+from sga.index.format import EF_SEARCH, KINDS
+
+# the models, torch and PyG are imported where a command needs them: --help and
+# argument errors answer at once
 
 PROG = "python -m sga.index"
 CHUNK = 256  # graph files read and encoded at a time
@@ -46,7 +46,10 @@ def _scene_name(path: Path) -> str:
     return path.parent.name if path.name == "topology_map.json" else path.stem
 
 
-def _models(args: argparse.Namespace) -> tuple[Aligner, object]:
+def _models(args: argparse.Namespace) -> tuple:
+    from sga.pipelines.aligner import Aligner
+    from sga.pipelines.retrieval_eval import load_retrieval_model, share_encoder
+
     aligner = Aligner.load(args.align_ckpt)
     retrieval = load_retrieval_model(args.retrieval_ckpt).eval()
     share_encoder(aligner.model, retrieval)  # one encoder pass when weights agree
@@ -54,6 +57,9 @@ def _models(args: argparse.Namespace) -> tuple[Aligner, object]:
 
 
 def _build(args: argparse.Namespace) -> dict:
+    from sga.data.io import read_scene_graph
+    from sga.index import SceneIndex, build_index
+
     out = Path(args.out)
     if not args.add and not args.overwrite and occupied(out):  # before the models
         raise DataError(
@@ -95,6 +101,9 @@ def _build(args: argparse.Namespace) -> dict:
 
 
 def _query(args: argparse.Namespace) -> dict:
+    from sga.data.io import read_scene_graph, write_json
+    from sga.index import SceneIndex, rerank
+
     aligner, retrieval = _models(args)
     index = SceneIndex.load(args.index)
     index.check_encoder(aligner.model.encoder)

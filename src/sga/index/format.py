@@ -11,9 +11,12 @@ import hashlib
 import re
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
-from torch import nn
+
+if TYPE_CHECKING:  # the format itself needs no torch
+    from torch import nn
 
 INDEX_FORMAT = 1
 

@@ -1,17 +1,10 @@
-"""Losses: InfoNCE and assignment NLL for matching, triplet for scene embeddings."""
+"""Losses: InfoNCE and assignment NLL for matching, triplet for scene embeddings.
 
-from sga.losses.matching import (
-    AssignmentNLLLoss,
-    InfoNCELoss,
-    assignment_nll,
-    gt_assignment,
-)
-from sga.losses.triplet import TripletLoss
+The names are loaded on first use (:mod:`lazy_loader`; the imports are in
+``__init__.pyi``), so importing one module of the package loads only what
+that module needs.
+"""
 
-__all__ = [
-    "AssignmentNLLLoss",
-    "InfoNCELoss",
-    "TripletLoss",
-    "assignment_nll",
-    "gt_assignment",
-]
+import lazy_loader as _lazy
+
+__getattr__, __dir__, __all__ = _lazy.attach_stub(__name__, __file__)

@@ -1,19 +1,9 @@
-"""Metrics: the paper's node-matching accuracy, precision, recall and F1."""
+"""Metrics: the paper's node-matching accuracy, precision, recall and F1.
 
-from sga.metrics.matching import (
-    DEFAULT_EMPTY,
-    EMPTY,
-    EMPTY_MEANING,
-    MatchingMetrics,
-    many_to_one_mask,
-    matching_metrics_per_sample,
-)
+The names are loaded on first use (:mod:`lazy_loader`, from ``__init__.pyi``):
+``import sga.metrics.registration`` does not load torchmetrics.
+"""
 
-__all__ = [
-    "DEFAULT_EMPTY",
-    "EMPTY",
-    "EMPTY_MEANING",
-    "MatchingMetrics",
-    "many_to_one_mask",
-    "matching_metrics_per_sample",
-]
+import lazy_loader as _lazy
+
+__getattr__, __dir__, __all__ = _lazy.attach_stub(__name__, __file__)

@@ -1,32 +1,10 @@
-"""Layers: distance-gated spatial attention, LightGlue attention blocks, encodings."""
+"""Layers: distance-gated spatial attention, LightGlue attention blocks, encodings.
 
-from sga.nn.attention import CrossBlock, Linear, SelfBlock, key_mask
-from sga.nn.dgsa import (
-    DGSAConv,
-    DistanceGate,
-    NeighbourTable,
-    neighbour_pairs,
-    neighbour_table,
-)
-from sga.nn.positional import (
-    LearnableFourierPositionalEncoding,
-    SinusoidalEncoding,
-    apply_rotary,
-    sinusoidal_encoding,
-)
+The names are loaded on first use (:mod:`lazy_loader`; the imports are in
+``__init__.pyi``), so importing one module of the package loads only what
+that module needs.
+"""
 
-__all__ = [
-    "CrossBlock",
-    "DGSAConv",
-    "DistanceGate",
-    "LearnableFourierPositionalEncoding",
-    "Linear",
-    "NeighbourTable",
-    "SelfBlock",
-    "SinusoidalEncoding",
-    "apply_rotary",
-    "key_mask",
-    "neighbour_pairs",
-    "neighbour_table",
-    "sinusoidal_encoding",
-]
+import lazy_loader as _lazy
+
+__getattr__, __dir__, __all__ = _lazy.attach_stub(__name__, __file__)

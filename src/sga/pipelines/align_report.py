@@ -180,6 +180,21 @@ def to_json(
     return doc
 
 
+def summary_line(doc: dict[str, Any]) -> str:
+    """One line of an alignment's JSON (:func:`to_json`) for a person."""
+    line = (
+        f"{doc['num_matches']} matches of {doc['num_nodes_a']} nodes, "
+        f"{doc['num_inliers']}/{doc['num_candidates']} candidates consistent, "
+        f"same place: {doc['place']}"
+    )
+    if "cloud_registration" in doc:
+        cr = doc["cloud_registration"]
+        line += f", clouds: {cr['method']} fitness {cr['fitness']:.3f}"
+    if "metrics" in doc:
+        line += ", " + ", ".join(f"{k} {v:.3f}" for k, v in doc["metrics"].items())
+    return line
+
+
 def write_alignment_dsg(
     path: str | Path,
     graph0: SceneGraph,

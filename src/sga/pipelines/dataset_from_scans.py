@@ -7,7 +7,7 @@ scan, FPFH + RANSAC + ICP, instances associated by voxel 3D IoU + label),
 :func:`build_frames` (a graph per posed frame), :func:`normalisation` (the
 released `meta_data.json` range), :func:`pair_samples` (F2S self/cross and S2S
 pairs in the released pickle layout) and :func:`write_pickles`. Every file is
-written atomically (:func:`sga.data.io.atomic_write`): an interrupted build leaves
+written atomically (:func:`sga.data.durable.atomic_write`): an interrupted build leaves
 no half-written file.
 """
 
@@ -22,9 +22,9 @@ from pathlib import Path
 
 import numpy as np
 
+from sga.data.durable import atomic_write
 from sga.data.errors import DataError
 from sga.data.io import (
-    atomic_write,
     pickle_name,
     released_side,
     write_json,

@@ -19,51 +19,12 @@ The package: :mod:`~.arrays` (arrays, version, open-file budget),
 opened and checked), :mod:`~.batches` (:class:`PairCache` and its collate),
 :mod:`~.folders` (a cache folder built under its lock), :mod:`~.compact` (the
 compact dataset layout's ``shards/index.json``).
+
+The names are loaded on first use (:mod:`lazy_loader`; the imports are in
+``__init__.pyi``), so importing one module of the package loads only what
+that module needs.
 """
 
-from sga.data.cache.arrays import (
-    CACHE_VERSION,
-    FEATURE_DTYPE,
-    MAPPED_ARRAYS,
-    NODE_ARRAYS,
-    OPEN_FILES_RESERVE,
-    PAIR_ARRAYS,
-    SourceFile,
-    ensure_open_files,
-)
-from sga.data.cache.batches import PairCache
-from sga.data.cache.compact import (
-    COMPACT_FORMAT,
-    COMPACT_INDEX,
-    SHARD_KINDS,
-    is_compact,
-    read_compact_index,
-    write_compact_index,
-)
-from sga.data.cache.folders import build_cache, reedge_cache
-from sga.data.cache.shard import Shard
-from sga.data.cache.write import convert_file, reedge_shard, write_shard
+import lazy_loader as _lazy
 
-__all__ = [
-    "CACHE_VERSION",
-    "COMPACT_FORMAT",
-    "COMPACT_INDEX",
-    "FEATURE_DTYPE",
-    "MAPPED_ARRAYS",
-    "NODE_ARRAYS",
-    "OPEN_FILES_RESERVE",
-    "PAIR_ARRAYS",
-    "SHARD_KINDS",
-    "PairCache",
-    "Shard",
-    "SourceFile",
-    "build_cache",
-    "convert_file",
-    "ensure_open_files",
-    "is_compact",
-    "read_compact_index",
-    "reedge_cache",
-    "reedge_shard",
-    "write_compact_index",
-    "write_shard",
-]
+__getattr__, __dir__, __all__ = _lazy.attach_stub(__name__, __file__)

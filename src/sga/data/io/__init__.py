@@ -19,74 +19,12 @@ N: nodes, E: edges, P: points.
 The crash-safe replace and locks are :mod:`sga.data.durable`, the bounded
 readers under all of them :mod:`sga.data.safe_files` and
 :mod:`sga.data.safe_pickle`.
+
+The names are loaded on first use (:mod:`lazy_loader`; the imports are in
+``__init__.pyi``), so importing one module of the package loads only what
+that module needs.
 """
 
-from sga.data.durable import atomic_write
-from sga.data.io.clouds import CLOUD_SUFFIXES, read_cloud
-from sga.data.io.json_files import json_safe, read_json, write_json
-from sga.data.io.labelspace import (
-    DEFAULT_LAYERS,
-    LAYERS,
-    VOCABULARIES,
-    LabelSpace,
-    label_text,
-    layer_ids,
-    read_labelspace,
-)
-from sga.data.io.mp3d_house import read_house
-from sga.data.io.nx_graphs import from_networkx, to_networkx
-from sga.data.io.scannet_sg import (
-    PAIR_KEYS,
-    PICKLE_NAME,
-    SPLITS,
-    check_sample,
-    load_scannet_sg_pickle,
-    pickle_name,
-    read_meta_data,
-    released_side,
-)
-from sga.data.io.scene_graphs import read_scene_graph, write_scene_graph
-from sga.data.io.spark_dsg import dsg_json_graph, from_spark_dsg, to_spark_dsg
-from sga.data.io.spark_files import SPARK_SUFFIXES, check_spark_file
-from sga.data.io.topology_map import (
-    read_topology_map,
-    topology_map_of,
-    write_topology_map,
-)
+import lazy_loader as _lazy
 
-__all__ = [
-    "CLOUD_SUFFIXES",
-    "DEFAULT_LAYERS",
-    "LAYERS",
-    "LabelSpace",
-    "VOCABULARIES",
-    "PAIR_KEYS",
-    "PICKLE_NAME",
-    "SPARK_SUFFIXES",
-    "SPLITS",
-    "atomic_write",
-    "check_sample",
-    "check_spark_file",
-    "dsg_json_graph",
-    "from_networkx",
-    "from_spark_dsg",
-    "json_safe",
-    "label_text",
-    "layer_ids",
-    "load_scannet_sg_pickle",
-    "pickle_name",
-    "read_cloud",
-    "read_house",
-    "read_labelspace",
-    "read_json",
-    "read_meta_data",
-    "read_scene_graph",
-    "read_topology_map",
-    "released_side",
-    "to_networkx",
-    "to_spark_dsg",
-    "topology_map_of",
-    "write_json",
-    "write_scene_graph",
-    "write_topology_map",
-]
+__getattr__, __dir__, __all__ = _lazy.attach_stub(__name__, __file__)

@@ -13,42 +13,12 @@ map source points onto the target: `x_target = T @ x_source`.
   `cropped_fpfh`).
 
 The error metrics (RRE, RTE, registration recall) are :mod:`sga.metrics.registration`.
+
+The names are loaded on first use (:mod:`lazy_loader`; the imports are in
+``__init__.pyi``), so importing one module of the package loads only what
+that module needs.
 """
 
-from sga.geometry.registration.features import RANSAC_MAX_ITERATION, VOXEL, Registration
-from sga.geometry.registration.global_registration import (
-    KISS_VOXEL_FACTOR,
-    METHODS,
-    register,
-)
-from sga.geometry.registration.instances import (
-    GLOBAL_SOURCE,
-    GT_SOURCE,
-    INSTANCE_METHODS,
-    METHOD_LABELS,
-    register_with_instances,
-)
-from sga.geometry.registration.refine import (
-    GICP_DISTANCE_FACTOR,
-    ICP_BACKENDS,
-    evaluate_registration,
-    refine_icp,
-)
+import lazy_loader as _lazy
 
-__all__ = [
-    "GICP_DISTANCE_FACTOR",
-    "GLOBAL_SOURCE",
-    "GT_SOURCE",
-    "ICP_BACKENDS",
-    "INSTANCE_METHODS",
-    "KISS_VOXEL_FACTOR",
-    "METHODS",
-    "METHOD_LABELS",
-    "RANSAC_MAX_ITERATION",
-    "VOXEL",
-    "Registration",
-    "evaluate_registration",
-    "refine_icp",
-    "register",
-    "register_with_instances",
-]
+__getattr__, __dir__, __all__ = _lazy.attach_stub(__name__, __file__)
