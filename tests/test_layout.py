@@ -20,6 +20,7 @@ COMMANDS = {
     "sga.evaluate_retrieval": "evaluate_retrieval.py",
     "sga.evaluate_registration": "evaluate_registration.py",
     "sga.align": "align.py",
+    "sga.relocalize": "relocalize.py",
     "sga.build": "build.py",
     "sga.demo": "demo.py",
     "sga.index.cli": "index/cli.py",

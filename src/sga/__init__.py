@@ -5,7 +5,7 @@ from __future__ import annotations
 from typing import Any
 
 __version__ = "0.1.0"
-__all__ = ["Aligner", "__version__"]
+__all__ = ["Aligner", "Relocalizer", "__version__"]
 
 
 def __getattr__(name: str) -> Any:
@@ -13,4 +13,8 @@ def __getattr__(name: str) -> Any:
         from sga.pipelines.aligner import Aligner
 
         return Aligner
+    if name == "Relocalizer":
+        from sga.pipelines.relocalizer import Relocalizer
+
+        return Relocalizer
     raise AttributeError(f"module 'sga' has no attribute {name!r}")

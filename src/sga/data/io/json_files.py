@@ -112,18 +112,13 @@ def _str(x: Any, path: Path, sample: str, field: str) -> str:
     return str(x)
 
 
-def read_json(
-    path: str | os.PathLike,
-    root: str | os.PathLike | None = None,
-    max_bytes: int = JSON_MAX_BYTES,
-) -> Any:
-    """Parse a JSON file strictly: duplicate keys, NaN/Infinity tokens, bad UTF-8
-    and pathological nesting are a :class:`DataError` naming the file.
+def parse_json(text: str, path: str | os.PathLike | None = None) -> Any:
+    """Parse JSON text strictly (:func:`read_json`'s rules); `path` names where it
+    came from in the errors (a file, or ``stdin line 3``).
 
-    The file is read by :func:`~sga.data.safe_files.read_bytes`: a regular file
-    of at most `max_bytes`, inside the folder `root` when given (links may not
-    leave it)."""
-    path = Path(path)
+    Raises:
+        DataError: duplicate keys, NaN/Infinity tokens, bad JSON, nesting too deep.
+    """
 
     def pairs(items: list[tuple[str, Any]]) -> dict[str, Any]:
         out: dict[str, Any] = {}
@@ -137,12 +132,6 @@ def read_json(
         raise DataError(f"{name} is not a JSON number", path=path)
 
     try:
-        text = read_bytes(path, max_bytes, root, "JSON file").decode("utf-8")
-    except OSError as e:
-        raise DataError(f"cannot read ({e})", path=path) from None
-    except UnicodeDecodeError as e:
-        raise DataError(f"not UTF-8 text ({e})", path=path) from None
-    try:
         return json.loads(text, object_pairs_hook=pairs, parse_constant=constant)
     except json.JSONDecodeError as e:
         raise DataError(f"not valid JSON ({e})", path=path) from None
@@ -152,3 +141,24 @@ def read_json(
         if isinstance(e, DataError):
             raise
         raise DataError(f"not valid JSON ({str(e)[:200]})", path=path) from None
+
+
+def read_json(
+    path: str | os.PathLike,
+    root: str | os.PathLike | None = None,
+    max_bytes: int = JSON_MAX_BYTES,
+) -> Any:
+    """Parse a JSON file strictly: duplicate keys, NaN/Infinity tokens, bad UTF-8
+    and pathological nesting are a :class:`DataError` naming the file.
+
+    The file is read by :func:`~sga.data.safe_files.read_bytes`: a regular file
+    of at most `max_bytes`, inside the folder `root` when given (links may not
+    leave it)."""
+    path = Path(path)
+    try:
+        text = read_bytes(path, max_bytes, root, "JSON file").decode("utf-8")
+    except OSError as e:
+        raise DataError(f"cannot read ({e})", path=path) from None
+    except UnicodeDecodeError as e:
+        raise DataError(f"not UTF-8 text ({e})", path=path) from None
+    return parse_json(text, path)

@@ -128,7 +128,14 @@ def topology_map_of(doc: Any, path: str | os.PathLike) -> SceneGraph:
 
 
 def write_topology_map(graph: SceneGraph, path: str | os.PathLike) -> None:
-    """Write a :class:`SceneGraph` as a ScanNet-SG `topology_map.json` (atomically).
+    """Write a :class:`SceneGraph` as a ScanNet-SG `topology_map.json` (atomically;
+    the document of :func:`topology_map_doc`)."""
+    with atomic_write(path, "w") as f:
+        f.write(json.dumps(topology_map_doc(graph), indent=4))
+
+
+def topology_map_doc(graph: SceneGraph) -> dict[str, Any]:
+    """The topology-map document of a :class:`SceneGraph` (plain JSON data).
 
     Edges: the graph's `edge_attrs` when present (as read), otherwise one edge per
     undirected pair of `edge_index` with distance, unit direction and "next to".
@@ -183,10 +190,8 @@ def write_topology_map(graph: SceneGraph, path: str | os.PathLike) -> None:
             }
     hyp_name = graph.meta.get("hypothesis_name") or "default_hypothesis"
     hyp_meta = graph.meta.get("hypothesis") or {"id": hyp_name, "confidence": 1.0}
-    doc = {
+    return {
         "object_nodes": {"nodes": nodes},
         "free_space_nodes": graph.meta.get("free_space_nodes", {"nodes": {}}),
         "edge_hypotheses": {hyp_name: {"edges": edges, **hyp_meta}},
     }
-    with atomic_write(path, "w") as f:
-        f.write(json.dumps(doc, indent=4))

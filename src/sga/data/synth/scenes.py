@@ -252,3 +252,34 @@ def _subscans(
                 k += 1
             out += got
     return out
+
+
+def trajectory_frames(
+    room: Room,
+    feats: Features,
+    cfg: SynthConfig,
+    seed: int,
+    scan: int = 0,
+    map_scan: int = 0,
+) -> tuple[SceneGraph, list[tuple[SceneGraph, np.ndarray]]]:
+    """A relocalisation fixture without writing anything: the fused map graph of
+    scan `map_scan` (in that scan's frame), and every frame graph of scan `scan`
+    in trajectory order (camera frame, possibly empty) with its true pose in the
+    map, ``T_map_from_camera`` `[4, 4]`. Consecutive poses give the odometry."""
+    rnd = SceneRenderer(room, feats, cfg, seed)
+    rng = scene_rng(seed, room.index, 6)
+    wr = _Writer(Path("."), cfg, feats, rng)
+
+    def graph(nodes: list[Node], T: np.ndarray) -> SceneGraph:
+        return wr.scene_graph(wr.arrays(nodes, T), [str(i) for i in range(len(nodes))])
+
+    map_T = room.world_from_room[map_scan]
+    scan_graph = graph(
+        rnd.map_nodes(map_scan, np.arange(cfg.traj_len), False, fuse=True), map_T
+    )
+    frames = []
+    for t in range(cfg.traj_len):
+        cam = _camera_from_room(rnd, scan, t)
+        nodes = rnd.frame_nodes(scan, t, False)
+        frames.append((graph(nodes, cam), map_T @ np.linalg.inv(cam)))
+    return scan_graph, frames

@@ -1,0 +1,188 @@
+"""`sga.Relocalizer` on synthetic trajectories: success, jumps, latency, memory.
+
+Fixture (:func:`sga.data.synth.scenes.trajectory_frames`): `--rooms` default-preset
+synthetic rooms; each room's map is the fused graph of its first scan, and the
+frames are every camera pose of its second scan (a rescan: other viewpoints,
+partly seen objects), in trajectory order, with the true pose in the map. The
+odometry between consecutive frames is the true relative pose, and with
+`--odom-noise` (default 2 % of the distance travelled and 1 deg per metre, plus
+a floor of 0.005 m / 0.1 deg per frame) a noisy one. All rooms' maps are the
+places (`--rooms` places).
+
+Modes: single-frame (no odometry, window 1) and windowed (window 5, noisy
+odometry), zero-shot and with `--ckpt` (default: the `make demo` checkpoint
+when it exists). A frame **succeeds** when the pose the relocaliser accepts is
+in the right map within 0.5 m / 5 deg (and, stricter, 0.1 m / 2 deg); an
+accepted pose outside 0.5 m / 5 deg is a **confident error**. Reported per
+mode, for frames with at most 4 objects and with more: success rates, the
+confident errors, the share of frames placed in the right map, the largest
+jump between consecutive accepted poses beyond the odometry, the latency per
+frame p50 / p99 by stage (one thread), and the peak resident memory.
+
+Run: ``python bench/bench_relocalize.py [--rooms 8] [--ckpt CKPT]``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import resource
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from common import save  # noqa: E402
+from sga.pipelines.relocalizer import Relocalizer, pose_gap  # noqa: E402
+
+DEMO_CKPT = (
+    Path(__file__).resolve().parents[1] / "runs/demo/version_0/checkpoints/last.ckpt"
+)
+
+
+def fixtures(n_rooms: int, seed: int) -> list[tuple]:
+    """Per room: (map graph, [(frame graph, T_map_from_camera)])."""
+    from sga.data.synth.label_features import label_features
+    from sga.data.synth.presets import make_config
+    from sga.data.synth.room import make_room
+    from sga.data.synth.scenes import trajectory_frames
+
+    cfg = make_config("default")
+    rooms = [make_room(80_000 + i, "test", seed, cfg, False) for i in range(n_rooms)]
+    rooms = [r for r in rooms if r.num_scans >= 2]
+    feats = label_features(
+        sorted(set().union(*(r.strings() for r in rooms))), seed, cfg
+    )
+    return [trajectory_frames(r, feats, cfg, seed, scan=1, map_scan=0) for r in rooms]
+
+
+def noisy(odom: np.ndarray, rng: np.random.Generator, share: float, deg: float):
+    """`odom` with drift: `share` of the distance and `deg` degrees per metre."""
+    d = float(np.linalg.norm(odom[:3, 3]))
+    yaw = np.radians(rng.normal(0, deg * d + 0.1))
+    c, s = np.cos(yaw), np.sin(yaw)
+    e = np.eye(4)
+    e[:3, :3] = [[c, -s, 0], [s, c, 0], [0, 0, 1]]
+    e[:3, 3] = rng.normal(0, share * d + 0.005, 3)
+    return odom @ e
+
+
+def run(rooms, names, aligner, window: bool, noise: tuple[float, float], seed: int):
+    rng = np.random.default_rng(seed)
+    maps = [m for m, _ in rooms]
+    reloc = Relocalizer(maps, names, aligner, window=5 if window else 1)
+    rows = []
+    for k, (_, frames) in enumerate(rooms):
+        reloc.reset()
+        prev_T, prev_accepted = None, None
+        for f, T in frames:
+            odom = None
+            if window and prev_T is not None:
+                odom = noisy(np.linalg.inv(prev_T) @ T, rng, *noise)
+            out = reloc.localize(f, odom)
+            ok = strict = wrong = False
+            jump = 0.0
+            if out.accepted and out.map == names[k]:
+                deg, m = pose_gap(out.T_map_from_frame, T)
+                ok, strict = (m <= 0.5 and deg <= 5), (m <= 0.1 and deg <= 2)
+                wrong = not ok
+                if prev_accepted is not None and odom is not None:
+                    jump = pose_gap(prev_accepted @ odom, out.T_map_from_frame)[1]
+            elif out.accepted:
+                wrong = True
+            prev_accepted = out.T_map_from_frame if out.accepted else None
+            rows.append(
+                {
+                    "small": f.num_nodes <= 4,
+                    "ok": ok,
+                    "strict": strict,
+                    "wrong": wrong,
+                    "map": out.places[0][0] == names[k] if out.places else False,
+                    "jump": jump,
+                    "lat": out.latency_ms,
+                }
+            )
+            prev_T = T
+    return rows
+
+
+def summary(rows: list[dict], mode: str) -> list[dict]:
+    out = []
+    for part, sel in (
+        ("frames with <= 4 objects", [r for r in rows if r["small"]]),
+        ("frames with > 4 objects", [r for r in rows if not r["small"]]),
+        ("all frames", rows),
+    ):
+        if not sel:
+            continue
+        lat = {
+            stage: np.array([r["lat"].get(stage, 0.0) for r in sel])
+            for stage in ("places", "frame", "window", "total")
+        }
+        out.append(
+            {
+                "mode": mode,
+                "frames": part,
+                "n": len(sel),
+                "success 0.5 m / 5 deg": round(
+                    float(np.mean([r["ok"] for r in sel])), 3
+                ),
+                "success 0.1 m / 2 deg": round(
+                    float(np.mean([r["strict"] for r in sel])), 3
+                ),
+                "confident errors": int(sum(r["wrong"] for r in sel)),
+                "right place top-1": round(float(np.mean([r["map"] for r in sel])), 3),
+                "largest jump (m)": round(float(max(r["jump"] for r in sel)), 3),
+                "latency p50 / p99 (ms)": f"{np.percentile(lat['total'], 50):.1f} / "
+                f"{np.percentile(lat['total'], 99):.1f}",
+                "frame / window p50 (ms)": f"{np.median(lat['frame']):.1f} / "
+                f"{np.median(lat['window']):.1f}",
+            }
+        )
+    return out
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--rooms", type=int, default=8)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--ckpt", default=None)
+    p.add_argument("--zero-shot-only", action="store_true")
+    p.add_argument("--odom-noise", type=float, nargs=2, default=(0.02, 1.0))
+    a = p.parse_args(argv)
+    torch.set_num_threads(1)
+    t = time.perf_counter()
+    rooms = fixtures(a.rooms, a.seed)
+    names = [f"room{k}" for k in range(len(rooms))]
+    print(f"{len(rooms)} rooms, {sum(len(f) for _, f in rooms)} frames "
+          f"({time.perf_counter() - t:.0f} s)", flush=True)  # fmt: skip
+    modes = [("zero-shot", None)]
+    ckpt = Path(a.ckpt) if a.ckpt else DEMO_CKPT
+    if not a.zero_shot_only and ckpt.is_file():
+        from sga.pipelines.aligner import Aligner
+
+        modes.append((f"checkpoint {ckpt.name}", Aligner.load(ckpt)))
+    results = []
+    for mode, aligner in modes:
+        for window in (False, True):
+            label = (
+                f"{mode}, {'window 5 + noisy odometry' if window else 'single frame'}"
+            )
+            rows = run(rooms, names, aligner, window, tuple(a.odom_noise), a.seed)
+            results += summary(rows, label)
+            print(results[-1], flush=True)
+    peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+    for r in results:
+        r["peak RSS (MiB)"] = round(peak)
+    save(
+        "relocalize",
+        results,
+        "python bench/bench_relocalize.py " + " ".join(argv or sys.argv[1:]),
+    )
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,364 @@
+"""Relocalisation: frames arrive, the map answers "where am I". M: frame nodes,
+P: places (stored maps), K: place candidates, W: frames in the window.
+
+:class:`Relocalizer` places each frame graph (or small local submap) in one of
+several prior maps. Per frame:
+
+1. **Places.** Every map has a descriptor: the normalised mean of its nodes'
+   L2-normalised SBERT label embeddings (and visual features where all maps
+   have them), so a frame's objects vote for the maps that hold the same kinds
+   of objects. The ``places`` maps of highest cosine are the candidates (an
+   exact inner-product scan, as the scene index's ``flat`` kind).
+2. **Frame.** The frame is aligned to each candidate (:func:`align`); the best
+   answer is the one taken for the same place with the largest consistent set
+   above chance (:func:`_rank`).
+3. **Window.** With odometry (`odom`: the frame's pose in the previous frame,
+   4x4), the last `window` frames are moved into the current frame and fused
+   into one local submap (:func:`sga.geometry.node_fusion.fuse_graphs`). When
+   the frame alone is small (fewer than `min_objects` objects) or its answer is
+   not "same place", the submap is aligned too, and its answer wins when it is
+   better. A frame with 3-4 distinctive objects is still placed when the
+   geometry allows; otherwise the answer is unsure, never a confident wrong pose.
+4. **Odometry gate.** An answer whose pose differs from the previous accepted
+   pose moved by the odometry by more than `max_jump_m` / `max_jump_deg` is
+   rejected (``rejected``), unless two answers in a row agree with each other
+   and with the odometry between them (the track is then re-anchored: a wrong
+   first answer does not lock the robot out).
+
+Memory is bounded: the window holds at most `window` frames, nothing else grows
+with the stream. The pose uncertainty is the linearised covariance of the
+verified matches (:func:`sga.geometry.rigid.pose_covariance`), floored by the
+verification tolerance of a point-like object; ``*_bound_*`` are the 90 %
+bounds of a Gaussian with that covariance.
+"""
+
+from __future__ import annotations
+
+import time
+from collections import deque
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from sga.data.scene_graph import SceneGraph
+from sga.data.text import TEXT_DIM
+from sga.geometry.node_fusion import fuse_graphs
+from sga.geometry.rigid import apply, pose_covariance
+from sga.geometry.verification import INLIER_THRESHOLD
+from sga.pipelines.align_candidates import with_text_dim
+from sga.pipelines.align_graphs import Alignment, align
+
+WINDOW = 5  # frames fused into the local submap
+MIN_OBJECTS = 5  # a frame with fewer objects also tries the window (Hydra asks 5)
+PLACES = 3  # place candidates aligned per frame
+MAX_JUMP_M = 0.5  # an accepted pose may move this much more than the odometry
+MAX_JUMP_DEG = 5.0
+#: chi quantile of 3 degrees of freedom at 90 %: the bound of a 3-D Gaussian
+BOUND_90 = float(np.sqrt(6.251))
+
+
+def rotation_deg(R: np.ndarray) -> float:
+    """The angle of a rotation matrix in degrees."""
+    return float(np.degrees(np.arccos(np.clip((np.trace(R) - 1) / 2, -1.0, 1.0))))
+
+
+def pose_gap(T0: np.ndarray, T1: np.ndarray) -> tuple[float, float]:
+    """(degrees, metres) between two poses."""
+    D = np.linalg.inv(T0) @ T1
+    return rotation_deg(D[:3, :3]), float(np.linalg.norm(T1[:3, 3] - T0[:3, 3]))
+
+
+@dataclass
+class Localization:
+    """The answer for one frame (one JSONL line of ``python -m sga.relocalize``).
+
+    Attributes:
+        frame: the frame's name; t: its timestamp (or None).
+        places: the place candidates ``(map name, descriptor cosine)``, best first.
+        map: the map the frame was placed in, or None.
+        T_map_from_frame: `[4, 4]` the frame's pose in that map, or None.
+        covariance: `[6, 6]` of the pose (rotation vector rad, translation m).
+        rotation_std_deg, translation_std_m: the largest standard deviations.
+        rotation_bound_deg, translation_bound_m: 90 % bounds of the error.
+        confidence: share of the smaller graph's nodes agreeing with the pose.
+        same_place: True, False or None (unsure).
+        accepted: whether the pose is given as the robot's (same place, and not
+            rejected by the odometry gate).
+        source: ``"frame"``, ``"window"`` (the fused submap), ``"odometry"``
+            (no accepted answer: the previous pose moved by the odometry), or
+            ``"none"``.
+        rejected: why an answer was rejected, or None.
+        matches: ``(frame id, map id, score, verification)`` of the answer.
+        num_consistent, num_consistent_by_chance: its consistent set and chance's.
+        latency_ms: milliseconds per stage (``places``, ``frame``, ``window``,
+            ``total``).
+    """
+
+    frame: str
+    t: float | None = None
+    places: list[tuple[str, float]] = field(default_factory=list)
+    map: str | None = None
+    T_map_from_frame: np.ndarray | None = None
+    covariance: np.ndarray | None = None
+    rotation_std_deg: float | None = None
+    translation_std_m: float | None = None
+    rotation_bound_deg: float | None = None
+    translation_bound_m: float | None = None
+    confidence: float = 0.0
+    same_place: bool | None = False
+    accepted: bool = False
+    source: str = "none"
+    rejected: str | None = None
+    matches: list[tuple[str, str, float, str]] = field(default_factory=list)
+    num_consistent: int = 0
+    num_consistent_by_chance: int = 0
+    latency_ms: dict[str, float] = field(default_factory=dict)
+
+    def to_json(self) -> dict[str, Any]:
+        """Plain JSON-able data (matrices as nested lists, NaN as None)."""
+        from sga.data.io.json_files import json_safe
+
+        doc = {k: getattr(self, k) for k in self.__dataclass_fields__}
+        doc["places"] = [{"map": m, "score": s} for m, s in self.places]
+        doc["matches"] = [
+            {"id_frame": a, "id_map": b, "score": s, "verification": v}
+            for a, b, s, v in self.matches
+        ]
+        return json_safe(doc)
+
+
+def _descriptor(graph: SceneGraph) -> np.ndarray:
+    """The place descriptor `[D]` of a graph with 384-d text (module docstring)."""
+    t = graph.text.double().numpy()
+    t = t / np.clip(np.linalg.norm(t, axis=1, keepdims=True), 1e-12, None)
+    d = t.mean(0) if len(t) else np.zeros(t.shape[1])
+    return d / max(np.linalg.norm(d), 1e-12)
+
+
+def _rank(r: Alignment) -> tuple:
+    """Sort key of an answer: same place first, then unsure, then the margin of
+    its consistent set over chance's, then its confidence."""
+    word = {True: 2, None: 1, False: 0}[r.same_place]
+    return (word, r.num_inliers - r.chance, r.confidence)
+
+
+@dataclass
+class _Frame:
+    graph: SceneGraph
+    T_cur_from_frame: np.ndarray  # [4, 4] this frame in the current frame
+
+
+class Relocalizer:
+    """Places frames in prior maps, frame by frame (module docstring).
+
+    Args:
+        maps: the prior maps.
+        names: a name per map (default: each map's ``meta["source"]`` or index).
+        aligner: a :class:`sga.Aligner` (its matcher, then verification), or
+            None: zero-shot (VLM+Bert cosine), as :func:`align`.
+        window: frames fused into the local submap (1: no window).
+        min_objects: frames with fewer objects also try the window.
+        places: place candidates aligned per frame.
+        max_jump_m, max_jump_deg: the odometry gate (module docstring).
+        align_options: more keyword arguments of :func:`align`.
+    """
+
+    def __init__(
+        self,
+        maps: Sequence[SceneGraph],
+        names: Sequence[str] | None = None,
+        aligner: Any | None = None,
+        *,
+        window: int = WINDOW,
+        min_objects: int = MIN_OBJECTS,
+        places: int = PLACES,
+        max_jump_m: float = MAX_JUMP_M,
+        max_jump_deg: float = MAX_JUMP_DEG,
+        align_options: dict | None = None,
+    ) -> None:
+        if not maps:
+            raise ValueError("Relocalizer needs at least one map")
+        if window < 1 or places < 1:
+            raise ValueError("window and places must be at least 1")
+        self.names = list(names) if names is not None else [
+            str(g.meta.get("source", k)) for k, g in enumerate(maps)
+        ]  # fmt: skip
+        if len(self.names) != len(maps):
+            raise ValueError(f"{len(maps)} maps, {len(self.names)} names")
+        self.maps = [with_text_dim(g, TEXT_DIM, n) for g, n in zip(maps, self.names)]
+        self.descriptors = np.stack([_descriptor(g) for g in self.maps])  # [P, D]
+        self.aligner = aligner
+        self.window = window
+        self.min_objects = min_objects
+        self.places = min(places, len(self.maps))
+        self.max_jump = (max_jump_m, max_jump_deg)
+        self.align_options = dict(align_options or {})
+        self.reset()
+
+    def reset(self) -> None:
+        """Forget the window and the track (a new run, or a kidnapped robot)."""
+        self._frames: deque[_Frame] = deque(maxlen=self.window)
+        self._track: tuple[int, np.ndarray] | None = None  # (map, T_map_from_cur)
+        self._pending: tuple[int, np.ndarray] | None = None  # a rejected answer
+        self._count = 0
+
+    # -- the stages ----------------------------------------------------------
+
+    def _place_candidates(self, graph: SceneGraph) -> list[int]:
+        cos = self.descriptors @ _descriptor(graph)  # [P]
+        order = np.lexsort((np.arange(len(cos)), -cos))[: self.places]
+        if self._track is not None and self._track[0] not in order:
+            order = np.r_[self._track[0], order[:-1]]  # keep the current map
+        self._cos = cos
+        return [int(k) for k in order]
+
+    def _align(self, graph: SceneGraph, places: list[int]) -> tuple[int, Alignment]:
+        best = None
+        for k in places:
+            r = align(graph, self.maps[k], self.aligner, **self.align_options)
+            if best is None or _rank(r) > _rank(best[1]):
+                best = (k, r)
+        return best
+
+    def _submap(self) -> SceneGraph:
+        graphs = [f.graph.transform(f.T_cur_from_frame) for f in self._frames]
+        return fuse_graphs(graphs)
+
+    def _gate(self, k: int, T: np.ndarray) -> str | None:
+        """Why an answer (map k, pose T) is rejected by the odometry, or None."""
+        if self._track is None:
+            return None
+        k0, predicted = self._track
+        if k != k0:
+            return f"map {self.names[k]} while the track is in {self.names[k0]}"
+        deg, m = pose_gap(predicted, T)
+        if m > self.max_jump[0] or deg > self.max_jump[1]:
+            return f"{m:.2f} m / {deg:.1f} deg from the odometry's prediction"
+        return None
+
+    # -- one frame -----------------------------------------------------------
+
+    def localize(
+        self,
+        frame: SceneGraph,
+        odom: np.ndarray | None = None,
+        t: float | None = None,
+        name: str | None = None,
+    ) -> Localization:
+        """Place one frame (module docstring).
+
+        Args:
+            frame: the frame graph, in its own (camera or body) frame.
+            odom: `[4, 4]` the frame's pose in the previous frame (None: no
+                odometry; the window and the track restart with this frame).
+            t: its timestamp.
+            name: its name in the answer (default: its index in the stream).
+
+        Raises:
+            ValueError: an `odom` that is not a finite 4x4 matrix.
+        """
+        t0 = time.perf_counter()
+        lat: dict[str, float] = {}
+        name = str(self._count if name is None else name)
+        self._count += 1
+        if odom is None:
+            self._frames.clear()
+            self._track = self._pending = None
+        else:
+            odom = np.asarray(odom, dtype=np.float64)
+            if odom.shape != (4, 4) or not np.isfinite(odom).all():
+                raise ValueError("odom must be a finite 4x4 matrix")
+            inv = np.linalg.inv(odom)  # the stored frames into the new one
+            for f in self._frames:
+                f.T_cur_from_frame = inv @ f.T_cur_from_frame
+            for key in ("_track", "_pending"):  # predicted by the odometry
+                if (got := getattr(self, key)) is not None:
+                    setattr(self, key, (got[0], got[1] @ odom))
+        frame = with_text_dim(frame, TEXT_DIM, name)
+        self._frames.append(_Frame(frame, np.eye(4)))
+        out = Localization(frame=name, t=t)
+
+        s = time.perf_counter()
+        places = self._place_candidates(frame)
+        out.places = [(self.names[k], float(self._cos[k])) for k in places]
+        lat["places"] = 1e3 * (time.perf_counter() - s)
+        best, source, used = None, "none", frame
+        if frame.num_nodes:
+            s = time.perf_counter()
+            best, source = self._align(frame, places), "frame"
+            lat["frame"] = 1e3 * (time.perf_counter() - s)
+        small = frame.num_nodes < self.min_objects
+        if len(self._frames) > 1 and (small or best is None or not best[1].same_place):
+            s = time.perf_counter()
+            sub = self._submap()
+            if sub.num_nodes > frame.num_nodes:
+                got = self._align(sub, self._place_candidates(sub))
+                if best is None or _rank(got[1]) > _rank(best[1]):
+                    best, source, used = got, "window", sub
+            lat["window"] = 1e3 * (time.perf_counter() - s)
+        if best is not None:
+            self._answer(out, best, used, source)
+        if not out.accepted and self._track is not None:
+            out.map, out.source = self.names[self._track[0]], "odometry"
+            out.T_map_from_frame, out.matches = self._track[1], []
+        lat["total"] = 1e3 * (time.perf_counter() - t0)
+        out.latency_ms = {k: round(v, 3) for k, v in lat.items()}
+        return out
+
+    def _answer(
+        self,
+        out: Localization,
+        best: tuple[int, Alignment],
+        graph: SceneGraph,
+        source: str,
+    ) -> None:
+        """Fill `out` from the best answer; accept it or say why not."""
+        k, r = best
+        out.same_place, out.confidence = r.same_place, r.confidence
+        out.num_consistent, out.num_consistent_by_chance = r.num_inliers, r.chance
+        out.source = source
+        if r.transformation is None:
+            return
+        T = r.transformation
+        out.matches = [
+            (graph.ids[i], self.maps[k].ids[int(r.matches0[i])],
+             float(r.scores[i]), str(r.status[i]))
+            for i in np.flatnonzero(r.matches0 >= 0)
+        ]  # fmt: skip
+        self._uncertainty(out, graph, self.maps[k], r)
+        out.map, out.T_map_from_frame = self.names[k], T
+        if not r.same_place:
+            return  # a pose, not the robot's: unsure, or not the same place
+        why = self._gate(k, T)
+        if why is not None and self._pending is not None and self._pending[0] == k:
+            # two rejected answers in a row that agree through the odometry:
+            # the track was the wrong one
+            deg, m = pose_gap(self._pending[1], T)
+            if m <= self.max_jump[0] and deg <= self.max_jump[1]:
+                why, out.rejected = None, f"re-anchored (was: {why})"
+        if why is None:
+            out.accepted = True
+            self._track, self._pending = (k, T), None
+        else:
+            out.rejected, self._pending = why, (k, T)
+
+    def _uncertainty(
+        self, out: Localization, graph: SceneGraph, map_: SceneGraph, r: Alignment
+    ) -> None:
+        """The pose covariance of the answer's pose-agreeing matches."""
+        sel = np.flatnonzero(np.isin(r.status, ("verified", "reassociated")))
+        if len(sel) < 3:
+            return
+        moved = apply(r.transformation, graph.pos.double().numpy()[sel])
+        res = moved - map_.pos.double().numpy()[r.matches0[sel]]
+        upright = bool(r.info.get("upright"))
+        cov = pose_covariance(moved, res, INLIER_THRESHOLD / 2, upright)
+        rot = np.linalg.eigvalsh(cov[:3, :3]).max()
+        tra = np.linalg.eigvalsh(cov[3:, 3:]).max()
+        out.covariance = cov
+        out.rotation_std_deg = float(np.degrees(np.sqrt(max(rot, 0.0))))
+        out.translation_std_m = float(np.sqrt(max(tra, 0.0)))
+        out.rotation_bound_deg = BOUND_90 * out.rotation_std_deg
+        out.translation_bound_m = BOUND_90 * out.translation_std_m

@@ -1,0 +1,107 @@
+"""`python -m sga.relocalize --map MAPS --frames FRAMES`: place frames in prior maps.
+
+The maps are scene-graph files (topology maps, Spark-DSG / Hydra, ``.house``) or
+folders of them. The frames come from a folder (one graph file per frame, in
+name order), a JSONL file, or stdin (``--frames -``): one frame graph per line
+in the topology-map schema, with optional ``odom`` (4x4, the frame's pose in the
+previous frame) and ``t`` (:mod:`sga.data.io.frame_streams`). One JSON line per frame
+goes to stdout (or ``--out``): the place candidates, the matches, the pose
+``T_map_from_frame`` with its covariance and 90 % bounds, ``same_place``,
+whether the pose is accepted and where it came from (the frame, the window of
+the last frames fused with the odometry, or the odometry alone), and the
+latency per stage (:class:`sga.pipelines.relocalizer.Localization`).
+
+Zero-shot by default; ``--ckpt`` uses a checkpoint's matcher.
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import json
+import sys
+from pathlib import Path
+
+from sga.data.errors import exit_on_data_error
+from sga.data.io.options import add_reading_options, read_graph
+
+PROG = "python -m sga.relocalize"
+MAP_SUFFIXES = (".json", ".sparkdsg", ".bson", ".house")
+
+
+def _map_files(paths: list[str]) -> list[Path]:
+    """Files as given; folders: their scene-graph files, and topology maps below."""
+    out: list[Path] = []
+    for p in map(Path, paths):
+        if not p.is_dir():
+            out.append(p)
+            continue
+        top = sorted(f for f in p.iterdir() if f.suffix in MAP_SUFFIXES)
+        out += top + sorted(set(p.rglob("topology_map.json")) - set(top))
+    return out
+
+
+def _name(path: Path) -> str:
+    return path.parent.name if path.name == "topology_map.json" else path.stem
+
+
+def main(argv: list[str] | None = None) -> int:
+    """The command line (see the module docstring); returns the exit status."""
+    p = argparse.ArgumentParser(prog=PROG, description=__doc__.split("\n\n")[0])
+    p.add_argument("--map", nargs="+", required=True, help="map files or folders")
+    p.add_argument(
+        "--frames",
+        required=True,
+        help="a folder of frame files, a .jsonl file, or - (JSONL on stdin)",
+    )
+    p.add_argument("--ckpt", help="checkpoint written by sga.fit (default: zero-shot)")
+    p.add_argument("--window", type=int, help="frames fused with odometry (5)")
+    p.add_argument("--min-objects", type=int, help="smaller frames try the window (5)")
+    p.add_argument("--places", type=int, help="place candidates aligned per frame (3)")
+    p.add_argument("--out", help="write the JSON lines here (default: stdout)")
+    add_reading_options(p, sides="")
+    args = p.parse_args(argv)
+
+    from sga.data.io.frame_streams import (
+        bounded_lines,
+        frames_of_folder,
+        frames_of_lines,
+    )
+    from sga.data.io.json_files import json_safe
+    from sga.pipelines.relocalizer import Relocalizer
+
+    notes: list[str] = []
+    with exit_on_data_error("sga.relocalize", notes):
+        files = _map_files(args.map)
+        maps = [read_graph(str(f), args, None, notes) for f in files]
+        for n in notes:
+            print(f"sga.relocalize: {n}", file=sys.stderr)
+        aligner = None
+        if args.ckpt:
+            from sga.pipelines.aligner import Aligner
+
+            aligner = Aligner.load(args.ckpt)
+        options = {
+            k: v
+            for k in ("window", "min_objects", "places")
+            if (v := getattr(args, k)) is not None
+        }
+        reloc = Relocalizer(maps, [_name(f) for f in files], aligner, **options)
+        with contextlib.ExitStack() as files:
+            if args.frames == "-":
+                frames = frames_of_lines(bounded_lines(sys.stdin.buffer))
+            elif Path(args.frames).is_dir():
+                frames = frames_of_folder(args.frames)
+            else:
+                stream = files.enter_context(open(args.frames, "rb"))
+                frames = frames_of_lines(bounded_lines(stream), args.frames)
+            out = files.enter_context(open(args.out, "w")) if args.out else sys.stdout
+            for f in frames:
+                answer = reloc.localize(f.graph, f.odom, f.t, f.name)
+                out.write(json.dumps(json_safe(answer.to_json())) + "\n")
+                out.flush()  # a robot reads each answer as it comes
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
