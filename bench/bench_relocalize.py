@@ -9,11 +9,13 @@ odometry between consecutive frames is the true relative pose, and with
 a floor of 0.005 m / 0.1 deg per frame) a noisy one. All rooms' maps are the
 places (`--rooms` places).
 
-Modes: single-frame (no odometry, window 1) and windowed (window 5, noisy
+Modes: single-frame (no odometry, window 1) and windowed (`--window`, noisy
 odometry), zero-shot and with `--ckpt` (default: the `make demo` checkpoint
 when it exists). A frame **succeeds** when the pose the relocaliser accepts is
 in the right map within 0.5 m / 5 deg (and, stricter, 0.1 m / 2 deg); an
-accepted pose outside 0.5 m / 5 deg is a **confident error**. Reported per
+accepted pose outside 0.5 m / 5 deg is a **confident error**; a pose within them
+that was not accepted (unsure) is counted apart, and so is how often an accepted
+pose's error lies within the 90 % bounds it reports. Reported per
 mode, for frames with at most 4 objects and with more: success rates, the
 confident errors, the share of frames placed in the right map, the largest
 jump between consecutive accepted poses beyond the odometry, the latency per
@@ -34,12 +36,8 @@ import numpy as np
 import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from common import save  # noqa: E402
-from sga.pipelines.relocalizer import Relocalizer, pose_gap  # noqa: E402
-
-DEMO_CKPT = (
-    Path(__file__).resolve().parents[1] / "runs/demo/version_0/checkpoints/last.ckpt"
-)
+from common import matcher_modes, save  # noqa: E402
+from sga.pipelines.relocalizer import WINDOW, Relocalizer, pose_gap  # noqa: E402
 
 
 def fixtures(n_rooms: int, seed: int) -> list[tuple]:
@@ -69,25 +67,34 @@ def noisy(odom: np.ndarray, rng: np.random.Generator, share: float, deg: float):
     return odom @ e
 
 
-def run(rooms, names, aligner, window: bool, noise: tuple[float, float], seed: int):
+def run(rooms, names, aligner, window: int, noise: tuple[float, float], seed: int):
     rng = np.random.default_rng(seed)
     maps = [m for m, _ in rooms]
-    reloc = Relocalizer(maps, names, aligner, window=5 if window else 1)
+    reloc = Relocalizer(maps, names, aligner, window=window)
     rows = []
     for k, (_, frames) in enumerate(rooms):
         reloc.reset()
         prev_T, prev_accepted = None, None
         for f, T in frames:
             odom = None
-            if window and prev_T is not None:
+            if window > 1 and prev_T is not None:
                 odom = noisy(np.linalg.inv(prev_T) @ T, rng, *noise)
             out = reloc.localize(f, odom)
-            ok = strict = wrong = False
+            ok = strict = wrong = unsure_ok = False
+            covered = None
             jump = 0.0
+            if not out.accepted and out.map == names[k] and out.source != "odometry":
+                if out.T_map_from_frame is not None:
+                    deg, m = pose_gap(out.T_map_from_frame, T)
+                    unsure_ok = m <= 0.5 and deg <= 5
             if out.accepted and out.map == names[k]:
                 deg, m = pose_gap(out.T_map_from_frame, T)
                 ok, strict = (m <= 0.5 and deg <= 5), (m <= 0.1 and deg <= 2)
                 wrong = not ok
+                if out.rotation_bound_deg is not None:
+                    covered = (
+                        deg <= out.rotation_bound_deg and m <= out.translation_bound_m
+                    )
                 if prev_accepted is not None and odom is not None:
                     jump = pose_gap(prev_accepted @ odom, out.T_map_from_frame)[1]
             elif out.accepted:
@@ -99,6 +106,8 @@ def run(rooms, names, aligner, window: bool, noise: tuple[float, float], seed: i
                     "ok": ok,
                     "strict": strict,
                     "wrong": wrong,
+                    "unsure_ok": unsure_ok,
+                    "covered": covered,
                     "map": out.places[0][0] == names[k] if out.places else False,
                     "jump": jump,
                     "lat": out.latency_ms,
@@ -133,6 +142,15 @@ def summary(rows: list[dict], mode: str) -> list[dict]:
                     float(np.mean([r["strict"] for r in sel])), 3
                 ),
                 "confident errors": int(sum(r["wrong"] for r in sel)),
+                "right but not accepted": round(
+                    float(np.mean([r["unsure_ok"] for r in sel])), 3
+                ),
+                "error within its 90 % bound": round(
+                    float(np.mean([c for r in sel if (c := r["covered"]) is not None]))
+                    if any(r["covered"] is not None for r in sel)
+                    else float("nan"),
+                    3,
+                ),
                 "right place top-1": round(float(np.mean([r["map"] for r in sel])), 3),
                 "largest jump (m)": round(float(max(r["jump"] for r in sel)), 3),
                 "latency p50 / p99 (ms)": f"{np.percentile(lat['total'], 50):.1f} / "
@@ -151,6 +169,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--ckpt", default=None)
     p.add_argument("--zero-shot-only", action="store_true")
     p.add_argument("--odom-noise", type=float, nargs=2, default=(0.02, 1.0))
+    p.add_argument("--window", type=int, default=WINDOW, help="frames in the window")
     a = p.parse_args(argv)
     torch.set_num_threads(1)
     t = time.perf_counter()
@@ -158,17 +177,12 @@ def main(argv: list[str] | None = None) -> int:
     names = [f"room{k}" for k in range(len(rooms))]
     print(f"{len(rooms)} rooms, {sum(len(f) for _, f in rooms)} frames "
           f"({time.perf_counter() - t:.0f} s)", flush=True)  # fmt: skip
-    modes = [("zero-shot", None)]
-    ckpt = Path(a.ckpt) if a.ckpt else DEMO_CKPT
-    if not a.zero_shot_only and ckpt.is_file():
-        from sga.pipelines.aligner import Aligner
-
-        modes.append((f"checkpoint {ckpt.name}", Aligner.load(ckpt)))
+    modes = matcher_modes(a.ckpt, a.zero_shot_only)
     results = []
     for mode, aligner in modes:
-        for window in (False, True):
-            label = (
-                f"{mode}, {'window 5 + noisy odometry' if window else 'single frame'}"
+        for window in (1, a.window):
+            label = f"{mode}, " + (
+                f"window {window} + noisy odometry" if window > 1 else "single frame"
             )
             rows = run(rooms, names, aligner, window, tuple(a.odom_noise), a.seed)
             results += summary(rows, label)

@@ -36,7 +36,7 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from common import save  # noqa: E402
+from common import matcher_modes, save  # noqa: E402
 from sga.data.errors import DataWarning  # noqa: E402
 from sga.data.io import read_scene_graph  # noqa: E402
 from sga.geometry.rigid import random_yaw_motion  # noqa: E402
@@ -45,9 +45,6 @@ from sga.pipelines.align_graphs import align  # noqa: E402
 from sga.pipelines.align_report import label_ground_truth, metrics  # noqa: E402
 
 HYDRA = Path(__file__).resolve().parents[2] / "shared/data/hydra"
-DEMO_CKPT = (
-    Path(__file__).resolve().parents[1] / "runs/demo/version_0/checkpoints/last.ckpt"
-)
 RZ90 = np.array([[0, -1, 0, 0], [1, 0, 0, 0], [0, 0, 1, 0], [0, 0, 0, 1]], float)
 
 
@@ -158,15 +155,7 @@ def main(argv: list[str] | None = None) -> int:
         return 0
     g = graphs()
     g["synth"] = synthetic_rooms(a.trials, a.seed)
-    modes = [("zero-shot", None)]
-    ckpt = Path(a.ckpt) if a.ckpt else DEMO_CKPT
-    if not a.zero_shot_only:
-        if ckpt.is_file():
-            from sga.pipelines.aligner import Aligner
-
-            modes.append((f"checkpoint {ckpt.name}", Aligner.load(ckpt)))
-        else:
-            print(f"no checkpoint at {ckpt} (run make demo): zero-shot only")
+    modes = matcher_modes(a.ckpt, a.zero_shot_only)
     rows = []
     for mode, aligner in modes:
         for name, x, y, T in PAIRS:

@@ -34,13 +34,12 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from bench_robot_graphs import (  # noqa: E402
-    DEMO_CKPT,
     HYDRA,
     graphs,
     place,
     synthetic_rooms,
 )
-from common import save, shared_rescan_source  # noqa: E402
+from common import matcher_modes, save, shared_rescan_source  # noqa: E402
 from sga.data.errors import DataWarning  # noqa: E402
 from sga.geometry.partial import rescan_pair  # noqa: E402
 from sga.geometry.rigid import random_yaw_motion  # noqa: E402
@@ -102,14 +101,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"skipped: {HYDRA} is missing (the shared Hydra graphs)")
         return 0
     pairs = fixtures(a.trials, a.seed)
-    modes = [("zero-shot", None)]
-    ckpt = Path(a.ckpt) if a.ckpt else DEMO_CKPT
-    if ckpt.is_file():
-        from sga.pipelines.aligner import Aligner
-
-        modes.append((f"checkpoint {ckpt.name}", Aligner.load(ckpt)))
-    else:
-        print(f"no checkpoint at {ckpt} (run make demo): zero-shot only")
+    modes = matcher_modes(a.ckpt, False)
     rows = []
     for mode, aligner in modes:
         groups: dict[str, dict] = {}

@@ -54,6 +54,26 @@ def median_time(fn: Callable[[], object], repeats: int = 5, warmup: int = 1) -> 
     return statistics.median(times)
 
 
+DEMO_CKPT = (
+    Path(__file__).resolve().parents[1] / "runs/demo/version_0/checkpoints/last.ckpt"
+)
+
+
+def matcher_modes(ckpt: str | None, zero_shot_only: bool = False) -> list[tuple]:
+    """``(name, aligner)`` of the modes a bench compares: zero-shot (None), then
+    the checkpoint `ckpt` (default: the `make demo` one) when it exists."""
+    modes: list[tuple] = [("zero-shot", None)]
+    path = Path(ckpt) if ckpt else DEMO_CKPT
+    if zero_shot_only:
+        return modes
+    if not path.is_file():
+        print(f"no checkpoint at {path} (run make demo): zero-shot only")
+        return modes
+    from sga.pipelines.aligner import Aligner
+
+    return [*modes, (f"checkpoint {path.name}", Aligner.load(path))]
+
+
 def save(topic: str, rows: list[dict], command: str) -> None:
     """Write `results/<topic>.json` and print the rows as a Markdown table."""
     RESULTS.mkdir(parents=True, exist_ok=True)

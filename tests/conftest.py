@@ -32,6 +32,21 @@ def shared_data() -> Path:
     return _need(SHARED_DATA)
 
 
+@pytest.fixture
+def without_spark_dsg(monkeypatch):
+    """`import spark_dsg` fails, as where the optional package is not installed."""
+    import builtins
+
+    real_import = builtins.__import__
+
+    def no_spark(name, *args, **kwargs):
+        if name == "spark_dsg":
+            raise ImportError("No module named 'spark_dsg'")
+        return real_import(name, *args, **kwargs)
+
+    monkeypatch.setattr(builtins, "__import__", no_spark)
+
+
 @pytest.fixture(scope="session")
 def hydra() -> Path:
     """The shared Hydra / Spark-DSG graphs, label spaces and the MP3D house."""

@@ -55,7 +55,7 @@ def main(argv: list[str] | None = None) -> int:
         help="a folder of frame files, a .jsonl file, or - (JSONL on stdin)",
     )
     p.add_argument("--ckpt", help="checkpoint written by sga.fit (default: zero-shot)")
-    p.add_argument("--window", type=int, help="frames fused with odometry (5)")
+    p.add_argument("--window", type=int, help="frames fused with odometry (20)")
     p.add_argument("--min-objects", type=int, help="smaller frames try the window (5)")
     p.add_argument("--places", type=int, help="place candidates aligned per frame (3)")
     p.add_argument("--out", help="write the JSON lines here (default: stdout)")

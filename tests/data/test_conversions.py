@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import builtins
 import json
 
 import networkx as nx
@@ -150,15 +149,7 @@ def test_rebuilt_edges_equal_pairs_built_with_those_edges():
         assert torch.equal(got[f"pos{side}"], built[f"pos{side}"])
 
 
-def test_spark_dsg_missing_gives_a_clear_import_error(monkeypatch, tmp_path):
-    real_import = builtins.__import__
-
-    def no_spark(name, *args, **kwargs):
-        if name == "spark_dsg":
-            raise ImportError("No module named 'spark_dsg'")
-        return real_import(name, *args, **kwargs)
-
-    monkeypatch.setattr(builtins, "__import__", no_spark)
+def test_spark_dsg_missing_gives_a_clear_import_error(without_spark_dsg, tmp_path):
     with pytest.raises(ImportError, match="pip install spark-dsg"):
         to_spark_dsg(_graph())
     other = tmp_path / "dsg.json"  # a Spark-DSG JSON is read without spark-dsg

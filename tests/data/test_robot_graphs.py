@@ -4,7 +4,6 @@ and the Spark-DSG form written back."""
 
 from __future__ import annotations
 
-import builtins
 import json
 import re
 import warnings
@@ -78,15 +77,7 @@ def test_the_json_reader_equals_spark_dsg_on_a_file_both_read(hydra):
         torch.testing.assert_close(getattr(a, f), getattr(b, f), atol=1e-5, rtol=0)
 
 
-def test_hydra_json_reads_without_spark_dsg(hydra, monkeypatch):
-    real_import = builtins.__import__
-
-    def no_spark(name, *args, **kwargs):
-        if name == "spark_dsg":
-            raise ImportError("No module named 'spark_dsg'")
-        return real_import(name, *args, **kwargs)
-
-    monkeypatch.setattr(builtins, "__import__", no_spark)
+def test_hydra_json_reads_without_spark_dsg(hydra, without_spark_dsg):
     g, said = _read(hydra / "apartment_dsg.json", hydra / APT)
     assert g.num_nodes == 7 and not said
 

@@ -7,13 +7,15 @@ from __future__ import annotations
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from sga.geometry.rigid import apply, kabsch, kabsch_upright, random_yaw_motion
-from sga.geometry.verification import (
+from sga.geometry.consistency import (
     best_hypothesis,
     chance_consistent,
     consistency,
-    gnc_tls_pose,
     max_consistent_set,
+)
+from sga.geometry.rigid import apply, kabsch, kabsch_upright, random_yaw_motion
+from sga.geometry.verification import (
+    gnc_tls_pose,
     place_decision,
     tolerances,
     verify,
@@ -248,10 +250,10 @@ def test_chance_level_grows_with_repeated_labels():
     every = np.array([(i, j) for i in range(8) for j in range(30)])  # one label
     few = np.stack([np.arange(8), np.arange(8)], 1)  # distinctive objects
     many = chance_consistent(
-        pos0, pos1, every, np.full(len(every), 0.5), np.ones(len(every))
+        pos0, pos1, every, np.full(len(every), 0.3), np.ones(len(every))
     )
-    one = chance_consistent(pos0, pos1, few, np.full(8, 0.5), np.ones(8))
-    assert many >= 4 > one
+    one = chance_consistent(pos0, pos1, few, np.full(8, 0.3), np.ones(8))
+    assert many >= 5 > one
 
 
 def test_place_decision_has_three_answers():

@@ -70,14 +70,14 @@ def test_the_odometry_gate_rejects_a_jump_and_re_anchors(robot):
 
 def test_small_frames_are_placed_through_the_window(robot):
     house, apt, dsg = robot
-    reloc = Relocalizer([apt, house], ["apartment", "house"], window=4)
+    reloc = Relocalizer([apt, house], ["apartment", "house"], window=8)
     rng = np.random.default_rng(3)
     parts = np.array_split(rng.permutation(dsg.num_nodes), 16)  # ~4 objects each
     answers = []
-    for k, idx in enumerate(parts[:6]):
+    for k, idx in enumerate(parts[:10]):
         frame = dsg.subgraph(idx.tolist())
         answers.append(reloc.localize(frame, odom=None if k == 0 else np.eye(4)))
-    assert len(reloc._frames) == 4  # bounded by the window
+    assert len(reloc._frames) == 8  # bounded by the window
     window = [a for a in answers if a.source == "window"]
     assert window and all(a.map == "house" for a in window if a.accepted)
     last = answers[-1]

@@ -144,6 +144,25 @@ def read_bytes(
     return data
 
 
+def read_text(
+    path: str | os.PathLike,
+    max_bytes: int,
+    root: str | os.PathLike | None = None,
+    what: str = "file",
+) -> str:
+    """:func:`read_bytes` as UTF-8 text.
+
+    Raises:
+        DataError: naming the file: unreadable, too large, not UTF-8.
+    """
+    try:
+        return read_bytes(path, max_bytes, root, what).decode("utf-8")
+    except OSError as e:
+        raise DataError(f"cannot read ({e})", path=path) from None
+    except UnicodeDecodeError as e:
+        raise DataError(f"not UTF-8 text ({e})", path=path) from None
+
+
 # ---------------------------------------------------------------------------
 # .npy
 

@@ -15,6 +15,26 @@ import numpy as np
 from sga.data.errors import DataError
 
 
+def _centred(
+    source: np.ndarray, target: np.ndarray, weights: np.ndarray | None
+) -> tuple[np.ndarray, ...] | None:
+    """(source, target, normalised weights, weighted centroids) of a fit, or None
+    without points.
+
+    Raises:
+        DataError: source and target of different lengths.
+    """
+    s = np.asarray(source, dtype=np.float64).reshape(-1, 3)
+    t = np.asarray(target, dtype=np.float64).reshape(-1, 3)
+    if s.shape != t.shape:
+        raise DataError(f"{len(s)} source vs {len(t)} target points", field="target")
+    if len(s) == 0:
+        return None
+    w = np.ones(len(s)) if weights is None else np.asarray(weights, np.float64)
+    w = w / max(w.sum(), 1e-300)
+    return s, t, w, w @ s, w @ t
+
+
 def kabsch(
     source: np.ndarray, target: np.ndarray, weights: np.ndarray | None = None
 ) -> np.ndarray:
@@ -25,16 +45,11 @@ def kabsch(
     Umeyama 1991 without scale). Needs at least 3 non-collinear points for a
     unique rotation; with fewer (or collinear ones) some minimiser is returned.
     """
-    s = np.asarray(source, dtype=np.float64).reshape(-1, 3)
-    t = np.asarray(target, dtype=np.float64).reshape(-1, 3)
-    if s.shape != t.shape:
-        raise DataError(f"{len(s)} source vs {len(t)} target points", field="target")
     T = np.eye(4)
-    if len(s) == 0:
+    got = _centred(source, target, weights)
+    if got is None:
         return T
-    w = np.ones(len(s)) if weights is None else np.asarray(weights, np.float64)
-    w = w / max(w.sum(), 1e-300)
-    cs, ct = w @ s, w @ t
+    s, t, w, cs, ct = got
     H = (s - cs).T @ ((t - ct) * w[:, None])  # [3, 3]
     U, _, Vt = np.linalg.svd(H)
     d = np.sign(np.linalg.det(Vt.T @ U.T)) or 1.0
@@ -51,16 +66,11 @@ def kabsch_upright(
     translation): :func:`kabsch` for two frames that share their gravity axis,
     as a ground robot's maps do. The yaw is the angle of the weighted 2-D
     cross-covariance of the horizontal coordinates (closed form)."""
-    s = np.asarray(source, dtype=np.float64).reshape(-1, 3)
-    t = np.asarray(target, dtype=np.float64).reshape(-1, 3)
-    if s.shape != t.shape:
-        raise DataError(f"{len(s)} source vs {len(t)} target points", field="target")
     T = np.eye(4)
-    if len(s) == 0:
+    got = _centred(source, target, weights)
+    if got is None:
         return T
-    w = np.ones(len(s)) if weights is None else np.asarray(weights, np.float64)
-    w = w / max(w.sum(), 1e-300)
-    cs, ct = w @ s, w @ t
+    s, t, w, cs, ct = got
     a, b = (s - cs)[:, :2] * w[:, None], (t - ct)[:, :2]
     yaw = np.arctan2((a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0]).sum(), (a * b).sum())
     c, n = np.cos(yaw), np.sin(yaw)

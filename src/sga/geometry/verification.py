@@ -43,6 +43,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from sga.geometry.consistency import best_hypothesis, chance_consistent
 from sga.geometry.rigid import apply, kabsch, kabsch_upright
 
 INLIER_THRESHOLD = 0.2  # metres: the tolerance `base` of a point-like object
@@ -52,9 +53,6 @@ KEEP_SCORE = 0.8  # a model match this confident gets twice the room to be kept
 KEEP_FACTOR = 1.0  # tolerances within which a match agrees with the pose
 REJECT_FACTOR = 3.0  # tolerances beyond which even a confident match is dropped
 MAX_CANDIDATES = 600  # candidates in the consistency graph (highest scores first)
-GREEDY_STARTS = 32  # greedy cliques tried, from the best-ranked candidates
-CHANCE_ROUNDS = 3  # shuffles of B that measure the chance consistent set
-CHANCE_STARTS = 8  # greedy cliques tried per shuffle
 STATUSES = ("verified", "kept", "reassociated", "unverified")
 #: "same place" needs a consistent set this many times the chance level ...
 SAME_PLACE_CHANCE_FACTOR = 2.0
@@ -64,6 +62,10 @@ SAME_PLACE_CHANCE_MARGIN = 2
 SAME_PLACE_MIN_CONFIDENCE = 0.15
 #: a graph this small cannot say "not the same place": the answer is unsure
 SAME_PLACE_MIN_NODES = 3
+#: "same place" needs at least this many consistent matches (3 fix a pose, a
+#: 4th checks it: with 3, a frame of 3 objects matched against several maps
+#: found a chance triple in a wrong room; bench_relocalize.py)
+SAME_PLACE_MIN_CONSISTENT = 4
 
 
 @dataclass
@@ -78,7 +80,7 @@ class Verification:
         tolerance: `[M]` the match's tolerance e_ij (NaN = none).
         consistent: `[K, 2]` the maximum consistent set (i, j).
         chance: the consistent set chance gives these candidates
-            (:func:`chance_consistent`).
+            (:func:`~sga.geometry.consistency.chance_consistent`).
     """
 
     transformation: np.ndarray | None
@@ -100,161 +102,6 @@ def tolerances(
 ) -> np.ndarray:
     """e_ij `[C]` of candidate pairs `[C, 2]` (module docstring)."""
     return base + beta * np.maximum(r0[pairs[:, 0]], r1[pairs[:, 1]])
-
-
-def consistency(
-    pos0: np.ndarray,
-    pos1: np.ndarray,
-    pairs: np.ndarray,
-    tol: np.ndarray,
-    upright: bool = False,
-) -> np.ndarray:
-    """Pairwise consistency `[C, C]` bool of candidates `[C, 2]` (step 1).
-
-    `upright`: the frames share their z (gravity) axis, so a motion keeps the
-    horizontal distance and the height difference of two objects apart, a
-    much stronger test than their distance alone.
-    """
-    i, j = pairs[:, 0], pairs[:, 1]
-    e = tol[:, None] + tol[None]
-    ok = (i[:, None] != i[None]) & (j[:, None] != j[None])
-    if upright:  # horizontal distances, and signed height differences
-        p, q = pos0[i], pos1[j]
-        h0 = np.linalg.norm(p[:, None, :2] - p[None, :, :2], axis=-1)
-        h1 = np.linalg.norm(q[:, None, :2] - q[None, :, :2], axis=-1)
-        z0, z1 = p[:, None, 2] - p[None, :, 2], q[:, None, 2] - q[None, :, 2]
-        return ok & (np.abs(h0 - h1) <= e) & (np.abs(z0 - z1) <= e)
-    d0 = np.linalg.norm(pos0[i][:, None] - pos0[i][None], axis=-1)
-    d1 = np.linalg.norm(pos1[j][:, None] - pos1[j][None], axis=-1)
-    return ok & (np.abs(d0 - d1) <= e)
-
-
-def consistent_sets(
-    ok: np.ndarray, scores: np.ndarray, starts: int = GREEDY_STARTS
-) -> list[np.ndarray]:
-    """Cliques of the consistency graph `ok` `[C, C]` (step 2), heaviest first.
-
-    The leading eigenvector of the score-weighted consistency matrix ranks the
-    candidates; from each of the `starts` best-ranked ones, a greedy pass in
-    that order keeps a candidate when it is consistent with all kept ones. Each
-    distinct clique is returned once (sorted candidate indices).
-    """
-    c = len(ok)
-    if c == 0:
-        return [np.zeros(0, dtype=np.int64)]
-    w = np.clip(np.asarray(scores, dtype=np.float64), 1e-6, None)
-    a = ok * np.sqrt(w[:, None] * w[None])
-    np.fill_diagonal(a, w)
-    u = np.full(c, 1.0 / np.sqrt(c))
-    for _ in range(100):  # power iteration: a >= 0, so u stays >= 0
-        v = a @ u
-        norm = np.linalg.norm(v)
-        if norm == 0:
-            break
-        v /= norm
-        if np.abs(v - u).max() < 1e-9:
-            u = v
-            break
-        u = v
-    order = np.lexsort((np.arange(c), -u))  # by eigenvector, ties by index
-    found: dict[tuple[int, ...], float] = {}
-    for s in order[: max(1, starts)]:
-        chosen = [s]
-        member = ok[s].copy()  # consistent with every chosen candidate
-        for t in order[member[order]]:
-            if member[t]:
-                chosen.append(t)
-                member &= ok[t]
-        key = tuple(sorted(int(x) for x in chosen))
-        found.setdefault(key, float(w[list(key)].sum()))
-    ranked = sorted(found.items(), key=lambda kv: (-kv[1], kv[0]))
-    return [np.array(k, dtype=np.int64) for k, _ in ranked]
-
-
-def max_consistent_set(
-    ok: np.ndarray, scores: np.ndarray, starts: int = GREEDY_STARTS
-) -> np.ndarray:
-    """Indices of the heaviest clique of :func:`consistent_sets`."""
-    return consistent_sets(ok, scores, starts)[0]
-
-
-def support(
-    T: np.ndarray,
-    pos0: np.ndarray,
-    pos1: np.ndarray,
-    pairs: np.ndarray,
-    tol: np.ndarray,
-) -> float:
-    """How well a pose explains the candidates: each node of A scores its best
-    candidate by the truncated quadratic ``max(0, 1 - (r / e)^2)`` (MSAC), summed
-    over the nodes of A."""
-    r = np.linalg.norm(apply(T, pos0[pairs[:, 0]]) - pos1[pairs[:, 1]], axis=1)
-    s = np.clip(1.0 - (r / tol) ** 2, 0.0, None)
-    best = np.zeros(len(pos0))
-    np.maximum.at(best, pairs[:, 0], s)
-    return float(best.sum())
-
-
-def best_hypothesis(
-    pos0: np.ndarray,
-    pos1: np.ndarray,
-    pairs: np.ndarray,
-    tol: np.ndarray,
-    scores: np.ndarray,
-    upright: bool = False,
-    starts: int = GREEDY_STARTS,
-) -> np.ndarray:
-    """The clique (candidate indices) whose pose best explains all candidates.
-
-    The heaviest clique is not always the right one: with objects named by
-    labels alone, a chance set of chairs and tables can agree in distances as
-    well as the true one. Every clique of :func:`consistent_sets` with at least
-    3 members fits a pose (weighted Kabsch), scored by :func:`support` over all
-    candidates; ties go to the heavier clique.
-    """
-    ok = consistency(pos0, pos1, pairs, tol, upright)
-    sets = consistent_sets(ok, scores, starts)
-    fit = kabsch_upright if upright else kabsch
-    best, best_score = sets[0], -1.0
-    for c in sets:
-        if len(c) < 3:
-            continue
-        T = fit(pos0[pairs[c, 0]], pos1[pairs[c, 1]], 1.0 / tol[c] ** 2)
-        score = support(T, pos0, pos1, pairs, tol)
-        if score > best_score + 1e-9:
-            best, best_score = c, score
-    return best
-
-
-def chance_consistent(
-    pos0: np.ndarray,
-    pos1: np.ndarray,
-    pairs: np.ndarray,
-    tol: np.ndarray,
-    scores: np.ndarray,
-    upright: bool = False,
-    rounds: int = CHANCE_ROUNDS,
-    starts: int = CHANCE_STARTS,
-) -> int:
-    """The consistent set that chance alone gives these candidates: the largest
-    clique found when B's node centres are shuffled among B's nodes (`rounds`
-    seeded permutations), so that every candidate keeps its labels, score and
-    tolerance but no geometry relates the two graphs.
-
-    Labels alone decide how many candidates there are, and box sizes how loose
-    the test is: 7 objects of three labels against 27 can agree by chance on 4
-    or 5 matches, 65 distinctive objects hardly on 3. This is the level a true
-    consistent set must clear (:func:`place_decision`).
-    """
-    if len(pairs) < 3 or len(pos1) < 2:
-        return 0
-    rng = np.random.default_rng([len(pos0), len(pos1), len(pairs)])
-    best = 0
-    for _ in range(rounds):
-        shuffled = pos1[rng.permutation(len(pos1))]
-        ok = consistency(pos0, shuffled, pairs, tol, upright)
-        best = max(best, len(consistent_sets(ok, scores, starts)[0]))
-    return best
 
 
 def gnc_tls_pose(
@@ -474,16 +321,19 @@ def place_decision(
     agrees with the pose (``"verified"`` or ``"reassociated"``; 0 without a
     pose). The decision weighs the maximum consistent set `num_consistent`
     against the one chance gives the same candidates (`chance`,
-    :func:`chance_consistent`), which grows with repeated labels and loose
-    tolerances and shrinks with distinctive objects:
+    :func:`~sga.geometry.consistency.chance_consistent`), which grows with
+    repeated labels and loose tolerances and shrinks with distinctive objects:
 
     - **same** when the consistent set is at least
       :data:`SAME_PLACE_CHANCE_FACTOR` times the chance level, at least
-      :data:`SAME_PLACE_CHANCE_MARGIN` above it and at least 3 (so three
-      distinctive objects can carry a pose), and the confidence is at least
+      :data:`SAME_PLACE_CHANCE_MARGIN` above it and at least
+      :data:`SAME_PLACE_MIN_CONSISTENT` (four distinctive objects can carry a
+      pose), and the confidence is at least
       :data:`SAME_PLACE_MIN_CONFIDENCE`;
-    - **unsure** when a pose exists and its set is larger than chance's, or
-      when the smaller graph has at most :data:`SAME_PLACE_MIN_NODES` nodes;
+    - **unsure** when a pose exists and its set is larger than chance's, when
+      the smaller graph has at most :data:`SAME_PLACE_MIN_NODES` nodes, or when
+      it has fewer nodes than "same" needs (7 objects of three labels against 27
+      whose chance level is 6: not even all 7 matched could tell);
     - **not the same** otherwise.
 
     Measured by ``bench/bench_same_place.py`` (docs/benchmark-results.md):
@@ -498,12 +348,12 @@ def place_decision(
     agree = np.isin(np.asarray(status), ("verified", "reassociated")).sum()
     confidence = min(float(agree) / n, 1.0)
     need = max(
-        3.0,
+        SAME_PLACE_MIN_CONSISTENT,
         SAME_PLACE_CHANCE_FACTOR * chance,
         chance + SAME_PLACE_CHANCE_MARGIN,
     )
     if num_consistent >= need and confidence >= SAME_PLACE_MIN_CONFIDENCE:
         return confidence, True
-    if num_consistent > chance or n <= SAME_PLACE_MIN_NODES:
-        return confidence, None
+    if num_consistent > chance or n <= SAME_PLACE_MIN_NODES or need > n:
+        return confidence, None  # need > n: not even a full match could tell
     return confidence, False

@@ -50,7 +50,7 @@ from sga.geometry.verification import INLIER_THRESHOLD
 from sga.pipelines.align_candidates import with_text_dim
 from sga.pipelines.align_graphs import Alignment, align
 
-WINDOW = 5  # frames fused into the local submap
+WINDOW = 20  # frames fused into the local submap (bench_relocalize: 5, 10, 20)
 MIN_OBJECTS = 5  # a frame with fewer objects also tries the window (Hydra asks 5)
 PLACES = 3  # place candidates aligned per frame
 MAX_JUMP_M = 0.5  # an accepted pose may move this much more than the odometry

@@ -13,7 +13,7 @@ import numpy as np
 
 from sga.data.durable import atomic_write
 from sga.data.errors import DataError
-from sga.data.safe_files import JSON_MAX_BYTES, read_bytes
+from sga.data.safe_files import JSON_MAX_BYTES, read_text
 
 
 def json_safe(x: Any) -> Any:
@@ -155,10 +155,4 @@ def read_json(
     of at most `max_bytes`, inside the folder `root` when given (links may not
     leave it)."""
     path = Path(path)
-    try:
-        text = read_bytes(path, max_bytes, root, "JSON file").decode("utf-8")
-    except OSError as e:
-        raise DataError(f"cannot read ({e})", path=path) from None
-    except UnicodeDecodeError as e:
-        raise DataError(f"not UTF-8 text ({e})", path=path) from None
-    return parse_json(text, path)
+    return parse_json(read_text(path, max_bytes, root, "JSON file"), path)

@@ -29,7 +29,7 @@ from pathlib import Path
 from typing import Any
 
 from sga.data.errors import DataError
-from sga.data.safe_files import read_bytes
+from sga.data.safe_files import read_text
 
 LABELSPACE_MAX_BYTES = 4 << 20  # a label space file (real: <= 2 kB)
 MAX_LABELS = 1 << 16  # labels a label space may name
@@ -166,12 +166,7 @@ def read_labelspace(path: str | os.PathLike) -> LabelSpace:
             that is not an integer, a label named twice, an empty name.
     """
     path = Path(path)
-    try:
-        text = read_bytes(path, LABELSPACE_MAX_BYTES, what="label space").decode()
-    except OSError as e:
-        raise DataError(f"cannot read ({e})", path=path) from None
-    except UnicodeDecodeError as e:
-        raise DataError(f"not UTF-8 text ({e})", path=path) from None
+    text = read_text(path, LABELSPACE_MAX_BYTES, what="label space")
     if path.suffix.lower() == ".csv":
         return LabelSpace(_csv(text, path), source=str(path))
     if path.suffix.lower() == ".json":

@@ -28,7 +28,7 @@ import numpy as np
 
 from sga.data.errors import DataError, DataWarning
 from sga.data.io.labelspace import VOCABULARIES, LabelSpace, label_text
-from sga.data.safe_files import read_bytes
+from sga.data.safe_files import read_text
 from sga.data.scene_graph import UPRIGHT, SceneGraph, matrix_to_quat
 
 HOUSE_SUFFIX = ".house"
@@ -89,12 +89,7 @@ def read_house(
     if vocabulary not in VOCABULARIES:
         raise ValueError(f"vocabulary {vocabulary!r}: choose from {VOCABULARIES}")
     path = Path(path)
-    try:
-        text = read_bytes(path, HOUSE_MAX_BYTES, what=".house file").decode()
-    except OSError as e:
-        raise DataError(f"cannot read ({e})", path=path) from None
-    except UnicodeDecodeError as e:
-        raise DataError(f"not UTF-8 text ({e})", path=path) from None
+    text = read_text(path, HOUSE_MAX_BYTES, what=".house file")
     lines = text.splitlines()
     if not lines or not lines[0].startswith("ASCII"):
         raise DataError("not a Matterport3D .house file (no 'ASCII' header)", path=path)

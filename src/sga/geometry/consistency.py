@@ -1,0 +1,176 @@
+"""The consistency graph of candidate correspondences and its cliques (steps 1 and
+2 of :mod:`sga.geometry.verification`), the pose hypotheses they give, and the
+consistent set chance alone gives the same candidates. C: candidates.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from sga.geometry.rigid import apply, kabsch, kabsch_upright
+
+GREEDY_STARTS = 32  # greedy cliques tried, from the best-ranked candidates
+CHANCE_ROUNDS = 3  # shuffles of B that measure the chance consistent set ...
+CHANCE_SMALL = 100  # ... four times as many below this many candidates (cheap)
+CHANCE_STARTS = 8  # greedy cliques tried per shuffle
+EIGH_MAX = 200  # consistency graphs up to this size get their eigenvector by eigh
+
+
+def consistency(
+    pos0: np.ndarray,
+    pos1: np.ndarray,
+    pairs: np.ndarray,
+    tol: np.ndarray,
+    upright: bool = False,
+) -> np.ndarray:
+    """Pairwise consistency `[C, C]` bool of candidates `[C, 2]` (step 1).
+
+    `upright`: the frames share their z (gravity) axis, so a motion keeps the
+    horizontal distance and the height difference of two objects apart, a
+    much stronger test than their distance alone.
+    """
+    i, j = pairs[:, 0], pairs[:, 1]
+    e = tol[:, None] + tol[None]
+    ok = (i[:, None] != i[None]) & (j[:, None] != j[None])
+    if upright:  # horizontal distances, and signed height differences
+        p, q = pos0[i], pos1[j]
+        h0 = np.linalg.norm(p[:, None, :2] - p[None, :, :2], axis=-1)
+        h1 = np.linalg.norm(q[:, None, :2] - q[None, :, :2], axis=-1)
+        z0, z1 = p[:, None, 2] - p[None, :, 2], q[:, None, 2] - q[None, :, 2]
+        return ok & (np.abs(h0 - h1) <= e) & (np.abs(z0 - z1) <= e)
+    d0 = np.linalg.norm(pos0[i][:, None] - pos0[i][None], axis=-1)
+    d1 = np.linalg.norm(pos1[j][:, None] - pos1[j][None], axis=-1)
+    return ok & (np.abs(d0 - d1) <= e)
+
+
+def consistent_sets(
+    ok: np.ndarray, scores: np.ndarray, starts: int = GREEDY_STARTS
+) -> list[np.ndarray]:
+    """Cliques of the consistency graph `ok` `[C, C]` (step 2), heaviest first.
+
+    The leading eigenvector of the score-weighted consistency matrix ranks the
+    candidates; from each of the `starts` best-ranked ones, a greedy pass in
+    that order keeps a candidate when it is consistent with all kept ones. Each
+    distinct clique is returned once (sorted candidate indices).
+    """
+    c = len(ok)
+    if c == 0:
+        return [np.zeros(0, dtype=np.int64)]
+    w = np.clip(np.asarray(scores, dtype=np.float64), 1e-6, None)
+    a = ok * np.sqrt(w[:, None] * w[None])
+    np.fill_diagonal(a, w)
+    if c <= EIGH_MAX:  # LAPACK: faster than iterating on a small matrix
+        u = np.abs(np.linalg.eigh(a)[1][:, -1])  # the Perron vector, >= 0
+    else:
+        u = np.full(c, 1.0 / np.sqrt(c))
+        for _ in range(100):  # power iteration: a >= 0, so u stays >= 0
+            v = a @ u
+            norm = np.linalg.norm(v)
+            if norm == 0:
+                break
+            v /= norm
+            if np.abs(v - u).max() < 1e-9:
+                u = v
+                break
+            u = v
+    order = np.lexsort((np.arange(c), -np.round(u, 12)))  # ties by index
+    found: dict[tuple[int, ...], float] = {}
+    for s in order[: max(1, starts)]:
+        chosen = [s]
+        member = ok[s].copy()  # consistent with every chosen candidate
+        for t in order[member[order]]:
+            if member[t]:
+                chosen.append(t)
+                member &= ok[t]
+        key = tuple(sorted(int(x) for x in chosen))
+        found.setdefault(key, float(w[list(key)].sum()))
+    ranked = sorted(found.items(), key=lambda kv: (-kv[1], kv[0]))
+    return [np.array(k, dtype=np.int64) for k, _ in ranked]
+
+
+def max_consistent_set(
+    ok: np.ndarray, scores: np.ndarray, starts: int = GREEDY_STARTS
+) -> np.ndarray:
+    """Indices of the heaviest clique of :func:`consistent_sets`."""
+    return consistent_sets(ok, scores, starts)[0]
+
+
+def support(
+    T: np.ndarray,
+    pos0: np.ndarray,
+    pos1: np.ndarray,
+    pairs: np.ndarray,
+    tol: np.ndarray,
+) -> float:
+    """How well a pose explains the candidates: each node of A scores its best
+    candidate by the truncated quadratic ``max(0, 1 - (r / e)^2)`` (MSAC), summed
+    over the nodes of A."""
+    r = np.linalg.norm(apply(T, pos0[pairs[:, 0]]) - pos1[pairs[:, 1]], axis=1)
+    s = np.clip(1.0 - (r / tol) ** 2, 0.0, None)
+    best = np.zeros(len(pos0))
+    np.maximum.at(best, pairs[:, 0], s)
+    return float(best.sum())
+
+
+def best_hypothesis(
+    pos0: np.ndarray,
+    pos1: np.ndarray,
+    pairs: np.ndarray,
+    tol: np.ndarray,
+    scores: np.ndarray,
+    upright: bool = False,
+    starts: int = GREEDY_STARTS,
+) -> np.ndarray:
+    """The clique (candidate indices) whose pose best explains all candidates.
+
+    The heaviest clique is not always the right one: with objects named by
+    labels alone, a chance set of chairs and tables can agree in distances as
+    well as the true one. Every clique of :func:`consistent_sets` with at least
+    3 members fits a pose (weighted Kabsch), scored by :func:`support` over all
+    candidates; ties go to the heavier clique.
+    """
+    ok = consistency(pos0, pos1, pairs, tol, upright)
+    sets = consistent_sets(ok, scores, starts)
+    fit = kabsch_upright if upright else kabsch
+    best, best_score = sets[0], -1.0
+    for c in sets:
+        if len(c) < 3:
+            continue
+        T = fit(pos0[pairs[c, 0]], pos1[pairs[c, 1]], 1.0 / tol[c] ** 2)
+        score = support(T, pos0, pos1, pairs, tol)
+        if score > best_score + 1e-9:
+            best, best_score = c, score
+    return best
+
+
+def chance_consistent(
+    pos0: np.ndarray,
+    pos1: np.ndarray,
+    pairs: np.ndarray,
+    tol: np.ndarray,
+    scores: np.ndarray,
+    upright: bool = False,
+    rounds: int = CHANCE_ROUNDS,
+    starts: int = CHANCE_STARTS,
+) -> int:
+    """The consistent set that chance alone gives these candidates: the largest
+    clique found when B's node centres are shuffled among B's nodes (`rounds`
+    seeded permutations, four times as many below :data:`CHANCE_SMALL`
+    candidates, where a few shuffles would miss chance's larger sets), so that
+    every candidate keeps its labels, score and tolerance but no geometry
+    relates the two graphs.
+
+    Labels alone decide how many candidates there are, and box sizes how loose
+    the test is: 7 objects of three labels against 27 can agree by chance on 4
+    or 5 matches, 65 distinctive objects hardly on 3. This is the level a true
+    consistent set must clear (:func:`place_decision`).
+    """
+    if len(pairs) < 3 or len(pos1) < 2:
+        return 0
+    rng = np.random.default_rng([len(pos0), len(pos1), len(pairs)])
+    best = 0
+    for _ in range(rounds * (4 if len(pairs) < CHANCE_SMALL else 1)):
+        shuffled = pos1[rng.permutation(len(pos1))]
+        ok = consistency(pos0, shuffled, pairs, tol, upright)
+        best = max(best, len(consistent_sets(ok, scores, starts)[0]))
+    return best
