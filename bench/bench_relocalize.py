@@ -21,7 +21,11 @@ confident errors, the share of frames placed in the right map, the largest
 jump between consecutive accepted poses beyond the odometry, the latency per
 frame p50 / p99 by stage (one thread), and the peak resident memory.
 
-Run: ``python bench/bench_relocalize.py [--rooms 8] [--ckpt CKPT]``.
+With ``--stream N``, one relocaliser also runs an N-frame stream (a room's
+trajectory, looped) and the resident memory at 10 % of it and at its end is
+reported.
+
+Run: ``python bench/bench_relocalize.py [--rooms 8] [--ckpt CKPT] [--stream N]``.
 """
 
 from __future__ import annotations
@@ -162,6 +166,34 @@ def summary(rows: list[dict], mode: str) -> list[dict]:
     return out
 
 
+def stream_memory(rooms, names, n: int, seed: int) -> dict:
+    """Resident memory of one relocaliser over an `n`-frame stream (one room's
+    trajectory, looped, with its odometry): at 10 % of the stream and at its end."""
+    import psutil
+
+    (m, frames), rng = rooms[0], np.random.default_rng(seed)
+    reloc = Relocalizer([m], names[:1])
+    proc, at = psutil.Process(), {}
+    prev = None
+    t = time.perf_counter()
+    for i in range(n):
+        f, T = frames[i % len(frames)]
+        odom = None if prev is None else noisy(np.linalg.inv(prev) @ T, rng, 0.02, 1.0)
+        reloc.localize(f, odom)
+        prev = T
+        if i + 1 in (n // 10, n):
+            at[i + 1] = proc.memory_info().rss / 2**20
+    return {
+        "mode": f"zero-shot stream of {n} frames (one map)",
+        "frames": "memory",
+        "n": n,
+        f"RSS at frame {n // 10} (MiB)": round(at[n // 10]),
+        f"RSS at frame {n} (MiB)": round(at[n]),
+        "growth": f"{100 * (at[n] / at[n // 10] - 1):.1f} %",
+        "ms per frame": round(1e3 * (time.perf_counter() - t) / n, 1),
+    }
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--rooms", type=int, default=8)
@@ -170,6 +202,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--zero-shot-only", action="store_true")
     p.add_argument("--odom-noise", type=float, nargs=2, default=(0.02, 1.0))
     p.add_argument("--window", type=int, default=WINDOW, help="frames in the window")
+    p.add_argument(
+        "--stream", type=int, default=0, help="also run an N-frame stream for memory"
+    )
     a = p.parse_args(argv)
     torch.set_num_threads(1)
     t = time.perf_counter()
@@ -187,6 +222,9 @@ def main(argv: list[str] | None = None) -> int:
             rows = run(rooms, names, aligner, window, tuple(a.odom_noise), a.seed)
             results += summary(rows, label)
             print(results[-1], flush=True)
+    if a.stream:
+        results.append(stream_memory(rooms, names, a.stream, a.seed))
+        print(results[-1], flush=True)
     peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
     for r in results:
         r["peak RSS (MiB)"] = round(peak)

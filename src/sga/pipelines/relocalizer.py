@@ -9,9 +9,10 @@ several prior maps. Per frame:
    have them), so a frame's objects vote for the maps that hold the same kinds
    of objects. The ``places`` maps of highest cosine are the candidates (an
    exact inner-product scan, as the scene index's ``flat`` kind).
-2. **Frame.** The frame is aligned to each candidate (:func:`align`); the best
-   answer is the one taken for the same place with the largest consistent set
-   above chance (:func:`_rank`).
+2. **Frame.** The frame is aligned to the candidates in turn (:func:`align`),
+   the map of the current track first; the first answer taken for the same
+   place ends the search, else the best one counts (:func:`_rank`: unsure
+   before not, then the margin of the consistent set over chance's).
 3. **Window.** With odometry (`odom`: the frame's pose in the previous frame,
    4x4), the last `window` frames are moved into the current frame and fused
    into one local submap (:func:`sga.geometry.node_fusion.fuse_graphs`). When
@@ -215,11 +216,15 @@ class Relocalizer:
         return [int(k) for k in order]
 
     def _align(self, graph: SceneGraph, places: list[int]) -> tuple[int, Alignment]:
+        """The best answer among the places, in their order; the first taken for
+        the same place ends the search (the track's map comes first)."""
         best = None
         for k in places:
             r = align(graph, self.maps[k], self.aligner, **self.align_options)
             if best is None or _rank(r) > _rank(best[1]):
                 best = (k, r)
+            if r.same_place:
+                break
         return best
 
     def _submap(self) -> SceneGraph:
