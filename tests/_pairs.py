@@ -1,5 +1,5 @@
-"""Tiny released-layout pair dicts for tests of writers and readers (importable
-from every test: tests/ is on sys.path through its conftest)."""
+"""Tiny released-layout pair dicts and scene graphs for tests of writers and
+readers (importable from every test: tests/ is on sys.path through its conftest)."""
 
 from __future__ import annotations
 
@@ -20,3 +20,18 @@ def tiny_samples(n: int, seed: int = 0) -> list[dict]:
         s["matches0"] = np.array([0, -1, 2])
         out.append(s)
     return out
+
+
+def tiny_graph(n: int, seed: int = 0):  # noqa: ANN201 (sga imported lazily)
+    """A SceneGraph of `n` chairs (positions in a 4 m cube, 8-d VL, 5-d text)."""
+    from sga.data import SceneGraph
+
+    rng = np.random.default_rng(seed)
+    return SceneGraph(
+        ids=[str(i) for i in range(n)],
+        names=["chair"] * n,
+        pos=rng.uniform(0, 4, (n, 3)),
+        vl=rng.standard_normal((n, 8)).astype(np.float32),
+        text=rng.standard_normal((n, 5)).astype(np.float32),
+        size=rng.uniform(0.1, 1, (n, 3)),
+    )

@@ -9,7 +9,9 @@ goes to stdout (or ``--out``): the place candidates, the matches, the pose
 ``T_map_from_frame`` with its covariance and 90 % bounds, ``same_place``,
 whether the pose is accepted and where it came from (the frame, the window of
 the last frames fused with the odometry, or the odometry alone), and the
-latency per stage (:class:`sga.pipelines.relocalizer.Localization`).
+latency per stage (:class:`sga.pipelines.relocalizer.Localization`). An
+``--out`` file gets whole lines even when the command is killed, one writer at
+a time; a file with lines is extended only with ``--append``.
 
 Zero-shot by default; ``--ckpt`` uses a checkpoint's matcher.
 """
@@ -45,6 +47,11 @@ def _name(path: Path) -> str:
     return path.parent.name if path.name == "topology_map.json" else path.stem
 
 
+def _stdout_line(line: str) -> None:
+    sys.stdout.write(line + "\n")
+    sys.stdout.flush()  # a robot reads each answer as it comes
+
+
 def main(argv: list[str] | None = None) -> int:
     """The command line (see the module docstring); returns the exit status."""
     p = argparse.ArgumentParser(prog=PROG, description=__doc__.split("\n\n")[0])
@@ -59,9 +66,13 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--min-objects", type=int, help="smaller frames try the window (5)")
     p.add_argument("--places", type=int, help="place candidates aligned per frame (3)")
     p.add_argument("--out", help="write the JSON lines here (default: stdout)")
+    p.add_argument(
+        "--append", action="store_true", help="add to an --out file that has lines"
+    )
     add_reading_options(p, sides="")
     args = p.parse_args(argv)
 
+    from sga.data.durable import line_log
     from sga.data.io.frame_streams import (
         bounded_lines,
         frames_of_folder,
@@ -95,11 +106,13 @@ def main(argv: list[str] | None = None) -> int:
             else:
                 stream = files.enter_context(open(args.frames, "rb"))
                 frames = frames_of_lines(bounded_lines(stream), args.frames)
-            out = files.enter_context(open(args.out, "w")) if args.out else sys.stdout
+            if args.out:  # whole lines even when killed, one writer at a time
+                write = files.enter_context(line_log(args.out, args.append))
+            else:
+                write = _stdout_line
             for f in frames:
                 answer = reloc.localize(f.graph, f.odom, f.t, f.name)
-                out.write(json.dumps(json_safe(answer.to_json())) + "\n")
-                out.flush()  # a robot reads each answer as it comes
+                write(json.dumps(json_safe(answer.to_json())))
     return 0
 
 

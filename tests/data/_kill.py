@@ -38,6 +38,7 @@ CALLS = (
     (os, "unlink"),
     (os, "rmdir"),
     (os, "mkdir"),
+    (os, "write"),
     (builtins, "open"),
     (io, "open"),
 )
@@ -46,17 +47,17 @@ CALLS = (
 WORKERS = 2  # processes that share the kill points
 
 
-def _install(kill_at: int | None, counter: list[int]) -> None:
+def _install(kill_at: int | None, counter: list[int], mark: str) -> None:
     """Wrap :data:`CALLS`: count them in ``counter[0]``, and note in
-    ``counter[1]`` the first that touches a swap journal (the start of a
-    commit); SIGKILL after call number `kill_at`."""
+    ``counter[1]`` the first whose path holds `mark` (a swap journal: the start
+    of a commit); SIGKILL after call number `kill_at`."""
     for mod, name in CALLS:
         real = getattr(mod, name)
 
         def wrapped(*a, _real=real, **kw):
             out = _real(*a, **kw)
             counter[0] += 1
-            if not counter[1] and a and ".swap" in str(a[0]):
+            if not counter[1] and a and mark in str(a[0]):
                 counter[1] = counter[0]
             if kill_at is not None and counter[0] >= kill_at:
                 os.kill(os.getpid(), signal.SIGKILL)
@@ -65,9 +66,11 @@ def _install(kill_at: int | None, counter: list[int]) -> None:
         setattr(mod, name, wrapped)
 
 
-def _in_child(fn: Callable[[], None], kill_at: int | None) -> tuple[str, list[int]]:
+def _in_child(
+    fn: Callable[[], None], kill_at: int | None, mark: str = ".swap"
+) -> tuple[str, list[int]]:
     """Run `fn` in a forked child; ("killed" | "exit 0" | "exit N", [calls,
-    first journal call])."""
+    first call on a `mark` path])."""
     r, w = os.pipe()
     pid = os.fork()
     if pid == 0:  # the child
@@ -75,7 +78,7 @@ def _in_child(fn: Callable[[], None], kill_at: int | None) -> tuple[str, list[in
         counter = [0, 0]
         code = 0
         try:
-            _install(kill_at, counter)
+            _install(kill_at, counter, mark)
             fn()
         except BaseException as e:  # noqa: BLE001 (reported through the exit code)
             sys.stderr.write(f"writer failed: {type(e).__name__}: {e}\n")
@@ -97,11 +100,15 @@ def every_step(scenario: dict, root: Path, stride: int = 1) -> dict:
     old content in a folder (once: copied for every N), ``write(dir)`` writes
     the new, ``state(dir)`` says "old" or "new" (reading as the next run does)
     or raises; ``after(got)``: the states a rerun may leave after a kill left
-    `got` (default: "new"). With `stride` > 1, only every stride-th N is
-    killed before the first commit (the calls before it write temporaries
-    only), and every N from a few calls before it. Returns the report."""
+    `got` (default: "new"); ``commit``: what the path of the commit's first
+    call holds (default: a swap journal); ``temporaries``: whether a killed
+    run may leave a temporary file that no later run removes (a file written
+    by :func:`~sga.data.durable.atomic_write`: never under the target's name).
+    With `stride` > 1, only every stride-th N is killed before the first commit
+    (the calls before it write temporaries only), and every N from a few calls
+    before it. Returns the report."""
     prepare, write, state = scenario["prepare"], scenario["write"], scenario["state"]
-    after = scenario.get("after", lambda got: {"new"})
+    mark = scenario.get("commit", ".swap")
     template = root / "template"
     prepare(template)
 
@@ -111,9 +118,9 @@ def every_step(scenario: dict, root: Path, stride: int = 1) -> dict:
         return work
 
     work = fresh("count")
-    how, (total, commit) = _in_child(lambda: write(work), None)
+    how, (total, commit) = _in_child(lambda: write(work), None, mark)
     assert how == "exit 0", f"the writer fails without a kill: {how}"
-    assert commit, "the writer never wrote a swap journal"
+    assert commit, f"the writer never touched a {mark} path"
     assert state(work) == "new"
     shutil.rmtree(work)
     first = max(1, commit - 5)
@@ -128,11 +135,11 @@ def every_step(scenario: dict, root: Path, stride: int = 1) -> dict:
     for w in range(1, workers):
         pid = os.fork()
         if pid == 0:  # a worker: its share, written for the parent
-            s, b = _kill_steps(steps[w::workers], fresh, write, state, after)
+            s, b = _kill_steps(steps[w::workers], fresh, scenario)
             part.with_suffix(f".{w}").write_text(json.dumps([s, b]))
             os._exit(0)
         pids.append(pid)
-    s, b = _kill_steps(steps[0::workers], fresh, write, state, after)
+    s, b = _kill_steps(steps[0::workers], fresh, scenario)
     parts = [(s, b)]
     for w, pid in enumerate(pids, start=1):
         _, status = os.waitpid(pid, 0)
@@ -152,16 +159,19 @@ def every_step(scenario: dict, root: Path, stride: int = 1) -> dict:
     }
 
 
-def _kill_steps(steps, fresh, write, state, after):  # noqa: ANN001, ANN202
+def _kill_steps(steps, fresh, scenario):  # noqa: ANN001, ANN202
     """Kill the writer at each of `steps`, read the state, rerun, check."""
+    write, state = scenario["write"], scenario["state"]
+    after = scenario.get("after", lambda got: {"new"})
+    mark, temporaries = scenario.get("commit", ".swap"), scenario.get("temporaries")
     seen: dict[str, int] = {}
     bad = []
     for n in steps:
         work = fresh(f"kill-{n}")
-        how, _ = _in_child(lambda work=work: write(work), n)
+        how, _ = _in_child(lambda work=work: write(work), n, mark)
         got = _state(state, work)
         seen[got] = seen.get(got, 0) + 1
-        again, _ = _in_child(lambda work=work: write(work), None)  # the next run
+        again, _ = _in_child(lambda work=work: write(work), None, mark)  # next run
         final = _state(state, work) if again == "exit 0" else again
         if how not in ("killed", "exit 0") or got not in ("old", "new"):
             bad.append({"n": n, "run": how, "after kill": got})
@@ -170,7 +180,9 @@ def _kill_steps(steps, fresh, write, state, after):  # noqa: ANN001, ANN202
         leftovers = [
             p.name
             for p in _tree(work)
-            if ".tmp" in p.name or ".old-" in p.name or p.name.endswith(".swap")
+            if (".tmp" in p.name and not (temporaries and p.is_file()))
+            or ".old-" in p.name
+            or p.name.endswith(".swap")
         ]
         if leftovers:
             bad.append({"n": n, "left after the rerun": leftovers[:5]})
@@ -352,6 +364,66 @@ def _synth() -> dict:
     return {"prepare": prepare, "write": write, "state": state}
 
 
+def _graph_file(form: str) -> dict:
+    """sga.align --out-dsg / write_scene_graph: one file, replaced atomically."""
+    from _pairs import tiny_graph
+    from sga.data.io import read_scene_graph, write_scene_graph
+
+    name = {"topology_map": "g.json", "spark_dsg": "g.sparkdsg"}[form]
+
+    def prepare(work: Path) -> None:
+        work.mkdir(parents=True)
+        write_scene_graph(tiny_graph(4, 0), work / name)
+
+    def write(work: Path) -> None:
+        write_scene_graph(tiny_graph(7, 1), work / name)
+
+    def state(work: Path) -> str:
+        return {4: "old", 7: "new"}[read_scene_graph(work / name).num_nodes]
+
+    return {
+        "prepare": prepare,
+        "write": write,
+        "state": state,
+        "commit": ".tmp",
+        "temporaries": True,
+    }
+
+
+def _line_log() -> dict:
+    """sga.relocalize --out FILE --append: whole lines, the earlier ones kept."""
+    from sga.data.durable import line_log
+
+    old = [json.dumps({"frame": i}) for i in range(3)]
+    new = [json.dumps({"frame": i, "pad": "x" * 5000}) for i in range(3, 9)]
+
+    def prepare(work: Path) -> None:
+        work.mkdir(parents=True)
+        (work / "a.jsonl").write_text("\n".join(old) + "\n")
+
+    def write(work: Path) -> None:
+        with line_log(work / "a.jsonl", append=True) as put:
+            for line in new:
+                put(line)
+
+    def state(work: Path) -> str:
+        lines = (work / "a.jsonl").read_text().splitlines()
+        assert lines[:3] == old and all(json.loads(x) for x in lines), lines[-1][:80]
+        assert all(x in new for x in lines[3:]), "a new line that was not written"
+        return "old" if len(lines) == 3 else "new"
+
+    def after(got: str) -> set[str]:
+        return {"new"}  # the rerun appends all of its lines after the whole ones
+
+    return {
+        "prepare": prepare,
+        "write": write,
+        "state": state,
+        "after": after,
+        "commit": "a.jsonl",
+    }
+
+
 SCENARIOS = {
     "index-add": lambda: _index("flat", add=True),
     "index-overwrite": lambda: _index("flat", add=False),
@@ -361,6 +433,9 @@ SCENARIOS = {
     "cache": _cache,
     "reedge": _reedge,
     "synth": _synth,
+    "topology-file": lambda: _graph_file("topology_map"),
+    "spark-file": lambda: _graph_file("spark_dsg"),
+    "line-log": _line_log,
 }
 
 

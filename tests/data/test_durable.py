@@ -173,16 +173,25 @@ def run_kill(tmp_path: Path, stride: int, *scenarios: str) -> dict:
 
 def check_kill_report(report: dict) -> None:
     for name, rep in report.items():
-        assert rep["calls"] > 10 and rep["killed"] > 10, (name, rep)
+        assert rep["calls"] >= 6 and rep["killed"] >= 6, (name, rep)
         assert not rep["bad"], (name, rep["bad"][:5])
         # every kill left the old or the new content, and both were seen
         assert set(rep["states"]) == {"old", "new"}, (name, rep["states"])
 
 
 # the writers: index --add (flat, IVF, HNSW links), index --overwrite, a shard,
-# a cache conversion, re-edged copies, a synthetic dataset; a kill after every
-# filesystem call
-SMALL = ("shard", "index-add", "index-overwrite", "cache")
+# a cache conversion, re-edged copies, a synthetic dataset, a scene-graph file
+# (topology map, Spark-DSG), a log of lines (sga.relocalize --out); a kill after
+# every filesystem call
+SMALL = (
+    "shard",
+    "index-add",
+    "index-overwrite",
+    "cache",
+    "topology-file",
+    "spark-file",
+    "line-log",
+)
 LARGE = ("index-hnsw-add", "index-ivf-add", "reedge", "synth")
 
 
@@ -199,3 +208,23 @@ def test_a_kill_at_many_steps_of_the_larger_writers_loses_nothing(tmp_path):
 @pytest.mark.slow
 def test_a_kill_at_every_step_of_the_larger_writers_loses_nothing(tmp_path):
     check_kill_report(run_kill(tmp_path, 1, *LARGE))
+
+
+def test_a_line_log_refuses_earlier_lines_without_append_and_mends_a_cut_line(
+    tmp_path,
+):
+    log = tmp_path / "a.jsonl"
+    with durable.line_log(log) as put:
+        put('{"a": 1}')
+    with pytest.raises(DataError, match="--append") as e:
+        with durable.line_log(log):
+            pass
+    assert str(log) in str(e.value)
+    log.write_text('{"a": 1}\n{"b"')  # a last line cut by another program
+    with durable.line_log(log, append=True) as put:
+        put('{"c": 3}\n')
+    assert log.read_text() == '{"a": 1}\n{"b"\n{"c": 3}\n'
+    (tmp_path / "d").mkdir()
+    with pytest.raises(DataError, match="not a regular file"):
+        with durable.line_log(tmp_path / "d"):
+            pass

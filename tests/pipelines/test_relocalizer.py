@@ -114,6 +114,15 @@ def test_the_command_reads_jsonl_from_stdin_and_a_folder(
     out = tmp_path / "answers.jsonl"
     assert main(["--map", str(maps), "--frames", str(folder), "--out", str(out)]) == 0
     assert json.loads(out.read_text().splitlines()[0])["frame"] == "000"
+    args = ["--map", str(maps), "--frames", str(folder), "--out", str(out)]
+    with pytest.raises(SystemExit) as e:  # the earlier answers are kept
+        main(args)
+    assert e.value.code == 2 and "--append" in capsys.readouterr().err
+    assert main([*args, "--append"]) == 0
+    assert [json.loads(x)["frame"] for x in out.read_text().splitlines()] == [
+        "000",
+        "000",
+    ]
 
 
 def test_a_bad_line_names_the_line_and_field(robot, tmp_path, monkeypatch, capsys):

@@ -177,6 +177,50 @@ def writer_lock(
         lock.release()
 
 
+@contextmanager
+def line_log(path: str | os.PathLike, append: bool = False) -> Iterator[Any]:
+    """Hold `path` as a log of lines that a killed writer leaves whole: yields
+    ``write(line)``, which appends `line` and a newline in one ``write`` call
+    (a kill lands between lines, never inside one).
+
+    The file's writer lock is held throughout, so two writers of one log do not
+    interleave. An existing non-empty file is kept and extended only with
+    `append`; a last line that an earlier writer left without its newline gets
+    one first.
+
+    Raises:
+        DataError: `path` holds lines and `append` is false, or its lock is held.
+    """
+    path = Path(path)
+    with writer_lock(path):
+        if path.is_symlink() or (path.exists() and not path.is_file()):
+            raise DataError("not a regular file", path=path)
+        size = path.stat().st_size if path.exists() else 0
+        if size and not append:
+            raise DataError(
+                "holds the lines of an earlier run; pass --append to add to it "
+                "or choose another file",
+                path=path,
+            )
+        fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_APPEND, 0o644)
+        try:
+            if size:
+                with open(path, "rb") as f:
+                    f.seek(size - 1)
+                    if f.read(1) != b"\n":
+                        os.write(fd, b"\n")
+
+            def write(line: str) -> None:
+                data = memoryview((line.rstrip("\n") + "\n").encode())
+                while data:  # a regular file takes it in one call but for ENOSPC
+                    data = data[os.write(fd, data) :]
+
+            yield write
+            os.fsync(fd)
+        finally:
+            os.close(fd)
+
+
 # ---------------------------------------------------------------------------
 # folders
 

@@ -127,7 +127,7 @@ def _save_spark(G: Any, path: Path) -> None:
     writes a temporary of the same suffix beside `path`, fsynced, renamed over it."""
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(
-        prefix=f".{path.name}.", suffix=path.suffix, dir=path.parent
+        prefix=f".{path.name}.", suffix=f".tmp{path.suffix}", dir=path.parent
     )
     os.close(fd)
     try:
