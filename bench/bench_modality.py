@@ -12,8 +12,9 @@ model (mean over seeds), and the F1 loss of dropout with VL present, with a 95 %
 t-interval over seeds. Run: ``python bench/bench_modality.py [--seeds 0 1 2]
 [--dustbins matchability|complement] [--runs DIR] [--workers 2]`` (about 45 min
 per seed on this 2-core Xeon in one process; `--workers 2` runs the fits and
-evaluations in two one-thread processes, about 1.2x sooner; finished runs and
-evaluations in --runs are reused).
+evaluations as two one-thread jobs at a time, about 1.2x sooner). The fits and
+evaluations are jobs of :mod:`sga.pipelines.jobs` on submitit, cached in --runs
+by their command's hash; a failed job is retried once, then reported.
 ``--dustbins`` picks LightGlue3D's dustbins for both variants: the demo's
 ``matchability`` (runs in `runs/bench_modality_matchability`) or the previous
 release's ``complement`` (runs in `runs/bench_modality`, where its first seed
@@ -23,20 +24,23 @@ was trained before the demo changed).
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import sys
 from pathlib import Path
 
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
+from bench_variants import variant_jobs  # noqa: E402
 from common import save  # noqa: E402
-from variants import Job, checkpoint, evaluate, model_f1, run_jobs, t_interval  # noqa: E402
+from sga.metrics.intervals import format_interval as t_interval  # noqa: E402
+from sga.pipelines.jobs import Resources, launch  # noqa: E402
+from sga.pipelines.table_plans import model_metrics, read_results  # noqa: E402
 
 PLAIN = [
     "--model.init_args.modality_dropout=null",
     "--model.init_args.encoder.init_args.learn_missing=false",
 ]
-COMMAND = "bench/bench_modality.py"
 # runs folder and result name per dustbins form (complement: the earlier release's)
 RUNS = {
     "complement": "runs/bench_modality",
@@ -62,34 +66,39 @@ def main(argv: list[str] | None = None) -> int:
     a = p.parse_args(argv)
     runs = Path(a.runs or RUNS[a.dustbins])
     form = [f"--model.init_args.matcher.init_args.dustbins={a.dustbins}"]
-    jobs = []
+    threads = 1 if a.workers > 1 else Resources().cpus
+    jobs, evals = [], {}
     for seed in a.seeds:
         for variant in ("dropout", "plain"):
-            over = (*form, *(PLAIN if variant == "plain" else []))
-            jobs.append(Job(variant, seed, over))
-            for without in [()] + ([("vl",)] if variant == "dropout" else []):
-                tag = f"{variant}_s{seed}_{'novl' if without else 'all'}"
-                jobs.append(Job(variant, seed, over, tag=tag, without=without))
-    run_jobs(runs, jobs, COMMAND, a.workers)  # then everything below is reused
+            over = [*form, *(PLAIN if variant == "plain" else [])]
+            fit, ev = variant_jobs("demo.yaml", variant, over, seed, threads)
+            jobs += [fit, dataclasses.replace(ev, name=f"eval_{variant}_s{seed}_all")]
+            evals[variant, seed, "with VL"] = f"eval_{variant}_s{seed}_all"
+            if variant == "dropout":  # the same evaluation without VL features
+                novl = dataclasses.replace(
+                    ev,
+                    name=f"eval_{variant}_s{seed}_novl",
+                    argv=(*ev.argv, "--without", "vl"),
+                )
+                jobs.append(novl)
+                evals[variant, seed, "without VL"] = novl.name
+    outcomes = {o.name: o for o in launch(jobs, runs, "local", a.workers)}
+    bad = [o for o in outcomes.values() if o.status in ("failed", "blocked")]
+    if bad:
+        for o in bad:
+            print(f"{o.status}: {o.name}: {o.error}", file=sys.stderr)
+        return 1
     f1: dict[tuple[str, str, str], list[float]] = {}  # (condition, method, group)
-    for seed in a.seeds:
-        for variant in ("dropout", "plain"):
-            extra = PLAIN if variant == "plain" else []
-            ckpt = checkpoint(runs, variant, seed, [*form, *extra])
-            conditions = {"with VL": ()}
-            if variant == "dropout":
-                conditions["without VL"] = ("vl",)
-            for cond, without in conditions.items():
-                tag = f"{variant}_s{seed}_{'novl' if without else 'all'}"
-                res = evaluate(runs, ckpt, tag, COMMAND, without)
-                base = "Bert CosSim" if without else "VLM+Bert CosSim"
-                for group in res:
-                    key = "demo (dropout)" if variant == "dropout" else "demo (plain)"
-                    f1.setdefault((cond, key, group), []).append(model_f1(res, group))
-                    if variant == "dropout":  # the baselines once per seed
-                        f1.setdefault((cond, base, group), []).append(
-                            res[group][base]["f1"]
-                        )
+    for (variant, _, cond), name in evals.items():
+        res = read_results(outcomes[name])
+        base = "Bert CosSim" if cond == "without VL" else "VLM+Bert CosSim"
+        for group in res:
+            key = "demo (dropout)" if variant == "dropout" else "demo (plain)"
+            f1.setdefault((cond, key, group), []).append(
+                model_metrics(res, group, "MCF")["f1"]
+            )
+            if variant == "dropout":  # the baselines once per seed
+                f1.setdefault((cond, base, group), []).append(res[group][base]["f1"])
     groups = sorted({g for _, _, g in f1})
     rows = []
     for cond in ("without VL", "with VL"):

@@ -9,10 +9,12 @@ validation, the model's allocators its checkpoint's own (`paper`); with
 ``--protocol tuned`` also re-tuned on validation like the baselines (the test set
 is never used for a choice). The margin is computed per seed (the best baseline
 of a group is the one with the highest mean F1 over the seeds) and its interval
-is over seeds. Finished fits and evaluations in --runs are reused.
+is over seeds. The fits and evaluations are jobs of :mod:`sga.pipelines.jobs` on
+submitit, cached in `--runs` by their command's hash (a rerun does only what is
+missing; a failed job is retried once, then reported).
 
 Run: ``python bench/bench_seeds.py [--seeds 0 1 2] [--protocol paper tuned]
-[--runs runs/bench_seeds] [--workers 1]``
+[--runs runs/bench_seeds] [--workers 1] [--launcher local|slurm]``
 """
 
 from __future__ import annotations
@@ -25,11 +27,12 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from common import save  # noqa: E402
+from sga.metrics.intervals import format_interval as t_interval  # noqa: E402
 from sga.metrics.intervals import t_interval as interval  # noqa: E402
+from sga.pipelines.jobs import launch  # noqa: E402
 from sga.pipelines.matching_eval import BASELINES  # noqa: E402
-from variants import Job, checkpoint, evaluate, run_jobs, t_interval  # noqa: E402
+from sga.pipelines.table_plans import SCALES, eval_job, fit_job, read_results  # noqa: E402
 
-COMMAND = "bench/bench_seeds.py"
 OURS = "MCF"  # the paper's Final allocator
 
 
@@ -41,18 +44,35 @@ def main(argv: list[str] | None = None) -> int:
     )
     p.add_argument("--runs", default="runs/bench_seeds")
     p.add_argument("--workers", type=int, default=1)
+    p.add_argument("--launcher", default="local", choices=["local", "slurm", "debug"])
     a = p.parse_args(argv)
-    runs = Path(a.runs)
-    run_jobs(runs, [Job("demo", s) for s in a.seeds], COMMAND, a.workers)
+    scale = SCALES["demo"]
+    jobs = []
+    for seed in a.seeds:
+        jobs.append(fit_job(f"fit_demo_s{seed}", ("demo.yaml",), seed, scale))
+        for protocol in a.protocol:
+            jobs.append(
+                eval_job(
+                    f"eval_demo_s{seed}_{protocol}",
+                    f"fit_demo_s{seed}",
+                    scale,
+                    baselines=True,
+                    protocol=protocol,
+                )
+            )
+    outcomes = {o.name: o for o in launch(jobs, Path(a.runs), a.launcher, a.workers)}
+    bad = [o for o in outcomes.values() if o.status in ("failed", "blocked")]
+    if bad:
+        for o in bad:
+            print(f"{o.status}: {o.name}: {o.error}", file=sys.stderr)
+        return 1
     rows, summary = [], {}
     baselines = set(BASELINES.values())
     for protocol in a.protocol:
         f1: dict[tuple[str, str], list[float]] = {}  # (method, group) -> per seed
         m2o: dict[tuple[str, str], list[float]] = {}
         for seed in a.seeds:
-            ckpt = checkpoint(runs, "demo", seed)
-            tag = f"demo_s{seed}_{protocol}"
-            res = evaluate(runs, ckpt, tag, COMMAND, protocol=protocol)
+            res = read_results(outcomes[f"eval_demo_s{seed}_{protocol}"])
             for group, methods in res.items():
                 for name, metrics in methods.items():
                     label = name

@@ -27,21 +27,34 @@ Comparisons (:data:`COMPARISONS`):
   (docs/demo_analysis.md).
 
 Run: ``python bench/bench_variants.py [NAME ...] [--seeds 0 1 2] [--workers 2]
-[--only VARIANT ...]`` (every comparison when none is named; `--workers` runs
-the fits and evaluations in one-thread processes; `--only` keeps these variants
-and the first, the one the others are compared with; finished runs and
-evaluations in `runs/bench_<NAME>` are reused).
+[--launcher local|slurm]`` ``[--only VARIANT ...]`` (every comparison when none is
+named). The fits and evaluations are jobs of :mod:`sga.pipelines.jobs` on
+submitit (`--workers` jobs at a time locally, one thread each when more than
+one), cached in `runs/bench_<NAME>/jobs` by their command's hash; a failed job is
+retried once, then reported. `--only` keeps these variants and the first, the
+one the others are compared with.
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import sys
 from pathlib import Path
 
+import numpy as np
+
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from common import save  # noqa: E402
-from variants import Job, checkpoint, compare, evaluate, model_f1, run_jobs  # noqa: E402
+from sga.metrics.intervals import format_interval  # noqa: E402
+from sga.pipelines.jobs import Job, Resources, launch  # noqa: E402
+from sga.pipelines.table_plans import (  # noqa: E402
+    SCALES,
+    eval_job,
+    fit_job,
+    model_metrics,
+    read_results,
+)
 
 # name -> (config, {variant: overrides}); the first variant is the default
 COMPARISONS: dict[str, tuple[str, dict[str, list[str]]]] = {
@@ -109,11 +122,57 @@ COMPARISONS: dict[str, tuple[str, dict[str, list[str]]]] = {
 }
 
 
+def compare(
+    f1: dict[tuple[str, str], list[float]], a: str, b: str, label: str
+) -> list[dict]:
+    """Rows `method, <group>..., mean` for variants `a` and `b` of
+    `f1[(variant, group)]` (one value per seed), then the row `label` = a - b."""
+    groups = sorted({g for _, g in f1})
+    rows = []
+    for v in (a, b):
+        row = {"method": v, **{g: format_interval(f1[v, g]) for g in groups}}
+        row["mean"] = format_interval(np.mean([f1[v, g] for g in groups], axis=0))
+        rows.append(row)
+    diff = {g: np.subtract(f1[a, g], f1[b, g]) for g in groups}
+    rows.append(
+        {
+            "method": label,
+            **{g: format_interval(diff[g]) for g in groups},
+            "mean": format_interval(np.mean([diff[g] for g in groups], axis=0)),
+        }
+    )
+    return rows
+
+
+def variant_jobs(
+    config: str, variant: str, overrides: list[str], seed: int, threads: int
+) -> tuple[Job, Job]:
+    """The fit of one variant and seed (its `--config` overlays stacked on
+    `config`) and its evaluation as `make demo` does, on `threads` threads."""
+    configs, rest, it = [config], [], iter(overrides)
+    for a in it:
+        if a == "--config":
+            configs.append(next(it))
+        else:
+            rest.append(a)
+    scale = SCALES["demo"]
+    scale = dataclasses.replace(
+        scale,
+        fit_resources=dataclasses.replace(scale.fit_resources, cpus=threads),
+        eval_resources=dataclasses.replace(scale.eval_resources, cpus=threads),
+    )
+    fit = fit_job(f"fit_{variant}_s{seed}", configs, seed, scale, rest)
+    return fit, eval_job(f"eval_{variant}_s{seed}", fit.name, scale, baselines=True)
+
+
 def run(
-    name: str, seeds: list[int], workers: int = 1, only: list[str] | None = None
+    name: str,
+    seeds: list[int],
+    workers: int = 1,
+    only: list[str] | None = None,
+    launcher: str = "local",
 ) -> None:
     """Train, evaluate and report one comparison (`bench/results/<name>.json`)."""
-    runs = Path(f"runs/bench_{name}")
     config, variants = COMPARISONS[name]
     first, *others = list(variants)
     command = f"python bench/bench_variants.py {name} --seeds " + " ".join(
@@ -126,28 +185,34 @@ def run(
         others = [v for v in others if v in only]
         variants = {v: variants[v] for v in [first, *others]}
         command += " --only " + " ".join(only)
+    threads = 1 if workers > 1 else Resources().cpus
     jobs = [
         job
         for seed in seeds
         for variant, over in variants.items()
-        for job in (
-            Job(variant, seed, tuple(over), config),
-            Job(variant, seed, tuple(over), config, tag=f"{variant}_s{seed}"),
-        )
+        for job in variant_jobs(config, variant, over, seed, threads)
     ]
-    run_jobs(runs, jobs, command, workers)  # then everything below is reused
-    results = {}
-    for seed in seeds:
-        for variant, overrides in variants.items():
-            ckpt = checkpoint(runs, variant, seed, overrides, config)
-            results[variant, seed] = evaluate(runs, ckpt, f"{variant}_s{seed}", command)
+    outcomes = {
+        o.name: o for o in launch(jobs, f"runs/bench_{name}", launcher, workers)
+    }
+    bad = [o for o in outcomes.values() if o.status in ("failed", "blocked")]
+    if bad:
+        raise SystemExit(
+            f"{name}: {len(bad)} jobs did not finish: "
+            + "; ".join(f"{o.name} {o.status}: {o.error[-300:]}" for o in bad)
+        )
+    results = {
+        (variant, seed): read_results(outcomes[f"eval_{variant}_s{seed}"])
+        for seed in seeds
+        for variant in variants
+    }
     rows = []
     for allocator in ("MCF", "MNN"):
         f1: dict[tuple[str, str], list[float]] = {}
         for (variant, _), res in results.items():
             for group in res:
                 f1.setdefault((variant, group), []).append(
-                    model_f1(res, group, allocator)
+                    model_metrics(res, group, allocator)["f1"]
                 )
         done = set()
         for other in others:
@@ -169,12 +234,13 @@ def main(argv: list[str] | None = None) -> int:
         help="processes of one thread each for the fits and evaluations",
     )
     p.add_argument("--only", nargs="+", default=None, help="variants to run")
+    p.add_argument("--launcher", default="local", choices=["local", "slurm", "debug"])
     a = p.parse_args(argv)
     unknown = sorted(set(a.names) - set(COMPARISONS))
     if unknown:
         p.error(f"unknown comparisons {unknown}; choose from {list(COMPARISONS)}")
     for name in a.names or list(COMPARISONS):
-        run(name, a.seeds, a.workers, a.only)
+        run(name, a.seeds, a.workers, a.only, a.launcher)
     return 0
 
 

@@ -21,6 +21,7 @@ COMMANDS = {
     "sga.evaluate_registration": "evaluate_registration.py",
     "sga.align": "align.py",
     "sga.relocalize": "relocalize.py",
+    "sga.experiments": "experiments.py",
     "sga.build": "build.py",
     "sga.demo": "demo.py",
     "sga.index.cli": "index/cli.py",

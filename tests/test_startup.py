@@ -30,7 +30,9 @@ def _imported(*args: str) -> set[str]:
     return names
 
 
-@pytest.mark.parametrize("command", ["sga.align", "sga.index", "sga.relocalize"])
+@pytest.mark.parametrize(
+    "command", ["sga.align", "sga.index", "sga.relocalize", "sga.experiments"]
+)
 def test_help_loads_nothing_heavy(command):
     got = _imported("-m", command, "--help")
     assert "sga" in got and not got & set(HEAVY), sorted(got & set(HEAVY))

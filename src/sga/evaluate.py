@@ -29,6 +29,11 @@ def main(argv: list[str] | None = None) -> dict:
         default=None,
         help="dataset root (default: the synthetic default set)",
     )
+    p.add_argument(
+        "--synth-preset",
+        default="default",
+        help="the synthetic set to generate without --data-root (default, paper)",
+    )
     p.add_argument("--task", default="f2s", choices=["f2s", "s2s", "all"])
     p.add_argument("--baselines", nargs="*", default=list(BASELINES))
     p.add_argument("--allocators", nargs="*", default=["mnn", "mcf"])
@@ -84,6 +89,7 @@ def main(argv: list[str] | None = None) -> dict:
             args.ckpt,
             out=args.out,
             data_root=args.data_root,
+            synth_preset=args.synth_preset,
             task=args.task,
             baselines=args.baselines,
             allocators=args.allocators,

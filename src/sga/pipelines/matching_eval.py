@@ -343,6 +343,7 @@ def run_evaluation(
     data_root: str | None = None,
     task: str = "f2s",
     baselines: Sequence[str] = tuple(BASELINES),
+    synth_preset: str = "default",
     allocators: Sequence[str] = ("mnn", "mcf"),
     tune_trials: int = TUNE_TRIALS,
     max_pairs: int | None = None,
@@ -358,7 +359,8 @@ def run_evaluation(
     Baseline thresholds are tuned with Optuna on validation (``tune_trials``
     trials; 0 = their defaults); under ``protocol="tuned"`` the models'
     allocator parameters are tuned the same way, under ``"paper"`` they are the
-    checkpoint's own (:data:`PROTOCOLS`). `split` is reported.
+    checkpoint's own (:data:`PROTOCOLS`). `split` is reported. Without
+    `data_root`, the synthetic set of `synth_preset` is generated (or reused).
     `without` removes modalities (``"vl"``, ``"text"``) from both graphs of every
     validation and test pair; the baselines that read one are left out (said in
     the tables' header), and a model must read absent features
@@ -386,6 +388,7 @@ def run_evaluation(
         task=task,
         batch_size=batch_size,
         max_eval_pairs=max_pairs,
+        synth_preset=synth_preset,
     )
     dm.prepare_data()
     dm.setup("test")

@@ -1,0 +1,155 @@
+"""`python -m sga.experiments run TABLE... | all`: the paper's tables as jobs.
+
+    python -m sga.experiments run 3 4 5 --scale demo --launcher local
+    python -m sga.experiments run all --scale paper --launcher slurm --dry-run
+    python -m sga.experiments list
+
+Each table's fits and evaluations run on submitit (``--launcher local``: this
+machine, ``--workers`` jobs at a time; ``slurm``: sbatch with each job's CPUs,
+GPUs, memory and time; ``debug``: in this process), cached under
+``<out>/<scale>/jobs`` by the hash of their command and configs, so a rerun only
+does what is missing. A failed job is retried once, then reported with its log;
+the tables that need it are not written. The tables go to
+``<out>/<scale>/table_NN.md`` and ``.json`` with the paper's numbers beside ours
+(:mod:`sga.pipelines.table_plans`). ``--dry-run`` prints the plan: every job,
+what it needs, whether it is cached, its estimated hours and, for Slurm, its
+sbatch request. Tables without a plan yet are listed with the command that
+produces their numbers today.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+PROG = "python -m sga.experiments"
+
+
+def _parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog=PROG, description=__doc__.split("\n\n")[0])
+    sub = p.add_subparsers(dest="command", required=True)
+    run = sub.add_parser("run", help="run (or plan) the jobs of tables")
+    run.add_argument("tables", nargs="+", help="table numbers (3 4 5 10) or all")
+    run.add_argument("--scale", default="demo", choices=["demo", "paper"])
+    run.add_argument("--launcher", default="local", choices=["local", "slurm", "debug"])
+    run.add_argument("--workers", type=int, default=1, help="local jobs at a time")
+    run.add_argument("--seeds", type=int, help="seeds per model (scale's default)")
+    run.add_argument("--out", default="results", help="results folder")
+    run.add_argument("--configs", default="configs", help="where config names resolve")
+    run.add_argument("--dry-run", action="store_true", help="print the plan only")
+    sub.add_parser("list", help="the tables and how each is produced")
+    return p
+
+
+def _list() -> int:
+    from sga.pipelines.table_plans import NOT_PLANNED, PLANS
+
+    for name, t in PLANS.items():
+        print(f"{', '.join(t.numbers):<12} planned ({name})")
+    for n, how in NOT_PLANNED.items():
+        print(f"{n:<12} not planned yet: {how}")
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    """The command line (see the module docstring); returns the exit status."""
+    args = _parser().parse_args(argv)
+    if args.command == "list":
+        return _list()
+
+    from sga.data.durable import atomic_write
+    from sga.pipelines import table_plans as ex
+    from sga.pipelines.jobs import launch, sbatch_script
+
+    try:
+        plans, missing = ex.select(args.tables)
+    except ValueError as e:
+        print(f"{PROG}: error: {e}", file=sys.stderr)
+        return 2
+    scale = ex.SCALES[args.scale]
+    seeds = args.seeds or scale.seeds
+    jobs = {}
+    for name in plans:
+        for j in ex.PLANS[name].jobs(scale, seeds):
+            jobs[j.name] = j  # a job two tables share runs once
+    root = Path(args.out) / args.scale
+    t0 = time.perf_counter()
+    outcomes = launch(
+        list(jobs.values()),
+        root,
+        args.launcher,
+        args.workers,
+        args.configs,
+        dry_run=args.dry_run,
+    )
+    by_name = {o.name: o for o in outcomes}
+    if args.dry_run:
+        print(
+            f"plan: {len(jobs)} jobs for {', '.join(plans) or 'nothing'} ({args.scale})"
+        )
+        for o in outcomes:
+            j = jobs[o.name]
+            need = f" after {', '.join(j.needs)}" if j.needs else ""
+            hours = "?" if j.hours is None else f"{j.hours:.2f} h"
+            basis = j.basis or "no estimate"
+            print(f"  {o.status:<8} {o.name:<28} {hours:>9}{need}  [{basis}]")
+            if args.launcher == "slurm":
+                flags = [ln for ln in sbatch_script(j, Path(o.folder)).splitlines()]
+                sb = [
+                    ln[len("#SBATCH ") :] for ln in flags if ln.startswith("#SBATCH --")
+                ]
+                keep = ("--cpus", "--gpus", "--mem", "--time", "--job-name")
+                print(
+                    "           sbatch " + " ".join(s for s in sb if s.startswith(keep))
+                )
+        h = ex.plan_hours([jobs[o.name] for o in outcomes if o.status == "planned"])
+        print(
+            f"estimate: {h['hours']:.1f} h one job after another at the CPU rates "
+            "bench_training measured (2 threads; "
+            f"{h['jobs_without_estimate']} jobs without an estimate: evaluations "
+            "are not measured); GPU hours: not measured (no GPU was lent)"
+        )
+    else:
+        failed = [o for o in outcomes if o.status in ("failed", "blocked")]
+        meta = {
+            "scale": args.scale,
+            "seeds": seeds,
+            "launcher": args.launcher,
+            "command": f"{PROG} run {' '.join(args.tables)} --scale {args.scale}",
+            "wall_s": round(time.perf_counter() - t0, 1),
+            "jobs": {
+                o.name: {"status": o.status, "folder": o.folder} for o in outcomes
+            },
+        }
+        for name in plans:
+            plan = ex.PLANS[name]
+            bad = [
+                o.name
+                for o in failed
+                if o.name in {j.name for j in plan.jobs(scale, seeds)}
+            ]
+            if bad:
+                print(
+                    f"tables {', '.join(plan.numbers)}: not written, jobs failed: {bad}"
+                )
+                continue
+            for path in ex.write_tables(root, plan.render(by_name, scale, seeds), meta):
+                print(f"wrote {path}")
+        for o in failed:
+            print(f"{o.status}: {o.name}: {o.error}", file=sys.stderr)
+        with atomic_write(root / "outcomes.json", "w") as f:
+            json.dump(meta, f, indent=1)
+    for n in missing:
+        print(f"table {n}: not planned yet ({ex.NOT_PLANNED[n]})")
+    return (
+        1
+        if not args.dry_run and any(o.status in ("failed", "blocked") for o in outcomes)
+        else 0
+    )
+
+
+if __name__ == "__main__":
+    sys.exit(main())
