@@ -41,8 +41,9 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
     ap.add_argument(
         "--groups",
         nargs="+",
-        default=None,
-        help="F2S groups to take queries from (default: all F2S groups)",
+        default=["cross"],
+        help="F2S groups to take queries from (default: cross, the cross-scan "
+        "(medium) test set of the paper's Tables 6-7; all: every F2S group)",
     )
     ap.add_argument("--ks", nargs="+", type=int, default=[5, 10, 20])
     ap.add_argument("--allocator", default="mcf", choices=["mcf", "mnn"])
@@ -73,7 +74,7 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
             synth_preset=args.synth_preset,
             cache_dir=args.cache_dir,
             split=args.split,
-            groups=args.groups,
+            groups=None if args.groups == ["all"] else args.groups,
             ks=args.ks,
             allocator=args.allocator,
             level=args.level,

@@ -289,6 +289,7 @@ def test_cli_writes_paper_tables(tmp_path, retrieval_checkpoints):
     assert "Ours H + baseline" in md
     r = doc["results"]["Ours H"]
     assert r["queries"] == 6 and r["database"] == 1 and r["level"] == "room"
+    assert r["groups"] == ["cross"]  # the paper's Tables 6-7: the medium test set
     methods = [(row["method"], row["k"]) for row in r["rerank"]]
     assert methods == [
         ("baseline", None),
