@@ -5,7 +5,7 @@
 #   python -m sga.fit fit --config f2s_to_s2s_finetune.yaml \
 #     --model.init_args.init_from=runs/sga/version_0/checkpoints/last.ckpt
 # (null trains from scratch; --ckpt_path instead resumes an interrupted fine-tune).
-# For Ours L, give the encoder/matcher/loss/allocators of f2s/l_dgsa_mnn.yaml.
+# Ours L: l_f2s_to_s2s_finetune.yaml.
 seed_everything: 0
 trainer: _base/trainer.yaml
 model:

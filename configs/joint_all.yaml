@@ -1,6 +1,7 @@
 # Joint training on all data (paper Appendix "Results with Model Trained with All
 # Training Data"): Ours H DGSA on the F2S and S2S training pairs together; the
-# validation reports every group (self, cross, open_vocab, subscan).
+# validation reports every group (self, cross, open_vocab, subscan). Ours L:
+# l_joint_all.yaml.
 seed_everything: 0
 trainer: _base/trainer.yaml
 model:

@@ -19,7 +19,7 @@ REPO = Path(__file__).resolve().parents[2]
 CONFIGS = sorted(
     p.relative_to(REPO / "configs").as_posix()
     for p in (REPO / "configs").rglob("*.yaml")
-    if p.parts[-2] not in ("_base", "debug", "ablation")  # overlays
+    if p.parts[-2] not in ("_base", "debug", "ablation", "demo_variants")  # overlays
 )
 SMALL = [  # keeps CPU tests quick; the architecture is the config's own
     "--model.init_args.encoder.init_args.width=64",
@@ -363,3 +363,29 @@ def test_every_config_is_yaml_whose_class_paths_import(config):
     for path in found:
         module, _, name = path.rpartition(".")
         assert hasattr(importlib.import_module(module), name), path
+
+
+@pytest.mark.parametrize(
+    "model",
+    [
+        pytest.param(m, marks=pytest.mark.slow) if m != "h_tgnn" else m
+        for m in ("h_ffn", "h_tgnn", "l_tgnn")
+    ],
+)
+def test_the_demo_scale_variants_train_the_encoder_they_name(model, in_workdir):
+    """configs/demo_variants/ on demo.yaml / demo_l.yaml (sga.experiments, Tables
+    3-5): the encoder swapped, the demo's width, the base's matcher."""
+    from sga.pipelines.table_plans import SCALES
+
+    configs = SCALES["demo"].models[model]
+    args = ["fit"]
+    for c in configs:
+        assert (REPO / "configs" / c).is_file(), c
+        args += ["--config", c]
+    cli = main([*args, "--config", "debug/fast_dev_run.yaml"])
+    assert cli.trainer.state.finished
+    enc = cli.model.model.encoder
+    want = {"h_ffn": "FFNEncoder", "h_tgnn": "TGNNEncoder", "l_tgnn": "TGNNEncoder"}
+    assert type(enc).__name__ == want[model] and enc.out_dim == 128
+    matcher = "LightGlue3D" if model.startswith("h") else "CosineMatcher"
+    assert type(cli.model.model.matcher).__name__ == matcher
