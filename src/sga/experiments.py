@@ -119,9 +119,11 @@ def main(argv: list[str] | None = None) -> int:
             "seeds": seeds,
             "launcher": args.launcher,
             "command": f"{PROG} run {' '.join(args.tables)} --scale {args.scale}",
-            "wall_s": round(time.perf_counter() - t0, 1),
+            "wall_s": round(time.perf_counter() - t0, 1),  # this run (cached: short)
+            "jobs_wall_s": round(sum(o.wall_s or 0 for o in outcomes), 1),  # all runs
             "jobs": {
-                o.name: {"status": o.status, "folder": o.folder} for o in outcomes
+                o.name: {"status": o.status, "wall_s": o.wall_s, "folder": o.folder}
+                for o in outcomes
             },
         }
         for name in plans:

@@ -72,7 +72,7 @@ def test_the_matching_tables_put_the_papers_f1_beside_ours(tmp_path):
     assert h["paper_f1"] == 0.929 and h["per_seed"]["f1"] == [0.5, 0.52]
     assert h["diff"] == pytest.approx(0.51 - 0.929, abs=1e-4)
     assert rows["VLM+Bert CosSim"]["paper_f1"] == 0.836
-    assert rows["SG-Reg (demo)"]["paper_f1"] == 0.172
+    assert rows["SG-Reg-style (demo)"]["paper_f1"] == 0.172
     md = (tmp_path / "out" / "table_04.md").read_text()
     assert "| Ours L T-GNN + MNN (demo) |" in md and "0.548" in md  # the paper's F1
     assert "Seeds: 2" in md

@@ -257,12 +257,16 @@ def _table_md(title: str, rows: list[dict], seeds: int, note: str) -> str:
         "| Method | Acc | Pr | Re | F1 | paper F1 | F1 − paper |\n"
         "|---|---|---|---|---|---|---|\n"
     )
-    lines = [f"# {title}\n", f"{note} Seeds: {seeds} (mean [95 % t-interval]).\n", head]
+    lines = [
+        f"### {title}\n\n",  # a section of the page that includes it
+        f"{note} Seeds: {seeds} (mean [95 % t-interval]).\n\n",
+        head,
+    ]
     for r in rows:
-        diff = r.get("diff")
+        diff, ref = r.get("diff"), r["paper_f1"]
         lines[-1] += (
             f"| {r['method']} | {r['accuracy']} | {r['precision']} | {r['recall']} "
-            f"| {r['f1']} | {r['paper_f1'] if r['paper_f1'] is not None else '—'} "
+            f"| {r['f1']} | {'—' if ref is None else f'{ref:.3f}'} "
             f"| {'—' if diff is None else f'{diff:+.3f}'} |\n"
         )
     return "".join(lines)
@@ -311,7 +315,8 @@ def render_matching(
                     for k in paper.METRIC_KEYS
                 }
                 name = label if model == "sgreg" else f"{label} + {alloc}"
-                shown = f"{name} ({scale.name})"
+                shown = f"{name}-style" if model == "sgreg" else name
+                shown += f" ({scale.name})"
                 rows.append(_row(shown, values, paper.MATCHING[group].get(name)))
         note = (
             f"`python -m sga.experiments run {number} --scale {scale.name}`: "
