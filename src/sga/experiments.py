@@ -61,6 +61,7 @@ def main(argv: list[str] | None = None) -> int:
         return _list()
 
     from sga.data.durable import atomic_write
+    from sga.data.errors import exit_on_data_error
     from sga.pipelines import table_plans as ex
     from sga.pipelines.jobs import launch, sbatch_script
 
@@ -138,8 +139,11 @@ def main(argv: list[str] | None = None) -> int:
                     f"tables {', '.join(plan.numbers)}: not written, jobs failed: {bad}"
                 )
                 continue
-            for path in ex.write_tables(root, plan.render(by_name, scale, seeds), meta):
-                print(f"wrote {path}")
+            with exit_on_data_error(PROG):  # a results file that is not one
+                for path in ex.write_tables(
+                    root, plan.render(by_name, scale, seeds), meta
+                ):
+                    print(f"wrote {path}")
         for o in failed:
             print(f"{o.status}: {o.name}: {o.error}", file=sys.stderr)
         with atomic_write(root / "outcomes.json", "w") as f:

@@ -76,3 +76,13 @@ def test_the_matching_tables_put_the_papers_f1_beside_ours(tmp_path):
     md = (tmp_path / "out" / "table_04.md").read_text()
     assert "| Ours L T-GNN + MNN (demo) |" in md and "0.548" in md  # the paper's F1
     assert "Seeds: 2" in md
+
+
+def test_a_results_file_that_is_not_an_evaluations_is_a_data_error(tmp_path):
+    from sga.data.errors import DataError
+
+    (tmp_path / "results.json").write_text('{"other": 1}')
+    with pytest.raises(DataError, match="not an evaluation's results"):
+        ex.read_results(Outcome("e", str(tmp_path), "done", result=str(tmp_path)))
+    with pytest.raises(DataError):
+        ex.read_results(Outcome("e", str(tmp_path), "done", result=str(tmp_path / "x")))

@@ -107,3 +107,14 @@ def test_the_local_executor_gets_the_jobs_time_limit(tmp_path):
 
     ex = executor("local", tmp_path, Resources(timeout_min=90), "fit")
     assert ex.parameters["timeout_min"] == 90  # submitit's default is 5 minutes
+
+
+def test_a_done_record_that_is_not_one_makes_the_job_run_again(tmp_path):
+    from sga.pipelines.jobs import read_done
+
+    (tmp_path / "done.json").write_text('{"result": "x", "wall_s": 1.5}')
+    assert read_done(tmp_path) == {"result": "x", "wall_s": 1.5}
+    for text in ("{", "[1]", '{"result": 3, "wall_s": 1}', '{"result": "x"}', "NaN"):
+        (tmp_path / "done.json").write_text(text)
+        assert read_done(tmp_path) is None, text
+    assert read_done(tmp_path / "absent") is None

@@ -34,6 +34,8 @@ from pathlib import Path
 from typing import Any, Literal
 
 from sga.data.durable import atomic_write, writer_lock
+from sga.data.errors import DataError
+from sga.data.io.json_files import read_json
 
 OUT = "@out"  # the job's own folder, in a command line
 REF = "@job:"  # @job:NAME, the result of job NAME
@@ -132,11 +134,16 @@ def job_keys(jobs: Sequence[Job], configs: Path) -> dict[str, str]:
 
 
 def read_done(folder: Path) -> dict | None:
-    """A finished job's record (None: not finished)."""
-    try:
-        return json.loads((folder / DONE).read_text())
-    except (FileNotFoundError, json.JSONDecodeError):
+    """A finished job's record (None: not finished, or a record that is not one
+    this module wrote: the job runs again)."""
+    if not (folder / DONE).is_file():
         return None
+    try:
+        done = read_json(folder / DONE, max_bytes=1 << 20)
+    except DataError:
+        return None
+    ok = isinstance(done, dict) and isinstance(done.get("result"), str)
+    return done if ok and isinstance(done.get("wall_s"), int | float) else None
 
 
 def fit_checkpoint(folder: Path) -> Path:

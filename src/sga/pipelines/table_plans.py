@@ -22,6 +22,8 @@ from typing import Any
 import numpy as np
 
 from sga.data.durable import atomic_write
+from sga.data.errors import DataError
+from sga.data.safe_files import JSON_MAX_BYTES, read_text
 from sga.metrics.intervals import format_interval
 from sga.pipelines.jobs import OUT, REF, Job, Outcome, Resources
 from sga.report import paper_numbers as paper
@@ -236,10 +238,18 @@ def feature_jobs(scale: Scale, seeds: int) -> list[Job]:
 
 
 def read_results(outcome: Outcome) -> dict:
-    """`{group: {method: metrics}}` of a finished evaluation job."""
-    return json.loads((Path(outcome.result or "") / "results.json").read_text())[
-        "results"
-    ]
+    """`{group: {method: metrics}}` of a finished evaluation job.
+
+    Raises:
+        DataError: the job's results file is missing, too large or not its JSON.
+    """
+    path = Path(outcome.result or "") / "results.json"
+    try:
+        return json.loads(read_text(path, JSON_MAX_BYTES, what="results file"))[
+            "results"
+        ]
+    except (json.JSONDecodeError, KeyError, TypeError) as e:
+        raise DataError(f"not an evaluation's results ({e})", path=path) from None
 
 
 def model_metrics(results: dict, group: str, allocator: str) -> dict:
