@@ -86,3 +86,23 @@ def test_a_results_file_that_is_not_an_evaluations_is_a_data_error(tmp_path):
         ex.read_results(Outcome("e", str(tmp_path), "done", result=str(tmp_path)))
     with pytest.raises(DataError):
         ex.read_results(Outcome("e", str(tmp_path), "done", result=str(tmp_path / "x")))
+
+
+def test_the_radar_figure_is_copied_beside_its_page(tmp_path):
+    jobs = ex.radar_jobs(ex.SCALES["demo"], 1)
+    (ev,) = [j for j in jobs if j.name == "eval_radar_f2s"]
+    assert len(ev.needs) == len(ex.SCALES["demo"].models)  # every model, seed 0
+    folder = tmp_path / "ev"
+    folder.mkdir()
+    (folder / "radar.png").write_bytes(b"\x89PNG fake")
+    out = {"eval_radar_f2s": Outcome("e", str(folder), "done", result=str(folder))}
+    written = ex.write_tables(
+        tmp_path / "o", ex.render_radar(out, ex.SCALES["demo"], 1), {}
+    )
+    assert {p.name for p in written} == {
+        "figure_radar_f2s.png",
+        "figure_radar.md",
+        "figure_radar.json",
+    }
+    assert (tmp_path / "o" / "figure_radar_f2s.png").read_bytes() == b"\x89PNG fake"
+    assert "](figure_radar_f2s.png)" in (tmp_path / "o" / "figure_radar.md").read_text()

@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import json
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -23,7 +23,7 @@ import numpy as np
 
 from sga.data.durable import atomic_write
 from sga.data.errors import DataError
-from sga.data.safe_files import JSON_MAX_BYTES, read_text
+from sga.data.safe_files import JSON_MAX_BYTES, read_bytes, read_text
 from sga.metrics.intervals import format_interval
 from sga.pipelines.jobs import OUT, REF, Job, Outcome, Resources
 from sga.report import paper_numbers as paper
@@ -38,6 +38,7 @@ GROUP_TITLES = {
 # set; bench/bench_synth_paper.py on the paper preset)
 TRAIN_PAIRS = {"demo": 16_584, "paper": 555_162}
 TRAINING_BENCH = Path("bench/results/training.json")  # bench/bench_training.py
+FIGURE_MAX_BYTES = 32 << 20  # a PNG an evaluation drew
 
 
 @dataclass(frozen=True)
@@ -123,7 +124,8 @@ NOT_PLANNED = {
     "13": "F2S registration at several thresholds: python -m sga.evaluate_registration"
     " (GeoTransformer cannot be installed here)",
     "14": "S2S registration at several thresholds: bench/bench_s2s_registration.py",
-    "radar": "radar plots: sga.report.plots.radar_plot (no command yet)",
+    "radar_s2s": "the S2S radar: python -m sga.evaluate --task s2s (radar.png) of "
+    "the S2S fits (Table 8, not planned yet)",
     "overlap": "S2S accuracy / F1 over overlap: python -m sga.evaluate --task s2s "
     "(s2s_overlap.png)",
 }
@@ -372,6 +374,34 @@ def render_features(
     return {"10": (_table_md(title, rows, seeds, note), {"title": title, "rows": rows})}
 
 
+def radar_jobs(scale: Scale, seeds: int) -> list[Job]:
+    """The F2S radar plot: one evaluation of every model's seed-0 fit (the fits of
+    :func:`matching_jobs`, shared), which draws the learned methods."""
+    jobs = [fit_job(f"fit_{m}_s0", c, 0, scale) for m, c in scale.models.items()]
+    ev = eval_job("eval_radar_f2s", None, scale)
+    refs = [a for j in jobs for a in ("--ckpt", REF + j.name)]
+    return [*jobs, replace(ev, argv=(*ev.argv, *refs))]
+
+
+def render_radar(
+    outcomes: dict[str, Outcome], scale: Scale, seeds: int
+) -> dict[str, tuple[str, dict]]:
+    """The radar figure (``figure_radar_f2s.png``) and a page that shows it."""
+    folder = Path(outcomes["eval_radar_f2s"].result or "")
+    png = folder / "radar.png"
+    if not png.is_file():
+        raise DataError("the evaluation drew no radar plot", path=png)
+    md = (
+        "### Figure: F2S radar (cross-scan group)\n\n"
+        f"`python -m sga.experiments run radar --scale {scale.name}`: accuracy, F1, "
+        "parameters, training time per epoch and ms per pair of every learned "
+        "model (seed 0), drawn by `python -m sga.evaluate`.\n\n"
+        "![F2S radar](figure_radar_f2s.png)\n"
+    )
+    doc = {"title": "F2S radar", "files": {"figure_radar_f2s.png": str(png)}}
+    return {"radar": (md, doc)}
+
+
 @dataclass(frozen=True)
 class Table:
     """A plan: its jobs at a scale, and how its results become tables."""
@@ -384,6 +414,7 @@ class Table:
 PLANS = {
     "matching": Table(("03", "04", "05"), matching_jobs, render_matching),
     "features": Table(("10",), feature_jobs, render_features),
+    "radar": Table(("radar",), radar_jobs, render_radar),
 }
 TABLES = {n: name for name, t in PLANS.items() for n in t.numbers}  # number -> plan
 
@@ -414,15 +445,21 @@ def select(names: Sequence[str]) -> tuple[list[str], list[str]]:
 def write_tables(
     out: Path, tables: dict[str, tuple[str, dict]], meta: dict[str, Any]
 ) -> list[Path]:
-    """`table_NN.md` and `.json` per table (crash-safe); the paths written."""
+    """`table_NN.md` and `.json` per table (`figure_NAME` for a figure), and the
+    figures a table names in its ``files`` (crash-safe); the paths written."""
     out.mkdir(parents=True, exist_ok=True)
     written = []
     for number, (md, doc) in tables.items():
+        for name, src in doc.get("files", {}).items():  # figures, copied beside
+            with atomic_write(out / name) as f:
+                f.write(read_bytes(src, FIGURE_MAX_BYTES, what="figure"))
+            written.append(out / name)
         for suffix, text in (
             (".md", md),
             (".json", json.dumps({**doc, **meta}, indent=1)),
         ):
-            path = out / f"table_{number}{suffix}"
+            kind = "table" if number.isdigit() else "figure"
+            path = out / f"{kind}_{number}{suffix}"
             with atomic_write(path, "w") as f:
                 f.write(text)
             written.append(path)
