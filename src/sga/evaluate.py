@@ -25,6 +25,12 @@ def main(argv: list[str] | None = None) -> dict:
     p = argparse.ArgumentParser(prog="python -m sga.evaluate", description=__doc__)
     p.add_argument("--ckpt", action="append", default=[], help="checkpoint (repeat)")
     p.add_argument(
+        "--name",
+        action="append",
+        default=[],
+        help="a method name per --ckpt, in order (default: its run folder)",
+    )
+    p.add_argument(
         "--data-root",
         default=None,
         help="dataset root (default: the synthetic default set)",
@@ -81,6 +87,8 @@ def main(argv: list[str] | None = None) -> dict:
     )
     p.add_argument("--out", default="runs/eval")
     args = p.parse_args(argv)
+    if args.name and len(args.name) != len(args.ckpt):
+        p.error(f"{len(args.name)} --name for {len(args.ckpt)} --ckpt")
     command = "python -m sga.evaluate " + " ".join(
         argv if argv is not None else sys.argv[1:]
     )
@@ -101,6 +109,7 @@ def main(argv: list[str] | None = None) -> dict:
             without=args.without,
             protocol=args.protocol,
             empty=args.empty,
+            names=args.name,
         )
     except DataError as e:
         print(f"sga.evaluate: error: {e}", file=sys.stderr)

@@ -129,6 +129,8 @@ def test_evaluate_writes_tables_for_checkpoint_and_baselines(tiny_ckpt):
         [
             "--ckpt",
             str(ckpt),
+            "--name",
+            "Ours tiny",
             "--data-root",
             str(d / "cache" / "synth-tiny-seed0"),
             "--baselines",
@@ -146,8 +148,7 @@ def test_evaluate_writes_tables_for_checkpoint_and_baselines(tiny_ckpt):
     assert set(summary) == {"self", "cross", "open_vocab"}
     methods = set(summary["cross"])
     assert {"VLM CosSim", "VLM+Bert CosSim", "ROMAN-style"} <= methods
-    assert any(m.endswith("+ MCF") for m in methods)
-    assert any(m.endswith("+ MNN") for m in methods)
+    assert {"Ours tiny + MCF", "Ours tiny + MNN"} <= methods  # --name
     for m in summary["cross"].values():
         assert 0.0 <= m["f1"] <= 1.0 and m["ms_per_pair"] > 0
     # the reported numbers are the metrics of the predictions, recomputed here
@@ -264,6 +265,11 @@ def test_paper_protocol_keeps_the_checkpoints_allocators_tuned_tunes_them(tiny_c
 
 def test_tuned_protocol_needs_trials():
     from sga.pipelines.matching_eval import run_evaluation
+
+    with pytest.raises(SystemExit):  # a --name per --ckpt
+        evaluate(["--ckpt", "a.ckpt", "--name", "A", "--name", "B"])
+    with pytest.raises(ValueError, match="names"):
+        run_evaluation(["a.ckpt"], names=["A", "B"])
 
     with pytest.raises(ValueError, match="tune_trials"):
         run_evaluation([], protocol="tuned", tune_trials=0)

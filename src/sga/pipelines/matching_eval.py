@@ -353,6 +353,7 @@ def run_evaluation(
     without: Sequence[str] = (),
     protocol: str = "paper",
     empty: str = DEFAULT_EMPTY,
+    names: Sequence[str] = (),
 ) -> tuple[dict, str]:
     """Evaluate checkpoints and baselines; write results.md/json (and plots) in `out`.
 
@@ -367,7 +368,8 @@ def run_evaluation(
     (``learn_missing``). `empty` is the convention for samples with nothing to
     find and nothing predicted (:mod:`sga.metrics.matching`); the F1 under each
     convention is reported beside it (``f1_skip``, ``f1_one``, ``f1_zero``, and
-    per overlap bin for S2S).
+    per overlap bin for S2S). `names` gives the checkpoints' method names, in
+    order (default: each one's run folder).
 
     Returns:
         The summary `{group: {method: metrics}}` and the Markdown tables.
@@ -380,6 +382,8 @@ def run_evaluation(
         raise ValueError(f"protocol must be one of {PROTOCOLS}, got {protocol!r}")
     if protocol == "tuned" and tune_trials <= 0:
         raise ValueError("protocol 'tuned' needs tune_trials > 0")
+    if names and len(names) != len(ckpts):
+        raise ValueError(f"{len(names)} names for {len(ckpts)} checkpoints")
     check_empty(empty)
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
@@ -412,9 +416,9 @@ def run_evaluation(
     }
     infos, alloc_params = {}, {}
     defaults = ALLOCATOR_DEFAULTS
-    for ckpt in ckpts:
+    for k, ckpt in enumerate(ckpts):
         aligner, info = load_checkpoint(ckpt)
-        name = info["name"]
+        name = info["name"] = names[k] if names else info["name"]
         unread = set(without) & set(aligner.model.modalities)
         if unread and not aligner.model.learn_missing:
             raise DataError(

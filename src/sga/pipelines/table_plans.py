@@ -377,9 +377,12 @@ def render_features(
 def radar_jobs(scale: Scale, seeds: int) -> list[Job]:
     """The F2S radar plot: one evaluation of every model's seed-0 fit (the fits of
     :func:`matching_jobs`, shared), which draws the learned methods."""
-    jobs = [fit_job(f"fit_{m}_s0", c, 0, scale) for m, c in scale.models.items()]
+    jobs, refs = [], []
+    for model, configs in scale.models.items():
+        jobs.append(fit_job(f"fit_{model}_s0", configs, 0, scale))
+        label = MODEL_ROWS[model][0] + ("-style" if model == "sgreg" else "")
+        refs += ["--ckpt", REF + jobs[-1].name, "--name", f"{label} ({scale.name})"]
     ev = eval_job("eval_radar_f2s", None, scale)
-    refs = [a for j in jobs for a in ("--ckpt", REF + j.name)]
     return [*jobs, replace(ev, argv=(*ev.argv, *refs))]
 
 
