@@ -94,12 +94,21 @@ def radar_plot(
     ang = np.linspace(0, 2 * np.pi, len(labels), endpoint=False)
     fig = plt.figure(figsize=(5.5, 5.5))
     ax = fig.add_subplot(polar=True)
-    for name, acc, f1, costs in rows:
+    # more lines than the default colour cycle: tab20, and MCF rows dashed
+    colours = plt.get_cmap("tab10" if len(rows) <= 10 else "tab20").colors
+    for i, (name, acc, f1, costs) in enumerate(rows):
         v = [acc, f1] + [
             radar_radius(costs[k], *scales[k]) if k in scales else 0.0
             for k, _, _ in RADAR_COSTS
         ]
-        ax.plot(np.append(ang, ang[0]), np.append(v, v[0]), label=name)
+        style = "--" if name.endswith("+ MCF") else "-"
+        ax.plot(
+            np.append(ang, ang[0]),
+            np.append(v, v[0]),
+            style,
+            color=colours[i % len(colours)],
+            label=name,
+        )
     ax.set_xticks(ang, labels, fontsize=7)
     ax.set_ylim(0, 1)
     ax.legend(fontsize=7, loc="lower right")
