@@ -72,10 +72,11 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     scale = ex.SCALES[args.scale]
     seeds = args.seeds or scale.seeds
-    jobs = {}
+    jobs, needs = {}, {}  # needs: plan -> the names of its jobs
     for name in plans:
-        for j in ex.PLANS[name].jobs(scale, seeds):
-            jobs[j.name] = j  # a job two tables share runs once
+        plan_jobs = ex.PLANS[name].jobs(scale, seeds)
+        jobs.update((j.name, j) for j in plan_jobs)  # two tables share a job once
+        needs[name] = {j.name for j in plan_jobs}
     root = Path(args.out) / args.scale
     t0 = time.perf_counter()
     outcomes = launch(
@@ -87,6 +88,7 @@ def main(argv: list[str] | None = None) -> int:
         dry_run=args.dry_run,
     )
     by_name = {o.name: o for o in outcomes}
+    failed = [o for o in outcomes if o.status in ("failed", "blocked")]
     if args.dry_run:
         print(
             f"plan: {len(jobs)} jobs for {', '.join(plans) or 'nothing'} ({args.scale})"
@@ -98,7 +100,7 @@ def main(argv: list[str] | None = None) -> int:
             basis = j.basis or "no estimate"
             print(f"  {o.status:<8} {o.name:<28} {hours:>9}{need}  [{basis}]")
             if args.launcher == "slurm":
-                flags = [ln for ln in sbatch_script(j, Path(o.folder)).splitlines()]
+                flags = sbatch_script(j, Path(o.folder)).splitlines()
                 sb = [
                     ln[len("#SBATCH ") :] for ln in flags if ln.startswith("#SBATCH --")
                 ]
@@ -114,7 +116,6 @@ def main(argv: list[str] | None = None) -> int:
             "are not measured); GPU hours: not measured (no GPU was lent)"
         )
     else:
-        failed = [o for o in outcomes if o.status in ("failed", "blocked")]
         meta = {
             "scale": args.scale,
             "seeds": seeds,
@@ -129,11 +130,7 @@ def main(argv: list[str] | None = None) -> int:
         }
         for name in plans:
             plan = ex.PLANS[name]
-            bad = [
-                o.name
-                for o in failed
-                if o.name in {j.name for j in plan.jobs(scale, seeds)}
-            ]
+            bad = [o.name for o in failed if o.name in needs[name]]
             if bad:
                 print(
                     f"tables {', '.join(plan.numbers)}: not written, jobs failed: {bad}"
@@ -150,11 +147,7 @@ def main(argv: list[str] | None = None) -> int:
             json.dump(meta, f, indent=1)
     for n in missing:
         print(f"table {n}: not planned yet ({ex.NOT_PLANNED[n]})")
-    return (
-        1
-        if not args.dry_run and any(o.status in ("failed", "blocked") for o in outcomes)
-        else 0
-    )
+    return 1 if failed else 0
 
 
 if __name__ == "__main__":

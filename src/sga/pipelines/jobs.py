@@ -28,8 +28,8 @@ import shutil
 import subprocess
 import sys
 import time
-from collections.abc import Callable, Iterable, Sequence
-from dataclasses import asdict, dataclass, field
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal
 
@@ -403,8 +403,3 @@ def _run_wave(
             o.status, o.error = "done", ""
             o.wall_s = round(time.perf_counter() - t0, 1)
             log(f"done     {j.name} ({o.wall_s:.0f} s)")
-
-
-def outcomes_json(outcomes: Iterable[Outcome]) -> list[dict]:
-    """Plain records of `outcomes`."""
-    return [asdict(o) for o in outcomes]

@@ -207,13 +207,13 @@ class Relocalizer:
 
     # -- the stages ----------------------------------------------------------
 
-    def _place_candidates(self, graph: SceneGraph) -> list[int]:
+    def _place_candidates(self, graph: SceneGraph) -> tuple[list[int], np.ndarray]:
+        """The maps to align `graph` with, best first, and every map's cosine."""
         cos = self.descriptors @ _descriptor(graph)  # [P]
         order = np.lexsort((np.arange(len(cos)), -cos))[: self.places]
         if self._track is not None and self._track[0] not in order:
             order = np.r_[self._track[0], order[:-1]]  # keep the current map
-        self._cos = cos
-        return [int(k) for k in order]
+        return [int(k) for k in order], cos
 
     def _align(self, graph: SceneGraph, places: list[int]) -> tuple[int, Alignment]:
         """The best answer among the places, in their order; the first taken for
@@ -286,8 +286,8 @@ class Relocalizer:
         out = Localization(frame=name, t=t)
 
         s = time.perf_counter()
-        places = self._place_candidates(frame)
-        out.places = [(self.names[k], float(self._cos[k])) for k in places]
+        places, cos = self._place_candidates(frame)
+        out.places = [(self.names[k], float(cos[k])) for k in places]
         lat["places"] = 1e3 * (time.perf_counter() - s)
         best, source, used = None, "none", frame
         if frame.num_nodes:
@@ -299,7 +299,7 @@ class Relocalizer:
             s = time.perf_counter()
             sub = self._submap()
             if sub.num_nodes > frame.num_nodes:
-                got = self._align(sub, self._place_candidates(sub))
+                got = self._align(sub, self._place_candidates(sub)[0])
                 if best is None or _rank(got[1]) > _rank(best[1]):
                     best, source, used = got, "window", sub
             lat["window"] = 1e3 * (time.perf_counter() - s)

@@ -13,6 +13,7 @@ reported as such by every run, never skipped silently.
 
 from __future__ import annotations
 
+import functools
 import json
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, replace
@@ -177,16 +178,15 @@ def eval_job(
     return Job(name, "sga.evaluate", tuple(argv), "run", scale.eval_resources)
 
 
-def fit_estimate(name: str, scale: Scale) -> tuple[float | None, str]:
-    """Hours of fit `name` from the training bench's measured pairs/s (CPU) of
-    the scale's H DGSA model (the rate of the other models is not measured: it
-    is taken from that one), or (None, why) without a measurement."""
+@functools.cache
+def training_rate(model: str, threads: int) -> float | str:
+    """This tree's training pairs/s of `model` on `threads` CPU threads, as
+    ``bench/bench_training.py`` last measured it (read once), or why there is none."""
     try:
-        rows = json.loads(TRAINING_BENCH.read_text())["rows"]
-    except (FileNotFoundError, KeyError, json.JSONDecodeError):
-        return None, f"no {TRAINING_BENCH} to go by"
-    model = "demo" if scale.name == "demo" else "H"
-    threads = min(2, scale.fit_resources.cpus)
+        doc = json.loads(read_text(TRAINING_BENCH, JSON_MAX_BYTES, what="bench result"))
+        rows = doc["rows"]
+    except (DataError, KeyError, TypeError, json.JSONDecodeError):
+        return f"no {TRAINING_BENCH} to go by"
     rates = [
         r["pairs/s"]
         for r in rows
@@ -194,13 +194,27 @@ def fit_estimate(name: str, scale: Scale) -> tuple[float | None, str]:
         and r.get("threads") == threads
         and "this tree" in str(r.get("code"))
     ]
-    if not rates:
-        return None, f"{TRAINING_BENCH} has no {model} row at {threads} threads"
+    return (
+        rates[-1]
+        if rates
+        else f"{TRAINING_BENCH} has no {model} row at {threads} threads"
+    )
+
+
+def fit_estimate(name: str, scale: Scale) -> tuple[float | None, str]:
+    """Hours of fit `name` from the training bench's measured pairs/s (CPU) of
+    the scale's H DGSA model (the rate of the other models is not measured: it
+    is taken from that one), or (None, why) without a measurement."""
+    model = "demo" if scale.name == "demo" else "H"
+    threads = min(2, scale.fit_resources.cpus)
+    rate = training_rate(model, threads)
+    if isinstance(rate, str):
+        return None, rate
     pairs = TRAIN_PAIRS[scale.name] * scale.epochs
-    hours = pairs / rates[-1] / 3600
+    hours = pairs / rate / 3600
     own = name.startswith("fit_h_dgsa_s")
     return hours, (
-        f"{pairs:,} pairs at {rates[-1]:.0f} pairs/s, "
+        f"{pairs:,} pairs at {rate:.0f} pairs/s, "
         f"{'measured' if own else 'the H DGSA rate'} (bench_training, {model} "
         f"model, CPU, {threads} threads; validation not included)"
     )
