@@ -35,7 +35,7 @@ from bench_variants import variant_jobs  # noqa: E402
 from common import save  # noqa: E402
 from sga.metrics.intervals import format_interval as t_interval  # noqa: E402
 from sga.pipelines.jobs import Resources, launch  # noqa: E402
-from sga.pipelines.table_plans import model_metrics, read_results  # noqa: E402
+from sga.pipelines.plans.common import model_metrics, read_results  # noqa: E402
 
 PLAIN = [
     "--model.init_args.modality_dropout=null",

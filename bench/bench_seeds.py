@@ -31,7 +31,12 @@ from sga.metrics.intervals import format_interval as t_interval  # noqa: E402
 from sga.metrics.intervals import t_interval as interval  # noqa: E402
 from sga.pipelines.jobs import launch  # noqa: E402
 from sga.pipelines.matching_eval import BASELINES  # noqa: E402
-from sga.pipelines.table_plans import SCALES, eval_job, fit_job, read_results  # noqa: E402
+from sga.pipelines.plans.common import (  # noqa: E402
+    SCALES,
+    eval_job,
+    fit_job,
+    read_results,
+)
 
 OURS = "MCF"  # the paper's Final allocator
 

@@ -48,7 +48,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from common import save  # noqa: E402
 from sga.metrics.intervals import format_interval  # noqa: E402
 from sga.pipelines.jobs import Job, Resources, launch  # noqa: E402
-from sga.pipelines.table_plans import (  # noqa: E402
+from sga.pipelines.plans.common import (  # noqa: E402
     SCALES,
     eval_job,
     fit_job,

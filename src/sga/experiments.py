@@ -11,7 +11,7 @@ GPUs, memory and time; ``debug``: in this process), cached under
 does what is missing. A failed job is retried once, then reported with its log;
 the tables that need it are not written. The tables go to
 ``<out>/<scale>/table_NN.md`` and ``.json`` with the paper's numbers beside ours
-(:mod:`sga.pipelines.table_plans`). ``--dry-run`` prints the plan: every job,
+(:mod:`sga.pipelines.plans`). ``--dry-run`` prints the plan: every job,
 what it needs, whether it is cached, its estimated hours and, for Slurm, its
 sbatch request. Tables without a plan yet are listed with the command that
 produces their numbers today.
@@ -23,6 +23,7 @@ import argparse
 import json
 import sys
 import time
+from dataclasses import replace
 from pathlib import Path
 
 PROG = "python -m sga.experiments"
@@ -39,13 +40,18 @@ def _parser() -> argparse.ArgumentParser:
     run.add_argument("--seeds", type=int, help="seeds per model (scale's default)")
     run.add_argument("--out", default="results", help="results folder")
     run.add_argument("--configs", default="configs", help="where config names resolve")
+    run.add_argument(
+        "--scans",
+        help="ScanNet scans (array layout) for the registration tables "
+        "(default: the scale's, the shared fixtures beside a checkout)",
+    )
     run.add_argument("--dry-run", action="store_true", help="print the plan only")
     sub.add_parser("list", help="the tables and how each is produced")
     return p
 
 
 def _list() -> int:
-    from sga.pipelines.table_plans import NOT_PLANNED, PLANS
+    from sga.pipelines.plans.registry import NOT_PLANNED, PLANS
 
     for name, t in PLANS.items():
         print(f"{', '.join(t.numbers):<12} planned ({name})")
@@ -62,15 +68,18 @@ def main(argv: list[str] | None = None) -> int:
 
     from sga.data.durable import atomic_write
     from sga.data.errors import exit_on_data_error
-    from sga.pipelines import table_plans as ex
     from sga.pipelines.jobs import launch, sbatch_script
+    from sga.pipelines.plans import registry as ex
+    from sga.pipelines.plans.common import SCALES
 
     try:
         plans, missing = ex.select(args.tables)
     except ValueError as e:
         print(f"{PROG}: error: {e}", file=sys.stderr)
         return 2
-    scale = ex.SCALES[args.scale]
+    scale = SCALES[args.scale]
+    if args.scans:
+        scale = replace(scale, scans=args.scans)
     seeds = args.seeds or scale.seeds
     jobs, needs = {}, {}  # needs: plan -> the names of its jobs
     for name in plans:

@@ -375,7 +375,7 @@ def test_every_config_is_yaml_whose_class_paths_import(config):
 def test_the_demo_scale_variants_train_the_encoder_they_name(model, in_workdir):
     """configs/demo_variants/ on demo.yaml / demo_l.yaml (sga.experiments, Tables
     3-5): the encoder swapped, the demo's width, the base's matcher."""
-    from sga.pipelines.table_plans import SCALES
+    from sga.pipelines.plans.common import SCALES
 
     configs = SCALES["demo"].models[model]
     args = ["fit"]

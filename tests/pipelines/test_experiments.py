@@ -1,4 +1,4 @@
-"""The experiments command (sga.experiments, sga.pipelines.table_plans): plans,
+"""The experiments command (sga.experiments, sga.pipelines.plans): plans,
 the Slurm dry run, tables rendered beside the paper's numbers."""
 
 from __future__ import annotations
@@ -9,8 +9,14 @@ from pathlib import Path
 import pytest
 
 from sga.experiments import main
-from sga.pipelines import table_plans as ex
 from sga.pipelines.jobs import Outcome
+from sga.pipelines.plans import (
+    common,
+    matching,
+    place_retrieval,
+    point_registration,
+    registry,
+)
 from sga.report import paper_numbers as paper
 
 
@@ -32,7 +38,7 @@ def test_a_paper_scale_slurm_dry_run_asks_for_gpus_time_and_memory(tmp_path, cap
 def test_every_table_is_planned_or_said_to_be_missing(capsys, tmp_path):
     assert main(["run", "all", "--dry-run", "--out", str(tmp_path)]) == 0
     out = capsys.readouterr().out
-    for n in ex.NOT_PLANNED:
+    for n in registry.NOT_PLANNED:
         assert f"table {n}: not planned yet" in out
     assert main(["run", "99"]) == 2
     assert "no table '99'" in capsys.readouterr().err
@@ -44,14 +50,14 @@ def _results(folder: Path, rows: dict[str, float]) -> Outcome:
     folder.mkdir(parents=True)
     res = {
         g: {m: {k: f1 for k in paper.METRIC_KEYS} for m, f1 in rows.items()}
-        for g in ex.GROUPS
+        for g in matching.GROUPS
     }
     (folder / "results.json").write_text(json.dumps({"results": res}))
     return Outcome(folder.name, str(folder), "done", result=str(folder))
 
 
 def test_the_matching_tables_put_the_papers_f1_beside_ours(tmp_path):
-    scale = ex.SCALES["demo"]
+    scale = common.SCALES["demo"]
     outcomes = {
         "eval_baselines": _results(tmp_path / "b", {"VLM+Bert CosSim": 0.8}),
     }
@@ -62,9 +68,9 @@ def test_the_matching_tables_put_the_papers_f1_beside_ours(tmp_path):
                 tmp_path / f"{model}{s}",
                 {f"x/{model} + MNN": f1, f"x/{model} + MCF": f1},
             )
-    tables = ex.render_matching(outcomes, scale, seeds=2)
+    tables = matching.render_matching(outcomes, scale, seeds=2)
     assert set(tables) == {"03", "04", "05"}
-    written = ex.write_tables(tmp_path / "out", tables, {"scale": "demo"})
+    written = registry.write_tables(tmp_path / "out", tables, {"scale": "demo"})
     assert {p.name for p in written} >= {"table_03.md", "table_03.json"}
     doc = json.loads((tmp_path / "out" / "table_03.json").read_text())
     rows = {r["method"]: r for r in doc["rows"]}
@@ -83,21 +89,23 @@ def test_a_results_file_that_is_not_an_evaluations_is_a_data_error(tmp_path):
 
     (tmp_path / "results.json").write_text('{"other": 1}')
     with pytest.raises(DataError, match="not an evaluation's results"):
-        ex.read_results(Outcome("e", str(tmp_path), "done", result=str(tmp_path)))
+        common.read_results(Outcome("e", str(tmp_path), "done", result=str(tmp_path)))
     with pytest.raises(DataError):
-        ex.read_results(Outcome("e", str(tmp_path), "done", result=str(tmp_path / "x")))
+        common.read_results(
+            Outcome("e", str(tmp_path), "done", result=str(tmp_path / "x"))
+        )
 
 
 def test_the_radar_figure_is_copied_beside_its_page(tmp_path):
-    jobs = ex.radar_jobs(ex.SCALES["demo"], 1)
+    jobs = matching.radar_jobs(common.SCALES["demo"], 1)
     (ev,) = [j for j in jobs if j.name == "eval_radar_f2s"]
-    assert len(ev.needs) == len(ex.SCALES["demo"].models)  # every model, seed 0
+    assert len(ev.needs) == len(common.SCALES["demo"].models)  # every model, seed 0
     folder = tmp_path / "ev"
     folder.mkdir()
     (folder / "radar.png").write_bytes(b"\x89PNG fake")
     out = {"eval_radar_f2s": Outcome("e", str(folder), "done", result=str(folder))}
-    written = ex.write_tables(
-        tmp_path / "o", ex.render_radar(out, ex.SCALES["demo"], 1), {}
+    written = registry.write_tables(
+        tmp_path / "o", matching.render_radar(out, common.SCALES["demo"], 1), {}
     )
     assert {p.name for p in written} == {
         "figure_radar_f2s.png",
@@ -106,3 +114,95 @@ def test_the_radar_figure_is_copied_beside_its_page(tmp_path):
     }
     assert (tmp_path / "o" / "figure_radar_f2s.png").read_bytes() == b"\x89PNG fake"
     assert "](figure_radar_f2s.png)" in (tmp_path / "o" / "figure_radar.md").read_text()
+
+
+def test_the_retrieval_tables_start_each_cls_module_from_its_models_fit(tmp_path):
+    scale = common.SCALES["demo"]
+    jobs = {j.name: j for j in place_retrieval.retrieval_jobs(scale, 2)}
+    cls = jobs["fit_retrieval_h_dgsa_s1"]
+    assert cls.needs == ("fit_h_dgsa_s1",)  # its encoder: that seed's H fit
+    assert "--model.init_args.freeze_encoder=true" in cls.argv
+    assert "demo_retrieval.yaml" in cls.argv
+    ev = jobs["eval_retrieval_s0"]
+    assert set(ev.needs) == {
+        "fit_l_dgsa_s0",
+        "fit_h_dgsa_s0",
+        "fit_retrieval_l_dgsa_s0",
+        "fit_retrieval_h_dgsa_s0",
+    }
+    assert ev.argv[ev.argv.index("--groups") + 1] == "cross"  # the paper's test set
+    outcomes = {}
+    for s in range(2):
+        res = {}
+        for name in ("Ours L", "Ours H"):
+            rerank = [{"method": "baseline", "k": None}] + [
+                {"method": m, "k": k}
+                for m in ("direct", "weighted")
+                for k in (5, 10, 20)
+            ]
+            for i, row in enumerate(rerank):
+                row.update({"recall@1": 0.5 + 0.01 * i + 0.1 * s, "ms_per_query": 20.0})
+            res[name] = {
+                "recall": {str(k): 0.5 + 0.1 * s for k in (1, 5, 10, 20)},
+                "rerank": rerank,
+                "queries": 7,
+                "database": 3,
+            }
+        folder = tmp_path / f"ev{s}"
+        folder.mkdir()
+        (folder / "retrieval.json").write_text(json.dumps({"results": res}))
+        done = Outcome("e", str(folder), "done", result=str(folder))
+        outcomes[f"eval_retrieval_s{s}"] = done
+    tables = place_retrieval.render_retrieval(outcomes, scale, 2)
+    registry.write_tables(tmp_path / "o", tables, {})
+    t6 = json.loads((tmp_path / "o" / "table_06.json").read_text())
+    (h,) = [r for r in t6["rows"] if r["method"] == "Ours H (demo)"]
+    assert h["per_seed"]["recall@1"] == [0.5, 0.6] and h["paper"]["recall@5"] == 0.88
+    assert h["diff@1"] == pytest.approx(0.55 - 0.63)
+    t7 = json.loads((tmp_path / "o" / "table_07.json").read_text())
+    rows = {r["method"]: r for r in t7["rows"]}
+    w = rows["Ours L (demo) + Top 20 + weighted rerank"]
+    assert w["paper"] == {"recall@1": 0.69, "time_s": 0.015}
+    assert w["per_seed"]["recall@1"] == pytest.approx([0.56, 0.66])
+    md = (tmp_path / "o" / "table_07.md").read_text()
+    assert "| Ours H (demo) + baseline |" in md and "0.835" in md
+    assert "7 frames against a database of 3" in md
+
+
+def test_the_registration_tables_name_their_pairs_and_the_rows_not_run(tmp_path):
+    scale = common.SCALES["demo"]
+    jobs = {j.name: j for j in point_registration.registration_jobs(scale, 3)}
+    ev = jobs["eval_registration_f2s"]
+    assert set(ev.needs) == {"build_scannet", "fit_h_dgsa_s0"}  # one seed, said
+    assert ev.argv[ev.argv.index("--groups") + 1] == "cross"
+    assert jobs["build_scannet"].argv[:2] == ("--scans", scale.scans)
+    build, reg = tmp_path / "b", tmp_path / "r"
+    build.mkdir()
+    reg.mkdir()
+    q = {
+        str(t): {"fitness": f, "inlier_rmse": 0.02, "overlap": 0.9}
+        for t, f in ((0.05, 0.6), (0.1, 0.8))
+    }
+    report = {"scans": {"s_00": {}, "s_01": {"registration_to_00": {"quality": q}}}}
+    (build / "build_report.json").write_text(json.dumps(report))
+    row = {"time_s": 1.5, "failed": 1, "n": 3}
+    for k in ("0.5m_5deg", "1m_10deg", "2m_15deg"):
+        row |= {f"sr@{k}": 0.25, f"rre@{k}": 1.0, f"rte@{k}": float("nan")}
+    rows = {"Global FPFH": row, "GT pairs + Cropped FPFH": row, "x + Cropped FPFH": row}
+    groups = {"cross": {"n_pairs": 3, "rows": rows}}
+    (reg / "registration.json").write_text(json.dumps({"groups": groups}))
+    outcomes = {
+        "build_scannet": Outcome("b", str(build), "done", result=str(build)),
+        "eval_registration_f2s": Outcome("r", str(reg), "done", result=str(reg)),
+    }
+    tables = point_registration.render_registration(outcomes, scale, 1)
+    registry.write_tables(tmp_path / "o", tables, {})
+    t9 = json.loads((tmp_path / "o" / "table_09.json").read_text())
+    assert t9["scans"] == ["s_01"]  # the reference scan is not registered
+    assert t9["rows"][0]["fitness"] == [0.6, 0.6] and t9["rows"][0]["rmse_cm"][0] == 2
+    assert t9["rows"][1]["paper"]["fitness"] == [0.844, 0.899]
+    md13 = (tmp_path / "o" / "table_13.md").read_text()
+    assert "| x + Cropped FPFH | 0.250 (0.201) | 1.00 (1.97) | — (0.078) |" in md13
+    assert "| GT pairs + Cropped FPFH | 0.250 | 1.00 | — |" in md13  # no paper row
+    assert "One2One GeoTrans | not run (0.016)" in md13
+    assert "cannot be installed here" in md13 and "3 cross-scan" in md13

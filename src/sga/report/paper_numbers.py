@@ -70,4 +70,93 @@ FEATURES: dict[str, Metrics] = {
     "Ours H DGSA + MNN, f_vl + f_t + f_g": (0.708, 0.711, 0.873, 0.762),
 }
 
+# Table 6: Recall@K of the CLS global embedding (test scenes, one graph each)
+RETRIEVAL_AT_K: dict[str, dict[int, float]] = {
+    "Ours L": {1: 0.63, 5: 0.89, 10: 0.95, 20: 0.98},
+    "Ours H": {1: 0.63, 5: 0.88, 10: 0.95, 20: 0.98},
+}
+
+# Table 7: Recall@1 and time per query (s, the paper's GPU) of retrieval by
+# matching every candidate (baseline) or the CLS Top-K reranked, cross-scan set
+RERANK: dict[str, tuple[float, float]] = {
+    "Ours L + baseline": (0.64, 0.057),
+    "Ours L + Top 5 + direct rerank": (0.60, 0.004),
+    "Ours L + Top 10 + direct rerank": (0.64, 0.011),
+    "Ours L + Top 20 + direct rerank": (0.68, 0.015),
+    "Ours L + Top 5 + weighted rerank": (0.62, 0.005),
+    "Ours L + Top 10 + weighted rerank": (0.66, 0.011),
+    "Ours L + Top 20 + weighted rerank": (0.69, 0.015),
+    "Ours H + baseline": (0.58, 0.835),
+    "Ours H + Top 5 + direct rerank": (0.67, 0.048),
+    "Ours H + Top 10 + direct rerank": (0.67, 0.091),
+    "Ours H + Top 20 + direct rerank": (0.66, 0.181),
+    "Ours H + Top 5 + weighted rerank": (0.71, 0.048),
+    "Ours H + Top 10 + weighted rerank": (0.73, 0.091),
+    "Ours H + Top 20 + weighted rerank": (0.74, 0.181),
+}
+
+# Table 9: quality of the cross-scan registration (scan -> scan _00) at each
+# distance threshold (m): fitness, RMSE (cm) and overlap ratio, mean and median
+SCAN_REGISTRATION: dict[float, dict[str, tuple[float, float]]] = {
+    0.05: {
+        "fitness": (0.750, 0.798),
+        "rmse_cm": (2.29, 2.30),
+        "overlap": (0.800, 0.840),
+    },
+    0.10: {
+        "fitness": (0.844, 0.899),
+        "rmse_cm": (3.21, 3.10),
+        "overlap": (0.898, 0.938),
+    },
+}
+
+# Tables 13-14: point-cloud registration, per (RTE, RRE) threshold of
+# sga.metrics.registration.SUCCESS_THRESHOLDS (0.5 m / 5°, 1 m / 10°, 2 m / 15°):
+# (SR, mean RRE deg, mean RTE m of the successes), then the time (s) per pair
+Registration = tuple[tuple[float, float, float], ...]
+REGISTRATION_F2S: dict[str, tuple[Registration, float]] = {
+    "Global Points": (
+        ((0.001, 3.22, 0.094), (0.002, 6.55, 0.365), (0.004, 8.27, 0.583)),
+        4.55,
+    ),
+    "Global FPFH": (
+        ((0.129, 1.91, 0.076), (0.148, 2.52, 0.107), (0.159, 3.07, 0.165)),
+        4.48,
+    ),
+    "One2One GeoTrans": (
+        ((0.016, 3.52, 0.165), (0.057, 6.41, 0.231), (0.095, 8.84, 0.303)),
+        2.73,
+    ),
+    "One2One FPFH": (
+        ((0.029, 3.52, 0.163), (0.107, 6.50, 0.224), (0.188, 9.01, 0.288)),
+        1.50,
+    ),
+    "Cropped FPFH": (
+        ((0.201, 1.97, 0.078), (0.227, 2.52, 0.107), (0.242, 3.00, 0.163)),
+        0.52,
+    ),
+}
+REGISTRATION_S2S: dict[str, tuple[Registration, float]] = {
+    "Global Points": (
+        ((0.184, 2.02, 0.164), (0.246, 3.10, 0.292), (0.305, 4.16, 0.492)),
+        1.23,
+    ),
+    "Global FPFH": (
+        ((0.301, 2.12, 0.145), (0.372, 2.78, 0.222), (0.402, 3.36, 0.281)),
+        3.43,
+    ),
+    "One2One GeoTrans": (
+        ((0.125, 2.96, 0.204), (0.181, 4.07, 0.267), (0.204, 4.94, 0.328)),
+        2.04,
+    ),
+    "One2One FPFH": (
+        ((0.261, 3.00, 0.222), (0.400, 4.24, 0.297), (0.446, 5.03, 0.361)),
+        1.71,
+    ),
+    "Cropped FPFH": (
+        ((0.297, 2.04, 0.158), (0.355, 2.70, 0.217), (0.391, 3.41, 0.285)),
+        2.40,
+    ),
+}
+
 ROW_OF_METHOD = {"ROMAN-style": "ROMAN"}  # sga's baseline name -> the paper's row

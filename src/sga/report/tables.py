@@ -12,6 +12,13 @@ from sga.metrics.matching import EMPTY
 from sga.metrics.registration import SUCCESS_THRESHOLDS
 
 
+def rerank_label(name: str, row: dict[str, Any]) -> str:
+    """The paper's Table 7 row name of a rerank result of method `name`."""
+    if row["method"] == "baseline":
+        return f"{name} + baseline"
+    return f"{name} + Top {row['k']} + {row['method']} rerank"
+
+
 def retrieval_tables_markdown(results: dict[str, dict[str, Any]]) -> str:
     """Paper-style Tables 6 (Recall@K of CLS) and 7 (rerank Recall@1 and time)."""
     lines = ["## Retrieval accuracy of the global scene descriptors (Table 6)", ""]
@@ -31,11 +38,7 @@ def retrieval_tables_markdown(results: dict[str, dict[str, Any]]) -> str:
     for name, r in results.items():
         best = max((row["recall@1"] for row in r["rerank"]), default=None)
         for row in r["rerank"]:
-            label = (
-                f"{name} + baseline"
-                if row["method"] == "baseline"
-                else f"{name} + Top {row['k']} + {row['method']} rerank"
-            )
+            label = rerank_label(name, row)
             val = f"{row['recall@1']:.2f}"
             if row["recall@1"] == best:
                 val = f"**{val}**"

@@ -1,0 +1,250 @@
+"""What every table plan shares: the scales, a fit and an evaluation as jobs, and
+the results of finished jobs as rows beside the paper's numbers.
+
+A scale (:data:`SCALES`: ``demo``, the `make demo` recipe's size on two CPU
+cores, or ``paper``, the full-size models on the paper-size synthetic set) names
+each model's configs and what a job asks of a machine; :func:`fit_job` and
+:func:`eval_job` are ``python -m sga.fit`` and ``python -m sga.evaluate`` as
+:class:`~sga.pipelines.jobs.Job` s; :func:`metric_row` is one table row with the
+seeds' interval and the paper's number.
+"""
+
+from __future__ import annotations
+
+import functools
+import json
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from sga.data.errors import DataError
+from sga.data.safe_files import JSON_MAX_BYTES, read_text
+from sga.metrics.intervals import format_interval
+from sga.pipelines.jobs import OUT, REF, Job, Outcome, Resources
+from sga.report import paper_numbers as paper
+
+# measured counts of F2S training pairs (python -m sga.data.stats on the default
+# set; bench/bench_synth_paper.py on the paper preset)
+TRAIN_PAIRS = {"demo": 16_584, "paper": 555_162}
+TRAINING_BENCH = Path("bench/results/training.json")  # bench/bench_training.py
+# ScanNet scans in the array layout for the registration tables (the shared
+# fixtures beside a checkout; a user points --scans at their own)
+SCANS = "../shared/data/scannet/scans"
+
+
+@dataclass(frozen=True)
+class Scale:
+    """How big the experiments are: the config of each model, extra arguments of
+    every fit and evaluation, the epochs, and what a job asks of a machine."""
+
+    name: str
+    models: dict[str, tuple[str, ...]]  # model -> its --config files, in order
+    retrieval: tuple[str, ...]  # the CLS module's configs (started from a model)
+    fit_args: tuple[str, ...]
+    eval_args: tuple[str, ...]
+    epochs: int
+    fit_resources: Resources
+    eval_resources: Resources
+    seeds: int  # seeds of the tables that are not headline results
+    scans: str = SCANS  # what sga.build makes the registration tables' dataset of
+
+
+SCALES = {
+    "demo": Scale(
+        "demo",
+        {
+            "h_dgsa": ("demo.yaml",),
+            "l_dgsa": ("demo_l.yaml",),
+            "h_ffn": ("demo.yaml", "demo_variants/h_ffn.yaml"),
+            "h_tgnn": ("demo.yaml", "demo_variants/h_tgnn.yaml"),
+            "l_tgnn": ("demo_l.yaml", "demo_variants/l_tgnn.yaml"),
+            "sgreg": ("demo_sgreg.yaml",),
+        },
+        ("demo_retrieval.yaml",),
+        (),
+        (),
+        3,
+        Resources(cpus=2, gpus=0, mem_gb=6, timeout_min=60),
+        Resources(cpus=2, gpus=0, mem_gb=6, timeout_min=30),
+        1,
+    ),
+    "paper": Scale(
+        "paper",
+        {
+            "h_dgsa": ("f2s/h_dgsa_mcf.yaml",),
+            "l_dgsa": ("f2s/l_dgsa_mcf.yaml",),
+            "h_ffn": ("f2s/h_ffn_mnn.yaml",),
+            "h_tgnn": ("f2s/h_tgnn_mnn.yaml",),
+            "l_tgnn": ("f2s/l_tgnn_mnn.yaml",),
+            "sgreg": ("f2s/sgreg.yaml",),
+        },
+        ("retrieval.yaml",),
+        ("--data.synth_preset=paper",),
+        ("--synth-preset", "paper"),
+        30,
+        Resources(cpus=8, gpus=1, mem_gb=64, timeout_min=48 * 60),
+        Resources(cpus=8, gpus=1, mem_gb=32, timeout_min=4 * 60),
+        3,
+    ),
+}
+
+
+# ---------------------------------------------------------------------------
+# jobs
+
+
+def fit_job(
+    name: str,
+    configs: Sequence[str],
+    seed: int,
+    scale: Scale,
+    overrides: Sequence[str] = (),
+) -> Job:
+    """One fit of `configs` (stacked) with `seed` into its job folder."""
+    argv = ["fit"]
+    for c in configs:
+        argv += ["--config", c]
+    argv += [
+        f"--seed_everything={seed}",
+        "--trainer.logger=false",
+        "--trainer.enable_progress_bar=false",
+        "--trainer.default_root_dir",
+        OUT,
+        *scale.fit_args,
+        *overrides,
+    ]
+    hours, basis = fit_estimate(name, scale)
+    return Job(name, "sga.fit", tuple(argv), "fit", scale.fit_resources, hours, basis)
+
+
+def eval_job(
+    name: str,
+    fit: str | None,
+    scale: Scale,
+    baselines: bool = False,
+    protocol: str = "paper",
+    extra: Sequence[str] = (),
+) -> Job:
+    """`python -m sga.evaluate` of job `fit`'s checkpoint (None: the baselines
+    alone; with `baselines` false, without them)."""
+    argv = ["--out", OUT, "--protocol", protocol, *scale.eval_args, *extra]
+    if fit is not None:
+        argv += ["--ckpt", REF + fit]
+    if not baselines:
+        argv.append("--baselines")  # an empty list: the checkpoint's rows only
+    return Job(name, "sga.evaluate", tuple(argv), "run", scale.eval_resources)
+
+
+@functools.cache
+def training_rate(model: str, threads: int) -> float | str:
+    """This tree's training pairs/s of `model` on `threads` CPU threads, as
+    ``bench/bench_training.py`` last measured it (read once), or why there is none."""
+    try:
+        doc = json.loads(read_text(TRAINING_BENCH, JSON_MAX_BYTES, what="bench result"))
+        rows = doc["rows"]
+    except (DataError, KeyError, TypeError, json.JSONDecodeError):
+        return f"no {TRAINING_BENCH} to go by"
+    rates = [
+        r["pairs/s"]
+        for r in rows
+        if r.get("model") == model
+        and r.get("threads") == threads
+        and "this tree" in str(r.get("code"))
+    ]
+    return (
+        rates[-1]
+        if rates
+        else f"{TRAINING_BENCH} has no {model} row at {threads} threads"
+    )
+
+
+def fit_estimate(name: str, scale: Scale) -> tuple[float | None, str]:
+    """Hours of fit `name` from the training bench's measured pairs/s (CPU) of
+    the scale's H DGSA model (the rate of the other models is not measured: it
+    is taken from that one), or (None, why) without a measurement."""
+    model = "demo" if scale.name == "demo" else "H"
+    threads = min(2, scale.fit_resources.cpus)
+    rate = training_rate(model, threads)
+    if isinstance(rate, str):
+        return None, rate
+    pairs = TRAIN_PAIRS[scale.name] * scale.epochs
+    hours = pairs / rate / 3600
+    own = name.startswith("fit_h_dgsa_s")
+    return hours, (
+        f"{pairs:,} pairs at {rate:.0f} pairs/s, "
+        f"{'measured' if own else 'the H DGSA rate'} (bench_training, {model} "
+        f"model, CPU, {threads} threads; validation not included)"
+    )
+
+
+# ---------------------------------------------------------------------------
+# results
+
+
+def read_job_results(outcome: Outcome, filename: str, key: str = "results") -> dict:
+    """The `key` entry of the JSON file `filename` a finished job wrote.
+
+    Raises:
+        DataError: the file is missing, too large or not an sga results file.
+    """
+    path = Path(outcome.result or "") / filename
+    try:
+        return json.loads(read_text(path, JSON_MAX_BYTES, what="results file"))[key]
+    except (json.JSONDecodeError, KeyError, TypeError) as e:
+        raise DataError(f"not an evaluation's results ({e})", path=path) from None
+
+
+def read_results(outcome: Outcome) -> dict:
+    """`{group: {method: metrics}}` of a finished ``sga.evaluate`` job."""
+    return read_job_results(outcome, "results.json")
+
+
+def model_metrics(results: dict, group: str, allocator: str) -> dict:
+    """The metrics of the one checkpoint's row with `allocator` in `group`."""
+    (name,) = [k for k in results[group] if k.endswith(f"+ {allocator}")]
+    return results[group][name]
+
+
+def intervals(values: dict[str, list[float]]) -> dict[str, str]:
+    """Each metric's per-seed values as ``mean [95 % t-interval]``."""
+    return {k: format_interval(v) for k, v in values.items()}
+
+
+def metrics_table_md(title: str, rows: list[dict], seeds: int, note: str) -> str:
+    """A matching table (Acc, Pr, Re, F1, the paper's F1, the difference) of
+    :func:`metric_row` rows, as a section of the page that includes it."""
+    head = (
+        "| Method | Acc | Pr | Re | F1 | paper F1 | F1 − paper |\n"
+        "|---|---|---|---|---|---|---|\n"
+    )
+    lines = [
+        f"### {title}\n\n",  # a section of the page that includes it
+        f"{note} Seeds: {seeds} (mean [95 % t-interval]).\n\n",
+        head,
+    ]
+    for r in rows:
+        diff, ref = r.get("diff"), r["paper_f1"]
+        lines[-1] += (
+            f"| {r['method']} | {r['accuracy']} | {r['precision']} | {r['recall']} "
+            f"| {r['f1']} | {'—' if ref is None else f'{ref:.3f}'} "
+            f"| {'—' if diff is None else f'{diff:+.3f}'} |\n"
+        )
+    return "".join(lines)
+
+
+def metric_row(
+    method: str, values: dict[str, list[float]], paper_row: paper.Metrics | None
+) -> dict:
+    """One matching row: each metric's seeds as an interval, the paper's row and
+    the F1 difference to it (None where the paper has no such row)."""
+    f1 = float(np.mean(values["f1"]))
+    return {
+        "method": method,
+        **intervals(values),
+        "per_seed": values,
+        "paper_f1": None if paper_row is None else paper_row[3],
+        "paper": None if paper_row is None else dict(zip(paper.METRIC_KEYS, paper_row)),
+        "diff": None if paper_row is None else round(f1 - paper_row[3], 4),
+    }

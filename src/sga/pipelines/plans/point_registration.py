@@ -1,0 +1,171 @@
+"""Tables 9 and 13 (point-cloud registration) as a plan: a mini ScanNet-SG built
+from real scans by ``python -m sga.build`` (Table 9 is the quality of its
+scan-to-scan registration), and ``python -m sga.evaluate_registration`` of its
+cross-scan F2S pairs guided by the H DGSA + MCF fit's matches (Table 13), as the
+paper's are.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from sga.metrics.registration import SUCCESS_THRESHOLDS
+from sga.pipelines.jobs import OUT, REF, Job, Outcome
+from sga.pipelines.plans.common import Scale, fit_job, read_job_results
+from sga.report import paper_numbers as paper
+
+BUILD = "build_scannet"
+MODEL = "h_dgsa"  # the paper registers with Ours H DGSA + MCF's matches
+GROUP = "cross"  # Table 13's pairs: cross-scan frames (the paper's "Cross Scan")
+QUALITY = {"fitness": "fitness", "rmse_cm": "inlier_rmse", "overlap": "overlap"}
+NOT_RUN = {  # the paper's rows that cannot run here, and why
+    "One2One GeoTrans": "GeoTransformer is not on the package index (no wheel; "
+    "its extensions build with CUDA), so it cannot be installed here",
+}
+
+
+def registration_jobs(scale: Scale, seeds: int) -> list[Job]:
+    """The build of `scale.scans`, the seed-0 H DGSA fit, one registration run.
+
+    The registration table is not a headline result: one seed (the table says
+    so), whatever `seeds` asks of the others.
+    """
+    fit = fit_job(f"fit_{MODEL}_s0", scale.models[MODEL], 0, scale)
+    build = Job(
+        BUILD, "sga.build", ("--scans", scale.scans, "--out", OUT), "run",
+        scale.eval_resources,
+    )  # fmt: skip
+    argv = (
+        "--data", REF + BUILD, "--groups", GROUP, "--ckpt", REF + fit.name,
+        "--allocator", "mcf", "--out", OUT,
+    )  # fmt: skip
+    ev = Job(
+        "eval_registration_f2s", "sga.evaluate_registration", argv, "run",
+        scale.eval_resources,
+    )  # fmt: skip
+    return [fit, build, ev]
+
+
+def _stats(values: list[float]) -> tuple[float, float]:
+    return float(np.mean(values)), float(np.median(values))
+
+
+def render_scan_quality(outcome: Outcome, scale: Scale) -> tuple[str, dict]:
+    """Table 9 from the build's report: mean and median over the registered
+    scans of fitness, RMSE and overlap at each threshold."""
+    scans = read_job_results(outcome, "build_report.json", "scans")
+    reg = {
+        s: v["registration_to_00"]
+        for s, v in scans.items()
+        if "registration_to_00" in v
+    }
+    rows = []
+    for thr, ref in paper.SCAN_REGISTRATION.items():
+        q = [r["quality"][str(thr)] for r in reg.values()]
+        row: dict[str, Any] = {"threshold_m": thr, "paper": ref}
+        for name, key in QUALITY.items():
+            scale_by = 100.0 if name == "rmse_cm" else 1.0
+            row[name] = _stats([v[key] * scale_by for v in q])
+        rows.append(row)
+    title = "Table 9: registration performance for cross-scan matching"
+    md = [
+        f"### {title}\n\n`python -m sga.experiments run 09 --scale {scale.name}`: "
+        f"`python -m sga.build` of {scale.scans} registers every scan to its "
+        f"room's `_00` scan (FPFH + RANSAC + ICP); {len(reg)} registered "
+        f"scan(s): {', '.join(sorted(reg)) or 'none'} (the paper: every "
+        "ScanNet rescan). Ours (mean / median), the paper's in brackets.\n\n",
+        "| THR | Fitness | RMSE (cm) | OR |\n|---|---|---|---|\n",
+    ]
+    for r in rows:
+        cells = [
+            f"{r[n][0]:.3f} / {r[n][1]:.3f} "
+            f"({r['paper'][n][0]:.3f} / {r['paper'][n][1]:.3f})"
+            for n in QUALITY
+        ]
+        md.append(f"| {r['threshold_m']:.2f} m | " + " | ".join(cells) + " |\n")
+    return "".join(md), {"title": title, "scans": sorted(reg), "rows": rows}
+
+
+def _paper_row(label: str) -> tuple[paper.Registration, float] | None:
+    """The paper's Table 13 row of our row `label` (ground-truth rows: none)."""
+    if label.startswith("GT pairs"):
+        return None
+    method = label.rsplit(" + ", 1)[-1]
+    return paper.REGISTRATION_F2S.get(method)
+
+
+def render_f2s_registration(outcome: Outcome, scale: Scale) -> tuple[str, dict]:
+    """Table 13 from the registration run: SR, RRE, RTE per threshold, time."""
+    groups = read_job_results(outcome, "registration.json", "groups")
+    res = groups.get(GROUP, {"rows": {}, "n_pairs": 0})
+    keys = [f"{t:g}m_{r:g}deg" for t, r in SUCCESS_THRESHOLDS]
+    rows = []
+    for label, m in res["rows"].items():
+        ref = _paper_row(label)
+        rows.append(
+            {
+                "method": label,
+                "ours": [[m[f"{s}@{k}"] for s in ("sr", "rre", "rte")] for k in keys],
+                "time_s": m["time_s"],
+                "failed": m["failed"],
+                "n": m["n"],
+                "paper": None
+                if ref is None
+                else {"thresholds": ref[0], "time_s": ref[1]},
+            }
+        )
+    for method, why in NOT_RUN.items():
+        ref = paper.REGISTRATION_F2S[method]
+        rows.append(
+            {
+                "method": f"Our Matched Instances + {method}",
+                "ours": None,
+                "not_run": why,
+                "paper": {"thresholds": ref[0], "time_s": ref[1]},
+            }
+        )
+
+    def cell(v: float | None, digits: int) -> str:
+        return "—" if v is None or not np.isfinite(v) else f"{v:.{digits}f}"
+
+    title = "Table 13: F2S point-cloud registration under RTE / RRE thresholds"
+    head = " | ".join(
+        f"SR ≤{t:g} m,{r:g}° | RRE (°) | RTE (m)" for t, r in SUCCESS_THRESHOLDS
+    )
+    md = [
+        f"### {title}\n\n`python -m sga.experiments run 13 --scale {scale.name}`: "
+        f"`python -m sga.evaluate_registration` on the {res['n_pairs']} cross-scan "
+        f"frame-to-scan pairs of the build of {scale.scans} (the paper: 15,596 "
+        "pairs of test scenes 600-625), instance pairs of the seed-0 "
+        f"Ours H DGSA + MCF fit ({scale.name}) and of the ground truth (an upper "
+        "bound, no paper row); time per pair on this machine's CPU. Each cell: "
+        "ours (the paper's).\n\n",
+        f"| Correspondence method | {head} | Time (s) |\n",
+        "|---|" + "---|" * (3 * len(keys) + 1) + "\n",
+    ]
+    for r in rows:
+        p = r["paper"]
+        cells = []
+        for i in range(len(keys)):
+            for j, d in enumerate((3, 2, 3)):
+                ours = "not run" if r["ours"] is None else cell(r["ours"][i][j], d)
+                cells.append(
+                    ours if p is None else f"{ours} ({p['thresholds'][i][j]:.{d}f})"
+                )
+        t = "not run" if r["ours"] is None else cell(r["time_s"], 2)
+        cells.append(t if p is None else f"{t} ({p['time_s']:.2f})")
+        md.append(f"| {r['method']} | " + " | ".join(cells) + " |\n")
+    md += [f"\n{r['method']}: {r['not_run']}.\n" for r in rows if r["ours"] is None]
+    return "".join(md), {"title": title, "n_pairs": res["n_pairs"], "rows": rows}
+
+
+def render_registration(
+    outcomes: dict[str, Outcome], scale: Scale, seeds: int
+) -> dict[str, tuple[str, dict]]:
+    """Tables 9 and 13 from :func:`registration_jobs`' outcomes."""
+    return {
+        "09": render_scan_quality(outcomes[BUILD], scale),
+        "13": render_f2s_registration(outcomes["eval_registration_f2s"], scale),
+    }

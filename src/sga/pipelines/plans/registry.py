@@ -1,0 +1,124 @@
+"""The paper's tables as experiment plans, and where each is written.
+
+A table (:data:`TABLES`) names the plan whose jobs produce it at a scale
+(:data:`~sga.pipelines.plans.common.SCALES`) and renders their results beside the
+paper's numbers (:mod:`sga.report.paper_numbers`) into
+``<out>/<scale>/table_NN.md`` and ``.json``. Jobs run through
+:func:`sga.pipelines.jobs.launch`, so a fit shared by two tables runs once and a
+rerun does only what is missing. Tables without a plan yet are listed with the
+command that produces their numbers today (:data:`NOT_PLANNED`); they are
+reported as such by every run, never skipped silently.
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from sga.data.durable import atomic_write
+from sga.data.safe_files import read_bytes
+from sga.pipelines.jobs import Job, Outcome
+from sga.pipelines.plans import matching, place_retrieval, point_registration
+from sga.pipelines.plans.common import Scale
+
+FIGURE_MAX_BYTES = 32 << 20  # a PNG an evaluation drew
+
+NOT_PLANNED = {
+    "01": "dataset statistics: python -m sga.data.stats DIR",
+    "02": "the ablation variants (a list of configs, no results): configs/f2s/",
+    "08": "S2S matching: python -m sga.fit fit --config s2s/<model>.yaml, then "
+    "python -m sga.evaluate --task s2s",
+    "11": "S2S with the F2S model fine-tuned: configs/f2s_to_s2s_finetune.yaml, "
+    "configs/l_f2s_to_s2s_finetune.yaml",
+    "12": "joint training on all data: configs/joint_all.yaml, "
+    "configs/l_joint_all.yaml",
+    "14": "S2S registration at several thresholds: bench/bench_s2s_registration.py",
+    "radar_s2s": "the S2S radar: python -m sga.evaluate --task s2s (radar.png) of "
+    "the S2S fits (Table 8, not planned yet)",
+    "overlap": "S2S accuracy / F1 over overlap: python -m sga.evaluate --task s2s "
+    "(s2s_overlap.png)",
+}
+
+
+@dataclass(frozen=True)
+class Table:
+    """A plan: its jobs at a scale, and how its results become tables."""
+
+    numbers: tuple[str, ...]
+    jobs: Callable[[Scale, int], list[Job]]
+    render: Callable[[dict[str, Outcome], Scale, int], dict[str, tuple[str, dict]]]
+
+
+PLANS = {
+    "matching": Table(
+        ("03", "04", "05"), matching.matching_jobs, matching.render_matching
+    ),
+    "retrieval": Table(
+        ("06", "07"), place_retrieval.retrieval_jobs, place_retrieval.render_retrieval
+    ),
+    "registration": Table(
+        ("09", "13"),
+        point_registration.registration_jobs,
+        point_registration.render_registration,
+    ),
+    "features": Table(("10",), matching.feature_jobs, matching.render_features),
+    "radar": Table(("radar",), matching.radar_jobs, matching.render_radar),
+}
+TABLES = {n: name for name, t in PLANS.items() for n in t.numbers}  # number -> plan
+
+
+def select(names: Sequence[str]) -> tuple[list[str], list[str]]:
+    """The plans that `names` (table numbers, ``all``) need, and the tables asked
+    for that have no plan yet.
+
+    Raises:
+        ValueError: a name that is no table of the paper.
+    """
+    known = set(TABLES) | set(NOT_PLANNED)
+    want: list[str] = []
+    for n in names:
+        n = n.zfill(2) if n.isdigit() else n
+        if n == "all":
+            want += sorted(known)
+        elif n not in known:
+            raise ValueError(
+                f"no table {n!r}; choose from all, {', '.join(sorted(known))}"
+            )
+        else:
+            want.append(n)
+    plans = sorted({TABLES[n] for n in want if n in TABLES})
+    return plans, sorted({n for n in want if n in NOT_PLANNED})
+
+
+def write_tables(
+    out: Path, tables: dict[str, tuple[str, dict]], meta: dict[str, Any]
+) -> list[Path]:
+    """`table_NN.md` and `.json` per table (`figure_NAME` for a figure), and the
+    figures a table names in its ``files`` (crash-safe); the paths written."""
+    out.mkdir(parents=True, exist_ok=True)
+    written = []
+    for number, (md, doc) in tables.items():
+        for name, src in doc.get("files", {}).items():  # figures, copied beside
+            with atomic_write(out / name) as f:
+                f.write(read_bytes(src, FIGURE_MAX_BYTES, what="figure"))
+            written.append(out / name)
+        for suffix, text in (
+            (".md", md),
+            (".json", json.dumps({**doc, **meta}, indent=1)),
+        ):
+            kind = "table" if number.isdigit() else "figure"
+            path = out / f"{kind}_{number}{suffix}"
+            with atomic_write(path, "w") as f:
+                f.write(text)
+            written.append(path)
+    return written
+
+
+def plan_hours(jobs: Sequence[Job]) -> dict[str, float]:
+    """The estimated hours of `jobs` one after another, at the CPU rates their
+    estimates name (those with one), and how many jobs have none."""
+    hours = sum(j.hours for j in jobs if j.hours is not None)
+    return {"hours": hours, "jobs_without_estimate": sum(j.hours is None for j in jobs)}
