@@ -16,6 +16,7 @@ from sga.pipelines.plans import (
     place_retrieval,
     point_registration,
     registry,
+    subscan_matching,
 )
 from sga.report import paper_numbers as paper
 
@@ -206,3 +207,43 @@ def test_the_registration_tables_name_their_pairs_and_the_rows_not_run(tmp_path)
     assert "| GT pairs + Cropped FPFH | 0.250 | 1.00 | — |" in md13  # no paper row
     assert "One2One GeoTrans | not run (0.016)" in md13
     assert "cannot be installed here" in md13 and "3 cross-scan" in md13
+
+
+def test_the_s2s_table_and_figures_come_from_one_evaluation_per_seed(tmp_path):
+    scale = common.SCALES["demo"]
+    jobs = {j.name: j for j in subscan_matching.s2s_jobs(scale, 2)}
+    fit = jobs["fit_h_tgnn_s2s_s1"]
+    assert "--data.task=s2s" in fit.argv and "demo_variants/h_tgnn.yaml" in fit.argv
+    assert "S2S pairs" in fit.basis and "the H DGSA rate" in fit.basis
+    ev0, ev1 = jobs["eval_s2s_s0"], jobs["eval_s2s_s1"]
+    assert len(ev0.needs) == len(scale.models) and "s2s" in ev0.argv
+    assert "--baselines" not in ev0.argv and "--baselines" in ev1.argv  # seed 0
+    outcomes = {}
+    for s in range(2):
+        folder = tmp_path / f"e{s}"
+        folder.mkdir()
+        rows = {
+            f"{subscan_matching.method_name(m, scale)} + MNN": 0.5 + 0.1 * s
+            for m in scale.models
+        }
+        if s == 0:
+            rows["VLM+Bert CosSim"] = 0.4
+            for png in ("radar.png", "s2s_overlap.png"):
+                (folder / png).write_bytes(b"\x89PNG")
+        res = {
+            "subscan": {m: {k: v for k in paper.METRIC_KEYS} for m, v in rows.items()}
+        }
+        (folder / "results.json").write_text(json.dumps({"results": res}))
+        outcomes[f"eval_s2s_s{s}"] = Outcome(
+            "e", str(folder), "done", result=str(folder)
+        )
+    tables = subscan_matching.render_s2s(outcomes, scale, 2)
+    written = {p.name for p in registry.write_tables(tmp_path / "o", tables, {})}
+    assert {"table_08.md", "figure_radar_s2s.png", "figure_overlap.png"} <= written
+    doc = json.loads((tmp_path / "o" / "table_08.json").read_text())
+    rows = {r["method"]: r for r in doc["rows"]}
+    h = rows["Ours H DGSA (demo) + MNN"]
+    assert h["per_seed"]["f1"] == [0.5, 0.6] and h["paper_f1"] == 0.589
+    assert rows["SG-Reg-style (demo) + MNN"]["paper_f1"] == 0.107
+    assert rows["VLM+Bert CosSim"]["paper_f1"] == 0.530
+    assert "](figure_overlap.png)" in (tmp_path / "o" / "figure_overlap.md").read_text()

@@ -58,6 +58,20 @@ MATCHING: dict[str, dict[str, Metrics]] = {
     },
 }
 
+# Table 8: subscan-to-subscan (S2S) matching, MNN only
+S2S_MATCHING: dict[str, Metrics] = {
+    "SG-Reg": (0.056, 0.171, 0.078, 0.107),
+    "ROMAN": (0.430, 0.505, 0.268, 0.336),
+    "VLM CosSim": (0.461, 0.370, 0.906, 0.502),
+    "Bert CosSim": (0.535, 0.382, 0.751, 0.477),
+    "VLM+Bert CosSim": (0.518, 0.400, 0.898, 0.530),
+    "Ours L T-GNN + MNN": (0.642, 0.502, 0.713, 0.568),
+    "Ours L DGSA + MNN": (0.628, 0.490, 0.696, 0.554),
+    "Ours H FFN + MNN": (0.677, 0.565, 0.592, 0.556),
+    "Ours H T-GNN + MNN": (0.667, 0.525, 0.732, 0.592),
+    "Ours H DGSA + MNN": (0.681, 0.547, 0.684, 0.589),
+}
+
 # Table 10: the encoder's features, cross-scan (medium) group
 FEATURES: dict[str, Metrics] = {
     "Ours L DGSA + MNN, f_vl": (0.614, 0.614, 0.921, 0.713),

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import functools
 import json
+import re
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -25,9 +26,15 @@ from sga.metrics.intervals import format_interval
 from sga.pipelines.jobs import OUT, REF, Job, Outcome, Resources
 from sga.report import paper_numbers as paper
 
-# measured counts of F2S training pairs (python -m sga.data.stats on the default
-# set; bench/bench_synth_paper.py on the paper preset)
-TRAIN_PAIRS = {"demo": 16_584, "paper": 555_162}
+# measured counts of training pairs per (scale, task): the pickles of the default
+# synthetic set; bench/bench_synth_paper.py on the paper preset
+TRAIN_PAIRS = {
+    ("demo", "f2s"): 16_584,
+    ("demo", "s2s"): 2_007,
+    ("paper", "f2s"): 555_162,
+    ("paper", "s2s"): 13_537,
+}
+TASKS = ("f2s", "s2s")
 TRAINING_BENCH = Path("bench/results/training.json")  # bench/bench_training.py
 # ScanNet scans in the array layout for the registration tables (the shared
 # fixtures beside a checkout; a user points --scans at their own)
@@ -101,8 +108,12 @@ def fit_job(
     seed: int,
     scale: Scale,
     overrides: Sequence[str] = (),
+    task: str = "f2s",
 ) -> Job:
-    """One fit of `configs` (stacked) with `seed` into its job folder."""
+    """One fit of `configs` (stacked) with `seed` into its job folder, on the
+    `task`'s training pairs (``s2s``: ``--data.task=s2s`` over the configs)."""
+    if task not in TASKS:
+        raise ValueError(f"task {task!r}: choose from {', '.join(TASKS)}")
     argv = ["fit"]
     for c in configs:
         argv += ["--config", c]
@@ -113,9 +124,10 @@ def fit_job(
         "--trainer.default_root_dir",
         OUT,
         *scale.fit_args,
+        *(() if task == "f2s" else (f"--data.task={task}",)),
         *overrides,
     ]
-    hours, basis = fit_estimate(name, scale)
+    hours, basis = fit_estimate(name, scale, task)
     return Job(name, "sga.fit", tuple(argv), "fit", scale.fit_resources, hours, basis)
 
 
@@ -160,20 +172,21 @@ def training_rate(model: str, threads: int) -> float | str:
     )
 
 
-def fit_estimate(name: str, scale: Scale) -> tuple[float | None, str]:
+def fit_estimate(name: str, scale: Scale, task: str) -> tuple[float | None, str]:
     """Hours of fit `name` from the training bench's measured pairs/s (CPU) of
-    the scale's H DGSA model (the rate of the other models is not measured: it
-    is taken from that one), or (None, why) without a measurement."""
+    the scale's H DGSA model on F2S pairs (the rate of the other models and of
+    S2S pairs is not measured: it is taken from that one), or (None, why)
+    without a measurement."""
     model = "demo" if scale.name == "demo" else "H"
     threads = min(2, scale.fit_resources.cpus)
     rate = training_rate(model, threads)
     if isinstance(rate, str):
         return None, rate
-    pairs = TRAIN_PAIRS[scale.name] * scale.epochs
+    pairs = TRAIN_PAIRS[scale.name, task] * scale.epochs
     hours = pairs / rate / 3600
-    own = name.startswith("fit_h_dgsa_s")
+    own = task == "f2s" and re.fullmatch(r"fit_h_dgsa_s\d+", name) is not None
     return hours, (
-        f"{pairs:,} pairs at {rate:.0f} pairs/s, "
+        f"{pairs:,} {task.upper()} pairs at {rate:.0f} pairs/s, "
         f"{'measured' if own else 'the H DGSA rate'} (bench_training, {model} "
         f"model, CPU, {threads} threads; validation not included)"
     )

@@ -21,7 +21,12 @@ from typing import Any
 from sga.data.durable import atomic_write
 from sga.data.safe_files import read_bytes
 from sga.pipelines.jobs import Job, Outcome
-from sga.pipelines.plans import matching, place_retrieval, point_registration
+from sga.pipelines.plans import (
+    matching,
+    place_retrieval,
+    point_registration,
+    subscan_matching,
+)
 from sga.pipelines.plans.common import Scale
 
 FIGURE_MAX_BYTES = 32 << 20  # a PNG an evaluation drew
@@ -29,17 +34,11 @@ FIGURE_MAX_BYTES = 32 << 20  # a PNG an evaluation drew
 NOT_PLANNED = {
     "01": "dataset statistics: python -m sga.data.stats DIR",
     "02": "the ablation variants (a list of configs, no results): configs/f2s/",
-    "08": "S2S matching: python -m sga.fit fit --config s2s/<model>.yaml, then "
-    "python -m sga.evaluate --task s2s",
     "11": "S2S with the F2S model fine-tuned: configs/f2s_to_s2s_finetune.yaml, "
     "configs/l_f2s_to_s2s_finetune.yaml",
     "12": "joint training on all data: configs/joint_all.yaml, "
     "configs/l_joint_all.yaml",
     "14": "S2S registration at several thresholds: bench/bench_s2s_registration.py",
-    "radar_s2s": "the S2S radar: python -m sga.evaluate --task s2s (radar.png) of "
-    "the S2S fits (Table 8, not planned yet)",
-    "overlap": "S2S accuracy / F1 over overlap: python -m sga.evaluate --task s2s "
-    "(s2s_overlap.png)",
 }
 
 
@@ -58,6 +57,11 @@ PLANS = {
     ),
     "retrieval": Table(
         ("06", "07"), place_retrieval.retrieval_jobs, place_retrieval.render_retrieval
+    ),
+    "s2s": Table(
+        ("08", "radar_s2s", "overlap"),
+        subscan_matching.s2s_jobs,
+        subscan_matching.render_s2s,
     ),
     "registration": Table(
         ("09", "13"),
