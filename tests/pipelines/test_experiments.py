@@ -17,6 +17,7 @@ from sga.pipelines.plans import (
     point_registration,
     registry,
     subscan_matching,
+    training_regimes,
 )
 from sga.report import paper_numbers as paper
 
@@ -247,3 +248,58 @@ def test_the_s2s_table_and_figures_come_from_one_evaluation_per_seed(tmp_path):
     assert rows["SG-Reg-style (demo) + MNN"]["paper_f1"] == 0.107
     assert rows["VLM+Bert CosSim"]["paper_f1"] == 0.530
     assert "](figure_overlap.png)" in (tmp_path / "o" / "figure_overlap.md").read_text()
+
+
+def _eval_folder(folder: Path, rows: dict[str, dict[str, float]]) -> Outcome:
+    """An evaluation's results: {group: {method: f1}} -> every metric = f1."""
+    folder.mkdir()
+    res = {
+        g: {m: {k: v for k in paper.METRIC_KEYS} for m, v in ms.items()}
+        for g, ms in rows.items()
+    }
+    (folder / "results.json").write_text(json.dumps({"results": res}))
+    return Outcome(folder.name, str(folder), "done", result=str(folder))
+
+
+def test_fine_tuned_and_all_data_rows_gain_over_the_same_models_usual_fits(tmp_path):
+    scale = common.SCALES["demo"]
+    jobs = {j.name: j for j in training_regimes.joint_jobs(scale, 1)}
+    ft = jobs["fit_h_dgsa_ft_s2s_s0"]
+    assert ft.needs == ("fit_h_dgsa_s0",) and "--data.task=s2s" in ft.argv
+    assert "--data.task=all" in jobs["fit_l_dgsa_joint_s0"].argv
+    s2s = {j.name: j for j in subscan_matching.s2s_jobs(scale, 1)}
+    assert jobs["fit_h_dgsa_s2s_s0"] == s2s["fit_h_dgsa_s2s_s0"]  # shared, one run
+    ev = jobs["eval_joint_s0"]
+    assert ev.argv[ev.argv.index("--task") + 1] == "all"
+    sub = {
+        "Ours L DGSA (demo) + MNN": 0.5,
+        "Ours L DGSA (demo), fine-tuned + MNN": 0.55,
+        "Ours H DGSA (demo) + MNN": 0.6,
+        "Ours H DGSA (demo), fine-tuned + MNN": 0.62,
+    }
+    outcomes = {"eval_s2s_ft_s0": _eval_folder(tmp_path / "ft", {"subscan": sub})}
+    joint = {
+        g: {
+            f"Ours {m} DGSA (demo), all data + {a}": 0.7
+            for m in "LH"
+            for a in ("MNN", "MCF")
+        }
+        for g in (*matching.GROUPS, "subscan")
+    }
+    outcomes["eval_joint_s0"] = _eval_folder(tmp_path / "j", joint)
+    for m in ("l_dgsa", "h_dgsa"):
+        rows = {g: {f"x/{m} + MCF": 0.65, f"x/{m} + MNN": 0.1} for g in matching.GROUPS}
+        outcomes[f"eval_fit_{m}_s0"] = _eval_folder(tmp_path / m, rows)
+    tables = training_regimes.render_joint(outcomes, scale, 1)
+    assert set(tables) == {"11", "12"}
+    rows11 = {r["method"]: r for r in tables["11"][1]["rows"]}
+    h = rows11["Ours H DGSA + MNN (demo), fine-tuned from F2S"]
+    assert h["gain"]["f1"] == pytest.approx(0.02)
+    assert h["paper_gain"]["f1"] == pytest.approx(0.633 - 0.589)
+    rows12 = {(r["method"], r["group"]): r for r in tables["12"][1]["rows"]}
+    cross = rows12["Ours L DGSA + MCF (demo), all data", "cross"]
+    assert cross["gain"]["f1"] == pytest.approx(0.05)  # over the F2S fit's MCF row
+    assert cross["paper_gain"]["f1"] == pytest.approx(0.719 - 0.723)
+    s2s_row = rows12["Ours H DGSA + MNN (demo), all data", "subscan"]
+    assert s2s_row["gain"]["f1"] == pytest.approx(0.1)  # over the S2S-only fit
+    assert "no open-vocabulary training pairs" in tables["12"][0]

@@ -173,4 +173,28 @@ REGISTRATION_S2S: dict[str, tuple[Registration, float]] = {
     ),
 }
 
+# Table 11: S2S matching of the F2S models fine-tuned on S2S (the gain is over
+# Table 8's row of the same name)
+S2S_FINETUNED: dict[str, Metrics] = {
+    "Ours L DGSA + MNN": (0.660, 0.523, 0.753, 0.597),
+    "Ours H DGSA + MNN": (0.705, 0.571, 0.760, 0.633),
+}
+
+# Table 12: the models trained on all training data (F2S of both label sets and
+# S2S), per test group (the gain is over Tables 3-5 and 8)
+JOINT: dict[str, dict[str, Metrics]] = {
+    "Ours L DGSA + MCF": {
+        "self": (0.826, 0.826, 0.989, 0.884),
+        "cross": (0.621, 0.621, 0.925, 0.719),
+        "open_vocab": (0.376, 0.376, 0.806, 0.487),
+    },
+    "Ours L DGSA + MNN": {"subscan": (0.662, 0.527, 0.742, 0.596)},
+    "Ours H DGSA + MCF": {
+        "self": (0.858, 0.884, 0.937, 0.897),
+        "cross": (0.688, 0.695, 0.840, 0.738),
+        "open_vocab": (0.447, 0.480, 0.644, 0.522),
+    },
+    "Ours H DGSA + MNN": {"subscan": (0.718, 0.592, 0.755, 0.645)},
+}
+
 ROW_OF_METHOD = {"ROMAN-style": "ROMAN"}  # sga's baseline name -> the paper's row

@@ -33,8 +33,9 @@ TRAIN_PAIRS = {
     ("demo", "s2s"): 2_007,
     ("paper", "f2s"): 555_162,
     ("paper", "s2s"): 13_537,
+    ("demo", "all"): 18_591,  # F2S + S2S: the default set trains no open-vocab
 }
-TASKS = ("f2s", "s2s")
+TASKS = ("f2s", "s2s", "all")
 TRAINING_BENCH = Path("bench/results/training.json")  # bench/bench_training.py
 # ScanNet scans in the array layout for the registration tables (the shared
 # fixtures beside a checkout; a user points --scans at their own)
@@ -182,6 +183,8 @@ def fit_estimate(name: str, scale: Scale, task: str) -> tuple[float | None, str]
     rate = training_rate(model, threads)
     if isinstance(rate, str):
         return None, rate
+    if (scale.name, task) not in TRAIN_PAIRS:
+        return None, f"no measured count of {task} training pairs at {scale.name}"
     pairs = TRAIN_PAIRS[scale.name, task] * scale.epochs
     hours = pairs / rate / 3600
     own = task == "f2s" and re.fullmatch(r"fit_h_dgsa_s\d+", name) is not None

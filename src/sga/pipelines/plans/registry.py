@@ -26,6 +26,7 @@ from sga.pipelines.plans import (
     place_retrieval,
     point_registration,
     subscan_matching,
+    training_regimes,
 )
 from sga.pipelines.plans.common import Scale
 
@@ -34,10 +35,6 @@ FIGURE_MAX_BYTES = 32 << 20  # a PNG an evaluation drew
 NOT_PLANNED = {
     "01": "dataset statistics: python -m sga.data.stats DIR",
     "02": "the ablation variants (a list of configs, no results): configs/f2s/",
-    "11": "S2S with the F2S model fine-tuned: configs/f2s_to_s2s_finetune.yaml, "
-    "configs/l_f2s_to_s2s_finetune.yaml",
-    "12": "joint training on all data: configs/joint_all.yaml, "
-    "configs/l_joint_all.yaml",
     "14": "S2S registration at several thresholds: bench/bench_s2s_registration.py",
 }
 
@@ -63,6 +60,10 @@ PLANS = {
         subscan_matching.s2s_jobs,
         subscan_matching.render_s2s,
     ),
+    "finetune": Table(
+        ("11",), training_regimes.finetune_jobs, training_regimes.render_finetune
+    ),
+    "joint": Table(("12",), training_regimes.joint_jobs, training_regimes.render_joint),
     "registration": Table(
         ("09", "13"),
         point_registration.registration_jobs,
