@@ -16,6 +16,7 @@ from sga.pipelines.plans import (
     place_retrieval,
     point_registration,
     registry,
+    setup_tables,
     subscan_matching,
     training_regimes,
 )
@@ -303,3 +304,32 @@ def test_fine_tuned_and_all_data_rows_gain_over_the_same_models_usual_fits(tmp_p
     s2s_row = rows12["Ours H DGSA + MNN (demo), all data", "subscan"]
     assert s2s_row["gain"]["f1"] == pytest.approx(0.1)  # over the S2S-only fit
     assert "no open-vocabulary training pairs" in tables["12"][0]
+
+
+def test_the_variants_table_reads_each_models_encoder_and_matcher_from_its_configs(
+    tmp_path, monkeypatch
+):
+    monkeypatch.chdir(Path(__file__).resolve().parents[2])  # configs/ of the repo
+    md, doc = setup_tables.render_variants({}, common.SCALES["demo"], 1)["02"]
+    rows = {r["method"]: r for r in doc["rows"]}
+    assert rows["Ours H T-GNN + MNN"]["encoder"] == "TGNNEncoder"
+    assert rows["Ours H T-GNN + MNN"]["matcher"] == "LightGlue3D (H)"
+    assert rows["Ours L DGSA + MCF"]["matcher"] == "Eff. Matcher (L)"
+    assert "`demo.yaml`, `demo_variants/h_ffn.yaml`" in md
+    assert setup_tables.variant_jobs(common.SCALES["demo"], 1) == []
+
+
+def test_the_statistics_table_is_the_stats_commands_page(tmp_path, shared_data):
+    from sga.data.stats import main as stats_main
+
+    (job,) = setup_tables.stats_jobs(common.SCALES["paper"], 1)
+    assert job.argv[:2] == ("--synth-preset", "paper")
+    root = shared_data / "scannet-sg" / "pkl_example"
+    out = tmp_path / "s"
+    stats_main([str(root), "--out", str(out)])
+    outcome = Outcome("s", str(out), "done", result=str(out))
+    md, doc = setup_tables.render_stats(
+        {"dataset_stats": outcome}, common.SCALES["demo"], 1
+    )["01"]
+    assert md.startswith("### Table 1") and "\n#### Pairs" in md
+    assert "\n# " not in md and doc["stats"]["groups"]

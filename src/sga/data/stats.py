@@ -23,7 +23,14 @@ import numpy as np
 import torch
 
 from sga.data.cache import Shard, is_compact, read_compact_index
-from sga.data.io import PICKLE_NAME, load_scannet_sg_pickle, read_topology_map
+from sga.data.durable import atomic_write
+from sga.data.errors import exit_on_data_error
+from sga.data.io import (
+    PICKLE_NAME,
+    load_scannet_sg_pickle,
+    read_topology_map,
+    write_json,
+)
 from sga.data.scene_graph import knn_edges
 from sga.metrics.matching import DEFAULT_EMPTY, matching_metrics_per_sample
 
@@ -489,12 +496,19 @@ def to_markdown(st: dict) -> str:
     return "\n".join(lines) + "\n"
 
 
-def main(argv: list[str] | None = None) -> None:
-    """Command line entry point."""
+def main(argv: list[str] | None = None) -> dict:
+    """Command line entry point; returns the statistics."""
     p = argparse.ArgumentParser(
         prog="python -m sga.data.stats", description="ScanNet-SG dataset statistics"
     )
-    p.add_argument("root", type=Path)
+    p.add_argument(
+        "root",
+        type=Path,
+        nargs="?",
+        help="dataset root (default: the synthetic set of --synth-preset, made "
+        "where the DataModule makes it, generated if missing)",
+    )
+    p.add_argument("--synth-preset", default="default")
     p.add_argument(
         "--max-files",
         type=int,
@@ -507,8 +521,26 @@ def main(argv: list[str] | None = None) -> None:
         default=400,
         help="read at most this many topology maps per folder",
     )
+    p.add_argument("--out", type=Path, help="also write stats.md and stats.json here")
     a = p.parse_args(argv)
-    print(to_markdown(dataset_stats(a.root, a.max_files, a.max_maps)), end="")
+    root = a.root
+    if root is None:
+        from sga.data.datamodule import ScanNetSGDataModule
+
+        dm = ScanNetSGDataModule(synth_preset=a.synth_preset)
+        dm.prepare_data()
+        root = dm.data_root
+    with exit_on_data_error("sga.data.stats"):
+        st = dataset_stats(root, a.max_files, a.max_maps)
+    md = to_markdown(st)
+    print(md, end="")
+    if a.out is not None:
+        a.out.mkdir(parents=True, exist_ok=True)
+        with atomic_write(a.out / "stats.md", "w") as f:
+            f.write(md)
+        groups = {f"{split}/{g}": v for (split, g), v in st["groups"].items()}
+        write_json(a.out / "stats.json", {"results": {**st, "groups": groups}})
+    return st
 
 
 if __name__ == "__main__":

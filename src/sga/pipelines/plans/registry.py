@@ -25,6 +25,7 @@ from sga.pipelines.plans import (
     matching,
     place_retrieval,
     point_registration,
+    setup_tables,
     subscan_matching,
     training_regimes,
 )
@@ -33,8 +34,6 @@ from sga.pipelines.plans.common import Scale
 FIGURE_MAX_BYTES = 32 << 20  # a PNG an evaluation drew
 
 NOT_PLANNED = {
-    "01": "dataset statistics: python -m sga.data.stats DIR",
-    "02": "the ablation variants (a list of configs, no results): configs/f2s/",
     "14": "S2S registration at several thresholds: bench/bench_s2s_registration.py",
 }
 
@@ -49,6 +48,8 @@ class Table:
 
 
 PLANS = {
+    "stats": Table(("01",), setup_tables.stats_jobs, setup_tables.render_stats),
+    "variants": Table(("02",), setup_tables.variant_jobs, setup_tables.render_variants),
     "matching": Table(
         ("03", "04", "05"), matching.matching_jobs, matching.render_matching
     ),

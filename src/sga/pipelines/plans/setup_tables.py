@@ -1,0 +1,91 @@
+"""Tables 1 (dataset statistics) and 2 (the ablation variants) as plans: the
+statistics of the scale's synthetic set by ``python -m sga.data.stats`` beside
+the paper's, and each variant's encoder, matcher and allocator as its configs
+name them.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import yaml
+
+from sga.pipelines.jobs import OUT, Job, Outcome
+from sga.pipelines.plans.common import Scale, read_job_results
+from sga.pipelines.plans.matching import MODEL_ROWS
+
+CONFIGS = Path("configs")  # where the scale's config names resolve
+MATCHERS = {"CosineMatcher": "Eff. Matcher (L)", "LightGlue3D": "LightGlue3D (H)"}
+
+
+def stats_jobs(scale: Scale, seeds: int) -> list[Job]:
+    """One ``sga.data.stats`` of the scale's synthetic set (generated if missing)."""
+    argv = (*scale.eval_args, "--out", OUT)
+    return [Job("dataset_stats", "sga.data.stats", argv, "run", scale.eval_resources)]
+
+
+def render_stats(
+    outcomes: dict[str, Outcome], scale: Scale, seeds: int
+) -> dict[str, tuple[str, dict]]:
+    """Table 1: the statistics page, its sections one level down."""
+    outcome = outcomes["dataset_stats"]
+    stats = read_job_results(outcome, "stats.json")
+    text = (Path(outcome.result or "") / "stats.md").read_text(encoding="utf-8")
+    body = text.split("\n", 1)[1].replace("\n## ", "\n#### ")
+    title = "Table 1: dataset statistics"
+    md = (
+        f"### {title}\n\n`python -m sga.experiments run 01 --scale {scale.name}`: "
+        f"`python -m sga.data.stats` of the {scale.name} scale's synthetic set "
+        f"(`{stats['root']}`), the paper's numbers beside.\n{body}"
+    )
+    return {"01": (md, {"title": title, "stats": stats})}
+
+
+def _component(configs: tuple[str, ...], part: str) -> str:
+    """The class name of the model's `part` in the stacked configs (last wins)."""
+    name = "—"
+    for c in configs:
+        doc = yaml.safe_load((CONFIGS / c).read_text(encoding="utf-8")) or {}
+        spec = (doc.get("model") or {}).get("init_args", {}).get(part)
+        if isinstance(spec, dict) and "class_path" in spec:
+            name = spec["class_path"].rsplit(".", 1)[-1]
+    return name
+
+
+def variant_jobs(scale: Scale, seeds: int) -> list[Job]:
+    """Table 2 runs nothing: it is read from the configs."""
+    return []
+
+
+def render_variants(
+    outcomes: dict[str, Outcome], scale: Scale, seeds: int
+) -> dict[str, tuple[str, dict]]:
+    """Table 2: every variant the scale trains, from its configs (no jobs)."""
+    rows = []
+    for model, (label, allocs) in MODEL_ROWS.items():
+        configs = scale.models[model]
+        matcher = _component(configs, "matcher")
+        for alloc in allocs:
+            rows.append(
+                {
+                    "method": label if model == "sgreg" else f"{label} + {alloc}",
+                    "encoder": _component(configs, "encoder"),
+                    "matcher": MATCHERS.get(matcher, matcher),
+                    "allocator": alloc,
+                    "configs": list(configs),
+                }
+            )
+    title = "Table 2: ablation variants"
+    md = [
+        f"### {title}\n\n`python -m sga.experiments run 02 --scale {scale.name}`: "
+        "the variants of Tables 3-5 and 8 as their configs build them "
+        "(one fit gives a model's MNN and MCF rows).\n\n",
+        "| Method | Encoder | Matcher | Allocator | Configs |\n|---|---|---|---|---|\n",
+    ]
+    for r in rows:
+        configs = ", ".join(f"`{c}`" for c in r["configs"])
+        md.append(
+            f"| {r['method']} | {r['encoder']} | {r['matcher']} | {r['allocator']} "
+            f"| {configs} |\n"
+        )
+    return {"02": ("".join(md), {"title": title, "rows": rows})}
