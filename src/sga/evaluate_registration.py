@@ -16,6 +16,12 @@ ground-truth source-to-target transform by RRE/RTE and the success rates at
 (0.5 m, 5 deg), (1 m, 10 deg), (2 m, 15 deg); `registration.md` holds one table
 per group in the paper's layout and `registration.json` every number.
 
+`--subscans-of SCANS --trials N` instead registers N pairs of partial subscans
+cut from the real scans in SCANS
+(:func:`~sga.pipelines.registration_eval.subscan_pairs`: crops, viewpoints and
+dropouts of one scan, subscan A moved by a random motion),
+the S2S table of the paper on real geometry where no subscan sequences exist.
+
 Where each pair comes from (M: nodes of graph 0, the source; N: graph 1, target):
     graph 1                 OUT/scans/<scene_graph_id>/  (topology map + clouds)
     graph 0 of a frame      OUT/frames/<frame_scene>/<frame_id>/ (+ cam_to_world)
@@ -66,6 +72,7 @@ from sga.pipelines.registration_eval import (
     checkpoint_source,
     load_pairs,
     run,
+    subscan_pairs,
     summarize,
 )
 from sga.report.tables import registration_markdown
@@ -78,7 +85,15 @@ def main(argv: Sequence[str] | None = None) -> dict:
         description=__doc__,
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
-    p.add_argument("--data", required=True, help="output root of python -m sga.build")
+    src = p.add_mutually_exclusive_group(required=True)
+    src.add_argument("--data", help="output root of python -m sga.build")
+    src.add_argument(
+        "--subscans-of",
+        help="a folder of ScanNet scans (array layout): --trials S2S pairs of "
+        "partial subscans cut from them (crops, viewpoints, dropouts), subscan A "
+        "moved by a random motion, instead of a built dataset's pairs",
+    )
+    p.add_argument("--trials", type=int, default=20, help="pairs of --subscans-of")
     p.add_argument("--out", required=True, help="folder for registration.md/.json")
     p.add_argument("--split", default=None, help="training/validation/test; all")
     p.add_argument("--groups", nargs="+", default=list(GROUPS), choices=GROUPS)
@@ -102,16 +117,19 @@ def main(argv: Sequence[str] | None = None) -> dict:
     p.add_argument("--seed", type=int, default=0)
     a = p.parse_args(argv)
     with exit_on_data_error("sga.evaluate_registration"):
-        pairs, skipped = load_pairs(
-            a.data,
-            a.split,
-            a.groups,
-            a.max_pairs,
-            perturb=a.perturb,
-            max_rotation_deg=a.max_rotation,
-            max_translation_m=a.max_translation,
-            seed=a.seed,
-        )
+        if a.subscans_of is not None:
+            pairs, skipped = subscan_pairs(a.subscans_of, a.trials, a.seed), []
+        else:
+            pairs, skipped = load_pairs(
+                a.data,
+                a.split,
+                a.groups,
+                a.max_pairs,
+                perturb=a.perturb,
+                max_rotation_deg=a.max_rotation,
+                max_translation_m=a.max_translation,
+                seed=a.seed,
+            )
     sources: dict[str, Source] = {}
     bparams = {} if a.threshold is None else {"threshold": a.threshold}
     for b in a.baseline:
@@ -126,7 +144,7 @@ def main(argv: Sequence[str] | None = None) -> dict:
     summary = summarize(records, {q.name: q.T_gt for q in pairs})
     doc = {
         "command": ["python", "-m", "sga.evaluate_registration", *(argv or [])],
-        "data": str(a.data),
+        "data": str(a.data if a.data is not None else a.subscans_of),
         "split": a.split,
         "methods": a.methods,
         "sources": [GT_SOURCE, *sources],

@@ -333,3 +333,41 @@ def test_the_statistics_table_is_the_stats_commands_page(tmp_path, shared_data):
     )["01"]
     assert md.startswith("### Table 1") and "\n#### Pairs" in md
     assert "\n# " not in md and doc["stats"]["groups"]
+
+
+def test_the_s2s_registration_table_cuts_subscans_and_uses_table_8s_fit(tmp_path):
+    scale = common.SCALES["demo"]
+    fit, ev = point_registration.s2s_registration_jobs(scale, 3)
+    s2s = {j.name: j for j in subscan_matching.s2s_jobs(scale, 1)}
+    assert fit == s2s["fit_h_dgsa_s2s_s0"] and ev.needs == (fit.name,)
+    assert ev.argv[ev.argv.index("--subscans-of") + 1] == scale.scans
+    assert ev.argv[ev.argv.index("--allocator") + 1] == "mnn"
+    row = {"time_s": 2.0, "failed": 0, "n": 4}
+    for k in ("0.5m_5deg", "1m_10deg", "2m_15deg"):
+        row |= {f"sr@{k}": 0.5, f"rre@{k}": 2.0, f"rte@{k}": 0.1}
+    groups = {"subscan": {"n_pairs": 4, "rows": {"best + One2One FPFH": row}}}
+    (tmp_path / "registration.json").write_text(json.dumps({"groups": groups}))
+    done = Outcome("r", str(tmp_path), "done", result=str(tmp_path))
+    tables = point_registration.render_s2s_registration(
+        {"eval_registration_s2s": done}, scale, 1
+    )
+    md = tables["14"][0]
+    assert "| best + One2One FPFH | 0.500 (0.261) | 2.00 (3.00) | 0.100 (0.222)" in md
+    assert "on 4 pairs of partial subscans" in md and "708" in md
+
+
+@pytest.mark.slow  # cutting a pair from a real scan: ~10 s on two cores
+def test_subscan_pairs_are_cut_from_the_scans_of_a_folder(tmp_path, shared_data):
+    from sga.data.errors import DataError
+    from sga.pipelines.registration_eval import subscan_pairs
+
+    scans = shared_data / "scannet" / "scans"
+    pairs = subscan_pairs(scans, 1, seed=0)  # one trial: one scan read
+    assert [p.name for p in pairs] == ["subscan/scene0000_00/s0/0"]
+    for p in pairs:
+        assert p.group == "subscan" and len(p.sample["matches0"]) == len(
+            p.graphs[0].ids
+        )
+        assert p.T_gt.shape == (4, 4)
+    with pytest.raises(DataError, match="no sceneXXXX_YY scan folder"):
+        subscan_pairs(tmp_path, 1)

@@ -173,6 +173,37 @@ def rescan_registration_pair(pair: RescanPair, name: str) -> RegistrationPair:
     )
 
 
+def subscan_pairs(
+    scans: str | Path, trials: int, seed: int = 0
+) -> list[RegistrationPair]:
+    """`trials` S2S pairs of partial subscans cut from the scans of folder `scans`
+    (array layout, :mod:`sga.geometry.scannet`), taken in turn, each by
+    :func:`rescan_registration_pair`.
+
+    Raises:
+        DataError: `scans` holds no scan folder, or a scan is not one.
+    """
+    from sga.geometry.labels import instance_names
+    from sga.geometry.partial import rescan_pair
+    from sga.geometry.scannet import load_scan
+
+    folders = sorted(p for p in Path(scans).glob("scene*_*") if p.is_dir())
+    if not folders:
+        raise DataError("no sceneXXXX_YY scan folder", path=scans)
+    loaded = []
+    for d in folders[: max(trials, 0)]:
+        scan = load_scan(d)
+        loaded.append(
+            (d.name, scan, instance_names(scan.instance_ids, scan.sem_labels))
+        )
+    pairs = []
+    for trial in range(trials):
+        name, scan, names = loaded[trial % len(loaded)]
+        rp = rescan_pair(scan.xyz, scan.instance_ids, names, seed, trial)
+        pairs.append(rescan_registration_pair(rp, f"subscan/{name}/s{seed}/{trial}"))
+    return pairs
+
+
 # ---------------------------------------------------------------------------
 # loading
 

@@ -1,8 +1,9 @@
-"""Tables 9 and 13 (point-cloud registration) as a plan: a mini ScanNet-SG built
-from real scans by ``python -m sga.build`` (Table 9 is the quality of its
-scan-to-scan registration), and ``python -m sga.evaluate_registration`` of its
-cross-scan F2S pairs guided by the H DGSA + MCF fit's matches (Table 13), as the
-paper's are.
+"""Tables 9, 13 and 14 (point-cloud registration) as plans: a mini ScanNet-SG
+built from real scans by ``python -m sga.build`` (Table 9 is the quality of its
+scan-to-scan registration), ``python -m sga.evaluate_registration`` of its
+cross-scan F2S pairs guided by the H DGSA + MCF fit's matches (Table 13), and of
+partial subscans cut from the same scans guided by the H DGSA S2S fit's MNN
+matches (Table 14), as the paper's are.
 """
 
 from __future__ import annotations
@@ -19,6 +20,7 @@ from sga.report import paper_numbers as paper
 BUILD = "build_scannet"
 MODEL = "h_dgsa"  # the paper registers with Ours H DGSA + MCF's matches
 GROUP = "cross"  # Table 13's pairs: cross-scan frames (the paper's "Cross Scan")
+S2S_TRIALS = 10  # Table 14's subscan pairs (about 30 s each on two cores)
 QUALITY = {"fitness": "fitness", "rmse_cm": "inlier_rmse", "overlap": "overlap"}
 NOT_RUN = {  # the paper's rows that cannot run here, and why
     "One2One GeoTrans": "GeoTransformer is not on the package index (no wheel; "
@@ -88,22 +90,41 @@ def render_scan_quality(outcome: Outcome, scale: Scale) -> tuple[str, dict]:
     return "".join(md), {"title": title, "scans": sorted(reg), "rows": rows}
 
 
-def _paper_row(label: str) -> tuple[paper.Registration, float] | None:
-    """The paper's Table 13 row of our row `label` (ground-truth rows: none)."""
-    if label.startswith("GT pairs"):
-        return None
-    method = label.rsplit(" + ", 1)[-1]
-    return paper.REGISTRATION_F2S.get(method)
+def s2s_registration_jobs(scale: Scale, seeds: int) -> list[Job]:
+    """The seed-0 H DGSA S2S fit (Table 8's) and one registration run of
+    :data:`S2S_TRIALS` subscan pairs cut from `scale.scans`."""
+    fit = fit_job(f"fit_{MODEL}_s2s_s0", scale.models[MODEL], 0, scale, task="s2s")
+    argv = (
+        "--subscans-of", scale.scans, "--trials", str(S2S_TRIALS),
+        "--ckpt", REF + fit.name, "--allocator", "mnn", "--out", OUT,
+    )  # fmt: skip
+    ev = Job(
+        "eval_registration_s2s", "sga.evaluate_registration", argv, "run",
+        scale.eval_resources,
+    )  # fmt: skip
+    return [fit, ev]
 
 
-def render_f2s_registration(outcome: Outcome, scale: Scale) -> tuple[str, dict]:
-    """Table 13 from the registration run: SR, RRE, RTE per threshold, time."""
+def render_registration_table(
+    outcome: Outcome,
+    scale: Scale,
+    group: str,
+    paper_rows: dict[str, tuple[paper.Registration, float]],
+    title: str,
+    setting: str,
+) -> tuple[str, dict]:
+    """A registration table (SR, RRE, RTE per threshold, time) of `group`'s rows
+    of a registration run, the paper's `paper_rows` beside."""
     groups = read_job_results(outcome, "registration.json", "groups")
-    res = groups.get(GROUP, {"rows": {}, "n_pairs": 0})
+    res = groups.get(group, {"rows": {}, "n_pairs": 0})
     keys = [f"{t:g}m_{r:g}deg" for t, r in SUCCESS_THRESHOLDS]
     rows = []
     for label, m in res["rows"].items():
-        ref = _paper_row(label)
+        ref = (
+            None
+            if label.startswith("GT pairs")
+            else paper_rows.get(label.rsplit(" + ", 1)[-1])
+        )
         rows.append(
             {
                 "method": label,
@@ -117,7 +138,7 @@ def render_f2s_registration(outcome: Outcome, scale: Scale) -> tuple[str, dict]:
             }
         )
     for method, why in NOT_RUN.items():
-        ref = paper.REGISTRATION_F2S[method]
+        ref = paper_rows[method]
         rows.append(
             {
                 "method": f"Our Matched Instances + {method}",
@@ -130,18 +151,13 @@ def render_f2s_registration(outcome: Outcome, scale: Scale) -> tuple[str, dict]:
     def cell(v: float | None, digits: int) -> str:
         return "—" if v is None or not np.isfinite(v) else f"{v:.{digits}f}"
 
-    title = "Table 13: F2S point-cloud registration under RTE / RRE thresholds"
     head = " | ".join(
         f"SR ≤{t:g} m,{r:g}° | RRE (°) | RTE (m)" for t, r in SUCCESS_THRESHOLDS
     )
     md = [
-        f"### {title}\n\n`python -m sga.experiments run 13 --scale {scale.name}`: "
-        f"`python -m sga.evaluate_registration` on the {res['n_pairs']} cross-scan "
-        f"frame-to-scan pairs of the build of {scale.scans} (the paper: 15,596 "
-        "pairs of test scenes 600-625), instance pairs of the seed-0 "
-        f"Ours H DGSA + MCF fit ({scale.name}) and of the ground truth (an upper "
-        "bound, no paper row); time per pair on this machine's CPU. Each cell: "
-        "ours (the paper's).\n\n",
+        f"### {title}\n\n{setting.format(n=res['n_pairs'])} Instance pairs of the "
+        "ground truth too (an upper bound, no paper row); time per pair on this "
+        "machine's CPU. Each cell: ours (the paper's).\n\n",
         f"| Correspondence method | {head} | Time (s) |\n",
         "|---|" + "---|" * (3 * len(keys) + 1) + "\n",
     ]
@@ -165,7 +181,47 @@ def render_registration(
     outcomes: dict[str, Outcome], scale: Scale, seeds: int
 ) -> dict[str, tuple[str, dict]]:
     """Tables 9 and 13 from :func:`registration_jobs`' outcomes."""
+    setting = (
+        f"`python -m sga.experiments run 13 --scale {scale.name}`: "
+        "`python -m sga.evaluate_registration` on the {n} cross-scan "
+        f"frame-to-scan pairs of the build of {scale.scans} (the paper: 15,596 "
+        "pairs of test scenes 600-625), guided by the matches of the seed-0 "
+        f"Ours H DGSA + MCF fit ({scale.name}), one seed."
+    )
+    title = "Table 13: F2S point-cloud registration under RTE / RRE thresholds"
     return {
         "09": render_scan_quality(outcomes[BUILD], scale),
-        "13": render_f2s_registration(outcomes["eval_registration_f2s"], scale),
+        "13": render_registration_table(
+            outcomes["eval_registration_f2s"],
+            scale,
+            GROUP,
+            paper.REGISTRATION_F2S,
+            title,
+            setting,
+        ),
+    }
+
+
+def render_s2s_registration(
+    outcomes: dict[str, Outcome], scale: Scale, seeds: int
+) -> dict[str, tuple[str, dict]]:
+    """Table 14 from :func:`s2s_registration_jobs`' outcome."""
+    setting = (
+        f"`python -m sga.experiments run 14 --scale {scale.name}`: "
+        "`python -m sga.evaluate_registration --subscans-of` on {n} pairs of "
+        f"partial subscans cut from the scans of {scale.scans} (crops, viewpoints, "
+        "dropouts; subscan A moved by a random motion; the paper: 708 subscan "
+        "pairs of test scenes 600-625), guided by the MNN matches of the seed-0 "
+        f"Ours H DGSA S2S fit ({scale.name}, Table 8's), one seed."
+    )
+    title = "Table 14: S2S point-cloud registration under RTE / RRE thresholds"
+    return {
+        "14": render_registration_table(
+            outcomes["eval_registration_s2s"],
+            scale,
+            "subscan",
+            paper.REGISTRATION_S2S,
+            title,
+            setting,
+        )
     }

@@ -33,9 +33,7 @@ from sga.pipelines.plans.common import Scale
 
 FIGURE_MAX_BYTES = 32 << 20  # a PNG an evaluation drew
 
-NOT_PLANNED = {
-    "14": "S2S registration at several thresholds: bench/bench_s2s_registration.py",
-}
+NOT_PLANNED = {}
 
 
 @dataclass(frozen=True)
@@ -69,6 +67,11 @@ PLANS = {
         ("09", "13"),
         point_registration.registration_jobs,
         point_registration.render_registration,
+    ),
+    "s2s_registration": Table(
+        ("14",),
+        point_registration.s2s_registration_jobs,
+        point_registration.render_s2s_registration,
     ),
     "features": Table(("10",), matching.feature_jobs, matching.render_features),
     "radar": Table(("radar",), matching.radar_jobs, matching.render_radar),
