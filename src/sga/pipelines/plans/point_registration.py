@@ -8,6 +8,7 @@ matches (Table 14), as the paper's are.
 
 from __future__ import annotations
 
+from dataclasses import replace
 from typing import Any
 
 import numpy as np
@@ -37,7 +38,7 @@ def registration_jobs(scale: Scale, seeds: int) -> list[Job]:
     fit = fit_job(f"fit_{MODEL}_s0", scale.models[MODEL], 0, scale)
     build = Job(
         BUILD, "sga.build", ("--scans", scale.scans, "--out", OUT), "run",
-        scale.eval_resources,
+        replace(scale.eval_resources, gpus=0),  # geometry only
     )  # fmt: skip
     argv = (
         "--data", REF + BUILD, "--groups", GROUP, "--ckpt", REF + fit.name,

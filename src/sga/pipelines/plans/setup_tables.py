@@ -6,6 +6,7 @@ name them.
 
 from __future__ import annotations
 
+from dataclasses import replace
 from pathlib import Path
 
 import yaml
@@ -21,7 +22,8 @@ MATCHERS = {"CosineMatcher": "Eff. Matcher (L)", "LightGlue3D": "LightGlue3D (H)
 def stats_jobs(scale: Scale, seeds: int) -> list[Job]:
     """One ``sga.data.stats`` of the scale's synthetic set (generated if missing)."""
     argv = (*scale.eval_args, "--out", OUT)
-    return [Job("dataset_stats", "sga.data.stats", argv, "run", scale.eval_resources)]
+    cpu = replace(scale.eval_resources, gpus=0)  # no model runs
+    return [Job("dataset_stats", "sga.data.stats", argv, "run", cpu)]
 
 
 def render_stats(
