@@ -102,6 +102,12 @@ def main(argv: Sequence[str] | None = None) -> dict:
         "--methods", nargs="+", default=list(INSTANCE_METHODS), choices=INSTANCE_METHODS
     )
     p.add_argument("--ckpt", nargs="*", default=[], help="checkpoints of sga.fit")
+    p.add_argument(
+        "--name",
+        action="append",
+        default=[],
+        help="a method name per --ckpt, in order (default: the file's stem)",
+    )
     p.add_argument("--allocator", default="mcf", choices=("mcf", "mnn"))
     p.add_argument("--baseline", nargs="*", default=[], choices=BASELINES)
     p.add_argument("--threshold", type=float, default=None, help="baseline threshold")
@@ -116,6 +122,8 @@ def main(argv: Sequence[str] | None = None) -> dict:
     )
     p.add_argument("--seed", type=int, default=0)
     a = p.parse_args(argv)
+    if a.name and len(a.name) != len(a.ckpt):
+        p.error(f"{len(a.name)} --name for {len(a.ckpt)} --ckpt")
     with exit_on_data_error("sga.evaluate_registration"):
         if a.subscans_of is not None:
             pairs, skipped = subscan_pairs(a.subscans_of, a.trials, a.seed), []
@@ -135,8 +143,8 @@ def main(argv: Sequence[str] | None = None) -> dict:
     for b in a.baseline:
         sources[b] = baseline_source(b, **bparams)
     with exit_on_data_error("sga.evaluate_registration"):
-        for c in a.ckpt:
-            name = f"{Path(c).stem} + {a.allocator.upper()}"
+        for k, c in enumerate(a.ckpt):
+            name = f"{a.name[k] if a.name else Path(c).stem} + {a.allocator.upper()}"
             sources[name] = checkpoint_source(c, a.allocator)
     records = run(
         pairs, sources, a.methods, a.voxel, a.seed, max_iteration=a.ransac_iterations

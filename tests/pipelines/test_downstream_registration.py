@@ -135,10 +135,10 @@ def test_checkpoint_source_and_no_pairs_are_counted_not_crashes(
     doc = main(
         ["--data", str(built), "--out", str(out), "--groups", "self"]
         + ["--max-pairs", "1", "--methods", "one2one_fpfh", "--ckpt", str(ckpt)]
-        + ["--allocator", "mnn"]
+        + ["--allocator", "mnn", "--name", "Ours tiny"]
     )
     rows = doc["groups"]["self"]["rows"]
-    assert set(rows) == {"GT pairs + One2One FPFH", "tiny + MNN + One2One FPFH"}
+    assert set(rows) == {"GT pairs + One2One FPFH", "Ours tiny + MNN + One2One FPFH"}
     # a source that predicts nothing: a counted failure with the reason
     pairs, _ = load_pairs(built, groups=["self"], max_pairs=1)
     recs = run(
@@ -153,6 +153,18 @@ def test_checkpoint_source_and_no_pairs_are_counted_not_crashes(
     for m in ("Cropped FPFH", "One2One FPFH"):
         v = summ[f"none + {m}"]
         assert v["failed"] == 1 and v["sr@2m_15deg"] == 0.0
+
+
+def test_a_name_per_checkpoint_or_none(tmp_path, capsys) -> None:
+    argv = ["--subscans-of", str(tmp_path), "--out", str(tmp_path / "o")]
+    with pytest.raises(SystemExit) as e:
+        main([*argv, "--ckpt", "a.ckpt", "b.ckpt", "--name", "A"])
+    assert e.value.code == 2 and "1 --name for 2 --ckpt" in capsys.readouterr().err
+    with pytest.raises(SystemExit) as e:  # no scan folder: a DataError, exit 2
+        main(argv)
+    assert (
+        e.value.code == 2 and "no sceneXXXX_YY scan folder" in capsys.readouterr().err
+    )
 
 
 def _rec(src: str, pair: str, rre: float | None, failed: str | None = None) -> dict:

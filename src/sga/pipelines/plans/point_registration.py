@@ -42,7 +42,7 @@ def registration_jobs(scale: Scale, seeds: int) -> list[Job]:
     )  # fmt: skip
     argv = (
         "--data", REF + BUILD, "--groups", GROUP, "--ckpt", REF + fit.name,
-        "--allocator", "mcf", "--out", OUT,
+        "--name", f"Ours H DGSA ({scale.name})", "--allocator", "mcf", "--out", OUT,
     )  # fmt: skip
     ev = Job(
         "eval_registration_f2s", "sga.evaluate_registration", argv, "run",
@@ -97,7 +97,8 @@ def s2s_registration_jobs(scale: Scale, seeds: int) -> list[Job]:
     fit = fit_job(f"fit_{MODEL}_s2s_s0", scale.models[MODEL], 0, scale, task="s2s")
     argv = (
         "--subscans-of", scale.scans, "--trials", str(S2S_TRIALS),
-        "--ckpt", REF + fit.name, "--allocator", "mnn", "--out", OUT,
+        "--ckpt", REF + fit.name, "--name", f"Ours H DGSA ({scale.name})",
+        "--allocator", "mnn", "--out", OUT,
     )  # fmt: skip
     ev = Job(
         "eval_registration_s2s", "sga.evaluate_registration", argv, "run",
