@@ -8,6 +8,7 @@ from pathlib import Path
 
 import pytest
 
+from sga.data.errors import DataError
 from sga.experiments import main
 from sga.pipelines.jobs import Outcome
 from sga.pipelines.plans import (
@@ -88,7 +89,6 @@ def test_the_matching_tables_put_the_papers_f1_beside_ours(tmp_path):
 
 
 def test_a_results_file_that_is_not_an_evaluations_is_a_data_error(tmp_path):
-    from sga.data.errors import DataError
 
     (tmp_path / "results.json").write_text('{"other": 1}')
     with pytest.raises(DataError, match="not an evaluation's results"):
@@ -209,6 +209,9 @@ def test_the_registration_tables_name_their_pairs_and_the_rows_not_run(tmp_path)
     assert "| GT pairs + Cropped FPFH | 0.250 | 1.00 | — |" in md13  # no paper row
     assert "One2One GeoTrans | not run (0.016)" in md13
     assert "cannot be installed here" in md13 and "3 cross-scan" in md13
+    (build / "build_report.json").write_text(json.dumps({"scans": {"s_00": {}}}))
+    with pytest.raises(DataError, match="registered no scan"):
+        point_registration.render_registration(outcomes, scale, 1)
 
 
 def test_the_s2s_table_and_figures_come_from_one_evaluation_per_seed(tmp_path):
@@ -358,7 +361,6 @@ def test_the_s2s_registration_table_cuts_subscans_and_uses_table_8s_fit(tmp_path
 
 @pytest.mark.slow  # cutting a pair from a real scan: ~10 s on two cores
 def test_subscan_pairs_are_cut_from_the_scans_of_a_folder(tmp_path, shared_data):
-    from sga.data.errors import DataError
     from sga.pipelines.registration_eval import subscan_pairs
 
     scans = shared_data / "scannet" / "scans"

@@ -13,6 +13,7 @@ from typing import Any
 
 import numpy as np
 
+from sga.data.errors import DataError
 from sga.metrics.registration import SUCCESS_THRESHOLDS
 from sga.pipelines.jobs import OUT, REF, Job, Outcome
 from sga.pipelines.plans.common import Scale, fit_job, read_job_results
@@ -64,6 +65,12 @@ def render_scan_quality(outcome: Outcome, scale: Scale) -> tuple[str, dict]:
         for s, v in scans.items()
         if "registration_to_00" in v
     }
+    if not reg:
+        raise DataError(
+            "the build registered no scan to a _00 scan (Table 9 needs a room "
+            "with two scans)",
+            path=outcome.result,
+        )
     rows = []
     for thr, ref in paper.SCAN_REGISTRATION.items():
         q = [r["quality"][str(thr)] for r in reg.values()]
