@@ -20,7 +20,6 @@ produces their numbers today.
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 import time
 from dataclasses import replace
@@ -66,8 +65,8 @@ def main(argv: list[str] | None = None) -> int:
     if args.command == "list":
         return _list()
 
-    from sga.data.durable import atomic_write
-    from sga.data.errors import exit_on_data_error
+    from sga.data.errors import DataError
+    from sga.data.io import write_json
     from sga.pipelines.jobs import launch, sbatch_script
     from sga.pipelines.plans import registry as ex
     from sga.pipelines.plans.common import SCALES
@@ -78,13 +77,14 @@ def main(argv: list[str] | None = None) -> int:
         print(f"{PROG}: error: {e}", file=sys.stderr)
         return 2
     scale = SCALES[args.scale]
-    if args.scans:
-        scale = replace(scale, scans=args.scans)
+    scale = replace(scale, configs=args.configs, scans=args.scans or scale.scans)
     seeds = args.seeds or scale.seeds
     jobs, needs = {}, {}  # needs: plan -> the names of its jobs
     for name in plans:
         plan_jobs = ex.PLANS[name].jobs(scale, seeds)
-        jobs.update((j.name, j) for j in plan_jobs)  # two tables share a job once
+        for j in plan_jobs:  # two tables share a job once: the same job, one name
+            if jobs.setdefault(j.name, j) != j:
+                raise ValueError(f"plan {name}: two different jobs named {j.name!r}")
         needs[name] = {j.name for j in plan_jobs}
     root = Path(args.out) / args.scale
     t0 = time.perf_counter()
@@ -98,6 +98,7 @@ def main(argv: list[str] | None = None) -> int:
     )
     by_name = {o.name: o for o in outcomes}
     failed = [o for o in outcomes if o.status in ("failed", "blocked")]
+    unwritten: list[str] = []  # plans whose results could not be rendered
     if args.dry_run:
         print(
             f"plan: {len(jobs)} jobs for {', '.join(plans) or 'nothing'} ({args.scale})"
@@ -129,7 +130,7 @@ def main(argv: list[str] | None = None) -> int:
             "scale": args.scale,
             "seeds": seeds,
             "launcher": args.launcher,
-            "command": f"{PROG} run {' '.join(args.tables)} --scale {args.scale}",
+            "command": " ".join([PROG, *(sys.argv[1:] if argv is None else argv)]),
             "wall_s": round(time.perf_counter() - t0, 1),  # this run (cached: short)
             "jobs_wall_s": round(sum(o.wall_s or 0 for o in outcomes), 1),  # all runs
             "jobs": {
@@ -145,18 +146,23 @@ def main(argv: list[str] | None = None) -> int:
                     f"tables {', '.join(plan.numbers)}: not written, jobs failed: {bad}"
                 )
                 continue
-            with exit_on_data_error(PROG):  # a results file that is not one
-                for path in ex.write_tables(
-                    root, plan.render(by_name, scale, seeds), meta
-                ):
-                    print(f"wrote {path}")
+            try:  # a results file that is not one: this plan's tables only
+                tables = plan.render(by_name, scale, seeds)
+            except DataError as e:
+                unwritten.append(name)
+                print(
+                    f"tables {', '.join(plan.numbers)}: not written: {e}",
+                    file=sys.stderr,
+                )
+                continue
+            for path in ex.write_tables(root, tables, meta):
+                print(f"wrote {path}")
         for o in failed:
             print(f"{o.status}: {o.name}: {o.error}", file=sys.stderr)
-        with atomic_write(root / "outcomes.json", "w") as f:
-            json.dump(meta, f, indent=1)
+        write_json(root / "outcomes.json", {**meta, "unwritten": unwritten})
     for n in missing:
         print(f"table {n}: not planned yet ({ex.NOT_PLANNED[n]})")
-    return 1 if failed else 0
+    return 1 if failed or unwritten else 0
 
 
 if __name__ == "__main__":

@@ -267,46 +267,75 @@ def _eval_folder(folder: Path, rows: dict[str, dict[str, float]]) -> Outcome:
 
 def test_fine_tuned_and_all_data_rows_gain_over_the_same_models_usual_fits(tmp_path):
     scale = common.SCALES["demo"]
-    jobs = {j.name: j for j in training_regimes.joint_jobs(scale, 1)}
-    ft = jobs["fit_h_dgsa_ft_s2s_s0"]
-    assert ft.needs == ("fit_h_dgsa_s0",) and "--data.task=s2s" in ft.argv
+    jobs = {j.name: j for j in training_regimes.joint_jobs(scale, 2)}
+    ft = jobs["fit_h_dgsa_ft_s2s_s1"]
+    assert ft.needs == ("fit_h_dgsa_s1",) and "--data.task=s2s" in ft.argv
     assert "--data.task=all" in jobs["fit_l_dgsa_joint_s0"].argv
     s2s = {j.name: j for j in subscan_matching.s2s_jobs(scale, 1)}
     assert jobs["fit_h_dgsa_s2s_s0"] == s2s["fit_h_dgsa_s2s_s0"]  # shared, one run
     ev = jobs["eval_joint_s0"]
     assert ev.argv[ev.argv.index("--task") + 1] == "all"
-    sub = {
-        "Ours L DGSA (demo) + MNN": 0.5,
-        "Ours L DGSA (demo), fine-tuned + MNN": 0.55,
-        "Ours H DGSA (demo) + MNN": 0.6,
-        "Ours H DGSA (demo), fine-tuned + MNN": 0.62,
-    }
-    outcomes = {"eval_s2s_ft_s0": _eval_folder(tmp_path / "ft", {"subscan": sub})}
-    joint = {
-        g: {
-            f"Ours {m} DGSA (demo), all data + {a}": 0.7
-            for m in "LH"
-            for a in ("MNN", "MCF")
+    outcomes = {}
+    for s in range(2):
+        sub = {
+            "Ours L DGSA (demo) + MNN": 0.5,
+            "Ours L DGSA (demo), fine-tuned + MNN": 0.55 + 0.1 * s,
+            "Ours H DGSA (demo) + MNN": 0.6,
+            "Ours H DGSA (demo), fine-tuned + MNN": 0.62,
         }
-        for g in (*matching.GROUPS, "subscan")
-    }
-    outcomes["eval_joint_s0"] = _eval_folder(tmp_path / "j", joint)
-    for m in ("l_dgsa", "h_dgsa"):
-        rows = {g: {f"x/{m} + MCF": 0.65, f"x/{m} + MNN": 0.1} for g in matching.GROUPS}
-        outcomes[f"eval_fit_{m}_s0"] = _eval_folder(tmp_path / m, rows)
-    tables = training_regimes.render_joint(outcomes, scale, 1)
+        outcomes[f"eval_s2s_ft_s{s}"] = _eval_folder(
+            tmp_path / f"ft{s}", {"subscan": sub}
+        )
+        joint = {
+            g: {
+                f"Ours {m} DGSA (demo), all data + {a}": 0.7
+                for m in "LH"
+                for a in ("MNN", "MCF")
+            }
+            for g in (*matching.GROUPS, "subscan")
+        }
+        outcomes[f"eval_joint_s{s}"] = _eval_folder(tmp_path / f"j{s}", joint)
+        for m in ("l_dgsa", "h_dgsa"):  # rows named by each seed's run folder
+            run = f"jobs/fit_{m}_s{s}-{s}abc"
+            rows = {
+                g: {f"{run} + MCF": 0.65 - 0.1 * s, f"{run} + MNN": 0.1}
+                for g in matching.GROUPS
+            }
+            outcomes[f"eval_fit_{m}_s{s}"] = _eval_folder(tmp_path / f"{m}{s}", rows)
+    tables = training_regimes.render_joint(outcomes, scale, 2)
     assert set(tables) == {"11", "12"}
     rows11 = {r["method"]: r for r in tables["11"][1]["rows"]}
+    lt = rows11["Ours L DGSA + MNN (demo), fine-tuned from F2S"]
+    assert lt["per_seed"]["f1"] == pytest.approx([0.55, 0.65])
+    assert lt["gain"]["f1"] == pytest.approx(0.1)
     h = rows11["Ours H DGSA + MNN (demo), fine-tuned from F2S"]
     assert h["gain"]["f1"] == pytest.approx(0.02)
     assert h["paper_gain"]["f1"] == pytest.approx(0.633 - 0.589)
     rows12 = {(r["method"], r["group"]): r for r in tables["12"][1]["rows"]}
     cross = rows12["Ours L DGSA + MCF (demo), all data", "cross"]
-    assert cross["gain"]["f1"] == pytest.approx(0.05)  # over the F2S fit's MCF row
+    assert cross["gain"]["f1"] == pytest.approx(0.1)  # over the F2S fits' MCF rows
     assert cross["paper_gain"]["f1"] == pytest.approx(0.719 - 0.723)
     s2s_row = rows12["Ours H DGSA + MNN (demo), all data", "subscan"]
     assert s2s_row["gain"]["f1"] == pytest.approx(0.1)  # over the S2S-only fit
     assert "no open-vocabulary training pairs" in tables["12"][0]
+    del joint["open_vocab"]  # an evaluation without a group: said, not a KeyError
+    outcomes["eval_joint_s0"] = _eval_folder(tmp_path / "nov", joint)
+    with pytest.raises(DataError, match="no open_vocab test group"):
+        training_regimes.render_joint(outcomes, scale, 2)
+
+
+def test_a_matching_table_without_its_group_says_so(tmp_path):
+    scale = common.SCALES["demo"]
+    outcomes = {
+        "eval_baselines": _eval_folder(tmp_path / "b", {"self": {}, "cross": {}})
+    }
+    for m in scale.models:
+        rows = {
+            g: {f"x/{m} + MNN": 0.5, f"x/{m} + MCF": 0.5} for g in ("self", "cross")
+        }
+        outcomes[f"eval_fit_{m}_s0"] = _eval_folder(tmp_path / m, rows)
+    tables = matching.render_matching(outcomes, scale, 1)
+    assert "not measured: the test data has no open_vocab group" in tables["05"][0]
 
 
 def test_the_variants_table_reads_each_models_encoder_and_matcher_from_its_configs(
@@ -373,3 +402,44 @@ def test_subscan_pairs_are_cut_from_the_scans_of_a_folder(tmp_path, shared_data)
         assert p.T_gt.shape == (4, 4)
     with pytest.raises(DataError, match="no sceneXXXX_YY scan folder"):
         subscan_pairs(tmp_path, 1)
+
+
+def _no_jobs(scale, seeds):
+    return []
+
+
+def _bad_render(outcomes, scale, seeds):
+    raise DataError("not an evaluation's results", path="x.json")
+
+
+def test_a_plan_that_cannot_render_leaves_the_others_written(
+    tmp_path, monkeypatch, capsys
+):
+    monkeypatch.chdir(Path(__file__).resolve().parents[2])  # configs/ of the repo
+    plans = {**registry.PLANS, "bad": registry.Table(("98",), _no_jobs, _bad_render)}
+    monkeypatch.setattr(registry, "PLANS", plans)
+    monkeypatch.setattr(registry, "TABLES", {**registry.TABLES, "98": "bad"})
+    assert main(["run", "98", "02", "--out", str(tmp_path)]) == 1
+    assert "tables 98: not written: " in capsys.readouterr().err
+    assert (tmp_path / "demo" / "table_02.md").is_file()  # rendered after "bad"
+    done = json.loads((tmp_path / "demo" / "outcomes.json").read_text())
+    assert done["unwritten"] == ["bad"] and "98 02" in done["command"]
+
+
+def test_two_different_jobs_under_one_name_are_refused(tmp_path, monkeypatch):
+    from sga.pipelines.jobs import Job
+
+    def one(scale, seeds):
+        return [Job("x", "sga.fit", ("a",))]
+
+    def other(scale, seeds):
+        return [Job("x", "sga.fit", ("b",))]
+
+    plans = {
+        "p": registry.Table(("96",), one, _bad_render),
+        "q": registry.Table(("97",), other, _bad_render),
+    }
+    monkeypatch.setattr(registry, "PLANS", plans)
+    monkeypatch.setattr(registry, "TABLES", {"96": "p", "97": "q"})
+    with pytest.raises(ValueError, match="two different jobs named 'x'"):
+        main(["run", "96", "97", "--dry-run", "--out", str(tmp_path)])

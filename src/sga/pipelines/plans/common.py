@@ -44,11 +44,21 @@ SCANS = "../shared/data/scannet/scans"
 
 @dataclass(frozen=True)
 class Scale:
-    """How big the experiments are: the config of each model, extra arguments of
-    every fit and evaluation, the epochs, and what a job asks of a machine."""
+    """How big the experiments are: the configs of each model per training regime,
+    extra arguments of every fit and evaluation, the epochs, and what a job asks
+    of a machine.
+
+    Each regime maps a model (``h_dgsa``, ...) to its ``--config`` files, in
+    order: ``models`` its F2S fit, ``s2s`` its fit on S2S pairs (``fit_job``
+    adds ``--data.task=s2s``), ``finetune`` its S2S fit started from the F2S one
+    (``init_from``), ``joint`` its fit on all data (``--data.task=all``).
+    """
 
     name: str
-    models: dict[str, tuple[str, ...]]  # model -> its --config files, in order
+    models: dict[str, tuple[str, ...]]
+    s2s: dict[str, tuple[str, ...]]
+    finetune: dict[str, tuple[str, ...]]
+    joint: dict[str, tuple[str, ...]]
     retrieval: tuple[str, ...]  # the CLS module's configs (started from a model)
     fit_args: tuple[str, ...]
     eval_args: tuple[str, ...]
@@ -57,19 +67,28 @@ class Scale:
     eval_resources: Resources
     seeds: int  # seeds of the tables that are not headline results
     scans: str = SCANS  # what sga.build makes the registration tables' dataset of
+    configs: str = "configs"  # where config names resolve (sga.config's folder)
 
+
+# the demo recipe of every model; at demo scale each regime trains the same
+# configs (the S2S fits of H monitor demo.yaml's first allocator, MCF)
+DEMO_MODELS = {
+    "h_dgsa": ("demo.yaml",),
+    "l_dgsa": ("demo_l.yaml",),
+    "h_ffn": ("demo.yaml", "demo_variants/h_ffn.yaml"),
+    "h_tgnn": ("demo.yaml", "demo_variants/h_tgnn.yaml"),
+    "l_tgnn": ("demo_l.yaml", "demo_variants/l_tgnn.yaml"),
+    "sgreg": ("demo_sgreg.yaml",),
+}
+DGSA = ("l_dgsa", "h_dgsa")  # the models of Tables 6-7, 11 and 12
 
 SCALES = {
     "demo": Scale(
         "demo",
-        {
-            "h_dgsa": ("demo.yaml",),
-            "l_dgsa": ("demo_l.yaml",),
-            "h_ffn": ("demo.yaml", "demo_variants/h_ffn.yaml"),
-            "h_tgnn": ("demo.yaml", "demo_variants/h_tgnn.yaml"),
-            "l_tgnn": ("demo_l.yaml", "demo_variants/l_tgnn.yaml"),
-            "sgreg": ("demo_sgreg.yaml",),
-        },
+        DEMO_MODELS,
+        DEMO_MODELS,
+        {m: DEMO_MODELS[m] for m in DGSA},
+        {m: DEMO_MODELS[m] for m in DGSA},
         ("demo_retrieval.yaml",),
         (),
         (),
@@ -88,6 +107,19 @@ SCALES = {
             "l_tgnn": ("f2s/l_tgnn_mnn.yaml",),
             "sgreg": ("f2s/sgreg.yaml",),
         },
+        {  # the paper's S2S models use MNN only (its Table 8)
+            "h_dgsa": ("s2s/h_dgsa_mnn.yaml",),
+            "l_dgsa": ("s2s/l_dgsa_mnn.yaml",),
+            "h_ffn": ("s2s/h_ffn_mnn.yaml",),
+            "h_tgnn": ("s2s/h_tgnn_mnn.yaml",),
+            "l_tgnn": ("s2s/l_tgnn_mnn.yaml",),
+            "sgreg": ("s2s/sgreg.yaml",),
+        },
+        {
+            "h_dgsa": ("f2s_to_s2s_finetune.yaml",),
+            "l_dgsa": ("l_f2s_to_s2s_finetune.yaml",),
+        },
+        {"h_dgsa": ("joint_all.yaml",), "l_dgsa": ("l_joint_all.yaml",)},
         ("retrieval.yaml",),
         ("--data.synth_preset=paper",),
         ("--synth-preset", "paper"),
@@ -210,6 +242,26 @@ def read_job_results(outcome: Outcome, filename: str, key: str = "results") -> d
         return json.loads(read_text(path, JSON_MAX_BYTES, what="results file"))[key]
     except (json.JSONDecodeError, KeyError, TypeError) as e:
         raise DataError(f"not an evaluation's results ({e})", path=path) from None
+
+
+def read_group(
+    outcome: Outcome,
+    group: str,
+    filename: str = "results.json",
+    key: str = "results",
+) -> dict:
+    """Test group `group`'s entry of a finished job's results.
+
+    Raises:
+        DataError: the file is not a results file, or it has no such group.
+    """
+    res = read_job_results(outcome, filename, key)
+    if group not in res:
+        raise DataError(
+            f"no {group} test group in the results (it has {', '.join(res) or 'none'})",
+            path=Path(outcome.result or "") / filename,
+        )
+    return res[group]
 
 
 def read_results(outcome: Outcome) -> dict:

@@ -35,12 +35,20 @@ MODEL_ROWS = {
     "h_dgsa": ("Ours H DGSA", ("MNN", "MCF")),
     "sgreg": ("SG-Reg", ("MNN",)),
 }
+S2S_GROUP = "subscan"  # sga.evaluate's name of the S2S test group
 FEATURE_SETS = {  # Table 10: overlay -> the paper's feature label
     "vl": "f_vl",
     "vl_t": "f_vl + f_t",
     "vl_g": "f_vl + f_g",
     "vl_t_g": "f_vl + f_t + f_g",
 }
+
+
+def method_name(model: str, scale: Scale) -> str:
+    """A model's method name in an evaluation (``--name``): the paper's row
+    (SG-Reg's ours is "-style"), the scale."""
+    label = MODEL_ROWS[model][0] + ("-style" if model == "sgreg" else "")
+    return f"{label} ({scale.name})"
 
 
 def matching_jobs(scale: Scale, seeds: int) -> list[Job]:
@@ -84,7 +92,10 @@ def render_matching(
     }
     out = {}
     for group, number in GROUPS.items():
-        if group not in base:
+        title = f"Table {int(number)}: {GROUP_TITLES[group]}"
+        if group not in base:  # e.g. a dataset without an open-vocabulary set
+            why = f"not measured: the test data has no {group} group"
+            out[number] = (f"### {title}\n\n{why}.\n", {"title": title, "missing": why})
             continue
         rows = []
         for method, m in base[group].items():
@@ -110,7 +121,6 @@ def render_matching(
             "validation, the models' allocators their checkpoints' own). One fit "
             "gives a model's MNN and MCF rows."
         )
-        title = f"Table {int(number)}: {GROUP_TITLES[group]}"
         out[number] = (
             metrics_table_md(title, rows, seeds, note),
             {"title": title, "rows": rows},
@@ -159,8 +169,7 @@ def radar_jobs(scale: Scale, seeds: int) -> list[Job]:
     jobs, refs = [], []
     for model, configs in scale.models.items():
         jobs.append(fit_job(f"fit_{model}_s0", configs, 0, scale))
-        label = MODEL_ROWS[model][0] + ("-style" if model == "sgreg" else "")
-        refs += ["--ckpt", REF + jobs[-1].name, "--name", f"{label} ({scale.name})"]
+        refs += ["--ckpt", REF + jobs[-1].name, "--name", method_name(model, scale)]
     ev = eval_job("eval_radar_f2s", None, scale)
     return [*jobs, replace(ev, argv=(*ev.argv, *refs))]
 

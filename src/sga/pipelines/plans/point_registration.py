@@ -16,7 +16,8 @@ import numpy as np
 from sga.data.errors import DataError
 from sga.metrics.registration import SUCCESS_THRESHOLDS
 from sga.pipelines.jobs import OUT, REF, Job, Outcome
-from sga.pipelines.plans.common import Scale, fit_job, read_job_results
+from sga.pipelines.plans.common import Scale, fit_job, read_group, read_job_results
+from sga.pipelines.plans.matching import S2S_GROUP, method_name
 from sga.report import paper_numbers as paper
 
 BUILD = "build_scannet"
@@ -43,7 +44,7 @@ def registration_jobs(scale: Scale, seeds: int) -> list[Job]:
     )  # fmt: skip
     argv = (
         "--data", REF + BUILD, "--groups", GROUP, "--ckpt", REF + fit.name,
-        "--name", f"Ours H DGSA ({scale.name})", "--allocator", "mcf", "--out", OUT,
+        "--name", method_name(MODEL, scale), "--allocator", "mcf", "--out", OUT,
     )  # fmt: skip
     ev = Job(
         "eval_registration_f2s", "sga.evaluate_registration", argv, "run",
@@ -101,10 +102,10 @@ def render_scan_quality(outcome: Outcome, scale: Scale) -> tuple[str, dict]:
 def s2s_registration_jobs(scale: Scale, seeds: int) -> list[Job]:
     """The seed-0 H DGSA S2S fit (Table 8's) and one registration run of
     :data:`S2S_TRIALS` subscan pairs cut from `scale.scans`."""
-    fit = fit_job(f"fit_{MODEL}_s2s_s0", scale.models[MODEL], 0, scale, task="s2s")
+    fit = fit_job(f"fit_{MODEL}_s2s_s0", scale.s2s[MODEL], 0, scale, task="s2s")
     argv = (
         "--subscans-of", scale.scans, "--trials", str(S2S_TRIALS),
-        "--ckpt", REF + fit.name, "--name", f"Ours H DGSA ({scale.name})",
+        "--ckpt", REF + fit.name, "--name", method_name(MODEL, scale),
         "--allocator", "mnn", "--out", OUT,
     )  # fmt: skip
     ev = Job(
@@ -124,8 +125,7 @@ def render_registration_table(
 ) -> tuple[str, dict]:
     """A registration table (SR, RRE, RTE per threshold, time) of `group`'s rows
     of a registration run, the paper's `paper_rows` beside."""
-    groups = read_job_results(outcome, "registration.json", "groups")
-    res = groups.get(group, {"rows": {}, "n_pairs": 0})
+    res = read_group(outcome, group, "registration.json", "groups")
     keys = [f"{t:g}m_{r:g}deg" for t, r in SUCCESS_THRESHOLDS]
     rows = []
     for label, m in res["rows"].items():
@@ -228,7 +228,7 @@ def render_s2s_registration(
         "14": render_registration_table(
             outcomes["eval_registration_s2s"],
             scale,
-            "subscan",
+            S2S_GROUP,
             paper.REGISTRATION_S2S,
             title,
             setting,

@@ -12,13 +12,13 @@ reported as such by every run, never skipped silently.
 
 from __future__ import annotations
 
-import json
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 from sga.data.durable import atomic_write
+from sga.data.io import write_json
 from sga.data.safe_files import read_bytes
 from sga.pipelines.jobs import Job, Outcome
 from sga.pipelines.plans import (
@@ -33,7 +33,7 @@ from sga.pipelines.plans.common import Scale
 
 FIGURE_MAX_BYTES = 32 << 20  # a PNG an evaluation drew
 
-NOT_PLANNED = {}
+NOT_PLANNED: dict[str, str] = {}  # table -> the command that makes it today
 
 
 @dataclass(frozen=True)
@@ -114,15 +114,11 @@ def write_tables(
             with atomic_write(out / name) as f:
                 f.write(read_bytes(src, FIGURE_MAX_BYTES, what="figure"))
             written.append(out / name)
-        for suffix, text in (
-            (".md", md),
-            (".json", json.dumps({**doc, **meta}, indent=1)),
-        ):
-            kind = "table" if number.isdigit() else "figure"
-            path = out / f"{kind}_{number}{suffix}"
-            with atomic_write(path, "w") as f:
-                f.write(text)
-            written.append(path)
+        stem = out / f"{'table' if number.isdigit() else 'figure'}_{number}"
+        with atomic_write(stem.with_suffix(".md"), "w") as f:
+            f.write(md)
+        write_json(stem.with_suffix(".json"), {**doc, **meta})  # strict: no NaN
+        written += [stem.with_suffix(".md"), stem.with_suffix(".json")]
     return written
 
 

@@ -11,11 +11,13 @@ from pathlib import Path
 
 import yaml
 
+from sga.data.safe_files import read_text
 from sga.pipelines.jobs import OUT, Job, Outcome
 from sga.pipelines.plans.common import Scale, read_job_results
 from sga.pipelines.plans.matching import MODEL_ROWS
 
-CONFIGS = Path("configs")  # where the scale's config names resolve
+STATS_MAX_BYTES = 4 << 20  # the statistics page (a few kB)
+CONFIG_MAX_BYTES = 1 << 20  # a config file
 MATCHERS = {"CosineMatcher": "Eff. Matcher (L)", "LightGlue3D": "LightGlue3D (H)"}
 
 
@@ -32,8 +34,8 @@ def render_stats(
     """Table 1: the statistics page, its sections one level down."""
     outcome = outcomes["dataset_stats"]
     stats = read_job_results(outcome, "stats.json")
-    text = (Path(outcome.result or "") / "stats.md").read_text(encoding="utf-8")
-    body = text.split("\n", 1)[1].replace("\n## ", "\n#### ")
+    text = read_text(Path(outcome.result or "") / "stats.md", STATS_MAX_BYTES)
+    body = text.partition("\n")[2].replace("\n## ", "\n#### ")  # under this title
     title = "Table 1: dataset statistics"
     md = (
         f"### {title}\n\n`python -m sga.experiments run 01 --scale {scale.name}`: "
@@ -43,11 +45,12 @@ def render_stats(
     return {"01": (md, {"title": title, "stats": stats})}
 
 
-def _component(configs: tuple[str, ...], part: str) -> str:
+def _component(folder: Path, configs: tuple[str, ...], part: str) -> str:
     """The class name of the model's `part` in the stacked configs (last wins)."""
     name = "—"
     for c in configs:
-        doc = yaml.safe_load((CONFIGS / c).read_text(encoding="utf-8")) or {}
+        text = read_text(folder / c, CONFIG_MAX_BYTES, what="config")
+        doc = yaml.safe_load(text) or {}
         spec = (doc.get("model") or {}).get("init_args", {}).get(part)
         if isinstance(spec, dict) and "class_path" in spec:
             name = spec["class_path"].rsplit(".", 1)[-1]
@@ -66,12 +69,13 @@ def render_variants(
     rows = []
     for model, (label, allocs) in MODEL_ROWS.items():
         configs = scale.models[model]
-        matcher = _component(configs, "matcher")
+        folder = Path(scale.configs)
+        matcher = _component(folder, configs, "matcher")
         for alloc in allocs:
             rows.append(
                 {
                     "method": label if model == "sgreg" else f"{label} + {alloc}",
-                    "encoder": _component(configs, "encoder"),
+                    "encoder": _component(folder, configs, "encoder"),
                     "matcher": MATCHERS.get(matcher, matcher),
                     "allocator": alloc,
                     "configs": list(configs),

@@ -16,22 +16,15 @@ from sga.pipelines.plans.common import (
     fit_job,
     metric_row,
     metrics_table_md,
-    read_results,
+    read_group,
 )
-from sga.pipelines.plans.matching import MODEL_ROWS
+from sga.pipelines.plans.matching import MODEL_ROWS, S2S_GROUP, method_name
 from sga.report import paper_numbers as paper
 
-GROUP = "subscan"  # sga.evaluate's name of the S2S test group
 FIGURES = {  # figure -> (the PNG sga.evaluate draws, its title)
     "radar_s2s": ("radar.png", "S2S radar"),
     "overlap": ("s2s_overlap.png", "S2S accuracy and F1 over the overlap ratio"),
 }
-
-
-def method_name(model: str, scale: Scale) -> str:
-    """A model's method name in the evaluation (the paper's row, the scale)."""
-    label = MODEL_ROWS[model][0] + ("-style" if model == "sgreg" else "")
-    return f"{label} ({scale.name})"
 
 
 def s2s_jobs(scale: Scale, seeds: int) -> list[Job]:
@@ -39,7 +32,7 @@ def s2s_jobs(scale: Scale, seeds: int) -> list[Job]:
     jobs = []
     for seed in range(seeds):
         refs: list[str] = []
-        for model, configs in scale.models.items():
+        for model, configs in scale.s2s.items():
             fit = fit_job(f"fit_{model}_s2s_s{seed}", configs, seed, scale, task="s2s")
             jobs.append(fit)
             refs += ["--ckpt", REF + fit.name, "--name", method_name(model, scale)]
@@ -58,8 +51,8 @@ def render_s2s(
     outcomes: dict[str, Outcome], scale: Scale, seeds: int
 ) -> dict[str, tuple[str, dict]]:
     """Table 8 (MNN rows, as the paper's) and the two figures of seed 0."""
-    res = [read_results(outcomes[f"eval_s2s_s{s}"])[GROUP] for s in range(seeds)]
-    models = {method_name(m, scale) for m in scale.models}
+    res = [read_group(outcomes[f"eval_s2s_s{s}"], S2S_GROUP) for s in range(seeds)]
+    models = {method_name(m, scale) for m in scale.s2s}
     rows = []
     for method, m in res[0].items():  # the baselines (seed 0 only: deterministic)
         if method.rsplit(" + ", 1)[0] not in models:

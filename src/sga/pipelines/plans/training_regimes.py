@@ -11,12 +11,19 @@ from collections.abc import Sequence
 import numpy as np
 
 from sga.pipelines.jobs import REF, Job, Outcome
-from sga.pipelines.plans.common import Scale, eval_job, fit_job, intervals, read_results
-from sga.pipelines.plans.matching import GROUPS
+from sga.pipelines.plans.common import (
+    DGSA,
+    Scale,
+    eval_job,
+    fit_job,
+    intervals,
+    model_metrics,
+    read_group,
+)
+from sga.pipelines.plans.matching import GROUPS, MODEL_ROWS, S2S_GROUP
 from sga.report import paper_numbers as paper
 
-MODELS = {"l_dgsa": "Ours L DGSA", "h_dgsa": "Ours H DGSA"}  # the paper's rows
-S2S = "subscan"  # sga.evaluate's S2S test group
+MODELS = {m: MODEL_ROWS[m][0] for m in DGSA}  # model -> the paper's row
 F2S_ALLOCATOR = "MCF"  # the paper's allocator of Table 12's F2S rows (S2S: MNN)
 
 
@@ -28,15 +35,13 @@ def _with_ckpts(job: Job, ckpts: Sequence[tuple[str, str]]) -> Job:
 
 def _fits(scale: Scale, seed: int, model: str) -> dict[str, Job]:
     """A model's F2S fit, its S2S-only fit (Table 8's), its fine-tuned S2S fit."""
-    configs = scale.models[model]
-    f2s = fit_job(f"fit_{model}_s{seed}", configs, seed, scale)
+    f2s = fit_job(f"fit_{model}_s{seed}", scale.models[model], seed, scale)
     init = ("--model.init_args.init_from", REF + f2s.name)
+    s2s, ft = scale.s2s[model], scale.finetune[model]
     return {
         "f2s": f2s,
-        "s2s": fit_job(f"fit_{model}_s2s_s{seed}", configs, seed, scale, task="s2s"),
-        "ft": fit_job(
-            f"fit_{model}_ft_s2s_s{seed}", configs, seed, scale, init, task="s2s"
-        ),
+        "s2s": fit_job(f"fit_{model}_s2s_s{seed}", s2s, seed, scale, task="s2s"),
+        "ft": fit_job(f"fit_{model}_ft_s2s_s{seed}", ft, seed, scale, init, task="s2s"),
     }
 
 
@@ -65,12 +70,9 @@ def joint_jobs(scale: Scale, seeds: int) -> list[Job]:
     for seed in range(seeds):
         ckpts = []
         for model, label in MODELS.items():
+            configs = scale.joint[model]
             fit = fit_job(
-                f"fit_{model}_joint_s{seed}",
-                scale.models[model],
-                seed,
-                scale,
-                task="all",
+                f"fit_{model}_joint_s{seed}", configs, seed, scale, task="all"
             )
             f2s = f"fit_{model}_s{seed}"
             jobs += [fit, eval_job(f"eval_{f2s}", f2s, scale)]  # Tables 3-5's
@@ -80,8 +82,9 @@ def joint_jobs(scale: Scale, seeds: int) -> list[Job]:
     return jobs
 
 
-def _metrics(results: Sequence[dict], group: str, method: str) -> dict[str, list]:
-    return {k: [r[group][method][k] for r in results] for k in paper.METRIC_KEYS}
+def _metrics(groups: Sequence[dict], method: str) -> dict[str, list]:
+    """Each metric of `method` per seed (`groups`: one group's results per seed)."""
+    return {k: [g[method][k] for g in groups] for k in paper.METRIC_KEYS}
 
 
 def _gain(ours: dict[str, list], base: dict[str, list]) -> dict[str, float]:
@@ -127,22 +130,27 @@ def render_finetune(
     outcomes: dict[str, Outcome], scale: Scale, seeds: int
 ) -> dict[str, tuple[str, dict]]:
     """Table 11: the fine-tuned S2S rows and their gain over S2S-only fits."""
-    res = [read_results(outcomes[f"eval_s2s_ft_s{s}"]) for s in range(seeds)]
+    res = [read_group(outcomes[f"eval_s2s_ft_s{s}"], S2S_GROUP) for s in range(seeds)]
     rows = []
     for label in MODELS.values():
         name = f"{label} + MNN"
-        ours = _metrics(res, S2S, f"{label} ({scale.name}), fine-tuned + MNN")
-        base = _metrics(res, S2S, f"{label} ({scale.name}) + MNN")
+        ours = _metrics(res, f"{label} ({scale.name}), fine-tuned + MNN")
+        base = _metrics(res, f"{label} ({scale.name}) + MNN")
         ref, ref_base = paper.S2S_FINETUNED[name], paper.S2S_MATCHING[name]
         method = f"{name} ({scale.name}), fine-tuned from F2S"
         rows.append(_row(method, "S2S", ours, base, ref, ref_base))
     title = "Table 11: S2S matching with the F2S models fine-tuned"
     note = (
         f"`python -m sga.experiments run 11 --scale {scale.name}`: each model's F2S "
-        "fit (Tables 3-5) trained on S2S pairs (`init_from`, the same recipe), "
-        "against the same model trained on S2S pairs only (Table 8's fit)."
+        "fit (Tables 3-5) trained on S2S pairs (`init_from`), against the same "
+        "model trained on S2S pairs only (Table 8's fit)."
     )
     return {"11": (_md(title, note, rows, seeds), {"title": title, "rows": rows})}
+
+
+def _seeds(outcomes: dict[str, Outcome], job: str, group: str, seeds: int) -> list:
+    """`group`'s results of evaluation `job` (``{s}``: the seed) per seed."""
+    return [read_group(outcomes[job.format(s=s)], group) for s in range(seeds)]
 
 
 def render_joint(
@@ -150,28 +158,27 @@ def render_joint(
 ) -> dict[str, tuple[str, dict]]:
     """Table 12 (and Table 11, whose rows it builds on)."""
     out = render_finetune(outcomes, scale, seeds)
-    joint = [read_results(outcomes[f"eval_joint_s{s}"]) for s in range(seeds)]
-    s2s = [read_results(outcomes[f"eval_s2s_ft_s{s}"]) for s in range(seeds)]
     rows = []
     for model, label in MODELS.items():
-        f2s = [read_results(outcomes[f"eval_fit_{model}_s{s}"]) for s in range(seeds)]
-        for group in (*GROUPS, S2S):
-            alloc = "MNN" if group == S2S else F2S_ALLOCATOR
+        for group in (*GROUPS, S2S_GROUP):
+            alloc = "MNN" if group == S2S_GROUP else F2S_ALLOCATOR
             name = f"{label} + {alloc}"
-            ours = _metrics(joint, group, f"{label} ({scale.name}), all data + {alloc}")
-            if group == S2S:
-                base = _metrics(s2s, group, f"{label} ({scale.name}) + MNN")
+            joint = _seeds(outcomes, "eval_joint_s{s}", group, seeds)
+            ours = _metrics(joint, f"{label} ({scale.name}), all data + {alloc}")
+            if group == S2S_GROUP:  # the S2S-only fit, evaluated for Table 11
+                s2s = _seeds(outcomes, "eval_s2s_ft_s{s}", group, seeds)
+                base = _metrics(s2s, f"{label} ({scale.name}) + MNN")
                 ref_base = paper.S2S_MATCHING[name]
-            else:  # the F2S fit's one checkpoint row with this allocator
-                (row,) = [k for k in f2s[0][group] if k.endswith(f"+ {alloc}")]
-                base = _metrics(f2s, group, row)
+            else:  # each seed's F2S fit: its one checkpoint row with `alloc`
+                f2s = _seeds(outcomes, f"eval_fit_{model}_s{{s}}", group, seeds)
+                base = {
+                    k: [model_metrics({group: g}, group, alloc)[k] for g in f2s]
+                    for k in paper.METRIC_KEYS
+                }
                 ref_base = paper.MATCHING[group][name]
             ref = paper.JOINT[name][group]
-            rows.append(
-                _row(
-                    f"{name} ({scale.name}), all data", group, ours, base, ref, ref_base
-                )
-            )
+            method = f"{name} ({scale.name}), all data"
+            rows.append(_row(method, group, ours, base, ref, ref_base))
     title = "Table 12: the models trained on all training data"
     note = (
         f"`python -m sga.experiments run 12 --scale {scale.name}`: L and H DGSA "
