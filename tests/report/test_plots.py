@@ -120,3 +120,13 @@ def test_overlap_plot_draws_accuracy_and_f1_over_the_bin_centres(tmp_path, saved
         assert ax.get_ylabel() == key and line.get_label() == "m"
         assert list(line.get_xdata()) == pytest.approx([0.05, 0.5])
         assert list(line.get_ydata()) == pytest.approx(list(want))
+
+
+def test_a_models_two_allocator_rows_share_a_hue_and_mcf_is_dashed():
+    from sga.report.plots import line_styles
+
+    names = ["VLM CosSim", "A + MNN", "A + MCF", *(f"M{i} + MNN" for i in range(9))]
+    st = line_styles(names)
+    assert st["A + MNN"][0] == st["A + MCF"][0] != st["VLM CosSim"][0]
+    assert st["A + MCF"][1] == "--" and st["A + MNN"][1] == "-"
+    assert len({c for c, _ in st.values()}) == 11  # 11 models past tab10: tab20

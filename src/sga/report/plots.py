@@ -49,6 +49,27 @@ def radar_radius(value: float, lo: float, hi: float) -> float:
     return float(1.0 - 0.9 * min(max(t, 0.0), 1.0))
 
 
+def _model_of(method: str) -> str:
+    """A method's model: its name without the allocator (``X + MCF`` -> ``X``)."""
+    return method.removesuffix(" + MCF").removesuffix(" + MNN")
+
+
+def line_styles(names: list[str]) -> dict[str, tuple[tuple, str]]:
+    """A colour and a line style per method: one hue per model (its MNN and MCF
+    rows share it) from tab10, or tab20 past ten models, MCF rows dashed."""
+    from matplotlib import colormaps
+
+    models = list(dict.fromkeys(map(_model_of, names)))
+    colours = colormaps["tab10" if len(models) <= 10 else "tab20"].colors
+    return {
+        n: (
+            colours[models.index(_model_of(n)) % len(colours)],
+            "--" if n.endswith("+ MCF") else "-",
+        )
+        for n in names
+    }
+
+
 def radar_plot(
     methods: dict[str, dict],
     infos: dict[str, dict],
@@ -94,20 +115,15 @@ def radar_plot(
     ang = np.linspace(0, 2 * np.pi, len(labels), endpoint=False)
     fig = plt.figure(figsize=(5.5, 5.5))
     ax = fig.add_subplot(polar=True)
-    # more lines than the default colour cycle: tab20, and MCF rows dashed
-    colours = plt.get_cmap("tab10" if len(rows) <= 10 else "tab20").colors
-    for i, (name, acc, f1, costs) in enumerate(rows):
+    styles = line_styles([r[0] for r in rows])
+    for name, acc, f1, costs in rows:
         v = [acc, f1] + [
             radar_radius(costs[k], *scales[k]) if k in scales else 0.0
             for k, _, _ in RADAR_COSTS
         ]
-        style = "--" if name.endswith("+ MCF") else "-"
+        colour, style = styles[name]
         ax.plot(
-            np.append(ang, ang[0]),
-            np.append(v, v[0]),
-            style,
-            color=colours[i % len(colours)],
-            label=name,
+            np.append(ang, ang[0]), np.append(v, v[0]), style, color=colour, label=name
         )
     ax.set_xticks(ang, labels, fontsize=7)
     ax.set_ylim(0, 1)
@@ -126,14 +142,24 @@ def overlap_plot(bins: dict[str, list[dict]], path: Path) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, axes = plt.subplots(1, 2, figsize=(10, 4))
+    fig, axes = plt.subplots(1, 2, figsize=(12, 4.5))
+    styles = line_styles(list(bins))
     for name, bs in bins.items():
         centres = [sum(map(float, b["overlap"].split("-"))) / 2 for b in bs]
+        colour, style = styles[name]
         for ax, key in zip(axes, ("accuracy", "f1")):
-            ax.plot(centres, [b[key] for b in bs], marker="o", label=name)
+            ax.plot(
+                centres,
+                [b[key] for b in bs],
+                style,
+                marker="o",
+                markersize=3,
+                color=colour,
+                label=name,
+            )
             ax.set_xlabel("overlap ratio")
             ax.set_ylabel(key)
-    axes[1].legend(fontsize=7)
-    fig.tight_layout()
+    fig.legend(*axes[1].get_legend_handles_labels(), fontsize=7, loc="center right")
+    fig.tight_layout(rect=(0, 0, 0.78, 1))  # the legend beside the plots
     fig.savefig(path, dpi=120)
     plt.close(fig)
