@@ -303,7 +303,8 @@ def test_fine_tuned_and_all_data_rows_gain_over_the_same_models_usual_fits(tmp_p
             }
             outcomes[f"eval_fit_{m}_s{s}"] = _eval_folder(tmp_path / f"{m}{s}", rows)
     tables = training_regimes.render_joint(outcomes, scale, 2)
-    assert set(tables) == {"11", "12"}
+    assert set(tables) == {"12"}
+    tables |= training_regimes.render_finetune(outcomes, scale, 2)
     rows11 = {r["method"]: r for r in tables["11"][1]["rows"]}
     lt = rows11["Ours L DGSA + MNN (demo), fine-tuned from F2S"]
     assert lt["per_seed"]["f1"] == pytest.approx([0.55, 0.65])

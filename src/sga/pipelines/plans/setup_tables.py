@@ -34,6 +34,9 @@ def render_stats(
     """Table 1: the statistics page, its sections one level down."""
     outcome = outcomes["dataset_stats"]
     stats = read_job_results(outcome, "stats.json")
+    root = Path(str(stats.get("root", "")))
+    if root.is_absolute() and root.is_relative_to(Path.cwd()):
+        stats["root"] = str(root.relative_to(Path.cwd()))  # no machine's path
     text = read_text(Path(outcome.result or "") / "stats.md", STATS_MAX_BYTES)
     body = text.partition("\n")[2].replace("\n## ", "\n#### ")  # under this title
     title = "Table 1: dataset statistics"

@@ -156,8 +156,7 @@ def _seeds(outcomes: dict[str, Outcome], job: str, group: str, seeds: int) -> li
 def render_joint(
     outcomes: dict[str, Outcome], scale: Scale, seeds: int
 ) -> dict[str, tuple[str, dict]]:
-    """Table 12 (and Table 11, whose rows it builds on)."""
-    out = render_finetune(outcomes, scale, seeds)
+    """Table 12: the all-data rows and their gain over the usual fits."""
     rows = []
     for model, label in MODELS.items():
         for group in (*GROUPS, S2S_GROUP):
@@ -187,5 +186,4 @@ def render_joint(
         "ScanNet-SG-GPT training set: that part of the paper's data is missing "
         "here), gain over the F2S fit (Tables 3-5) and the S2S-only fit (Table 8)."
     )
-    out["12"] = (_md(title, note, rows, seeds), {"title": title, "rows": rows})
-    return out
+    return {"12": (_md(title, note, rows, seeds), {"title": title, "rows": rows})}
