@@ -221,7 +221,9 @@ def render_s2s_registration(
         f"partial subscans cut from the scans of {scale.scans} (crops, viewpoints, "
         "dropouts; subscan A moved by a random motion; the paper: 708 subscan "
         "pairs of test scenes 600-625), guided by the MNN matches of the seed-0 "
-        f"Ours H DGSA S2S fit ({scale.name}, Table 8's), one seed."
+        f"Ours H DGSA S2S fit ({scale.name}, Table 8's), one seed. Both subscans "
+        "of a pair come from one scan, so their points coincide where they "
+        "overlap: registration is easier here than between two scans."
     )
     title = "Table 14: S2S point-cloud registration under RTE / RRE thresholds"
     return {
