@@ -444,3 +444,36 @@ def test_two_different_jobs_under_one_name_are_refused(tmp_path, monkeypatch):
     monkeypatch.setattr(registry, "TABLES", {"96": "p", "97": "q"})
     with pytest.raises(ValueError, match="two different jobs named 'x'"):
         main(["run", "96", "97", "--dry-run", "--out", str(tmp_path)])
+
+
+def test_the_many_to_one_figure_draws_every_methods_recall_on_those_nodes(tmp_path):
+    scale = common.SCALES["demo"]
+
+    def folder(name: str, rows: dict[str, float]) -> Outcome:
+        res = {
+            g: {
+                m: {"m2o_recall": r, "m2o_n_samples": 7}
+                | {k: 0.5 for k in paper.METRIC_KEYS}
+                for m, r in rows.items()
+            }
+            for g in ("self", "cross")
+        }
+        (tmp_path / name).mkdir()
+        (tmp_path / name / "results.json").write_text(json.dumps({"results": res}))
+        return Outcome(name, str(tmp_path / name), "done", result=str(tmp_path / name))
+
+    outcomes = {"eval_baselines": folder("b", {"VLM+Bert CosSim": 1.0})}
+    for m in scale.models:
+        outcomes[f"eval_fit_{m}_s0"] = folder(
+            m, {f"x/{m} + MNN": 0.4, f"x/{m} + MCF": 0.9}
+        )
+    tables = matching.render_many_to_one(outcomes, scale, 1)
+    written = {p.name for p in registry.write_tables(tmp_path / "o", tables, {})}
+    assert {"figure_many_to_one.png", "figure_many_to_one.md"} <= written
+    png = (tmp_path / "o" / "figure_many_to_one.png").read_bytes()
+    assert png.startswith(b"\x89PNG")
+    md = (tmp_path / "o" / "figure_many_to_one.md").read_text()
+    assert "| Ours H DGSA (demo) + MCF | 0.900 | 0.900 |" in md
+    assert "| VLM+Bert CosSim | 1.000 | 1.000 |" in md and "self 7, cross 7" in md
+    doc = json.loads((tmp_path / "o" / "figure_many_to_one.json").read_text())
+    assert doc["files"] == ["figure_many_to_one.png"]  # no bytes, no paths

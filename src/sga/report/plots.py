@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import math
 from pathlib import Path
+from typing import BinaryIO
 
 import numpy as np
 
@@ -129,7 +130,7 @@ def radar_plot(
     ax.set_ylim(0, 1)
     ax.legend(fontsize=7, loc="lower right")
     fig.tight_layout()
-    fig.savefig(path, dpi=120)
+    fig.savefig(path, dpi=120, format="png")
     plt.close(fig)
     return dict(scales)
 
@@ -161,5 +162,44 @@ def overlap_plot(bins: dict[str, list[dict]], path: Path) -> None:
             ax.set_ylabel(key)
     fig.legend(*axes[1].get_legend_handles_labels(), fontsize=7, loc="center right")
     fig.tight_layout(rect=(0, 0, 0.78, 1))  # the legend beside the plots
-    fig.savefig(path, dpi=120)
+    fig.savefig(path, dpi=120, format="png")
+    plt.close(fig)
+
+
+def many_to_one_plot(
+    recall: dict[str, dict[str, float]], path: Path | BinaryIO
+) -> None:
+    """Recall on the many-to-one frame nodes (several frame nodes observing one
+    scan node) per method, one group of bars per test group
+    (`{group: {method: recall}}`): the quantitative side of the paper's
+    many-to-one illustration, the case MCF exists for."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    groups = list(recall)
+    methods = list(dict.fromkeys(m for g in groups for m in recall[g]))
+    styles = line_styles(methods)
+    fig, ax = plt.subplots(figsize=(12, 4.5))
+    width = 0.8 / max(len(methods), 1)
+    for i, name in enumerate(methods):
+        colour, style = styles[name]
+        xs = [k + (i - (len(methods) - 1) / 2) * width for k in range(len(groups))]
+        ys = [recall[g].get(name, np.nan) for g in groups]
+        ax.bar(
+            xs,
+            ys,
+            width,
+            color=colour,
+            hatch="//" if style == "--" else None,
+            edgecolor="white",
+            label=name,
+        )
+    ax.set_xticks(range(len(groups)), groups)
+    ax.set_ylim(0, 1)
+    ax.set_ylabel("recall on many-to-one nodes")
+    fig.legend(*ax.get_legend_handles_labels(), fontsize=7, loc="center right")
+    fig.tight_layout(rect=(0, 0, 0.78, 1))
+    fig.savefig(path, dpi=120, format="png")
     plt.close(fig)

@@ -4,6 +4,7 @@ F2S radar figure as plans: every model's fits and their evaluations.
 
 from __future__ import annotations
 
+import io
 from dataclasses import replace
 from pathlib import Path
 
@@ -126,6 +127,64 @@ def render_matching(
             {"title": title, "rows": rows},
         )
     return out
+
+
+def render_many_to_one(
+    outcomes: dict[str, Outcome], scale: Scale, seeds: int
+) -> dict[str, tuple[str, dict]]:
+    """The many-to-one figure (``figure_many_to_one.png``): recall on the frame
+    nodes that share a scan node, of the baselines and of every model's seed-0
+    MNN and MCF rows, per F2S test group (the evaluations of Tables 3-5)."""
+    from sga.report.plots import many_to_one_plot
+
+    evals = {"": read_results(outcomes["eval_baselines"])}
+    evals |= {m: read_results(outcomes[f"eval_fit_{m}_s0"]) for m in scale.models}
+    recall: dict[str, dict[str, float]] = {}
+    samples: dict[str, int] = {}
+    for model, res in evals.items():
+        for group in GROUPS:
+            for method, m in res.get(group, {}).items():
+                if not m.get("m2o_n_samples"):
+                    continue
+                if model:  # a checkpoint's row: its method name, its allocator
+                    method = (
+                        f"{method_name(model, scale)} + {method.rsplit(' + ', 1)[1]}"
+                    )
+                recall.setdefault(group, {})[method] = float(m["m2o_recall"])
+                samples[group] = int(m["m2o_n_samples"])
+    if not recall:
+        raise DataError(
+            "no many-to-one samples in the evaluations",
+            path=outcomes["eval_baselines"].result,
+        )
+    png = io.BytesIO()
+    many_to_one_plot(recall, png)
+    lines = [
+        "### Figure: recall on many-to-one nodes\n\n"
+        f"`python -m sga.experiments run many_to_one --scale {scale.name}`: the "
+        "frame nodes that observe a scan node together with another frame node "
+        "(the paper's many-to-one illustration, the case MCF exists for), "
+        "samples per group: "
+        + ", ".join(f"{g} {n}" for g, n in samples.items())
+        + "; the evaluations of Tables 3-5 (seed 0).\n\n"
+        "![recall on many-to-one nodes](figure_many_to_one.png)\n\n"
+        "| Method | " + " | ".join(recall) + " |\n|---|" + "---|" * len(recall) + "\n"
+    ]
+    methods = list(dict.fromkeys(m for g in recall.values() for m in g))
+    for name in methods:
+        cells = [recall[g].get(name) for g in recall]
+        lines.append(
+            f"| {name} | "
+            + " | ".join("—" if c is None else f"{c:.3f}" for c in cells)
+            + " |\n"
+        )
+    doc = {
+        "title": "Recall on many-to-one nodes",
+        "recall": recall,
+        "samples": samples,
+        "files": {"figure_many_to_one.png": png.getvalue()},  # drawn here
+    }
+    return {"many_to_one": ("".join(lines), doc)}
 
 
 def render_features(

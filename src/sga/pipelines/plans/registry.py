@@ -51,6 +51,9 @@ PLANS = {
     "matching": Table(
         ("03", "04", "05"), matching.matching_jobs, matching.render_matching
     ),
+    "many_to_one": Table(
+        ("many_to_one",), matching.matching_jobs, matching.render_many_to_one
+    ),
     "retrieval": Table(
         ("06", "07"), place_retrieval.retrieval_jobs, place_retrieval.render_retrieval
     ),
@@ -106,14 +109,22 @@ def write_tables(
     out: Path, tables: dict[str, tuple[str, dict]], meta: dict[str, Any]
 ) -> list[Path]:
     """`table_NN.md` and `.json` per table (`figure_NAME` for a figure), and the
-    figures a table names in its ``files`` (crash-safe); the paths written."""
+    figures a table names in its ``files`` (name -> a job's file, or the bytes
+    drawn), crash-safe; the paths written."""
     out.mkdir(parents=True, exist_ok=True)
     written = []
     for number, (md, doc) in tables.items():
-        for name, src in doc.get("files", {}).items():  # figures, copied beside
+        files = doc.get("files", {})  # figures: a job's file (its path), or bytes
+        for name, src in files.items():
             with atomic_write(out / name) as f:
-                f.write(read_bytes(src, FIGURE_MAX_BYTES, what="figure"))
+                f.write(
+                    src
+                    if isinstance(src, bytes)
+                    else read_bytes(src, FIGURE_MAX_BYTES, what="figure")
+                )
             written.append(out / name)
+        if files:
+            doc = {**doc, "files": sorted(files)}
         stem = out / f"{'table' if number.isdigit() else 'figure'}_{number}"
         with atomic_write(stem.with_suffix(".md"), "w") as f:
             f.write(md)
