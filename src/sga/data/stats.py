@@ -8,9 +8,9 @@ graph 1, the many-to-one ratio, the S2S overlap-ratio histogram, the matched-pai
 cosine; per split the distinct labels and VL cosine statistics of the scan graphs
 (topology maps), next to the paper's numbers and the real ScanNet-SG graph's.
 A set in the compact layout (``shards/index.json``) is read from its shards; it
-has no topology maps, so its scan-graph table is empty. One file past 500 lines
-on purpose: one report, each statistic beside the paper's number it is set
-against.
+has no topology maps, so its scan-graph table is empty.
+One file past 500 lines on purpose: one report, each statistic beside the
+paper's number it is set against.
 """
 
 from __future__ import annotations
