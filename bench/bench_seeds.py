@@ -13,8 +13,11 @@ is over seeds. The fits and evaluations are jobs of :mod:`sga.pipelines.jobs` on
 submitit, cached in `--runs` by their command's hash (a rerun does only what is
 missing; a failed job is retried once, then reported).
 
+``--task all`` trains the recipe on the F2S and S2S training pairs together
+(``--data.task=all``; results in ``seeds_task_all``).
+
 Run: ``python bench/bench_seeds.py [--seeds 0 1 2] [--protocol paper tuned]
-[--runs runs/bench_seeds] [--workers 1] [--launcher local|slurm]``
+[--task f2s|all] [--runs runs/bench_seeds] [--workers 1] [--launcher local|slurm]``
 """
 
 from __future__ import annotations
@@ -47,6 +50,12 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument(
         "--protocol", nargs="+", default=["paper"], choices=["paper", "tuned"]
     )
+    p.add_argument(
+        "--task",
+        default="f2s",
+        choices=["f2s", "all"],
+        help="the demo's training pairs: F2S (make demo), or F2S and S2S together",
+    )
     p.add_argument("--runs", default="runs/bench_seeds")
     p.add_argument("--workers", type=int, default=1)
     p.add_argument("--launcher", default="local", choices=["local", "slurm", "debug"])
@@ -54,12 +63,13 @@ def main(argv: list[str] | None = None) -> int:
     scale = SCALES["demo"]
     jobs = []
     for seed in a.seeds:
-        jobs.append(fit_job(f"fit_demo_s{seed}", ("demo.yaml",), seed, scale))
+        fit = f"fit_demo_s{seed}" + ("" if a.task == "f2s" else f"_{a.task}")
+        jobs.append(fit_job(fit, ("demo.yaml",), seed, scale, task=a.task))
         for protocol in a.protocol:
             jobs.append(
                 eval_job(
-                    f"eval_demo_s{seed}_{protocol}",
-                    f"fit_demo_s{seed}",
+                    f"eval_{fit[4:]}_{protocol}",
+                    fit,
                     scale,
                     baselines=True,
                     protocol=protocol,
@@ -77,7 +87,8 @@ def main(argv: list[str] | None = None) -> int:
         f1: dict[tuple[str, str], list[float]] = {}  # (method, group) -> per seed
         m2o: dict[tuple[str, str], list[float]] = {}
         for seed in a.seeds:
-            res = read_results(outcomes[f"eval_demo_s{seed}_{protocol}"])
+            fit = f"fit_demo_s{seed}" + ("" if a.task == "f2s" else f"_{a.task}")
+            res = read_results(outcomes[f"eval_{fit[4:]}_{protocol}"])
             for group, methods in res.items():
                 for name, metrics in methods.items():
                     label = name
@@ -129,10 +140,11 @@ def main(argv: list[str] | None = None) -> int:
         )
     seeds = " ".join(map(str, a.seeds))
     protocols = " ".join(a.protocol)
+    task = "" if a.task == "f2s" else f" --task {a.task}"
     save(
-        "seeds",
+        "seeds" + ("" if a.task == "f2s" else f"_task_{a.task}"),
         rows,
-        f"python bench/bench_seeds.py --seeds {seeds} --protocol {protocols}",
+        f"python bench/bench_seeds.py --seeds {seeds} --protocol {protocols}{task}",
     )
     return 0
 
