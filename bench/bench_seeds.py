@@ -62,13 +62,14 @@ def main(argv: list[str] | None = None) -> int:
     a = p.parse_args(argv)
     scale = SCALES["demo"]
     jobs = []
+    tag = "" if a.task == "f2s" else f"_{a.task}"  # the make demo recipe: none
     for seed in a.seeds:
-        fit = f"fit_demo_s{seed}" + ("" if a.task == "f2s" else f"_{a.task}")
+        fit = f"fit_demo_s{seed}{tag}"
         jobs.append(fit_job(fit, ("demo.yaml",), seed, scale, task=a.task))
         for protocol in a.protocol:
             jobs.append(
                 eval_job(
-                    f"eval_{fit[4:]}_{protocol}",
+                    f"eval_demo_s{seed}{tag}_{protocol}",
                     fit,
                     scale,
                     baselines=True,
@@ -87,8 +88,7 @@ def main(argv: list[str] | None = None) -> int:
         f1: dict[tuple[str, str], list[float]] = {}  # (method, group) -> per seed
         m2o: dict[tuple[str, str], list[float]] = {}
         for seed in a.seeds:
-            fit = f"fit_demo_s{seed}" + ("" if a.task == "f2s" else f"_{a.task}")
-            res = read_results(outcomes[f"eval_{fit[4:]}_{protocol}"])
+            res = read_results(outcomes[f"eval_demo_s{seed}{tag}_{protocol}"])
             for group, methods in res.items():
                 for name, metrics in methods.items():
                     label = name
@@ -142,7 +142,7 @@ def main(argv: list[str] | None = None) -> int:
     protocols = " ".join(a.protocol)
     task = "" if a.task == "f2s" else f" --task {a.task}"
     save(
-        "seeds" + ("" if a.task == "f2s" else f"_task_{a.task}"),
+        "seeds" + tag.replace("_", "_task_"),
         rows,
         f"python bench/bench_seeds.py --seeds {seeds} --protocol {protocols}{task}",
     )

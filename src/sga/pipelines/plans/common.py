@@ -171,14 +171,18 @@ def eval_job(
     baselines: bool = False,
     protocol: str = "paper",
     extra: Sequence[str] = (),
+    named: Sequence[tuple[str, str]] = (),
 ) -> Job:
     """`python -m sga.evaluate` of job `fit`'s checkpoint (None: the baselines
-    alone; with `baselines` false, without them)."""
+    alone; with `baselines` false, without them), and of the fits `named`
+    (job name, method name) under their method names."""
     argv = ["--out", OUT, "--protocol", protocol, *scale.eval_args, *extra]
     if fit is not None:
         argv += ["--ckpt", REF + fit]
     if not baselines:
         argv.append("--baselines")  # an empty list: the checkpoint's rows only
+    for job, method in named:
+        argv += ["--ckpt", REF + job, "--name", method]
     return Job(name, "sga.evaluate", tuple(argv), "run", scale.eval_resources)
 
 

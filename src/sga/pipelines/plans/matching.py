@@ -5,11 +5,10 @@ F2S radar figure as plans: every model's fits and their evaluations.
 from __future__ import annotations
 
 import io
-from dataclasses import replace
 from pathlib import Path
 
 from sga.data.errors import DataError
-from sga.pipelines.jobs import REF, Job, Outcome
+from sga.pipelines.jobs import Job, Outcome
 from sga.pipelines.plans.common import (
     Scale,
     eval_job,
@@ -225,12 +224,9 @@ def render_features(
 def radar_jobs(scale: Scale, seeds: int) -> list[Job]:
     """The F2S radar plot: one evaluation of every model's seed-0 fit (the fits of
     :func:`matching_jobs`, shared), which draws the learned methods."""
-    jobs, refs = [], []
-    for model, configs in scale.models.items():
-        jobs.append(fit_job(f"fit_{model}_s0", configs, 0, scale))
-        refs += ["--ckpt", REF + jobs[-1].name, "--name", method_name(model, scale)]
-    ev = eval_job("eval_radar_f2s", None, scale)
-    return [*jobs, replace(ev, argv=(*ev.argv, *refs))]
+    fits = [fit_job(f"fit_{m}_s0", c, 0, scale) for m, c in scale.models.items()]
+    named = [(f.name, method_name(m, scale)) for f, m in zip(fits, scale.models)]
+    return [*fits, eval_job("eval_radar_f2s", None, scale, named=named)]
 
 
 def render_radar(

@@ -5,12 +5,11 @@ both models per seed on the cross-scan (medium) test set, as the paper's are.
 
 from __future__ import annotations
 
-from collections.abc import Sequence
-
 import numpy as np
 
+from sga.metrics.intervals import format_interval
 from sga.pipelines.jobs import OUT, REF, Job, Outcome
-from sga.pipelines.plans.common import Scale, fit_job, intervals, read_job_results
+from sga.pipelines.plans.common import Scale, fit_job, read_job_results
 from sga.report import paper_numbers as paper
 from sga.report.tables import rerank_label
 
@@ -63,10 +62,6 @@ def retrieval_jobs(scale: Scale, seeds: int) -> list[Job]:
     return jobs
 
 
-def _cell(values: Sequence[float]) -> str:
-    return intervals({"v": list(values)})["v"]
-
-
 def render_retrieval(
     outcomes: dict[str, Outcome], scale: Scale, seeds: int
 ) -> dict[str, tuple[str, dict]]:
@@ -90,7 +85,7 @@ def render_retrieval(
         rows6.append(
             {
                 "method": f"{name} ({scale.name})",
-                **{f"recall@{k}": _cell(v) for k, v in recall.items()},
+                **{f"recall@{k}": format_interval(v) for k, v in recall.items()},
                 "per_seed": {f"recall@{k}": v for k, v in recall.items()},
                 "paper": {f"recall@{k}": ref[k] for k in KS},
                 "diff@1": round(float(np.mean(recall[1])) - ref[1], 4),
@@ -104,7 +99,7 @@ def render_retrieval(
             rows7.append(
                 {
                     "method": label.replace(name, f"{name} ({scale.name})", 1),
-                    "recall@1": _cell(r1),
+                    "recall@1": format_interval(r1),
                     "time_s": f"{np.mean(ms) / 1e3:.3f}",
                     "per_seed": {"recall@1": r1, "ms_per_query": ms},
                     "paper": {"recall@1": p_r1, "time_s": p_s},

@@ -31,6 +31,19 @@ NOT_RUN = {  # the paper's rows that cannot run here, and why
 }
 
 
+def _registration_job(
+    name: str, pairs: tuple[str, ...], fit: Job, allocator: str, scale: Scale
+) -> Job:
+    """``sga.evaluate_registration`` of the pairs its `pairs` arguments name,
+    guided by fit `fit`'s matches (named as the paper's H DGSA row)."""
+    argv = (
+        *pairs, "--ckpt", REF + fit.name, "--name", method_name(MODEL, scale),
+        "--allocator", allocator, "--out", OUT,
+    )  # fmt: skip
+    module = "sga.evaluate_registration"
+    return Job(name, module, argv, "run", scale.eval_resources)
+
+
 def registration_jobs(scale: Scale, seeds: int) -> list[Job]:
     """The build of `scale.scans`, the seed-0 H DGSA fit, one registration run.
 
@@ -42,15 +55,12 @@ def registration_jobs(scale: Scale, seeds: int) -> list[Job]:
         BUILD, "sga.build", ("--scans", scale.scans, "--out", OUT), "run",
         replace(scale.eval_resources, gpus=0),  # geometry only
     )  # fmt: skip
-    argv = (
-        "--data", REF + BUILD, "--groups", GROUP, "--ckpt", REF + fit.name,
-        "--name", method_name(MODEL, scale), "--allocator", "mcf", "--out", OUT,
-    )  # fmt: skip
-    ev = Job(
-        "eval_registration_f2s", "sga.evaluate_registration", argv, "run",
-        scale.eval_resources,
-    )  # fmt: skip
-    return [fit, build, ev]
+    pairs = ("--data", REF + BUILD, "--groups", GROUP)
+    return [
+        fit,
+        build,
+        _registration_job("eval_registration_f2s", pairs, fit, "mcf", scale),
+    ]
 
 
 def _stats(values: list[float]) -> tuple[float, float]:
@@ -103,16 +113,8 @@ def s2s_registration_jobs(scale: Scale, seeds: int) -> list[Job]:
     """The seed-0 H DGSA S2S fit (Table 8's) and one registration run of
     :data:`S2S_TRIALS` subscan pairs cut from `scale.scans`."""
     fit = fit_job(f"fit_{MODEL}_s2s_s0", scale.s2s[MODEL], 0, scale, task="s2s")
-    argv = (
-        "--subscans-of", scale.scans, "--trials", str(S2S_TRIALS),
-        "--ckpt", REF + fit.name, "--name", method_name(MODEL, scale),
-        "--allocator", "mnn", "--out", OUT,
-    )  # fmt: skip
-    ev = Job(
-        "eval_registration_s2s", "sga.evaluate_registration", argv, "run",
-        scale.eval_resources,
-    )  # fmt: skip
-    return [fit, ev]
+    pairs = ("--subscans-of", scale.scans, "--trials", str(S2S_TRIALS))
+    return [fit, _registration_job("eval_registration_s2s", pairs, fit, "mnn", scale)]
 
 
 def render_registration_table(

@@ -48,16 +48,18 @@ def render_stats(
     return {"01": (md, {"title": title, "stats": stats})}
 
 
-def _component(folder: Path, configs: tuple[str, ...], part: str) -> str:
-    """The class name of the model's `part` in the stacked configs (last wins)."""
-    name = "—"
+def _components(folder: Path, configs: tuple[str, ...]) -> dict[str, str]:
+    """The class names of the model's parts (``encoder``, ``matcher``) in the
+    stacked configs, each file read once (a later file's part wins)."""
+    names = {"encoder": "—", "matcher": "—"}
     for c in configs:
-        text = read_text(folder / c, CONFIG_MAX_BYTES, what="config")
-        doc = yaml.safe_load(text) or {}
-        spec = (doc.get("model") or {}).get("init_args", {}).get(part)
-        if isinstance(spec, dict) and "class_path" in spec:
-            name = spec["class_path"].rsplit(".", 1)[-1]
-    return name
+        doc = yaml.safe_load(read_text(folder / c, CONFIG_MAX_BYTES, what="config"))
+        parts = ((doc or {}).get("model") or {}).get("init_args", {})
+        for part in names:
+            spec = parts.get(part)
+            if isinstance(spec, dict) and "class_path" in spec:
+                names[part] = spec["class_path"].rsplit(".", 1)[-1]
+    return names
 
 
 def variant_jobs(scale: Scale, seeds: int) -> list[Job]:
@@ -72,14 +74,13 @@ def render_variants(
     rows = []
     for model, (label, allocs) in MODEL_ROWS.items():
         configs = scale.models[model]
-        folder = Path(scale.configs)
-        matcher = _component(folder, configs, "matcher")
+        parts = _components(Path(scale.configs), configs)
         for alloc in allocs:
             rows.append(
                 {
                     "method": label if model == "sgreg" else f"{label} + {alloc}",
-                    "encoder": _component(folder, configs, "encoder"),
-                    "matcher": MATCHERS.get(matcher, matcher),
+                    "encoder": parts["encoder"],
+                    "matcher": MATCHERS.get(parts["matcher"], parts["matcher"]),
                     "allocator": alloc,
                     "configs": list(configs),
                 }

@@ -9,7 +9,7 @@ from __future__ import annotations
 from pathlib import Path
 
 from sga.data.errors import DataError
-from sga.pipelines.jobs import REF, Job, Outcome
+from sga.pipelines.jobs import Job, Outcome
 from sga.pipelines.plans.common import (
     Scale,
     eval_job,
@@ -31,19 +31,20 @@ def s2s_jobs(scale: Scale, seeds: int) -> list[Job]:
     """Per seed: an S2S fit of every model and one evaluation of all of them."""
     jobs = []
     for seed in range(seeds):
-        refs: list[str] = []
+        named = []
         for model, configs in scale.s2s.items():
             fit = fit_job(f"fit_{model}_s2s_s{seed}", configs, seed, scale, task="s2s")
             jobs.append(fit)
-            refs += ["--ckpt", REF + fit.name, "--name", method_name(model, scale)]
+            named.append((fit.name, method_name(model, scale)))
         ev = eval_job(
             f"eval_s2s_s{seed}",
             None,
             scale,
             baselines=seed == 0,
             extra=("--task", "s2s"),
+            named=named,
         )
-        jobs.append(Job(ev.name, ev.module, (*ev.argv, *refs), ev.kind, ev.resources))
+        jobs.append(ev)
     return jobs
 
 

@@ -27,12 +27,6 @@ MODELS = {m: MODEL_ROWS[m][0] for m in DGSA}  # model -> the paper's row
 F2S_ALLOCATOR = "MCF"  # the paper's allocator of Table 12's F2S rows (S2S: MNN)
 
 
-def _with_ckpts(job: Job, ckpts: Sequence[tuple[str, str]]) -> Job:
-    """`job` (an evaluation) of the fits `ckpts` (job name, method name)."""
-    refs = [a for fit, name in ckpts for a in ("--ckpt", REF + fit, "--name", name)]
-    return Job(job.name, job.module, (*job.argv, *refs), job.kind, job.resources)
-
-
 def _fits(scale: Scale, seed: int, model: str) -> dict[str, Job]:
     """A model's F2S fit, its S2S-only fit (Table 8's), its fine-tuned S2S fit."""
     f2s = fit_job(f"fit_{model}_s{seed}", scale.models[model], seed, scale)
@@ -58,8 +52,10 @@ def finetune_jobs(scale: Scale, seeds: int) -> list[Job]:
                 (fits["s2s"].name, f"{label} ({scale.name})"),
                 (fits["ft"].name, f"{label} ({scale.name}), fine-tuned"),
             ]
-        ev = eval_job(f"eval_s2s_ft_s{seed}", None, scale, extra=("--task", "s2s"))
-        jobs.append(_with_ckpts(ev, ckpts))
+        extra = ("--task", "s2s")
+        jobs.append(
+            eval_job(f"eval_s2s_ft_s{seed}", None, scale, extra=extra, named=ckpts)
+        )
     return jobs
 
 
@@ -77,8 +73,10 @@ def joint_jobs(scale: Scale, seeds: int) -> list[Job]:
             f2s = f"fit_{model}_s{seed}"
             jobs += [fit, eval_job(f"eval_{f2s}", f2s, scale)]  # Tables 3-5's
             ckpts.append((fit.name, f"{label} ({scale.name}), all data"))
-        ev = eval_job(f"eval_joint_s{seed}", None, scale, extra=("--task", "all"))
-        jobs.append(_with_ckpts(ev, ckpts))
+        extra = ("--task", "all")
+        jobs.append(
+            eval_job(f"eval_joint_s{seed}", None, scale, extra=extra, named=ckpts)
+        )
     return jobs
 
 
