@@ -1,6 +1,11 @@
 """`make demo`: synthetic ScanNet-SG, its statistics, a short fit, an evaluation.
 
-Run `python -m sga.demo [--config demo.yaml] [--out runs/demo]`.
+Run `python -m sga.demo [--config demo.yaml] [--task all] [--out runs/demo]`.
+
+The recipe trains `demo.yaml` on the F2S and S2S training pairs together
+(`--data.task=all`, the paper's Table 12 regime): on 3 seeds it beats every
+zero-shot baseline by >= 0.05 F1 on each test group, where F2S pairs alone fall
+short on self-scan pairs (docs/evaluation.md, "Results of make demo").
 """
 
 from __future__ import annotations
@@ -9,10 +14,12 @@ import argparse
 import sys
 from pathlib import Path
 
-from sga.data.datamodule import ScanNetSGDataModule
+from sga.data.datamodule import TRAINING_TASKS, ScanNetSGDataModule
 from sga.data.stats import main as stats_main
 from sga.evaluate import main as eval_main
 from sga.fit import main as fit_main
+
+DEMO_TASK = "all"  # the training pairs of the make demo recipe
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -20,6 +27,12 @@ def main(argv: list[str] | None = None) -> None:
     p = argparse.ArgumentParser(prog="python -m sga.demo", description=__doc__)
     p.add_argument("--config", default="demo.yaml", help="training config")
     p.add_argument("--out", default="runs/demo", help="evaluation output folder")
+    p.add_argument(
+        "--task",
+        default=DEMO_TASK,
+        choices=TRAINING_TASKS,
+        help="training pairs: f2s, s2s or both (all)",
+    )
     p.add_argument("--max-epochs", type=int, default=None)
     args = p.parse_args(argv)
 
@@ -29,9 +42,8 @@ def main(argv: list[str] | None = None) -> None:
     print("[2/4] dataset statistics", flush=True)
     stats_main([str(dm.data_root)])
 
-    print(f"[3/4] short fit: python -m sga.fit fit --config {args.config}", flush=True)
-
-    fit_args = ["fit", "--config", args.config]
+    fit_args = ["fit", "--config", args.config, f"--data.task={args.task}"]
+    print(f"[3/4] short fit: python -m sga.fit {' '.join(fit_args)}", flush=True)
     if args.max_epochs is not None:
         fit_args.append(f"--trainer.max_epochs={args.max_epochs}")
     cli = fit_main(fit_args)

@@ -28,6 +28,8 @@ from sga.data.scene_graph import KNN_K, KNN_MAX_DIST
 from sga.data.synth import generate
 from sga.data.synth.presets import PRESET_LAYOUT
 
+TRAINING_TASKS = ("f2s", "s2s", "all")  # what a DataModule trains on ("all": both)
+
 _KIND = {
     "self": ("f2s", "self"),
     "cross": ("f2s", "cross"),
@@ -192,7 +194,7 @@ class ScanNetSGDataModule(L.LightningDataModule):
         seed: int = 0,
     ) -> None:
         super().__init__()
-        if task not in ("f2s", "s2s", "all"):
+        if task not in TRAINING_TASKS:
             raise ValueError(f"task must be f2s, s2s or all, got {task!r}")
         self.save_hyperparameters()
         self.root = root

@@ -35,7 +35,7 @@ TRAIN_PAIRS = {
     ("paper", "s2s"): 13_537,
     ("demo", "all"): 18_591,  # F2S + S2S: the default set trains no open-vocab
 }
-TASKS = ("f2s", "s2s", "all")
+TASKS = ("f2s", "s2s", "all")  # the DataModule's TRAINING_TASKS (no Lightning here)
 TRAINING_BENCH = Path("bench/results/training.json")  # bench/bench_training.py
 # ScanNet scans in the array layout for the registration tables (the shared
 # fixtures beside a checkout; a user points --scans at their own)
