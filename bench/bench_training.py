@@ -11,8 +11,17 @@ script on the same machine in the same run. Each worker also reports the loss
 and gradient norm of one fixed batch in eval mode (no dropout) from a seed-0
 initialisation: equal within float tolerance when the change is a pure speed-up.
 
+``--precisions fp32 bf16`` measures each code in both: bf16 is autocast over fp32
+weights (Lightning's ``--trainer.precision=bf16-mixed``, on CPUs with
+AVX512-BF16 / AMX as on CUDA); every speed-up is against the first code in fp32.
+bf16 changes the arithmetic, so its fixed-batch loss is compared with fp32's
+only to show the rounding it costs.
+
+``--compile`` adds this tree under ``torch.compile(model, dynamic=True)`` beside
+it in eager mode (its warm-up steps, the compilations, are reported apart).
+
 Run: `python bench/bench_training.py [--baseline REF] [--models demo H]
-[--threads 1 2] [--steps 6] [--device cuda] [--amp]`
+[--threads 1 2] [--steps 6] [--device cuda] [--precisions fp32 bf16] [--compile]`
 """
 
 from __future__ import annotations
@@ -27,7 +36,14 @@ import tempfile
 import time
 from pathlib import Path
 
-from sga.data.pair import pair_count
+
+def pair_count(batch) -> int:  # noqa: ANN001 (either code's batch)
+    """Pairs in a batch; written here because a baseline's sga may predate
+    :func:`sga.data.pair.pair_count` (the same count)."""
+    if "pos0_ptr" in batch:
+        return int(batch["pos0_ptr"].numel()) - 1
+    return int(batch.num_graphs)
+
 
 ROOT = Path(__file__).resolve().parent.parent
 PAPER_EPOCH = 557_000
@@ -39,7 +55,11 @@ def build(kind: str):  # noqa: ANN201 (returns the model, its loss and dropout)
     the modality dropout of its config."""
     from sga.losses import AssignmentNLLLoss, InfoNCELoss
     from sga.models import CosineMatcher, DGSAEncoder, LightGlue3D
-    from sga.models.pair_model import PairModel
+
+    try:
+        from sga.models.pair_model import PairModel
+    except ImportError:  # a baseline from before the module's rename
+        from sga.models.pair import PairModel
 
     if kind == "demo":
         enc = DGSAEncoder(
@@ -54,8 +74,18 @@ def build(kind: str):  # noqa: ANN201 (returns the model, its loss and dropout)
     return PairModel(enc, LightGlue3D(512, layers=9, heads=4)), AssignmentNLLLoss(), {}
 
 
+WARM_STEPS = 2  # steps before the clock starts
+WARM_STEPS_COMPILED = 4  # torch.compile: the first shapes' compilations
+
+
 def worker(
-    kind: str, threads: int, steps: int, device: str, batch_size: int, amp: bool
+    kind: str,
+    threads: int,
+    steps: int,
+    device: str,
+    batch_size: int,
+    amp: bool,
+    compiled: bool = False,
 ) -> dict:
     """Measure one model with the `sga` on the path; returns the result row."""
     import torch
@@ -65,6 +95,7 @@ def worker(
 
     torch.set_num_threads(threads)
     dev = torch.device(device)
+    warm = WARM_STEPS_COMPILED if compiled else WARM_STEPS
     dm = ScanNetSGDataModule(batch_size=batch_size, num_workers=0)
     dm.prepare_data()
     dm.setup("fit")
@@ -72,7 +103,7 @@ def worker(
     batches = []
     for b in dm.train_dataloader():
         batches.append(b)
-        if len(batches) == steps + 2:
+        if len(batches) == steps + warm:
             break
     ds = dm.train_dataloader().dataset
     fixed = collate([ds[i] for i in range(batch_size)])  # the same in every code
@@ -83,8 +114,10 @@ def worker(
 
     # the loss and gradient norm of a fixed batch, no dropout, seed-0 weights
     model.eval()
-    out, d = model(fixed.to(dev))
-    fixed_loss = loss_fn(out, d["matches0"], d["mask0"], d["mask1"])["total"].mean()
+    with torch.autocast(dev.type, dtype=torch.bfloat16, enabled=amp):
+        out, d = model(fixed.to(dev))
+        total = loss_fn(out, d["matches0"], d["mask0"], d["mask1"])["total"]
+    fixed_loss = total.float().mean()
     fixed_loss.backward()
     grads = [p.grad.double() for p in model.parameters() if p.grad is not None]
     grad = torch.sqrt(sum((g**2).sum() for g in grads))
@@ -92,26 +125,29 @@ def worker(
     model.train()
     params = list(model.parameters()) + list(loss_fn.parameters())
     opt = torch.optim.AdamW(params, lr=2e-4, weight_decay=0.01)
+    forward = torch.compile(model, dynamic=True) if compiled else model
 
     def step(b) -> None:  # noqa: ANN001
         b = b.to(dev, non_blocking=True)
         if dropout:
             b = drop_modalities(b, dropout)
         with torch.autocast(dev.type, dtype=torch.bfloat16, enabled=amp):
-            out, d = model(b)
+            out, d = forward(b)
             loss = loss_fn(out, d["matches0"], d["mask0"], d["mask1"])["total"]
         opt.zero_grad(set_to_none=True)
         loss.float().mean().backward()
         torch.nn.utils.clip_grad_norm_(params, 1.0)
         opt.step()
 
-    for b in batches[:2]:
+    t = time.perf_counter()
+    for b in batches[:warm]:
         step(b)
     if dev.type == "cuda":
         torch.cuda.synchronize()
+    warm_s = time.perf_counter() - t
     t = time.perf_counter()
     pairs = 0
-    for b in batches[2:]:
+    for b in batches[warm:]:
         step(b)
         pairs += pair_count(b)
     if dev.type == "cuda":
@@ -122,6 +158,7 @@ def worker(
     return {
         "sga": str(Path(sga.__file__).resolve().parent.parent),
         "pairs/s": round(rate, 1),
+        "warm-up s": round(warm_s, 1),
         "fixed-batch loss": float(fixed_loss),
         "fixed-batch grad norm": float(grad),
     }
@@ -141,12 +178,20 @@ def baseline_tree(ref: str, into: Path) -> Path:
     return into / "src"
 
 
-def run_worker(src: Path, kind: str, threads: int, args: argparse.Namespace) -> dict:
+def run_worker(
+    src: Path,
+    kind: str,
+    threads: int,
+    args: argparse.Namespace,
+    amp: bool,
+    compiled: bool = False,
+) -> dict:
     """One measurement in a subprocess with `src` first on the path."""
     env = {**os.environ, "PYTHONPATH": str(src)}
     cmd = [sys.executable, __file__, "--worker", kind, "--threads", str(threads)]
     cmd += ["--steps", str(args.steps), "--device", args.device]
-    cmd += ["--amp"] if args.amp else []
+    cmd += ["--amp"] if amp else []
+    cmd += ["--compile"] if compiled else []
     cmd += ["--batch-size", str(args.batch_size or (32 if kind == "demo" else 64))]
     res = subprocess.run(cmd, env=env, capture_output=True, text=True)
     if res.returncode:
@@ -165,7 +210,15 @@ def main() -> None:
     p.add_argument("--models", nargs="+", default=["demo", "H"], choices=MODELS)
     p.add_argument("--batch-size", type=int, default=None, help="default: config's")
     p.add_argument("--baseline", default=None, help="git ref to compare with")
-    p.add_argument("--amp", action="store_true", help="bf16 autocast (CUDA)")
+    p.add_argument(
+        "--precisions", nargs="+", default=["fp32"], choices=["fp32", "bf16"]
+    )
+    p.add_argument("--amp", action="store_true", help="= --precisions bf16")
+    p.add_argument(
+        "--compile",
+        action="store_true",
+        help="also torch.compile(dynamic=True) the model, eager beside it",
+    )
     p.add_argument("--worker", default=None, help=argparse.SUPPRESS)
     args = p.parse_args()
     if args.worker:
@@ -176,11 +229,15 @@ def main() -> None:
             args.device,
             args.batch_size,
             args.amp,
+            args.compile,
         )
         print(json.dumps(row))
         return
     sys.path.insert(0, str(Path(__file__).resolve().parent))
     from common import save
+
+    if args.amp:
+        args.precisions = ["bf16"]
 
     head = subprocess.run(
         ["git", "-C", str(ROOT), "rev-parse", "--short", "HEAD"],
@@ -192,38 +249,44 @@ def main() -> None:
         capture_output=True,
         text=True,
     ).stdout.strip()
-    codes = [(f"{head}{'+' if dirty else ''} (this tree)", ROOT / "src")]
+    this = f"{head}{'+' if dirty else ''} (this tree"
+    codes = [(f"{this})", ROOT / "src", False)]
+    if args.compile:
+        codes.append((f"{this}, torch.compile)", ROOT / "src", True))
     rows = []
     with tempfile.TemporaryDirectory() as tmp:
         if args.baseline:
             src = baseline_tree(args.baseline, Path(tmp))
-            codes.insert(0, (f"{args.baseline} (baseline)", src))
+            codes.insert(0, (f"{args.baseline} (baseline)", src, False))
         for kind in args.models:
             for threads in args.threads:
-                base = None
-                for code, src in codes:
-                    r = run_worker(src, kind, threads, args)
-                    row = {
-                        "model": kind,
-                        "code": code,
-                        "device": args.device + (" bf16" if args.amp else ""),
-                        "threads": threads,
-                        **r,
-                        "557k-pair epoch (min)": round(
-                            PAPER_EPOCH / r["pairs/s"] / 60, 1
-                        ),
-                    }
-                    if base is None:
-                        base = r
-                    else:
-                        row["speed-up"] = round(r["pairs/s"] / base["pairs/s"], 2)
-                        row["loss diff"] = abs(
-                            r["fixed-batch loss"] - base["fixed-batch loss"]
-                        )
-                    rows.append(row)
-                    print(json.dumps(row), flush=True)
+                base = None  # the first code in the first precision
+                for precision in args.precisions:
+                    for code, src, compiled in codes:
+                        amp = precision == "bf16"
+                        r = run_worker(src, kind, threads, args, amp, compiled)
+                        row = {
+                            "model": kind,
+                            "code": code,
+                            "device": args.device + (" bf16" if amp else ""),
+                            "threads": threads,
+                            **r,
+                            "557k-pair epoch (min)": round(
+                                PAPER_EPOCH / r["pairs/s"] / 60, 1
+                            ),
+                        }
+                        if base is None:
+                            base = r
+                        else:
+                            row["speed-up"] = round(r["pairs/s"] / base["pairs/s"], 2)
+                            row["loss diff"] = abs(
+                                r["fixed-batch loss"] - base["fixed-batch loss"]
+                            )
+                        rows.append(row)
+                        print(json.dumps(row), flush=True)
     topic = "training" if args.device == "cpu" else "training_gpu"
-    topic += "_bf16" if args.amp else ""
+    topic += "_bf16" if "bf16" in args.precisions else ""
+    topic += "_compile" if args.compile else ""
     if args.models != p.get_default("models"):  # another model set: its own file
         topic += "_" + "_".join(args.models)
     save(topic, rows, "python " + " ".join(sys.argv))

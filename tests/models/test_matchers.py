@@ -303,6 +303,34 @@ def test_lightglue3d_bfloat16_inference_keeps_the_contract(prior):
     assert 0 < err < 0.05  # bf16 differs, but only by rounding
 
 
+@pytest.mark.parametrize("grad", [True, False])
+def test_lightglue3d_under_bf16_autocast(grad):
+    """Mixed precision (Lightning's ``precision="bf16-mixed"``): fp32 weights,
+    autocast on, in training and in validation (no grad: the fused inference
+    path, whose in-place products autocast does not cast, must step aside)."""
+    torch.manual_seed(0)
+    model = LightGlue3D(32, layers=3, heads=2, zero_shot_prior=True).eval()
+    gen = torch.Generator().manual_seed(1)
+    d0, d1 = torch.randn(3, 5, 32, generator=gen), torch.randn(3, 7, 32, generator=gen)
+    p0, p1 = torch.randn(3, 5, 3, generator=gen), torch.randn(3, 7, 3, generator=gen)
+    mask0 = torch.arange(5) < torch.tensor([[5], [2], [0]])
+    mask1 = torch.arange(7) < torch.tensor([[7], [4], [3]])
+    prior = torch.rand(3, 5, 7, generator=gen)
+    with torch.no_grad():
+        ref = model(d0, d1, p0, p1, mask0, mask1, prior=prior)["log_assignment"]
+    with torch.set_grad_enabled(grad), torch.autocast("cpu", dtype=torch.bfloat16):
+        la = model(d0, d1, p0, p1, mask0, mask1, prior=prior)["log_assignment"]
+    assert la.dtype == torch.float32
+    check_contract(la, mask0, mask1, atol=1e-5, exact=False)
+    err = (la.exp() - ref.exp()).abs().max()
+    assert 0 < err < 0.05  # bf16 differs, but only by rounding
+    if grad:
+        la[:, :-1, :-1].clamp(min=-30).sum().backward()
+        assert all(
+            p.grad is None or p.grad.dtype == torch.float32 for p in model.parameters()
+        )
+
+
 @pytest.mark.parametrize("dtype", [torch.float32, torch.bfloat16])
 def test_lightglue3d_built_under_inference_mode_sees_weight_updates(dtype):
     torch.manual_seed(0)

@@ -37,6 +37,18 @@ def _cacheable(*params: Tensor) -> bool:
     return not any(t.is_inference() for t in params)
 
 
+def _autocast(t: Tensor) -> bool:
+    """Whether autocast is on for `t`'s device (mixed-precision training and
+    validation: its casts apply to functional ops only, not to the fused path's
+    in-place products)."""
+    try:
+        return torch.is_autocast_enabled(t.device.type)
+    except TypeError:  # torch < 2.4: no device argument
+        if t.device.type == "cpu":
+            return torch.is_autocast_cpu_enabled()
+        return torch.is_autocast_enabled()
+
+
 def _version(t: Tensor) -> int:
     """In-place version counter; -1 for inference tensors (they keep none: only
     derived weights made under inference mode, never modified, get here)."""
@@ -151,7 +163,7 @@ class _FusedUpdate:
         """`x`, `ctx` `[T, D]` -> updated `x` `[T, D]`."""
         first = self.ffn[0]
         params = (first.weight, first.bias, out.weight, out.bias)
-        if torch.is_grad_enabled() or not _cacheable(*params):
+        if torch.is_grad_enabled() or _autocast(x) or not _cacheable(*params):
             return x + self.ffn(torch.cat([x, out(ctx)], -1))
         if self._fuse_cache is None or not _unchanged(self._fuse_cache[0], *params):
             d = out.weight.shape[0]
