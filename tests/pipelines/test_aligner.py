@@ -52,3 +52,33 @@ def test_from_config_matches_two_graphs():
     assert out["scores"].shape == (6, 6)
     p = out["scores"][:-1, :-1]
     assert (p[torch.arange(5), want] == p.max(1).values).all()
+
+
+def _random_graph(n: int, seed: int) -> SceneGraph:
+    gen = torch.Generator().manual_seed(seed)
+    return SceneGraph(
+        ids=[str(i) for i in range(n)],
+        names=["chair"] * n,
+        pos=torch.rand(n, 3, generator=gen) * 3,
+        vl=torch.randn(n, 16, generator=gen),
+        text=torch.randn(n, 8, generator=gen),
+        size=torch.rand(n, 3, generator=gen),
+    )
+
+
+def test_match_many_is_match_per_graph_in_one_batch():
+    """A frame against maps of different sizes in one forward: each pair's
+    matches and scores (cut to its own sizes) are those of `match` alone."""
+    torch.manual_seed(0)
+    al = Aligner.from_config("demo.yaml", vl_dim=16, text_dim=8)
+    frame = _random_graph(4, 0)
+    maps = [_random_graph(n, 1 + n) for n in (9, 5, 12)]
+    for allocator in ("mcf", "mnn"):
+        many = al.match_many(frame, maps, allocator)
+        assert len(many) == len(maps)
+        for g, got in zip(maps, many, strict=True):
+            one = al.match(frame, g, allocator)
+            assert got["scores"].shape == (5, g.num_nodes + 1)
+            torch.testing.assert_close(got["scores"], one["scores"], atol=1e-5, rtol=0)
+            assert got["matches0"].tolist() == one["matches0"].tolist()
+    assert al.match_many(frame, []) == []

@@ -186,15 +186,17 @@ def _checkpoint_candidates(
     allocator: str,
     topk: int,
     notes: list[str],
+    matched: dict | None = None,
 ) -> tuple[SceneGraph, SceneGraph, _Candidates]:
-    """The aligner's allocator matches plus each row's `topk` probabilities."""
+    """The aligner's allocator matches plus each row's `topk` probabilities
+    (`matched`: the aligner's match of these graphs, already computed)."""
     vl_dim, text_dim = aligner.dims
     if "vl" in aligner.model.modalities:
         for g, name in ((graph0, "graph A"), (graph1, "graph B")):
             _check_vl(g, vl_dim, name, aligner.model.learn_missing)
     graph0 = with_text_dim(graph0, text_dim, "graph A", notes)
     graph1 = with_text_dim(graph1, text_dim, "graph B", notes)
-    out = aligner.match(graph0, graph1, allocator=allocator)
+    out = matched or aligner.match(graph0, graph1, allocator=allocator)
     pred = out["matches0"].numpy()
     i = np.flatnonzero(pred >= 0)
     first = np.stack([i, pred[i]], axis=1).astype(np.int64)

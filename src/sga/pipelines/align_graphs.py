@@ -135,6 +135,7 @@ def align(
     cloud0: Cloud | None = None,
     cloud1: Cloud | None = None,
     upright: bool | None = None,
+    matched: dict | None = None,
 ) -> Alignment:
     """Match graph A (`graph0`) to graph B (`graph1`) and fit the transform B<-A.
 
@@ -165,6 +166,9 @@ def align(
             yaw and a translation (:func:`sga.geometry.verification.verify`);
             None: when both graphs say so (``meta["upright"]``: Spark-DSG and
             ``.house`` files are mappers' world frames).
+        matched: with an aligner, its :meth:`~sga.Aligner.match` of the two
+            graphs (allocator `allocator`) when already computed, e.g. by
+            :meth:`~sga.Aligner.match_many` over several maps at once.
 
     Returns:
         An :class:`Alignment`.
@@ -199,7 +203,7 @@ def align(
         info.update(threshold=threshold, topk=topk)
     else:
         graph0, graph1, c = _checkpoint_candidates(
-            graph0, graph1, aligner, allocator, topk, notes
+            graph0, graph1, aligner, allocator, topk, notes, matched
         )
         info.update(allocator=allocator)
     info["modalities"] = (

@@ -217,10 +217,20 @@ class Relocalizer:
 
     def _align(self, graph: SceneGraph, places: list[int]) -> tuple[int, Alignment]:
         """The best answer among the places, in their order; the first taken for
-        the same place ends the search (the track's map comes first)."""
+        the same place ends the search (the track's map comes first). With a
+        checkpoint the model matches the frame against every place in one
+        batch first (:meth:`sga.Aligner.match_many`)."""
+        matched: list[dict | None] = [None] * len(places)
+        if self.aligner is not None and len(places) > 1:  # one batch of pairs
+            graph = with_text_dim(graph, self.aligner.dims[1], "frame")
+            allocator = self.align_options.get("allocator", "mcf")
+            maps = [self.maps[k] for k in places]
+            matched = self.aligner.match_many(graph, maps, allocator)
         best = None
-        for k in places:
-            r = align(graph, self.maps[k], self.aligner, **self.align_options)
+        for k, out in zip(places, matched, strict=True):
+            r = align(
+                graph, self.maps[k], self.aligner, matched=out, **self.align_options
+            )
             if best is None or _rank(r) > _rank(best[1]):
                 best = (k, r)
             if r.same_place:
