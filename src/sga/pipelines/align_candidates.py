@@ -196,7 +196,11 @@ def _checkpoint_candidates(
             _check_vl(g, vl_dim, name, aligner.model.learn_missing)
     graph0 = with_text_dim(graph0, text_dim, "graph A", notes)
     graph1 = with_text_dim(graph1, text_dim, "graph B", notes)
-    out = matched or aligner.match(graph0, graph1, allocator=allocator)
+    out = (
+        matched
+        if matched is not None
+        else aligner.match(graph0, graph1, allocator=allocator)
+    )
     pred = out["matches0"].numpy()
     i = np.flatnonzero(pred >= 0)
     first = np.stack([i, pred[i]], axis=1).astype(np.int64)
