@@ -82,17 +82,32 @@ def batch_graphs(graphs: Sequence[Data], device: torch.device | str = "cpu") -> 
     """Graphs in one PyG batch (``Batch.from_data_list``: edge indices offset,
     ``batch`` `[sum N]` and ``ptr`` `[B + 1]` added) on `device`.
 
-    Only the node fields the encoders read (:data:`NODE_KEYS`) and the edges
-    are kept: the retrieval path does not read modality masks.
+    Only the node fields the encoders read (:data:`NODE_KEYS`), the modality
+    masks and the edges are kept. Where one graph has a ``vl_mask`` /
+    ``text_mask``, every graph gets one (all True where it has the features),
+    so that the encoder reads a missing modality as missing, as it does in a
+    pair (:func:`sga.data.pair.to_graph_pair`).
     """
-    kept = [
-        Data(
-            edge_index=g["edge_index"].long(),
-            **{key: g[key].float() for key in NODE_KEYS if g.get(key) is not None},
-        )
-        for g in graphs
-    ]
+    masks = [f"{m}_mask" for m in MODALITIES if any(f"{m}_mask" in g for g in graphs)]
+    kept = []
+    for g in graphs:
+        n = g["pos"].shape[0]
+        fields = {key: g[key].float() for key in NODE_KEYS if g.get(key) is not None}
+        for key in masks:
+            given = g.get(key)
+            fields[key] = torch.ones(n, dtype=torch.bool) if given is None else given
+        kept.append(Data(edge_index=g["edge_index"].long(), **fields))
     return Batch.from_data_list(kept).to(device)
+
+
+def node_masks(flat: Any) -> dict[str, Any]:
+    """The modality masks of a flat batch (:func:`batch_graphs`) as the
+    encoders' keyword arguments (``vl_mask=...``), bool."""
+    return {
+        f"{m}_mask": flat[f"{m}_mask"].bool()
+        for m in MODALITIES
+        if flat.get(f"{m}_mask") is not None
+    }
 
 
 def side_graphs(batch: Any, side: int | str) -> list[Data]:

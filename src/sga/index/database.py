@@ -17,9 +17,9 @@ from torch import Tensor, nn
 from torch_geometric.data import Data
 
 from sga.allocators import allocate
-from sga.data.graph import batch_graphs
+from sga.data.graph import batch_graphs, node_masks
 from sga.data.pair import to_dense
-from sga.models.pair_model import dense_prior_features, uses_prior
+from sga.models.pair_model import dense_prior_features, masked_prior, uses_prior
 from sga.models.retrieval_model import SceneRetrievalModel
 
 
@@ -84,6 +84,7 @@ def _encode(encoder: nn.Module, flat: Data) -> tuple[Tensor, Tensor, Tensor]:
         vl=flat.get("vl"),
         text=flat.get("text"),
         size=flat.get("size"),
+        **node_masks(flat),
     )
     d, mask = to_dense(desc, flat["batch"], flat["ptr"])
     p, _ = to_dense(flat["pos"], flat["batch"], flat["ptr"])
@@ -97,6 +98,28 @@ def _prior_feats(pair_model: nn.Module, flat: Data) -> Tensor | None:
     return dense_prior_features(
         pair_model.encoder, flat.get("vl"), flat.get("text"), flat["batch"], flat["ptr"]
     )
+
+
+def stored_prior(encoder: nn.Module, feat0: Tensor, feat1: Tensor) -> Tensor:
+    """The zero-shot prior `[K, M, n]` of a query's prior features `[1, M, F]`
+    against candidates' `[K, n, F]` (:func:`_prior_feats`, one block per
+    modality), as :class:`~sga.models.PairModel` computes it: per node pair,
+    the mean cosine of the modalities both nodes carry (a missing modality is
+    stored as a zero block), :func:`~sga.models.pair_model.masked_prior`."""
+    widths = [
+        getattr(encoder, f"{m}_dim", 0)
+        for m in ("vl", "text")
+        if getattr(encoder, f"use_{m}", True)
+    ]
+    k = feat1.shape[0]
+    if len(widths) < 2 or sum(widths) != feat0.shape[-1]:  # one block: a cosine
+        return feat0 @ feat1.transpose(1, 2)
+
+    def blocks(f: Tensor) -> list[tuple[Tensor, Tensor]]:
+        parts = torch.split(f, widths, dim=-1)
+        return [(x, x.abs().amax(-1) > 0) for x in parts]
+
+    return masked_prior(blocks(feat0.expand(k, -1, -1)), blocks(feat1))
 
 
 @torch.no_grad()
@@ -203,7 +226,7 @@ def match_scores(
         d1, p1 = db.desc[idx, :n], db.pos[idx, :n]
         kwargs: dict[str, Tensor] = {}
         if f0 is not None:
-            kwargs["prior"] = f0 @ db.feat[idx, :n].transpose(1, 2)  # [K, M, n]
+            kwargs["prior"] = stored_prior(pair_model.encoder, f0, db.feat[idx, :n])
         res = pair_model.matcher(
             d0.expand(k, -1, -1),
             d1,

@@ -11,8 +11,9 @@ from typing import Any
 from torch import Tensor, nn
 from torch_geometric.data import Data
 
-from sga.data.graph import batch_graphs
+from sga.data.graph import batch_graphs, node_masks
 from sga.data.pair import to_dense
+from sga.data.scene_graph import MODALITIES
 
 
 class SceneRetrievalModel(nn.Module):
@@ -40,14 +41,25 @@ class SceneRetrievalModel(nn.Module):
         vl: Tensor | None = None,
         text: Tensor | None = None,
         size: Tensor | None = None,
+        vl_mask: Tensor | None = None,
+        text_mask: Tensor | None = None,
     ) -> Tensor:
         """L2-normalised CLS `[B, D]` of a flat batch of graphs.
 
         Args:
             pos: `[sum n, 3]`; edge_index `[2, E]`; index: graph of each node
-                `[sum n]`; ptr: node offsets `[B+1]`; vl/text/size per node.
+                `[sum n]`; ptr: node offsets `[B+1]`; vl/text/size per node;
+                vl_mask/text_mask `[sum n]` bool, False where a node lacks it.
         """
-        desc = self.encoder(pos, edge_index, vl=vl, text=text, size=size)
+        desc = self.encoder(
+            pos,
+            edge_index,
+            vl=vl,
+            text=text,
+            size=size,
+            vl_mask=vl_mask,
+            text_mask=text_mask,
+        )
         dense, mask = to_dense(desc, index, ptr)  # [B, n_max, D]
         return self.embedding(dense, mask)
 
@@ -62,6 +74,11 @@ class SceneRetrievalModel(nn.Module):
             vl=batch.get(f"vl{s}"),
             text=batch.get(f"text{s}"),
             size=batch.get(f"size{s}"),
+            **{
+                f"{m}_mask": batch[f"{m}_mask{s}"].bool()
+                for m in MODALITIES
+                if batch.get(f"{m}_mask{s}") is not None
+            },
         )
 
     def embed_graphs(self, graphs: Sequence[Data]) -> Tensor:
@@ -75,4 +92,5 @@ class SceneRetrievalModel(nn.Module):
             vl=flat.get("vl"),
             text=flat.get("text"),
             size=flat.get("size"),
+            **node_masks(flat),
         )
