@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import pytest
 import torch
 
 from sga.data.scene_graph import KNN_K, KNN_MAX_DIST, SceneGraph
@@ -54,27 +55,33 @@ def test_from_config_matches_two_graphs():
     assert (p[torch.arange(5), want] == p.max(1).values).all()
 
 
-def _random_graph(n: int, seed: int) -> SceneGraph:
+def _random_graph(n: int, seed: int, vl: bool = True) -> SceneGraph:
     gen = torch.Generator().manual_seed(seed)
     return SceneGraph(
         ids=[str(i) for i in range(n)],
         names=["chair"] * n,
         pos=torch.rand(n, 3, generator=gen) * 3,
-        vl=torch.randn(n, 16, generator=gen),
+        vl=torch.randn(n, 16, generator=gen) if vl else None,
         text=torch.randn(n, 8, generator=gen),
         size=torch.rand(n, 3, generator=gen),
     )
 
 
-def test_match_many_is_match_per_graph_in_one_batch():
-    """A frame against maps of different sizes in one forward: each pair's
-    matches and scores (cut to its own sizes) are those of `match` alone."""
+@pytest.mark.parametrize("frame_vl", [True, False])
+def test_match_many_is_match_per_graph_in_one_batch(frame_vl):
+    """A frame against maps of different sizes, encoded once (a database), in
+    one batch: each pair's matches and scores (cut to its own sizes) are those
+    of `match` alone, with and without VL features on either side."""
     torch.manual_seed(0)
     al = Aligner.from_config("demo.yaml", vl_dim=16, text_dim=8)
-    frame = _random_graph(4, 0)
-    maps = [_random_graph(n, 1 + n) for n in (9, 5, 12)]
+    frame = _random_graph(4, 0, frame_vl)
+    maps = [_random_graph(n, 1 + n, vl=n != 5) for n in (9, 5, 12)]
+    db = al.database(maps)
     for allocator in ("mcf", "mnn"):
         many = al.match_many(frame, maps, allocator)
+        sub = al.match_many(frame, db.graphs(torch.tensor([2, 0])), allocator)
+        for got, k in zip(sub, (2, 0), strict=True):  # a database's subset
+            torch.testing.assert_close(got["scores"], many[k]["scores"])
         assert len(many) == len(maps)
         for g, got in zip(maps, many, strict=True):
             one = al.match(frame, g, allocator)

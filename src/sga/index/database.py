@@ -8,7 +8,7 @@ D: descriptor width, Dc: CLS width.
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -181,6 +181,54 @@ def build_database(
     )
 
 
+def _matched(
+    pair_model: nn.Module,
+    query: Data,
+    db: Database,
+    candidates: Tensor,
+    allocator: str,
+    params: dict[str, Any],
+    query_desc: tuple[Tensor, Tensor, Tensor] | None,
+    chunk: int,
+) -> Iterator[tuple[Tensor, Tensor, Tensor]]:
+    """The query matched against the candidates, `chunk` at a time: per chunk
+    the probabilities `[K, M+1, n+1]` (dustbin last, `n` the chunk's largest
+    candidate), the allocator's `matches0` `[K, M]` and the candidates' masks
+    `[K, n]`."""
+    device = db.desc.device
+    flat_q = batch_graphs([query], device)
+    if query_desc is None:
+        query_desc = _encode(pair_model.encoder, flat_q)
+    d0, p0, m0 = query_desc
+    f0 = _prior_feats(pair_model, flat_q)
+    if f0 is not None and db.feat is None and candidates.numel():
+        raise ValueError("the matcher takes a zero-shot prior: rebuild the database")
+    for a in range(0, candidates.numel(), chunk):
+        idx = candidates[a : a + chunk].to(device)
+        k = idx.numel()
+        m1 = db.mask[idx]
+        n = int(m1.sum(1).max()) if k else 0
+        m1 = m1[:, :n]
+        d1, p1 = db.desc[idx, :n], db.pos[idx, :n]
+        kwargs: dict[str, Tensor] = {}
+        if f0 is not None:
+            kwargs["prior"] = stored_prior(pair_model.encoder, f0, db.feat[idx, :n])
+        res = pair_model.matcher(
+            d0.expand(k, -1, -1),
+            d1,
+            p0.expand(k, -1, -1),
+            p1,
+            m0.expand(k, -1),
+            m1,
+            **kwargs,
+        )
+        scores = res["log_assignment"].exp()  # [K, M+1, N+1]
+        pred = allocate(
+            allocator, scores, p0.expand(k, -1, -1), p1, m0.expand(k, -1), m1, **params
+        )  # [K, M]
+        yield scores, pred, m1
+
+
 @torch.no_grad()
 def match_scores(
     pair_model: nn.Module,
@@ -207,42 +255,39 @@ def match_scores(
         query_desc: the query's `(desc [1, M, D], pos [1, M, 3], mask [1, M])` if
             already encoded.
     """
-    params = dict(params or {})
-    device = db.desc.device
-    flat_q = batch_graphs([query], device)
-    if query_desc is None:
-        query_desc = _encode(pair_model.encoder, flat_q)
-    d0, p0, m0 = query_desc
-    f0 = _prior_feats(pair_model, flat_q)
-    if f0 is not None and db.feat is None and candidates.numel():
-        raise ValueError("the matcher takes a zero-shot prior: rebuild the database")
     out = []
-    for a in range(0, candidates.numel(), chunk):
-        idx = candidates[a : a + chunk].to(device)
-        k = idx.numel()
-        m1 = db.mask[idx]
-        n = int(m1.sum(1).max()) if k else 0
-        m1 = m1[:, :n]
-        d1, p1 = db.desc[idx, :n], db.pos[idx, :n]
-        kwargs: dict[str, Tensor] = {}
-        if f0 is not None:
-            kwargs["prior"] = stored_prior(pair_model.encoder, f0, db.feat[idx, :n])
-        res = pair_model.matcher(
-            d0.expand(k, -1, -1),
-            d1,
-            p0.expand(k, -1, -1),
-            p1,
-            m0.expand(k, -1),
-            m1,
-            **kwargs,
-        )
-        scores = res["log_assignment"].exp()  # [K, M+1, N+1]
-        pred = allocate(
-            allocator, scores, p0.expand(k, -1, -1), p1, m0.expand(k, -1), m1, **params
-        )  # [K, M]
+    for scores, pred, _ in _matched(
+        pair_model, query, db, candidates, allocator, dict(params or {}),
+        query_desc, chunk,
+    ):  # fmt: skip
         p = scores[:, :-1, :-1].gather(2, pred.clamp(min=0).unsqueeze(-1)).squeeze(-1)
         out.append((p * (pred >= 0)).sum(1))
-    return torch.cat(out) if out else torch.zeros(0, device=device)
+    return torch.cat(out) if out else torch.zeros(0, device=db.desc.device)
+
+
+@torch.no_grad()
+def match_candidates(
+    pair_model: nn.Module,
+    query: Data,
+    db: Database,
+    candidates: Tensor,
+    allocator: str = "mcf",
+    params: dict[str, Any] | None = None,
+    chunk: int = 128,
+) -> list[dict[str, Tensor]]:
+    """The query's matches against each candidate, from the stored descriptors
+    (as :func:`match_scores`): per candidate `matches0` `[M]` (-1 = none) and
+    `scores` `[M+1, N_k+1]` (its own size, dustbin last), what
+    :meth:`sga.Aligner.match` returns for the pair."""
+    res = []
+    for scores, pred, m1 in _matched(
+        pair_model, query, db, candidates, allocator, dict(params or {}), None, chunk
+    ):
+        for b in range(scores.shape[0]):
+            n = int(m1[b].sum())
+            cols = torch.cat([torch.arange(n), torch.tensor([scores.shape[2] - 1])])
+            res.append({"matches0": pred[b], "scores": scores[b][:, cols]})
+    return res
 
 
 def node_descriptors(

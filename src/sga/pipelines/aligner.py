@@ -38,6 +38,7 @@ from sga.data.scene_graph import (
     shared_modalities,
 )
 from sga.hardware import bf16_support
+from sga.index.database import Database, build_database, match_candidates
 from sga.models.pair_model import PairModel
 
 
@@ -321,30 +322,10 @@ class Aligner:
             `matches0` long `[M]` (index into graph 1, -1 = none) and `scores`
             `[M+1, N+1]` (match probabilities, dustbin last).
         """
-        return self.match_many(graph0, [graph1], allocator, **params)[0]
-
-    @torch.no_grad()
-    def match_many(
-        self,
-        graph0: SceneGraph,
-        graphs1: Sequence[SceneGraph],
-        allocator: Literal["mnn", "mcf"] = "mcf",
-        **params: Any,
-    ) -> list[dict[str, Tensor]]:
-        """:meth:`match` of `graph0` against each of `graphs1`, in one batch of
-        pairs through the model (a frame against its place candidates): one
-        forward instead of one per pair, the same results up to float rounding.
-
-        Returns:
-            Per graph of `graphs1`, what :meth:`match` returns: `matches0` `[M]`
-            and `scores` `[M+1, N_k+1]` (the pair's own sizes, dustbin last).
-        """
-        if not graphs1:
-            return []
-        batch = collate([self.pair(graph0, g) for g in graphs1])
+        batch = collate([self.pair(graph0, graph1)])
         out, dense = self.model(batch)
-        scores = out.pop("log_assignment").exp_()  # in place: [B, M+1, N+1]
-        del out  # the matcher's [B, M, N] similarity
+        scores = out.pop("log_assignment").exp_()  # in place: one [M+1, N+1]
+        del out  # the matcher's [M, N] similarity
         pred = allocate(
             allocator,
             scores,
@@ -354,14 +335,37 @@ class Aligner:
             dense["mask1"],
             **{**self.allocators.get(allocator, {}), **params},
         )
-        m = graph0.num_nodes
-        res = []
-        for b, g in enumerate(graphs1):
-            n = g.num_nodes
-            s = scores[b]
-            if s.shape != (m + 1, n + 1):  # padded to the largest graph: cut
-                rows = torch.cat([torch.arange(m), torch.tensor([s.shape[0] - 1])])
-                cols = torch.cat([torch.arange(n), torch.tensor([s.shape[1] - 1])])
-                s = s[rows][:, cols]
-            res.append({"matches0": pred[b, :m], "scores": s})
-        return res
+        return {"matches0": pred[0], "scores": scores[0]}
+
+    @torch.no_grad()
+    def database(self, graphs: Sequence[SceneGraph]) -> Database:
+        """`graphs` encoded once (:func:`sga.index.build_database`): what
+        :meth:`match_many` matches a graph against, again and again."""
+        return build_database(self.model, [self.graph_data(g) for g in graphs])
+
+    @torch.no_grad()
+    def match_many(
+        self,
+        graph0: SceneGraph,
+        graphs1: Sequence[SceneGraph] | Database,
+        allocator: Literal["mnn", "mcf"] = "mcf",
+        **params: Any,
+    ) -> list[dict[str, Tensor]]:
+        """:meth:`match` of `graph0` against each of `graphs1` (or of a
+        :meth:`database` of them, encoded once) in one batch of pairs through
+        the matcher: a frame against its place candidates. The same results as
+        :meth:`match` per graph, up to float rounding (tested).
+
+        Returns:
+            Per graph of `graphs1`, what :meth:`match` returns: `matches0` `[M]`
+            and `scores` `[M+1, N_k+1]` (the pair's own sizes, dustbin last).
+        """
+        db = graphs1 if isinstance(graphs1, Database) else self.database(graphs1)
+        return match_candidates(
+            self.model,
+            self.graph_data(graph0),
+            db,
+            torch.arange(len(db)),
+            allocator,
+            {**self.allocators.get(allocator, {}), **params},
+        )

@@ -42,6 +42,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
+import torch
 
 from sga.data.scene_graph import SceneGraph
 from sga.data.text import TEXT_DIM
@@ -191,6 +192,8 @@ class Relocalizer:
         self.maps = [with_text_dim(g, TEXT_DIM, n) for g, n in zip(maps, self.names)]
         self.descriptors = np.stack([_descriptor(g) for g in self.maps])  # [P, D]
         self.aligner = aligner
+        # the maps' node descriptors, encoded once (None: zero-shot)
+        self._database = None if aligner is None else aligner.database(self.maps)
         self.window = window
         self.min_objects = min_objects
         self.places = min(places, len(self.maps))
@@ -218,13 +221,14 @@ class Relocalizer:
     def _align(self, graph: SceneGraph, places: list[int]) -> tuple[int, Alignment]:
         """The best answer among the places, in their order; the first taken for
         the same place ends the search (the track's map comes first). With a
-        checkpoint the model matches the frame against every place in one
-        batch first (:meth:`sga.Aligner.match_many`)."""
+        checkpoint the model first matches the frame against every place in
+        one batch, from the maps' descriptors encoded once
+        (:meth:`sga.Aligner.match_many`)."""
         matched: list[dict | None] = [None] * len(places)
-        if self.aligner is not None and len(places) > 1:  # one batch of pairs
+        if self._database is not None:  # one batch of pairs, maps encoded once
             graph = with_text_dim(graph, self.aligner.dims[1], "frame")
             allocator = self.align_options.get("allocator", "mcf")
-            maps = [self.maps[k] for k in places]
+            maps = self._database.graphs(torch.tensor(places))
             matched = self.aligner.match_many(graph, maps, allocator)
         best = None
         for k, out in zip(places, matched, strict=True):
