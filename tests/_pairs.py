@@ -22,16 +22,20 @@ def tiny_samples(n: int, seed: int = 0) -> list[dict]:
     return out
 
 
-def tiny_graph(n: int, seed: int = 0):  # noqa: ANN201 (sga imported lazily)
-    """A SceneGraph of `n` chairs (positions in a 4 m cube, 8-d VL, 5-d text)."""
+def tiny_graph(  # noqa: ANN201 (sga imported lazily)
+    n: int, seed: int = 0, vl: bool = True, vl_dim: int = 8, text_dim: int = 5
+):
+    """A SceneGraph of `n` chairs (positions in a 4 m cube, `vl_dim`-d VL or
+    none, `text_dim`-d text)."""
     from sga.data import SceneGraph
 
     rng = np.random.default_rng(seed)
+    feats = rng.standard_normal((n, vl_dim)).astype(np.float32)
     return SceneGraph(
         ids=[str(i) for i in range(n)],
         names=["chair"] * n,
         pos=rng.uniform(0, 4, (n, 3)),
-        vl=rng.standard_normal((n, 8)).astype(np.float32),
-        text=rng.standard_normal((n, 5)).astype(np.float32),
+        vl=feats if vl else None,
+        text=rng.standard_normal((n, text_dim)).astype(np.float32),
         size=rng.uniform(0.1, 1, (n, 3)),
     )

@@ -6,21 +6,9 @@ from __future__ import annotations
 import pytest
 import torch
 
-from sga.data.scene_graph import SceneGraph
+from _pairs import tiny_graph
 from sga.index.database import build_database, match_scores
 from sga.pipelines.aligner import Aligner
-
-
-def _graph(n: int, vl: bool, seed: int) -> SceneGraph:
-    gen = torch.Generator().manual_seed(seed)
-    return SceneGraph(
-        ids=[str(i) for i in range(n)],
-        names=["chair"] * n,
-        pos=torch.rand(n, 3, generator=gen) * 3,
-        vl=torch.randn(n, 16, generator=gen) if vl else None,
-        text=torch.randn(n, 8, generator=gen),
-        size=torch.rand(n, 3, generator=gen),
-    )
 
 
 @pytest.mark.parametrize("vl0, vl1", [(1, 1), (0, 0), (1, 0), (0, 1)])
@@ -30,9 +18,11 @@ def test_the_index_path_scores_a_pair_as_the_aligner_does(vl0, vl1):
     torch.manual_seed(0)
     al = Aligner.from_config("demo.yaml", vl_dim=16, text_dim=8)
     assert al.model.learn_missing
-    a, b = _graph(5, bool(vl0), 0), _graph(9, bool(vl1), 1)
+    a, b = tiny_graph(5, 0, bool(vl0), 16, 8), tiny_graph(9, 1, bool(vl1), 16, 8)
     params = {"threshold": 0.0}  # untrained: low scores
-    db = build_database(al.model, [al.graph_data(b), al.graph_data(_graph(4, 1, 2))])
+    db = build_database(
+        al.model, [al.graph_data(b), al.graph_data(tiny_graph(4, 2, 1, 16, 8))]
+    )
     got = match_scores(al.model, al.graph_data(a), db, torch.tensor([0]), "mnn", params)
     out = al.match(a, b, "mnn", **params)
     p, m = out["scores"][:-1, :-1], out["matches0"]
@@ -56,7 +46,7 @@ def test_the_cls_reads_a_missing_modality_as_missing():
     )  # fmt: skip
     model = SceneRetrievalModel(enc, SceneEmbedding(16, heads=2, layers=1)).eval()
     al = Aligner.from_config("demo.yaml", vl_dim=16, text_dim=8)
-    a, b = _graph(5, False, 0), _graph(6, True, 1)
+    a, b = tiny_graph(5, 0, False, 16, 8), tiny_graph(6, 1, True, 16, 8)
     data = al.graph_data(a)
     assert not data["vl_mask"].any()
     with torch.no_grad():

@@ -5,6 +5,7 @@ from __future__ import annotations
 import pytest
 import torch
 
+from _pairs import tiny_graph
 from sga.data.scene_graph import KNN_K, KNN_MAX_DIST, SceneGraph
 from sga.models import DGSAEncoder, LightGlue3D
 from sga.pipelines.aligner import Aligner
@@ -55,18 +56,6 @@ def test_from_config_matches_two_graphs():
     assert (p[torch.arange(5), want] == p.max(1).values).all()
 
 
-def _random_graph(n: int, seed: int, vl: bool = True) -> SceneGraph:
-    gen = torch.Generator().manual_seed(seed)
-    return SceneGraph(
-        ids=[str(i) for i in range(n)],
-        names=["chair"] * n,
-        pos=torch.rand(n, 3, generator=gen) * 3,
-        vl=torch.randn(n, 16, generator=gen) if vl else None,
-        text=torch.randn(n, 8, generator=gen),
-        size=torch.rand(n, 3, generator=gen),
-    )
-
-
 @pytest.mark.parametrize("frame_vl", [True, False])
 def test_match_many_is_match_per_graph_in_one_batch(frame_vl):
     """A frame against maps of different sizes, encoded once (a database), in
@@ -74,8 +63,8 @@ def test_match_many_is_match_per_graph_in_one_batch(frame_vl):
     of `match` alone, with and without VL features on either side."""
     torch.manual_seed(0)
     al = Aligner.from_config("demo.yaml", vl_dim=16, text_dim=8)
-    frame = _random_graph(4, 0, frame_vl)
-    maps = [_random_graph(n, 1 + n, vl=n != 5) for n in (9, 5, 12)]
+    frame = tiny_graph(4, 0, frame_vl, 16, 8)
+    maps = [tiny_graph(n, 1 + n, n != 5, 16, 8) for n in (9, 5, 12)]
     db = al.database(maps)
     for allocator in ("mcf", "mnn"):
         many = al.match_many(frame, maps, allocator)

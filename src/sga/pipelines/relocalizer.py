@@ -28,9 +28,10 @@ several prior maps. Per frame:
 
 Memory is bounded: the window holds at most `window` frames, nothing else grows
 with the stream. With a checkpoint the maps' node descriptors are encoded once,
-at construction (:meth:`sga.Aligner.database`), and kept beside the maps. The pose uncertainty is the linearised covariance of the
-verified matches (:func:`sga.geometry.rigid.pose_covariance`), floored by the
-verification tolerance of a point-like object; ``*_bound_*`` are the 90 %
+at construction (:meth:`sga.Aligner.database`), and kept beside the maps. The
+pose uncertainty is the linearised covariance of the verified matches
+(:func:`sga.geometry.rigid.pose_covariance`), floored by the verification
+tolerance of a point-like object; ``*_bound_*`` are the 90 %
 bounds of a Gaussian with that covariance.
 """
 
