@@ -23,6 +23,7 @@ import contextlib
 import json
 import sys
 from pathlib import Path
+from typing import Any
 
 from sga.data.errors import exit_on_data_error
 from sga.data.io.options import add_reading_options, read_graph
@@ -45,6 +46,16 @@ def _map_files(paths: list[str]) -> list[Path]:
 
 def _name(path: Path) -> str:
     return path.parent.name if path.name == "topology_map.json" else path.stem
+
+
+def _read_frame(path: Path, args: argparse.Namespace) -> Any:
+    """A frame file read as the maps are (label space, layers, vocabulary); its
+    reader's notes go to stderr."""
+    notes: list[str] = []
+    graph = read_graph(str(path), args, None, notes)
+    for n in notes:
+        print(f"sga.relocalize: {n}", file=sys.stderr)
+    return graph
 
 
 def _stdout_line(line: str) -> None:
@@ -101,8 +112,10 @@ def main(argv: list[str] | None = None) -> int:
         with contextlib.ExitStack() as files:
             if args.frames == "-":
                 frames = frames_of_lines(bounded_lines(sys.stdin.buffer))
-            elif Path(args.frames).is_dir():
-                frames = frames_of_folder(args.frames)
+            elif Path(args.frames).is_dir():  # with the maps' reading options
+                frames = frames_of_folder(
+                    args.frames, lambda path: _read_frame(path, args)
+                )
             else:
                 stream = files.enter_context(open(args.frames, "rb"))
                 frames = frames_of_lines(bounded_lines(stream), args.frames)

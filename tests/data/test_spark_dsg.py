@@ -4,6 +4,7 @@ its file formats, and `sga.align` on a Spark-DSG file."""
 from __future__ import annotations
 
 import json
+import warnings
 
 import numpy as np
 import pytest
@@ -106,3 +107,16 @@ def test_align_reads_a_spark_dsg_file_end_to_end(real_topology_map, tmp_path):
     doc = json.loads(out.read_text())
     correct = sum(m["id_a"] == m["id_b"] for m in doc["matches"])
     assert correct >= 0.9 * g.num_nodes
+
+
+def test_spark_dsg_warnings_never_reach_stdout(hydra, capfd):
+    """spark-dsg's C++ warns about an old encoding on stdout, where sga.align and
+    sga.relocalize write their JSON: it is sent to stderr while it loads."""
+    from sga.data.io import read_scene_graph
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", DataWarning)
+        g = read_scene_graph(hydra / "apartment_dsg.json")
+    out, err = capfd.readouterr()
+    assert g.num_nodes == 7
+    assert out == "" and "outdated encoding" in err

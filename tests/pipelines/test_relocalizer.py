@@ -137,3 +137,21 @@ def test_a_bad_line_names_the_line_and_field(robot, tmp_path, monkeypatch, capsy
     assert e.value.code == 2
     err = capsys.readouterr().err
     assert "stdin line 2" in err and "'odom'" in err
+
+
+def test_a_folder_of_spark_dsg_frames_is_read_with_the_label_space(
+    hydra, tmp_path, capsys
+):
+    """A robot's frames from a folder get the same reading options as the maps:
+    without them the Hydra frame's objects would be 'label <id>'."""
+    folder = tmp_path / "frames"
+    folder.mkdir()
+    (folder / "apartment.json").write_bytes((hydra / "apartment_dsg.json").read_bytes())
+    args = ["--map", str(hydra / "apartment_igx_dsg.json"), "--frames", str(folder)]
+    args += ["--labelspace", str(hydra / "uhumans2_apartment_label_space.yaml")]
+    assert main(args) == 0
+    captured = capsys.readouterr()
+    assert "no label space names" not in captured.err
+    answer = json.loads(captured.out.splitlines()[0])
+    assert answer["frame"] == "apartment" and answer["map"] == "apartment_igx_dsg"
+    assert answer["num_consistent"] >= 5

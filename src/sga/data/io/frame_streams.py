@@ -18,7 +18,7 @@ A folder is read in name order; its files may also be Spark-DSG graphs (no
 from __future__ import annotations
 
 import os
-from collections.abc import Iterable, Iterator
+from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, BinaryIO
@@ -124,11 +124,18 @@ def bounded_lines(stream: BinaryIO, max_bytes: int = LINE_MAX_BYTES) -> Iterator
         yield line
 
 
-def frames_of_folder(folder: str | os.PathLike) -> Iterator[Frame]:
-    """The frames of a folder's graph files in name order (module docstring)."""
+def frames_of_folder(
+    folder: str | os.PathLike, read: Callable[[Path], SceneGraph] | None = None
+) -> Iterator[Frame]:
+    """The frames of a folder's graph files in name order (module docstring);
+    `read` reads a file that is not a topology-map frame (default:
+    :func:`~sga.data.io.read_scene_graph`; a command passes its reading
+    options: the label space, the layers, the vocabulary)."""
     from sga.data.io.json_files import read_json
     from sga.data.io.scene_graphs import read_scene_graph
     from sga.data.io.spark_files import _is_spark_file
+
+    read = read_scene_graph if read is None else read
 
     folder = Path(folder)
     files = sorted(
@@ -142,4 +149,4 @@ def frames_of_folder(folder: str | os.PathLike) -> Iterator[Frame]:
             if isinstance(doc, dict) and "object_nodes" in doc:
                 yield frame_of(doc, str(p), p.stem)
                 continue
-        yield Frame(read_scene_graph(p), None, None, p.stem)
+        yield Frame(read(p), None, None, p.stem)

@@ -5,10 +5,12 @@ Matterport3D ``.house`` annotation; and out.
 
 from __future__ import annotations
 
+import contextlib
 import os
+import sys
 import tempfile
 import warnings
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 from pathlib import Path
 from typing import Any, Literal
 
@@ -40,6 +42,22 @@ def _installed_spark_dsg() -> Any | None:
     except ImportError:
         return None
     return spark_dsg
+
+
+@contextlib.contextmanager
+def _native_stdout_to_stderr() -> Iterator[None]:
+    """File descriptor 1 pointed at 2 for a while: spark-dsg's C++ code prints
+    its warnings ("outdated encoding") on stdout, where a command's JSON lines
+    go (``sga.relocalize``, ``sga.align``). Process-wide: what another thread
+    prints meanwhile goes to stderr too."""
+    sys.stdout.flush()
+    saved = os.dup(1)
+    try:
+        os.dup2(2, 1)
+        yield
+    finally:
+        os.dup2(saved, 1)
+        os.close(saved)
 
 
 def read_scene_graph(
@@ -98,7 +116,8 @@ def read_scene_graph(
     g = None
     if dsg is not None:
         try:
-            G = dsg.DynamicSceneGraph.load(str(path))
+            with _native_stdout_to_stderr():
+                G = dsg.DynamicSceneGraph.load(str(path))
         except Exception as e:  # noqa: BLE001 (the bindings raise many kinds)
             if doc is None:
                 raise DataError(f"not a Spark-DSG graph ({e})", path=path) from None
