@@ -26,7 +26,7 @@ from pathlib import Path
 from typing import Any
 
 from sga.data.errors import exit_on_data_error
-from sga.data.io.options import add_reading_options, read_graph
+from sga.data.io.options import add_reading_options, label_space, read_graph
 
 PROG = "python -m sga.relocalize"
 MAP_SUFFIXES = (".json", ".sparkdsg", ".bson", ".house")
@@ -48,11 +48,11 @@ def _name(path: Path) -> str:
     return path.parent.name if path.name == "topology_map.json" else path.stem
 
 
-def _read_frame(path: Path, args: argparse.Namespace) -> Any:
+def _read_frame(path: Path, args: argparse.Namespace, labels: Any) -> Any:
     """A frame file read as the maps are (label space, layers, vocabulary); its
     reader's notes go to stderr."""
     notes: list[str] = []
-    graph = read_graph(str(path), args, None, notes)
+    graph = read_graph(str(path), args, None, notes, labels)
     for n in notes:
         print(f"sga.relocalize: {n}", file=sys.stderr)
     return graph
@@ -95,7 +95,8 @@ def main(argv: list[str] | None = None) -> int:
     notes: list[str] = []
     with exit_on_data_error("sga.relocalize", notes):
         files = _map_files(args.map)
-        maps = [read_graph(str(f), args, None, notes) for f in files]
+        labels = label_space(args)  # parsed once, for the maps and every frame
+        maps = [read_graph(str(f), args, None, notes, labels) for f in files]
         for n in notes:
             print(f"sga.relocalize: {n}", file=sys.stderr)
         aligner = None
@@ -114,7 +115,7 @@ def main(argv: list[str] | None = None) -> int:
                 frames = frames_of_lines(bounded_lines(sys.stdin.buffer))
             elif Path(args.frames).is_dir():  # with the maps' reading options
                 frames = frames_of_folder(
-                    args.frames, lambda path: _read_frame(path, args)
+                    args.frames, lambda path: _read_frame(path, args, labels)
                 )
             else:
                 stream = files.enter_context(open(args.frames, "rb"))

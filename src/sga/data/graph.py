@@ -100,13 +100,14 @@ def batch_graphs(graphs: Sequence[Data], device: torch.device | str = "cpu") -> 
     return Batch.from_data_list(kept).to(device)
 
 
-def node_masks(flat: Any) -> dict[str, Any]:
-    """The modality masks of a flat batch (:func:`batch_graphs`) as the
-    encoders' keyword arguments (``vl_mask=...``), bool."""
+def node_masks(flat: Any, side: str = "") -> dict[str, Any]:
+    """The modality masks of a flat batch (:func:`batch_graphs`; of graph
+    `side` "0" / "1" of a pair batch) as the encoders' keyword arguments
+    (``vl_mask=...``), bool."""
     return {
-        f"{m}_mask": flat[f"{m}_mask"].bool()
+        f"{m}_mask": flat[f"{m}_mask{side}"].bool()
         for m in MODALITIES
-        if flat.get(f"{m}_mask") is not None
+        if flat.get(f"{m}_mask{side}") is not None
     }
 
 

@@ -19,6 +19,7 @@ from torch_geometric.data import Data
 from sga.allocators import allocate
 from sga.data.graph import batch_graphs, node_masks
 from sga.data.pair import to_dense
+from sga.data.scene_graph import MODALITIES
 from sga.models.pair_model import dense_prior_features, masked_prior, uses_prior
 from sga.models.retrieval_model import SceneRetrievalModel
 
@@ -108,7 +109,7 @@ def stored_prior(encoder: nn.Module, feat0: Tensor, feat1: Tensor) -> Tensor:
     stored as a zero block), :func:`~sga.models.pair_model.masked_prior`."""
     widths = [
         getattr(encoder, f"{m}_dim", 0)
-        for m in ("vl", "text")
+        for m in MODALITIES
         if getattr(encoder, f"use_{m}", True)
     ]
     k = feat1.shape[0]

@@ -13,7 +13,6 @@ from torch_geometric.data import Data
 
 from sga.data.graph import batch_graphs, node_masks
 from sga.data.pair import to_dense
-from sga.data.scene_graph import MODALITIES
 
 
 class SceneRetrievalModel(nn.Module):
@@ -74,11 +73,7 @@ class SceneRetrievalModel(nn.Module):
             vl=batch.get(f"vl{s}"),
             text=batch.get(f"text{s}"),
             size=batch.get(f"size{s}"),
-            **{
-                f"{m}_mask": batch[f"{m}_mask{s}"].bool()
-                for m in MODALITIES
-                if batch.get(f"{m}_mask{s}") is not None
-            },
+            **node_masks(batch, s),
         )
 
     def embed_graphs(self, graphs: Sequence[Data]) -> Tensor:

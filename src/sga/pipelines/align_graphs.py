@@ -61,6 +61,7 @@ from sga.pipelines.align_candidates import (
 
 #: a point cloud: xyz `[P, 3]` and the node id of each point `[P]` (or None)
 Cloud = tuple[np.ndarray, np.ndarray | None]
+ALLOCATOR = "mcf"  # the aligner's allocator align() uses, the paper's Final
 
 
 @dataclass
@@ -123,7 +124,7 @@ def align(
     graph0: SceneGraph,
     graph1: SceneGraph,
     aligner: Any | None = None,
-    allocator: Literal["mcf", "mnn"] = "mcf",
+    allocator: Literal["mcf", "mnn"] = ALLOCATOR,
     threshold: float = ZERO_SHOT_THRESHOLD,
     topk: int = TOPK,
     inlier_threshold: float = INLIER_THRESHOLD,

@@ -52,7 +52,7 @@ from sga.geometry.node_fusion import fuse_graphs
 from sga.geometry.rigid import apply, pose_covariance
 from sga.geometry.verification import INLIER_THRESHOLD
 from sga.pipelines.align_candidates import with_text_dim
-from sga.pipelines.align_graphs import Alignment, align
+from sga.pipelines.align_graphs import ALLOCATOR, Alignment, align
 
 WINDOW = 20  # frames fused into the local submap (bench_relocalize: 5, 10, 20)
 MIN_OBJECTS = 5  # a frame with fewer objects also tries the window (Hydra asks 5)
@@ -229,7 +229,7 @@ class Relocalizer:
         matched: list[dict | None] = [None] * len(places)
         if self._database is not None:  # one batch of pairs, maps encoded once
             graph = with_text_dim(graph, self.aligner.dims[1], "frame")
-            allocator = self.align_options.get("allocator", "mcf")
+            allocator = self.align_options.get("allocator", ALLOCATOR)
             maps = self._database.graphs(torch.tensor(places))
             matched = self.aligner.match_many(graph, maps, allocator)
         best = None

@@ -58,10 +58,16 @@ def label_space(args: argparse.Namespace, side: str | None = None) -> Any:
 
 
 def read_graph(
-    path: str, args: argparse.Namespace, side: str | None, notes: list[str]
+    path: str,
+    args: argparse.Namespace,
+    side: str | None,
+    notes: list[str],
+    labels: Any | None = None,
 ) -> Any:
     """Read one graph file as the options say; its reader's
-    :class:`~sga.data.errors.DataWarning` become `notes`.
+    :class:`~sga.data.errors.DataWarning` become `notes`. `labels`: the label
+    space :func:`label_space` gives, already read (a command reading many
+    files parses it once).
 
     Raises:
         DataError: naming the file (and field) when it cannot be read.
@@ -71,9 +77,9 @@ def read_graph(
 
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always", DataWarning)
-        g = read_scene_graph(
-            path, label_space(args, side), args.layers, args.vocabulary
-        )
+        if labels is None:
+            labels = label_space(args, side)
+        g = read_scene_graph(path, labels, args.layers, args.vocabulary)
     for w in caught:
         if issubclass(w.category, DataWarning):
             notes.append(str(w.message))
