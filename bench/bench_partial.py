@@ -9,9 +9,14 @@ clouds, and the share of trials with the pose within 2 deg / 0.1 m; with
 ``--clouds`` the same with the views' point clouds refining the pose. With
 ``--second-scan``, view B is made from `scene0000_01` registered onto
 `scene0000_00` and associated by IoU (:func:`sga.geometry.partial.second_scan`;
-the ground truth is that registration and association). Run:
+the ground truth is that registration and association). With ``--crop half`` or
+``--crop quarter``, view A is a frame against a map: a crop of half (a quarter)
+of the room, its objects partly seen, and view B the whole other scan; with
+``--second-scan`` the trials alternate which of the two scans is cropped. The
+pose is also counted within 5 deg / 0.3 m. Run:
 ``python bench/bench_partial.py [--seeds 3 --trials 20] [--ckpt CKPT] [--clouds]
-[--second-scan] [--without-vl]``; the result file is named after the options.
+[--second-scan] [--without-vl] [--crop half|quarter]``; the result file is named
+after the options.
 """
 
 from __future__ import annotations
@@ -29,6 +34,8 @@ from sga.geometry.partial import rescan_pair  # noqa: E402
 from sga.metrics.registration import rre_deg, rte_m  # noqa: E402
 from sga.pipelines.align_graphs import align  # noqa: E402
 from sga.pipelines.align_report import metrics  # noqa: E402
+
+CROPS = {"half": 0.5, "quarter": 0.25}  # --crop: share of the room in view A
 
 
 def interval(x: list[float]) -> str:
@@ -62,6 +69,12 @@ def main(argv: list[str] | None = None) -> int:
         action="store_true",
         help="make view B from scene0000_01 (registered and associated)",
     )
+    p.add_argument(
+        "--crop",
+        choices=sorted(CROPS),
+        default=None,
+        help="view A: this share of the room against all of view B (a map)",
+    )
     a = p.parse_args(argv)
     source = shared_rescan_source(a.second_scan)
     if source is None:
@@ -75,15 +88,16 @@ def main(argv: list[str] | None = None) -> int:
     rec: dict[str, list[float]] = {
         k: []
         for k in (
-            *("raw", "verified", "rre", "rte", "ok", "never_worse", "ms"),
-            *("cloud_rre", "cloud_rte", "cloud_ok"),
+            *("raw", "verified", "rre", "rte", "ok", "ok5", "never_worse", "ms"),
+            *("cloud_rre", "cloud_rte", "cloud_ok", "cloud_ok5", "guarded"),
         )
     }
     for seed in range(a.seeds):
         for trial in range(a.trials):
             pair = rescan_pair(
-                scan.xyz, scan.instance_ids, names, seed, trial, second=second
-            )
+                scan.xyz, scan.instance_ids, names, seed, trial, second=second,
+                crop=CROPS.get(a.crop), swap=second is not None and trial % 2 == 1,
+            )  # fmt: skip
             if a.without_vl:
                 pair.graph0.vl = pair.graph1.vl = None
             clouds = {}
@@ -105,6 +119,8 @@ def main(argv: list[str] | None = None) -> int:
                 rec["cloud_rre"].append(c_rre)
                 rec["cloud_rte"].append(c_rte)
                 rec["cloud_ok"].append(float(c_rre <= 2.0 and c_rte <= 0.1))
+                rec["cloud_ok5"].append(float(c_rre <= 5.0 and c_rte <= 0.3))
+                rec["guarded"].append(float(cr["method"] == "graph"))
             raw = metrics(r.model_matches0, pair.matches0)["f1"]
             ver = metrics(r.matches0, pair.matches0)["f1"]
             rre = rte = float("nan")
@@ -117,6 +133,7 @@ def main(argv: list[str] | None = None) -> int:
             rec["rre"].append(rre)
             rec["rte"].append(rte)
             rec["ok"].append(float(rre <= 2.0 and rte <= 0.1))
+            rec["ok5"].append(float(rre <= 5.0 and rte <= 0.3))
     n = a.seeds * a.trials
     row = {
         "matcher": (
@@ -125,6 +142,7 @@ def main(argv: list[str] | None = None) -> int:
             else str(a.ckpt)
         ),
         "views": "scene0000_00 / scene0000_01" if second else "scene0000_00 twice",
+        "view A": f"{a.crop} of the room, view B all" if a.crop else "partial, partial",
         "features": "labels, boxes" if a.without_vl else "VL, labels, boxes",
         "trials": n,
         "raw F1": interval(rec["raw"]),
@@ -133,6 +151,7 @@ def main(argv: list[str] | None = None) -> int:
         "RRE (deg)": interval(rec["rre"]),
         "RTE (m)": interval(rec["rte"]),
         "pose within 2 deg / 0.1 m": f"{np.mean(rec['ok']):.2f}",
+        "pose within 5 deg / 0.3 m": f"{np.mean(rec['ok5']):.2f}",
         "align ms": f"{np.median(rec['ms']):.0f}",
     }
     if a.clouds:
@@ -140,6 +159,10 @@ def main(argv: list[str] | None = None) -> int:
             "cloud RRE (deg)": interval(rec["cloud_rre"]),
             "cloud RTE (m)": interval(rec["cloud_rte"]),
             "pose with clouds within 2 deg / 0.1 m": f"{np.mean(rec['cloud_ok']):.2f}",
+            "pose with clouds within 5 deg / 0.3 m": (
+                f"{np.mean(rec['cloud_ok5']):.2f}"
+            ),
+            "cloud pose refused (graph pose kept)": f"{int(sum(rec['guarded']))}/{n}",
         }
     for k, v in row.items():
         print(f"{k}: {v}")
@@ -148,6 +171,7 @@ def main(argv: list[str] | None = None) -> int:
         f"_{tag}"
         for tag, on in (
             ("second_scan", a.second_scan),
+            (str(a.crop), a.crop),
             ("ckpt", a.ckpt),
             ("novl", a.without_vl),
             ("clouds", a.clouds),

@@ -3,6 +3,7 @@ assignment, and `sga.align --cloud-a/--cloud-b` on partial rescans."""
 
 from __future__ import annotations
 
+import itertools
 import json
 
 import numpy as np
@@ -139,3 +140,102 @@ def test_graphs_without_visual_features_align_zero_shot(rescan):
         metrics(r.matches0, rescan.matches0)["f1"]
         >= metrics(r.model_matches0, rescan.matches0)["f1"]
     )
+
+
+def _two_objects_and_a_floor(rng):
+    """Cloud B: a floor and two boxes ("c", "t"); cloud A: a crop of B (its
+    floor and box "c"), so that a floor-on-floor pose fits A's floor well."""
+    floor = np.c_[rng.uniform(0, 6, (4000, 2)), np.zeros(4000)]
+    box_c = rng.uniform([1, 1, 0], [1.5, 1.5, 0.8], (600, 3))
+    box_t = rng.uniform([4, 4, 0], [5, 4.6, 0.7], (600, 3))
+    xyz1 = np.concatenate([floor, box_c, box_t])
+    ids1 = np.array([""] * 4000 + ["c"] * 600 + ["t"] * 600)
+    crop = xyz1[:, 0] < 3
+    return xyz1[crop], ids1[crop], xyz1, ids1
+
+
+def _fake_candidates(monkeypatch, candidates):
+    """refine_pose's registrations replaced by fixed candidates (T, fitness)."""
+    from sga.geometry import cloud_pose
+    from sga.geometry.registration import Registration
+
+    regs = [Registration(T, f, 0.02, 0.0, m) for m, T, f in candidates]
+    monkeypatch.setattr(cloud_pose, "refine_icp", lambda *a, **k: regs[0])
+    rest = itertools.cycle(regs[1:])
+    monkeypatch.setattr(
+        cloud_pose, "register_with_instances", lambda *a, **k: next(rest)
+    )
+
+
+def test_cloud_pose_is_chosen_by_the_matched_instances_not_whole_cloud_fitness(
+    monkeypatch,
+):
+    """A wrong candidate (A's box moved onto the floor, 3 m off) has the higher
+    whole-cloud fitness, as under partial overlap; the matched instance's
+    support and the verified match's centre choose the right one."""
+    from sga.geometry.cloud_pose import refine_pose
+
+    xyz0, ids0, xyz1, ids1 = _two_objects_and_a_floor(np.random.default_rng(0))
+    wrong = np.eye(4)
+    wrong[:3, 3] = [3.0, 0, 0]
+    _fake_candidates(
+        monkeypatch, [("icp", wrong, 0.9), ("one2one_fpfh", np.eye(4), 0.8)]
+    )
+    anchors = (
+        np.array([[1.25, 1.25, 0.4]]),
+        np.array([[1.25, 1.25, 0.4]]),
+        np.array([0.3]),
+    )
+    for a in (anchors, None):  # with the verified match, and by support alone
+        r = refine_pose(xyz0, ids0, xyz1, ids1, [("c", "c")], np.eye(4), anchors=a)
+        assert r.method == "one2one_fpfh"
+        np.testing.assert_array_equal(r.transformation, np.eye(4))
+        by = {c["method"]: c for c in r.candidates}
+        assert by["one2one_fpfh"]["instance_support"] > 0.95
+        assert by["icp"]["instance_support"] == 0.0
+
+
+def test_a_cloud_pose_that_disagrees_with_the_verified_matches_is_refused(
+    monkeypatch,
+):
+    """No candidate keeps half of the verified matches: the graph's pose stays
+    (method "graph"), never worse than the nodes-only pose."""
+    from sga.geometry.cloud_pose import refine_pose
+
+    xyz0, ids0, xyz1, ids1 = _two_objects_and_a_floor(np.random.default_rng(1))
+    off = np.eye(4)
+    off[:3, 3] = [0.0, 2.0, 0]
+    _fake_candidates(monkeypatch, [("icp", off, 0.9), ("one2one_fpfh", off, 0.9)])
+    graph_T = np.eye(4)
+    graph_T[:3, 3] = [0.05, 0, 0]
+    c = np.array([[1.25, 1.25, 0.4], [4.5, 4.3, 0.35]])
+    r = refine_pose(
+        xyz0, ids0, xyz1, ids1, [("c", "c")], graph_T, anchors=(c, c, np.full(2, 0.3))
+    )
+    assert r.method == "graph"
+    np.testing.assert_array_equal(r.transformation, graph_T)
+    assert [c["agreement"] for c in r.candidates] == [0] * len(r.candidates)
+
+
+def test_half_room_frame_against_the_whole_map_with_clouds(shared_scan):
+    """A half-room crop, objects partly seen, against the whole scan, any motion:
+    the cloud pose is within 5 deg / 0.3 m and agrees with the verified matches
+    (bench/bench_partial.py --crop half: 60 trials)."""
+    from sga.geometry.partial import rescan_pair
+    from sga.pipelines.align_graphs import align
+
+    scan, names = shared_scan
+    pair = rescan_pair(scan.xyz, scan.instance_ids, names, seed=0, trial=3, crop=0.5)
+    assert pair.graph0.num_nodes < pair.graph1.num_nodes
+    r = align(
+        pair.graph0,
+        pair.graph1,
+        cloud0=(pair.points0, None),
+        cloud1=(pair.points1, None),
+    )
+    assert rre_deg(r.transformation, pair.T_true) < 5.0
+    assert rte_m(r.transformation, pair.T_true) < 0.3
+    cr = r.info["cloud_registration"]
+    assert cr["method"] != "graph"
+    best = max(cr["candidates"], key=lambda c: c["agreement"])
+    assert best["agreement"] >= 0.5 * r.num_inliers

@@ -8,9 +8,22 @@ are given one: the nearest node centre within that node's half box diagonal
 :func:`refine_pose` then registers the two clouds guided by the matched
 instances: ICP from the graph's pose, `one2one_fpfh` with several RANSAC seeds
 and `cropped_fpfh` as the fallback (:mod:`sga.geometry.registration`, each
-followed by ICP); the candidate with the highest ICP fitness wins (ties: lower
-inlier RMSE), so the result is stable and never worse, by fitness, than ICP
-from the graph's pose.
+followed by ICP). Under partial overlap the fitness of the whole cloud favours
+wrong alignments (a frame's floor and walls fit a map in many places), so a
+candidate is chosen by criteria that stay right when only part of a room is seen:
+
+1. agreement with the verified object matches: how many matched node centres
+   (`anchors`) the candidate puts within their verification tolerance of their
+   partner's;
+2. instance support: the share of the matched instances' points of A that land
+   within `2 * voxel` of a point *of their matched instance* of B (a wrong pose
+   cannot put a chair's points on the matched chair);
+3. then ICP fitness, then lower inlier RMSE.
+
+The guard: a candidate that agrees with fewer than :data:`GUARD_SHARE` of the
+anchors is never taken; when none is left, the graph's own pose is returned
+(method "graph"), so the clouds can refine the nodes-only pose but never
+overrule the verified matches.
 """
 
 from __future__ import annotations
@@ -28,10 +41,13 @@ from sga.geometry.registration import (
     refine_icp,
     register_with_instances,
 )
+from sga.geometry.rigid import apply
 from sga.geometry.verification import half_diagonals
 
 RANSAC_TRIALS = 3  # one2one_fpfh seeds tried
 ICP_ITERATIONS = 50
+GUARD_SHARE = 0.5  # share of the verified matches a cloud pose must agree with
+SUPPORT_VOXELS = 2.0  # instance support radius, in registration voxels
 
 
 def assign_to_nodes(xyz: np.ndarray, graph: SceneGraph) -> np.ndarray:
@@ -63,8 +79,10 @@ class CloudPose:
         fitness: inlier fraction of the downsampled cloud A at the ICP threshold.
         inlier_rmse: RMSE of the inliers (metres).
         method: the winning candidate ("icp" from the graph's pose,
-            "one2one_fpfh", "cropped_fpfh").
-        candidates: every candidate's method, seed, fitness and RMSE.
+            "one2one_fpfh", "cropped_fpfh"), or "graph" when the guard refused
+            every candidate (module docstring) and the graph's pose is kept.
+        candidates: every candidate's method, seed, fitness, RMSE, agreement
+            (anchors within tolerance) and instance support.
     """
 
     transformation: np.ndarray
@@ -72,6 +90,56 @@ class CloudPose:
     inlier_rmse: float
     method: str
     candidates: list[dict] = field(default_factory=list)
+
+
+def _instance_support(
+    xyz0: np.ndarray,
+    ids0: np.ndarray,
+    xyz1: np.ndarray,
+    ids1: np.ndarray,
+    pairs: Sequence[tuple[str, str]],
+    radius: float,
+    voxel: float,
+):
+    """`support(T)`: share of A's matched-instance points that `T` puts within
+    `radius` of a point of their matched B instance (module docstring, 2)."""
+    from scipy.spatial import cKDTree
+
+    from sga.geometry.instance_geometry import voxel_downsample
+
+    ids0, ids1 = np.asarray(ids0).astype(str), np.asarray(ids1).astype(str)
+    parts = []
+    for a, b in pairs:
+        pa, pb = xyz0[ids0 == a], xyz1[ids1 == b]
+        if len(pa) and len(pb):
+            parts.append((voxel_downsample(pa, voxel), cKDTree(pb)))
+    total = sum(len(pa) for pa, _ in parts)
+
+    def support(T: np.ndarray) -> float:
+        if not total:
+            return 0.0
+        hits = sum(
+            int(
+                np.isfinite(
+                    tree.query(apply(T, pa), distance_upper_bound=radius)[0]
+                ).sum()
+            )
+            for pa, tree in parts
+        )
+        return hits / total
+
+    return support
+
+
+def _agreement(
+    T: np.ndarray, anchors: tuple[np.ndarray, np.ndarray, np.ndarray] | None
+) -> int:
+    """Anchors `(centres0 [K, 3], centres1 [K, 3], tolerance [K])` that `T` puts
+    within tolerance of their partner."""
+    if anchors is None or not len(anchors[0]):
+        return 0
+    c0, c1, tol = anchors
+    return int((np.linalg.norm(apply(T, c0) - c1, axis=1) <= tol).sum())
 
 
 def refine_pose(
@@ -83,6 +151,7 @@ def refine_pose(
     init: np.ndarray | None,
     voxel: float = VOXEL,
     trials: int = RANSAC_TRIALS,
+    anchors: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None,
 ) -> CloudPose:
     """Register cloud A onto cloud B guided by matched instance pairs (module doc).
 
@@ -93,6 +162,10 @@ def refine_pose(
         init: the graph's pose `[4, 4]` B<-A (None: no ICP candidate from it).
         voxel: registration voxel (metres).
         trials: RANSAC seeds of `one2one_fpfh`.
+        anchors: the verified matches as node centres of A `[K, 3]` (A's frame),
+            of B `[K, 3]` and their tolerances `[K]` (metres); with `init`, the
+            guard keeps the graph's pose unless a candidate agrees with
+            :data:`GUARD_SHARE` of them. None: no guard, no agreement criterion.
     """
     found: list[tuple[Registration, int]] = []
     if init is not None:
@@ -122,20 +195,43 @@ def refine_pose(
     ok = usable()
     if not ok:
         raise DataError("no matched instance has points in both clouds", field="cloud")
-    best, _ = max(ok, key=lambda rs: (rs[0].fitness, -rs[0].inlier_rmse))
+    support = _instance_support(
+        np.asarray(xyz0, np.float64), ids0, np.asarray(xyz1, np.float64), ids1,
+        pairs, SUPPORT_VOXELS * voxel, voxel,
+    )  # fmt: skip
+    scored = {
+        id(r): (_agreement(r.transformation, anchors), support(r.transformation))
+        for r, _ in found
+    }
+    best, _ = max(
+        ok,
+        key=lambda rs: (*scored[id(rs[0])], rs[0].fitness, -rs[0].inlier_rmse),
+    )
+    need = 0 if anchors is None else int(np.ceil(GUARD_SHARE * len(anchors[0])))
+    candidates = [
+        {
+            "method": r.method,
+            "seed": s,
+            "fitness": r.fitness,
+            "inlier_rmse": r.inlier_rmse,
+            "agreement": scored[id(r)][0],
+            "instance_support": scored[id(r)][1],
+            "failed": r.info.get("reason"),
+        }
+        for r, s in found
+    ]
+    if init is not None and scored[id(best)][0] < need:
+        return CloudPose(
+            transformation=np.asarray(init, dtype=np.float64).copy(),
+            fitness=float("nan"),
+            inlier_rmse=float("nan"),
+            method="graph",
+            candidates=candidates,
+        )
     return CloudPose(
         transformation=best.transformation,
         fitness=best.fitness,
         inlier_rmse=best.inlier_rmse,
         method=best.method,
-        candidates=[
-            {
-                "method": r.method,
-                "seed": s,
-                "fitness": r.fitness,
-                "inlier_rmse": r.inlier_rmse,
-                "failed": r.info.get("reason"),
-            }
-            for r, s in found
-        ],
+        candidates=candidates,
     )

@@ -198,6 +198,8 @@ def rescan_pair(
     instance_share: float = 0.5,
     max_translation: float = 5.0,
     second: SecondScan | None = None,
+    crop: float | None = None,
+    swap: bool = False,
 ) -> RescanPair:
     """Two partial rescans of one labelled scan (module docstring).
 
@@ -212,6 +214,13 @@ def rescan_pair(
         max_translation: largest translation of the motion (metres).
         second: a second scan of the room (:func:`second_scan`): view B is made
             from it instead of from `xyz`.
+        crop: a frame against a map: view A is a crop of exactly this share of
+            the room (0.5: half-room, 0.25: quarter-room; its objects partly
+            seen from 1-3 viewpoints, 10 % dropped) and view B the whole room,
+            every object and point. None: two partial views (`keep` ranges of
+            :func:`partial_rescan`).
+        swap: with `second`, view A is made from the second scan and view B
+            from `xyz` (so that both scans serve as the frame).
     """
     rng = np.random.default_rng([seed, trial])
     sig_rng = np.random.default_rng([seed, 10**6])
@@ -237,11 +246,19 @@ def rescan_pair(
                 vl[i] = (sig[i] + rng.normal(size=VL_DIM) * scale).astype(np.float32)
         return graph_from_labelled_points(pts, ids, names, vl=vl)
 
-    p0, i0 = partial_rescan(xyz, instance_ids, rng)
-    if second is None:
-        p1, i1 = partial_rescan(xyz, instance_ids, rng)
+    scan0 = scan1 = (np.asarray(xyz, dtype=np.float64), np.asarray(instance_ids))
+    if second is not None:
+        scan1 = (second.xyz, second.instance_ids)
+        if swap:
+            scan0, scan1 = scan1, scan0
+    if crop is None:
+        p0, i0 = partial_rescan(*scan0, rng)
+        p1, i1 = partial_rescan(*scan1, rng)
     else:
-        p1, i1 = partial_rescan(second.xyz, second.instance_ids, rng)
+        if not 0.0 < crop <= 1.0:
+            raise ValueError(f"crop {crop}: a share of the room in (0, 1]")
+        p0, i0 = partial_rescan(*scan0, rng, keep=(crop, crop))
+        p1, i1 = scan1
     T = random_motion(rng, max_translation)
     p0 = apply(np.linalg.inv(T), p0)  # A's own frame
     g0, g1 = view(p0, i0), view(p1, i1)

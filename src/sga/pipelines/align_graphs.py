@@ -47,7 +47,9 @@ from sga.geometry.verification import (
     KEEP_SCORE,
     MIN_SIMILARITY,
     Verification,
+    half_diagonals,
     place_decision,
+    tolerances,
     verify,
 )
 from sga.pipelines.align_candidates import (
@@ -253,7 +255,9 @@ def align(
         )
     T = v.transformation
     if cloud0 is not None:
-        cloud_pose = _cloud_pose(graph0, graph1, cloud0, cloud1, v)
+        cloud_pose = _cloud_pose(
+            graph0, graph1, cloud0, cloud1, v, inlier_threshold, extent_factor
+        )
         T = cloud_pose.transformation
         info["cloud_registration"] = {
             "method": cloud_pose.method,
@@ -290,17 +294,29 @@ def _cloud_pose(
     cloud0: Cloud,
     cloud1: Cloud,
     v: Verification,
+    base: float,
+    beta: float,
 ) -> CloudPose:
-    """The verified matches (structure labels left out) guide the clouds' pose."""
+    """The verified matches (structure labels left out) guide the clouds' pose;
+    the consistent set, with its tolerances (`base`, `beta`), guards it."""
     (xyz0, ids0), (xyz1, ids1) = cloud0, cloud1
     ids0 = assign_to_nodes(xyz0, graph0) if ids0 is None else ids0
     ids1 = assign_to_nodes(xyz1, graph1) if ids1 is None else ids1
-    pairs = [
-        (graph0.ids[i], graph1.ids[int(v.matches0[i])])
-        for i in np.flatnonzero(v.matches0 >= 0)
+    kept = [
+        i for i in np.flatnonzero(v.matches0 >= 0)
         if graph0.names[i] not in STRUCTURE_LABELS
-    ]
-    return refine_pose(xyz0, ids0, xyz1, ids1, pairs, v.transformation)
+    ]  # fmt: skip
+    pairs = [(graph0.ids[i], graph1.ids[int(v.matches0[i])]) for i in kept]
+    anchors = None
+    if v.transformation is not None and len(v.consistent):
+        i, j = v.consistent[:, 0], v.consistent[:, 1]
+        tol = tolerances(
+            half_diagonals(graph0.size.double().numpy()),
+            half_diagonals(graph1.size.double().numpy()),
+            v.consistent, base, beta,
+        )  # fmt: skip
+        anchors = (graph0.pos.double().numpy()[i], graph1.pos.double().numpy()[j], tol)
+    return refine_pose(xyz0, ids0, xyz1, ids1, pairs, v.transformation, anchors=anchors)
 
 
 # ---------------------------------------------------------------------------
