@@ -25,7 +25,15 @@ With ``--stream N``, one relocaliser also runs an N-frame stream (a room's
 trajectory, looped) and the resident memory at 10 % of it and at its end is
 reported.
 
-Run: ``python bench/bench_relocalize.py [--rooms 8] [--ckpt CKPT] [--stream N]``.
+With ``--calibrate``, the same modes run on the rooms of `--calibration-seed`
+(default 1, other rooms than the benchmark's seed 0) and, per answer source
+(frame, window), the 90 % quantile of an accepted answer's error over its
+Gaussian bound (the larger of the rotation's and the translation's ratio) is
+written to `bench/results/relocalize_calibration.json`: the scales that
+`sga.pipelines.relocalizer.BOUND_SCALE` holds.
+
+Run: ``python bench/bench_relocalize.py [--rooms 8] [--ckpt CKPT] [--stream N]
+[--calibrate]``.
 """
 
 from __future__ import annotations
@@ -41,7 +49,13 @@ import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from common import matcher_modes, save  # noqa: E402
-from sga.pipelines.relocalizer import WINDOW, Relocalizer, pose_gap  # noqa: E402
+from sga.pipelines.relocalizer import (  # noqa: E402
+    BOUND_90,
+    BOUND_SCALE,
+    WINDOW,
+    Relocalizer,
+    pose_gap,
+)
 
 
 def fixtures(n_rooms: int, seed: int) -> list[tuple]:
@@ -85,7 +99,7 @@ def run(rooms, names, aligner, window: int, noise: tuple[float, float], seed: in
                 odom = noisy(np.linalg.inv(prev_T) @ T, rng, *noise)
             out = reloc.localize(f, odom)
             ok = strict = wrong = unsure_ok = False
-            covered = None
+            covered = ratio = None
             jump = 0.0
             if not out.accepted and out.map == names[k] and out.source != "odometry":
                 if out.T_map_from_frame is not None:
@@ -98,6 +112,11 @@ def run(rooms, names, aligner, window: int, noise: tuple[float, float], seed: in
                 if out.rotation_bound_deg is not None:
                     covered = (
                         deg <= out.rotation_bound_deg and m <= out.translation_bound_m
+                    )
+                    # the error over the unscaled Gaussian bound (--calibrate)
+                    ratio = max(
+                        deg / max(BOUND_90 * out.rotation_std_deg, 1e-12),
+                        m / max(BOUND_90 * out.translation_std_m, 1e-12),
                     )
                 if prev_accepted is not None and odom is not None:
                     jump = pose_gap(prev_accepted @ odom, out.T_map_from_frame)[1]
@@ -112,6 +131,8 @@ def run(rooms, names, aligner, window: int, noise: tuple[float, float], seed: in
                     "wrong": wrong,
                     "unsure_ok": unsure_ok,
                     "covered": covered,
+                    "ratio": ratio,
+                    "source": out.source,
                     "map": out.places[0][0] == names[k] if out.places else False,
                     "jump": jump,
                     "lat": out.latency_ms,
@@ -194,6 +215,40 @@ def stream_memory(rooms, names, n: int, seed: int) -> dict:
     }
 
 
+def calibrate(rooms, names, modes, window: int, noise, seed: int) -> list[dict]:
+    """Per mode and answer source, the 90 % quantile of error / Gaussian bound
+    (module docstring) over the accepted answers in the right map; the scale of
+    a source is the largest of its modes' (each matcher's bound must hold)."""
+    ratios: dict[str, dict[str, list[float]]] = {}
+    for mode, aligner in modes:
+        for w in (1, window):
+            for x in run(rooms, names, aligner, w, noise, seed):
+                if x["ratio"] is not None:
+                    ratios.setdefault(x["source"], {}).setdefault(mode, [])
+                    ratios[x["source"]][mode].append(x["ratio"])
+    out = []
+    for source in BOUND_SCALE:
+        per_mode = {
+            mode: float(np.quantile(r, 0.9))
+            for mode, r in ratios.get(source, {}).items()
+        }
+        out.append(
+            {
+                "source": source,
+                "answers": sum(len(r) for r in ratios.get(source, {}).values()),
+                "90 % quantile of error / Gaussian bound, per mode": {
+                    m: round(q, 3) for m, q in per_mode.items()
+                },
+                "scale (largest)": round(
+                    max(per_mode.values(), default=float("nan")), 3
+                ),
+                "BOUND_SCALE in use": BOUND_SCALE[source],
+            }
+        )
+        print(out[-1], flush=True)
+    return out
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--rooms", type=int, default=8)
@@ -205,9 +260,23 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument(
         "--stream", type=int, default=0, help="also run an N-frame stream for memory"
     )
+    p.add_argument(
+        "--calibrate", action="store_true", help="calibrate the bounds' scales"
+    )
+    p.add_argument("--calibration-seed", type=int, default=1)
     a = p.parse_args(argv)
     torch.set_num_threads(1)
     t = time.perf_counter()
+    cmd = "python bench/bench_relocalize.py " + " ".join(argv or sys.argv[1:])
+    if a.calibrate:
+        rooms = fixtures(a.rooms, a.calibration_seed)
+        names = [f"room{k}" for k in range(len(rooms))]
+        modes = matcher_modes(a.ckpt, a.zero_shot_only)
+        rows = calibrate(
+            rooms, names, modes, a.window, tuple(a.odom_noise), a.calibration_seed
+        )
+        save("relocalize_calibration", rows, cmd)
+        return 0
     rooms = fixtures(a.rooms, a.seed)
     names = [f"room{k}" for k in range(len(rooms))]
     print(f"{len(rooms)} rooms, {sum(len(f) for _, f in rooms)} frames "
@@ -228,11 +297,7 @@ def main(argv: list[str] | None = None) -> int:
     peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
     for r in results:
         r["peak RSS (MiB)"] = round(peak)
-    save(
-        "relocalize",
-        results,
-        "python bench/bench_relocalize.py " + " ".join(argv or sys.argv[1:]),
-    )
+    save("relocalize", results, cmd)
     return 0
 
 

@@ -14,7 +14,7 @@ from sga import Relocalizer
 from sga.data.errors import DataWarning
 from sga.data.io import read_scene_graph, topology_map_doc, write_topology_map
 from sga.geometry.rigid import random_yaw_motion
-from sga.pipelines.relocalizer import pose_gap
+from sga.pipelines.relocalizer import BOUND_90, BOUND_SCALE, pose_gap
 from sga.relocalize import main
 
 MP = "mpcat40_label_space.yaml"
@@ -84,6 +84,13 @@ def test_small_frames_are_placed_through_the_window(robot):
     assert last.accepted
     deg, m = pose_gap(last.T_map_from_frame, RZ90)
     assert deg < 5.0 and m < 0.5
+    # a window's bound is widened by its calibrated scale (the drift it carries)
+    for a in answers:
+        if a.rotation_std_deg is not None:
+            scale = BOUND_SCALE[a.source] * BOUND_90
+            assert a.rotation_bound_deg == pytest.approx(scale * a.rotation_std_deg)
+            assert a.translation_bound_m == pytest.approx(scale * a.translation_std_m)
+    assert BOUND_SCALE["window"] > BOUND_SCALE["frame"] >= 1.0
 
 
 def test_the_command_reads_jsonl_from_stdin_and_a_folder(

@@ -31,8 +31,14 @@ with the stream. With a checkpoint the maps' node descriptors are encoded once,
 at construction (:meth:`sga.Aligner.database`), and kept beside the maps. The
 pose uncertainty is the linearised covariance of the verified matches
 (:func:`sga.geometry.rigid.pose_covariance`), floored by the verification
-tolerance of a point-like object; ``*_bound_*`` are the 90 %
-bounds of a Gaussian with that covariance.
+tolerance of a point-like object; ``*_bound_*`` are the 90 % bounds of a
+Gaussian with that covariance, scaled by :data:`BOUND_SCALE` of the answer's
+source. A window's submap carries the odometry's drift, correlated between its
+frames, which the residuals of one fit do not show: its Gaussian bound held in
+47-65 % of the answers. The scales are calibrated on synthetic trajectories
+(``python bench/bench_relocalize.py --calibrate``: the 90 % quantile of the
+error over the Gaussian bound, the largest of the zero-shot and checkpoint
+matchers', on rooms of another seed than the benchmark's).
 """
 
 from __future__ import annotations
@@ -61,6 +67,10 @@ MAX_JUMP_M = 0.5  # an accepted pose may move this much more than the odometry
 MAX_JUMP_DEG = 5.0
 #: chi quantile of 3 degrees of freedom at 90 %: the bound of a 3-D Gaussian
 BOUND_90 = float(np.sqrt(6.251))
+#: the Gaussian bound's scale per answer source (module docstring): a window's
+#: calibrated quantile is 2.00 (checkpoint; zero-shot 1.48); a frame's bound is
+#: not narrowed below the Gaussian's (its calibrated quantiles: 0.59 / 0.80)
+BOUND_SCALE = {"frame": 1.0, "window": 2.0}
 
 
 def rotation_deg(R: np.ndarray) -> float:
@@ -348,7 +358,7 @@ class Relocalizer:
              float(r.scores[i]), str(r.status[i]))
             for i in np.flatnonzero(r.matches0 >= 0)
         ]  # fmt: skip
-        self._uncertainty(out, graph, self.maps[k], r)
+        self._uncertainty(out, graph, self.maps[k], r, BOUND_SCALE[source])
         out.map, out.T_map_from_frame = self.names[k], T
         if not r.same_place:
             return  # a pose, not the robot's: unsure, or not the same place
@@ -366,9 +376,15 @@ class Relocalizer:
             out.rejected, self._pending = why, (k, T)
 
     def _uncertainty(
-        self, out: Localization, graph: SceneGraph, map_: SceneGraph, r: Alignment
+        self,
+        out: Localization,
+        graph: SceneGraph,
+        map_: SceneGraph,
+        r: Alignment,
+        scale: float,
     ) -> None:
-        """The pose covariance of the answer's pose-agreeing matches."""
+        """The pose covariance of the answer's pose-agreeing matches, and its
+        90 % bounds (the Gaussian's times `scale`)."""
         sel = np.flatnonzero(np.isin(r.status, ("verified", "reassociated")))
         if len(sel) < 3:
             return
@@ -381,5 +397,5 @@ class Relocalizer:
         out.covariance = cov
         out.rotation_std_deg = float(np.degrees(np.sqrt(max(rot, 0.0))))
         out.translation_std_m = float(np.sqrt(max(tra, 0.0)))
-        out.rotation_bound_deg = BOUND_90 * out.rotation_std_deg
-        out.translation_bound_m = BOUND_90 * out.translation_std_m
+        out.rotation_bound_deg = scale * BOUND_90 * out.rotation_std_deg
+        out.translation_bound_m = scale * BOUND_90 * out.translation_std_m
