@@ -25,6 +25,11 @@ With ``--stream N``, one relocaliser also runs an N-frame stream (a room's
 trajectory, looped) and the resident memory at 10 % of it and at its end is
 reported.
 
+With ``--maps N``, the places are the rooms' maps and `N` minus as many maps of
+other rooms (:func:`sga.data.synth.scenes.map_graph`, rooms no frame comes
+from): place recall@1, success and latency among N maps (about 0.4 s per map
+to render on one core here).
+
 With ``--calibrate``, the same modes run on the rooms of `--calibration-seed`
 (default 1, other rooms than the benchmark's seed 0) and, per answer source
 (frame, window), the 90 % quantile of an accepted answer's error over its
@@ -33,7 +38,7 @@ written to `bench/results/relocalize_calibration.json`: the scales that
 `sga.pipelines.relocalizer.BOUND_SCALE` holds.
 
 Run: ``python bench/bench_relocalize.py [--rooms 8] [--ckpt CKPT] [--stream N]
-[--calibrate]``.
+[--maps N] [--calibrate]``; with `--maps` the result is `relocalize_maps_N`.
 """
 
 from __future__ import annotations
@@ -74,6 +79,21 @@ def fixtures(n_rooms: int, seed: int) -> list[tuple]:
     return [trajectory_frames(r, feats, cfg, seed, scan=1, map_scan=0) for r in rooms]
 
 
+def distractor_maps(n: int, seed: int) -> list:
+    """`n` map graphs of rooms that no frame comes from (module docstring)."""
+    from sga.data.synth.label_features import label_features
+    from sga.data.synth.presets import make_config
+    from sga.data.synth.room import make_room
+    from sga.data.synth.scenes import map_graph
+
+    cfg = make_config("default")
+    rooms = [make_room(200_000 + i, "test", seed, cfg, False) for i in range(n)]
+    feats = label_features(
+        sorted(set().union(*(r.strings() for r in rooms))), seed, cfg
+    )
+    return [map_graph(r, feats, cfg, seed) for r in rooms]
+
+
 def noisy(odom: np.ndarray, rng: np.random.Generator, share: float, deg: float):
     """`odom` with drift: `share` of the distance and `deg` degrees per metre."""
     d = float(np.linalg.norm(odom[:3, 3]))
@@ -85,9 +105,21 @@ def noisy(odom: np.ndarray, rng: np.random.Generator, share: float, deg: float):
     return odom @ e
 
 
-def run(rooms, names, aligner, window: int, noise: tuple[float, float], seed: int):
+def run(
+    rooms,
+    names,
+    aligner,
+    window: int,
+    noise: tuple[float, float],
+    seed: int,
+    others: list | None = None,
+):
+    """Every room's frames through one relocaliser over the rooms' maps (and
+    the maps `others`, named `other<i>`)."""
     rng = np.random.default_rng(seed)
-    maps = [m for m, _ in rooms]
+    others = others or []
+    maps = [m for m, _ in rooms] + others
+    names = list(names) + [f"other{i}" for i in range(len(others))]
     reloc = Relocalizer(maps, names, aligner, window=window)
     rows = []
     for k, (_, frames) in enumerate(rooms):
@@ -264,6 +296,9 @@ def main(argv: list[str] | None = None) -> int:
         "--calibrate", action="store_true", help="calibrate the bounds' scales"
     )
     p.add_argument("--calibration-seed", type=int, default=1)
+    p.add_argument(
+        "--maps", type=int, default=0, help="places in all (the rooms' and others)"
+    )
     a = p.parse_args(argv)
     torch.set_num_threads(1)
     t = time.perf_counter()
@@ -279,16 +314,25 @@ def main(argv: list[str] | None = None) -> int:
         return 0
     rooms = fixtures(a.rooms, a.seed)
     names = [f"room{k}" for k in range(len(rooms))]
+    others = distractor_maps(max(a.maps - len(rooms), 0), a.seed) if a.maps else []
     print(f"{len(rooms)} rooms, {sum(len(f) for _, f in rooms)} frames "
           f"({time.perf_counter() - t:.0f} s)", flush=True)  # fmt: skip
     modes = matcher_modes(a.ckpt, a.zero_shot_only)
     results = []
     for mode, aligner in modes:
         for window in (1, a.window):
-            label = f"{mode}, " + (
-                f"window {window} + noisy odometry" if window > 1 else "single frame"
+            label = (
+                (f"{len(rooms) + len(others)} maps, " if a.maps else "")
+                + f"{mode}, "
+                + (
+                    f"window {window} + noisy odometry"
+                    if window > 1
+                    else "single frame"
+                )
             )
-            rows = run(rooms, names, aligner, window, tuple(a.odom_noise), a.seed)
+            rows = run(
+                rooms, names, aligner, window, tuple(a.odom_noise), a.seed, others
+            )
             results += summary(rows, label)
             print(results[-1], flush=True)
     if a.stream:
@@ -297,7 +341,7 @@ def main(argv: list[str] | None = None) -> int:
     peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
     for r in results:
         r["peak RSS (MiB)"] = round(peak)
-    save("relocalize", results, cmd)
+    save(f"relocalize_maps_{a.maps}" if a.maps else "relocalize", results, cmd)
     return 0
 
 

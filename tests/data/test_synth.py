@@ -422,3 +422,29 @@ def test_two_concurrent_runs_to_one_folder_never_replace_each_other(tmp_path):
     assert is_complete(out)
     desc = json.loads((out / "meta_data" / "generator.json").read_text())
     assert desc["seed"] == winner
+
+
+def test_a_trajectory_fixture_and_its_map_alone_agree():
+    """`map_graph` is the map of `trajectory_frames` (a distractor place of
+    bench_relocalize), and each frame's objects lie where its pose puts them in
+    the map: mostly within half a metre of a map node of the same label."""
+    from sga.data.synth.label_features import label_features
+    from sga.data.synth.scenes import map_graph, trajectory_frames
+
+    cfg = make_config("default")
+    room = make_room(80_000, "test", 0, cfg, False)
+    feats = label_features(sorted(room.strings()), 0, cfg)
+    m, frames = trajectory_frames(room, feats, cfg, 0, scan=1, map_scan=0)
+    alone = map_graph(room, feats, cfg, 0)
+    assert alone.names == m.names
+    np.testing.assert_allclose(alone.pos.numpy(), m.pos.numpy())
+    close = seen = 0
+    for f, T in frames:
+        if not f.num_nodes:
+            continue
+        p = f.pos.double().numpy() @ T[:3, :3].T + T[:3, 3]
+        d = np.linalg.norm(p[:, None] - m.pos.double().numpy()[None], axis=2)
+        same = np.array(f.names)[:, None] == np.array(m.names)[None]
+        close += int((np.where(same, d, np.inf).min(1) < 0.5).sum())
+        seen += f.num_nodes
+    assert seen > 50 and close / seen > 0.8  # 0.85: partly seen boxes move

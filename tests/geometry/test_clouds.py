@@ -239,3 +239,14 @@ def test_half_room_frame_against_the_whole_map_with_clouds(shared_scan):
     assert cr["method"] != "graph"
     best = max(cr["candidates"], key=lambda c: c["agreement"])
     assert best["agreement"] >= 0.5 * r.num_inliers
+
+
+def test_a_refused_cloud_pose_is_reported_as_such():
+    from sga.data.io.json_files import json_safe
+    from sga.pipelines.align_report import summary_line
+
+    doc = {"num_matches": 5, "num_nodes_a": 6, "num_inliers": 5}
+    doc |= {"num_candidates": 9, "place": "same"}
+    doc["cloud_registration"] = {"method": "graph", "fitness": float("nan")}
+    for d in (doc, json_safe(doc)):  # as computed, and as written (NaN: null)
+        assert "clouds: refused" in summary_line(d)

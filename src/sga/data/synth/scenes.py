@@ -254,6 +254,27 @@ def _subscans(
     return out
 
 
+def _fixture_renderer(room: Room, feats: Features, cfg: SynthConfig, seed: int):
+    """The room's renderer and `graph(nodes, T)`, which makes a SceneGraph."""
+    rnd = SceneRenderer(room, feats, cfg, seed)
+    wr = _Writer(Path("."), cfg, feats, scene_rng(seed, room.index, 6))
+
+    def graph(nodes: list[Node], T: np.ndarray) -> SceneGraph:
+        return wr.scene_graph(wr.arrays(nodes, T), [str(i) for i in range(len(nodes))])
+
+    return rnd, graph
+
+
+def map_graph(
+    room: Room, feats: Features, cfg: SynthConfig, seed: int, map_scan: int = 0
+) -> SceneGraph:
+    """The fused map graph of scan `map_scan` alone, as :func:`trajectory_frames`
+    makes it (a place that no frame comes from: a distractor map)."""
+    rnd, graph = _fixture_renderer(room, feats, cfg, seed)
+    nodes = rnd.map_nodes(map_scan, np.arange(cfg.traj_len), False, fuse=True)
+    return graph(nodes, room.world_from_room[map_scan])
+
+
 def trajectory_frames(
     room: Room,
     feats: Features,
@@ -266,13 +287,7 @@ def trajectory_frames(
     scan `map_scan` (in that scan's frame), and every frame graph of scan `scan`
     in trajectory order (camera frame, possibly empty) with its true pose in the
     map, ``T_map_from_camera`` `[4, 4]`. Consecutive poses give the odometry."""
-    rnd = SceneRenderer(room, feats, cfg, seed)
-    rng = scene_rng(seed, room.index, 6)
-    wr = _Writer(Path("."), cfg, feats, rng)
-
-    def graph(nodes: list[Node], T: np.ndarray) -> SceneGraph:
-        return wr.scene_graph(wr.arrays(nodes, T), [str(i) for i in range(len(nodes))])
-
+    rnd, graph = _fixture_renderer(room, feats, cfg, seed)
     map_T = room.world_from_room[map_scan]
     scan_graph = graph(
         rnd.map_nodes(map_scan, np.arange(cfg.traj_len), False, fuse=True), map_T
