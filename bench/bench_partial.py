@@ -89,7 +89,7 @@ def main(argv: list[str] | None = None) -> int:
         k: []
         for k in (
             *("raw", "verified", "rre", "rte", "ok", "ok5", "never_worse", "ms"),
-            *("cloud_rre", "cloud_rte", "cloud_ok", "cloud_ok5", "guarded"),
+            *("cloud_rre", "cloud_rte", "cloud_ok", "cloud_ok5", "overrules"),
         )
     }
     for seed in range(a.seeds):
@@ -120,7 +120,7 @@ def main(argv: list[str] | None = None) -> int:
                 rec["cloud_rte"].append(c_rte)
                 rec["cloud_ok"].append(float(c_rre <= 2.0 and c_rte <= 0.1))
                 rec["cloud_ok5"].append(float(c_rre <= 5.0 and c_rte <= 0.3))
-                rec["guarded"].append(float(cr["method"] == "graph"))
+                rec["overrules"].append(float(cr["overrules_matches"]))
             raw = metrics(r.model_matches0, pair.matches0)["f1"]
             ver = metrics(r.matches0, pair.matches0)["f1"]
             rre = rte = float("nan")
@@ -162,7 +162,7 @@ def main(argv: list[str] | None = None) -> int:
             "pose with clouds within 5 deg / 0.3 m": (
                 f"{np.mean(rec['cloud_ok5']):.2f}"
             ),
-            "cloud pose refused (graph pose kept)": f"{int(sum(rec['guarded']))}/{n}",
+            "cloud pose overrules the matches": f"{int(sum(rec['overrules']))}/{n}",
         }
     for k, v in row.items():
         print(f"{k}: {v}")

@@ -195,26 +195,25 @@ def test_cloud_pose_is_chosen_by_the_matched_instances_not_whole_cloud_fitness(
         assert by["icp"]["instance_support"] == 0.0
 
 
-def test_a_cloud_pose_that_disagrees_with_the_verified_matches_is_refused(
-    monkeypatch,
-):
-    """No candidate keeps half of the verified matches: the graph's pose stays
-    (method "graph"), never worse than the nodes-only pose."""
+def test_a_cloud_pose_that_overrules_the_verified_matches_is_flagged(monkeypatch):
+    """The matched instance's points support a pose that keeps none of the
+    verified matches (their own pose was wrong): it wins, flagged."""
     from sga.geometry.cloud_pose import refine_pose
 
     xyz0, ids0, xyz1, ids1 = _two_objects_and_a_floor(np.random.default_rng(1))
-    off = np.eye(4)
-    off[:3, 3] = [0.0, 2.0, 0]
-    _fake_candidates(monkeypatch, [("icp", off, 0.9), ("one2one_fpfh", off, 0.9)])
     graph_T = np.eye(4)
-    graph_T[:3, 3] = [0.05, 0, 0]
-    c = np.array([[1.25, 1.25, 0.4], [4.5, 4.3, 0.35]])
-    r = refine_pose(
-        xyz0, ids0, xyz1, ids1, [("c", "c")], graph_T, anchors=(c, c, np.full(2, 0.3))
+    graph_T[:3, 3] = [0.0, 2.0, 0]  # the nodes' (wrong) pose
+    _fake_candidates(
+        monkeypatch, [("icp", graph_T, 0.9), ("one2one_fpfh", np.eye(4), 0.7)]
     )
-    assert r.method == "graph"
-    np.testing.assert_array_equal(r.transformation, graph_T)
-    assert [c["agreement"] for c in r.candidates] == [0] * len(r.candidates)
+    c = np.array([[1.25, 1.25, 0.4], [4.5, 4.3, 0.35]])
+    anchors = (c, c + [0.0, 2.0, 0], np.full(2, 0.3))  # consistent with graph_T
+    r = refine_pose(xyz0, ids0, xyz1, ids1, [("c", "c")], graph_T, anchors=anchors)
+    assert r.method == "one2one_fpfh" and r.overrules_matches
+    np.testing.assert_array_equal(r.transformation, np.eye(4))
+    assert [c["agreement"] for c in r.candidates][:2] == [2, 0]
+    r = refine_pose(xyz0, ids0, xyz1, ids1, [("c", "c")], graph_T, anchors=None)
+    assert not r.overrules_matches  # nothing to agree with
 
 
 def test_half_room_frame_against_the_whole_map_with_clouds(shared_scan):
@@ -236,17 +235,18 @@ def test_half_room_frame_against_the_whole_map_with_clouds(shared_scan):
     assert rre_deg(r.transformation, pair.T_true) < 5.0
     assert rte_m(r.transformation, pair.T_true) < 0.3
     cr = r.info["cloud_registration"]
-    assert cr["method"] != "graph"
-    best = max(cr["candidates"], key=lambda c: c["agreement"])
-    assert best["agreement"] >= 0.5 * r.num_inliers
+    assert not cr["overrules_matches"]
+    won = max(cr["candidates"], key=lambda c: c["instance_support"])
+    assert won["instance_support"] > 0.5 and won["agreement"] >= 0.5 * r.num_inliers
 
 
-def test_a_refused_cloud_pose_is_reported_as_such():
+def test_a_cloud_pose_that_overrules_the_matches_is_said_so():
     from sga.data.io.json_files import json_safe
     from sga.pipelines.align_report import summary_line
 
     doc = {"num_matches": 5, "num_nodes_a": 6, "num_inliers": 5}
     doc |= {"num_candidates": 9, "place": "same"}
-    doc["cloud_registration"] = {"method": "graph", "fitness": float("nan")}
-    for d in (doc, json_safe(doc)):  # as computed, and as written (NaN: null)
-        assert "clouds: refused" in summary_line(d)
+    doc["cloud_registration"] = {"method": "icp", "fitness": 0.8}
+    assert "verified matches" not in summary_line(doc)
+    doc["cloud_registration"]["overrules_matches"] = True
+    assert "another pose than the verified matches" in summary_line(json_safe(doc))

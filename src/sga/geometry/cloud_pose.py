@@ -8,22 +8,22 @@ are given one: the nearest node centre within that node's half box diagonal
 :func:`refine_pose` then registers the two clouds guided by the matched
 instances: ICP from the graph's pose, `one2one_fpfh` with several RANSAC seeds
 and `cropped_fpfh` as the fallback (:mod:`sga.geometry.registration`, each
-followed by ICP). Under partial overlap the fitness of the whole cloud favours
-wrong alignments (a frame's floor and walls fit a map in many places), so a
-candidate is chosen by criteria that stay right when only part of a room is seen:
+followed by ICP). Under partial overlap the fitness of the whole cloud can
+favour a wrong alignment (a frame's floor and walls fit a map in many places),
+so the candidate with the highest *instance support* wins: the share of the
+matched instances' points of A that land within `2 * voxel` of a point of
+their matched instance in B (a wrong pose cannot put a chair's points on the
+matched chair); ties go to fitness, then to the lower inlier RMSE.
 
-1. agreement with the verified object matches: how many matched node centres
-   (`anchors`) the candidate puts within their verification tolerance of their
-   partner's;
-2. instance support: the share of the matched instances' points of A that land
-   within `2 * voxel` of a point *of their matched instance* of B (a wrong pose
-   cannot put a chair's points on the matched chair);
-3. then ICP fitness, then lower inlier RMSE.
-
-The guard: a candidate that agrees with fewer than :data:`GUARD_SHARE` of the
-anchors is never taken; when none is left, the graph's own pose is returned
-(method "graph"), so the clouds can refine the nodes-only pose but never
-overrule the verified matches.
+Each candidate's agreement with the verified matches is reported too: how many
+of the consistent set's node centres (`anchors`) it puts within their
+verification tolerance. A winner that keeps fewer than :data:`AGREE_SHARE` of
+them *overrules the matches* (`overrules_matches`): the clouds found another
+pose than the nodes. It is not refused: on the quarter-room frames without
+visual features (`python bench/bench_partial.py --second-scan --clouds --crop
+quarter --without-vl`) the nodes' pose was the wrong one where the two
+disagreed, and ranking by agreement with a refusal below half of it lost 7 of
+60 trials within 5 deg / 0.3 m that this ranking keeps.
 """
 
 from __future__ import annotations
@@ -46,7 +46,7 @@ from sga.geometry.verification import half_diagonals
 
 RANSAC_TRIALS = 3  # one2one_fpfh seeds tried
 ICP_ITERATIONS = 50
-GUARD_SHARE = 0.5  # share of the verified matches a cloud pose must agree with
+AGREE_SHARE = 0.5  # share of the verified matches a pose keeps to agree with them
 SUPPORT_VOXELS = 2.0  # instance support radius, in registration voxels
 
 
@@ -79,10 +79,11 @@ class CloudPose:
         fitness: inlier fraction of the downsampled cloud A at the ICP threshold.
         inlier_rmse: RMSE of the inliers (metres).
         method: the winning candidate ("icp" from the graph's pose,
-            "one2one_fpfh", "cropped_fpfh"), or "graph" when the guard refused
-            every candidate (module docstring) and the graph's pose is kept.
+            "one2one_fpfh", "cropped_fpfh").
         candidates: every candidate's method, seed, fitness, RMSE, agreement
             (anchors within tolerance) and instance support.
+        overrules_matches: the winner keeps fewer than :data:`AGREE_SHARE` of
+            the verified matches (module docstring); False without anchors.
     """
 
     transformation: np.ndarray
@@ -90,6 +91,7 @@ class CloudPose:
     inlier_rmse: float
     method: str
     candidates: list[dict] = field(default_factory=list)
+    overrules_matches: bool = False
 
 
 def _instance_support(
@@ -163,9 +165,8 @@ def refine_pose(
         voxel: registration voxel (metres).
         trials: RANSAC seeds of `one2one_fpfh`.
         anchors: the verified matches as node centres of A `[K, 3]` (A's frame),
-            of B `[K, 3]` and their tolerances `[K]` (metres); with `init`, the
-            guard keeps the graph's pose unless a candidate agrees with
-            :data:`GUARD_SHARE` of them. None: no guard, no agreement criterion.
+            of B `[K, 3]` and their tolerances `[K]` (metres), for the
+            candidates' agreement (module docstring); None: not measured.
     """
     found: list[tuple[Registration, int]] = []
     if init is not None:
@@ -204,10 +205,9 @@ def refine_pose(
         for r, _ in found
     }
     best, _ = max(
-        ok,
-        key=lambda rs: (*scored[id(rs[0])], rs[0].fitness, -rs[0].inlier_rmse),
+        ok, key=lambda rs: (scored[id(rs[0])][1], rs[0].fitness, -rs[0].inlier_rmse)
     )
-    need = 0 if anchors is None else int(np.ceil(GUARD_SHARE * len(anchors[0])))
+    need = 0 if anchors is None else int(np.ceil(AGREE_SHARE * len(anchors[0])))
     candidates = [
         {
             "method": r.method,
@@ -220,18 +220,11 @@ def refine_pose(
         }
         for r, s in found
     ]
-    if init is not None and scored[id(best)][0] < need:
-        return CloudPose(
-            transformation=np.asarray(init, dtype=np.float64).copy(),
-            fitness=float("nan"),
-            inlier_rmse=float("nan"),
-            method="graph",
-            candidates=candidates,
-        )
     return CloudPose(
         transformation=best.transformation,
         fitness=best.fitness,
         inlier_rmse=best.inlier_rmse,
         method=best.method,
         candidates=candidates,
+        overrules_matches=scored[id(best)][0] < need,
     )

@@ -264,6 +264,7 @@ def align(
             "fitness": cloud_pose.fitness,
             "inlier_rmse": cloud_pose.inlier_rmse,
             "candidates": cloud_pose.candidates,
+            "overrules_matches": cloud_pose.overrules_matches,
             "graph_transform_b_from_a": None
             if v.transformation is None
             else v.transformation.tolist(),

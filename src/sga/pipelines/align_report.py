@@ -189,10 +189,9 @@ def summary_line(doc: dict[str, Any]) -> str:
     )
     if "cloud_registration" in doc:
         cr = doc["cloud_registration"]
-        if cr["method"] == "graph":  # the guard kept the graph's pose
-            line += ", clouds: refused (they disagree with the verified matches)"
-        else:
-            line += f", clouds: {cr['method']} fitness {cr['fitness']:.3f}"
+        line += f", clouds: {cr['method']} fitness {cr['fitness']:.3f}"
+        if cr.get("overrules_matches"):
+            line += " (another pose than the verified matches')"
     if "metrics" in doc:
         line += ", " + ", ".join(f"{k} {v:.3f}" for k, v in doc["metrics"].items())
     return line
