@@ -41,6 +41,7 @@ from sga.geometry.registration import (
     refine_icp,
     register_with_instances,
 )
+from sga.geometry.registration.instances import _instance_points
 from sga.geometry.rigid import apply
 from sga.geometry.verification import half_diagonals
 
@@ -109,12 +110,13 @@ def _instance_support(
 
     from sga.geometry.instance_geometry import voxel_downsample
 
-    ids0, ids1 = np.asarray(ids0).astype(str), np.asarray(ids1).astype(str)
-    parts = []
-    for a, b in pairs:
-        pa, pb = xyz0[ids0 == a], xyz1[ids1 == b]
-        if len(pa) and len(pb):
-            parts.append((voxel_downsample(pa, voxel), cKDTree(pb)))
+    ps = _instance_points(xyz0, np.asarray(ids0).astype(str), {a for a, _ in pairs})
+    pt = _instance_points(xyz1, np.asarray(ids1).astype(str), {b for _, b in pairs})
+    parts = [
+        (voxel_downsample(ps[a], voxel), cKDTree(pt[b]))
+        for a, b in pairs
+        if a in ps and b in pt
+    ]
     total = sum(len(pa) for pa, _ in parts)
 
     def support(T: np.ndarray) -> float:

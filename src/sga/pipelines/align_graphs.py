@@ -299,7 +299,8 @@ def _cloud_pose(
     beta: float,
 ) -> CloudPose:
     """The verified matches (structure labels left out) guide the clouds' pose;
-    the consistent set, with its tolerances (`base`, `beta`), guards it."""
+    the consistent set, with its tolerances (`base`, `beta`), is what each
+    candidate's agreement is measured against."""
     (xyz0, ids0), (xyz1, ids1) = cloud0, cloud1
     ids0 = assign_to_nodes(xyz0, graph0) if ids0 is None else ids0
     ids1 = assign_to_nodes(xyz1, graph1) if ids1 is None else ids1
