@@ -446,3 +446,95 @@ def test_cosine_matcher_dustbins_fixed_or_learned():
     assert fixed.state_dict().keys() == learned.state_dict().keys()
     fixed.load_state_dict(learned.state_dict())
     torch.testing.assert_close(fixed.dustbin, torch.full((2,), 0.5))
+
+
+def pruning_model(layers: int = 3) -> LightGlue3D:
+    """A LightGlue3D whose token heads are always confident, with pruning on: a
+    node is then dropped wherever its matchability is at most 0.5."""
+    torch.manual_seed(0)
+    model = LightGlue3D(D, layers=layers, heads=2).double().eval()
+    for head in model.token_confidence:
+        torch.nn.init.constant_(head.token.bias, 10.0)
+    model.point_pruning, model.width_confidence = True, 0.5
+    return model
+
+
+def test_point_pruning_that_never_fires_changes_nothing():
+    model = make("lightglue")
+    d0, d1, p0, p1, mask0, mask1 = batch()
+    base = model(d0, d1, p0, p1, mask0, mask1)
+    model.point_pruning, model.width_confidence = True, 1.0  # sig(z) <= 0: never
+    same = model(d0, d1, p0, p1, mask0, mask1)
+    torch.testing.assert_close(
+        same["log_assignment"], base["log_assignment"], atol=0, rtol=0
+    )
+    assert not same["pruned0"].any() and not same["pruned1"].any()
+    model.train()  # training never prunes (every node is supervised)
+    assert "pruned0" not in model(d0, d1, p0, p1, mask0, mask1)
+
+
+def test_pruned_nodes_are_unmatched_and_a_batch_prunes_as_its_pairs_alone():
+    model = pruning_model()
+    d0, d1, p0, p1, mask0, mask1 = batch(n=9, seed=1)
+    out = model(d0, d1, p0, p1, mask0, mask1)
+    la, gone0, gone1 = out["log_assignment"], out["pruned0"], out["pruned1"]
+    assert 0 < int(gone0.sum() + gone1.sum()) < int(mask0.sum() + mask1.sum())
+    assert not (gone0 & ~mask0).any() and not (gone1 & ~mask1).any()
+    check_contract(la, mask0, mask1, exact=False)
+    m, n = d0.shape[1], d1.shape[1]
+    assert (la[:, :m, :n][gone0] == LOG_ZERO).all()  # no match for a pruned node
+    assert (la[:, :m, :n].transpose(1, 2)[gone1] == LOG_ZERO).all()
+    torch.testing.assert_close(  # its dustbin: log sig(-z) at the layer it left
+        la[:, :m, n][gone0], torch.log1p(-out["matchability0"][gone0])
+    )
+    assert (out["matchability0"][gone0] <= 0.5).all()
+    for k in range(d0.shape[0]):
+        i, j = int(mask0[k].sum()), int(mask1[k].sum())
+        alone = model(d0[k : k + 1, :i], d1[k : k + 1, :j], p0[k : k + 1, :i],
+                      p1[k : k + 1, :j])  # fmt: skip
+        assert torch.equal(alone["pruned0"][0], gone0[k, :i])
+        assert torch.equal(alone["pruned1"][0], gone1[k, :j])
+        rows = torch.cat([torch.arange(i), torch.tensor([m])])
+        cols = torch.cat([torch.arange(j), torch.tensor([n])])
+        torch.testing.assert_close(
+            la[k][rows][:, cols], alone["log_assignment"][0], atol=1e-10, rtol=0
+        )
+        torch.testing.assert_close(out["desc1"][k, :j], alone["desc1"][0])
+
+
+def test_pruning_equals_a_dense_run_without_the_pruned_nodes():
+    """Two layers: nodes pruned after the first leave the second layer and the
+    assignment; the kept nodes' result equals the blocks run on them alone."""
+    model = pruning_model(layers=2)
+    d0, d1, p0, p1, _, _ = batch(b=1, n=9, seed=2)
+    out = model(d0, d1, p0, p1)
+    keep0, keep1 = ~out["pruned0"][0], ~out["pruned1"][0]
+    assert 0 < int(keep1.sum()) < 9 or 0 < int(keep0.sum()) < 5
+    with torch.no_grad():
+        q0, q1 = normalize_positions(p0, p1, *(torch.ones_like(d[..., 0]).bool()
+                                               for d in (d0, d1)))  # fmt: skip
+        e0, e1 = model.posenc(q0), model.posenc(q1)
+        x0, x1 = model.self_blocks[0](d0, d1, e0, e1)
+        x0, x1 = model.cross_blocks[0](x0, x1)
+        x0, x1 = x0[:, keep0], x1[:, keep1]
+        x0, x1 = model.self_blocks[1](x0, x1, e0[..., keep0, :], e1[..., keep1, :])
+        x0, x1 = model.cross_blocks[1](x0, x1)
+        ones0, ones1 = (torch.ones(x.shape[:2], dtype=torch.bool) for x in (x0, x1))
+        ref = model.log_assignment[1](x0, x1, ones0, ones1)[0][0]
+    la = out["log_assignment"][0]
+    rows = torch.cat([keep0.nonzero().squeeze(1), torch.tensor([5])])
+    cols = torch.cat([keep1.nonzero().squeeze(1), torch.tensor([9])])
+    torch.testing.assert_close(la[rows][:, cols][:-1], ref[:-1], atol=1e-10, rtol=0)
+    torch.testing.assert_close(la[rows][:, cols][-1, :-1], ref[-1, :-1])
+
+
+def test_pruning_every_node_stops_and_matches_nothing():
+    model = pruning_model()
+    model.width_confidence = 0.0  # every confident node goes
+    d0, d1, p0, p1, mask0, mask1 = batch()
+    out = model(d0, d1, p0, p1, mask0, mask1)
+    assert out["stop_layer"] == 1
+    assert torch.equal(out["pruned0"], mask0) and torch.equal(out["pruned1"], mask1)
+    m, n = d0.shape[1], d1.shape[1]
+    assert (out["log_assignment"][:, :m, :n] == LOG_ZERO).all()
+    check_contract(out["log_assignment"], mask0, mask1, exact=False)

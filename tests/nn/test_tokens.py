@@ -50,3 +50,20 @@ def test_padded_batch_equals_pairs_alone_forward_and_backward() -> None:
         ref[:a, :c].sum().backward()
         torch.testing.assert_close(grad[k, :a], x0.grad[0], atol=1e-10, rtol=0)
     assert not grad[~mask0].any()  # padding gets no gradient
+
+
+def test_a_subset_of_packed_rows_is_packed_in_its_layout() -> None:
+    mask0 = torch.tensor([[True, True, False], [True, False, False]])
+    mask1 = torch.tensor([[True, False], [True, True]])
+    x0, x1 = torch.randn(2, 3, 4), torch.randn(2, 2, 4)
+    for t in (Tokens.of(mask0, mask1), Tokens.of(mask0 | True, mask1 | True)):
+        packed = t.pack(x0, x1)
+        keep = torch.arange(packed.shape[0]) % 2 == 0
+        sub = t.subset(keep)
+        k0, k1 = sub.masks()
+        r0, r1 = t.masks()
+        assert not (k0 & ~r0).any() and not (k1 & ~r1).any()
+        assert int(k0.sum() + k1.sum()) == int(keep.sum())
+        p0, p1 = sub.pad(packed[keep])
+        assert torch.equal(p0[k0], x0[k0]) and torch.equal(p1[k1], x1[k1])
+        assert not p0[~k0].any() and not p1[~k1].any()

@@ -6,12 +6,8 @@ from .assignment import (
     sigmoid_log_double_softmax,
 )
 from .encoders import DGSAEncoder, FFNEncoder, NodeEncoder, TGNNEncoder
-from .matchers import (
-    CosineMatcher,
-    LightGlue3D,
-    OptimalTransportMatcher,
-    normalize_positions,
-)
+from .lightglue_heads import normalize_positions
+from .matchers import CosineMatcher, LightGlue3D, OptimalTransportMatcher
 from .pair_model import PairModel
 from .scene_embedding import SceneEmbedding
 

@@ -33,11 +33,15 @@ import torch.nn.functional as F
 from torch import Tensor, nn
 
 from sga.models.assignment import (
-    DUSTBINS,
     default_masks,
     dual_softmax_with_dustbin,
     log_optimal_transport,
-    sigmoid_log_double_softmax,
+)
+from sga.models.lightglue_heads import (
+    MatchAssignment,
+    PrunedNodes,
+    TokenConfidence,
+    normalize_positions,
 )
 from sga.nn.attention import CrossBlock, Linear, SelfBlock, Tokens, key_mask
 from sga.nn.positional import LearnableFourierPositionalEncoding
@@ -198,78 +202,6 @@ class OptimalTransportMatcher(nn.Module):
         return _output(la, sim, mask0, mask1)
 
 
-def normalize_positions(
-    pos0: Tensor, pos1: Tensor, mask0: Tensor, mask1: Tensor
-) -> tuple[Tensor, Tensor]:
-    """Centre each graph on its masked mean; divide both by one scale per pair.
-
-    The scale is the largest distance of a real node to its graph's centre over
-    both graphs, so the metric ratio between the graphs is kept. Padded rows -> 0.
-    """
-
-    def centre(p: Tensor, m: Tensor) -> tuple[Tensor, Tensor]:
-        w = m.unsqueeze(-1).to(p.dtype)
-        c = (p * w).sum(1, keepdim=True) / w.sum(1, keepdim=True).clamp(min=1.0)
-        q = (p - c) * w
-        return q, q.norm(dim=-1).amax(-1) if q.shape[1] else q.new_zeros(q.shape[0])
-
-    q0, r0 = centre(pos0.masked_fill(~mask0.unsqueeze(-1), 0.0), mask0)
-    q1, r1 = centre(pos1.masked_fill(~mask1.unsqueeze(-1), 0.0), mask1)
-    scale = torch.maximum(r0, r1)
-    scale = torch.where(scale > 1e-6, scale, torch.ones_like(scale)).view(-1, 1, 1)
-    return q0 / scale, q1 / scale
-
-
-class MatchAssignment(nn.Module):
-    """LightGlue's per-layer head: similarity + matchability logits."""
-
-    def __init__(self, dim: int, dustbins: str = "matchability"):
-        super().__init__()
-        if dustbins not in DUSTBINS:
-            raise ValueError(f"dustbins must be one of {DUSTBINS}, got {dustbins!r}")
-        self.dustbins = dustbins
-        self.final_proj = Linear(dim, dim)
-        self.matchability = nn.Linear(dim, 1)
-
-    def forward(
-        self,
-        desc0: Tensor,
-        desc1: Tensor,
-        mask0: Tensor,
-        mask1: Tensor,
-        bias: Tensor | None = None,
-    ) -> tuple[Tensor, Tensor, Tensor, Tensor]:
-        """`(log_assignment [B, M+1, N+1], sim [B, M, N], z0 [B, M], z1 [B, N])`;
-        `bias` `[B, M, N]` (float32) is added to the similarity."""
-        d = desc0.shape[-1]
-        m0 = self.final_proj(desc0) / d**0.25
-        m1 = self.final_proj(desc1) / d**0.25
-        sim = torch.einsum("bmd,bnd->bmn", m0, m1)
-        z0 = self.matchability(desc0).squeeze(-1)
-        z1 = self.matchability(desc1).squeeze(-1)
-        acc = torch.promote_types(sim.dtype, torch.float32)  # bf16 layers: fp32 here
-        sim, z0, z1 = sim.to(acc), z0.to(acc), z1.to(acc)
-        if bias is not None:
-            sim = sim + bias
-        la = sigmoid_log_double_softmax(sim, z0, z1, mask0, mask1, self.dustbins)
-        return la, sim, z0, z1
-
-
-class TokenConfidence(nn.Module):
-    """LightGlue's token confidence head (on detached descriptors)."""
-
-    def __init__(self, dim: int):
-        super().__init__()
-        self.token = nn.Linear(dim, 1)
-
-    def forward(self, desc0: Tensor, desc1: Tensor) -> tuple[Tensor, Tensor]:
-        """Confidence logits `[B, M]`, `[B, N]`."""
-        return (
-            self.token(desc0.detach()).squeeze(-1),
-            self.token(desc1.detach()).squeeze(-1),
-        )
-
-
 class LightGlue3D(nn.Module):
     """LightGlue lifted to 3D (matcher "H").
 
@@ -277,12 +209,17 @@ class LightGlue3D(nn.Module):
     self-attention through a learnable Fourier rotary encoding over 3D; each of
     the `layers` layers is a self block then a cross block. Every layer has a
     :class:`MatchAssignment` head; heads of earlier layers are evaluated for deep
-    supervision (training, or ``return_layers=True``). With ``adaptive_depth``,
-    inference stops after a layer once the fraction of confident real tokens
-    (over the whole batch: all pairs stop together) exceeds ``depth_confidence``
-    (LightGlue's rule; the token heads are trained by
-    :func:`~sga.losses.confidence.token_confidence_loss`); when
-    off it changes nothing.
+    supervision (training, or ``return_layers=True``). LightGlue's two inference
+    shortcuts are here, off by default, and run only at inference without
+    ``return_layers``: with ``adaptive_depth`` the layers stop once the fraction
+    of confident real tokens (over the whole batch: all pairs stop together)
+    exceeds ``depth_confidence``; with ``point_pruning`` a confident node that
+    the layer's matchability calls unmatched leaves the later layers (every
+    pair of a batch prunes as it would alone). The token heads are trained by
+    :func:`~sga.losses.confidence.token_confidence_loss`. On trained
+    checkpoints they cut the matcher's time and move F1 by more than 0.005 on
+    some test group (``bench/bench_adaptive.py``, docs/benchmarks.md), so
+    neither is on by default.
 
     The layers run in the dtype of the parameters: ``matcher.to(torch.bfloat16)``
     gives bf16 inference (descriptors are cast on entry; positions are normalised
@@ -305,6 +242,11 @@ class LightGlue3D(nn.Module):
         input_dim: descriptor width if different from `dim` (adds a projection).
         adaptive_depth: enable early stopping at inference.
         depth_confidence: fraction of confident tokens to stop.
+        point_pruning: at inference, drop a node from the later layers once its
+            token confidence passes the layer's threshold and its matchability
+            is at most ``1 - width_confidence`` (LightGlue's rule); a dropped node
+            is unmatched, its dustbin read from its matchability at that layer.
+        width_confidence: see ``point_pruning``.
         pos_gamma: initial frequency spread of the positional encoding.
         zero_shot_prior: add the scaled zero-shot cosine prior to the similarity.
         prior_init: initial scale `exp(s)` of the prior (the scale is capped at
@@ -323,6 +265,8 @@ class LightGlue3D(nn.Module):
         input_dim: int | None = None,
         adaptive_depth: bool = False,
         depth_confidence: float = 0.95,
+        point_pruning: bool = False,
+        width_confidence: float = 0.99,
         pos_gamma: float = 1.0,
         zero_shot_prior: bool = False,
         prior_init: float = 30.0,
@@ -335,6 +279,7 @@ class LightGlue3D(nn.Module):
             raise ValueError(f"dim / heads must be an even integer ({dim}/{heads})")
         self.dim, self.n_layers, self.heads = dim, layers, heads
         self.adaptive_depth, self.depth_confidence = adaptive_depth, depth_confidence
+        self.point_pruning, self.width_confidence = point_pruning, width_confidence
         in_dim = input_dim or dim
         self.input_proj = Linear(in_dim, dim) if in_dim != dim else nn.Identity()
         self.posenc = LearnableFourierPositionalEncoding(3, dim // heads, pos_gamma)
@@ -404,43 +349,69 @@ class LightGlue3D(nn.Module):
         am0, has0 = key_mask(None if full else mask0)
         am1, has1 = key_mask(None if full else mask1)
         num_real = int(mask0.sum() + mask1.sum())
+        infer = not self.training and not return_layers
+        prune = self.point_pruning and infer
+        pruned: PrunedNodes | None = None  # what pruning set aside, original layout
         layers_la: list[Tensor] = []
         conf_logits: list[tuple[Tensor, Tensor]] = []
         stop = self.n_layers
-        for i in range(self.n_layers):  # x0, x1: padded, made where a head reads them
+        for i in range(self.n_layers):
             if m and n:
                 x = self.self_blocks[i].packed(x, tokens, enc, am0, am1)
                 x = self.cross_blocks[i].packed(x, tokens, am0, am1, has0, has1)
             elif m or n:  # one graph empty: self-attention only
                 x = self.self_blocks[i].packed(x, tokens, enc, am0, am1)
-            last = i == self.n_layers - 1
-            if last or return_layers or (self.adaptive_depth and not self.training):
-                x0, x1 = tokens.pad(x)
-            if last:
+            if i == self.n_layers - 1:
                 break
             if return_layers:
+                x0, x1 = tokens.pad(x)
                 layers_la.append(self.log_assignment[i](x0, x1, mask0, mask1, bias)[0])
                 if self.training:
                     conf_logits.append(self.token_confidence[i](x0, x1))
-            if self.adaptive_depth and not self.training and num_real:
-                c0, c1 = self.token_confidence[i](x0, x1)
-                conf = torch.cat([c0.sigmoid()[mask0], c1.sigmoid()[mask1]])
-                ratio = (
-                    1.0 - (conf < self.confidence_threshold(i)).float().sum() / num_real
-                )
-                if ratio > self.depth_confidence:
+            if not (infer and num_real and (self.adaptive_depth or prune)):
+                continue
+            # LightGlue's rules on the packed tokens; pruned ones count as confident
+            confident = self.token_confidence[i].token(x).squeeze(-1).sigmoid() > (
+                self.confidence_threshold(i)
+            )
+            if self.adaptive_depth:
+                unsure = int((~confident).sum())
+                if 1.0 - unsure / num_real > self.depth_confidence:
                     stop = i + 1
                     break
-        la, sim, z0, z1 = self.log_assignment[stop - 1](x0, x1, mask0, mask1, bias)
+            if prune:
+                z = self.log_assignment[i].matchability(x).squeeze(-1)
+                drop = confident & (torch.sigmoid(z) <= 1.0 - self.width_confidence)
+                if bool(drop.any()):
+                    if pruned is None:
+                        pruned = PrunedNodes.start(tokens, x, z)
+                    pruned.record(x, z)
+                    keep = ~drop
+                    pruned.rows = pruned.rows[keep]
+                    tokens, x, enc = tokens.subset(keep), x[keep], enc[:, keep]
+                    act0, act1 = tokens.masks(x.device)
+                    am0, has0 = key_mask(act0)
+                    am1, has1 = key_mask(act1)
+                    if not x.shape[0]:  # every node pruned: nothing left to update
+                        stop = i + 1
+                        break
+        x0, x1 = tokens.pad(x)
+        act0, act1 = (mask0, mask1) if pruned is None else tokens.masks(x.device)
+        la, sim, z0, z1 = self.log_assignment[stop - 1](x0, x1, act0, act1, bias)
+        if pruned is not None:
+            pruned.record(x)
+            la, z0, z1, x0, x1 = pruned.restore(la, z0, z1, act0, act1, self.dustbins)
         out: dict = {
             "log_assignment": la,
-            "sim": sim.masked_fill(~(mask0.unsqueeze(-1) & mask1.unsqueeze(-2)), 0.0),
+            "sim": sim.masked_fill(~(act0.unsqueeze(-1) & act1.unsqueeze(-2)), 0.0),
             "matchability0": torch.sigmoid(z0) * mask0,
             "matchability1": torch.sigmoid(z1) * mask1,
             "stop_layer": stop,
             "desc0": x0,
             "desc1": x1,
         }
+        if prune:
+            out["pruned0"], out["pruned1"] = mask0 & ~act0, mask1 & ~act1
         if return_layers:
             out["log_assignment_layers"] = layers_la + [la]
             if self.training:  # read by sga.losses.confidence

@@ -218,6 +218,31 @@ class Tokens(NamedTuple):
         """Real tokens of graph 0 (T0)."""
         return self.b * self.m if self.index0 is None else int(self.index0.numel())
 
+    def indices(self, device: torch.device | None = None) -> tuple[Tensor, Tensor]:
+        """Flat positions `[T0]`, `[T1]` of the real tokens (also when full)."""
+        if self.index0 is not None:
+            return self.index0, self.index1
+        return (
+            torch.arange(self.b * self.m, device=device),
+            torch.arange(self.b * self.n, device=device),
+        )
+
+    def subset(self, keep: Tensor) -> Tokens:
+        """The layout of the packed rows where `keep` `[T0 + T1]` (bool) is True,
+        in their packed order (``x[keep]`` is packed in the returned layout)."""
+        idx0, idx1 = self.indices(keep.device)
+        t = idx0.numel()
+        return Tokens(self.b, self.m, self.n, idx0[keep[:t]], idx1[keep[t:]])
+
+    def masks(self, device: torch.device | None = None) -> tuple[Tensor, Tensor]:
+        """Real-token masks `[B, M]`, `[B, N]` of this layout."""
+        idx0, idx1 = self.indices(device)
+        dev = idx0.device
+        m0 = torch.zeros(self.b * self.m, dtype=torch.bool, device=dev)
+        m1 = torch.zeros(self.b * self.n, dtype=torch.bool, device=dev)
+        m0[idx0], m1[idx1] = True, True
+        return m0.view(self.b, self.m), m1.view(self.b, self.n)
+
     def pack(self, x0: Tensor, x1: Tensor) -> Tensor:
         """`[B, M, D]`, `[B, N, D]` -> packed real tokens `[T0 + T1, D]`."""
         f0, f1 = x0.reshape(-1, x0.shape[-1]), x1.reshape(-1, x1.shape[-1])

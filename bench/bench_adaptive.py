@@ -1,0 +1,282 @@
+"""LightGlue3D's adaptive depth and point pruning on a trained checkpoint: F1 on the
+test groups, layers run, nodes pruned and matcher time, beside kornia's LightGlue.
+
+The encoder runs once per test batch (the default synthetic set, F2S, batch 64, as
+`sga.evaluate` batches it); the matcher then runs on the same inputs under each
+setting: off, depth (early stopping), width (point pruning), depth + width. For each
+setting it reports
+
+- F1 of MNN and of MCF with the checkpoint's own allocator values, per test group
+  (the `paper` protocol's F1 of `sga.evaluate`);
+- the mean layers run and the share of real nodes pruned;
+- matcher ms per pair on those batches (their real, padded sizes);
+- matcher ms per pair at `bench_models.py`'s frame-to-scan size, 5 frame nodes vs
+  22 map nodes: real test pairs cut to that size (the frame's first 5 nodes, their
+  true matches and other map nodes up to 22), at batch 1 and 64, beside kornia's
+  2D LightGlue at the checkpoint's width and depth with its own tricks off
+  (`bench_models.bench_kornia`; its cost does not depend on the values).
+
+Usage: python bench/bench_adaptive.py [--ckpt CKPT] [--threads 1] [--max-pairs N]
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import sys
+import time
+from pathlib import Path
+
+import torch
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+import bench_models  # noqa: E402
+from common import DEMO_CKPT, save  # noqa: E402
+from sga.allocators import allocate
+from sga.data.datamodule import ScanNetSGDataModule
+from sga.data.pair import dense_batch
+from sga.metrics import MatchingMetrics
+from sga.pipelines.aligner import Aligner
+
+DEPTH_CONFIDENCES = (0.95, 0.98, 0.99, 0.995)  # LightGlue's default first
+TOLERANCE = 0.005  # the F1 change allowed on every group, MNN and MCF
+CUT = (bench_models.M_NODES, bench_models.N_NODES)  # 5 frame vs 22 map nodes
+
+
+def capture(model: torch.nn.Module, batch) -> tuple[tuple, dict, dict]:
+    """The matcher's inputs `(args, kwargs)` for `batch`, and the dense batch."""
+    seen: dict = {}
+
+    def hook(_mod, args, kwargs):
+        seen["args"], seen["kwargs"] = args, kwargs
+        raise _Captured
+
+    handle = model.matcher.register_forward_pre_hook(hook, with_kwargs=True)
+    try:
+        model(batch)
+    except _Captured:
+        pass
+    finally:
+        handle.remove()
+    return seen["args"], seen["kwargs"], dense_batch(batch)
+
+
+class _Captured(Exception):
+    """Raised by the capture hook: the matcher itself is not run."""
+
+
+def cut_pairs(inputs: list[tuple[tuple, dict, dict]], limit: int) -> list[dict]:
+    """Pairs with at least 5 frame and 22 map nodes, cut to exactly that."""
+    m, n = CUT
+    out: list[dict] = []
+    for args, kwargs, dense in inputs:
+        d0, d1, p0, p1, mask0, mask1 = args
+        for b in range(d0.shape[0]):
+            r0 = mask0[b].nonzero().squeeze(1)
+            r1 = mask1[b].nonzero().squeeze(1)
+            if r0.numel() < m or r1.numel() < n:
+                continue
+            keep0 = r0[:m]
+            truth = dense["matches0"][b, keep0]
+            first = [int(j) for j in truth.tolist() if j >= 0]
+            rest = [int(j) for j in r1.tolist() if int(j) not in set(first)]
+            keep1 = torch.tensor((first + rest)[:n])
+            pair = {
+                "desc0": d0[b, keep0][None],
+                "desc1": d1[b, keep1][None],
+                "pos0": p0[b, keep0][None],
+                "pos1": p1[b, keep1][None],
+            }
+            if "prior" in kwargs:
+                pair["prior"] = kwargs["prior"][b][keep0][:, keep1][None]
+            out.append(pair)
+            if len(out) == limit:
+                return out
+    return out
+
+
+def stack(pairs: list[dict]) -> dict:
+    return {k: torch.cat([p[k] for p in pairs]) for k in pairs[0]}
+
+
+def ms_per_pair(fn, pairs: int, repeats: int) -> float:
+    times = []
+    for _ in range(repeats + 1):
+        t = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - t)
+    return 1e3 * statistics.median(times[1:]) / pairs
+
+
+def load_groups(model: torch.nn.Module, dm, split: str) -> dict[str, list]:
+    """Captured matcher inputs of every batch of each group of `split`."""
+    loaders = dm.test_dataloader() if split == "test" else dm.val_dataloader()
+    with torch.inference_mode():
+        return {
+            name: [capture(model, batch) for batch in loader]
+            for name, loader in zip(dm.group_names(split), loaders, strict=True)
+        }
+
+
+def evaluate(matcher, groups: dict[str, list], allocators: dict) -> dict:
+    """F1 per group and allocator, mean layers run, share of real nodes pruned
+    and matcher ms per pair over the batches of `groups`."""
+    row: dict = {}
+    layers, pruned, real, pairs, elapsed = [], 0, 0, 0, 0.0
+    for name, inputs in groups.items():
+        metrics = {a: MatchingMetrics() for a in ("mnn", "mcf")}
+        for margs, kwargs, dense in inputs:
+            with torch.inference_mode():
+                t = time.perf_counter()
+                out = matcher(*margs, **kwargs)
+                elapsed += time.perf_counter() - t
+            b = margs[0].shape[0]
+            pairs += b
+            layers += [out["stop_layer"]] * b
+            real += int(margs[4].sum() + margs[5].sum())
+            if "pruned0" in out:
+                pruned += int(out["pruned0"].sum() + out["pruned1"].sum())
+            s = out["log_assignment"].exp()
+            for a, metric in metrics.items():
+                pred = allocate(
+                    a, s, dense["pos0"], dense["pos1"], dense["mask0"],
+                    dense["mask1"], **allocators.get(a, {}),
+                )  # fmt: skip
+                metric.update(pred, dense["matches0"], dense["mask0"])
+        for a, metric in metrics.items():
+            row[f"{name} {a.upper()} F1"] = round(float(metric.compute()["f1"]), 4)
+    row["layers run"] = round(statistics.mean(layers), 2)
+    row["nodes pruned"] = round(pruned / max(real, 1), 3)
+    row["batches ms/pair"] = round(1e3 * elapsed / max(pairs, 1), 3)
+    return row
+
+
+def worst_change(row: dict, ref: dict) -> float:
+    """The largest F1 drop of `row` against `ref` over groups and allocators."""
+    return max(ref[k] - row[k] for k in ref if k.endswith(" F1"))
+
+
+def configure(matcher, depth: float | None, width: bool) -> None:
+    """Adaptive depth at `depth` (None: off) and point pruning on or off."""
+    matcher.adaptive_depth = depth is not None
+    matcher.depth_confidence = matcher.depth_confidence if depth is None else depth
+    matcher.point_pruning = width
+
+
+def time_cut(matcher, cut: list[dict], args: argparse.Namespace) -> dict:
+    """Matcher ms per pair on the 5 vs 22 pairs, batch 1 and 64, `args.threads`."""
+    threads = torch.get_num_threads()
+    torch.set_num_threads(args.threads)
+    with torch.inference_mode():
+        b1 = statistics.mean(
+            ms_per_pair(lambda p=p: matcher(**p), 1, args.repeats)
+            for p in cut[: args.single]
+        )
+        batches = [stack(cut[i : i + 64]) for i in range(0, len(cut) - 63, 64)]
+        b64 = statistics.mean(
+            ms_per_pair(lambda x=x: matcher(**x), 64, args.repeats) for x in batches
+        )
+    torch.set_num_threads(threads)
+    return {"5 vs 22 B=1 ms/pair": round(b1, 3), "5 vs 22 B=64 ms/pair": round(b64, 3)}
+
+
+def run(args: argparse.Namespace) -> list[dict]:
+    torch.set_num_threads(args.eval_threads)
+    aligner = Aligner.load(args.ckpt)
+    model, allocators = aligner.model.eval(), aligner.allocators
+    matcher = model.matcher
+    dm = ScanNetSGDataModule(task="f2s", batch_size=64, max_eval_pairs=args.max_pairs)
+    dm.prepare_data()
+    dm.setup("fit")
+    dm.setup("test")
+    # 1. on validation: the most aggressive depth confidence that keeps F1
+    val = load_groups(model, dm, "validation")
+    configure(matcher, None, False)
+    ref = evaluate(matcher, val, allocators)
+    rows = [{"split": "validation", "setting": "off", **ref}]
+    chosen, best_layers = None, float(matcher.n_layers)
+    for dc in [None, *args.depth_confidence]:
+        configure(matcher, dc, True)
+        r = evaluate(matcher, val, allocators)
+        drop = worst_change(r, ref)
+        name = "width" if dc is None else f"depth {dc} + width"
+        rows.append({"split": "validation", "setting": name, **r,
+                     "worst F1 drop": round(drop, 4)})  # fmt: skip
+        print(rows[-1], file=sys.stderr)
+        if dc is not None and drop <= TOLERANCE and r["layers run"] < best_layers:
+            chosen, best_layers = dc, r["layers run"]
+    del val
+    # 2. on test: off, width, and depth at every candidate (the chosen one marked)
+    test = load_groups(model, dm, "test")
+    cut = cut_pairs([x for g in test.values() for x in g], args.cut_pairs)
+    print(f"{len(cut)} test pairs cut to {CUT[0]} vs {CUT[1]} nodes", file=sys.stderr)
+    settings: list[tuple[str, float | None, bool]] = [
+        ("off", None, False),
+        ("width", None, True),
+    ]
+    for dc in args.depth_confidence:
+        mark = " (chosen on validation)" if dc == chosen else ""
+        settings += [(f"depth {dc}{mark}", dc, False), (f"depth {dc} + width{mark}",
+                     dc, True)]  # fmt: skip
+    test_ref = None
+    for name, dc, width in settings:
+        configure(matcher, dc, width)
+        r = evaluate(matcher, test, allocators)
+        test_ref = test_ref or r
+        row = {"split": "test", "setting": name, **r}
+        row["worst F1 drop"] = round(worst_change(r, test_ref), 4)
+        if cut:
+            row |= time_cut(matcher, cut, args)
+        rows.append(row)
+        print(row, file=sys.stderr)
+    configure(matcher, None, False)
+    torch.set_num_threads(args.threads)
+    kornia = bench_models.bench_kornia(
+        64,
+        args.repeats,
+        torch.Generator().manual_seed(0),
+        dim=matcher.dim,
+        layers=matcher.n_layers,
+        heads=matcher.heads,
+    )
+    if kornia is not None:
+        k1 = kornia["fwd_b1_wall_ms_per_pair"]
+        k64 = kornia["fwd_batch_wall_ms_per_pair"]
+        for row in rows:
+            if "5 vs 22 B=1 ms/pair" in row:
+                row["B=1 / kornia"] = round(row["5 vs 22 B=1 ms/pair"] / k1, 3)
+                row["B=64 / kornia"] = round(row["5 vs 22 B=64 ms/pair"] / k64, 3)
+        rows.append(
+            {
+                "split": "",
+                "setting": f"kornia LightGlue {kornia['version']} (2D), tricks off",
+                "5 vs 22 B=1 ms/pair": round(k1, 3),
+                "5 vs 22 B=64 ms/pair": round(k64, 3),
+            }
+        )
+    return rows
+
+
+def main(argv: list[str] | None = None) -> None:
+    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    p.add_argument("--ckpt", default=str(DEMO_CKPT), help="checkpoint (make demo's)")
+    p.add_argument("--threads", type=int, default=1, help="for the 5 vs 22 times")
+    p.add_argument("--eval-threads", type=int, default=2, help="for the F1 passes")
+    p.add_argument(
+        "--depth-confidence", type=float, nargs="+", default=list(DEPTH_CONFIDENCES)
+    )
+    p.add_argument("--max-pairs", type=int, default=None, help="per test group")
+    p.add_argument("--cut-pairs", type=int, default=256, help="5 vs 22 pairs")
+    p.add_argument("--single", type=int, default=64, help="of them timed at B=1")
+    p.add_argument("--repeats", type=int, default=3)
+    p.add_argument("--topic", default="adaptive")
+    args = p.parse_args(argv)
+    if not Path(args.ckpt).is_file():
+        print(f"skipped: no checkpoint at {args.ckpt} (run make demo)")
+        return
+    rows = run(args)
+    save(args.topic, rows, "python bench/bench_adaptive.py " + " ".join(argv or []))
+
+
+if __name__ == "__main__":
+    main(sys.argv[1:])
