@@ -180,6 +180,23 @@ def time_cut(matcher, cut: list[dict], args: argparse.Namespace) -> dict:
     return {"5 vs 22 B=1 ms/pair": round(b1, 3), "5 vs 22 B=64 ms/pair": round(b64, 3)}
 
 
+def time_kornia(matcher, args: argparse.Namespace) -> dict | None:
+    """kornia's LightGlue at the matcher's width, depth and heads, 5 vs 22 nodes,
+    batch 1 and 64, `args.threads` (None without kornia)."""
+    threads = torch.get_num_threads()
+    torch.set_num_threads(args.threads)
+    out = bench_models.bench_kornia(
+        64,
+        args.repeats,
+        torch.Generator().manual_seed(0),
+        dim=matcher.dim,
+        layers=matcher.n_layers,
+        heads=matcher.heads,
+    )
+    torch.set_num_threads(threads)
+    return out
+
+
 def run(args: argparse.Namespace) -> list[dict]:
     torch.set_num_threads(args.eval_threads)
     aligner = Aligner.load(args.ckpt)
@@ -206,6 +223,7 @@ def run(args: argparse.Namespace) -> list[dict]:
         if dc is not None and drop <= TOLERANCE and r["layers run"] < best_layers:
             chosen, best_layers = dc, r["layers run"]
     del val
+    kornia_first = time_kornia(matcher, args)
     # 2. on test: off, width, and depth at every candidate (the chosen one marked)
     test = load_groups(model, dm, "test")
     cut = cut_pairs([x for g in test.values() for x in g], args.cut_pairs)
@@ -230,30 +248,25 @@ def run(args: argparse.Namespace) -> list[dict]:
         rows.append(row)
         print(row, file=sys.stderr)
     configure(matcher, None, False)
-    torch.set_num_threads(args.threads)
-    kornia = bench_models.bench_kornia(
-        64,
-        args.repeats,
-        torch.Generator().manual_seed(0),
-        dim=matcher.dim,
-        layers=matcher.n_layers,
-        heads=matcher.heads,
-    )
-    if kornia is not None:
-        k1 = kornia["fwd_b1_wall_ms_per_pair"]
-        k64 = kornia["fwd_batch_wall_ms_per_pair"]
+    kornia = [kornia_first, time_kornia(matcher, args)]
+    if kornia[0] is not None:
+        # the faster of kornia's two runs (one before ours, one after) sets the ratios
+        k1 = min(k["fwd_b1_wall_ms_per_pair"] for k in kornia)
+        k64 = min(k["fwd_batch_wall_ms_per_pair"] for k in kornia)
         for row in rows:
             if "5 vs 22 B=1 ms/pair" in row:
                 row["B=1 / kornia"] = round(row["5 vs 22 B=1 ms/pair"] / k1, 3)
                 row["B=64 / kornia"] = round(row["5 vs 22 B=64 ms/pair"] / k64, 3)
-        rows.append(
-            {
-                "split": "",
-                "setting": f"kornia LightGlue {kornia['version']} (2D), tricks off",
-                "5 vs 22 B=1 ms/pair": round(k1, 3),
-                "5 vs 22 B=64 ms/pair": round(k64, 3),
-            }
-        )
+        for when, k in zip(("before", "after"), kornia, strict=True):
+            rows.append(
+                {
+                    "split": "",
+                    "setting": f"kornia LightGlue {k['version']} (2D), tricks off,"
+                    f" timed {when} ours",
+                    "5 vs 22 B=1 ms/pair": round(k["fwd_b1_wall_ms_per_pair"], 3),
+                    "5 vs 22 B=64 ms/pair": round(k["fwd_batch_wall_ms_per_pair"], 3),
+                }
+            )
     return rows
 
 

@@ -173,20 +173,26 @@ def bench_inference(
 
 
 def bench_kornia(
-    b: int, repeats: int, gen: torch.Generator, dtype: torch.dtype = torch.float32
+    b: int,
+    repeats: int,
+    gen: torch.Generator,
+    dtype: torch.dtype = torch.float32,
+    dim: int = DIM,
+    layers: int = 9,
+    heads: int = 4,
 ) -> dict | None:
-    """kornia's LightGlue (2D), width 512, 9 layers, every layer run, forward only
-    (weights and descriptors in `dtype`)."""
+    """kornia's LightGlue (2D), width `dim`, `layers` layers, every layer run,
+    forward only (weights and descriptors in `dtype`)."""
     try:
         from kornia.feature import LightGlue
     except ImportError:
         return None
     model = LightGlue(
         features=None,
-        input_dim=DIM,
-        descriptor_dim=DIM,
-        n_layers=9,
-        num_heads=4,
+        input_dim=dim,
+        descriptor_dim=dim,
+        n_layers=layers,
+        num_heads=heads,
         depth_confidence=-1,
         width_confidence=-1,
         flash=False,
@@ -199,7 +205,7 @@ def bench_kornia(
                 "keypoints": (
                     torch.rand(bb, n, 2, generator=gen) * torch.tensor([640.0, 480.0])
                 ).to(dtype),
-                "descriptors": torch.randn(bb, n, DIM, generator=gen).to(dtype),
+                "descriptors": torch.randn(bb, n, dim, generator=gen).to(dtype),
                 "image_size": torch.tensor([[640.0, 480.0]]).repeat(bb, 1),
             }
 
