@@ -120,10 +120,12 @@ def main(argv: list[str] | None = None) -> int:
                 )
         h = ex.plan_hours([jobs[o.name] for o in outcomes if o.status == "planned"])
         print(
-            f"estimate: {h['hours']:.1f} h one job after another at the CPU rates "
-            "bench_training measured (2 threads; "
-            f"{h['jobs_without_estimate']} jobs without an estimate: evaluations "
-            "are not measured); GPU hours: not measured (no GPU was lent)"
+            f"estimate: {h['hours']:.1f} h one job after another: runs recorded in"
+            " results/<scale>/ where the tables ran the job, else the CPU rates"
+            " bench_training measured"
+            " (2 threads) with the demo fits' share of validation and start-up;"
+            f" {h['jobs_without_estimate']} jobs without an estimate (evaluations"
+            " without a recorded run); GPU hours: not measured (no GPU was lent)"
         )
     else:
         meta = {

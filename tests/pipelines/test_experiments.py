@@ -477,3 +477,40 @@ def test_the_many_to_one_figure_draws_every_methods_recall_on_those_nodes(tmp_pa
     assert "| VLM+Bert CosSim | 1.000 | 1.000 |" in md and "self 7, cross 7" in md
     doc = json.loads((tmp_path / "o" / "figure_many_to_one.json").read_text())
     assert doc["files"] == ["figure_many_to_one.png"]  # no bytes, no paths
+
+
+def test_estimates_read_recorded_runs_and_add_the_measured_validation_share(
+    tmp_path, monkeypatch
+):
+    monkeypatch.setattr(common, "RESULTS", tmp_path)
+    monkeypatch.setattr(common, "training_rate", lambda model, threads: 100.0)
+    common.recorded_walls.cache_clear()
+    scale = common.SCALES["demo"]
+    train_h = common.TRAIN_PAIRS["demo", "f2s"] * scale.epochs / 100.0 / 3600
+    fit, basis = common.fit_estimate("fit_h_ffn_s0", scale, "f2s")
+    assert fit == pytest.approx(train_h) and "validation not included" in basis
+    (tmp_path / "demo").mkdir()
+    (tmp_path / "demo" / "notes.json").write_text("[1, 2]")  # not a table: passed
+    (tmp_path / "demo" / "bad.json").write_text("{")
+    table = {
+        "jobs": {
+            "fit_h_dgsa_s0": {"status": "done", "wall_s": 3 * 3600 * train_h},
+            "eval_fit_h_dgsa_s0": {"status": "cached", "wall_s": 36.0},
+            "fit_h_tgnn_s0": {"status": "failed", "wall_s": None},
+        }
+    }
+    (tmp_path / "demo" / "table_03.json").write_text(json.dumps(table))
+    common.recorded_walls.cache_clear()
+    try:
+        own, basis = common.fit_estimate("fit_h_dgsa_s0", scale, "f2s")
+        assert own == pytest.approx(3 * train_h) and basis.startswith("measured")
+        other, basis = common.fit_estimate("fit_h_ffn_s0", scale, "f2s")
+        assert other == pytest.approx(3 * train_h)  # training x the measured 3.0
+        assert "x 3.0 for validation" in basis and "extrapolated" not in basis
+        paper_h, basis = common.fit_estimate("fit_h_dgsa_s0", common.SCALES["paper"],
+                                             "f2s")  # fmt: skip
+        assert "extrapolated" in basis
+        ev = common.eval_job("eval_fit_h_dgsa_s0", "fit_h_dgsa_s0", scale)
+        assert ev.hours == pytest.approx(0.01) and ev.basis.startswith("measured")
+    finally:
+        common.recorded_walls.cache_clear()

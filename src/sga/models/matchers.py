@@ -326,10 +326,12 @@ class LightGlue3D(nn.Module):
 
         Returns:
             ``log_assignment`` `[B, M+1, N+1]`, ``sim`` `[B, M, N]` (the prior
-            term included when on), ``matchability0`` `[B, M]`,
-            ``matchability1`` `[B, N]` (sigmoid of the matchability logits, 0
-            on padding), ``stop_layer`` (int, layers run),
-            ``desc0``/``desc1`` (final descriptors); with layers also
+            term included when on; 0 on padding and pruned nodes),
+            ``matchability0`` `[B, M]`, ``matchability1`` `[B, N]` (sigmoid of
+            the matchability logits, 0 on padding; a pruned node's from its
+            last layer), ``stop_layer`` (int, layers run), ``desc0``/``desc1``
+            (each node's last descriptors); with ``point_pruning`` at inference
+            ``pruned0`` `[B, M]`, ``pruned1`` `[B, N]` (bool); with layers also
             ``log_assignment_layers`` (list of L `[B, M+1, N+1]`, last = final) and
             in training ``confidence_logits`` (per layer but the last, the token
             confidence logits `([B, M], [B, N])`: :mod:`sga.losses.confidence`).

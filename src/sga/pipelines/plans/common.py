@@ -37,6 +37,7 @@ TRAIN_PAIRS = {
 }
 TASKS = ("f2s", "s2s", "all")  # the DataModule's TRAINING_TASKS (no Lightning here)
 TRAINING_BENCH = Path("bench/results/training.json")  # bench/bench_training.py
+RESULTS = Path("results")  # `sga.experiments run --out`: results/<scale>/table_NN.json
 # ScanNet scans in the array layout for the registration tables (the shared
 # fixtures beside a checkout; a user points --scans at their own)
 SCANS = "../shared/data/scannet/scans"
@@ -183,7 +184,11 @@ def eval_job(
         argv.append("--baselines")  # an empty list: the checkpoint's rows only
     for job, method in named:
         argv += ["--ckpt", REF + job, "--name", method]
-    return Job(name, "sga.evaluate", tuple(argv), "run", scale.eval_resources)
+    hours, basis = recorded_estimate(name, scale)
+    return Job(
+        name, "sga.evaluate", tuple(argv), "run", scale.eval_resources, hours,
+        basis or "",
+    )  # fmt: skip
 
 
 @functools.cache
@@ -209,25 +214,90 @@ def training_rate(model: str, threads: int) -> float | str:
     )
 
 
-def fit_estimate(name: str, scale: Scale, task: str) -> tuple[float | None, str]:
-    """Hours of fit `name` from the training bench's measured pairs/s (CPU) of
-    the scale's H DGSA model on F2S pairs (the rate of the other models and of
-    S2S pairs is not measured: it is taken from that one), or (None, why)
-    without a measurement."""
+@functools.cache
+def recorded_walls(scale: str) -> dict[str, float]:
+    """Wall seconds of every job the recorded tables of `scale` ran
+    (``jobs`` of ``results/<scale>/*.json``, a cached job's from its own run), by
+    job name; files that are not such tables are passed over. Read once."""
+    folder = RESULTS / scale
+    walls: dict[str, float] = {}
+    for path in sorted(folder.glob("*.json")) if folder.is_dir() else []:
+        try:
+            doc = json.loads(read_text(path, JSON_MAX_BYTES, what="recorded table"))
+        except (DataError, json.JSONDecodeError):
+            continue
+        jobs = doc.get("jobs") if isinstance(doc, dict) else None
+        for name, job in (jobs or {}).items() if isinstance(jobs, dict) else ():
+            wall = job.get("wall_s") if isinstance(job, dict) else None
+            if isinstance(wall, int | float) and wall > 0:
+                walls[str(name)] = float(wall)
+    return walls
+
+
+def recorded_estimate(name: str, scale: Scale) -> tuple[float | None, str | None]:
+    """Hours of job `name` from its recorded run at `scale`, or (None, None)."""
+    wall = recorded_walls(scale.name).get(name)
+    if wall is None:
+        return None, None
+    return wall / 3600, f"measured: its recorded run, {RESULTS / scale.name}/"
+
+
+OWN_FIT = re.compile(r"fit_h_dgsa_s\d+")  # the fits whose rate the bench measures
+
+
+def _training_hours(scale: Scale, task: str) -> tuple[float, str] | str:
+    """Hours of training alone of one fit, and its basis, or why there are none."""
     model = "demo" if scale.name == "demo" else "H"
     threads = min(2, scale.fit_resources.cpus)
     rate = training_rate(model, threads)
     if isinstance(rate, str):
-        return None, rate
+        return rate
     if (scale.name, task) not in TRAIN_PAIRS:
-        return None, f"no measured count of {task} training pairs at {scale.name}"
+        return f"no measured count of {task} training pairs at {scale.name}"
     pairs = TRAIN_PAIRS[scale.name, task] * scale.epochs
-    hours = pairs / rate / 3600
-    own = task == "f2s" and re.fullmatch(r"fit_h_dgsa_s\d+", name) is not None
-    return hours, (
-        f"{pairs:,} {task.upper()} pairs at {rate:.0f} pairs/s, "
-        f"{'measured' if own else 'the H DGSA rate'} (bench_training, {model} "
-        f"model, CPU, {threads} threads; validation not included)"
+    return pairs / rate / 3600, (
+        f"{pairs:,} {task.upper()} pairs at {rate:.0f} pairs/s (bench_training,"
+        f" {model} model, CPU, {threads} threads)"
+    )
+
+
+def overhead_factor() -> tuple[float, int] | None:
+    """Median of wall / training-only hours over the recorded demo H DGSA fits
+    (what validation, the allocator search and start-up add), and their count."""
+    train = _training_hours(SCALES["demo"], "f2s")
+    walls = [w for n, w in recorded_walls("demo").items() if OWN_FIT.fullmatch(n)]
+    if isinstance(train, str) or not walls:
+        return None
+    return float(np.median(walls)) / 3600 / train[0], len(walls)
+
+
+def fit_estimate(name: str, scale: Scale, task: str) -> tuple[float | None, str]:
+    """Hours of fit `name`, and how they were estimated, or (None, why).
+
+    Measured where the recorded tables of the scale ran this job; otherwise the
+    training bench's pairs/s of the scale's H DGSA model (the rate of the other
+    models and of S2S pairs is taken from that one) times :func:`overhead_factor`,
+    which adds validation, the allocator search and start-up as measured at demo
+    scale (extrapolated at paper scale, where validation is a smaller share).
+    """
+    recorded = recorded_estimate(name, scale)
+    if recorded[0] is not None:
+        return recorded
+    train = _training_hours(scale, task)
+    if isinstance(train, str):
+        return None, train
+    hours, basis = train
+    rate = (
+        "measured" if task == "f2s" and OWN_FIT.fullmatch(name) else "the H DGSA rate"
+    )
+    factor = overhead_factor()
+    if factor is None:
+        return hours, f"{basis}, {rate}; validation not included (no recorded demo fit)"
+    f, n = factor
+    return hours * f, (
+        f"{basis}, {rate}; x {f:.1f} for validation and start-up, the median of"
+        f" {n} recorded demo H DGSA fits' wall over their training estimate"
+        + ("" if scale.name == "demo" else " (extrapolated)")
     )
 
 
