@@ -282,8 +282,13 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--cut-pairs", type=int, default=256, help="5 vs 22 pairs")
     p.add_argument("--single", type=int, default=64, help="of them timed at B=1")
     p.add_argument("--repeats", type=int, default=3)
-    p.add_argument("--topic", default="adaptive")
+    p.add_argument(
+        "--topic", default=None, help="result file (adaptive_demo, else adaptive)"
+    )
     args = p.parse_args(argv)
+    if args.topic is None:
+        demo = Path(args.ckpt).resolve() == DEMO_CKPT.resolve()
+        args.topic = "adaptive_demo" if demo else "adaptive"
     if not Path(args.ckpt).is_file():
         print(f"skipped: no checkpoint at {args.ckpt} (run make demo)")
         return
