@@ -37,8 +37,9 @@ Gaussian bound (the larger of the rotation's and the translation's ratio) is
 written to `bench/results/relocalize_calibration.json`: the scales that
 `sga.pipelines.relocalizer.BOUND_SCALE` holds.
 
-Run: ``python bench/bench_relocalize.py [--rooms 8] [--ckpt CKPT] [--stream N]
-[--maps N] [--calibrate]``; with `--maps` the result is `relocalize_maps_N`.
+Run: ``python bench/bench_relocalize.py [--rooms 8] [--ckpt CKPT] [--stream N
+[--stream-only]] [--maps N] [--calibrate]``; with `--maps` the result is
+`relocalize_maps_N`, with `--stream-only` `relocalize_stream_N`.
 """
 
 from __future__ import annotations
@@ -234,15 +235,18 @@ def stream_memory(rooms, names, n: int, seed: int) -> dict:
         odom = None if prev is None else noisy(np.linalg.inv(prev) @ T, rng, 0.02, 1.0)
         reloc.localize(f, odom)
         prev = T
-        if i + 1 in (n // 10, n):
+        if (i + 1) % max(n // 10, 1) == 0 or i + 1 == n:
             at[i + 1] = proc.memory_info().rss / 2**20
+            print(f"frame {i + 1}: {at[i + 1]:.0f} MiB", flush=True)
+    first = min(at)
     return {
         "mode": f"zero-shot stream of {n} frames (one map)",
         "frames": "memory",
         "n": n,
-        f"RSS at frame {n // 10} (MiB)": round(at[n // 10]),
+        f"RSS at frame {first} (MiB)": round(at[first]),
         f"RSS at frame {n} (MiB)": round(at[n]),
-        "growth": f"{100 * (at[n] / at[n // 10] - 1):.1f} %",
+        "growth": f"{100 * (at[n] / at[first] - 1):.1f} %",
+        "RSS every 10 % (MiB)": [round(v) for _, v in sorted(at.items())],
         "ms per frame": round(1e3 * (time.perf_counter() - t) / n, 1),
     }
 
@@ -293,6 +297,11 @@ def main(argv: list[str] | None = None) -> int:
         "--stream", type=int, default=0, help="also run an N-frame stream for memory"
     )
     p.add_argument(
+        "--stream-only",
+        action="store_true",
+        help="only the stream (result: relocalize_stream_N)",
+    )
+    p.add_argument(
         "--calibrate", action="store_true", help="calibrate the bounds' scales"
     )
     p.add_argument("--calibration-seed", type=int, default=1)
@@ -314,6 +323,15 @@ def main(argv: list[str] | None = None) -> int:
         return 0
     rooms = fixtures(a.rooms, a.seed)
     names = [f"room{k}" for k in range(len(rooms))]
+    if a.stream_only:
+        if not a.stream:
+            p.error("--stream-only needs --stream N")
+        row = stream_memory(rooms, names, a.stream, a.seed)
+        row["peak RSS (MiB)"] = round(
+            resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+        )
+        save(f"relocalize_stream_{a.stream}", [row], cmd)
+        return 0
     others = distractor_maps(max(a.maps - len(rooms), 0), a.seed) if a.maps else []
     print(f"{len(rooms)} rooms, {sum(len(f) for _, f in rooms)} frames "
           f"({time.perf_counter() - t:.0f} s)", flush=True)  # fmt: skip
