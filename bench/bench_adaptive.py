@@ -1,20 +1,27 @@
 """LightGlue3D's adaptive depth and point pruning on a trained checkpoint: F1 on the
 test groups, layers run, nodes pruned and matcher time, beside kornia's LightGlue.
 
-The encoder runs once per test batch (the default synthetic set, F2S, batch 64, as
+The encoder runs once per batch (the default synthetic set, F2S, batch 64, as
 `sga.evaluate` batches it); the matcher then runs on the same inputs under each
-setting: off, depth (early stopping), width (point pruning), depth + width. For each
-setting it reports
+setting.
 
-- F1 of MNN and of MCF with the checkpoint's own allocator values, per test group
-  (the `paper` protocol's F1 of `sga.evaluate`);
-- the mean layers run and the share of real nodes pruned;
-- matcher ms per pair on those batches (their real, padded sizes);
-- matcher ms per pair at `bench_models.py`'s frame-to-scan size, 5 frame nodes vs
-  22 map nodes: real test pairs cut to that size (the frame's first 5 nodes, their
-  true matches and other map nodes up to 22), at batch 1 and 64, beside kornia's
-  2D LightGlue at the checkpoint's width and depth with its own tricks off
-  (`bench_models.bench_kornia`; its cost does not depend on the values).
+1. On validation (self and cross: the default set has no open-vocabulary
+   validation group): off, width (point pruning), and depth (early stopping) +
+   width at each `--depth-confidence`; the depth confidence chosen is the one
+   with the fewest layers whose F1 drops by at most 0.005 on every group.
+2. On test: off, width, and depth and depth + width at every depth confidence
+   (the chosen one marked), each with
+   - F1 of MNN and of MCF with the checkpoint's own allocator values, per group
+     (the `paper` protocol's F1 of `sga.evaluate`), and the worst drop;
+   - the mean layers run and the share of real nodes pruned;
+   - matcher ms per pair on those batches (their real, padded sizes);
+   - matcher ms per pair at `bench_models.py`'s frame-to-scan size, 5 frame vs
+     22 map nodes: real test pairs cut to that size (the frame's first 5 nodes,
+     their true matches and other map nodes up to 22), at batch 1 and 64.
+3. kornia's 2D LightGlue at the checkpoint's width, depth and heads with its own
+   tricks off (`bench_models.bench_kornia`; its cost does not depend on the
+   values), timed at the same size before and after ours; the faster of its two
+   runs sets the ratios.
 
 Usage: python bench/bench_adaptive.py [--ckpt CKPT] [--threads 1] [--max-pairs N]
 """
