@@ -41,7 +41,7 @@ from sga.geometry.registration import (
     refine_icp,
     register_with_instances,
 )
-from sga.geometry.registration.instances import _instance_points
+from sga.geometry.registration.instances import instance_points
 from sga.geometry.rigid import apply
 from sga.geometry.verification import half_diagonals
 
@@ -110,8 +110,8 @@ def _instance_support(
 
     from sga.geometry.instance_geometry import voxel_downsample
 
-    ps = _instance_points(xyz0, np.asarray(ids0).astype(str), {a for a, _ in pairs})
-    pt = _instance_points(xyz1, np.asarray(ids1).astype(str), {b for _, b in pairs})
+    ps = instance_points(xyz0, np.asarray(ids0).astype(str), {a for a, _ in pairs})
+    pt = instance_points(xyz1, np.asarray(ids1).astype(str), {b for _, b in pairs})
     parts = [
         (voxel_downsample(ps[a], voxel), cKDTree(pt[b]))
         for a, b in pairs

@@ -109,20 +109,25 @@ class PrunedNodes:
         if z is not None:
             self.logit.index_copy_(0, self.rows, z)
 
+    def set_aside(self, x: Tensor, z: Tensor, keep: Tensor) -> None:
+        """Record the rows in play (`x` `[T', D]`, `z` `[T']`), then keep only
+        those where `keep` `[T']` is True in play."""
+        self.record(x, z)
+        self.rows = self.rows[keep]
+
     def restore(
         self,
         la: Tensor,
         z0: Tensor,
         z1: Tensor,
-        act0: Tensor,
-        act1: Tensor,
+        gone0: Tensor,
+        gone1: Tensor,
         dustbins: str,
     ) -> tuple[Tensor, Tensor, Tensor, Tensor, Tensor]:
-        """Pruned nodes unmatched: the assignment `la` `[B, M+1, N+1]` (computed on
-        the nodes in play, `act0`/`act1`) gets their dustbins, `z0`/`z1` their
-        logits at pruning; with the descriptors `[B, M, D]`, `[B, N, D]` of all."""
-        real0, real1 = self.orig.masks(la.device)
-        gone0, gone1 = real0 & ~act0, real1 & ~act1
+        """Pruned nodes (`gone0` `[B, M]`, `gone1` `[B, N]`) unmatched: the
+        assignment `la` `[B, M+1, N+1]` (computed on the nodes in play) gets their
+        dustbins, `z0`/`z1` their logits at pruning; with the descriptors
+        `[B, M, D]`, `[B, N, D]` of all."""
         zp0, zp1 = self.orig.pad(self.logit.unsqueeze(-1).to(z0.dtype))
         z0 = torch.where(gone0, zp0.squeeze(-1), z0)
         z1 = torch.where(gone1, zp1.squeeze(-1), z1)

@@ -354,6 +354,7 @@ class LightGlue3D(nn.Module):
         infer = not self.training and not return_layers
         prune = self.point_pruning and infer
         pruned: PrunedNodes | None = None  # what pruning set aside, original layout
+        act0, act1 = mask0, mask1  # the nodes still in play
         layers_la: list[Tensor] = []
         conf_logits: list[tuple[Tensor, Tensor]] = []
         stop = self.n_layers
@@ -387,9 +388,8 @@ class LightGlue3D(nn.Module):
                 if bool(drop.any()):
                     if pruned is None:
                         pruned = PrunedNodes.start(tokens, x, z)
-                    pruned.record(x, z)
                     keep = ~drop
-                    pruned.rows = pruned.rows[keep]
+                    pruned.set_aside(x, z, keep)
                     tokens, x, enc = tokens.subset(keep), x[keep], enc[:, keep]
                     act0, act1 = tokens.masks(x.device)
                     am0, has0 = key_mask(act0)
@@ -398,11 +398,12 @@ class LightGlue3D(nn.Module):
                         stop = i + 1
                         break
         x0, x1 = tokens.pad(x)
-        act0, act1 = (mask0, mask1) if pruned is None else tokens.masks(x.device)
         la, sim, z0, z1 = self.log_assignment[stop - 1](x0, x1, act0, act1, bias)
+        if prune:
+            gone0, gone1 = mask0 & ~act0, mask1 & ~act1
         if pruned is not None:
             pruned.record(x)
-            la, z0, z1, x0, x1 = pruned.restore(la, z0, z1, act0, act1, self.dustbins)
+            la, z0, z1, x0, x1 = pruned.restore(la, z0, z1, gone0, gone1, self.dustbins)
         out: dict = {
             "log_assignment": la,
             "sim": sim.masked_fill(~(act0.unsqueeze(-1) & act1.unsqueeze(-2)), 0.0),
@@ -413,7 +414,7 @@ class LightGlue3D(nn.Module):
             "desc1": x1,
         }
         if prune:
-            out["pruned0"], out["pruned1"] = mask0 & ~act0, mask1 & ~act1
+            out["pruned0"], out["pruned1"] = gone0, gone1
         if return_layers:
             out["log_assignment_layers"] = layers_la + [la]
             if self.training:  # read by sga.losses.confidence

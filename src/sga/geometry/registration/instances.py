@@ -45,8 +45,8 @@ GT_SOURCE = "gt"
 GLOBAL_SOURCE = "global"
 
 
-def _instance_points(xyz: np.ndarray, ids: np.ndarray, wanted) -> dict:
-    """Points of each wanted instance id."""
+def instance_points(xyz: np.ndarray, ids: np.ndarray, wanted) -> dict:
+    """Points `[n, 3]` of each wanted instance id that has any (by id)."""
     out = {}
     for w in wanted:
         m = ids == w
@@ -132,8 +132,8 @@ def register_with_instances(
         )
     sid, tid = sid.astype(str), tid.astype(str)
     prs = [(str(a), str(b)) for a, b in pairs]
-    ps = _instance_points(s, sid, {a for a, _ in prs})
-    pt = _instance_points(t, tid, {b for _, b in prs})
+    ps = instance_points(s, sid, {a for a, _ in prs})
+    pt = instance_points(t, tid, {b for _, b in prs})
     prs = [(a, b) for a, b in prs if a in ps and b in pt]
     if not prs:
         src, tgt = _prepare(s, voxel, "source_xyz"), _prepare(t, voxel, "target_xyz")
