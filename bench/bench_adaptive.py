@@ -29,16 +29,18 @@ Usage: python bench/bench_adaptive.py [--ckpt CKPT] [--threads 1] [--max-pairs N
 from __future__ import annotations
 
 import argparse
+import contextlib
 import statistics
 import sys
 import time
+from collections.abc import Iterator
 from pathlib import Path
 
 import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 import bench_models  # noqa: E402
-from common import DEMO_CKPT, save  # noqa: E402
+from common import DEMO_CKPT, median_time, save  # noqa: E402
 from sga.allocators import allocate
 from sga.data.datamodule import ScanNetSGDataModule
 from sga.data.pair import dense_batch
@@ -86,7 +88,8 @@ def cut_pairs(inputs: list[tuple[tuple, dict, dict]], limit: int) -> list[dict]:
             keep0 = r0[:m]
             truth = dense["matches0"][b, keep0]
             first = [int(j) for j in truth.tolist() if j >= 0]
-            rest = [int(j) for j in r1.tolist() if int(j) not in set(first)]
+            taken = set(first)
+            rest = [j for j in r1.tolist() if j not in taken]
             keep1 = torch.tensor((first + rest)[:n])
             pair = {
                 "desc0": d0[b, keep0][None],
@@ -106,13 +109,15 @@ def stack(pairs: list[dict]) -> dict:
     return {k: torch.cat([p[k] for p in pairs]) for k in pairs[0]}
 
 
-def ms_per_pair(fn, pairs: int, repeats: int) -> float:
-    times = []
-    for _ in range(repeats + 1):
-        t = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - t)
-    return 1e3 * statistics.median(times[1:]) / pairs
+@contextlib.contextmanager
+def threads(n: int) -> Iterator[None]:
+    """torch on `n` threads inside the block."""
+    before = torch.get_num_threads()
+    torch.set_num_threads(n)
+    try:
+        yield
+    finally:
+        torch.set_num_threads(before)
 
 
 def load_groups(model: torch.nn.Module, dm, split: str) -> dict[str, list]:
@@ -170,38 +175,33 @@ def configure(matcher, depth: float | None, width: bool) -> None:
     matcher.point_pruning = width
 
 
-def time_cut(matcher, cut: list[dict], args: argparse.Namespace) -> dict:
-    """Matcher ms per pair on the 5 vs 22 pairs, batch 1 and 64, `args.threads`."""
-    threads = torch.get_num_threads()
-    torch.set_num_threads(args.threads)
-    with torch.inference_mode():
+def time_cut(matcher, cut: list[dict], batches: list[dict], args) -> dict:
+    """Matcher ms per pair on the 5 vs 22 pairs, one at a time (the first
+    `args.single`) and in `batches` of 64, on `args.threads` threads."""
+    with threads(args.threads), torch.inference_mode():
         b1 = statistics.mean(
-            ms_per_pair(lambda p=p: matcher(**p), 1, args.repeats)
+            1e3 * median_time(lambda p=p: matcher(**p), args.repeats)
             for p in cut[: args.single]
         )
-        batches = [stack(cut[i : i + 64]) for i in range(0, len(cut) - 63, 64)]
         b64 = statistics.mean(
-            ms_per_pair(lambda x=x: matcher(**x), 64, args.repeats) for x in batches
+            1e3 * median_time(lambda x=x: matcher(**x), args.repeats) / 64
+            for x in batches
         )
-    torch.set_num_threads(threads)
     return {"5 vs 22 B=1 ms/pair": round(b1, 3), "5 vs 22 B=64 ms/pair": round(b64, 3)}
 
 
 def time_kornia(matcher, args: argparse.Namespace) -> dict | None:
     """kornia's LightGlue at the matcher's width, depth and heads, 5 vs 22 nodes,
     batch 1 and 64, `args.threads` (None without kornia)."""
-    threads = torch.get_num_threads()
-    torch.set_num_threads(args.threads)
-    out = bench_models.bench_kornia(
-        64,
-        args.repeats,
-        torch.Generator().manual_seed(0),
-        dim=matcher.dim,
-        layers=matcher.n_layers,
-        heads=matcher.heads,
-    )
-    torch.set_num_threads(threads)
-    return out
+    with threads(args.threads):
+        return bench_models.bench_kornia(
+            64,
+            args.repeats,
+            torch.Generator().manual_seed(0),
+            dim=matcher.dim,
+            layers=matcher.n_layers,
+            heads=matcher.heads,
+        )
 
 
 def run(args: argparse.Namespace) -> list[dict]:
@@ -235,6 +235,7 @@ def run(args: argparse.Namespace) -> list[dict]:
     test = load_groups(model, dm, "test")
     cut = cut_pairs([x for g in test.values() for x in g], args.cut_pairs)
     print(f"{len(cut)} test pairs cut to {CUT[0]} vs {CUT[1]} nodes", file=sys.stderr)
+    batches = [stack(cut[i : i + 64]) for i in range(0, len(cut) - 63, 64)]
     settings: list[tuple[str, float | None, bool]] = [
         ("off", None, False),
         ("width", None, True),
@@ -251,7 +252,7 @@ def run(args: argparse.Namespace) -> list[dict]:
         row = {"split": "test", "setting": name, **r}
         row["worst F1 drop"] = round(worst_change(r, test_ref), 4)
         if cut:
-            row |= time_cut(matcher, cut, args)
+            row |= time_cut(matcher, cut, batches, args)
         rows.append(row)
         print(row, file=sys.stderr)
     configure(matcher, None, False)
