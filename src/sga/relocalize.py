@@ -1,11 +1,15 @@
 """`python -m sga.relocalize --map MAPS --frames FRAMES`: place frames in prior maps.
 
 The maps are scene-graph files (topology maps, Spark-DSG / Hydra, ``.house``) or
-folders of them. The frames come from a folder (one graph file per frame, in
-name order), a JSONL file, or stdin (``--frames -``): one frame graph per line
-in the topology-map schema, with optional ``odom`` (4x4, the frame's pose in the
-previous frame) and ``t`` (:mod:`sga.data.io.frame_streams`). One JSON line per frame
-goes to stdout (or ``--out``): the place candidates, the matches, the pose
+folders of them, or one scene index (``python -m sga.index build``; its folder
+holds ``index.json``), searched by its CLS descriptors: ``--ckpt`` and
+``--retrieval-ckpt`` are then the index's checkpoints.
+
+The frames come from a folder (one graph file per frame, in name order), a
+JSONL file, or stdin (``--frames -``): one frame graph per line in the
+topology-map schema, with optional ``odom`` (4x4, the frame's pose in the
+previous frame) and ``t`` (:mod:`sga.data.io.frame_streams`). One JSON line per
+frame goes to stdout (or ``--out``): the place candidates, the matches, the pose
 ``T_map_from_frame`` with its covariance and 90 % bounds, ``same_place``,
 whether the pose is accepted and where it came from (the frame, the window of
 the last frames fused with the odometry, or the odometry alone), and the
@@ -58,6 +62,35 @@ def _read_frame(path: Path, args: argparse.Namespace, labels: Any) -> Any:
     return graph
 
 
+def _index_map(paths: list[str], p: argparse.ArgumentParser) -> Path | None:
+    """The scene index folder among the maps (None: graph files)."""
+    found = [Path(m) for m in paths if (Path(m) / "index.json").is_file()]
+    if found and len(paths) > 1:
+        p.error("a scene index is the only --map: add graphs to it with sga.index")
+    return found[0] if found else None
+
+
+def _index_relocalizer(
+    path: Path,
+    aligner: Any,
+    args: argparse.Namespace,
+    p: argparse.ArgumentParser,
+    options: dict,
+) -> Any:
+    """A relocaliser over the scene index at `path` (its two checkpoints)."""
+    if aligner is None or not args.retrieval_ckpt:
+        p.error("a scene index as the --map needs its --ckpt and --retrieval-ckpt")
+    from sga.index import SceneIndex
+    from sga.pipelines.relocalizer import Relocalizer
+    from sga.pipelines.retrieval_eval import load_retrieval_model, share_encoder
+
+    retrieval = load_retrieval_model(args.retrieval_ckpt).eval()
+    share_encoder(aligner.model, retrieval)  # one encoder pass when weights agree
+    return Relocalizer(
+        SceneIndex.load(path), None, aligner, retrieval=retrieval, **options
+    )
+
+
 def _stdout_line(line: str) -> None:
     sys.stdout.write(line + "\n")
     sys.stdout.flush()  # a robot reads each answer as it comes
@@ -73,9 +106,15 @@ def main(argv: list[str] | None = None) -> int:
         help="a folder of frame files, a .jsonl file, or - (JSONL on stdin)",
     )
     p.add_argument("--ckpt", help="checkpoint written by sga.fit (default: zero-shot)")
+    p.add_argument(
+        "--retrieval-ckpt", help="a scene index map's CLS checkpoint (RetrievalModule)"
+    )
     p.add_argument("--window", type=int, help="frames fused with odometry (20)")
     p.add_argument("--min-objects", type=int, help="smaller frames try the window (5)")
     p.add_argument("--places", type=int, help="place candidates aligned per frame (3)")
+    p.add_argument(
+        "--cache", type=int, help="a scene index's graphs kept in memory (256)"
+    )
     p.add_argument("--out", help="write the JSON lines here (default: stdout)")
     p.add_argument(
         "--append", action="store_true", help="add to an --out file that has lines"
@@ -94,11 +133,7 @@ def main(argv: list[str] | None = None) -> int:
 
     notes: list[str] = []
     with exit_on_data_error("sga.relocalize", notes):
-        files = _map_files(args.map)
         labels = label_space(args)  # parsed once, for the maps and every frame
-        maps = [read_graph(str(f), args, None, notes, labels) for f in files]
-        for n in notes:
-            print(f"sga.relocalize: {n}", file=sys.stderr)
         aligner = None
         if args.ckpt:
             from sga.pipelines.aligner import Aligner
@@ -106,10 +141,21 @@ def main(argv: list[str] | None = None) -> int:
             aligner = Aligner.load(args.ckpt)
         options = {
             k: v
-            for k in ("window", "min_objects", "places")
+            for k in ("window", "min_objects", "places", "cache")
             if (v := getattr(args, k)) is not None
         }
-        reloc = Relocalizer(maps, [_name(f) for f in files], aligner, **options)
+        index = _index_map(args.map, p)
+        if index is not None:
+            reloc = _index_relocalizer(index, aligner, args, p, options)
+        else:
+            if args.retrieval_ckpt:
+                p.error("--retrieval-ckpt goes with a scene index as the --map")
+            files = _map_files(args.map)
+            maps = [read_graph(str(f), args, None, notes, labels) for f in files]
+            for n in notes:
+                print(f"sga.relocalize: {n}", file=sys.stderr)
+            names = [_name(f) for f in files]
+            reloc = Relocalizer(maps, names, aligner, **options)
         with contextlib.ExitStack() as files:
             if args.frames == "-":
                 frames = frames_of_lines(bounded_lines(sys.stdin.buffer))

@@ -162,3 +162,101 @@ def test_a_folder_of_spark_dsg_frames_is_read_with_the_label_space(
     answer = json.loads(captured.out.splitlines()[0])
     assert answer["frame"] == "apartment" and answer["map"] == "apartment_igx_dsg"
     assert answer["num_consistent"] >= 5
+
+
+def _chair_maps(rng: np.random.Generator, n_maps: int = 4) -> list:
+    """Maps of 8-12 distinct objects (256-d VL, 384-d text), spread over a room."""
+    from sga.data.scene_graph import SceneGraph
+
+    out = []
+    for k in range(n_maps):
+        n = int(rng.integers(8, 13))
+        out.append(
+            SceneGraph(
+                ids=[f"o{i}" for i in range(n)],
+                names=[f"object{(i + k) % 15}" for i in range(n)],
+                pos=rng.uniform(0, 6, (n, 3)) * [1, 1, 0.4],
+                vl=rng.standard_normal((n, 256)),
+                text=rng.standard_normal((n, 384)),
+                size=rng.uniform(0.3, 1.2, (n, 3)),
+                meta={"source": f"m{k}"},
+            )
+        )
+    return out
+
+
+@pytest.fixture
+def indexed_maps(tmp_path, retrieval_checkpoints):
+    """(maps, index folder, aligner path, retrieval path): four maps written as
+    topology maps and built into a scene index by ``python -m sga.index``."""
+    from sga.index.cli import main as index_main
+
+    a, r = retrieval_checkpoints("lightglue", shared=True)
+    maps = _chair_maps(np.random.default_rng(0))
+    for g in maps:
+        write_topology_map(
+            g, tmp_path / "maps" / g.meta["source"] / "topology_map.json"
+        )
+    common = ["--align-ckpt", str(a), "--retrieval-ckpt", str(r)]
+    index_main(
+        ["build", *common, "--out", str(tmp_path / "ix"), str(tmp_path / "maps")]
+    )
+    return maps, tmp_path / "ix", a, r
+
+
+def test_a_scene_index_is_a_map_with_the_answers_of_its_graphs(indexed_maps):
+    """Over a scene index the places are its CLS search, and with every map a
+    candidate the answers equal those over the same graphs in memory."""
+    from sga import Aligner
+    from sga.index import SceneIndex
+    from sga.pipelines.retrieval_eval import load_retrieval_model, share_encoder
+
+    maps, ix, a, r = indexed_maps
+    aligner = Aligner.load(a)
+    retrieval = load_retrieval_model(r).eval()
+    share_encoder(aligner.model, retrieval)
+    index = SceneIndex.load(ix)
+    M = random_yaw_motion(np.random.default_rng(2))
+    frame = maps[2].transform(M)  # the map, moved
+    one = Relocalizer(index, aligner=aligner, retrieval=retrieval, places=1)
+    out = one.localize(frame)
+    assert out.places[0][0] == "m2"  # DGSA and the CLS are SE(3)-invariant
+    assert out.places[0][1] == pytest.approx(1.0, abs=1e-3)
+    every = Relocalizer(index, aligner=aligner, retrieval=retrieval, places=4)
+    ref = Relocalizer(maps, [g.meta["source"] for g in maps], aligner, places=4)
+    for f, k in ((frame, 2), (maps[1].subgraph(list(range(6))).transform(M), 1)):
+        got, want = every.localize(f), ref.localize(f)
+        assert got.map == f"m{k}" and len(got.matches) >= 4
+        assert sorted(n for n, _ in got.places) == sorted(n for n, _ in want.places)
+        assert (got.map, got.same_place, got.accepted) == (
+            want.map, want.same_place, want.accepted
+        )  # fmt: skip
+        assert [m[:2] for m in got.matches] == [m[:2] for m in want.matches]
+        if want.T_map_from_frame is not None:
+            np.testing.assert_allclose(
+                got.T_map_from_frame, want.T_map_from_frame, atol=1e-3
+            )
+    # the stored graphs are read on demand into a bounded cache
+    small = Relocalizer(index, aligner=aligner, retrieval=retrieval, cache=2)
+    for g in maps:
+        small.localize(g)
+    assert len(small.maps._graphs) <= 2
+    with pytest.raises(ValueError, match="retrieval checkpoint"):
+        Relocalizer(index, aligner=aligner)
+    with pytest.raises(ValueError, match="names its scenes"):
+        Relocalizer(index, ["a"], aligner, retrieval=retrieval)
+
+
+def test_the_command_places_frames_in_a_scene_index(indexed_maps, tmp_path, capsys):
+    maps, ix, a, r = indexed_maps
+    folder = tmp_path / "frames"
+    folder.mkdir()
+    write_topology_map(maps[3], folder / "000.json")
+    args = ["--map", str(ix), "--frames", str(folder), "--places", "1"]
+    assert main([*args, "--ckpt", str(a), "--retrieval-ckpt", str(r)]) == 0
+    answer = json.loads(capsys.readouterr().out.splitlines()[0])
+    assert answer["places"][0]["map"] == "m3" and answer["frame"] == "000"
+    assert answer["latency_ms"]["places"] > 0
+    with pytest.raises(SystemExit) as e:  # an index needs both checkpoints
+        main([*args, "--ckpt", str(a)])
+    assert e.value.code == 2 and "--retrieval-ckpt" in capsys.readouterr().err

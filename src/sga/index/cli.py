@@ -58,7 +58,9 @@ def _models(args: argparse.Namespace) -> tuple:
 
 def _build(args: argparse.Namespace) -> dict:
     from sga.data.io import read_scene_graph
+    from sga.data.text import TEXT_DIM
     from sga.index import SceneIndex, build_index
+    from sga.pipelines.align_candidates import with_text_dim
 
     out = Path(args.out)
     if not args.add and not args.overwrite and occupied(out):  # before the models
@@ -70,16 +72,23 @@ def _build(args: argparse.Namespace) -> dict:
     if not files:
         raise SystemExit(f"{PROG}: error: no scene-graph files in {args.graphs}")
     fresh = None
+    text_dim = aligner.dims[1] or TEXT_DIM
     for a in range(0, len(files), CHUNK):
         chunk = files[a : a + CHUNK]
-        graphs = [aligner.graph_data(read_scene_graph(f)) for f in chunk]
+        names = [_scene_name(f) for f in chunk]
+        # kept as the matcher reads them: a relocalisation map verifies on them
+        scenes = [
+            with_text_dim(read_scene_graph(f), text_dim, n)
+            for f, n in zip(chunk, names, strict=True)
+        ]
         fresh = build_index(
             aligner.model,
-            graphs,
+            [aligner.graph_data(g) for g in scenes],
             retrieval,
-            [_scene_name(f) for f in chunk],
+            names,
             kind=args.kind,
             index=fresh,
+            scene_graphs=scenes,
         )
         print(f"{PROG}: encoded {min(a + CHUNK, len(files))}/{len(files)}", flush=True)
     if args.add:  # read the index under its lock: concurrent adds all land

@@ -12,6 +12,7 @@ import torch
 from torch import nn
 from torch_geometric.data import Data
 
+from sga.data.scene_graph import SceneGraph
 from sga.index.database import build_database
 from sga.index.format import encoder_id
 from sga.index.store import SceneIndex
@@ -26,6 +27,7 @@ def build_index(
     kind: str = "auto",
     chunk: int = 256,
     index: SceneIndex | None = None,
+    scene_graphs: Sequence[SceneGraph] | None = None,
 ) -> SceneIndex:
     """Encode scene graphs (nodes with the alignment encoder, CLS with the
     retrieval model) `chunk` at a time and add them to `index` (a new one when
@@ -39,10 +41,15 @@ def build_index(
         kind: search structure of a new index (:data:`KINDS`).
         chunk: graphs encoded per call.
         index: an index to extend.
+        scene_graphs: the same scenes as :class:`~sga.data.SceneGraph`, kept in
+            the index beside their encoded nodes (:mod:`sga.index.graphs`: what
+            a relocalisation map verifies against); None keeps no graphs.
     """
     names = list(names) if names is not None else [str(i) for i in range(len(graphs))]
     if len(names) != len(graphs):
         raise ValueError(f"{len(graphs)} graphs but {len(names)} names")
+    if scene_graphs is not None and len(scene_graphs) != len(graphs):
+        raise ValueError(f"{len(graphs)} graphs but {len(scene_graphs)} scene graphs")
     for a in range(0, len(graphs), chunk):
         db = build_database(
             pair_model, graphs[a : a + chunk], retrieval_model, names[a : a + chunk]
@@ -55,7 +62,8 @@ def build_index(
                 kind,
                 encoder=encoder_id(pair_model.encoder),
             )
-        index.add(db.cls, db.names, db)
+        kept = None if scene_graphs is None else scene_graphs[a : a + chunk]
+        index.add(db.cls, db.names, db, kept)
     if index is None:
         raise ValueError("no graphs to index")
     return index

@@ -34,7 +34,12 @@ def write_segment(path: Path, seg: Segment) -> None:
     arrays = {"cls": seg.cls, "ptr": seg.ptr, "desc": seg.desc, "pos": seg.pos}
     if seg.feat is not None:
         arrays["feat"] = seg.feat
-    write_folder(path, arrays, {"names": seg.names})
+    jsons = {"names": seg.names}
+    if seg.graphs is not None:  # sga.index.graphs
+        more, docs = seg.graphs.arrays()
+        arrays.update(more)
+        jsons.update(docs)
+    write_folder(path, arrays, jsons)
 
 
 def write_folder(path: Path, arrays: dict[str, Any], jsons: dict[str, Any]) -> None:

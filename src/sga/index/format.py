@@ -11,7 +11,7 @@ import hashlib
 import re
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -80,6 +80,27 @@ def encoder_id(encoder: nn.Module) -> str:
 
 
 @dataclass
+class StoredGraphs:
+    """The graphs of one segment's scenes (:mod:`sga.index.graphs`)."""
+
+    ids: list[str]  # [R_s]
+    labels: list[str]  # [R_s]
+    upright: list[bool]  # [T_s]
+    size: np.ndarray  # [R_s, 3] float32
+    text: np.ndarray | None  # [R_s, Dt] float16
+    vl: np.ndarray | None  # [R_s, Dv] float16
+
+    def arrays(self) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
+        """The segment files: arrays by name and the ``nodes`` document."""
+        arrays = {"size": self.size}
+        for name in ("text", "vl"):
+            if (a := getattr(self, name)) is not None:
+                arrays[name] = a
+        doc = {"ids": self.ids, "labels": self.labels, "upright": self.upright}
+        return arrays, {"nodes": doc}
+
+
+@dataclass
 class Segment:
     """Arrays of one segment (memory-mapped when loaded, in memory when added)."""
 
@@ -90,6 +111,7 @@ class Segment:
     pos: np.ndarray  # [R_s, 3]
     feat: np.ndarray | None  # [R_s, F]
     path: Path | None = None  # None: not saved yet
+    graphs: StoredGraphs | None = None  # the scenes' graphs (sga.index.graphs)
 
     def __len__(self) -> int:
         return self.cls.shape[0]

@@ -31,6 +31,7 @@ from sga.data.durable import (
 )
 from sga.data.errors import DataError
 from sga.data.io import read_json, write_json
+from sga.data.scene_graph import SceneGraph
 from sga.index.backends import (
     HNSWLinks,
     faiss_module,
@@ -63,6 +64,14 @@ from sga.index.format import (
     Segment,
     encoder_id,
 )
+from sga.index.graphs import (
+    StoredGraphs,
+    graph_widths,
+    pack_graphs,
+    read_graphs,
+    scene_graph,
+    stored_widths,
+)
 
 
 class SceneIndex:
@@ -77,6 +86,10 @@ class SceneIndex:
         encoder: :func:`encoder_id` of the alignment encoder ("": unchecked,
             in memory only: :meth:`save` needs it).
         ef_search: HNSW candidates kept per query (at least the k searched).
+        graph_widths: `(Dt, Dv)`, the text / visual widths of the scenes'
+            graphs stored beside their encoded nodes (:mod:`sga.index.graphs`:
+            what a relocalisation map verifies against), or None: no graphs.
+            A new index takes them from the first scenes added with graphs.
     """
 
     def __init__(
@@ -88,12 +101,14 @@ class SceneIndex:
         nprobe: int = NPROBE,
         encoder: str = "",
         ef_search: int = EF_SEARCH,
+        graph_widths: tuple[int, int] | None = None,
     ) -> None:
         if kind not in KINDS:
             raise ValueError(f"kind must be one of {KINDS}, got {kind!r}")
         self.cls_dim, self.desc_dim, self.feat_dim = cls_dim, desc_dim, feat_dim
         self.kind, self.nprobe, self.encoder = kind, nprobe, encoder
         self.ef_search = ef_search
+        self.graph_widths = None if graph_widths is None else tuple(graph_widths)
         self.links: HNSWLinks | None = None  # stored HNSW graph (first scenes)
         self.segments: list[Segment] = []
         self.path: Path | None = None
@@ -125,10 +140,12 @@ class SceneIndex:
         cls: Tensor | np.ndarray,
         names: Sequence[str],
         db: Database,
+        graphs: Sequence[SceneGraph] | None = None,
     ) -> None:
-        """Append scenes: CLS vectors `[T, Dc]` (normalised here), names, and the
+        """Append scenes: CLS vectors `[T, Dc]` (normalised here), names, the
         encoded graphs of a :class:`~sga.index.Database` of the same
-        T scenes (its ``cls`` is not read)."""
+        T scenes (its ``cls`` is not read) and, for an index that keeps them
+        (`graph_widths`), the scenes' own graphs (:mod:`sga.index.graphs`)."""
         v = np.asarray(torch.as_tensor(cls).detach().cpu().float().numpy())
         t = v.shape[0] if v.ndim == 2 else -1
         if v.ndim != 2 or v.shape[1] != self.cls_dim:
@@ -144,6 +161,7 @@ class SceneIndex:
         desc = db.desc.cpu().float().numpy()[mask]
         if desc.shape[1:] != (self.desc_dim,):
             raise ValueError(f"descriptors must be {self.desc_dim} wide")
+        stored = self._pack(graphs, t, db)
         feat = None
         if self.feat_dim:
             if db.feat is None or db.feat.shape[-1] != self.feat_dim:
@@ -156,6 +174,7 @@ class SceneIndex:
             desc=desc.astype(NODE_DTYPE),
             pos=db.pos.cpu().float().numpy()[mask].astype(np.float32),
             feat=feat,
+            graphs=stored,
         )
         self._append(seg)
         if self._index is not None and self._index_kind == self.resolved_kind:
@@ -163,6 +182,24 @@ class SceneIndex:
                 self._index.add(seg.cls)  # extend the built index incrementally
         else:  # flat (or "auto" crossing HNSW_MIN): built again on the next search
             self._index, self._flat = None, None
+
+    def _pack(
+        self, graphs: Sequence[SceneGraph] | None, t: int, db: Database
+    ) -> StoredGraphs | None:
+        """The graphs of `t` scenes to add, checked against the index's widths
+        and against `db`'s nodes (None: the index keeps no graphs)."""
+        if graphs is None:
+            if self.graph_widths is not None:
+                raise ValueError("this index keeps the scenes' graphs: pass graphs")
+            return None
+        if self.graph_widths is None:
+            if len(self):
+                raise ValueError("this index keeps no graphs of its first scenes")
+            self.graph_widths = graph_widths(graphs[0]) if graphs else (0, 0)
+        counts = db.mask.sum(1).tolist()
+        if len(graphs) != t or [g.num_nodes for g in graphs] != counts:
+            raise ValueError("the graphs must be the T scenes encoded in db")
+        return pack_graphs(graphs, self.graph_widths)
 
     # ------------------------------------------------------------------ search
     def vectors(self) -> np.ndarray:
@@ -274,11 +311,35 @@ class SceneIndex:
             out.append(self.segments[s].names[j])
         return out
 
+    def vector(self, i: int) -> np.ndarray:
+        """The stored CLS vector `[Dc]` of scene `i` (unit norm)."""
+        s, j = self._locate(int(i))
+        return np.asarray(self.segments[s].cls[j], dtype=np.float32)
+
     def _locate(self, i: int) -> tuple[int, int]:
         if not 0 <= i < len(self):
             raise IndexError(f"scene id {i} outside [0, {len(self)})")
         s = int(np.searchsorted(self._starts, i, side="right") - 1)
         return s, i - int(self._starts[s])
+
+    def scene_graph(self, i: int) -> SceneGraph:
+        """Stored scene `i` as a :class:`SceneGraph` (ids, labels, positions,
+        box sizes, text and visual features; no edges, upright boxes), named by
+        its scene name (``meta["source"]``).
+
+        Raises:
+            ValueError: the index keeps no graphs.
+            DataError: rows that are not finite or out of range, naming the file.
+        """
+        if self.graph_widths is None:
+            raise ValueError(
+                "this index keeps no scene graphs: build it again with graphs "
+                "(python -m sga.index build keeps them)"
+            )
+        s, j = self._locate(int(i))
+        seg = self.segments[s]
+        a, b = int(seg.ptr[j]), int(seg.ptr[j + 1])
+        return scene_graph(seg.graphs, j, a, b, seg.pos[a:b], seg.names[j], seg.path)
 
     def graphs(self, ids: Sequence[int] | Tensor, device: str = "cpu") -> Database:
         """The stored graphs of `ids` as a small padded
@@ -404,6 +465,9 @@ class SceneIndex:
             "centroids": kind == "ivf",
             "ef_search": self.ef_search,
             "hnsw": links,
+            "graphs": None
+            if self.graph_widths is None
+            else dict(zip(("text_dim", "vl_dim"), self.graph_widths, strict=True)),
         }
         write_json(path / "index.json", meta)
         for old in old_links:  # after index.json names the new graph
@@ -414,11 +478,13 @@ class SceneIndex:
     def extend(self, other: SceneIndex) -> None:
         """Append the scenes of `other` (same widths and encoder) after these."""
         mine = (self.cls_dim, self.desc_dim, self.feat_dim, self.encoder)
+        mine += (self.graph_widths,)
         theirs = (other.cls_dim, other.desc_dim, other.feat_dim, other.encoder)
+        theirs += (other.graph_widths,)
         if mine != theirs:
             raise DataError(
-                f"widths and encoder (cls, desc, feat, encoder) {mine}; the scenes "
-                f"to add have {theirs}",
+                f"widths and encoder (cls, desc, feat, encoder, graphs' text / "
+                f"visual) {mine}; the scenes to add have {theirs}",
                 path=None if self.path is None else self.path / "index.json",
             )
         for seg in other.segments:
@@ -490,10 +556,14 @@ class SceneIndex:
             meta["nprobe"],
             meta["encoder"],
             meta["ef_search"],
+            stored_widths(meta.get("graphs"), meta_path),
         )
         for s in segs:
             widths = (index.cls_dim, index.desc_dim, index.feat_dim)
-            index._append(read_segment(path / s, widths, path))
+            seg = read_segment(path / s, widths, path)
+            if index.graph_widths is not None:
+                seg.graphs = read_graphs(path / s, seg.ptr, index.graph_widths, path)
+            index._append(seg)
         if len(index) != meta["scenes"]:
             raise DataError(
                 f"{len(index)} scenes in the segments", path=meta_path, field="scenes"

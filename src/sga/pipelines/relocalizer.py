@@ -4,11 +4,10 @@ P: places (stored maps), K: place candidates, W: frames in the window.
 :class:`Relocalizer` places each frame graph (or small local submap) in one of
 several prior maps. Per frame:
 
-1. **Places.** Every map has a descriptor: the normalised mean of its nodes'
-   L2-normalised SBERT label embeddings (and visual features where all maps
-   have them), so a frame's objects vote for the maps that hold the same kinds
-   of objects. The ``places`` maps of highest cosine are the candidates (an
-   exact inner-product scan, as the scene index's ``flat`` kind).
+1. **Places.** The ``places`` maps most like the frame are the candidates
+   (:mod:`sga.pipelines.place_maps`): among scene graphs, by the cosine of
+   their label descriptors (the normalised mean of the nodes' SBERT label
+   embeddings); in a scene index (:mod:`sga.index`), by its CLS search.
 2. **Frame.** The frame is aligned to the candidates in turn (:func:`align`),
    the map of the current track first; the first answer taken for the same
    place ends the search, else the best one counts (:func:`_rank`: unsure
@@ -27,8 +26,9 @@ several prior maps. Per frame:
    first answer does not lock the robot out).
 
 Memory is bounded: the window holds at most `window` frames, nothing else grows
-with the stream. With a checkpoint the maps' node descriptors are encoded once,
-at construction (:meth:`sga.Aligner.database`), and kept beside the maps. The
+with the stream (a scene index's graphs are read on demand into a bounded
+cache). With a checkpoint the maps' node descriptors are encoded once, at
+construction (:meth:`sga.Aligner.database`), or read from the index. The
 pose uncertainty is the linearised covariance of the verified matches
 (:func:`sga.geometry.rigid.pose_covariance`), floored by the verification
 tolerance of a point-like object; ``*_bound_*`` are the 90 % bounds of a
@@ -50,7 +50,6 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
-import torch
 
 from sga.data.scene_graph import SceneGraph
 from sga.data.text import TEXT_DIM
@@ -59,6 +58,7 @@ from sga.geometry.rigid import apply, pose_covariance
 from sga.geometry.verification import INLIER_THRESHOLD
 from sga.pipelines.align_candidates import with_text_dim
 from sga.pipelines.align_graphs import ALLOCATOR, Alignment, align
+from sga.pipelines.place_maps import CACHE, GraphMaps, IndexMaps
 
 WINDOW = 20  # frames fused into the local submap (bench_relocalize: 5, 10, 20)
 MIN_OBJECTS = 5  # a frame with fewer objects also tries the window (Hydra asks 5)
@@ -143,14 +143,6 @@ class Localization:
         return json_safe(doc)
 
 
-def _descriptor(graph: SceneGraph) -> np.ndarray:
-    """The place descriptor `[D]` of a graph with 384-d text (module docstring)."""
-    t = graph.text.double().numpy()
-    t = t / np.clip(np.linalg.norm(t, axis=1, keepdims=True), 1e-12, None)
-    d = t.mean(0) if len(t) else np.zeros(t.shape[1])
-    return d / max(np.linalg.norm(d), 1e-12)
-
-
 def _rank(r: Alignment) -> tuple:
     """Sort key of an answer: same place first, then unsure, then the margin of
     its consistent set over chance's, then its confidence."""
@@ -168,44 +160,46 @@ class Relocalizer:
     """Places frames in prior maps, frame by frame (module docstring).
 
     Args:
-        maps: the prior maps.
-        names: a name per map (default: each map's ``meta["source"]`` or index).
+        maps: the prior maps: scene graphs, or a :class:`~sga.index.SceneIndex`
+            that keeps its scenes' graphs (``python -m sga.index build``), built
+            with `aligner`'s encoder and `retrieval`'s CLS model.
+        names: a name per map (default: each map's ``meta["source"]`` or index;
+            an index names its scenes).
         aligner: a :class:`sga.Aligner` (its matcher, then verification), or
             None: zero-shot (VLM+Bert cosine), as :func:`align`.
+        retrieval: an index's CLS model (:class:`~sga.models.SceneRetrievalModel`).
         window: frames fused into the local submap (1: no window).
         min_objects: frames with fewer objects also try the window.
         places: place candidates aligned per frame.
         max_jump_m, max_jump_deg: the odometry gate (module docstring).
         align_options: more keyword arguments of :func:`align`.
+        cache: stored graphs of an index kept in memory.
     """
 
     def __init__(
         self,
-        maps: Sequence[SceneGraph],
+        maps: Sequence[SceneGraph] | Any,
         names: Sequence[str] | None = None,
         aligner: Any | None = None,
         *,
+        retrieval: Any | None = None,
         window: int = WINDOW,
         min_objects: int = MIN_OBJECTS,
         places: int = PLACES,
         max_jump_m: float = MAX_JUMP_M,
         max_jump_deg: float = MAX_JUMP_DEG,
         align_options: dict | None = None,
+        cache: int = CACHE,
     ) -> None:
-        if not maps:
-            raise ValueError("Relocalizer needs at least one map")
         if window < 1 or places < 1:
             raise ValueError("window and places must be at least 1")
-        self.names = list(names) if names is not None else [
-            str(g.meta.get("source", k)) for k, g in enumerate(maps)
-        ]  # fmt: skip
-        if len(self.names) != len(maps):
-            raise ValueError(f"{len(maps)} maps, {len(self.names)} names")
-        self.maps = [with_text_dim(g, TEXT_DIM, n) for g, n in zip(maps, self.names)]
-        self.descriptors = np.stack([_descriptor(g) for g in self.maps])  # [P, D]
+        if hasattr(maps, "scene_graph"):  # a scene index
+            if names is not None:
+                raise ValueError("a scene index names its scenes: pass no names")
+            self.maps = IndexMaps(maps, aligner, retrieval, cache)
+        else:
+            self.maps = GraphMaps(maps, names, aligner)
         self.aligner = aligner
-        # the maps' node descriptors, encoded once (None: zero-shot)
-        self._database = None if aligner is None else aligner.database(self.maps)
         self.window = window
         self.min_objects = min_objects
         self.places = min(places, len(self.maps))
@@ -222,13 +216,11 @@ class Relocalizer:
 
     # -- the stages ----------------------------------------------------------
 
-    def _place_candidates(self, graph: SceneGraph) -> tuple[list[int], np.ndarray]:
-        """The maps to align `graph` with, best first, and every map's cosine."""
-        cos = self.descriptors @ _descriptor(graph)  # [P]
-        order = np.lexsort((np.arange(len(cos)), -cos))[: self.places]
-        if self._track is not None and self._track[0] not in order:
-            order = np.r_[self._track[0], order[:-1]]  # keep the current map
-        return [int(k) for k in order], cos
+    def _place_candidates(self, graph: SceneGraph) -> list[tuple[int, float]]:
+        """The maps to align `graph` with `(map, score)`, best first; the map of
+        the current track stays among them."""
+        keep = None if self._track is None else self._track[0]
+        return self.maps.candidates(graph, self.places, keep)
 
     def _align(self, graph: SceneGraph, places: list[int]) -> tuple[int, Alignment]:
         """The best answer among the places, in their order; the first taken for
@@ -237,15 +229,19 @@ class Relocalizer:
         one batch, from the maps' descriptors encoded once
         (:meth:`sga.Aligner.match_many`)."""
         matched: list[dict | None] = [None] * len(places)
-        if self._database is not None:  # one batch of pairs, maps encoded once
+        if self.aligner is not None:  # one batch of pairs, maps encoded once
             graph = with_text_dim(graph, self.aligner.dims[1], "frame")
             allocator = self.align_options.get("allocator", ALLOCATOR)
-            maps = self._database.graphs(torch.tensor(places))
+            maps = self.maps.encoded(places)
             matched = self.aligner.match_many(graph, maps, allocator)
         best = None
         for k, out in zip(places, matched, strict=True):
             r = align(
-                graph, self.maps[k], self.aligner, matched=out, **self.align_options
+                graph,
+                self.maps.graph(k),
+                self.aligner,
+                matched=out,
+                **self.align_options,
             )
             if best is None or _rank(r) > _rank(best[1]):
                 best = (k, r)
@@ -263,7 +259,8 @@ class Relocalizer:
             return None
         k0, predicted = self._track
         if k != k0:
-            return f"map {self.names[k]} while the track is in {self.names[k0]}"
+            name, track = self.maps.name(k), self.maps.name(k0)
+            return f"map {name} while the track is in {track}"
         deg, m = pose_gap(predicted, T)
         if m > self.max_jump[0] or deg > self.max_jump[1]:
             return f"{m:.2f} m / {deg:.1f} deg from the odometry's prediction"
@@ -312,27 +309,27 @@ class Relocalizer:
         out = Localization(frame=name, t=t)
 
         s = time.perf_counter()
-        places, cos = self._place_candidates(frame)
-        out.places = [(self.names[k], float(cos[k])) for k in places]
+        found = self._place_candidates(frame) if frame.num_nodes else []
+        out.places = [(self.maps.name(k), score) for k, score in found]
         lat["places"] = 1e3 * (time.perf_counter() - s)
         best, source, used = None, "none", frame
         if frame.num_nodes:
             s = time.perf_counter()
-            best, source = self._align(frame, places), "frame"
+            best, source = self._align(frame, [k for k, _ in found]), "frame"
             lat["frame"] = 1e3 * (time.perf_counter() - s)
         small = frame.num_nodes < self.min_objects
         if len(self._frames) > 1 and (small or best is None or not best[1].same_place):
             s = time.perf_counter()
             sub = self._submap()
             if sub.num_nodes > frame.num_nodes:
-                got = self._align(sub, self._place_candidates(sub)[0])
+                got = self._align(sub, [k for k, _ in self._place_candidates(sub)])
                 if best is None or _rank(got[1]) > _rank(best[1]):
                     best, source, used = got, "window", sub
             lat["window"] = 1e3 * (time.perf_counter() - s)
         if best is not None:
             self._answer(out, best, used, source)
         if not out.accepted and self._track is not None:
-            out.map, out.source = self.names[self._track[0]], "odometry"
+            out.map, out.source = self.maps.name(self._track[0]), "odometry"
             out.T_map_from_frame, out.matches = self._track[1], []
         lat["total"] = 1e3 * (time.perf_counter() - t0)
         out.latency_ms = {k: round(v, 3) for k, v in lat.items()}
@@ -353,13 +350,14 @@ class Relocalizer:
         if r.transformation is None:
             return
         T = r.transformation
+        map_ = self.maps.graph(k)
         out.matches = [
-            (graph.ids[i], self.maps[k].ids[int(r.matches0[i])],
+            (graph.ids[i], map_.ids[int(r.matches0[i])],
              float(r.scores[i]), str(r.status[i]))
             for i in np.flatnonzero(r.matches0 >= 0)
         ]  # fmt: skip
-        self._uncertainty(out, graph, self.maps[k], r, BOUND_SCALE[source])
-        out.map, out.T_map_from_frame = self.names[k], T
+        self._uncertainty(out, graph, map_, r, BOUND_SCALE[source])
+        out.map, out.T_map_from_frame = self.maps.name(k), T
         if not r.same_place:
             return  # a pose, not the robot's: unsure, or not the same place
         why = self._gate(k, T)
