@@ -30,6 +30,14 @@ other rooms (:func:`sga.data.synth.scenes.map_graph`, rooms no frame comes
 from): place recall@1, success and latency among N maps (about 0.4 s per map
 to render on one core here).
 
+With ``--index``, the maps (the rooms' and, with ``--maps``, the others) are a
+scene index built here with the checkpoint and ``--retrieval-ckpt`` (default:
+the CLS module trained on the `make demo` checkpoint by ``python -m sga.fit fit
+--config demo_retrieval.yaml --model.init_args.init_from
+runs/demo/version_0/checkpoints/last.ckpt``), saved and loaded again, so the
+relocaliser reads it from disk (:class:`sga.pipelines.place_maps.IndexMaps`):
+the places are its CLS search, and only the checkpoint's modes run.
+
 With ``--calibrate``, the same modes run on the rooms of `--calibration-seed`
 (default 1, other rooms than the benchmark's seed 0) and, per answer source
 (frame, window), the 90 % quantile of an accepted answer's error over its
@@ -38,8 +46,9 @@ written to `bench/results/relocalize_calibration.json`: the scales that
 `sga.pipelines.relocalizer.BOUND_SCALE` holds.
 
 Run: ``python bench/bench_relocalize.py [--rooms 8] [--ckpt CKPT] [--stream N
-[--stream-only]] [--maps N] [--calibrate]``; with `--maps` the result is
-`relocalize_maps_N`, with `--stream-only` `relocalize_stream_N`.
+[--stream-only]] [--maps N] [--index [--retrieval-ckpt R]] [--calibrate]``;
+with `--maps` the result is `relocalize_maps_N`, with `--index`
+`relocalize_index_N`, with `--stream-only` `relocalize_stream_N`.
 """
 
 from __future__ import annotations
@@ -47,6 +56,7 @@ from __future__ import annotations
 import argparse
 import resource
 import sys
+import tempfile
 import time
 from pathlib import Path
 
@@ -54,7 +64,7 @@ import numpy as np
 import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from common import matcher_modes, save  # noqa: E402
+from common import ROOT, matcher_modes, save  # noqa: E402
 from sga.pipelines.relocalizer import (  # noqa: E402
     BOUND_90,
     BOUND_SCALE,
@@ -95,6 +105,26 @@ def distractor_maps(n: int, seed: int) -> list:
     return [map_graph(r, feats, cfg, seed) for r in rooms]
 
 
+RETRIEVAL_CKPT = ROOT / "runs/demo_retrieval/version_0/checkpoints/last.ckpt"
+
+
+def map_index(maps: list, names: list[str], aligner, retrieval_ckpt: str, folder):
+    """The maps as a scene index in `folder`, loaded back from disk, and the
+    retrieval model; the seconds the build took."""
+    from sga.index import SceneIndex
+    from sga.pipelines.place_maps import index_graphs
+    from sga.pipelines.retrieval_eval import load_retrieval_model, share_encoder
+
+    retrieval = load_retrieval_model(retrieval_ckpt).eval()
+    share_encoder(aligner.model, retrieval)
+    t, index = time.perf_counter(), None
+    for a in range(0, len(maps), 256):
+        part = slice(a, a + 256)
+        index = index_graphs(aligner, retrieval, maps[part], names[part], index=index)
+    index.save(folder, overwrite=True)
+    return SceneIndex.load(folder), retrieval, time.perf_counter() - t
+
+
 def noisy(odom: np.ndarray, rng: np.random.Generator, share: float, deg: float):
     """`odom` with drift: `share` of the distance and `deg` degrees per metre."""
     d = float(np.linalg.norm(odom[:3, 3]))
@@ -114,14 +144,20 @@ def run(
     noise: tuple[float, float],
     seed: int,
     others: list | None = None,
+    index=None,
 ):
     """Every room's frames through one relocaliser over the rooms' maps (and
-    the maps `others`, named `other<i>`)."""
+    the maps `others`, named `other<i>`), or over `index` (a scene index of
+    them and its retrieval model)."""
     rng = np.random.default_rng(seed)
     others = others or []
     maps = [m for m, _ in rooms] + others
     names = list(names) + [f"other{i}" for i in range(len(others))]
-    reloc = Relocalizer(maps, names, aligner, window=window)
+    if index is not None:
+        store, retrieval = index
+        reloc = Relocalizer(store, aligner=aligner, retrieval=retrieval, window=window)
+    else:
+        reloc = Relocalizer(maps, names, aligner, window=window)
     rows = []
     for k, (_, frames) in enumerate(rooms):
         reloc.reset()
@@ -308,6 +344,10 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument(
         "--maps", type=int, default=0, help="places in all (the rooms' and others)"
     )
+    p.add_argument(
+        "--index", action="store_true", help="the maps as a scene index (on disk)"
+    )
+    p.add_argument("--retrieval-ckpt", default=str(RETRIEVAL_CKPT))
     a = p.parse_args(argv)
     torch.set_num_threads(1)
     t = time.perf_counter()
@@ -336,11 +376,23 @@ def main(argv: list[str] | None = None) -> int:
     print(f"{len(rooms)} rooms, {sum(len(f) for _, f in rooms)} frames "
           f"({time.perf_counter() - t:.0f} s)", flush=True)  # fmt: skip
     modes = matcher_modes(a.ckpt, a.zero_shot_only)
-    results = []
+    results, index, tmp = [], None, tempfile.TemporaryDirectory()
+    if a.index:  # the checkpoint's modes, over a scene index of every map
+        modes = [(m, al) for m, al in modes if al is not None]
+        if not modes or not Path(a.retrieval_ckpt).is_file():
+            p.error("--index needs a checkpoint and --retrieval-ckpt (see --help)")
+        maps = [m for m, _ in rooms] + others
+        every = names + [f"other{i}" for i in range(len(others))]
+        store, retrieval, secs = map_index(
+            maps, every, modes[0][1], a.retrieval_ckpt, Path(tmp.name) / "ix"
+        )
+        index = (store, retrieval)
+        print(f"index of {len(store)} maps built in {secs:.0f} s", flush=True)
     for mode, aligner in modes:
         for window in (1, a.window):
             label = (
-                (f"{len(rooms) + len(others)} maps, " if a.maps else "")
+                (f"{len(rooms) + len(others)} maps, " if a.maps or a.index else "")
+                + ("scene index, " if a.index else "")
                 + f"{mode}, "
                 + (
                     f"window {window} + noisy odometry"
@@ -349,7 +401,14 @@ def main(argv: list[str] | None = None) -> int:
                 )
             )
             rows = run(
-                rooms, names, aligner, window, tuple(a.odom_noise), a.seed, others
+                rooms,
+                names,
+                aligner,
+                window,
+                tuple(a.odom_noise),
+                a.seed,
+                others,
+                index,
             )
             results += summary(rows, label)
             print(results[-1], flush=True)
@@ -359,7 +418,12 @@ def main(argv: list[str] | None = None) -> int:
     peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
     for r in results:
         r["peak RSS (MiB)"] = round(peak)
-    save(f"relocalize_maps_{a.maps}" if a.maps else "relocalize", results, cmd)
+    if a.index:
+        topic = f"relocalize_index_{len(rooms) + len(others)}"
+    else:
+        topic = f"relocalize_maps_{a.maps}" if a.maps else "relocalize"
+    save(topic, results, cmd)
+    tmp.cleanup()
     return 0
 
 

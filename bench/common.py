@@ -54,9 +54,8 @@ def median_time(fn: Callable[[], object], repeats: int = 5, warmup: int = 1) -> 
     return statistics.median(times)
 
 
-DEMO_CKPT = (
-    Path(__file__).resolve().parents[1] / "runs/demo/version_0/checkpoints/last.ckpt"
-)
+ROOT = Path(__file__).resolve().parents[1]  # the repository
+DEMO_CKPT = ROOT / "runs/demo/version_0/checkpoints/last.ckpt"
 
 
 def matcher_modes(ckpt: str | None, zero_shot_only: bool = False) -> list[tuple]:

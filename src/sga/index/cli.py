@@ -58,9 +58,8 @@ def _models(args: argparse.Namespace) -> tuple:
 
 def _build(args: argparse.Namespace) -> dict:
     from sga.data.io import read_scene_graph
-    from sga.data.text import TEXT_DIM
-    from sga.index import SceneIndex, build_index
-    from sga.pipelines.align_candidates import with_text_dim
+    from sga.index import SceneIndex
+    from sga.pipelines.place_maps import index_graphs
 
     out = Path(args.out)
     if not args.add and not args.overwrite and occupied(out):  # before the models
@@ -72,24 +71,11 @@ def _build(args: argparse.Namespace) -> dict:
     if not files:
         raise SystemExit(f"{PROG}: error: no scene-graph files in {args.graphs}")
     fresh = None
-    text_dim = aligner.dims[1] or TEXT_DIM
     for a in range(0, len(files), CHUNK):
         chunk = files[a : a + CHUNK]
+        graphs = [read_scene_graph(f) for f in chunk]
         names = [_scene_name(f) for f in chunk]
-        # kept as the matcher reads them: a relocalisation map verifies on them
-        scenes = [
-            with_text_dim(read_scene_graph(f), text_dim, n)
-            for f, n in zip(chunk, names, strict=True)
-        ]
-        fresh = build_index(
-            aligner.model,
-            [aligner.graph_data(g) for g in scenes],
-            retrieval,
-            names,
-            kind=args.kind,
-            index=fresh,
-            scene_graphs=scenes,
-        )
+        fresh = index_graphs(aligner, retrieval, graphs, names, args.kind, fresh)
         print(f"{PROG}: encoded {min(a + CHUNK, len(files))}/{len(files)}", flush=True)
     if args.add:  # read the index under its lock: concurrent adds all land
         with writer_lock(out):

@@ -39,6 +39,33 @@ from sga.pipelines.align_candidates import with_text_dim
 CACHE = 256  # stored graphs an IndexMaps keeps in memory (least recently used out)
 
 
+def index_graphs(
+    aligner: Any,
+    retrieval: Any,
+    graphs: Sequence[SceneGraph],
+    names: Sequence[str],
+    kind: str = "auto",
+    index: Any | None = None,
+) -> Any:
+    """Scene graphs into a :class:`~sga.index.SceneIndex` (a new one, or added
+    to `index`) that serves as a map: their nodes encoded by `aligner`'s
+    encoder, their CLS by `retrieval`, and the graphs kept as the matcher reads
+    them (text re-embedded to the checkpoint's width where needed)."""
+    from sga.index import build_index
+
+    text_dim = aligner.dims[1] or TEXT_DIM
+    scenes = [with_text_dim(g, text_dim, n) for g, n in zip(graphs, names, strict=True)]
+    return build_index(
+        aligner.model,
+        [aligner.graph_data(g) for g in scenes],
+        retrieval,
+        list(names),
+        kind=kind,
+        index=index,
+        scene_graphs=scenes,
+    )
+
+
 def label_descriptor(graph: SceneGraph) -> np.ndarray:
     """The place descriptor `[Dt]` of a graph with 384-d text (module docstring)."""
     t = graph.text.double().numpy()
