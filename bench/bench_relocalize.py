@@ -54,6 +54,7 @@ with `--maps` the result is `relocalize_maps_N`, with `--index`
 from __future__ import annotations
 
 import argparse
+import json
 import resource
 import sys
 import tempfile
@@ -64,7 +65,7 @@ import numpy as np
 import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from common import ROOT, matcher_modes, save  # noqa: E402
+from common import DEMO_CKPT, ROOT, matcher_modes, save  # noqa: E402
 from sga.pipelines.relocalizer import (  # noqa: E402
     BOUND_90,
     BOUND_SCALE,
@@ -108,21 +109,33 @@ def distractor_maps(n: int, seed: int) -> list:
 RETRIEVAL_CKPT = ROOT / "runs/demo_retrieval/version_0/checkpoints/last.ckpt"
 
 
-def map_index(maps: list, names: list[str], aligner, retrieval_ckpt: str, folder):
-    """The maps as a scene index in `folder`, loaded back from disk, and the
-    retrieval model; the seconds the build took."""
-    from sga.index import SceneIndex
-    from sga.pipelines.place_maps import index_graphs
+def retrieval_model(aligner, ckpt: str):
+    """The CLS model of `ckpt`, sharing `aligner`'s encoder when its weights agree."""
     from sga.pipelines.retrieval_eval import load_retrieval_model, share_encoder
 
-    retrieval = load_retrieval_model(retrieval_ckpt).eval()
+    retrieval = load_retrieval_model(ckpt).eval()
     share_encoder(aligner.model, retrieval)
+    return retrieval
+
+
+def map_index(maps: list, names: list[str], aligner, retrieval, folder: Path):
+    """The maps as a scene index in `folder`, loaded back from disk, and the
+    seconds the build took."""
+    from sga.index import SceneIndex
+    from sga.pipelines.place_maps import index_graphs
+
     t, index = time.perf_counter(), None
     for a in range(0, len(maps), 256):
         part = slice(a, a + 256)
         index = index_graphs(aligner, retrieval, maps[part], names[part], index=index)
     index.save(folder, overwrite=True)
-    return SceneIndex.load(folder), retrieval, time.perf_counter() - t
+    return SceneIndex.load(folder), time.perf_counter() - t
+
+
+def index_recipe(folder: str | None) -> dict | None:
+    """What this bench built the index in `folder` from (None: nothing there)."""
+    path = Path(folder or "") / "bench.json"
+    return json.loads(path.read_text()) if folder and path.is_file() else None
 
 
 def noisy(odom: np.ndarray, rng: np.random.Generator, share: float, deg: float):
@@ -145,6 +158,7 @@ def run(
     seed: int,
     others: list | None = None,
     index=None,
+    shortlist: int = 0,
 ):
     """Every room's frames through one relocaliser over the rooms' maps (and
     the maps `others`, named `other<i>`), or over `index` (a scene index of
@@ -155,7 +169,13 @@ def run(
     names = list(names) + [f"other{i}" for i in range(len(others))]
     if index is not None:
         store, retrieval = index
-        reloc = Relocalizer(store, aligner=aligner, retrieval=retrieval, window=window)
+        reloc = Relocalizer(
+            store,
+            aligner=aligner,
+            retrieval=retrieval,
+            window=window,
+            shortlist=shortlist,
+        )
     else:
         reloc = Relocalizer(maps, names, aligner, window=window)
     rows = []
@@ -348,6 +368,15 @@ def main(argv: list[str] | None = None) -> int:
         "--index", action="store_true", help="the maps as a scene index (on disk)"
     )
     p.add_argument("--retrieval-ckpt", default=str(RETRIEVAL_CKPT))
+    p.add_argument(
+        "--index-folder",
+        default=None,
+        help="--index: keep the index here, and read it from here when this bench "
+        "built it with the same rooms, maps, seed and checkpoints",
+    )
+    p.add_argument(
+        "--shortlist", type=int, default=0, help="--index: CLS candidates reranked"
+    )
     a = p.parse_args(argv)
     torch.set_num_threads(1)
     t = time.perf_counter()
@@ -372,7 +401,14 @@ def main(argv: list[str] | None = None) -> int:
         )
         save(f"relocalize_stream_{a.stream}", [row], cmd)
         return 0
-    others = distractor_maps(max(a.maps - len(rooms), 0), a.seed) if a.maps else []
+    n_others = max(a.maps - len(rooms), 0)
+    recipe = {"rooms": len(rooms), "others": n_others, "seed": a.seed}
+    reuse = a.index and index_recipe(a.index_folder) == {
+        **recipe,
+        "ckpt": str(a.ckpt or DEMO_CKPT),
+        "retrieval": a.retrieval_ckpt,
+    }
+    others = distractor_maps(n_others, a.seed) if a.maps and not reuse else []
     print(f"{len(rooms)} rooms, {sum(len(f) for _, f in rooms)} frames "
           f"({time.perf_counter() - t:.0f} s)", flush=True)  # fmt: skip
     modes = matcher_modes(a.ckpt, a.zero_shot_only)
@@ -381,18 +417,28 @@ def main(argv: list[str] | None = None) -> int:
         modes = [(m, al) for m, al in modes if al is not None]
         if not modes or not Path(a.retrieval_ckpt).is_file():
             p.error("--index needs a checkpoint and --retrieval-ckpt (see --help)")
-        maps = [m for m, _ in rooms] + others
-        every = names + [f"other{i}" for i in range(len(others))]
-        store, retrieval, secs = map_index(
-            maps, every, modes[0][1], a.retrieval_ckpt, Path(tmp.name) / "ix"
-        )
+        folder = Path(a.index_folder or Path(tmp.name) / "ix")
+        retrieval = retrieval_model(modes[0][1], a.retrieval_ckpt)
+        if reuse:  # built by this bench with the same rooms, maps and models
+            from sga.index import SceneIndex
+
+            store = SceneIndex.load(folder)
+            print(f"index of {len(store)} maps read from {folder}", flush=True)
+        else:
+            maps = [m for m, _ in rooms] + others
+            every = names + [f"other{i}" for i in range(len(others))]
+            store, secs = map_index(maps, every, modes[0][1], retrieval, folder)
+            recipe.update(ckpt=str(a.ckpt or DEMO_CKPT), retrieval=a.retrieval_ckpt)
+            (folder / "bench.json").write_text(json.dumps(recipe))
+            print(f"index of {len(store)} maps built in {secs:.0f} s", flush=True)
         index = (store, retrieval)
-        print(f"index of {len(store)} maps built in {secs:.0f} s", flush=True)
+        others = [None] * n_others  # only their names are used over an index
     for mode, aligner in modes:
         for window in (1, a.window):
             label = (
                 (f"{len(rooms) + len(others)} maps, " if a.maps or a.index else "")
                 + ("scene index, " if a.index else "")
+                + (f"rerank of {a.shortlist}, " if a.index and a.shortlist else "")
                 + f"{mode}, "
                 + (
                     f"window {window} + noisy odometry"
@@ -409,6 +455,7 @@ def main(argv: list[str] | None = None) -> int:
                 a.seed,
                 others,
                 index,
+                a.shortlist,
             )
             results += summary(rows, label)
             print(results[-1], flush=True)
@@ -420,6 +467,7 @@ def main(argv: list[str] | None = None) -> int:
         r["peak RSS (MiB)"] = round(peak)
     if a.index:
         topic = f"relocalize_index_{len(rooms) + len(others)}"
+        topic += f"_rerank{a.shortlist}" if a.shortlist else ""
     else:
         topic = f"relocalize_maps_{a.maps}" if a.maps else "relocalize"
     save(topic, results, cmd)

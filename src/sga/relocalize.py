@@ -115,6 +115,11 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument(
         "--cache", type=int, help="a scene index's graphs kept in memory (256)"
     )
+    p.add_argument(
+        "--shortlist",
+        type=int,
+        help="a scene index's CLS candidates reranked by matching (0: CLS order)",
+    )
     p.add_argument("--out", help="write the JSON lines here (default: stdout)")
     p.add_argument(
         "--append", action="store_true", help="add to an --out file that has lines"
@@ -141,7 +146,7 @@ def main(argv: list[str] | None = None) -> int:
             aligner = Aligner.load(args.ckpt)
         options = {
             k: v
-            for k in ("window", "min_objects", "places", "cache")
+            for k in ("window", "min_objects", "places", "cache", "shortlist")
             if (v := getattr(args, k)) is not None
         }
         index = _index_map(args.map, p)

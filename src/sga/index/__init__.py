@@ -14,6 +14,9 @@ grown to archives of 10^5-10^6 scene graphs:
 - the database graphs are stored as encoded nodes (the alignment encoder's
   descriptors, positions and, for a matcher with the zero-shot prior, the prior
   features), memory-mapped, so the rerank stage reads only its K candidates;
+  an index built by ``python -m sga.index build`` also keeps the graphs
+  themselves (node ids, labels, box sizes, text and visual features), so that
+  it can be a relocaliser's map (:class:`sga.Relocalizer`);
 - :meth:`SceneIndex.add` extends it; :meth:`SceneIndex.save` writes the new
   scenes as one more segment (a folder written under a temporary name and
   renamed when complete: an interrupted save leaves the index as it was).
@@ -32,7 +35,8 @@ its links are stored rather than rebuilt on load).
 
 Layout of an index folder::
 
-    index.json               format, widths, kind, nlist, segments, encoder id
+    index.json               format, widths, kind, nlist, segments, encoder id,
+                             the graphs' text / visual widths (or null)
     centroids.npy            [nlist, Dc] float32 (IVF only)
     hnsw-<T>-<h>/graph.json      M, entry point and top level (HNSW only)
     hnsw-<T>-<h>/levels.npy      [T] int32, 1 + the top level of each scene
@@ -44,6 +48,8 @@ Layout of an index folder::
     seg-00000/desc.npy       [R_s, D] float16
     seg-00000/pos.npy        [R_s, 3] float32
     seg-00000/feat.npy       [R_s, F] float16 (prior features; only with F > 0)
+    seg-00000/size.npy, text.npy, vl.npy, nodes.json   the scenes' graphs (ids,
+                             labels, box sizes, features; :mod:`~sga.index.graphs`)
 
 The package:
 
@@ -51,6 +57,8 @@ The package:
 - :mod:`~sga.index.store`: :class:`SceneIndex` (segments, search, save, load);
 - :mod:`~sga.index.backends`: FAISS IVF / HNSW built from plain arrays;
 - :mod:`~sga.index.files`: the bounded, checked array and segment IO;
+- :mod:`~sga.index.graphs`: the scenes' graphs kept beside their nodes, what a
+  relocalisation map verifies against (:meth:`SceneIndex.scene_graph`);
 - :mod:`~sga.index.database`: graphs encoded in memory (:class:`Database`);
 - :mod:`~sga.index.encode`: graphs into an index (:func:`build_index`);
 - :mod:`~sga.index.reranking`: the one rerank by node matching (:func:`rerank`);

@@ -311,10 +311,15 @@ class SceneIndex:
             out.append(self.segments[s].names[j])
         return out
 
+    def node_count(self, i: int) -> int:
+        """How many nodes stored scene `i` has."""
+        s, j = self._locate(int(i))
+        return int(self.segments[s].ptr[j + 1] - self.segments[s].ptr[j])
+
     def vector(self, i: int) -> np.ndarray:
         """The stored CLS vector `[Dc]` of scene `i` (unit norm)."""
         s, j = self._locate(int(i))
-        return np.asarray(self.segments[s].cls[j], dtype=np.float32)
+        return np.array(self.segments[s].cls[j], dtype=np.float32)  # a copy
 
     def _locate(self, i: int) -> tuple[int, int]:
         if not 0 <= i < len(self):

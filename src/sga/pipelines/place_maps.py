@@ -3,8 +3,9 @@ scene graphs in memory (:class:`GraphMaps`) or a scene index (:class:`IndexMaps`
 
 P: maps, K: place candidates, Dt: text width, Dc: CLS width.
 
-Both answer the relocaliser's three questions: which maps a graph may be in
-(:meth:`candidates`, best first, with a score), a map's graph for the
+Both answer the relocaliser's questions: which maps a graph may be in
+(:meth:`candidates`, best first, with a score), how many objects a map has
+(:meth:`num_nodes`: an empty map is never aligned), a map's graph for the
 verification (:meth:`graph`) and, with a checkpoint, the maps' encoded nodes
 that the matcher reads (:meth:`encoded`).
 
@@ -16,7 +17,10 @@ that the matcher reads (:meth:`encoded`).
   checkpoint's encoder and with the scenes' graphs (``python -m sga.index
   build``). The candidates are the index's CLS search of the graph's CLS
   descriptor (the retrieval model's, one encoder pass when it shares the
-  alignment encoder); the matcher reads the candidates' stored descriptors,
+  alignment encoder), or with a `shortlist` of K > ``places``, its CLS
+  Top-K reranked by node matching (the paper's weighted rerank, CLS cosine
+  times the summed match probability: :func:`sga.index.rerank`); the matcher
+  reads the candidates' stored descriptors,
   and the verification their stored graphs, read from disk on demand and kept
   in a cache of at most `cache` graphs. Nothing else is read: the memory does
   not grow with the index beyond its CLS vectors.
@@ -37,6 +41,7 @@ from sga.data.text import TEXT_DIM
 from sga.pipelines.align_candidates import with_text_dim
 
 CACHE = 256  # stored graphs an IndexMaps keeps in memory (least recently used out)
+SHORTLIST = 0  # CLS candidates an IndexMaps reranks by matching (0: CLS order)
 
 
 def index_graphs(
@@ -121,6 +126,9 @@ class GraphMaps:
     def graph(self, k: int) -> SceneGraph:
         return self.maps[k]
 
+    def num_nodes(self, k: int) -> int:
+        return self.maps[k].num_nodes
+
     def candidates(
         self, graph: SceneGraph, k: int, keep: int | None = None
     ) -> list[tuple[int, float]]:
@@ -149,6 +157,9 @@ class IndexMaps:
         retrieval: the CLS model (:class:`~sga.models.SceneRetrievalModel`) the
             index's CLS vectors were made with.
         cache: stored graphs kept in memory.
+        shortlist: CLS candidates reranked by node matching (module
+            docstring; at most ``places``: no rerank, the CLS order).
+        allocator: the rerank's allocator (its parameters: the aligner's).
 
     Raises:
         DataError: an index built with another encoder.
@@ -156,7 +167,13 @@ class IndexMaps:
     """
 
     def __init__(
-        self, index: Any, aligner: Any, retrieval: Any, cache: int = CACHE
+        self,
+        index: Any,
+        aligner: Any,
+        retrieval: Any,
+        cache: int = CACHE,
+        shortlist: int = SHORTLIST,
+        allocator: str = "mcf",
     ) -> None:
         if aligner is None or retrieval is None:
             raise ValueError(
@@ -175,6 +192,7 @@ class IndexMaps:
         index.check_encoder(aligner.model.encoder)
         self.index, self.aligner, self.retrieval = index, aligner, retrieval
         self.cache = max(int(cache), 1)
+        self.shortlist, self.allocator = int(shortlist), allocator
         self._graphs: OrderedDict[int, SceneGraph] = OrderedDict()
 
     def __len__(self) -> int:
@@ -182,6 +200,9 @@ class IndexMaps:
 
     def name(self, k: int) -> str:
         return self.index.names_of([k])[0]
+
+    def num_nodes(self, k: int) -> int:
+        return self.index.node_count(k)
 
     def graph(self, k: int) -> SceneGraph:
         """Stored scene `k`, from the cache or the index (least recently used out)."""
@@ -194,27 +215,48 @@ class IndexMaps:
             self._graphs.popitem(last=False)
         return g
 
+    def _data(self, graph: SceneGraph) -> Any:
+        g = with_text_dim(graph, self.aligner.dims[1] or TEXT_DIM, "frame")
+        return self.aligner.graph_data(g)
+
     @torch.no_grad()
     def cls(self, graph: SceneGraph) -> torch.Tensor:
         """The graph's CLS descriptor `[1, Dc]` (one encoder pass when the
         retrieval model shares the alignment encoder)."""
         from sga.index.database import encode_query
 
-        g = with_text_dim(graph, self.aligner.dims[1] or TEXT_DIM, "frame")
-        return encode_query(
-            self.aligner.model, self.aligner.graph_data(g), self.retrieval
-        )[1]
+        return encode_query(self.aligner.model, self._data(graph), self.retrieval)[1]
 
     def candidates(
         self, graph: SceneGraph, k: int, keep: int | None = None
     ) -> list[tuple[int, float]]:
-        """The index's Top-`k` by CLS cosine `(scene, cosine)`, best first;
-        `keep` replaces the last when it is not among them (its cosine from its
-        stored CLS vector)."""
-        q = self.cls(graph)
-        scores, ids = self.index.search(q, k)
+        """The index's Top-`k` `(scene, score)`, best first: by CLS cosine, or
+        with a `shortlist` past `k` by the rerank's score; `keep` replaces the
+        last when it is not among them (its CLS cosine, from its stored
+        vector)."""
+        if self.shortlist > k:
+            from sga.index import rerank
+
+            res = rerank(
+                self.aligner.model,
+                self._data(graph),
+                self.index,
+                "weighted",
+                k=self.shortlist,
+                retrieval_model=self.retrieval,
+                allocator=self.allocator,
+                params=self.aligner.allocators.get(self.allocator, {}),
+            )
+            ids, scores = res["candidates"], res["scores"]
+            order = torch.sort(scores, descending=True, stable=True).indices
+            ids, scores = ids[order][None], scores[order][None]
+            q = None
+        else:
+            q = self.cls(graph)
+            scores, ids = self.index.search(q, k)
         got = dict(zip(ids[0].tolist(), scores[0].tolist(), strict=True))
         if keep is not None and keep not in got:
+            q = self.cls(graph) if q is None else q
             v = torch.from_numpy(self.index.vector(keep))
             got[keep] = float(torch.nn.functional.normalize(q, dim=-1)[0] @ v)
         return _with_kept(ids[0].tolist(), got, keep, k)

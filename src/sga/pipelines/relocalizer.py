@@ -58,7 +58,7 @@ from sga.geometry.rigid import apply, pose_covariance
 from sga.geometry.verification import INLIER_THRESHOLD
 from sga.pipelines.align_candidates import with_text_dim
 from sga.pipelines.align_graphs import ALLOCATOR, Alignment, align
-from sga.pipelines.place_maps import CACHE, GraphMaps, IndexMaps
+from sga.pipelines.place_maps import CACHE, SHORTLIST, GraphMaps, IndexMaps
 
 WINDOW = 20  # frames fused into the local submap (bench_relocalize: 5, 10, 20)
 MIN_OBJECTS = 5  # a frame with fewer objects also tries the window (Hydra asks 5)
@@ -174,6 +174,9 @@ class Relocalizer:
         max_jump_m, max_jump_deg: the odometry gate (module docstring).
         align_options: more keyword arguments of :func:`align`.
         cache: stored graphs of an index kept in memory.
+        shortlist: an index's CLS candidates reranked by node matching before
+            the `places` best are aligned (0: the CLS order;
+            :class:`~sga.pipelines.place_maps.IndexMaps`).
     """
 
     def __init__(
@@ -190,13 +193,15 @@ class Relocalizer:
         max_jump_deg: float = MAX_JUMP_DEG,
         align_options: dict | None = None,
         cache: int = CACHE,
+        shortlist: int = SHORTLIST,
     ) -> None:
         if window < 1 or places < 1:
             raise ValueError("window and places must be at least 1")
         if hasattr(maps, "scene_graph"):  # a scene index
             if names is not None:
                 raise ValueError("a scene index names its scenes: pass no names")
-            self.maps = IndexMaps(maps, aligner, retrieval, cache)
+            allocator = (align_options or {}).get("allocator", ALLOCATOR)
+            self.maps = IndexMaps(maps, aligner, retrieval, cache, shortlist, allocator)
         else:
             self.maps = GraphMaps(maps, names, aligner)
         self.aligner = aligner
@@ -222,12 +227,18 @@ class Relocalizer:
         keep = None if self._track is None else self._track[0]
         return self.maps.candidates(graph, self.places, keep)
 
-    def _align(self, graph: SceneGraph, places: list[int]) -> tuple[int, Alignment]:
+    def _align(
+        self, graph: SceneGraph, places: list[int]
+    ) -> tuple[int, Alignment] | None:
         """The best answer among the places, in their order; the first taken for
-        the same place ends the search (the track's map comes first). With a
+        the same place ends the search (the track's map comes first; maps
+        without objects are passed over: None when no place is left). With a
         checkpoint the model first matches the frame against every place in
         one batch, from the maps' descriptors encoded once
         (:meth:`sga.Aligner.match_many`)."""
+        places = [k for k in places if self.maps.num_nodes(k)]  # an empty map
+        if not places:
+            return None
         matched: list[dict | None] = [None] * len(places)
         if self.aligner is not None:  # one batch of pairs, maps encoded once
             graph = with_text_dim(graph, self.aligner.dims[1], "frame")
@@ -323,7 +334,7 @@ class Relocalizer:
             sub = self._submap()
             if sub.num_nodes > frame.num_nodes:
                 got = self._align(sub, [k for k, _ in self._place_candidates(sub)])
-                if best is None or _rank(got[1]) > _rank(best[1]):
+                if got is not None and (best is None or _rank(got[1]) > _rank(best[1])):
                     best, source, used = got, "window", sub
             lat["window"] = 1e3 * (time.perf_counter() - s)
         if best is not None:
