@@ -27,19 +27,22 @@ def consistency(
 
     `upright`: the frames share their z (gravity) axis, so a motion keeps the
     horizontal distance and the height difference of two objects apart, a
-    much stronger test than their distance alone.
+    much stronger test than their distance alone. `pos1` may carry leading
+    batch dimensions `[..., N, 3]` (several placements of B's nodes at once,
+    :func:`chance_consistent`): the result is then `[..., C, C]`.
     """
     i, j = pairs[:, 0], pairs[:, 1]
     e = tol[:, None] + tol[None]
     ok = (i[:, None] != i[None]) & (j[:, None] != j[None])
+    p, q = pos0[i], pos1[..., j, :]
     if upright:  # horizontal distances, and signed height differences
-        p, q = pos0[i], pos1[j]
         h0 = np.linalg.norm(p[:, None, :2] - p[None, :, :2], axis=-1)
-        h1 = np.linalg.norm(q[:, None, :2] - q[None, :, :2], axis=-1)
-        z0, z1 = p[:, None, 2] - p[None, :, 2], q[:, None, 2] - q[None, :, 2]
+        h1 = np.linalg.norm(q[..., :, None, :2] - q[..., None, :, :2], axis=-1)
+        z0 = p[:, None, 2] - p[None, :, 2]
+        z1 = q[..., :, None, 2] - q[..., None, :, 2]
         return ok & (np.abs(h0 - h1) <= e) & (np.abs(z0 - z1) <= e)
-    d0 = np.linalg.norm(pos0[i][:, None] - pos0[i][None], axis=-1)
-    d1 = np.linalg.norm(pos1[j][:, None] - pos1[j][None], axis=-1)
+    d0 = np.linalg.norm(p[:, None] - p[None], axis=-1)
+    d1 = np.linalg.norm(q[..., :, None, :] - q[..., None, :, :], axis=-1)
     return ok & (np.abs(d0 - d1) <= e)
 
 
@@ -53,18 +56,26 @@ def consistent_sets(
     that order keeps a candidate when it is consistent with all kept ones. Each
     distinct clique is returned once (sorted candidate indices).
     """
-    c = len(ok)
-    if c == 0:
+    if len(ok) == 0:
         return [np.zeros(0, dtype=np.int64)]
     w = np.clip(np.asarray(scores, dtype=np.float64), 1e-6, None)
+    return _greedy_cliques(ok, w, _perron(ok, w)[0], starts)
+
+
+def _perron(ok: np.ndarray, w: np.ndarray) -> np.ndarray:
+    """The leading eigenvectors `[R, C]` (>= 0) of the score-weighted
+    consistency matrices of `ok` `[C, C]` or `[R, C, C]`."""
+    ok = ok.reshape(-1, *ok.shape[-2:])
+    c = ok.shape[-1]
     a = ok * np.sqrt(w[:, None] * w[None])
-    np.fill_diagonal(a, w)
+    a[:, np.arange(c), np.arange(c)] = w
     if c <= EIGH_MAX:  # LAPACK: faster than iterating on a small matrix
-        u = np.abs(np.linalg.eigh(a)[1][:, -1])  # the Perron vector, >= 0
-    else:
+        return np.abs(np.linalg.eigh(a)[1][..., -1])  # the Perron vectors
+    out = []
+    for m in a:
         u = np.full(c, 1.0 / np.sqrt(c))
         for _ in range(100):  # power iteration: a >= 0, so u stays >= 0
-            v = a @ u
+            v = m @ u
             norm = np.linalg.norm(v)
             if norm == 0:
                 break
@@ -73,6 +84,16 @@ def consistent_sets(
                 u = v
                 break
             u = v
+        out.append(u)
+    return np.stack(out)
+
+
+def _greedy_cliques(
+    ok: np.ndarray, w: np.ndarray, u: np.ndarray, starts: int
+) -> list[np.ndarray]:
+    """The distinct greedy cliques of `ok` `[C, C]` from the `starts` best
+    candidates by `u` `[C]`, heaviest first (:func:`consistent_sets`)."""
+    c = len(ok)
     order = np.lexsort((np.arange(c), -np.round(u, 12)))  # ties by index
     found: dict[tuple[int, ...], float] = {}
     for s in order[: max(1, starts)]:
@@ -168,9 +189,9 @@ def chance_consistent(
     if len(pairs) < 3 or len(pos1) < 2:
         return 0
     rng = np.random.default_rng([len(pos0), len(pos1), len(pairs)])
-    best = 0
-    for _ in range(rounds * (4 if len(pairs) < CHANCE_SMALL else 1)):
-        shuffled = pos1[rng.permutation(len(pos1))]
-        ok = consistency(pos0, shuffled, pairs, tol, upright)
-        best = max(best, len(consistent_sets(ok, scores, starts)[0]))
-    return best
+    n = rounds * (4 if len(pairs) < CHANCE_SMALL else 1)
+    perms = np.stack([rng.permutation(len(pos1)) for _ in range(n)])  # [R, N]
+    ok = consistency(pos0, pos1[perms], pairs, tol, upright)  # [R, C, C], at once
+    w = np.clip(np.asarray(scores, dtype=np.float64), 1e-6, None)
+    u = _perron(ok, w)
+    return max(len(_greedy_cliques(ok[r], w, u[r], starts)[0]) for r in range(n))

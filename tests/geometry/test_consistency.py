@@ -1,0 +1,61 @@
+"""The chance estimate of the consistency graph: its batched form (every shuffle
+of B at once) equals one shuffle at a time, the loop it replaced."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from sga.geometry.consistency import (
+    CHANCE_ROUNDS,
+    CHANCE_SMALL,
+    CHANCE_STARTS,
+    chance_consistent,
+    consistency,
+    consistent_sets,
+)
+
+
+def chance_one_at_a_time(pos0, pos1, pairs, tol, scores, upright):
+    """The reference: one consistency graph and one clique search per shuffle."""
+    if len(pairs) < 3 or len(pos1) < 2:
+        return 0
+    rng = np.random.default_rng([len(pos0), len(pos1), len(pairs)])
+    best = 0
+    for _ in range(CHANCE_ROUNDS * (4 if len(pairs) < CHANCE_SMALL else 1)):
+        shuffled = pos1[rng.permutation(len(pos1))]
+        ok = consistency(pos0, shuffled, pairs, tol, upright)
+        best = max(best, len(consistent_sets(ok, scores, CHANCE_STARTS)[0]))
+    return best
+
+
+def problem(rng: np.random.Generator, c: int):
+    n0, n1 = int(rng.integers(2, 30)), int(rng.integers(2, 40))
+    pos0 = rng.uniform(0, 5, (n0, 3))
+    pos1 = rng.uniform(0, 5, (n1, 3))
+    pairs = np.stack([rng.integers(0, n0, c), rng.integers(0, n1, c)], axis=1)
+    pairs = np.unique(pairs, axis=0)
+    tol = rng.uniform(0.05, 0.6, len(pairs))
+    scores = rng.uniform(0, 1, len(pairs))
+    return pos0, pos1, pairs, tol, scores
+
+
+@pytest.mark.parametrize("upright", [False, True])
+def test_the_batched_chance_equals_one_shuffle_at_a_time(upright):
+    rng = np.random.default_rng(7)
+    for k in range(300):
+        c = int(rng.integers(0, 140)) if k < 290 else int(rng.integers(201, 260))
+        args = problem(rng, c)
+        assert chance_consistent(*args, upright) == chance_one_at_a_time(*args, upright)
+
+
+def test_the_batched_consistency_is_each_placement_s():
+    rng = np.random.default_rng(1)
+    pos0, pos1, pairs, tol, _ = problem(rng, 50)
+    stack = np.stack([pos1[rng.permutation(len(pos1))] for _ in range(4)])
+    for upright in (False, True):
+        got = consistency(pos0, stack, pairs, tol, upright)
+        assert got.shape == (4, len(pairs), len(pairs))
+        for r in range(4):
+            want = consistency(pos0, stack[r], pairs, tol, upright)
+            np.testing.assert_array_equal(got[r], want)
