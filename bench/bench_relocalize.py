@@ -48,7 +48,9 @@ written to `bench/results/relocalize_calibration.json`: the scales that
 Run: ``python bench/bench_relocalize.py [--rooms 8] [--ckpt CKPT] [--stream N
 [--stream-only]] [--maps N] [--index [--retrieval-ckpt R]] [--calibrate]``;
 with `--maps` the result is `relocalize_maps_N`, with `--index`
-`relocalize_index_N`, with `--stream-only` `relocalize_stream_N`.
+`relocalize_index_N`, with `--stream-only` `relocalize_stream_N`; another
+`--seed` or `--window` than the defaults adds `_seed<S>_window<W>` (the window
+is chosen on seed 1: ``--seed 1 --window 20 | 40 | 60``).
 """
 
 from __future__ import annotations
@@ -470,6 +472,8 @@ def main(argv: list[str] | None = None) -> int:
         topic += f"_rerank{a.shortlist}" if a.shortlist else ""
     else:
         topic = f"relocalize_maps_{a.maps}" if a.maps else "relocalize"
+    if a.seed != 0 or a.window != WINDOW:  # e.g. the window's choice on seed 1
+        topic += f"_seed{a.seed}_window{a.window}"
     save(topic, results, cmd)
     tmp.cleanup()
     return 0

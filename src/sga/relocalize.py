@@ -109,7 +109,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument(
         "--retrieval-ckpt", help="a scene index map's CLS checkpoint (RetrievalModule)"
     )
-    p.add_argument("--window", type=int, help="frames fused with odometry (20)")
+    p.add_argument("--window", type=int, help="frames fused with odometry (40)")
     p.add_argument("--min-objects", type=int, help="smaller frames try the window (5)")
     p.add_argument("--places", type=int, help="place candidates aligned per frame (3)")
     p.add_argument(

@@ -60,7 +60,12 @@ from sga.pipelines.align_candidates import with_text_dim
 from sga.pipelines.align_graphs import ALLOCATOR, Alignment, align
 from sga.pipelines.place_maps import CACHE, SHORTLIST, GraphMaps, IndexMaps
 
-WINDOW = 20  # frames fused into the local submap (bench_relocalize: 5, 10, 20)
+#: frames fused into the local submap. Chosen on the calibration rooms (seed 1
+#: of ``python bench/bench_relocalize.py --seed 1 --window W``), frames with at
+#: most 4 objects placed within 0.5 m / 5 deg, zero-shot / checkpoint: 20 frames
+#: 5.8 / 9.7 %, 40 frames 13.4 / 22.2 %, 60 frames 19.4 / 24.3 % at 1.5x the p99
+#: latency of 40 (105 -> 158 ms with the checkpoint)
+WINDOW = 40
 MIN_OBJECTS = 5  # a frame with fewer objects also tries the window (Hydra asks 5)
 PLACES = 3  # place candidates aligned per frame
 MAX_JUMP_M = 0.5  # an accepted pose may move this much more than the odometry
@@ -68,9 +73,10 @@ MAX_JUMP_DEG = 5.0
 #: chi quantile of 3 degrees of freedom at 90 %: the bound of a 3-D Gaussian
 BOUND_90 = float(np.sqrt(6.251))
 #: the Gaussian bound's scale per answer source (module docstring): a window's
-#: calibrated quantile is 2.00 (checkpoint; zero-shot 1.48); a frame's bound is
-#: not narrowed below the Gaussian's (its calibrated quantiles: 0.59 / 0.80)
-BOUND_SCALE = {"frame": 1.0, "window": 2.0}
+#: (40 frames) calibrated quantile is 2.29 (checkpoint; zero-shot 1.72; with 20
+#: frames 2.00 / 1.48); a frame's bound is not narrowed below the Gaussian's
+#: (its calibrated quantiles: 0.59 / 0.80)
+BOUND_SCALE = {"frame": 1.0, "window": 2.3}
 
 
 def rotation_deg(R: np.ndarray) -> float:
