@@ -126,6 +126,9 @@ def main(argv: list[str] | None = None) -> int:
     )
     add_reading_options(p, sides="")
     args = p.parse_args(argv)
+    for key, least in (("window", 1), ("places", 1), ("cache", 1), ("shortlist", 0)):
+        if (v := getattr(args, key)) is not None and v < least:
+            p.error(f"--{key} must be at least {least}")
 
     from sga.data.durable import line_log
     from sga.data.io.frame_streams import (
@@ -153,8 +156,10 @@ def main(argv: list[str] | None = None) -> int:
         if index is not None:
             reloc = _index_relocalizer(index, aligner, args, p, options)
         else:
-            if args.retrieval_ckpt:
-                p.error("--retrieval-ckpt goes with a scene index as the --map")
+            for key in ("retrieval_ckpt", "cache", "shortlist"):
+                if getattr(args, key) is not None:
+                    flag = "--" + key.replace("_", "-")
+                    p.error(f"{flag} goes with a scene index as the --map")
             files = _map_files(args.map)
             maps = [read_graph(str(f), args, None, notes, labels) for f in files]
             for n in notes:

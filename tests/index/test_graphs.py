@@ -99,6 +99,9 @@ def test_an_index_without_graphs_loads_and_says_so(tmp_path):
         loaded.scene_graph(0)
     with pytest.raises(ValueError, match="keeps no graphs of its first scenes"):
         loaded.add(np.ones((1, 4)), ["c"], database(scenes(1)), scenes(1))
+    with pytest.raises(DataError, match="before scene graphs were kept") as e:
+        loaded.extend(index_with(scenes(2), chunks=1))  # sga.index build --add
+    assert e.value.field == "graphs" and "--overwrite" in str(e.value)
 
 
 @pytest.fixture
@@ -176,6 +179,6 @@ def test_bad_rows_are_refused_when_their_scene_is_read(saved, key, value):
     np.save(path, a)
     idx = SceneIndex.load(saved)  # opening reads no row
     idx.scene_graph(5)  # other scenes read fine
-    with pytest.raises(DataError, match="scene 0") as e:
+    with pytest.raises(DataError, match=r"scene 's0' \(row 0\)") as e:
         idx.scene_graph(0)
     assert e.value.path.endswith(f"{key}.npy")

@@ -3,6 +3,8 @@ memory, and `python -m sga.relocalize` on JSONL from stdin and a folder."""
 
 from __future__ import annotations
 
+import copy
+import dataclasses
 import io
 import json
 import warnings
@@ -12,7 +14,7 @@ import pytest
 import torch
 
 from sga import Relocalizer
-from sga.data.errors import DataWarning
+from sga.data.errors import DataError, DataWarning
 from sga.data.io import read_scene_graph, topology_map_doc, write_topology_map
 from sga.geometry.rigid import random_yaw_motion
 from sga.pipelines.relocalizer import BOUND_90, BOUND_SCALE, pose_gap
@@ -261,6 +263,12 @@ def test_a_scene_index_is_a_map_with_the_answers_of_its_graphs(indexed_maps):
     assert len(small.maps._graphs) <= 2
     with pytest.raises(ValueError, match="retrieval checkpoint"):
         Relocalizer(index, aligner=aligner)
+    other = copy.deepcopy(retrieval)  # another CLS model: its ranks mean nothing
+    with torch.no_grad():
+        next(other.embedding.parameters()).add_(1.0)
+    with pytest.raises(DataError, match="another retrieval") as e:
+        Relocalizer(index, aligner=aligner, retrieval=other)
+    assert e.value.field == "retrieval"
     with pytest.raises(ValueError, match="names its scenes"):
         Relocalizer(index, ["a"], aligner, retrieval=retrieval)
 
@@ -278,6 +286,40 @@ def test_the_command_places_frames_in_a_scene_index(indexed_maps, tmp_path, caps
     with pytest.raises(SystemExit) as e:  # an index needs both checkpoints
         main([*args, "--ckpt", str(a)])
     assert e.value.code == 2 and "--retrieval-ckpt" in capsys.readouterr().err
+    frames = ["--frames", str(folder)]
+    for bad, says in (
+        ([*args, "--ckpt", str(a), "--retrieval-ckpt", str(r), "--places", "0"],
+         "--places must be at least 1"),
+        (["--map", str(folder / "000.json"), *frames, "--shortlist", "3"],
+         "--shortlist goes with a scene index"),
+    ):  # fmt: skip
+        with pytest.raises(SystemExit) as e:
+            main(bad)
+        assert e.value.code == 2 and says in capsys.readouterr().err
+
+
+def test_an_index_keeps_one_set_of_modalities(tmp_path, retrieval_checkpoints, capsys):
+    """A map without visual features among maps with them is refused by name
+    (before, with the demo checkpoint: a traceback from the index's packing)."""
+    from sga.index.cli import main as index_main
+
+    a, r = retrieval_checkpoints("lightglue", shared=True)
+    maps = _chair_maps(np.random.default_rng(0), 2)
+    maps[1] = dataclasses.replace(maps[1], vl=None)
+    for g in maps:
+        write_topology_map(
+            g, tmp_path / "maps" / g.meta["source"] / "topology_map.json"
+        )
+    common = ["--align-ckpt", str(a), "--retrieval-ckpt", str(r)]
+    with pytest.raises(SystemExit) as e:
+        index_main(["build", *common, "--out", str(tmp_path / "ix"),
+                    str(tmp_path / "maps")])  # fmt: skip
+    err = capsys.readouterr().err
+    # named by the file (this checkpoint needs VL on every graph; with a
+    # learn_missing one, as make demo's, the index's own check names it)
+    assert (
+        e.value.code == 2 and "m1/topology_map.json" in err and "Traceback" not in err
+    )
 
 
 def test_a_map_without_objects_is_passed_over(retrieval_checkpoints, tmp_path):

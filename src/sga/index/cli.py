@@ -18,11 +18,13 @@ from __future__ import annotations
 
 import argparse
 import json
+import sys
 from collections.abc import Sequence
 from pathlib import Path
 
 from sga.data.durable import occupied, writer_lock
 from sga.data.errors import DataError, exit_on_data_error
+from sga.data.io.options import add_reading_options
 from sga.index.format import EF_SEARCH, KINDS
 
 # the models, torch and PyG are imported where a command needs them: --help and
@@ -57,7 +59,7 @@ def _models(args: argparse.Namespace) -> tuple:
 
 
 def _build(args: argparse.Namespace) -> dict:
-    from sga.data.io import read_scene_graph
+    from sga.data.io.options import label_space, read_graph
     from sga.index import SceneIndex
     from sga.pipelines.place_maps import index_graphs
 
@@ -70,10 +72,25 @@ def _build(args: argparse.Namespace) -> dict:
     files = _graph_files(args.graphs)
     if not files:
         raise SystemExit(f"{PROG}: error: no scene-graph files in {args.graphs}")
-    fresh = None
+    fresh, first, notes = None, None, []
+    labels = label_space(args)  # parsed once, for every file
     for a in range(0, len(files), CHUNK):
         chunk = files[a : a + CHUNK]
-        graphs = [read_scene_graph(f) for f in chunk]
+        graphs = [read_graph(str(f), args, None, notes, labels) for f in chunk]
+        for note in notes:
+            print(f"{PROG}: {note}", file=sys.stderr)
+        notes.clear()
+        for f, g in zip(chunk, graphs, strict=True):  # one set of modalities
+            has_vl = g.vl is not None and g.vl.shape[1] > 0
+            first = first or (f, has_vl)
+            if has_vl != first[1]:
+                raise DataError(
+                    f"{'has' if has_vl else 'has no'} visual features, "
+                    f"while {first[0]} {'has' if first[1] else 'has none'}: an "
+                    "index keeps one set of modalities",
+                    path=f,
+                    field="visual_embedding",
+                )
         names = [_scene_name(f) for f in chunk]
         fresh = index_graphs(aligner, retrieval, graphs, names, args.kind, fresh)
         print(f"{PROG}: encoded {min(a + CHUNK, len(files))}/{len(files)}", flush=True)
@@ -102,6 +119,7 @@ def _query(args: argparse.Namespace) -> dict:
     aligner, retrieval = _models(args)
     index = SceneIndex.load(args.index)
     index.check_encoder(aligner.model.encoder)
+    index.check_retrieval(retrieval)
     if args.ef_search is not None:
         index.set_ef_search(args.ef_search)
     graph = aligner.graph_data(read_scene_graph(args.query))
@@ -145,6 +163,7 @@ def main(argv: Sequence[str] | None = None) -> dict:
         "--overwrite", action="store_true", help="replace what is at --out"
     )
     b.add_argument("--kind", default="auto", choices=list(KINDS))
+    add_reading_options(b, sides="")
     for p in (b, sub.choices["query"]):
         p.add_argument(
             "--ef-search",

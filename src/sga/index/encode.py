@@ -61,6 +61,7 @@ def build_index(
                 0 if db.feat is None else db.feat.shape[2],
                 kind,
                 encoder=encoder_id(pair_model.encoder),
+                retrieval=encoder_id(retrieval_model),
             )
         kept = None if scene_graphs is None else scene_graphs[a : a + chunk]
         index.add(db.cls, db.names, db, kept)

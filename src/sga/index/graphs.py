@@ -127,14 +127,15 @@ def scene_graph(
     for key, x in rows.items():
         if x is not None and not np.isfinite(x).all():
             raise DataError(
-                f"scene {j} has non-finite values",
+                f"scene {name!r} (row {j}) has non-finite values",
                 path=None if folder is None else folder / f"{key}.npy",
             )
     for key, least in (("pos", -POS_MAX), ("size", 0.0)):
         x = rows[key]
         if x.size and (x.min() < least or x.max() > POS_MAX):
             raise DataError(
-                f"scene {j} has {key} outside [{least:g}, {POS_MAX:g}] m",
+                f"scene {name!r} (row {j}) has {key} outside "
+                f"[{least:g}, {POS_MAX:g}] m",
                 path=None if folder is None else folder / f"{key}.npy",
             )
 

@@ -90,6 +90,8 @@ class SceneIndex:
             graphs stored beside their encoded nodes (:mod:`sga.index.graphs`:
             what a relocalisation map verifies against), or None: no graphs.
             A new index takes them from the first scenes added with graphs.
+        retrieval: :func:`encoder_id` of the CLS model whose vectors it
+            stores ("": unchecked; an index written before it was kept).
     """
 
     def __init__(
@@ -102,6 +104,7 @@ class SceneIndex:
         encoder: str = "",
         ef_search: int = EF_SEARCH,
         graph_widths: tuple[int, int] | None = None,
+        retrieval: str = "",
     ) -> None:
         if kind not in KINDS:
             raise ValueError(f"kind must be one of {KINDS}, got {kind!r}")
@@ -109,6 +112,7 @@ class SceneIndex:
         self.kind, self.nprobe, self.encoder = kind, nprobe, encoder
         self.ef_search = ef_search
         self.graph_widths = None if graph_widths is None else tuple(graph_widths)
+        self.retrieval = retrieval
         self.links: HNSWLinks | None = None  # stored HNSW graph (first scenes)
         self.segments: list[Segment] = []
         self.path: Path | None = None
@@ -470,6 +474,7 @@ class SceneIndex:
             "centroids": kind == "ivf",
             "ef_search": self.ef_search,
             "hnsw": links,
+            "retrieval": self.retrieval,
             "graphs": None
             if self.graph_widths is None
             else dict(zip(("text_dim", "vl_dim"), self.graph_widths, strict=True)),
@@ -482,14 +487,34 @@ class SceneIndex:
 
     def extend(self, other: SceneIndex) -> None:
         """Append the scenes of `other` (same widths and encoder) after these."""
+        if self.graph_widths is None and other.graph_widths is not None:
+            raise DataError(
+                "was built before scene graphs were kept: rebuild it "
+                "(python -m sga.index build --overwrite)",
+                path=None if self.path is None else self.path / "index.json",
+                field="graphs",
+            )
+        if self.graph_widths != other.graph_widths:
+            raise DataError(
+                f"keeps graphs with text / visual widths {self.graph_widths}; the "
+                f"scenes to add have {other.graph_widths} (an index keeps one set "
+                "of modalities)",
+                path=None if self.path is None else self.path / "index.json",
+                field="graphs",
+            )
+        if self.retrieval and other.retrieval and self.retrieval != other.retrieval:
+            raise DataError(
+                "was built with another retrieval (CLS) checkpoint: its vectors "
+                "and the new ones are not comparable",
+                path=None if self.path is None else self.path / "index.json",
+                field="retrieval",
+            )
         mine = (self.cls_dim, self.desc_dim, self.feat_dim, self.encoder)
-        mine += (self.graph_widths,)
         theirs = (other.cls_dim, other.desc_dim, other.feat_dim, other.encoder)
-        theirs += (other.graph_widths,)
         if mine != theirs:
             raise DataError(
-                f"widths and encoder (cls, desc, feat, encoder, graphs' text / "
-                f"visual) {mine}; the scenes to add have {theirs}",
+                f"widths and encoder (cls, desc, feat, encoder) {mine}; the scenes "
+                f"to add have {theirs}",
                 path=None if self.path is None else self.path / "index.json",
             )
         for seg in other.segments:
@@ -562,6 +587,7 @@ class SceneIndex:
             meta["encoder"],
             meta["ef_search"],
             stored_widths(meta.get("graphs"), meta_path),
+            _retrieval_id(meta.get("retrieval", ""), meta_path),
         )
         for s in segs:
             widths = (index.cls_dim, index.desc_dim, index.feat_dim)
@@ -602,6 +628,18 @@ class SceneIndex:
         index.path = path
         return index
 
+    def check_retrieval(self, model: nn.Module) -> None:
+        """Refuse (DataError) a CLS model other than the one whose vectors the
+        index stores (its searches would rank scenes at random); an index
+        written before the fingerprint was kept is not checked."""
+        if self.retrieval and encoder_id(model) != self.retrieval:
+            raise DataError(
+                "this index was built with another retrieval (CLS) checkpoint: "
+                "use that one, or rebuild it (python -m sga.index build --overwrite)",
+                path=None if self.path is None else self.path / "index.json",
+                field="retrieval",
+            )
+
     def check_encoder(self, encoder: nn.Module) -> None:
         """Refuse (DataError) an alignment encoder other than the one the nodes
         were encoded with (the stored descriptors would mean nothing to its
@@ -617,7 +655,7 @@ class SceneIndex:
         if self.encoder and encoder_id(encoder) != self.encoder:
             raise DataError(
                 "this index was built with another alignment encoder: rebuild it "
-                "(build_index) for this checkpoint",
+                "for this checkpoint (python -m sga.index build --overwrite)",
                 path=None if self.path is None else self.path / "index.json",
                 field="encoder",
             )
@@ -627,3 +665,14 @@ class SceneIndex:
         if self.path is None:
             return 0
         return sum(p.stat().st_size for p in self.path.rglob("*") if p.is_file())
+
+
+def _retrieval_id(v: Any, meta_path: Path) -> str:
+    """``index.json``'s ``retrieval``: "" (unchecked) or an :func:`encoder_id`."""
+    if not (isinstance(v, str) and (v == "" or ENCODER_ID.fullmatch(v))):
+        raise DataError(
+            "must be empty or the 16 hex digits of encoder_id",
+            path=meta_path,
+            field="retrieval",
+        )
+    return v

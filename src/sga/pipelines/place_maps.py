@@ -162,7 +162,7 @@ class IndexMaps:
         allocator: the rerank's allocator (its parameters: the aligner's).
 
     Raises:
-        DataError: an index built with another encoder.
+        DataError: an index built with another encoder or CLS model.
         ValueError: an index without graphs, no aligner or no retrieval model.
     """
 
@@ -190,6 +190,7 @@ class IndexMaps:
         if not len(index):
             raise ValueError("Relocalizer needs at least one map")
         index.check_encoder(aligner.model.encoder)
+        index.check_retrieval(retrieval)
         self.index, self.aligner, self.retrieval = index, aligner, retrieval
         self.cache = max(int(cache), 1)
         self.shortlist, self.allocator = int(shortlist), allocator
