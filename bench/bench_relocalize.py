@@ -111,15 +111,6 @@ def distractor_maps(n: int, seed: int) -> list:
 RETRIEVAL_CKPT = ROOT / "runs/demo_retrieval/version_0/checkpoints/last.ckpt"
 
 
-def retrieval_model(aligner, ckpt: str):
-    """The CLS model of `ckpt`, sharing `aligner`'s encoder when its weights agree."""
-    from sga.pipelines.retrieval_eval import load_retrieval_model, share_encoder
-
-    retrieval = load_retrieval_model(ckpt).eval()
-    share_encoder(aligner.model, retrieval)
-    return retrieval
-
-
 def map_index(maps: list, names: list[str], aligner, retrieval, folder: Path):
     """The maps as a scene index in `folder`, loaded back from disk, and the
     seconds the build took."""
@@ -420,7 +411,9 @@ def main(argv: list[str] | None = None) -> int:
         if not modes or not Path(a.retrieval_ckpt).is_file():
             p.error("--index needs a checkpoint and --retrieval-ckpt (see --help)")
         folder = Path(a.index_folder or Path(tmp.name) / "ix")
-        retrieval = retrieval_model(modes[0][1], a.retrieval_ckpt)
+        from sga.pipelines.retrieval_eval import load_retrieval_for
+
+        retrieval = load_retrieval_for(a.retrieval_ckpt, modes[0][1].model)
         if reuse:  # built by this bench with the same rooms, maps and models
             from sga.index import SceneIndex
 

@@ -82,10 +82,9 @@ def _index_relocalizer(
         p.error("a scene index as the --map needs its --ckpt and --retrieval-ckpt")
     from sga.index import SceneIndex
     from sga.pipelines.relocalizer import Relocalizer
-    from sga.pipelines.retrieval_eval import load_retrieval_model, share_encoder
+    from sga.pipelines.retrieval_eval import load_retrieval_for
 
-    retrieval = load_retrieval_model(args.retrieval_ckpt).eval()
-    share_encoder(aligner.model, retrieval)  # one encoder pass when weights agree
+    retrieval = load_retrieval_for(args.retrieval_ckpt, aligner.model)
     return Relocalizer(
         SceneIndex.load(path), None, aligner, retrieval=retrieval, **options
     )

@@ -50,12 +50,10 @@ def _scene_name(path: Path) -> str:
 
 def _models(args: argparse.Namespace) -> tuple:
     from sga.pipelines.aligner import Aligner
-    from sga.pipelines.retrieval_eval import load_retrieval_model, share_encoder
+    from sga.pipelines.retrieval_eval import load_retrieval_for
 
     aligner = Aligner.load(args.align_ckpt)
-    retrieval = load_retrieval_model(args.retrieval_ckpt).eval()
-    share_encoder(aligner.model, retrieval)  # one encoder pass when weights agree
-    return aligner, retrieval
+    return aligner, load_retrieval_for(args.retrieval_ckpt, aligner.model)
 
 
 def _build(args: argparse.Namespace) -> dict:

@@ -127,6 +127,11 @@ class SceneIndex:
     def __len__(self) -> int:
         return int(self._starts[-1])
 
+    @property
+    def _meta_path(self) -> Path | None:
+        """`index.json` of the folder the index lives in (None: in memory)."""
+        return None if self.path is None else self.path / "index.json"
+
     def _append(self, seg: Segment) -> None:
         self.segments.append(seg)
         self._starts = np.append(self._starts, self._starts[-1] + len(seg))
@@ -491,7 +496,7 @@ class SceneIndex:
             raise DataError(
                 "was built before scene graphs were kept: rebuild it "
                 "(python -m sga.index build --overwrite)",
-                path=None if self.path is None else self.path / "index.json",
+                path=self._meta_path,
                 field="graphs",
             )
         if self.graph_widths != other.graph_widths:
@@ -499,14 +504,14 @@ class SceneIndex:
                 f"keeps graphs with text / visual widths {self.graph_widths}; the "
                 f"scenes to add have {other.graph_widths} (an index keeps one set "
                 "of modalities)",
-                path=None if self.path is None else self.path / "index.json",
+                path=self._meta_path,
                 field="graphs",
             )
         if self.retrieval and other.retrieval and self.retrieval != other.retrieval:
             raise DataError(
                 "was built with another retrieval (CLS) checkpoint: its vectors "
                 "and the new ones are not comparable",
-                path=None if self.path is None else self.path / "index.json",
+                path=self._meta_path,
                 field="retrieval",
             )
         mine = (self.cls_dim, self.desc_dim, self.feat_dim, self.encoder)
@@ -515,7 +520,7 @@ class SceneIndex:
             raise DataError(
                 f"widths and encoder (cls, desc, feat, encoder) {mine}; the scenes "
                 f"to add have {theirs}",
-                path=None if self.path is None else self.path / "index.json",
+                path=self._meta_path,
             )
         for seg in other.segments:
             self._append(dataclasses.replace(seg, path=None))  # not saved here
@@ -636,7 +641,7 @@ class SceneIndex:
             raise DataError(
                 "this index was built with another retrieval (CLS) checkpoint: "
                 "use that one, or rebuild it (python -m sga.index build --overwrite)",
-                path=None if self.path is None else self.path / "index.json",
+                path=self._meta_path,
                 field="retrieval",
             )
 
@@ -649,14 +654,14 @@ class SceneIndex:
             raise DataError(
                 f"the index stores {self.desc_dim}-d node descriptors, this "
                 f"alignment encoder makes {width}-d ones: rebuild the index",
-                path=None if self.path is None else self.path / "index.json",
+                path=self._meta_path,
                 field="desc_dim",
             )
         if self.encoder and encoder_id(encoder) != self.encoder:
             raise DataError(
                 "this index was built with another alignment encoder: rebuild it "
                 "for this checkpoint (python -m sga.index build --overwrite)",
-                path=None if self.path is None else self.path / "index.json",
+                path=self._meta_path,
                 field="encoder",
             )
 

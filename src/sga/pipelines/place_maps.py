@@ -80,14 +80,15 @@ def label_descriptor(graph: SceneGraph) -> np.ndarray:
 
 
 def _with_kept(
-    order: list[int], scores: dict[int, float], keep: int | None, k: int
+    order: list[int], scores: Any, keep: int | None, k: int
 ) -> list[tuple[int, float]]:
-    """The first `k` of `order`, with `keep` in place of the last when it is
-    not among them (the track's map stays a candidate)."""
+    """The first `k` of `order` with their `scores` (indexed by map), with
+    `keep` in place of the last when it is not among them (the track's map
+    stays a candidate)."""
     top = order[:k]
     if keep is not None and keep not in top:
         top = [keep, *top[: k - 1]]
-    return [(i, scores[i]) for i in top]
+    return [(i, float(scores[i])) for i in top]
 
 
 class GraphMaps:
@@ -136,9 +137,7 @@ class GraphMaps:
         (ties in map order); `keep` replaces the last when it is not among them."""
         cos = self.descriptors @ label_descriptor(graph)  # [P]
         order = np.lexsort((np.arange(len(cos)), -cos))
-        return _with_kept(
-            [int(i) for i in order], dict(enumerate(cos.tolist())), keep, k
-        )
+        return _with_kept(order.tolist(), cos, keep, k)
 
     def encoded(self, ids: Sequence[int]) -> Any:
         """The maps' encoded nodes (a :class:`~sga.index.Database`; None: zero-shot)."""

@@ -95,6 +95,16 @@ def share_encoder(pair_model: nn.Module, retrieval_model: SceneRetrievalModel) -
     return False
 
 
+def load_retrieval_for(
+    ckpt_path: str | os.PathLike, pair_model: nn.Module
+) -> SceneRetrievalModel:
+    """:func:`load_retrieval_model`, sharing `pair_model`'s encoder when their
+    weights agree (:func:`share_encoder`: one encoder pass per query)."""
+    model = load_retrieval_model(ckpt_path)
+    share_encoder(pair_model, model)
+    return model
+
+
 @torch.no_grad()
 def evaluate(
     pair_model: nn.Module,
