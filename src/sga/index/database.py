@@ -275,14 +275,16 @@ def match_candidates(
     allocator: str = "mcf",
     params: dict[str, Any] | None = None,
     chunk: int = 128,
+    query_desc: tuple[Tensor, Tensor, Tensor] | None = None,
 ) -> list[dict[str, Tensor]]:
     """The query's matches against each candidate, from the stored descriptors
-    (as :func:`match_scores`): per candidate `matches0` `[M]` (-1 = none) and
-    `scores` `[M+1, N_k+1]` (its own size, dustbin last), what
-    :meth:`sga.Aligner.match` returns for the pair."""
+    (as :func:`match_scores`, `query_desc` likewise): per candidate `matches0`
+    `[M]` (-1 = none) and `scores` `[M+1, N_k+1]` (its own size, dustbin last),
+    what :meth:`sga.Aligner.match` returns for the pair."""
     res = []
+    params = dict(params or {})
     for scores, pred, m1 in _matched(
-        pair_model, query, db, candidates, allocator, dict(params or {}), None, chunk
+        pair_model, query, db, candidates, allocator, params, query_desc, chunk
     ):
         for b in range(scores.shape[0]):
             n = int(m1[b].sum())

@@ -349,23 +349,29 @@ class Aligner:
         graph0: SceneGraph,
         graphs1: Sequence[SceneGraph] | Database,
         allocator: Literal["mnn", "mcf"] = "mcf",
+        *,
+        query: tuple[Data, tuple[Tensor, Tensor, Tensor]] | None = None,
         **params: Any,
     ) -> list[dict[str, Tensor]]:
         """:meth:`match` of `graph0` against each of `graphs1` (or of a
         :meth:`database` of them, encoded once) in one batch of pairs through
         the matcher: a frame against its place candidates. The same results as
-        :meth:`match` per graph, up to float rounding (tested).
+        :meth:`match` per graph, up to float rounding (tested). `query`: the
+        frame's :meth:`graph_data` and its node descriptors
+        (:func:`sga.index.database.encode_query`) when already computed.
 
         Returns:
             Per graph of `graphs1`, what :meth:`match` returns: `matches0` `[M]`
             and `scores` `[M+1, N_k+1]` (the pair's own sizes, dustbin last).
         """
         db = graphs1 if isinstance(graphs1, Database) else self.database(graphs1)
+        data, desc = query if query is not None else (self.graph_data(graph0), None)
         return match_candidates(
             self.model,
-            self.graph_data(graph0),
+            data,
             db,
             torch.arange(len(db)),
             allocator,
             {**self.allocators.get(allocator, {}), **params},
+            query_desc=desc,
         )

@@ -139,6 +139,10 @@ class GraphMaps:
         order = np.lexsort((np.arange(len(cos)), -cos))
         return _with_kept(order.tolist(), cos, keep, k)
 
+    def query(self, graph: SceneGraph) -> None:
+        """Nothing of `graph` is kept from :meth:`candidates`."""
+        return None
+
     def encoded(self, ids: Sequence[int]) -> Any:
         """The maps' encoded nodes (a :class:`~sga.index.Database`; None: zero-shot)."""
         return None if self._database is None else self._database.graphs(
@@ -194,6 +198,8 @@ class IndexMaps:
         self.cache = max(int(cache), 1)
         self.shortlist, self.allocator = int(shortlist), allocator
         self._graphs: OrderedDict[int, SceneGraph] = OrderedDict()
+        # the last graph :meth:`candidates` encoded: (graph, (data, descriptors))
+        self._query: tuple[SceneGraph, tuple] | None = None
 
     def __len__(self) -> int:
         return len(self.index)
@@ -222,10 +228,21 @@ class IndexMaps:
     @torch.no_grad()
     def cls(self, graph: SceneGraph) -> torch.Tensor:
         """The graph's CLS descriptor `[1, Dc]` (one encoder pass when the
-        retrieval model shares the alignment encoder)."""
+        retrieval model shares the alignment encoder); its graph data and node
+        descriptors are kept for the matcher (:meth:`query`)."""
         from sga.index.database import encode_query
 
-        return encode_query(self.aligner.model, self._data(graph), self.retrieval)[1]
+        data = self._data(graph)
+        desc, cls = encode_query(self.aligner.model, data, self.retrieval)
+        self._query = (graph, (data, desc))
+        return cls
+
+    def query(self, graph: SceneGraph) -> tuple | None:
+        """`(graph data, node descriptors)` of `graph` when :meth:`candidates`
+        has just encoded it (:meth:`sga.Aligner.match_many`'s `query`)."""
+        if self._query is not None and self._query[0] is graph:
+            return self._query[1]
+        return None
 
     def candidates(
         self, graph: SceneGraph, k: int, keep: int | None = None

@@ -250,7 +250,8 @@ class Relocalizer:
             graph = with_text_dim(graph, self.aligner.dims[1], "frame")
             allocator = self.align_options.get("allocator", ALLOCATOR)
             maps = self.maps.encoded(places)
-            matched = self.aligner.match_many(graph, maps, allocator)
+            query = self.maps.query(graph)  # encoded by the place search
+            matched = self.aligner.match_many(graph, maps, allocator, query=query)
         best = None
         for k, out in zip(places, matched, strict=True):
             r = align(
