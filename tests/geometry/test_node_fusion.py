@@ -53,3 +53,29 @@ def test_two_views_of_one_table_fuse_and_a_chair_stays():
     # a different label at the same place is another object
     c = _graph(["lamp"], [[0.0, 0, 0.4]], [[1.0, 1, 0.8]])
     assert fuse_graphs([a, c]).num_nodes == 3
+
+
+def test_graphs_read_once_and_moved_fuse_as_the_moved_graphs():
+    from sga.geometry.node_fusion import Boxes, fuse_boxes
+    from sga.geometry.rigid import random_rigid
+
+    rng = np.random.default_rng(3)
+    labels = ["table", "chair", "lamp"]
+    graphs, poses = [], []
+    for _ in range(12):
+        n = int(rng.integers(0, 5))
+        g = _graph(
+            [labels[k] for k in rng.integers(0, 3, n)],
+            rng.uniform(0, 1.5, (n, 3)),
+            rng.uniform(0.3, 1.2, (n, 3)),
+        )
+        q = rng.normal(size=(n, 4))
+        g.rot[:] = torch.as_tensor(q / np.linalg.norm(q, axis=1, keepdims=True))
+        graphs.append(g)
+        poses.append(random_rigid(rng, 60.0, 0.3))
+    want = fuse_graphs([g.transform(T) for g, T in zip(graphs, poses, strict=True)])
+    got = fuse_boxes([Boxes.of(g) for g in graphs], poses)
+    assert got.names == want.names and got.num_nodes > 4
+    assert got.meta["members"] == want.meta["members"]
+    np.testing.assert_allclose(got.pos.numpy(), want.pos.numpy(), atol=1e-5)
+    np.testing.assert_allclose(got.size.numpy(), want.size.numpy(), atol=1e-5)

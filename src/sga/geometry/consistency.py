@@ -22,28 +22,54 @@ def consistency(
     pairs: np.ndarray,
     tol: np.ndarray,
     upright: bool = False,
+    perms: np.ndarray | None = None,
 ) -> np.ndarray:
     """Pairwise consistency `[C, C]` bool of candidates `[C, 2]` (step 1).
 
     `upright`: the frames share their z (gravity) axis, so a motion keeps the
     horizontal distance and the height difference of two objects apart, a
     much stronger test than their distance alone. `pos1` may carry leading
-    batch dimensions `[..., N, 3]` (several placements of B's nodes at once,
-    :func:`chance_consistent`): the result is then `[..., C, C]`.
+    batch dimensions `[..., N, 3]` (several placements of B's nodes at once):
+    the result is then `[..., C, C]`. `perms` `[R, N]`: B's nodes shuffled `R`
+    times (the placements ``pos1[perms]``, :func:`chance_consistent`), read
+    from the distances of B's nodes computed once: `[R, C, C]`.
     """
     i, j = pairs[:, 0], pairs[:, 1]
     e = tol[:, None] + tol[None]
     ok = (i[:, None] != i[None]) & (j[:, None] != j[None])
-    p, q = pos0[i], pos1[..., j, :]
-    if upright:  # horizontal distances, and signed height differences
-        h0 = np.linalg.norm(p[:, None, :2] - p[None, :, :2], axis=-1)
-        h1 = np.linalg.norm(q[..., :, None, :2] - q[..., None, :, :2], axis=-1)
-        z0 = p[:, None, 2] - p[None, :, 2]
-        z1 = q[..., :, None, 2] - q[..., None, :, 2]
-        return ok & (np.abs(h0 - h1) <= e) & (np.abs(z0 - z1) <= e)
-    d0 = np.linalg.norm(p[:, None] - p[None], axis=-1)
-    d1 = np.linalg.norm(q[..., :, None, :] - q[..., None, :, :], axis=-1)
-    return ok & (np.abs(d0 - d1) <= e)
+    a = _pair_distances(pos0, i, upright)
+    if perms is not None:
+        b = _pair_distances(pos1, perms[:, j], upright)
+    elif pos1.ndim == 2:
+        b = _pair_distances(pos1, j, upright)
+    else:  # placements of their own
+        b = _distances(pos1[..., j, :], upright)
+    for x, y in zip(a, b, strict=True):
+        ok = ok & (np.abs(x - y) <= e)
+    return ok
+
+
+def _distances(p: np.ndarray, upright: bool) -> tuple[np.ndarray, ...]:
+    """The distances `[..., C, C]` between points `[..., C, 3]` that a motion
+    keeps: their distance, or (upright) their horizontal distance and signed
+    height difference."""
+    if upright:
+        h = np.linalg.norm(p[..., :, None, :2] - p[..., None, :, :2], axis=-1)
+        return h, p[..., :, None, 2] - p[..., None, :, 2]
+    return (np.linalg.norm(p[..., :, None, :] - p[..., None, :, :], axis=-1),)
+
+
+def _pair_distances(
+    pos: np.ndarray, index: np.ndarray, upright: bool
+) -> tuple[np.ndarray, ...]:
+    """:func:`_distances` of ``pos[index]`` `[..., C]`, computed once per
+    distinct node and gathered (the same numbers, without a candidate's node
+    repeated in every pair or every shuffle)."""
+    nodes, inv = np.unique(index, return_inverse=True)
+    inv = inv.reshape(index.shape)
+    return tuple(
+        d[inv[..., :, None], inv[..., None, :]] for d in _distances(pos[nodes], upright)
+    )
 
 
 def consistent_sets(
@@ -191,7 +217,7 @@ def chance_consistent(
     rng = np.random.default_rng([len(pos0), len(pos1), len(pairs)])
     n = rounds * (4 if len(pairs) < CHANCE_SMALL else 1)
     perms = np.stack([rng.permutation(len(pos1)) for _ in range(n)])  # [R, N]
-    ok = consistency(pos0, pos1[perms], pairs, tol, upright)  # [R, C, C], at once
+    ok = consistency(pos0, pos1, pairs, tol, upright, perms)  # [R, C, C], at once
     w = np.clip(np.asarray(scores, dtype=np.float64), 1e-6, None)
     u = _perron(ok, w)
     return max(len(_greedy_cliques(ok[r], w, u[r], starts)[0]) for r in range(n))

@@ -16,20 +16,77 @@ count-weighted means.
 from __future__ import annotations
 
 from collections.abc import Sequence
+from dataclasses import dataclass
 
 import numpy as np
 import torch
 
-from sga.data.scene_graph import SceneGraph, quat_to_matrix
+from sga.data.scene_graph import UPRIGHT, SceneGraph, quat_to_matrix
 from sga.geometry.fusion import FusionConfig
+
+
+@dataclass(frozen=True)
+class Boxes:
+    """A graph's nodes as fusion reads them, in the graph's own frame: read once
+    from a :class:`SceneGraph` (:meth:`of`), moved by any pose at little cost
+    (a window's frames are fused again in every new frame).
+
+    Attributes:
+        ids, names: per node.
+        pos: `[N, 3]` box centres; rot: `[N, 3, 3]` box rotations; size:
+            `[N, 3]` box sizes (float64).
+        text: `[N, T]` text features or None; unit: the same, of unit norm.
+        vl: `[N, D]` visual features or None.
+        upright: the graph's z axis is the gravity axis.
+    """
+
+    ids: list[str]
+    names: list[str]
+    pos: np.ndarray
+    rot: np.ndarray
+    size: np.ndarray
+    text: np.ndarray | None
+    unit: np.ndarray | None
+    vl: np.ndarray | None
+    upright: bool
+
+    @classmethod
+    def of(cls, graph: SceneGraph) -> Boxes:
+        """The nodes of `graph`."""
+        text = None if graph.text is None else graph.text.double().numpy()
+        return cls(
+            ids=list(graph.ids),
+            names=list(graph.names),
+            pos=graph.pos.double().numpy(),
+            rot=quat_to_matrix(graph.rot.double()).numpy(),
+            size=graph.size.double().numpy(),
+            text=text,
+            unit=None if text is None else _unit(text),
+            vl=None if graph.vl is None else graph.vl.double().numpy(),
+            upright=bool(graph.meta.get(UPRIGHT)),
+        )
+
+    @property
+    def num_nodes(self) -> int:
+        return len(self.ids)
+
+    def aabbs(self, T: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """(lo, hi) `[N, 3]` of the axis-aligned boxes holding the boxes moved
+        by the rigid `T` `[4, 4]` (None: where they are)."""
+        R, c = self.rot, self.pos
+        if T is not None:
+            R, c = T[:3, :3] @ R, c @ T[:3, :3].T + T[:3, 3]
+        half = 0.5 * np.abs(R) @ self.size[..., None]  # [N, 3, 1]
+        return c - half[..., 0], c + half[..., 0]
+
+    def stays_upright(self, T: np.ndarray | None) -> bool:
+        """Whether the graph is upright after the move `T` (a tilt is not)."""
+        return self.upright and (T is None or abs(float(T[2, 2]) - 1.0) <= 1e-6)
 
 
 def aabbs(graph: SceneGraph) -> tuple[np.ndarray, np.ndarray]:
     """(lo, hi) `[N, 3]` of the axis-aligned boxes holding the graph's boxes."""
-    R = quat_to_matrix(graph.rot.double()).numpy()  # [N, 3, 3]
-    half = 0.5 * np.abs(R) @ graph.size.double().numpy()[..., None]  # [N, 3, 1]
-    c = graph.pos.double().numpy()
-    return c - half[..., 0], c + half[..., 0]
+    return Boxes.of(graph).aabbs()
 
 
 def box_iou(
@@ -46,11 +103,8 @@ def box_iou(
     return np.where(union > 0, inter / np.where(union > 0, union, 1.0), 0.0)
 
 
-def _text(graph: SceneGraph) -> np.ndarray | None:
-    if graph.text is None:
-        return None
-    t = graph.text.double().numpy()
-    return t / np.clip(np.linalg.norm(t, axis=1, keepdims=True), 1e-12, None)
+def _unit(x: np.ndarray) -> np.ndarray:
+    return x / np.clip(np.linalg.norm(x, axis=1, keepdims=True), 1e-12, None)
 
 
 def fuse_graphs(
@@ -63,36 +117,45 @@ def fuse_graphs(
     are ``"<k>"`` in order of appearance; ``meta["members"]`` lists, per node,
     the ``(graph index, node id)`` pairs merged into it.
     """
-    if not graphs:
+    return fuse_boxes([Boxes.of(g) for g in graphs], None, cfg)
+
+
+def fuse_boxes(
+    parts: Sequence[Boxes],
+    poses: Sequence[np.ndarray] | None = None,
+    cfg: FusionConfig = FusionConfig(),  # noqa: B008 (frozen, a value)
+) -> SceneGraph:
+    """:func:`fuse_graphs` of graphs read once (:class:`Boxes`), each first
+    moved by its pose `[4, 4]` in `poses` (None: already in one frame)."""
+    if not parts:
         raise ValueError("fuse_graphs needs at least one graph")
+    poses = [None] * len(parts) if poses is None else list(poses)
     keep = {
-        key: all(getattr(g, key) is not None for g in graphs)
-        and len({getattr(g, key).shape[1] for g in graphs}) == 1
+        key: all(getattr(g, key) is not None for g in parts)
+        and len({getattr(g, key).shape[1] for g in parts}) == 1
         for key in ("vl", "text")
     }
+    total = sum(g.num_nodes for g in parts)  # the submap's nodes, at most
     names: list[str] = []
-    pos: list[np.ndarray] = []
-    lo: list[np.ndarray] = []
-    hi: list[np.ndarray] = []
+    lo, hi = np.empty((total, 3)), np.empty((total, 3))
+    feats = {
+        key: np.empty((total, getattr(parts[0], key).shape[1])) if keep[key] else None
+        for key in ("vl", "text")
+    }
     count: list[int] = []
-    feats: dict[str, list[np.ndarray]] = {"vl": [], "text": []}
     members: list[list[tuple[int, str]]] = []
-    for k, g in enumerate(graphs):
+    for k, (g, T) in enumerate(zip(parts, poses, strict=True)):
         if g.num_nodes == 0:
             continue
-        glo, ghi = aabbs(g)
+        glo, ghi = g.aabbs(T)
         gpos = (glo + ghi) / 2
-        gtext = _text(g)
-        if names:
-            M = np.stack(lo), np.stack(hi)
-            iou = box_iou(glo, ghi, *M)  # [n, S]
-            near = np.linalg.norm(gpos[:, None] - np.stack(pos)[None], axis=-1)
-            if gtext is not None and keep["text"]:
-                st = np.stack(feats["text"])
-                st = st / np.clip(
-                    np.linalg.norm(st, axis=1, keepdims=True), 1e-12, None
-                )
-                same = gtext @ st.T >= cfg.text_thr
+        n = len(names)
+        if n:
+            iou = box_iou(glo, ghi, lo[:n], hi[:n])  # [m, n]
+            centres = (lo[:n] + hi[:n]) / 2
+            near = np.linalg.norm(gpos[:, None] - centres[None], axis=-1)
+            if keep["text"]:
+                same = g.unit @ _unit(feats["text"][:n]).T >= cfg.text_thr
             else:
                 same = np.equal.outer(np.array(g.names), np.array(names))
             score = np.where(
@@ -109,39 +172,36 @@ def fuse_graphs(
                 taken.add(j)
                 w, c = count[j], count[j] + 1
                 lo[j], hi[j] = np.minimum(lo[j], glo[i]), np.maximum(hi[j], ghi[i])
-                pos[j] = (lo[j] + hi[j]) / 2
-                for key in ("vl", "text"):
-                    if keep[key]:
-                        f = getattr(g, key)[i].double().numpy()
-                        feats[key][j] = (feats[key][j] * w + f) / c
+                for key, f in feats.items():
+                    if f is not None:
+                        f[j] = (f[j] * w + getattr(g, key)[i]) / c
                 count[j] = c
                 members[j].append((k, g.ids[i]))
                 continue
+            s = len(names)
             names.append(g.names[i])
-            pos.append((glo[i] + ghi[i]) / 2)
-            lo.append(glo[i])
-            hi.append(ghi[i])
+            lo[s], hi[s] = glo[i], ghi[i]
+            for key, f in feats.items():
+                if f is not None:
+                    f[s] = getattr(g, key)[i]
             count.append(1)
-            for key in ("vl", "text"):
-                if keep[key]:
-                    feats[key].append(getattr(g, key)[i].double().numpy())
             members.append([(k, g.ids[i])])
     n = len(names)
-    lo_a = np.stack(lo) if n else np.zeros((0, 3))
-    hi_a = np.stack(hi) if n else np.zeros((0, 3))
+    lo_a, hi_a = lo[:n], hi[:n]
     rot = torch.zeros(n, 4, dtype=torch.float64)
     rot[:, 3] = 1.0
+    upright = all(g.stays_upright(T) for g, T in zip(parts, poses, strict=True))
     return SceneGraph(
         ids=[str(k) for k in range(n)],
         names=names,
         pos=(lo_a + hi_a) / 2,
-        vl=np.stack(feats["vl"]) if keep["vl"] and n else None,
-        text=np.stack(feats["text"]) if keep["text"] and n else None,
+        vl=feats["vl"][:n] if keep["vl"] and n else None,
+        text=feats["text"][:n] if keep["text"] and n else None,
         size=hi_a - lo_a,
         rot=rot,
         meta={
             "members": members,
             "observations": count,
-            **({"upright": True} if all(g.meta.get("upright") for g in graphs) else {}),
+            **({UPRIGHT: True} if upright else {}),
         },
     )

@@ -80,6 +80,20 @@ def kabsch_upright(
     return T
 
 
+def is_rigid(T: np.ndarray, atol: float = 1e-4) -> bool:
+    """Whether `T` is a finite rigid 4x4 transform: an orthonormal rotation of
+    determinant +1 (within `atol`), a translation, last row 0 0 0 1."""
+    T = np.asarray(T, dtype=np.float64)
+    if T.shape != (4, 4) or not np.isfinite(T).all():
+        return False
+    R = T[:3, :3]
+    return bool(
+        np.allclose(R @ R.T, np.eye(3), atol=atol)
+        and np.linalg.det(R) > 0
+        and np.allclose(T[3], [0, 0, 0, 1])
+    )
+
+
 def apply(T: np.ndarray, points: np.ndarray) -> np.ndarray:
     """Points `[P, 3]` moved by the 4x4 transform `T`."""
     p = np.asarray(points, dtype=np.float64).reshape(-1, 3)
