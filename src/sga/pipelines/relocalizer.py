@@ -14,7 +14,7 @@ several prior maps. Per frame:
    before not, then the margin of the consistent set over chance's).
 3. **Window.** With odometry (`odom`: the frame's pose in the previous frame,
    4x4), the last `window` frames are moved into the current frame and fused
-   into one local submap (:func:`sga.geometry.node_fusion.fuse_graphs`). When
+   into one local submap (:func:`sga.geometry.node_fusion.fuse_boxes`). When
    the frame alone is small (fewer than `min_objects` objects) or its answer is
    not "same place", the submap is aligned too, and its answer wins when it is
    better. A frame with 3-4 distinctive objects is still placed when the
@@ -53,8 +53,8 @@ import numpy as np
 
 from sga.data.scene_graph import SceneGraph
 from sga.data.text import TEXT_DIM
-from sga.geometry.node_fusion import fuse_graphs
-from sga.geometry.rigid import apply, pose_covariance
+from sga.geometry.node_fusion import Boxes, fuse_boxes
+from sga.geometry.rigid import apply, is_rigid, pose_covariance
 from sga.geometry.verification import INLIER_THRESHOLD
 from sga.pipelines.align_candidates import with_text_dim
 from sga.pipelines.align_graphs import ALLOCATOR, Alignment, align
@@ -68,6 +68,9 @@ from sga.pipelines.place_maps import CACHE, SHORTLIST, GraphMaps, IndexMaps
 WINDOW = 40
 MIN_OBJECTS = 5  # a frame with fewer objects also tries the window (Hydra asks 5)
 PLACES = 3  # place candidates aligned per frame
+#: the window's submap is aligned to the track's map and its best other place:
+#: chosen on the calibration rooms (seed 1, module docstring)
+WINDOW_PLACES = 1
 MAX_JUMP_M = 0.5  # an accepted pose may move this much more than the odometry
 MAX_JUMP_DEG = 5.0
 #: chi quantile of 3 degrees of freedom at 90 %: the bound of a 3-D Gaussian
@@ -158,7 +161,7 @@ def _rank(r: Alignment) -> tuple:
 
 @dataclass
 class _Frame:
-    graph: SceneGraph
+    boxes: Boxes  # the frame's nodes, read once
     T_cur_from_frame: np.ndarray  # [4, 4] this frame in the current frame
 
 
@@ -177,6 +180,8 @@ class Relocalizer:
         window: frames fused into the local submap (1: no window).
         min_objects: frames with fewer objects also try the window.
         places: place candidates aligned per frame.
+        window_places: place candidates of the window's submap aligned beside
+            the track's map.
         max_jump_m, max_jump_deg: the odometry gate (module docstring).
         align_options: more keyword arguments of :func:`align`.
         cache: stored graphs of an index kept in memory.
@@ -195,14 +200,15 @@ class Relocalizer:
         window: int = WINDOW,
         min_objects: int = MIN_OBJECTS,
         places: int = PLACES,
+        window_places: int = WINDOW_PLACES,
         max_jump_m: float = MAX_JUMP_M,
         max_jump_deg: float = MAX_JUMP_DEG,
         align_options: dict | None = None,
         cache: int = CACHE,
         shortlist: int = SHORTLIST,
     ) -> None:
-        if window < 1 or places < 1:
-            raise ValueError("window and places must be at least 1")
+        if window < 1 or places < 1 or window_places < 1:
+            raise ValueError("window, places and window_places must be at least 1")
         if hasattr(maps, "scene_graph"):  # a scene index
             if names is not None:
                 raise ValueError("a scene index names its scenes: pass no names")
@@ -214,6 +220,7 @@ class Relocalizer:
         self.window = window
         self.min_objects = min_objects
         self.places = min(places, len(self.maps))
+        self.window_places = min(window_places, len(self.maps))
         self.max_jump = (max_jump_m, max_jump_deg)
         self.align_options = dict(align_options or {})
         self.reset()
@@ -232,6 +239,15 @@ class Relocalizer:
         the current track stays among them."""
         keep = None if self._track is None else self._track[0]
         return self.maps.candidates(graph, self.places, keep)
+
+    def _window_places(self, sub: SceneGraph) -> list[tuple[int, float]]:
+        """The maps to align the window's submap with `(map, score)`: the map
+        of the current track first, then the submap's best `window_places`
+        others."""
+        keep = None if self._track is None else self._track[0]
+        found = self.maps.candidates(sub, self.window_places + (keep is not None), keep)
+        kept = [c for c in found if c[0] == keep]
+        return kept + [c for c in found if c[0] != keep][: self.window_places]
 
     def _align(
         self, graph: SceneGraph, places: list[int]
@@ -268,8 +284,10 @@ class Relocalizer:
         return best
 
     def _submap(self) -> SceneGraph:
-        graphs = [f.graph.transform(f.T_cur_from_frame) for f in self._frames]
-        return fuse_graphs(graphs)
+        frames = self._frames
+        return fuse_boxes(
+            [f.boxes for f in frames], [f.T_cur_from_frame for f in frames]
+        )
 
     def _gate(self, k: int, T: np.ndarray) -> str | None:
         """Why an answer (map k, pose T) is rejected by the odometry, or None."""
@@ -303,7 +321,7 @@ class Relocalizer:
             name: its name in the answer (default: its index in the stream).
 
         Raises:
-            ValueError: an `odom` that is not a finite 4x4 matrix.
+            ValueError: an `odom` that is not a finite rigid 4x4 matrix.
         """
         t0 = time.perf_counter()
         lat: dict[str, float] = {}
@@ -314,8 +332,8 @@ class Relocalizer:
             self._track = self._pending = None
         else:
             odom = np.asarray(odom, dtype=np.float64)
-            if odom.shape != (4, 4) or not np.isfinite(odom).all():
-                raise ValueError("odom must be a finite 4x4 matrix")
+            if not is_rigid(odom):
+                raise ValueError("odom must be a finite rigid 4x4 matrix")
             inv = np.linalg.inv(odom)  # the stored frames into the new one
             for f in self._frames:
                 f.T_cur_from_frame = inv @ f.T_cur_from_frame
@@ -323,27 +341,39 @@ class Relocalizer:
                 if (got := getattr(self, key)) is not None:
                     setattr(self, key, (got[0], got[1] @ odom))
         frame = with_text_dim(frame, TEXT_DIM, name)
-        self._frames.append(_Frame(frame, np.eye(4)))
+        self._frames.append(_Frame(Boxes.of(frame), np.eye(4)))
         out = Localization(frame=name, t=t)
 
-        s = time.perf_counter()
-        found = self._place_candidates(frame) if frame.num_nodes else []
-        out.places = [(self.maps.name(k), score) for k, score in found]
-        lat["places"] = 1e3 * (time.perf_counter() - s)
+        small = frame.num_nodes < self.min_objects
+        windowed = len(self._frames) > 1
+        sub, lat_sub = None, 0.0
+        if windowed and small:  # placed through its window, if that holds more
+            s = time.perf_counter()
+            sub = self._submap()
+            sub = sub if sub.num_nodes > frame.num_nodes else None
+            lat_sub = 1e3 * (time.perf_counter() - s)
         best, source, used = None, "none", frame
-        if frame.num_nodes:
+        if sub is None and frame.num_nodes:
+            s = time.perf_counter()
+            found = self._place_candidates(frame)
+            out.places = [(self.maps.name(k), score) for k, score in found]
+            lat["places"] = 1e3 * (time.perf_counter() - s)
             s = time.perf_counter()
             best, source = self._align(frame, [k for k, _ in found]), "frame"
             lat["frame"] = 1e3 * (time.perf_counter() - s)
-        small = frame.num_nodes < self.min_objects
-        if len(self._frames) > 1 and (small or best is None or not best[1].same_place):
+        if windowed and (small or best is None or not best[1].same_place):
             s = time.perf_counter()
-            sub = self._submap()
-            if sub.num_nodes > frame.num_nodes:
-                got = self._align(sub, [k for k, _ in self._place_candidates(sub)])
+            if sub is None and not small:
+                sub = self._submap()
+                sub = sub if sub.num_nodes > frame.num_nodes else None
+            if sub is not None:
+                found = self._window_places(sub)
+                if "frame" not in lat:  # the window's places are the answer's
+                    out.places = [(self.maps.name(k), score) for k, score in found]
+                got = self._align(sub, [k for k, _ in found])
                 if got is not None and (best is None or _rank(got[1]) > _rank(best[1])):
                     best, source, used = got, "window", sub
-            lat["window"] = 1e3 * (time.perf_counter() - s)
+            lat["window"] = lat_sub + 1e3 * (time.perf_counter() - s)
         if best is not None:
             self._answer(out, best, used, source)
         if not out.accepted and self._track is not None:
