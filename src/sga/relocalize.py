@@ -109,8 +109,13 @@ def main(argv: list[str] | None = None) -> int:
         "--retrieval-ckpt", help="a scene index map's CLS checkpoint (RetrievalModule)"
     )
     p.add_argument("--window", type=int, help="frames fused with odometry (40)")
-    p.add_argument("--min-objects", type=int, help="smaller frames try the window (5)")
+    p.add_argument("--min-objects", type=int, help="smaller frames use the window (5)")
     p.add_argument("--places", type=int, help="place candidates aligned per frame (3)")
+    p.add_argument(
+        "--window-places",
+        type=int,
+        help="the window's places aligned beside the track's map (1)",
+    )
     p.add_argument(
         "--cache", type=int, help="a scene index's graphs kept in memory (256)"
     )
@@ -125,9 +130,15 @@ def main(argv: list[str] | None = None) -> int:
     )
     add_reading_options(p, sides="")
     args = p.parse_args(argv)
-    for key, least in (("window", 1), ("places", 1), ("cache", 1), ("shortlist", 0)):
+    for key, least in (
+        ("window", 1),
+        ("places", 1),
+        ("window_places", 1),
+        ("cache", 1),
+        ("shortlist", 0),
+    ):
         if (v := getattr(args, key)) is not None and v < least:
-            p.error(f"--{key} must be at least {least}")
+            p.error(f"--{key.replace('_', '-')} must be at least {least}")
 
     from sga.data.durable import line_log
     from sga.data.io.frame_streams import (
@@ -148,7 +159,14 @@ def main(argv: list[str] | None = None) -> int:
             aligner = Aligner.load(args.ckpt)
         options = {
             k: v
-            for k in ("window", "min_objects", "places", "cache", "shortlist")
+            for k in (
+                "window",
+                "min_objects",
+                "places",
+                "window_places",
+                "cache",
+                "shortlist",
+            )
             if (v := getattr(args, k)) is not None
         }
         index = _index_map(args.map, p)

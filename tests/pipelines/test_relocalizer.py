@@ -83,6 +83,9 @@ def test_small_frames_are_placed_through_the_window(robot):
     assert len(reloc._frames) == 8  # bounded by the window
     window = [a for a in answers if a.source == "window"]
     assert window and all(a.map == "house" for a in window if a.accepted)
+    # once the window holds more, a small frame is placed through it alone
+    assert all("frame" not in a.latency_ms for a in answers[1:])
+    assert all("window" in a.latency_ms for a in answers[1:])
     last = answers[-1]
     assert last.accepted
     deg, m = pose_gap(last.T_map_from_frame, RZ90)
@@ -290,6 +293,8 @@ def test_the_command_places_frames_in_a_scene_index(indexed_maps, tmp_path, caps
     for bad, says in (
         ([*args, "--ckpt", str(a), "--retrieval-ckpt", str(r), "--places", "0"],
          "--places must be at least 1"),
+        (["--map", str(folder / "000.json"), *frames, "--window-places", "0"],
+         "--window-places must be at least 1"),
         (["--map", str(folder / "000.json"), *frames, "--shortlist", "3"],
          "--shortlist goes with a scene index"),
     ):  # fmt: skip

@@ -4,21 +4,29 @@ P: places (stored maps), K: place candidates, W: frames in the window.
 :class:`Relocalizer` places each frame graph (or small local submap) in one of
 several prior maps. Per frame:
 
-1. **Places.** The ``places`` maps most like the frame are the candidates
+1. **Places.** The maps most like a graph are its candidates
    (:mod:`sga.pipelines.place_maps`): among scene graphs, by the cosine of
    their label descriptors (the normalised mean of the nodes' SBERT label
    embeddings); in a scene index (:mod:`sga.index`), by its CLS search.
-2. **Frame.** The frame is aligned to the candidates in turn (:func:`align`),
-   the map of the current track first; the first answer taken for the same
-   place ends the search, else the best one counts (:func:`_rank`: unsure
-   before not, then the margin of the consistent set over chance's).
+2. **Frame.** A frame of at least `min_objects` objects (or one without a
+   window) is aligned to its `places` candidates in turn (:func:`align`), the
+   map of the current track first; the first answer taken for the same place
+   ends the search, else the best one counts (:func:`_rank`: unsure before
+   not, then the margin of the consistent set over chance's). Its answer does
+   not lean on the odometry: a jump of the odometry is caught here.
 3. **Window.** With odometry (`odom`: the frame's pose in the previous frame,
    4x4), the last `window` frames are moved into the current frame and fused
-   into one local submap (:func:`sga.geometry.node_fusion.fuse_boxes`). When
-   the frame alone is small (fewer than `min_objects` objects) or its answer is
-   not "same place", the submap is aligned too, and its answer wins when it is
-   better. A frame with 3-4 distinctive objects is still placed when the
-   geometry allows; otherwise the answer is unsure, never a confident wrong pose.
+   into one local submap (:func:`sga.geometry.node_fusion.fuse_boxes`). A
+   smaller frame is placed through its submap alone, and a larger one whose
+   answer is not "same place" tries it too (the better answer wins). The
+   submap is aligned to the map of the current track, then to its best
+   `window_places` other places. A frame with 3-4 distinctive objects is
+   still placed when the geometry allows; otherwise the answer is unsure,
+   never a confident wrong pose. Chosen on the calibration rooms (seed 1 of
+   ``python bench/bench_relocalize.py``): aligning a small frame alone as
+   well, and the window to 3 places, placed no more frames and made one more
+   confident error, at twice the latency. A submap's answer follows the
+   odometry that built it, so a large frame is never placed by it alone.
 4. **Odometry gate.** An answer whose pose differs from the previous accepted
    pose moved by the odometry by more than `max_jump_m` / `max_jump_deg` is
    rejected (``rejected``), unless two answers in a row agree with each other
@@ -66,7 +74,7 @@ from sga.pipelines.place_maps import CACHE, SHORTLIST, GraphMaps, IndexMaps
 #: 5.8 / 9.7 %, 40 frames 13.4 / 22.2 %, 60 frames 19.4 / 24.3 % at 1.5x the p99
 #: latency of 40 (105 -> 158 ms with the checkpoint)
 WINDOW = 40
-MIN_OBJECTS = 5  # a frame with fewer objects also tries the window (Hydra asks 5)
+MIN_OBJECTS = 5  # a smaller frame is placed through its window (Hydra asks 5)
 PLACES = 3  # place candidates aligned per frame
 #: the window's submap is aligned to the track's map and its best other place:
 #: chosen on the calibration rooms (seed 1, module docstring)
@@ -178,7 +186,7 @@ class Relocalizer:
             None: zero-shot (VLM+Bert cosine), as :func:`align`.
         retrieval: an index's CLS model (:class:`~sga.models.SceneRetrievalModel`).
         window: frames fused into the local submap (1: no window).
-        min_objects: frames with fewer objects also try the window.
+        min_objects: smaller frames are placed through the window alone.
         places: place candidates aligned per frame.
         window_places: place candidates of the window's submap aligned beside
             the track's map.
@@ -347,7 +355,7 @@ class Relocalizer:
         small = frame.num_nodes < self.min_objects
         windowed = len(self._frames) > 1
         sub, lat_sub = None, 0.0
-        if windowed and small:  # placed through its window, if that holds more
+        if windowed and small:  # placed through its window, when that holds more
             s = time.perf_counter()
             sub = self._submap()
             sub = sub if sub.num_nodes > frame.num_nodes else None
