@@ -22,11 +22,17 @@ several prior maps. Per frame:
    submap is aligned to the map of the current track, then to its best
    `window_places` other places. A frame with 3-4 distinctive objects is
    still placed when the geometry allows; otherwise the answer is unsure,
-   never a confident wrong pose. Chosen on the calibration rooms (seed 1 of
-   ``python bench/bench_relocalize.py``): aligning a small frame alone as
-   well, and the window to 3 places, placed no more frames and made one more
-   confident error, at twice the latency. A submap's answer follows the
-   odometry that built it, so a large frame is never placed by it alone.
+   never a confident wrong pose. A submap's answer follows the odometry that
+   built it, so a large frame is never placed by it alone.
+
+   Chosen on the calibration rooms (seed 1 of ``python
+   bench/bench_relocalize.py``, 8 maps): aligning a small frame alone as
+   well, and the submap to 3 places, placed no more frames and made one more
+   confident error (checkpoint), at twice the latency. The frame's 3 places
+   stay: among 10,000 indexed maps, where the right one is often the CLS
+   second or third, a large frame's answers there start the tracks that the
+   window then follows (with 1 place there, on the benchmark's rooms, 2 % of
+   the frames were placed, not 15 %).
 4. **Odometry gate.** An answer whose pose differs from the previous accepted
    pose moved by the odometry by more than `max_jump_m` / `max_jump_deg` is
    rejected (``rejected``), unless two answers in a row agree with each other
