@@ -178,9 +178,9 @@ def reassociate(
     dist = np.full(len(rows), np.nan)
     if len(rows) == 0 or len(pos1) == 0:
         return out, dist
-    tree = cKDTree(pos1)
+    near = cKDTree(pos1).query_ball_point(moved[rows], radius[rows])
     for k, i in enumerate(rows):
-        js = np.asarray(tree.query_ball_point(moved[i], radius[i]), dtype=np.int64)
+        js = np.asarray(near[k], dtype=np.int64)
         if len(js) == 0:
             continue
         d = np.linalg.norm(pos1[js] - moved[i], axis=1)

@@ -197,11 +197,13 @@ def _matched(
     candidate), the allocator's `matches0` `[K, M]` and the candidates' masks
     `[K, n]`."""
     device = db.desc.device
-    flat_q = batch_graphs([query], device)
+    flat_q = None
+    if query_desc is None or uses_prior(pair_model.matcher):
+        flat_q = batch_graphs([query], device)
     if query_desc is None:
         query_desc = _encode(pair_model.encoder, flat_q)
     d0, p0, m0 = query_desc
-    f0 = _prior_feats(pair_model, flat_q)
+    f0 = None if flat_q is None else _prior_feats(pair_model, flat_q)
     if f0 is not None and db.feat is None and candidates.numel():
         raise ValueError("the matcher takes a zero-shot prior: rebuild the database")
     for a in range(0, candidates.numel(), chunk):
