@@ -77,8 +77,9 @@ from sga.pipelines.place_maps import CACHE, SHORTLIST, GraphMaps, IndexMaps
 #: frames fused into the local submap. Chosen on the calibration rooms (seed 1
 #: of ``python bench/bench_relocalize.py --seed 1 --window W``), frames with at
 #: most 4 objects placed within 0.5 m / 5 deg, zero-shot / checkpoint: 20 frames
-#: 5.8 / 9.7 %, 40 frames 13.4 / 22.2 %, 60 frames 19.4 / 24.3 % at 1.5x the p99
-#: latency of 40 (105 -> 158 ms with the checkpoint)
+#: 5.8 / 9.7 %, 40 frames 13.4 / 22.5 %, 60 frames 19.4 / 24.5 % with twice the
+#: checkpoint's confident errors on them (6 / 3), its 90 % bound holding for 79 %
+#: of them, at 1.4x the p99 latency of 40 (64 -> 88 ms with the checkpoint)
 WINDOW = 40
 MIN_OBJECTS = 5  # a smaller frame is placed through its window (Hydra asks 5)
 PLACES = 3  # place candidates aligned per frame
