@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import os
+import stat
 import subprocess
 import sys
 import textwrap
@@ -228,3 +229,20 @@ def test_a_line_log_refuses_earlier_lines_without_append_and_mends_a_cut_line(
     with pytest.raises(DataError, match="not a regular file"):
         with durable.line_log(tmp_path / "d"):
             pass
+
+
+def test_a_written_file_gets_the_umask_s_permissions_or_keeps_the_old_ones(tmp_path):
+    from sga.data.durable import atomic_write
+
+    mask = os.umask(0o022)
+    try:
+        new = tmp_path / "new.json"
+        with atomic_write(new, "w") as f:
+            f.write("{}")
+        assert stat.S_IMODE(new.stat().st_mode) == 0o644  # not mkstemp's 0o600
+        new.chmod(0o640)
+        with atomic_write(new, "w") as f:
+            f.write("[]")
+        assert stat.S_IMODE(new.stat().st_mode) == 0o640 and new.read_text() == "[]"
+    finally:
+        os.umask(mask)

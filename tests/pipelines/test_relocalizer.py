@@ -357,3 +357,15 @@ def test_a_map_without_objects_is_passed_over(retrieval_checkpoints, tmp_path):
     assert reloc.localize(frame).map == "m1"
     only = Relocalizer(index, aligner=aligner, retrieval=retrieval, places=1)
     assert only.localize(empty.transform(np.eye(4))).source == "none"
+
+
+def test_a_frame_that_saw_no_object_is_answered_not_refused(robot):
+    house, apt, dsg = robot
+    reloc = Relocalizer([apt, house], ["apartment", "house"], window=4)
+    empty = dsg.subgraph([])
+    out = reloc.localize(empty)  # no window, no track: nothing to say
+    assert out.source == "none" and not out.accepted and out.places == []
+    assert reloc.localize(dsg, odom=np.eye(4)).accepted
+    out = reloc.localize(empty, odom=np.eye(4))  # placed through its window
+    assert out.map == "house" and out.source in ("window", "odometry")
+    assert "frame" not in out.latency_ms

@@ -28,6 +28,7 @@ import os
 import re
 import secrets
 import shutil
+import stat
 import sys
 import tempfile
 import threading
@@ -96,6 +97,18 @@ def fsync_tree(path: str | os.PathLike) -> None:
         fsync_dir(root)
 
 
+def file_mode(path: str | os.PathLike) -> int:
+    """The permissions a replacement of `path` gets: those of the file it
+    replaces, or those of a new file under this process's umask (``0o666 &
+    ~umask``), never a temporary file's private ``0o600``."""
+    try:
+        return stat.S_IMODE(os.stat(path).st_mode)
+    except FileNotFoundError:
+        mask = os.umask(0)
+        os.umask(mask)
+        return 0o666 & ~mask
+
+
 @contextmanager
 def atomic_write(path: str | os.PathLike, mode: str = "wb") -> Iterator[Any]:
     """Open a temporary file beside `path`; fsync it and rename it over `path`
@@ -103,11 +116,13 @@ def atomic_write(path: str | os.PathLike, mode: str = "wb") -> Iterator[Any]:
 
     An interrupted job therefore never leaves a half-written file under the real
     name: either the old file (or nothing) or the complete new one is there.
+    The new file keeps the old one's permissions (:func:`file_mode`).
     """
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
     try:
+        os.fchmod(fd, file_mode(path))
         with os.fdopen(fd, mode) as f:
             yield f
             f.flush()

@@ -40,7 +40,8 @@ def _has_names(graph: SceneGraph) -> bool:
 def with_text_dim(
     graph: SceneGraph, dim: int, name: str = "graph", notes: list[str] | None = None
 ) -> SceneGraph:
-    """`graph` with `dim`-d text features, re-embedding the names with SBERT if needed.
+    """`graph` with `dim`-d text features, re-embedding the names with SBERT if needed
+    (a graph without nodes gets an empty `[0, dim]`).
 
     Raises:
         DataError: naming the file and field when the text dimension differs and
@@ -49,6 +50,9 @@ def with_text_dim(
     got = None if graph.text is None else graph.text.shape[1]
     if got == dim:
         return graph
+    if graph.num_nodes == 0:  # nothing to embed (a frame that saw no object)
+        text = torch.zeros(0, dim, dtype=graph.pos.dtype)
+        return replace(graph, text=text, meta=dict(graph.meta))
     src = _source(graph, name)
     if dim != TEXT_DIM or not _has_names(graph):
         why = "no label names to re-embed" if dim == TEXT_DIM else "not SBERT's 384"

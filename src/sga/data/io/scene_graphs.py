@@ -14,7 +14,7 @@ from collections.abc import Iterator, Sequence
 from pathlib import Path
 from typing import Any, Literal
 
-from sga.data.durable import fsync_dir
+from sga.data.durable import file_mode, fsync_dir
 from sga.data.errors import DataError, DataWarning
 from sga.data.io.json_files import read_json
 from sga.data.io.labelspace import (
@@ -148,6 +148,7 @@ def _save_spark(G: Any, path: Path) -> None:
     fd, tmp = tempfile.mkstemp(
         prefix=f".{path.name}.", suffix=f".tmp{path.suffix}", dir=path.parent
     )
+    os.fchmod(fd, file_mode(path))
     os.close(fd)
     try:
         G.save(tmp)
