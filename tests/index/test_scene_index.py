@@ -511,6 +511,19 @@ def test_the_command_builds_extends_and_queries_an_index(
     assert json.loads((tmp_path / "res.json").read_text())["best"] == res["best"]
     # the scene itself is its own best CLS match (same graph, same encoder)
     assert "scene0003_00" in [c["name"] for c in res["candidates"]]
+    # a query with text of another width is re-embedded, as build re-embeds
+    from dataclasses import replace
+
+    from sga.data.io import read_scene_graph, write_topology_map
+
+    g = read_scene_graph(query)
+    wide = tmp_path / "wide.json"
+    write_topology_map(replace(g, text=rng.standard_normal((g.num_nodes, 768))), wide)
+    capsys.readouterr()
+    res3 = main(["query", *common, "--index", str(tmp_path / "ix"), str(wide),
+                 "--k", "3"])  # fmt: skip
+    assert len(res3["candidates"]) == 3
+    assert "embedded with SBERT" in capsys.readouterr().err
     if importlib.util.find_spec("faiss") is not None:  # the same on an HNSW index
         hx = str(tmp_path / "hx")
         main(["build", *common, "--out", hx, "--kind", "hnsw", "--ef-search", "32",

@@ -5,8 +5,9 @@ is searched for ``topology_map.json``) with an alignment checkpoint (nodes) and
 a retrieval checkpoint (CLS) into an index folder; ``--add`` extends an
 existing one (under its writer lock, so concurrent adds all land) and
 ``--overwrite`` replaces one; without either an existing ``--out`` is refused.
-``query``: the Top-K stored scenes of a query graph by CLS, then
-reranked by node matching (:mod:`sga.index`)::
+``query``: the Top-K stored scenes of a query graph by CLS, then reranked by
+node matching (:mod:`sga.index`); the query is read as ``build`` reads the maps
+(the same reading flags, text re-embedded to the checkpoint's width)::
 
     python -m sga.index build --align-ckpt A.ckpt --retrieval-ckpt R.ckpt \\
         --out maps.index maps/
@@ -111,8 +112,11 @@ def _build(args: argparse.Namespace) -> dict:
 
 
 def _query(args: argparse.Namespace) -> dict:
-    from sga.data.io import read_scene_graph, write_json
+    from sga.data.io import write_json
+    from sga.data.io.options import read_graph
+    from sga.data.text import TEXT_DIM
     from sga.index import SceneIndex, rerank
+    from sga.pipelines.align_candidates import with_text_dim
 
     aligner, retrieval = _models(args)
     index = SceneIndex.load(args.index)
@@ -120,7 +124,12 @@ def _query(args: argparse.Namespace) -> dict:
     index.check_retrieval(retrieval)
     if args.ef_search is not None:
         index.set_ef_search(args.ef_search)
-    graph = aligner.graph_data(read_scene_graph(args.query))
+    notes: list[str] = []  # read as build reads the maps
+    scene = read_graph(str(args.query), args, None, notes)
+    scene = with_text_dim(scene, aligner.dims[1] or TEXT_DIM, "query", notes)
+    for note in notes:
+        print(f"{PROG}: {note}", file=sys.stderr)
+    graph = aligner.graph_data(scene)
     res = rerank(
         aligner.model, graph, index, args.method, k=args.k, retrieval_model=retrieval
     )
@@ -161,8 +170,8 @@ def main(argv: Sequence[str] | None = None) -> dict:
         "--overwrite", action="store_true", help="replace what is at --out"
     )
     b.add_argument("--kind", default="auto", choices=list(KINDS))
-    add_reading_options(b, sides="")
     for p in (b, sub.choices["query"]):
+        add_reading_options(p, sides="")
         p.add_argument(
             "--ef-search",
             type=int,
