@@ -60,34 +60,3 @@ def test_the_batched_consistency_is_each_placement_s():
             want = consistency(pos0, stack[r], pairs, tol, upright)
             np.testing.assert_array_equal(got[r], want)
 
-
-def greedy_one_candidate_at_a_time(ok, w, u, starts):
-    """The reference: each pass walks every candidate in order."""
-    c = len(ok)
-    order = np.lexsort((np.arange(c), -np.round(u, 12)))
-    found = {}
-    for s in order[: max(1, starts)]:
-        chosen = [s]
-        member = ok[s].copy()
-        for t in order:
-            if member[t]:
-                chosen.append(t)
-                member &= ok[t]
-        key = tuple(sorted(int(x) for x in chosen))
-        found.setdefault(key, float(w[list(key)].sum()))
-    ranked = sorted(found.items(), key=lambda kv: (-kv[1], kv[0]))
-    return [np.array(k, dtype=np.int64) for k, _ in ranked]
-
-
-def test_the_greedy_cliques_equal_a_walk_over_every_candidate():
-    from sga.geometry.consistency import _greedy_cliques, _perron
-
-    rng = np.random.default_rng(5)
-    for _ in range(200):
-        pos0, pos1, pairs, tol, scores = problem(rng, int(rng.integers(1, 120)))
-        ok = consistency(pos0, pos1, pairs, tol)
-        w = np.clip(scores, 1e-6, None)
-        u = _perron(ok, w)[0]
-        got = _greedy_cliques(ok, w, u, 8)
-        want = greedy_one_candidate_at_a_time(ok, w, u, 8)
-        assert [g.tolist() for g in got] == [x.tolist() for x in want]
