@@ -260,7 +260,8 @@ class Relocalizer:
         of the current track first, then the submap's best `window_places`
         others."""
         keep = None if self._track is None else self._track[0]
-        found = self.maps.candidates(sub, self.window_places + (keep is not None), keep)
+        k = min(self.window_places + (keep is not None), len(self.maps))
+        found = self.maps.candidates(sub, k, keep)
         kept = [c for c in found if c[0] == keep]
         return kept + [c for c in found if c[0] != keep][: self.window_places]
 
