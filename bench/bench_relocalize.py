@@ -39,11 +39,14 @@ relocaliser reads it from disk (:class:`sga.pipelines.place_maps.IndexMaps`):
 the places are its CLS search, and only the checkpoint's modes run.
 
 With ``--calibrate``, the same modes run on the rooms of `--calibration-seed`
-(default 1, other rooms than the benchmark's seed 0) and, per answer source
+(default 1 2 3, other rooms than the benchmark's seed 0) and, per answer source
 (frame, window), the 90 % quantile of an accepted answer's error over its
 Gaussian bound (the larger of the rotation's and the translation's ratio) is
 written to `bench/results/relocalize_calibration.json`: the scales that
-`sga.pipelines.relocalizer.BOUND_SCALE` holds.
+`sga.pipelines.relocalizer.BOUND_SCALE` holds. Rows per seed, source and frame
+size follow, with how often the bound in use holds. Other seeds write
+`relocalize_calibration_seeds<S>.json` (e.g. ``--calibration-seed 1``:
+`_seeds1`).
 
 Run: ``python bench/bench_relocalize.py [--rooms 8] [--ckpt CKPT] [--stream N
 [--stream-only]] [--maps N] [--index [--retrieval-ckpt R]] [--calibrate]``;
@@ -108,6 +111,7 @@ def distractor_maps(n: int, seed: int) -> list:
     return [map_graph(r, feats, cfg, seed) for r in rooms]
 
 
+CALIBRATION_SEEDS = [1, 2, 3]  # the rooms BOUND_SCALE is calibrated on
 RETRIEVAL_CKPT = ROOT / "runs/demo_retrieval/version_0/checkpoints/last.ckpt"
 
 
@@ -300,27 +304,36 @@ def stream_memory(rooms, names, n: int, seed: int) -> dict:
     }
 
 
-def calibrate(rooms, names, modes, window: int, noise, seed: int) -> list[dict]:
+def calibrate(seeds: list[int], n_rooms: int, modes, window: int, noise) -> list[dict]:
     """Per mode and answer source, the 90 % quantile of error / Gaussian bound
-    (module docstring) over the accepted answers in the right map; the scale of
-    a source is the largest of its modes' (each matcher's bound must hold)."""
-    ratios: dict[str, dict[str, list[float]]] = {}
-    for mode, aligner in modes:
-        for w in (1, window):
-            for x in run(rooms, names, aligner, w, noise, seed):
-                if x["ratio"] is not None:
-                    ratios.setdefault(x["source"], {}).setdefault(mode, [])
-                    ratios[x["source"]][mode].append(x["ratio"])
+    (module docstring) over the accepted answers in the right map, on the rooms
+    of `seeds`; the scale of a source is the largest of its modes' (each
+    matcher's bound must hold). Then, per seed, source and frame size, the same
+    quantile and how often the bound in use holds."""
+    got: list[tuple[int, str, dict]] = []  # (seed, mode, row)
+    for seed in seeds:
+        rooms = fixtures(n_rooms, seed)
+        names = [f"room{k}" for k in range(len(rooms))]
+        for mode, aligner in modes:
+            for w in (1, window):
+                got += [
+                    (seed, mode, x)
+                    for x in run(rooms, names, aligner, w, noise, seed)
+                    if x["ratio"] is not None
+                ]
     out = []
     for source in BOUND_SCALE:
-        per_mode = {
-            mode: float(np.quantile(r, 0.9))
-            for mode, r in ratios.get(source, {}).items()
-        }
+        ratios: dict[str, list[float]] = {}
+        for _, mode, x in got:
+            if x["source"] == source:
+                ratios.setdefault(mode, []).append(x["ratio"])
+        per_mode = {m: float(np.quantile(r, 0.9)) for m, r in ratios.items()}
         out.append(
             {
                 "source": source,
-                "answers": sum(len(r) for r in ratios.get(source, {}).values()),
+                "seeds": " ".join(map(str, seeds)),
+                "frames": "all",
+                "answers": sum(len(r) for r in ratios.values()),
                 "90 % quantile of error / Gaussian bound, per mode": {
                     m: round(q, 3) for m, q in per_mode.items()
                 },
@@ -331,6 +344,38 @@ def calibrate(rooms, names, modes, window: int, noise, seed: int) -> list[dict]:
             }
         )
         print(out[-1], flush=True)
+    for seed in seeds:
+        for source in BOUND_SCALE:
+            for small, part in ((True, "<= 4 objects"), (False, "> 4 objects")):
+                sel = [
+                    (mode, x)
+                    for s, mode, x in got
+                    if s == seed and x["source"] == source and x["small"] == small
+                ]
+                if not sel:
+                    continue
+                by_mode: dict[str, list[dict]] = {}
+                for mode, x in sel:
+                    by_mode.setdefault(mode, []).append(x)
+                out.append(
+                    {
+                        "source": source,
+                        "seeds": str(seed),
+                        "frames": part,
+                        "answers": len(sel),
+                        "90 % quantile of error / Gaussian bound, per mode": {
+                            m: round(
+                                float(np.quantile([x["ratio"] for x in xs], 0.9)), 3
+                            )
+                            for m, xs in by_mode.items()
+                        },
+                        "error within the bound in use, per mode": {
+                            m: round(float(np.mean([x["covered"] for x in xs])), 3)
+                            for m, xs in by_mode.items()
+                        },
+                        "BOUND_SCALE in use": BOUND_SCALE[source],
+                    }
+                )
     return out
 
 
@@ -353,7 +398,13 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument(
         "--calibrate", action="store_true", help="calibrate the bounds' scales"
     )
-    p.add_argument("--calibration-seed", type=int, default=1)
+    p.add_argument(
+        "--calibration-seed",
+        type=int,
+        nargs="+",
+        default=CALIBRATION_SEEDS,
+        help="--calibrate: the rooms' seeds (not the benchmark's 0)",
+    )
     p.add_argument(
         "--maps", type=int, default=0, help="places in all (the rooms' and others)"
     )
@@ -375,13 +426,13 @@ def main(argv: list[str] | None = None) -> int:
     t = time.perf_counter()
     cmd = "python bench/bench_relocalize.py " + " ".join(argv or sys.argv[1:])
     if a.calibrate:
-        rooms = fixtures(a.rooms, a.calibration_seed)
-        names = [f"room{k}" for k in range(len(rooms))]
+        seeds = list(a.calibration_seed)
         modes = matcher_modes(a.ckpt, a.zero_shot_only)
-        rows = calibrate(
-            rooms, names, modes, a.window, tuple(a.odom_noise), a.calibration_seed
-        )
-        save("relocalize_calibration", rows, cmd)
+        rows = calibrate(seeds, a.rooms, modes, a.window, tuple(a.odom_noise))
+        topic = "relocalize_calibration"
+        if seeds != CALIBRATION_SEEDS:  # BOUND_SCALE's are these
+            topic += "_seeds" + "-".join(map(str, seeds))
+        save(topic, rows, cmd)
         return 0
     rooms = fixtures(a.rooms, a.seed)
     names = [f"room{k}" for k in range(len(rooms))]

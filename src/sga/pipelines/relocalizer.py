@@ -52,7 +52,7 @@ frames, which the residuals of one fit do not show: its Gaussian bound held in
 47-65 % of the answers. The scales are calibrated on synthetic trajectories
 (``python bench/bench_relocalize.py --calibrate``: the 90 % quantile of the
 error over the Gaussian bound, the largest of the zero-shot and checkpoint
-matchers', on rooms of another seed than the benchmark's).
+matchers', on the rooms of three other seeds than the benchmark's).
 """
 
 from __future__ import annotations
@@ -90,11 +90,12 @@ MAX_JUMP_M = 0.5  # an accepted pose may move this much more than the odometry
 MAX_JUMP_DEG = 5.0
 #: chi quantile of 3 degrees of freedom at 90 %: the bound of a 3-D Gaussian
 BOUND_90 = float(np.sqrt(6.251))
-#: the Gaussian bound's scale per answer source (module docstring): a window's
-#: (40 frames) calibrated quantile is 2.29 (checkpoint; zero-shot 1.72; with 20
-#: frames 2.00 / 1.48); a frame's bound is not narrowed below the Gaussian's
-#: (its calibrated quantiles: 0.59 / 0.80)
-BOUND_SCALE = {"frame": 1.0, "window": 2.3}
+#: the Gaussian bound's scale per answer source (module docstring), the
+#: calibrated quantile rounded up to a tenth: on the rooms of seeds 1, 2 and 3 a
+#: window's (40 frames) is 2.18 (checkpoint; zero-shot 1.90), a frame's 1.13
+#: (checkpoint; zero-shot 0.99). Seed 1 alone gave 2.29 and 0.80 (a frame's
+#: bound was then kept at the Gaussian's, 1.0, and fell to 77 % on seed 2)
+BOUND_SCALE = {"frame": 1.2, "window": 2.2}
 
 
 def rotation_deg(R: np.ndarray) -> float:
