@@ -132,6 +132,7 @@ def main(argv: list[str] | None = None) -> int:
     args = p.parse_args(argv)
     for key, least in (
         ("window", 1),
+        ("min_objects", 0),
         ("places", 1),
         ("window_places", 1),
         ("cache", 1),

@@ -59,4 +59,3 @@ def test_the_batched_consistency_is_each_placement_s():
         for r in range(4):
             want = consistency(pos0, stack[r], pairs, tol, upright)
             np.testing.assert_array_equal(got[r], want)
-

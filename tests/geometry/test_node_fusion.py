@@ -79,3 +79,17 @@ def test_graphs_read_once_and_moved_fuse_as_the_moved_graphs():
     assert got.meta["members"] == want.meta["members"]
     np.testing.assert_allclose(got.pos.numpy(), want.pos.numpy(), atol=1e-5)
     np.testing.assert_allclose(got.size.numpy(), want.size.numpy(), atol=1e-5)
+
+
+def test_a_part_without_nodes_keeps_the_others_features():
+    from dataclasses import replace
+
+    from sga.geometry.node_fusion import Boxes, fuse_boxes
+
+    a = _graph(["table", "chair"], [[0, 0, 0], [3, 0, 0]], [[1.0, 1, 1]] * 2)
+    a = replace(a, vl=torch.ones(2, 8), meta={"upright": True})
+    empty = a.subgraph([])
+    empty = replace(empty, vl=None, meta={})  # as a file without objects reads
+    sub = fuse_boxes([Boxes.of(a), Boxes.of(empty)])
+    assert sub.vl is not None and sub.vl.shape == (2, 8)
+    assert sub.meta.get("upright") is True

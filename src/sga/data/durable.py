@@ -104,9 +104,22 @@ def file_mode(path: str | os.PathLike) -> int:
     try:
         return stat.S_IMODE(os.stat(path).st_mode)
     except FileNotFoundError:
-        mask = os.umask(0)
-        os.umask(mask)
-        return 0o666 & ~mask
+        return 0o666 & ~_umask()
+
+
+def _umask() -> int:
+    """This process's umask, read without setting it where Linux tells it (a
+    set-and-restore would leave other threads' files world-writable meanwhile)."""
+    try:
+        with open("/proc/self/status") as f:
+            for line in f:
+                if line.startswith("Umask:"):
+                    return int(line.split()[1], 8)
+    except (OSError, ValueError):
+        pass
+    mask = os.umask(0o077)  # elsewhere: briefly the strictest, never looser
+    os.umask(mask)
+    return mask
 
 
 @contextmanager
@@ -122,8 +135,8 @@ def atomic_write(path: str | os.PathLike, mode: str = "wb") -> Iterator[Any]:
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
     try:
-        os.fchmod(fd, file_mode(path))
         with os.fdopen(fd, mode) as f:
+            os.fchmod(f.fileno(), file_mode(path))
             yield f
             f.flush()
             os.fsync(f.fileno())

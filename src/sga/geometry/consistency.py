@@ -31,15 +31,20 @@ def consistency(
     much stronger test than their distance alone. `pos1` may carry leading
     batch dimensions `[..., N, 3]` (several placements of B's nodes at once):
     the result is then `[..., C, C]`. `perms` `[R, N]`: B's nodes shuffled `R`
-    times (the placements ``pos1[perms]``, :func:`chance_consistent`), read
-    from the distances of B's nodes computed once: `[R, C, C]`.
+    times (the placements ``pos1[perms]``, :func:`chance_consistent`, with a
+    `pos1` of `[N, 3]`), read from the distances of B's nodes computed once
+    where that is less work: `[R, C, C]`.
     """
     i, j = pairs[:, 0], pairs[:, 1]
     e = tol[:, None] + tol[None]
     ok = (i[:, None] != i[None]) & (j[:, None] != j[None])
     a = _pair_distances(pos0, i, upright)
-    if perms is not None:
-        b = _pair_distances(pos1, perms[:, j], upright)
+    if perms is not None:  # B's distances once, unless that is more work
+        index = perms[:, j]  # [R, C]
+        if len(np.unique(index)) ** 2 < index.size * len(j):
+            b = _pair_distances(pos1, index, upright)
+        else:  # a few candidates against a large B: each shuffle's own
+            b = _distances(pos1[index], upright)
     elif pos1.ndim == 2:
         b = _pair_distances(pos1, j, upright)
     else:  # placements of their own

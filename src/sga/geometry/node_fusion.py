@@ -130,16 +130,19 @@ def fuse_boxes(
     if not parts:
         raise ValueError("fuse_graphs needs at least one graph")
     poses = [None] * len(parts) if poses is None else list(poses)
+    # a part without nodes (a frame that saw nothing) has no say in the
+    # features kept or in whether the submap is upright
+    seen = [g for g in parts if g.num_nodes] or list(parts)
     keep = {
-        key: all(getattr(g, key) is not None for g in parts)
-        and len({getattr(g, key).shape[1] for g in parts}) == 1
+        key: all(getattr(g, key) is not None for g in seen)
+        and len({getattr(g, key).shape[1] for g in seen}) == 1
         for key in ("vl", "text")
     }
     total = sum(g.num_nodes for g in parts)  # the submap's nodes, at most
     names: list[str] = []
     lo, hi = np.empty((total, 3)), np.empty((total, 3))
     feats = {
-        key: np.empty((total, getattr(parts[0], key).shape[1])) if keep[key] else None
+        key: np.empty((total, getattr(seen[0], key).shape[1])) if keep[key] else None
         for key in ("vl", "text")
     }
     count: list[int] = []
@@ -190,7 +193,8 @@ def fuse_boxes(
     lo_a, hi_a = lo[:n], hi[:n]
     rot = torch.zeros(n, 4, dtype=torch.float64)
     rot[:, 3] = 1.0
-    upright = all(g.stays_upright(T) for g, T in zip(parts, poses, strict=True))
+    moved = [(g, T) for g, T in zip(parts, poses, strict=True) if g.num_nodes]
+    upright = all(g.stays_upright(T) for g, T in moved or zip(parts, poses))
     return SceneGraph(
         ids=[str(k) for k in range(n)],
         names=names,

@@ -9,10 +9,11 @@ several prior maps. Per frame:
    their label descriptors (the normalised mean of the nodes' SBERT label
    embeddings); in a scene index (:mod:`sga.index`), by its CLS search.
 2. **Frame.** A frame of at least `min_objects` objects (or one without a
-   window) is aligned to its `places` candidates in turn (:func:`align`), the
-   map of the current track first; the first answer taken for the same place
-   ends the search, else the best one counts (:func:`_rank`: unsure before
-   not, then the margin of the consistent set over chance's). Its answer does
+   window, or whose window holds no more objects than it does) is aligned to
+   its `places` candidates in turn (:func:`align`), the map of the current
+   track first; the first answer taken for the same place ends the search,
+   else the best one counts (:func:`_rank`: unsure before not, then the margin
+   of the consistent set over chance's). Its answer does
    not lean on the odometry: a jump of the odometry is caught here.
 3. **Window.** With odometry (`odom`: the frame's pose in the previous frame,
    4x4), the last `window` frames are moved into the current frame and fused
@@ -115,7 +116,8 @@ class Localization:
 
     Attributes:
         frame: the frame's name; t: its timestamp (or None).
-        places: the place candidates ``(map name, descriptor cosine)``, best first.
+        places: the place candidates ``(map name, descriptor cosine)``, best
+            first, of the graph that answered (the frame, or its window).
         map: the map the frame was placed in, or None.
         T_map_from_frame: `[4, 4]` the frame's pose in that map, or None.
         covariance: `[6, 6]` of the pose (rotation vector rad, translation m).
@@ -385,10 +387,13 @@ class Relocalizer:
                 sub = sub if sub.num_nodes > frame.num_nodes else None
             if sub is not None:
                 found = self._window_places(sub)
-                if "frame" not in lat:  # the window's places are the answer's
-                    out.places = [(self.maps.name(k), score) for k, score in found]
                 got = self._align(sub, [k for k, _ in found])
-                if got is not None and (best is None or _rank(got[1]) > _rank(best[1])):
+                wins = got is not None and (
+                    best is None or _rank(got[1]) > _rank(best[1])
+                )
+                if wins or "frame" not in lat:  # the places of the graph answering
+                    out.places = [(self.maps.name(k), score) for k, score in found]
+                if wins:
                     best, source, used = got, "window", sub
             lat["window"] = lat_sub + 1e3 * (time.perf_counter() - s)
         if best is not None:

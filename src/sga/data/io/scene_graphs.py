@@ -148,10 +148,10 @@ def _save_spark(G: Any, path: Path) -> None:
     fd, tmp = tempfile.mkstemp(
         prefix=f".{path.name}.", suffix=f".tmp{path.suffix}", dir=path.parent
     )
-    os.fchmod(fd, file_mode(path))
     os.close(fd)
     try:
         G.save(tmp)
+        os.chmod(tmp, file_mode(path))
         with open(tmp, "rb") as f:
             os.fsync(f.fileno())
         os.replace(tmp, path)
