@@ -95,6 +95,10 @@ def _stdout_line(line: str) -> None:
     sys.stdout.flush()  # a robot reads each answer as it comes
 
 
+#: the Relocalizer's options a flag sets, and their smallest values
+_LEAST = dict(window=1, min_objects=0, places=1, window_places=1, cache=1, shortlist=0)
+
+
 def main(argv: list[str] | None = None) -> int:
     """The command line (see the module docstring); returns the exit status."""
     p = argparse.ArgumentParser(prog=PROG, description=__doc__.split("\n\n")[0])
@@ -130,14 +134,7 @@ def main(argv: list[str] | None = None) -> int:
     )
     add_reading_options(p, sides="")
     args = p.parse_args(argv)
-    for key, least in (
-        ("window", 1),
-        ("min_objects", 0),
-        ("places", 1),
-        ("window_places", 1),
-        ("cache", 1),
-        ("shortlist", 0),
-    ):
+    for key, least in _LEAST.items():
         if (v := getattr(args, key)) is not None and v < least:
             p.error(f"--{key.replace('_', '-')} must be at least {least}")
 
@@ -158,18 +155,7 @@ def main(argv: list[str] | None = None) -> int:
             from sga.pipelines.aligner import Aligner
 
             aligner = Aligner.load(args.ckpt)
-        options = {
-            k: v
-            for k in (
-                "window",
-                "min_objects",
-                "places",
-                "window_places",
-                "cache",
-                "shortlist",
-            )
-            if (v := getattr(args, k)) is not None
-        }
+        options = {k: v for k in _LEAST if (v := getattr(args, k)) is not None}
         index = _index_map(args.map, p)
         if index is not None:
             reloc = _index_relocalizer(index, aligner, args, p, options)

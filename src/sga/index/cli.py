@@ -25,7 +25,7 @@ from pathlib import Path
 
 from sga.data.durable import occupied, writer_lock
 from sga.data.errors import DataError, exit_on_data_error
-from sga.data.io.options import add_reading_options
+from sga.data.io.options import add_reading_options, label_space, read_graph
 from sga.index.format import EF_SEARCH, KINDS
 
 # the models, torch and PyG are imported where a command needs them: --help and
@@ -58,7 +58,6 @@ def _models(args: argparse.Namespace) -> tuple:
 
 
 def _build(args: argparse.Namespace) -> dict:
-    from sga.data.io.options import label_space, read_graph
     from sga.index import SceneIndex
     from sga.pipelines.place_maps import index_graphs
 
@@ -113,7 +112,6 @@ def _build(args: argparse.Namespace) -> dict:
 
 def _query(args: argparse.Namespace) -> dict:
     from sga.data.io import write_json
-    from sga.data.io.options import read_graph
     from sga.data.text import TEXT_DIM
     from sga.index import SceneIndex, rerank
     from sga.pipelines.align_candidates import with_text_dim
