@@ -39,7 +39,7 @@ from __future__ import annotations
 import argparse
 import sys
 
-from sga.data.errors import exit_on_data_error
+from sga.data.errors import exit_on_data_error, print_notes
 from sga.data.io.options import add_reading_options, label_space, read_graph
 from sga.geometry.verification import (
     EXTENT_FACTOR,
@@ -179,8 +179,7 @@ def main(argv: list[str] | None = None) -> int:
         )
         if args.out_dsg:
             write_alignment_dsg(args.out_dsg, g0, g1, result, label_space(args, "a"))
-    for n in notes:
-        print(f"sga.align: {n}", file=sys.stderr)
+    print_notes("sga.align", notes)
     doc = to_json(result, g0, g1, gt0 if has_gt else None)
     if args.ckpt:
         doc["checkpoint"] = str(args.ckpt)

@@ -29,7 +29,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from sga.data.errors import exit_on_data_error
+from sga.data.errors import exit_on_data_error, print_notes
 from sga.data.io.options import add_reading_options, label_space, read_graph
 
 PROG = "python -m sga.relocalize"
@@ -57,8 +57,7 @@ def _read_frame(path: Path, args: argparse.Namespace, labels: Any) -> Any:
     reader's notes go to stderr."""
     notes: list[str] = []
     graph = read_graph(str(path), args, None, notes, labels)
-    for n in notes:
-        print(f"sga.relocalize: {n}", file=sys.stderr)
+    print_notes("sga.relocalize", notes)
     return graph
 
 
@@ -166,8 +165,7 @@ def main(argv: list[str] | None = None) -> int:
                     p.error(f"{flag} goes with a scene index as the --map")
             files = _map_files(args.map)
             maps = [read_graph(str(f), args, None, notes, labels) for f in files]
-            for n in notes:
-                print(f"sga.relocalize: {n}", file=sys.stderr)
+            print_notes("sga.relocalize", notes)
             names = [_name(f) for f in files]
             reloc = Relocalizer(maps, names, aligner, **options)
         with contextlib.ExitStack() as files:

@@ -42,6 +42,14 @@ class DataWarning(UserWarning):
     with counts): a dangling edge, a label no label space names."""
 
 
+def print_notes(prog: str, notes: list[str]) -> None:
+    """Print a command's `notes` to stderr as ``{prog}: {note}``, and forget them
+    (a later error does not print them again)."""
+    for n in notes:
+        print(f"{prog}: {n}", file=sys.stderr)
+    notes.clear()
+
+
 @contextmanager
 def exit_on_data_error(prog: str, notes: Sequence[str] = ()) -> Iterator[None]:
     """A command's guard: a :class:`DataError` becomes one line on stderr and exit 2.
@@ -53,7 +61,7 @@ def exit_on_data_error(prog: str, notes: Sequence[str] = ()) -> Iterator[None]:
     try:
         yield
     except DataError as e:
-        for n in notes:
+        for n in notes:  # `notes` may be any sequence here
             print(f"{prog}: {n}", file=sys.stderr)
         print(f"{prog}: error: {e}", file=sys.stderr)
         raise SystemExit(2) from None

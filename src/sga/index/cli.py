@@ -19,12 +19,11 @@ from __future__ import annotations
 
 import argparse
 import json
-import sys
 from collections.abc import Sequence
 from pathlib import Path
 
 from sga.data.durable import occupied, writer_lock
-from sga.data.errors import DataError, exit_on_data_error
+from sga.data.errors import DataError, exit_on_data_error, print_notes
 from sga.data.io.options import add_reading_options, label_space, read_graph
 from sga.index.format import EF_SEARCH, KINDS
 
@@ -75,9 +74,7 @@ def _build(args: argparse.Namespace) -> dict:
     for a in range(0, len(files), CHUNK):
         chunk = files[a : a + CHUNK]
         graphs = [read_graph(str(f), args, None, notes, labels) for f in chunk]
-        for note in notes:
-            print(f"{PROG}: {note}", file=sys.stderr)
-        notes.clear()
+        print_notes(PROG, notes)
         for f, g in zip(chunk, graphs, strict=True):  # one set of modalities
             has_vl = g.vl is not None and g.vl.shape[1] > 0
             first = first or (f, has_vl)
@@ -125,8 +122,7 @@ def _query(args: argparse.Namespace) -> dict:
     notes: list[str] = []  # read as build reads the maps
     scene = read_graph(str(args.query), args, None, notes)
     scene = with_text_dim(scene, aligner.dims[1] or TEXT_DIM, "query", notes)
-    for note in notes:
-        print(f"{PROG}: {note}", file=sys.stderr)
+    print_notes(PROG, notes)
     graph = aligner.graph_data(scene)
     res = rerank(
         aligner.model, graph, index, args.method, k=args.k, retrieval_model=retrieval

@@ -302,6 +302,11 @@ class Relocalizer:
                 break
         return best
 
+    def _larger_submap(self, frame: SceneGraph) -> SceneGraph | None:
+        """The window's submap when it holds more objects than `frame`."""
+        sub = self._submap()
+        return sub if sub.num_nodes > frame.num_nodes else None
+
     def _submap(self) -> SceneGraph:
         frames = self._frames
         return fuse_boxes(
@@ -368,11 +373,11 @@ class Relocalizer:
         sub, lat_sub = None, 0.0
         if windowed and small:  # placed through its window, when that holds more
             s = time.perf_counter()
-            sub = self._submap()
-            sub = sub if sub.num_nodes > frame.num_nodes else None
+            sub = self._larger_submap(frame)
             lat_sub = 1e3 * (time.perf_counter() - s)
         best, source, used = None, "none", frame
-        if sub is None and frame.num_nodes:
+        aligned_alone = sub is None and frame.num_nodes > 0
+        if aligned_alone:
             s = time.perf_counter()
             found = self._place_candidates(frame)
             out.places = [(self.maps.name(k), score) for k, score in found]
@@ -382,16 +387,15 @@ class Relocalizer:
             lat["frame"] = 1e3 * (time.perf_counter() - s)
         if windowed and (small or best is None or not best[1].same_place):
             s = time.perf_counter()
-            if sub is None and not small:
-                sub = self._submap()
-                sub = sub if sub.num_nodes > frame.num_nodes else None
+            if not small:
+                sub = self._larger_submap(frame)
             if sub is not None:
                 found = self._window_places(sub)
                 got = self._align(sub, [k for k, _ in found])
                 wins = got is not None and (
                     best is None or _rank(got[1]) > _rank(best[1])
                 )
-                if wins or "frame" not in lat:  # the places of the graph answering
+                if wins or not aligned_alone:  # the places of the graph answering
                     out.places = [(self.maps.name(k), score) for k, score in found]
                 if wins:
                     best, source, used = got, "window", sub
