@@ -252,7 +252,8 @@ def test_paper_protocol_keeps_the_checkpoints_allocators_tuned_tunes_them(tiny_c
         # "tuned"
         # (the F1 convention is part of a study's name: never reused across)
         assert "baseline-bert-empty-skip" in studies
-        assert (f"{name}-empty-skip-mcf" in studies) == (protocol == "tuned")
+        tuned_study = f"{name}-empty-skip-from-own-mcf"
+        assert (tuned_study in studies) == (protocol == "tuned")
     # paper: the checkpoint's own values, those its fit chose on validation
     # (tune_allocators, from the L config's MNN 0.1 and the appendix's MCF values)
     stored = torch.load(ckpt, weights_only=True)["sga_model_config"]["allocators"]
@@ -261,6 +262,17 @@ def test_paper_protocol_keeps_the_checkpoints_allocators_tuned_tunes_them(tiny_c
         "mcf": stored["mcf"],
     }
     assert set(stored["mcf"]) == set(DEFAULT_PARAMS["mcf"])
+    # tuned: the search starts from those values (its first trial), so its choice
+    # is never worse on validation than the checkpoint's own
+    out = d / "protocol_tuned"
+    for alloc in ("mnn", "mcf"):
+        study = optuna.load_study(
+            study_name=f"{name}-empty-skip-from-own-{alloc}",
+            storage=f"sqlite:///{out}/studies/optuna.db",
+        )
+        first = study.trials[0].params
+        assert first == pytest.approx({k: stored[alloc][k] for k in first})
+        assert study.best_value >= study.trials[0].value
 
 
 def test_tuned_protocol_needs_trials():

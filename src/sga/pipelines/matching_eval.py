@@ -359,8 +359,9 @@ def run_evaluation(
 
     Baseline thresholds are tuned with Optuna on validation (``tune_trials``
     trials; 0 = their defaults); under ``protocol="tuned"`` the models'
-    allocator parameters are tuned the same way, under ``"paper"`` they are the
-    checkpoint's own (:data:`PROTOCOLS`). `split` is reported. Without
+    allocator parameters are tuned the same way, from the checkpoint's own values
+    (the first trial), under ``"paper"`` they are the checkpoint's own
+    (:data:`PROTOCOLS`). `split` is reported. Without
     `data_root`, the synthetic set of `synth_preset` is generated (or reused).
     `without` removes modalities (``"vl"``, ``"text"``) from both graphs of every
     validation and test pair; the baselines that read one are left out (said in
@@ -427,7 +428,10 @@ def run_evaluation(
                 path=ckpt,
                 field="encoder.init_args.learn_missing",
             )
+        own = {a: {**defaults[a], **aligner.allocators.get(a, {})} for a in allocators}
         if protocol == "tuned" and tune_trials > 0:
+            # the search continues from the checkpoint's own values (its first
+            # trial), as the fit's search continues from one epoch to the next
             edges = own_edges(aligner, (dm.k, dm.max_dist))
             alloc_params[name] = tune_allocators(
                 aligner.model,
@@ -435,14 +439,12 @@ def run_evaluation(
                 allocators,
                 tune_trials,
                 out / "studies",
-                name + tag,
-                defaults,
+                name + tag + "-from-own",
+                own,
                 empty,
             )
         else:
-            alloc_params[name] = {
-                a: {**defaults[a], **aligner.allocators.get(a, {})} for a in allocators
-            }
+            alloc_params[name] = own
         methods.update(
             model_methods(
                 aligner, name, allocators, alloc_params[name], (dm.k, dm.max_dist)
