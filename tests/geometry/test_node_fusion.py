@@ -93,3 +93,79 @@ def test_a_part_without_nodes_keeps_the_others_features():
     sub = fuse_boxes([Boxes.of(a), Boxes.of(empty)])
     assert sub.vl is not None and sub.vl.shape == (2, 8)
     assert sub.meta.get("upright") is True
+
+
+def _greedy_reference(parts, cfg):  # noqa: ANN001, ANN202
+    """The fusion's greedy pass one node at a time, as first written: (names,
+    lo, hi, text, members) of parts already in one frame, and how many parts
+    had two nodes wanting one submap node."""
+    from sga.geometry.node_fusion import _unit
+
+    names, lo, hi, text, count, members = [], [], [], [], [], []
+    contested = 0
+    for k, g in enumerate(parts):
+        glo, ghi = g.aabbs()
+        score = np.full((g.num_nodes, len(names)), -1.0)
+        if names:
+            L, H, X = np.array(lo), np.array(hi), np.array(text)
+            iou = box_iou(glo, ghi, L, H)
+            near = np.linalg.norm((glo + ghi)[:, None] / 2 - (L + H)[None] / 2, axis=-1)
+            same = g.unit @ _unit(X).T >= cfg.text_thr
+            ok = same & (near <= cfg.centre_dist) & (iou >= cfg.iou_thr)
+            score = np.where(ok, iou, -1.0)
+            wanted = score.argmax(1)[score.max(1) >= 0]
+            contested += len(set(wanted.tolist())) < len(wanted)
+        taken = set()
+        for i in np.argsort(-score.max(1, initial=-1.0), kind="stable"):
+            row = score[i].copy()
+            row[list(taken)] = -1.0
+            j = int(row.argmax()) if row.size else -1
+            if j >= 0 and row[j] >= 0:
+                taken.add(j)
+                w = count[j]
+                lo[j], hi[j] = np.minimum(lo[j], glo[i]), np.maximum(hi[j], ghi[i])
+                text[j] = (text[j] * w + g.text[i]) / (w + 1)
+                count[j] += 1
+                members[j].append((k, g.ids[i]))
+            else:
+                names.append(g.names[i])
+                lo.append(glo[i])
+                hi.append(ghi[i])
+                text.append(g.text[i].copy())
+                count.append(1)
+                members.append([(k, g.ids[i])])
+    return names, np.array(lo), np.array(hi), np.array(text), members, contested
+
+
+def test_the_fusion_equals_its_greedy_pass_one_node_at_a_time():
+    """Nodes that want distinct submap nodes are merged at once; where two want
+    one, the greedy pass decides: the submap is the same, bit for bit."""
+    from sga.geometry.fusion import FusionConfig
+    from sga.geometry.node_fusion import Boxes, fuse_boxes
+
+    rng = np.random.default_rng(5)
+    protos = rng.standard_normal((3, 384))
+    merged = contested = 0
+    for trial in range(40):
+        parts = []
+        for _ in range(int(rng.integers(1, 12))):
+            n = int(rng.integers(0, 9))
+            lab = rng.integers(0, 2, n)
+            g = _graph(
+                [f"l{c}" for c in lab],
+                rng.uniform(0, 0.6 + trial / 40, (n, 3)),
+                rng.uniform(0.3, 1.2, (n, 3)),
+            )
+            g.text = torch.as_tensor(protos[lab] + 0.3 * rng.standard_normal((n, 384)))
+            parts.append(Boxes.of(g))
+        cfg = FusionConfig()
+        got = fuse_boxes(parts, None, cfg)
+        names, lo, hi, text, members, c = _greedy_reference(parts, cfg)
+        assert got.names == names and got.meta["members"] == members
+        if names:
+            np.testing.assert_array_equal(got.pos.numpy(), (lo + hi) / 2)
+            np.testing.assert_array_equal(got.size.numpy(), hi - lo)
+            np.testing.assert_array_equal(got.text.numpy(), text)
+        merged += sum(len(m) > 1 for m in members)
+        contested += c
+    assert merged > 50 and contested > 10  # both ways through were taken
