@@ -6,6 +6,15 @@ switched off or set to the paper's value in turn.
 Analysis only: the numbers are on the test groups, but nothing here chooses a
 parameter (the checkpoint's own were chosen on validation during training).
 
+The many-to-one rows: how the frame nodes that share their map node with
+another frame node are allocated by MCF (right, unmatched, wrong), and their
+true pair's score. LightGlue's double softmax normalises each column over the
+frame nodes too, so two frame nodes of one map node share its mass. The last
+variant feeds MCF the row softmax instead (each frame node's distribution over
+the map nodes, times both matchabilities), with MCF's parameters for it
+chosen on validation by the same search as the checkpoint's, with as many
+trials (its F1 there is reported beside the checkpoint's).
+
 Run: ``python bench/bench_mcf_analysis.py --ckpt CKPT [--max-pairs N]``
 """
 
@@ -21,7 +30,7 @@ import torch
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from common import save  # noqa: E402
 from sga.allocators.dispatch import DEFAULT_PARAMS  # noqa: E402
-from sga.allocators.tuning import allocate_cached  # noqa: E402
+from sga.allocators.tuning import TUNE_TRIALS, allocate_cached, tune  # noqa: E402
 from sga.data.datamodule import ScanNetSGDataModule  # noqa: E402
 from sga.metrics import MatchingMetrics  # noqa: E402
 from sga.pipelines.aligner import Aligner  # noqa: E402
@@ -64,6 +73,51 @@ def scale(cached: list) -> dict:
     }
 
 
+def row_scores(out: dict, dense: dict) -> torch.Tensor:
+    """`[B, M+1, N+1]` the matcher's assignment with the row softmax of `sim` in
+    place of the double softmax: `softmax_j(s_ij) sig(z0_i) sig(z1_j)`."""
+    m0, m1 = dense["mask0"], dense["mask1"]
+    la = out["log_assignment"].clone()
+    rows = out["sim"].masked_fill(~m1[:, None], float("-inf")).log_softmax(2)
+    z0 = out["matchability0"].clamp(min=1e-12).log()
+    z1 = out["matchability1"].clamp(min=1e-12).log()
+    inner = rows + z0[:, :, None] + z1[:, None, :]
+    la[:, :-1, :-1] = inner.masked_fill(~(m0[:, :, None] & m1[:, None]), -torch.inf)
+    return la.exp()
+
+
+def many_to_one(preds: list, cached: list) -> dict:
+    """MCF's answer on the frame nodes whose map node another frame node of
+    the sample shares, and the median score of their true pair."""
+    got = {"right": 0, "unmatched": 0, "wrong": 0}
+    true = []
+    for (pred, d), (s, _) in zip(preds, cached, strict=True):
+        gt = d["matches0"].masked_fill(~d["mask0"], -1)
+        shared = (gt[:, :, None] == gt[:, None, :]).sum(-1) >= 2
+        for b, i in (shared & (gt >= 0)).nonzero().tolist():
+            j, p = int(gt[b, i]), int(pred[b, i])
+            got["right" if p == j else "unmatched" if p < 0 else "wrong"] += 1
+            true.append(float(s[b, i, j]))
+    n = max(sum(got.values()), 1)
+    return {
+        **{f"many-to-one {k}": round(v / n, 3) for k, v in got.items()},
+        "many-to-one true P p50": round(float(np.median(true)), 4) if true else None,
+    }
+
+
+def encoded(aligner: Aligner, edges, loaders) -> tuple[list, list]:  # noqa: ANN001
+    """`(scores, dense)` batches of the loaders, with the double softmax and
+    with :func:`row_scores`."""
+    both, rows = [], []
+    with torch.no_grad():
+        for loader in loaders:
+            for batch in loader:
+                out, dense = aligner.model(edges(batch))
+                both.append((out["log_assignment"].exp(), dense))
+                rows.append((row_scores(out, dense), dense))
+    return both, rows
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__)
     p.add_argument("--ckpt", required=True)
@@ -72,10 +126,27 @@ def main(argv: list[str] | None = None) -> int:
     aligner = Aligner.load(a.ckpt)
     dm = ScanNetSGDataModule(max_eval_pairs=a.max_pairs)
     dm.prepare_data()
+    dm.setup("fit")
     dm.setup("test")
     edges = own_edges(aligner, (dm.k, dm.max_dist))
     own = aligner.allocators
     mcf = own["mcf"]
+    # the row softmax's MCF parameters, chosen on validation as the fit chose
+    # the checkpoint's (and the checkpoint's searched on from its own values)
+    val, val_rows = encoded(aligner, edges, dm.val_dataloader())
+    # as many trials as the fit's three epochs of searching gave the checkpoint
+    mcf_rows, f1_rows = tune("mcf", val_rows, 3 * TUNE_TRIALS)
+    f1_own = tune("mcf", val, start=mcf)[1]
+    rows = [
+        {
+            "group": "validation",
+            "variant": "MCF F1: double softmax (checkpoint's, searched on) / rows",
+            "f1": f"{f1_own:.4f} / {f1_rows:.4f}",
+            "row softmax's MCF parameters": {
+                k: round(v, 4) for k, v in mcf_rows.items()
+            },
+        }
+    ]
     variants = {
         "MNN (checkpoint's)": ("mnn", own["mnn"]),
         "MNN (paper: 0.2)": ("mnn", DEFAULT_PARAMS["mnn"]),
@@ -86,17 +157,23 @@ def main(argv: list[str] | None = None) -> int:
         "MCF, paper C_unm 2": ("mcf", {**mcf, "c_unmatched": 2.0}),
         "MCF (paper: all three)": ("mcf", DEFAULT_PARAMS["mcf"]),
     }
-    rows = []
     for group, loader in zip(dm.group_names("test"), dm.test_dataloader(), strict=True):
-        cached = []
-        with torch.no_grad():
-            for batch in loader:
-                out, dense = aligner.model(edges(batch))
-                cached.append((out["log_assignment"].exp(), dense))
+        cached, cached_rows = encoded(aligner, edges, [loader])
         rows.append({"group": group, "variant": "score scale", **scale(cached)})
         for label, (name, params) in variants.items():
-            res = metrics(allocate_cached(name, cached, params))
-            rows.append({"group": group, "variant": label, **res})
+            preds = allocate_cached(name, cached, params)
+            rows.append({"group": group, "variant": label, **metrics(preds)})
+            if label == "MCF (checkpoint's)":
+                rows[-1].update(many_to_one(preds, cached))
+        preds = allocate_cached("mcf", cached_rows, mcf_rows)
+        rows.append(
+            {
+                "group": group,
+                "variant": "MCF on the row softmax (parameters chosen on validation)",
+                **metrics(preds),
+                **many_to_one(preds, cached_rows),
+            }
+        )
         print(f"analysed {group}", flush=True)
     save("mcf_analysis", rows, f"python bench/bench_mcf_analysis.py --ckpt {a.ckpt}")
     return 0
