@@ -107,59 +107,6 @@ def _unit(x: np.ndarray) -> np.ndarray:
     return x / np.clip(np.linalg.norm(x, axis=1, keepdims=True), 1e-12, None)
 
 
-class _Submap:
-    """The nodes of a submap as :func:`fuse_boxes` builds it: room for `total`
-    nodes, with the features of `like`'s widths (a key whose `like` is None is
-    not kept)."""
-
-    def __init__(self, total: int, like: dict[str, Boxes | None]) -> None:
-        self.names: list[str] = []
-        self.lo, self.hi = np.empty((total, 3)), np.empty((total, 3))
-        self.feats = {
-            key: None if g is None else np.empty((total, getattr(g, key).shape[1]))
-            for key, g in like.items()
-        }
-        self.count = np.zeros(total, dtype=np.int64)
-        self.members: list[list[tuple[int, str]]] = []
-
-    def merge(
-        self,
-        g: Boxes,
-        k: int,
-        glo: np.ndarray,
-        ghi: np.ndarray,
-        rows: np.ndarray,
-        cols: np.ndarray,
-    ) -> None:
-        """Nodes `rows` of part `k` (boxes `glo`, `ghi`) into the distinct
-        submap nodes `cols`: the boxes' union, the features' running mean."""
-        w = self.count[cols]
-        c = w + 1
-        self.lo[cols] = np.minimum(self.lo[cols], glo[rows])
-        self.hi[cols] = np.maximum(self.hi[cols], ghi[rows])
-        for key, f in self.feats.items():
-            if f is not None:
-                f[cols] = (f[cols] * w[:, None] + getattr(g, key)[rows]) / c[:, None]
-        self.count[cols] = c
-        for i, j in zip(rows.tolist(), cols.tolist(), strict=True):
-            self.members[j].append((k, g.ids[i]))
-
-    def add(
-        self, g: Boxes, k: int, glo: np.ndarray, ghi: np.ndarray, rows: np.ndarray
-    ) -> None:
-        """Nodes `rows` of part `k` as new submap nodes, in their order."""
-        s = len(self.names)
-        new = np.arange(s, s + len(rows))
-        self.lo[new], self.hi[new] = glo[rows], ghi[rows]
-        for key, f in self.feats.items():
-            if f is not None:
-                f[new] = getattr(g, key)[rows]
-        self.count[new] = 1
-        for i in rows.tolist():
-            self.names.append(g.names[i])
-            self.members.append([(k, g.ids[i])])
-
-
 def fuse_graphs(
     graphs: Sequence[SceneGraph],
     cfg: FusionConfig = FusionConfig(),  # noqa: B008 (frozen, a value)
@@ -192,8 +139,14 @@ def fuse_boxes(
         for key in ("vl", "text")
     }
     total = sum(g.num_nodes for g in parts)  # the submap's nodes, at most
-    acc = _Submap(total, {k: seen[0] if keep[k] else None for k in ("vl", "text")})
-    names, lo, hi, feats = acc.names, acc.lo, acc.hi, acc.feats
+    names: list[str] = []
+    lo, hi = np.empty((total, 3)), np.empty((total, 3))
+    feats = {
+        key: np.empty((total, getattr(seen[0], key).shape[1])) if keep[key] else None
+        for key in ("vl", "text")
+    }
+    count: list[int] = []
+    members: list[list[tuple[int, str]]] = []
     for k, (g, T) in enumerate(zip(parts, poses, strict=True)):
         if g.num_nodes == 0:
             continue
@@ -213,26 +166,29 @@ def fuse_boxes(
             )
         else:
             score = np.full((g.num_nodes, 0), -1.0)
-        best = score.max(1, initial=-1.0)
-        hit = np.flatnonzero(best >= 0)
-        cols = score[hit].argmax(1) if len(hit) else hit
-        if len(np.unique(cols)) == len(cols):
-            # no two nodes want one submap node: the greedy pass below would
-            # give each its best, then add the others in their order
-            acc.merge(g, k, glo, ghi, hit, cols)
-            acc.add(g, k, glo, ghi, np.flatnonzero(best < 0))
-            continue
         taken: set[int] = set()
-        for i in np.argsort(-best, kind="stable"):
+        for i in np.argsort(-score.max(1, initial=-1.0), kind="stable"):
             row = score[i].copy()
             row[list(taken)] = -1.0
             j = int(row.argmax()) if row.size else -1
             if j >= 0 and row[j] >= 0:
                 taken.add(j)
-                acc.merge(g, k, glo, ghi, np.array([i]), np.array([j]))
-            else:
-                acc.add(g, k, glo, ghi, np.array([i]))
-    count, members = acc.count[: len(names)].tolist(), acc.members
+                w, c = count[j], count[j] + 1
+                lo[j], hi[j] = np.minimum(lo[j], glo[i]), np.maximum(hi[j], ghi[i])
+                for key, f in feats.items():
+                    if f is not None:
+                        f[j] = (f[j] * w + getattr(g, key)[i]) / c
+                count[j] = c
+                members[j].append((k, g.ids[i]))
+                continue
+            s = len(names)
+            names.append(g.names[i])
+            lo[s], hi[s] = glo[i], ghi[i]
+            for key, f in feats.items():
+                if f is not None:
+                    f[s] = getattr(g, key)[i]
+            count.append(1)
+            members.append([(k, g.ids[i])])
     n = len(names)
     lo_a, hi_a = lo[:n], hi[:n]
     rot = torch.zeros(n, 4, dtype=torch.float64)
