@@ -13,9 +13,10 @@ several prior maps. Per frame:
    its `places` candidates in turn (:func:`align`; when the map of the
    current track leads them, it is matched alone first, and the others only
    when it does not answer); the first answer taken for the same place ends
-   the search, else the best one counts (:func:`_rank`: unsure before not,
-   then the margin of the consistent set over chance's). Its answer does not
-   lean on the odometry: a jump of the odometry is caught here.
+   the search,
+   else the best one counts (:func:`_rank`: unsure before not, then the margin
+   of the consistent set over chance's). Its answer does
+   not lean on the odometry: a jump of the odometry is caught here.
 3. **Window.** With odometry (`odom`: the frame's pose in the previous frame,
    4x4), the last `window` frames are moved into the current frame and fused
    into one local submap (:func:`sga.geometry.node_fusion.fuse_boxes`). A
