@@ -17,7 +17,7 @@ from sga import Relocalizer
 from sga.data.errors import DataError, DataWarning
 from sga.data.io import read_scene_graph, topology_map_doc, write_topology_map
 from sga.geometry.rigid import random_yaw_motion
-from sga.pipelines.relocalizer import BOUND_90, BOUND_SCALE, _rank, pose_gap
+from sga.pipelines.relocalizer import BOUND_90, BOUND_SCALE, pose_gap
 from sga.relocalize import main
 
 MP = "mpcat40_label_space.yaml"
@@ -369,68 +369,3 @@ def test_a_frame_that_saw_no_object_is_answered_not_refused(robot):
     out = reloc.localize(empty, odom=np.eye(4))  # placed through its window
     assert out.map == "house" and out.source in ("window", "odometry")
     assert "frame" not in out.latency_ms
-
-
-def test_the_tracks_map_is_matched_alone_first_with_the_batchs_answers(
-    retrieval_checkpoints, monkeypatch
-):
-    """With a track, its map is matched alone first and the other places only
-    when it does not answer "same place"; either way the answer is the one of
-    all places matched in one batch, verified in turn."""
-    from sga import Aligner
-    from sga.data.scene_graph import SceneGraph
-
-    rng = np.random.default_rng(0)
-    maps = [  # 16 small distinct objects over 20 m: chance agrees on few
-        SceneGraph(
-            ids=[f"o{i}" for i in range(16)],
-            names=[f"object{i + k}" for i in range(16)],
-            pos=rng.uniform(0, 20, (16, 3)) * [1, 1, 0.1],
-            vl=rng.standard_normal((16, 256)),
-            text=rng.standard_normal((16, 384)),
-            size=np.full((16, 3), 0.3),
-        )
-        for k in range(4)
-    ]
-    names = [f"m{k}" for k in range(4)]
-    torch.manual_seed(0)  # the untrained weights
-    a, _ = retrieval_checkpoints("lightglue", shared=True)
-    aligner = Aligner.load(a)
-    reloc = Relocalizer(maps, names, aligner, places=4)
-    calls: list[int] = []
-    match_many = aligner.match_many
-
-    def spy(graph, db, *args, **kwargs):  # noqa: ANN001, ANN202
-        calls.append(len(db.names))
-        return match_many(graph, db, *args, **kwargs)
-
-    monkeypatch.setattr(aligner, "match_many", spy)
-    # untrained weights say "unsure" everywhere: the frame's own map answers
-    # "same place" here, so that both ways through are taken
-    from sga.pipelines import relocalizer as module
-
-    def align(graph, map_, *args, **kwargs):  # noqa: ANN001, ANN202
-        r = module_align(graph, map_, *args, **kwargs)
-        return dataclasses.replace(r, same_place=True) if map_ is maps[2] else r
-
-    module_align = module.align
-    monkeypatch.setattr(module, "align", align)
-    frame = maps[2].transform(random_yaw_motion(np.random.default_rng(3)))
-    for track in (2, 0):  # the frame's own map, then another one
-        reloc._track = (track, np.eye(4))
-        places = [track, *(k for k in range(4) if k != track)]
-        calls.clear()
-        want = list(reloc._answers(frame, places))  # one batch, every place
-        assert calls == [4]
-        calls.clear()
-        k, got = reloc._align(frame, places)
-        assert calls == ([1] if track == 2 else [1, 3])
-        ranks = [_rank(r) for r in want]
-        stop = next((i for i, r in enumerate(want) if r.same_place), len(want) - 1)
-        best = max(range(stop + 1), key=lambda i: (ranks[i], -i))
-        assert k == places[best]
-        np.testing.assert_array_equal(got.matches0, want[best].matches0)
-        if got.transformation is not None:
-            np.testing.assert_allclose(
-                got.transformation, want[best].transformation, atol=1e-6
-            )

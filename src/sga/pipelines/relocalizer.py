@@ -10,10 +10,8 @@ several prior maps. Per frame:
    embeddings); in a scene index (:mod:`sga.index`), by its CLS search.
 2. **Frame.** A frame of at least `min_objects` objects (or one without a
    window, or whose window holds no more objects than it does) is aligned to
-   its `places` candidates in turn (:func:`align`; when the map of the
-   current track leads them, it is matched alone first, and the others only
-   when it does not answer); the first answer taken for the same place ends
-   the search,
+   its `places` candidates in turn (:func:`align`), the map of the current
+   track first; the first answer taken for the same place ends the search,
    else the best one counts (:func:`_rank`: unsure before not, then the margin
    of the consistent set over chance's). Its answer does
    not lean on the odometry: a jump of the odometry is caught here.
@@ -62,7 +60,7 @@ from __future__ import annotations
 
 import time
 from collections import deque
-from collections.abc import Iterator, Sequence
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -274,40 +272,35 @@ class Relocalizer:
         self, graph: SceneGraph, places: list[int]
     ) -> tuple[int, Alignment] | None:
         """The best answer among the places, in their order; the first taken for
-        the same place ends the search (maps without objects are passed over:
-        None when no place is left). With a checkpoint the model matches the
-        graph against the places in one batch, from the maps' descriptors
-        encoded once (:meth:`sga.Aligner.match_many`); when the first place is
-        the track's map, it is matched alone first, and the others only when
-        it does not answer "same place" (the answers are those of one batch)."""
+        the same place ends the search (the track's map comes first; maps
+        without objects are passed over: None when no place is left). With a
+        checkpoint the model first matches the frame against every place in
+        one batch, from the maps' descriptors encoded once
+        (:meth:`sga.Aligner.match_many`)."""
         places = [k for k in places if self.maps.num_nodes(k)]  # an empty map
         if not places:
             return None
-        tracked = self._track is not None and places[0] == self._track[0]
-        best = None
-        for group in [places[:1], places[1:]] if tracked else [places]:
-            for k, r in zip(group, self._answers(graph, group), strict=True):
-                if best is None or _rank(r) > _rank(best[1]):
-                    best = (k, r)
-                if r.same_place:
-                    return best
-        return best
-
-    def _answers(self, graph: SceneGraph, places: list[int]) -> Iterator[Alignment]:
-        """The graph aligned to each place in turn, the model's matches of all
-        of them made at once (none for an empty list)."""
         matched: list[dict | None] = [None] * len(places)
-        if self.aligner is not None and places:  # one batch, maps encoded once
+        if self.aligner is not None:  # one batch of pairs, maps encoded once
             graph = with_text_dim(graph, self.aligner.dims[1], "frame")
             allocator = self.align_options.get("allocator", ALLOCATOR)
             maps = self.maps.encoded(places)
             query = self.maps.query(graph)  # encoded by the place search
             matched = self.aligner.match_many(graph, maps, allocator, query=query)
+        best = None
         for k, out in zip(places, matched, strict=True):
-            yield align(
-                graph, self.maps.graph(k), self.aligner, matched=out,
+            r = align(
+                graph,
+                self.maps.graph(k),
+                self.aligner,
+                matched=out,
                 **self.align_options,
-            )  # fmt: skip
+            )
+            if best is None or _rank(r) > _rank(best[1]):
+                best = (k, r)
+            if r.same_place:
+                break
+        return best
 
     def _larger_submap(self, frame: SceneGraph) -> SceneGraph | None:
         """The window's submap when it holds more objects than `frame`."""
