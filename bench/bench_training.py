@@ -20,8 +20,15 @@ only to show the rounding it costs.
 ``--compile`` adds this tree under ``torch.compile(model, dynamic=True)`` beside
 it in eager mode (its warm-up steps, the compilations, are reported apart).
 
+``--roofline`` profiles this tree's step instead (``torch.profiler`` with
+FLOP counts, one thread): the share of the step's kernel time in matrix
+products and attention, the matrix products' GFLOP/s against a large sgemm's
+on the same core, and the fp32 speed-up that removing everything else would
+leave at most.
+
 Run: `python bench/bench_training.py [--baseline REF] [--models demo H]
-[--threads 1 2] [--steps 6] [--device cuda] [--precisions fp32 bf16] [--compile]`
+[--threads 1 2] [--steps 6] [--device cuda] [--precisions fp32 bf16] [--compile]
+[--roofline]`
 """
 
 from __future__ import annotations
@@ -74,6 +81,7 @@ def build(kind: str):  # noqa: ANN201 (returns the model, its loss and dropout)
     return PairModel(enc, LightGlue3D(512, layers=9, heads=4)), AssignmentNLLLoss(), {}
 
 
+BATCH = {"demo": 32, "L": 64, "H": 64}  # the configs' batch sizes
 WARM_STEPS = 2  # steps before the clock starts
 WARM_STEPS_COMPILED = 4  # torch.compile: the first shapes' compilations
 
@@ -164,6 +172,68 @@ def worker(
     }
 
 
+GEMMS = ("aten::mm", "aten::addmm", "aten::bmm", "aten::baddbmm", "aten::addbmm")
+
+
+def roofline(kind: str, steps: int, batch_size: int) -> dict:
+    """Where one thread's training step of `kind` spends its kernel time."""
+    import torch
+    from torch.profiler import profile
+
+    from sga.data.datamodule import ScanNetSGDataModule
+    from sga.data.pair import drop_modalities
+
+    torch.set_num_threads(1)
+    dm = ScanNetSGDataModule(batch_size=batch_size, num_workers=0)
+    dm.prepare_data()
+    dm.setup("fit")
+    torch.manual_seed(0)
+    batches = []
+    for b in dm.train_dataloader():
+        batches.append(drop_modalities(b, build(kind)[2]) if kind == "demo" else b)
+        if len(batches) == steps + WARM_STEPS:
+            break
+    torch.manual_seed(0)
+    model, loss_fn, _ = build(kind)
+    params = list(model.parameters()) + list(loss_fn.parameters())
+    opt = torch.optim.AdamW(params, lr=2e-4, weight_decay=0.01)
+
+    def step(b) -> None:  # noqa: ANN001
+        out, d = model(b)
+        loss = loss_fn(out, d["matches0"], d["mask0"], d["mask1"])["total"]
+        opt.zero_grad(set_to_none=True)
+        loss.mean().backward()
+        torch.nn.utils.clip_grad_norm_(params, 1.0)
+        opt.step()
+
+    for b in batches[:WARM_STEPS]:
+        step(b)
+    with profile(with_flops=True) as prof:
+        for b in batches[WARM_STEPS:]:
+            step(b)
+    ev = prof.key_averages()
+    total = sum(e.self_cpu_time_total for e in ev)
+    gemm = [e for e in ev if e.key in GEMMS]
+    gemm_s = sum(e.self_cpu_time_total for e in gemm) / 1e6
+    attn = sum(e.self_cpu_time_total for e in ev if "scaled_dot_product" in e.key)
+    a, c = torch.randn(2048, 2048), torch.randn(2048, 2048)
+    a @ c
+    t = time.perf_counter()
+    for _ in range(5):
+        a @ c
+    peak = 5 * 2 * 2048**3 / (time.perf_counter() - t) / 1e9
+    dense = (gemm_s * 1e6 + attn) / total
+    return {
+        "model": kind,
+        "threads": 1,
+        "matrix products (share of kernel time)": round(gemm_s * 1e6 / total, 3),
+        "attention kernels (share)": round(attn / total, 3),
+        "matrix products GFLOP/s": round(sum(e.flops for e in gemm) / gemm_s / 1e9, 1),
+        "sgemm 2048^3 GFLOP/s": round(peak, 1),
+        "fp32 speed-up left at most": round(1 / dense, 2),
+    }
+
+
 def baseline_tree(ref: str, into: Path) -> Path:
     """`src/` of commit `ref` extracted under `into`; returns that `src`."""
     blob = subprocess.run(
@@ -192,7 +262,7 @@ def run_worker(
     cmd += ["--steps", str(args.steps), "--device", args.device]
     cmd += ["--amp"] if amp else []
     cmd += ["--compile"] if compiled else []
-    cmd += ["--batch-size", str(args.batch_size or (32 if kind == "demo" else 64))]
+    cmd += ["--batch-size", str(args.batch_size or BATCH[kind])]
     res = subprocess.run(cmd, env=env, capture_output=True, text=True)
     if res.returncode:
         raise RuntimeError(f"{' '.join(cmd)} failed:\n{res.stderr[-3000:]}")
@@ -219,8 +289,23 @@ def main() -> None:
         action="store_true",
         help="also torch.compile(dynamic=True) the model, eager beside it",
     )
+    p.add_argument(
+        "--roofline",
+        action="store_true",
+        help="profile this tree's step: the kernel time in matrix products",
+    )
     p.add_argument("--worker", default=None, help=argparse.SUPPRESS)
     args = p.parse_args()
+    if args.roofline:
+        sys.path.insert(0, str(Path(__file__).resolve().parent))
+        from common import save
+
+        rows = []
+        for kind in args.models:
+            rows.append(roofline(kind, args.steps, args.batch_size or BATCH[kind]))
+            print(json.dumps(rows[-1]), flush=True)
+        save("training_roofline", rows, "python " + " ".join(sys.argv))
+        return
     if args.worker:
         row = worker(
             args.worker,
