@@ -59,3 +59,32 @@ def test_the_batched_consistency_is_each_placement_s():
         for r in range(4):
             want = consistency(pos0, stack[r], pairs, tol, upright)
             np.testing.assert_array_equal(got[r], want)
+
+
+def greedy_one_walk_at_a_time(ok, w, u, starts):
+    """The reference: the greedy cliques walked in Python, as first written."""
+    order = np.lexsort((np.arange(len(ok)), -np.round(u, 12)))
+    found = {}
+    for s in order[: max(1, starts)]:
+        chosen, member = [s], ok[s].copy()
+        for t in order[member[order]]:
+            if member[t]:
+                chosen.append(t)
+                member &= ok[t]
+        key = tuple(sorted(int(x) for x in chosen))
+        found.setdefault(key, float(w[list(key)].sum()))
+    return [k for k, _ in sorted(found.items(), key=lambda kv: (-kv[1], kv[0]))]
+
+
+def test_the_compiled_greedy_cliques_equal_the_walks_in_python():
+    from sga.geometry.consistency import _greedy_cliques, _perron
+
+    rng = np.random.default_rng(3)
+    for k in range(2000):
+        pos0, pos1, pairs, tol, scores = problem(rng, int(rng.integers(1, 120)))
+        ok = consistency(pos0, pos1, pairs, tol, upright=bool(k % 2))
+        w = np.clip(scores, 1e-6, None)
+        u = _perron(ok, w)[0] if k % 3 else rng.integers(0, 3, len(w)) * 1.0  # ties
+        starts = int(rng.integers(1, 40))
+        got = [tuple(c.tolist()) for c in _greedy_cliques(ok, w, u, starts)]
+        assert got == greedy_one_walk_at_a_time(ok, w, u, starts)

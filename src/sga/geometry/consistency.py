@@ -9,6 +9,11 @@ import numpy as np
 
 from sga.geometry.rigid import apply, kabsch, kabsch_upright
 
+try:
+    import numba
+except ImportError:  # pragma: no cover - numba is a dependency; kept optional
+    numba = None
+
 GREEDY_STARTS = 32  # greedy cliques tried, from the best-ranked candidates
 CHANCE_ROUNDS = 3  # shuffles of B that measure the chance consistent set ...
 CHANCE_SMALL = 100  # ... four times as many below this many candidates (cheap)
@@ -101,7 +106,14 @@ def _perron(ok: np.ndarray, w: np.ndarray) -> np.ndarray:
     a = ok * np.sqrt(w[:, None] * w[None])
     a[:, np.arange(c), np.arange(c)] = w
     if c <= EIGH_MAX:  # LAPACK: faster than iterating on a small matrix
-        return np.abs(np.linalg.eigh(a)[1][..., -1])  # the Perron vectors
+        from scipy.linalg import eigh
+
+        # the top eigenvector alone (MRRR): 2.5-3x faster than every one of
+        # them from 60 candidates up, equal to 1e-15
+        top = [c - 1, c - 1]
+        return np.stack(
+            [np.abs(eigh(m, subset_by_index=top, driver="evr")[1][:, 0]) for m in a]
+        )  # the Perron vectors
     out = []
     for m in a:
         u = np.full(c, 1.0 / np.sqrt(c))
@@ -119,6 +131,30 @@ def _perron(ok: np.ndarray, w: np.ndarray) -> np.ndarray:
     return np.stack(out)
 
 
+def _greedy_walks(ok: np.ndarray, order: np.ndarray, starts: int) -> np.ndarray:
+    """`[S, C]` bool: the greedy clique of `ok` `[C, C]` from each of the first
+    `starts` candidates of `order`; a walk takes, in `order`, every candidate
+    consistent with all that it has taken (compiled by numba)."""
+    c = ok.shape[0]
+    out = np.zeros((starts, c), dtype=np.bool_)
+    member = np.empty(c, dtype=np.bool_)  # consistent with every one taken
+    for a in range(starts):
+        s = order[a]
+        out[a, s] = True
+        for v in range(c):
+            member[v] = ok[s, v]
+        for t in order:
+            if member[t]:
+                out[a, t] = True
+                for v in range(c):
+                    member[v] = member[v] and ok[t, v]
+    return out
+
+
+if numba is not None:
+    _greedy_walks = numba.njit(cache=True, nogil=True)(_greedy_walks)
+
+
 def _greedy_cliques(
     ok: np.ndarray, w: np.ndarray, u: np.ndarray, starts: int
 ) -> list[np.ndarray]:
@@ -126,15 +162,10 @@ def _greedy_cliques(
     candidates by `u` `[C]`, heaviest first (:func:`consistent_sets`)."""
     c = len(ok)
     order = np.lexsort((np.arange(c), -np.round(u, 12)))  # ties by index
+    walks = _greedy_walks(np.ascontiguousarray(ok), order, min(max(1, starts), c))
     found: dict[tuple[int, ...], float] = {}
-    for s in order[: max(1, starts)]:
-        chosen = [s]
-        member = ok[s].copy()  # consistent with every chosen candidate
-        for t in order[member[order]]:
-            if member[t]:
-                chosen.append(t)
-                member &= ok[t]
-        key = tuple(sorted(int(x) for x in chosen))
+    for taken in walks:
+        key = tuple(np.flatnonzero(taken).tolist())
         found.setdefault(key, float(w[list(key)].sum()))
     ranked = sorted(found.items(), key=lambda kv: (-kv[1], kv[0]))
     return [np.array(k, dtype=np.int64) for k, _ in ranked]
