@@ -147,6 +147,9 @@ def fuse_boxes(
     }
     count: list[int] = []
     members: list[list[tuple[int, str]]] = []
+    # the submap's unit text vectors, renewed where a node changed (row-wise)
+    unit = np.empty_like(feats["text"]) if keep["text"] else None
+    stale: list[int] = []
     for k, (g, T) in enumerate(zip(parts, poses, strict=True)):
         if g.num_nodes == 0:
             continue
@@ -158,7 +161,10 @@ def fuse_boxes(
             centres = (lo[:n] + hi[:n]) / 2
             near = np.linalg.norm(gpos[:, None] - centres[None], axis=-1)
             if keep["text"]:
-                same = g.unit @ _unit(feats["text"][:n]).T >= cfg.text_thr
+                if stale:
+                    unit[stale] = _unit(feats["text"][stale])
+                    stale.clear()
+                same = g.unit @ unit[:n].T >= cfg.text_thr
             else:
                 same = np.equal.outer(np.array(g.names), np.array(names))
             score = np.where(
@@ -180,8 +186,10 @@ def fuse_boxes(
                         f[j] = (f[j] * w + getattr(g, key)[i]) / c
                 count[j] = c
                 members[j].append((k, g.ids[i]))
+                stale.append(j)
                 continue
             s = len(names)
+            stale.append(s)
             names.append(g.names[i])
             lo[s], hi[s] = glo[i], ghi[i]
             for key, f in feats.items():
