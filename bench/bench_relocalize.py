@@ -75,6 +75,7 @@ from sga.pipelines.relocalizer import (  # noqa: E402
     BOUND_90,
     BOUND_SCALE,
     WINDOW,
+    WINDOW_PLACES,
     Relocalizer,
     pose_gap,
 )
@@ -156,6 +157,7 @@ def run(
     others: list | None = None,
     index=None,
     shortlist: int = 0,
+    window_places: int = WINDOW_PLACES,
 ):
     """Every room's frames through one relocaliser over the rooms' maps (and
     the maps `others`, named `other<i>`), or over `index` (a scene index of
@@ -172,9 +174,12 @@ def run(
             retrieval=retrieval,
             window=window,
             shortlist=shortlist,
+            window_places=window_places,
         )
     else:
-        reloc = Relocalizer(maps, names, aligner, window=window)
+        reloc = Relocalizer(
+            maps, names, aligner, window=window, window_places=window_places
+        )
     rows = []
     for k, (_, frames) in enumerate(rooms):
         reloc.reset()
@@ -388,6 +393,12 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--odom-noise", type=float, nargs=2, default=(0.02, 1.0))
     p.add_argument("--window", type=int, default=WINDOW, help="frames in the window")
     p.add_argument(
+        "--window-places",
+        type=int,
+        default=WINDOW_PLACES,
+        help="places of the submap beside the track's map",
+    )
+    p.add_argument(
         "--stream", type=int, default=0, help="also run an N-frame stream for memory"
     )
     p.add_argument(
@@ -502,6 +513,7 @@ def main(argv: list[str] | None = None) -> int:
                 others,
                 index,
                 a.shortlist,
+                a.window_places,
             )
             results += summary(rows, label)
             print(results[-1], flush=True)
@@ -518,6 +530,8 @@ def main(argv: list[str] | None = None) -> int:
         topic = f"relocalize_maps_{a.maps}" if a.maps else "relocalize"
     if a.seed != 0 or a.window != WINDOW:  # e.g. the window's choice on seed 1
         topic += f"_seed{a.seed}_window{a.window}"
+    if a.window_places != WINDOW_PLACES:
+        topic += f"_window_places{a.window_places}"
     save(topic, results, cmd)
     tmp.cleanup()
     return 0

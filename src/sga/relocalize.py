@@ -95,7 +95,7 @@ def _stdout_line(line: str) -> None:
 
 
 #: the Relocalizer's options a flag sets, and their smallest values
-_LEAST = dict(window=1, min_objects=0, places=1, window_places=1, cache=1, shortlist=0)
+_LEAST = dict(window=1, min_objects=0, places=1, window_places=0, cache=1, shortlist=0)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -117,7 +117,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument(
         "--window-places",
         type=int,
-        help="the window's places aligned beside the track's map (1)",
+        help="the window's places aligned beside the track's map (0)",
     )
     p.add_argument(
         "--cache", type=int, help="a scene index's graphs kept in memory (256)"

@@ -293,8 +293,8 @@ def test_the_command_places_frames_in_a_scene_index(indexed_maps, tmp_path, caps
     for bad, says in (
         ([*args, "--ckpt", str(a), "--retrieval-ckpt", str(r), "--places", "0"],
          "--places must be at least 1"),
-        (["--map", str(folder / "000.json"), *frames, "--window-places", "0"],
-         "--window-places must be at least 1"),
+        (["--map", str(folder / "000.json"), *frames, "--window-places", "-1"],
+         "--window-places must be at least 0"),
         (["--map", str(folder / "000.json"), *frames, "--shortlist", "3"],
          "--shortlist goes with a scene index"),
     ):  # fmt: skip
@@ -369,3 +369,17 @@ def test_a_frame_that_saw_no_object_is_answered_not_refused(robot):
     out = reloc.localize(empty, odom=np.eye(4))  # placed through its window
     assert out.map == "house" and out.source in ("window", "odometry")
     assert "frame" not in out.latency_ms
+
+
+def test_window_places_zero_aligns_the_submap_to_the_tracks_map_alone():
+    maps = _chair_maps(np.random.default_rng(0))
+    names = [g.meta["source"] for g in maps]
+    sub = maps[1].transform(random_yaw_motion(np.random.default_rng(4)))
+    for others in (0, 1, 2):
+        reloc = Relocalizer(maps, names, window_places=others)
+        assert len(reloc._window_places(sub)) == max(others, 1)  # no track yet
+        reloc._track = (3, np.eye(4))
+        found = reloc._window_places(sub)
+        assert found[0][0] == 3 and len(found) == 1 + others
+    with pytest.raises(ValueError, match="window_places"):
+        Relocalizer(maps, names, window_places=-1)

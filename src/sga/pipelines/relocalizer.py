@@ -20,8 +20,9 @@ several prior maps. Per frame:
    into one local submap (:func:`sga.geometry.node_fusion.fuse_boxes`). A
    smaller frame is placed through its submap alone, and a larger one whose
    answer is not "same place" tries it too (the better answer wins). The
-   submap is aligned to the map of the current track, then to its best
-   `window_places` other places. A frame with 3-4 distinctive objects is
+   submap is aligned to the map of the current track, and to its best
+   `window_places` other places (without a track, to at least its best
+   place). A frame with 3-4 distinctive objects is
    still placed when the geometry allows; otherwise the answer is unsure,
    never a confident wrong pose. A submap's answer follows the odometry that
    built it, so a large frame is never placed by it alone.
@@ -29,7 +30,12 @@ several prior maps. Per frame:
    Chosen on the calibration rooms (seed 1 of ``python
    bench/bench_relocalize.py``, 8 maps): aligning a small frame alone as
    well, and the submap to 3 places, placed no more frames and made one more
-   confident error (checkpoint), at twice the latency. The frame's 3 places
+   confident error (checkpoint), at twice the latency. A submap aligned to
+   one other place beside the track's placed the same frames with the same
+   confident errors among 8 and among 10,000 indexed maps, at a higher p99
+   (``--window-places 1``, ``bench/results/relocalize_*seed1*``): with a
+   track, the submap checks the track's map alone; large frames, aligned
+   alone to their own places first, still find another place. The frame's 3 places
    stay: among 10,000 indexed maps, where the right one is often the CLS
    second or third, a large frame's answers there start the tracks that the
    window then follows (with 1 place there, on the benchmark's rooms, 2 % of
@@ -86,7 +92,7 @@ MIN_OBJECTS = 5  # a smaller frame is placed through its window (Hydra asks 5)
 PLACES = 3  # place candidates aligned per frame
 #: the window's submap is aligned to the track's map and its best other place:
 #: chosen on the calibration rooms (seed 1, module docstring)
-WINDOW_PLACES = 1
+WINDOW_PLACES = 0
 MAX_JUMP_M = 0.5  # an accepted pose may move this much more than the odometry
 MAX_JUMP_DEG = 5.0
 #: chi quantile of 3 degrees of freedom at 90 %: the bound of a 3-D Gaussian
@@ -199,7 +205,8 @@ class Relocalizer:
         min_objects: smaller frames are placed through the window alone.
         places: place candidates aligned per frame.
         window_places: place candidates of the window's submap aligned beside
-            the track's map.
+            the track's map (0: the track's map alone; without a track, the
+            submap's best place at least).
         max_jump_m, max_jump_deg: the odometry gate (module docstring).
         align_options: more keyword arguments of :func:`align`.
         cache: stored graphs of an index kept in memory.
@@ -225,8 +232,8 @@ class Relocalizer:
         cache: int = CACHE,
         shortlist: int = SHORTLIST,
     ) -> None:
-        if window < 1 or places < 1 or window_places < 1:
-            raise ValueError("window, places and window_places must be at least 1")
+        if window < 1 or places < 1 or window_places < 0:
+            raise ValueError("window and places must be at least 1, window_places 0")
         if hasattr(maps, "scene_graph"):  # a scene index
             if names is not None:
                 raise ValueError("a scene index names its scenes: pass no names")
@@ -263,10 +270,11 @@ class Relocalizer:
         of the current track first, then the submap's best `window_places`
         others."""
         keep = None if self._track is None else self._track[0]
-        k = min(self.window_places + (keep is not None), len(self.maps))
+        others = self.window_places if keep is not None else max(self.window_places, 1)
+        k = min(others + (keep is not None), len(self.maps))
         found = self.maps.candidates(sub, k, keep)
         kept = [c for c in found if c[0] == keep]
-        return kept + [c for c in found if c[0] != keep][: self.window_places]
+        return kept + [c for c in found if c[0] != keep][:others]
 
     def _align(
         self, graph: SceneGraph, places: list[int]
