@@ -98,6 +98,17 @@ def consistent_sets(
     return _greedy_cliques(ok, w, _perron(ok, w)[0], starts)
 
 
+def _top_eigenvector(m: np.ndarray) -> np.ndarray:
+    """|v| `[C]` of the largest eigenvalue of the symmetric `m` `[C, C]`: LAPACK's
+    MRRR for that one vector (2-3x faster than all of them from 20 candidates
+    up, equal to 1e-15), or all of them where it fails."""
+    from scipy.linalg.lapack import dsyevr
+
+    c = len(m)
+    _, v, _, _, info = dsyevr(m, range="I", il=c, iu=c, compute_v=1)
+    return np.abs(v[:, 0] if info == 0 else np.linalg.eigh(m)[1][:, -1])
+
+
 def _perron(ok: np.ndarray, w: np.ndarray) -> np.ndarray:
     """The leading eigenvectors `[R, C]` (>= 0) of the score-weighted
     consistency matrices of `ok` `[C, C]` or `[R, C, C]`."""
@@ -106,14 +117,7 @@ def _perron(ok: np.ndarray, w: np.ndarray) -> np.ndarray:
     a = ok * np.sqrt(w[:, None] * w[None])
     a[:, np.arange(c), np.arange(c)] = w
     if c <= EIGH_MAX:  # LAPACK: faster than iterating on a small matrix
-        from scipy.linalg import eigh
-
-        # the top eigenvector alone (MRRR): 2.5-3x faster than every one of
-        # them from 60 candidates up, equal to 1e-15
-        top = [c - 1, c - 1]
-        return np.stack(
-            [np.abs(eigh(m, subset_by_index=top, driver="evr")[1][:, 0]) for m in a]
-        )  # the Perron vectors
+        return np.stack([_top_eigenvector(m) for m in a])  # the Perron vectors
     out = []
     for m in a:
         u = np.full(c, 1.0 / np.sqrt(c))
