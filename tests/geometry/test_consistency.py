@@ -88,3 +88,40 @@ def test_the_compiled_greedy_cliques_equal_the_walks_in_python():
         starts = int(rng.integers(1, 40))
         got = [tuple(c.tolist()) for c in _greedy_cliques(ok, w, u, starts)]
         assert got == greedy_one_walk_at_a_time(ok, w, u, starts)
+
+
+def best_hypothesis_one_pose_at_a_time(pos0, pos1, pairs, tol, scores, upright):
+    """The reference: each clique's pose fitted, then scored on its own."""
+    from sga.geometry.rigid import apply, kabsch, kabsch_upright
+
+    ok = consistency(pos0, pos1, pairs, tol, upright)
+    sets = consistent_sets(ok, scores, 32)
+    fit = kabsch_upright if upright else kabsch
+    best, best_score = sets[0], -1.0
+    for c in sets:
+        if len(c) < 3:
+            continue
+        T = fit(pos0[pairs[c, 0]], pos1[pairs[c, 1]], 1.0 / tol[c] ** 2)
+        r = np.linalg.norm(apply(T, pos0[pairs[:, 0]]) - pos1[pairs[:, 1]], axis=1)
+        s = np.clip(1.0 - (r / tol) ** 2, 0.0, None)
+        node = np.zeros(len(pos0))
+        np.maximum.at(node, pairs[:, 0], s)
+        if float(node.sum()) > best_score + 1e-9:
+            best, best_score = c, float(node.sum())
+    return best
+
+
+@pytest.mark.parametrize("upright", [False, True])
+def test_the_poses_scored_at_once_choose_the_clique_of_one_at_a_time(upright):
+    from sga.geometry.consistency import best_hypothesis
+
+    rng = np.random.default_rng(11)
+    for _ in range(500):
+        pos0, pos1, pairs, tol, scores = problem(rng, int(rng.integers(0, 120)))
+        if len(pairs) == 0:
+            continue
+        got = best_hypothesis(pos0, pos1, pairs, tol, scores, upright)
+        want = best_hypothesis_one_pose_at_a_time(
+            pos0, pos1, pairs, tol, scores, upright
+        )
+        np.testing.assert_array_equal(got, want)

@@ -7,7 +7,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from sga.geometry.rigid import apply, kabsch, kabsch_upright
+from sga.geometry.rigid import kabsch, kabsch_upright
 
 try:
     import numba
@@ -188,15 +188,20 @@ def support(
     pos1: np.ndarray,
     pairs: np.ndarray,
     tol: np.ndarray,
-) -> float:
-    """How well a pose explains the candidates: each node of A scores its best
-    candidate by the truncated quadratic ``max(0, 1 - (r / e)^2)`` (MSAC), summed
-    over the nodes of A."""
-    r = np.linalg.norm(apply(T, pos0[pairs[:, 0]]) - pos1[pairs[:, 1]], axis=1)
+) -> np.ndarray:
+    """How well each pose `[K, 4, 4]` (or one, `[4, 4]`: a scalar) explains the
+    candidates: each node of A scores its best candidate by the truncated
+    quadratic ``max(0, 1 - (r / e)^2)`` (MSAC), summed over the nodes of A."""
+    Ts = np.asarray(T, dtype=np.float64)
+    one = Ts.ndim == 2
+    Ts = Ts.reshape(-1, 4, 4)
+    moved = pos0[pairs[:, 0]] @ Ts[:, :3, :3].transpose(0, 2, 1) + Ts[:, None, :3, 3]
+    r = np.linalg.norm(moved - pos1[pairs[:, 1]], axis=-1)  # [K, C]
     s = np.clip(1.0 - (r / tol) ** 2, 0.0, None)
-    best = np.zeros(len(pos0))
-    np.maximum.at(best, pairs[:, 0], s)
-    return float(best.sum())
+    best = np.zeros((len(Ts), len(pos0)))
+    np.maximum.at(best, (np.arange(len(Ts))[:, None], pairs[:, 0][None]), s)
+    sums = best.sum(axis=1)
+    return float(sums[0]) if one else sums
 
 
 def best_hypothesis(
@@ -219,12 +224,15 @@ def best_hypothesis(
     ok = consistency(pos0, pos1, pairs, tol, upright)
     sets = consistent_sets(ok, scores, starts)
     fit = kabsch_upright if upright else kabsch
+    fitted = [c for c in sets if len(c) >= 3]
+    if not fitted:
+        return sets[0]
+    poses = [
+        fit(pos0[pairs[c, 0]], pos1[pairs[c, 1]], 1.0 / tol[c] ** 2) for c in fitted
+    ]
+    scores = support(np.stack(poses), pos0, pos1, pairs, tol)  # all at once
     best, best_score = sets[0], -1.0
-    for c in sets:
-        if len(c) < 3:
-            continue
-        T = fit(pos0[pairs[c, 0]], pos1[pairs[c, 1]], 1.0 / tol[c] ** 2)
-        score = support(T, pos0, pos1, pairs, tol)
+    for c, score in zip(fitted, scores.tolist(), strict=True):
         if score > best_score + 1e-9:
             best, best_score = c, score
     return best
