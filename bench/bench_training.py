@@ -86,6 +86,25 @@ WARM_STEPS = 2  # steps before the clock starts
 WARM_STEPS_COMPILED = 4  # torch.compile: the first shapes' compilations
 
 
+def training_batches(batch_size: int, n: int) -> tuple:
+    """The default synthetic set's data module and its first `n` training
+    batches (seed 0)."""
+    import torch
+
+    from sga.data.datamodule import ScanNetSGDataModule
+
+    dm = ScanNetSGDataModule(batch_size=batch_size, num_workers=0)
+    dm.prepare_data()
+    dm.setup("fit")
+    torch.manual_seed(0)
+    batches = []
+    for b in dm.train_dataloader():
+        batches.append(b)
+        if len(batches) == n:
+            break
+    return dm, batches
+
+
 def worker(
     kind: str,
     threads: int,
@@ -98,21 +117,12 @@ def worker(
     """Measure one model with the `sga` on the path; returns the result row."""
     import torch
 
-    from sga.data.datamodule import ScanNetSGDataModule
     from sga.data.pair import collate, drop_modalities
 
     torch.set_num_threads(threads)
     dev = torch.device(device)
     warm = WARM_STEPS_COMPILED if compiled else WARM_STEPS
-    dm = ScanNetSGDataModule(batch_size=batch_size, num_workers=0)
-    dm.prepare_data()
-    dm.setup("fit")
-    torch.manual_seed(0)
-    batches = []
-    for b in dm.train_dataloader():
-        batches.append(b)
-        if len(batches) == steps + warm:
-            break
+    dm, batches = training_batches(batch_size, steps + warm)
     ds = dm.train_dataloader().dataset
     fixed = collate([ds[i] for i in range(batch_size)])  # the same in every code
     torch.manual_seed(0)
@@ -180,25 +190,18 @@ def roofline(kind: str, steps: int, batch_size: int) -> dict:
     import torch
     from torch.profiler import profile
 
-    from sga.data.datamodule import ScanNetSGDataModule
     from sga.data.pair import drop_modalities
 
     torch.set_num_threads(1)
-    dm = ScanNetSGDataModule(batch_size=batch_size, num_workers=0)
-    dm.prepare_data()
-    dm.setup("fit")
+    _, batches = training_batches(batch_size, steps + WARM_STEPS)
     torch.manual_seed(0)
-    batches = []
-    for b in dm.train_dataloader():
-        batches.append(drop_modalities(b, build(kind)[2]) if kind == "demo" else b)
-        if len(batches) == steps + WARM_STEPS:
-            break
-    torch.manual_seed(0)
-    model, loss_fn, _ = build(kind)
+    model, loss_fn, dropout = build(kind)
     params = list(model.parameters()) + list(loss_fn.parameters())
     opt = torch.optim.AdamW(params, lr=2e-4, weight_decay=0.01)
 
     def step(b) -> None:  # noqa: ANN001
+        if dropout:
+            b = drop_modalities(b, dropout)
         out, d = model(b)
         loss = loss_fn(out, d["matches0"], d["mask0"], d["mask1"])["total"]
         opt.zero_grad(set_to_none=True)
