@@ -53,7 +53,9 @@ Run: ``python bench/bench_relocalize.py [--rooms 8] [--ckpt CKPT] [--stream N
 with `--maps` the result is `relocalize_maps_N`, with `--index`
 `relocalize_index_N`, with `--stream-only` `relocalize_stream_N`; another
 `--seed` or `--window` than the defaults adds `_seed<S>_window<W>` (the window
-is chosen on seed 1: ``--seed 1 --window 20 | 40 | 60``).
+is chosen on seed 1: ``--seed 1 --window 20 | 40 | 60``), and another
+`--window-places` `_window_places<N>` (chosen on seed 1 too: ``--seed 1
+--window-places 0 | 1``, with and without ``--index --maps 10000``).
 """
 
 from __future__ import annotations
