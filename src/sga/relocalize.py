@@ -117,7 +117,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument(
         "--window-places",
         type=int,
-        help="the window's places aligned beside the track's map (0)",
+        help="the window's places aligned beside the track's map (0; without a "
+        "track, at least its best place)",
     )
     p.add_argument(
         "--cache", type=int, help="a scene index's graphs kept in memory (256)"

@@ -252,8 +252,9 @@ def test_paper_protocol_keeps_the_checkpoints_allocators_tuned_tunes_them(tiny_c
         # "tuned"
         # (the F1 convention is part of a study's name: never reused across)
         assert "baseline-bert-empty-skip" in studies
-        tuned_study = f"{name}-empty-skip-from-own-mcf"
-        assert (tuned_study in studies) == (protocol == "tuned")
+        tuned = {s for s in studies if s.startswith(f"{name}-empty-skip-from-")}
+        assert len(tuned) == (2 if protocol == "tuned" else 0)  # mnn and mcf
+        docs[protocol]["studies"] = sorted(tuned)
     # paper: the checkpoint's own values, those its fit chose on validation
     # (tune_allocators, from the L config's MNN 0.1 and the appendix's MCF values)
     stored = torch.load(ckpt, weights_only=True)["sga_model_config"]["allocators"]
@@ -265,10 +266,10 @@ def test_paper_protocol_keeps_the_checkpoints_allocators_tuned_tunes_them(tiny_c
     # tuned: the search starts from those values (its first trial), so its choice
     # is never worse on validation than the checkpoint's own
     out = d / "protocol_tuned"
-    for alloc in ("mnn", "mcf"):
+    for alloc, study_name in zip(("mcf", "mnn"), docs["tuned"]["studies"]):
+        assert study_name.endswith(f"-{alloc}")
         study = optuna.load_study(
-            study_name=f"{name}-empty-skip-from-own-{alloc}",
-            storage=f"sqlite:///{out}/studies/optuna.db",
+            study_name=study_name, storage=f"sqlite:///{out}/studies/optuna.db"
         )
         first = study.trials[0].params
         assert first == pytest.approx({k: stored[alloc][k] for k in first})

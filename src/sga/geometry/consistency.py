@@ -101,7 +101,8 @@ def consistent_sets(
 def _top_eigenvector(m: np.ndarray) -> np.ndarray:
     """|v| `[C]` of the largest eigenvalue of the symmetric `m` `[C, C]`: LAPACK's
     MRRR for that one vector (2-3x faster than all of them from 20 candidates
-    up, equal to 1e-15), or all of them where it fails."""
+    up; equal to 1e-15 where that eigenvalue is simple, a repeated one has no
+    unique vector), or all of them where it fails."""
     from scipy.linalg.lapack import dsyevr
 
     c = len(m)

@@ -8,6 +8,7 @@ evaluation (tuning, per-group metrics, the bins of its tables) read top-down.
 
 from __future__ import annotations
 
+import hashlib
 import json
 import time
 from collections.abc import Callable, Sequence
@@ -431,7 +432,9 @@ def run_evaluation(
         own = {a: {**defaults[a], **aligner.allocators.get(a, {})} for a in allocators}
         if protocol == "tuned" and tune_trials > 0:
             # the search continues from the checkpoint's own values (its first
-            # trial), as the fit's search continues from one epoch to the next
+            # trial), as the fit's search continues from one epoch to the next;
+            # its study is named by them, so another start is another study
+            start = hashlib.sha256(json.dumps(own, sort_keys=True).encode())
             edges = own_edges(aligner, (dm.k, dm.max_dist))
             alloc_params[name] = tune_allocators(
                 aligner.model,
@@ -439,7 +442,7 @@ def run_evaluation(
                 allocators,
                 tune_trials,
                 out / "studies",
-                name + tag + "-from-own",
+                f"{name}{tag}-from-{start.hexdigest()[:12]}",
                 own,
                 empty,
             )

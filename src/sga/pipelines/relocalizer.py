@@ -90,8 +90,8 @@ from sga.pipelines.place_maps import CACHE, SHORTLIST, GraphMaps, IndexMaps
 WINDOW = 40
 MIN_OBJECTS = 5  # a smaller frame is placed through its window (Hydra asks 5)
 PLACES = 3  # place candidates aligned per frame
-#: the window's submap is aligned to the track's map and its best other place:
-#: chosen on the calibration rooms (seed 1, module docstring)
+#: the window's submap is aligned to the track's map alone (without a track, to
+#: its best place): chosen on the calibration rooms (seed 1, module docstring)
 WINDOW_PLACES = 0
 MAX_JUMP_M = 0.5  # an accepted pose may move this much more than the odometry
 MAX_JUMP_DEG = 5.0
@@ -233,7 +233,9 @@ class Relocalizer:
         shortlist: int = SHORTLIST,
     ) -> None:
         if window < 1 or places < 1 or window_places < 0:
-            raise ValueError("window and places must be at least 1, window_places 0")
+            raise ValueError(
+                "window and places must be at least 1, window_places at least 0"
+            )
         if hasattr(maps, "scene_graph"):  # a scene index
             if names is not None:
                 raise ValueError("a scene index names its scenes: pass no names")
