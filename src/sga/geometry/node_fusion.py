@@ -157,7 +157,6 @@ def fuse_boxes(
         gpos = (glo + ghi) / 2
         n = len(names)
         if n:
-            iou = box_iou(glo, ghi, lo[:n], hi[:n])  # [m, n]
             centres = (lo[:n] + hi[:n]) / 2
             near = np.linalg.norm(gpos[:, None] - centres[None], axis=-1)
             if keep["text"]:
@@ -167,9 +166,11 @@ def fuse_boxes(
                 same = g.unit @ unit[:n].T >= cfg.text_thr
             else:
                 same = np.equal.outer(np.array(g.names), np.array(names))
-            score = np.where(
-                same & (near <= cfg.centre_dist) & (iou >= cfg.iou_thr), iou, -1.0
-            )
+            ok = same & (near <= cfg.centre_dist)  # [m, n]
+            cols = np.flatnonzero(ok.any(0))  # the IoU only where it can count
+            iou = box_iou(glo, ghi, lo[cols], hi[cols])  # [m, c]
+            score = np.full(ok.shape, -1.0)
+            score[:, cols] = np.where(ok[:, cols] & (iou >= cfg.iou_thr), iou, -1.0)
         else:
             score = np.full((g.num_nodes, 0), -1.0)
         taken: set[int] = set()
