@@ -69,3 +69,29 @@ def test_ransac_with_fewer_than_three_points_or_collinear_ones():
     line = np.stack([np.arange(5.0), np.zeros(5), np.zeros(5)], axis=1)
     fit = ransac_rigid(line, line + 1)
     assert fit.num_inliers == 0  # every minimal sample degenerate
+
+
+@pytest.mark.parametrize("upright", [False, True])
+def test_the_batched_fit_is_each_sets_own(upright):
+    """Sets of 3-12 points, padded with zero weights, fit at once as alone
+    (noisy targets, planar and mirrored sets among them)."""
+    from sga.geometry.rigid import kabsch_batch, kabsch_upright, random_rigid
+
+    rng = np.random.default_rng(5)
+    fit = kabsch_upright if upright else kabsch
+    k, most = 60, 12
+    src, tgt, w = np.zeros((k, most, 3)), np.zeros((k, most, 3)), np.zeros((k, most))
+    want = []
+    for i in range(k):
+        n = int(rng.integers(3, most + 1))
+        s = rng.normal(size=(n, 3)) * (1, 1, 0 if i % 7 == 0 else 1)  # some planar
+        t = (
+            s[:, ::-1] if i % 11 == 0 else s @ random_rigid(rng, 180.0, 1.0)[:3, :3].T
+        )  # mirrored
+        t = t + rng.normal(scale=0.05, size=t.shape) + rng.normal(size=3)
+        weights = rng.uniform(0.1, 2.0, n)
+        src[i, :n], tgt[i, :n], w[i, :n] = s, t, weights
+        want.append(fit(s, t, weights))
+    np.testing.assert_allclose(
+        kabsch_batch(src, tgt, w, upright), np.stack(want), atol=1e-9
+    )

@@ -7,7 +7,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from sga.geometry.rigid import kabsch, kabsch_upright
+from sga.geometry.rigid import kabsch_batch
 
 try:
     import numba
@@ -224,14 +224,17 @@ def best_hypothesis(
     """
     ok = consistency(pos0, pos1, pairs, tol, upright)
     sets = consistent_sets(ok, scores, starts)
-    fit = kabsch_upright if upright else kabsch
     fitted = [c for c in sets if len(c) >= 3]
     if not fitted:
         return sets[0]
-    poses = [
-        fit(pos0[pairs[c, 0]], pos1[pairs[c, 1]], 1.0 / tol[c] ** 2) for c in fitted
-    ]
-    scores = support(np.stack(poses), pos0, pos1, pairs, tol)  # all at once
+    # every clique's weighted fit at once, padded with zero weights: [K, L]
+    lengths = np.array([len(c) for c in fitted])
+    index = np.zeros((len(fitted), lengths.max()), dtype=np.int64)
+    real = np.arange(index.shape[1]) < lengths[:, None]
+    index[real] = np.concatenate(fitted)
+    w = np.where(real, 1.0 / tol[index] ** 2, 0.0)
+    poses = kabsch_batch(pos0[pairs[index, 0]], pos1[pairs[index, 1]], w, upright)
+    scores = support(poses, pos0, pos1, pairs, tol)  # all at once
     best, best_score = sets[0], -1.0
     for c, score in zip(fitted, scores.tolist(), strict=True):
         if score > best_score + 1e-9:

@@ -80,6 +80,39 @@ def kabsch_upright(
     return T
 
 
+def kabsch_batch(
+    source: np.ndarray, target: np.ndarray, weights: np.ndarray, upright: bool = False
+) -> np.ndarray:
+    """:func:`kabsch` (or, `upright`, :func:`kabsch_upright`) of `K` point sets
+    at once: `source`, `target` `[K, L, 3]`, `weights` `[K, L]` (0 pads a set
+    shorter than `L`; every set needs a positive weight). Returns `[K, 4, 4]`,
+    equal to the one-set fits up to float rounding."""
+    w = weights / weights.sum(1, keepdims=True)  # [K, L]
+    cs = np.einsum("kl,klc->kc", w, source)
+    ct = np.einsum("kl,klc->kc", w, target)
+    s, t = source - cs[:, None], target - ct[:, None]
+    k = len(source)
+    R = np.broadcast_to(np.eye(3), (k, 3, 3)).copy()
+    if upright:
+        a, b = s[..., :2] * w[..., None], t[..., :2]
+        yaw = np.arctan2(
+            (a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0]).sum(1), (a * b).sum((1, 2))
+        )
+        c, n = np.cos(yaw), np.sin(yaw)
+        R[:, 0, 0], R[:, 0, 1], R[:, 1, 0], R[:, 1, 1] = c, -n, n, c
+    else:
+        H = np.einsum("klc,kld->kcd", s, t * w[..., None])  # [K, 3, 3]
+        U, _, Vt = np.linalg.svd(H)
+        V, Ut = Vt.transpose(0, 2, 1), U.transpose(0, 2, 1)
+        d = np.sign(np.linalg.det(V @ Ut))
+        d[d == 0] = 1.0
+        R = V @ (np.eye(3) * np.stack([np.ones(k), np.ones(k), d], 1)[:, None]) @ Ut
+    T = np.broadcast_to(np.eye(4), (k, 4, 4)).copy()
+    T[:, :3, :3] = R
+    T[:, :3, 3] = ct - np.einsum("kcd,kd->kc", R, cs)
+    return T
+
+
 def is_rigid(T: np.ndarray, atol: float = 1e-4) -> bool:
     """Whether `T` is a finite rigid 4x4 transform: an orthonormal rotation of
     determinant +1 (within `atol`), a translation, last row 0 0 0 1."""
