@@ -106,7 +106,8 @@ def kabsch_batch(
         V, Ut = Vt.transpose(0, 2, 1), U.transpose(0, 2, 1)
         d = np.sign(np.linalg.det(V @ Ut))
         d[d == 0] = 1.0
-        R = V @ (np.eye(3) * np.stack([np.ones(k), np.ones(k), d], 1)[:, None]) @ Ut
+        D = np.eye(3) * np.stack([np.ones(k), np.ones(k), d], 1)[:, None]
+        R = V @ D @ Ut  # D = diag(1, 1, d): no reflection
     T = np.broadcast_to(np.eye(4), (k, 4, 4)).copy()
     T[:, :3, :3] = R
     T[:, :3, 3] = ct - np.einsum("kcd,kd->kc", R, cs)
