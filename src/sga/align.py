@@ -144,7 +144,16 @@ def main(argv: list[str] | None = None) -> int:
         p.error("--bf16 runs a checkpoint's matcher in bfloat16: it needs --ckpt")
 
     from sga.data.io import read_cloud, write_json
-    from sga.pipelines.align_graphs import align
+    from sga.pipelines.align_graphs import TOPK, align, check_options
+
+    topk = TOPK if args.topk is None else args.topk
+    try:  # a flag that makes every tolerance meaningless
+        check_options(
+            args.inlier_threshold, args.extent_factor, args.min_similarity,
+            args.keep_score, topk,
+        )  # fmt: skip
+    except ValueError as e:
+        p.error("--" + str(e).replace("_", "-", 1))
     from sga.pipelines.align_report import (
         ground_truth,
         read_pairs,

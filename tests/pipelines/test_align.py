@@ -395,3 +395,26 @@ def test_demo_checkpoint_recovers_correspondences_and_transform(
         assert correct >= 0.95 * n
         T = np.asarray(doc["transform_b_from_a"])
         assert rre_deg(T, T_gt) < 2.0 and rte_m(T, T_gt) < 0.05
+
+
+@pytest.mark.parametrize(
+    ("flag", "value", "says"),
+    [
+        ("--inlier-threshold", "-1", "--inlier-threshold must be finite and > 0"),
+        ("--inlier-threshold", "nan", "--inlier-threshold must be finite and > 0"),
+        ("--extent-factor", "-0.5", "--extent-factor must be finite and >= 0"),
+        ("--min-similarity", "nan", "--min-similarity must be finite"),
+        ("--keep-score", "inf", "--keep-score must be finite"),
+        ("--topk", "0", "--topk must be at least 1"),
+    ],
+)
+def test_a_tolerance_that_means_nothing_is_refused(flag, value, says, capsys):
+    """A negative or NaN tolerance accepted nothing and answered "not the same
+    place", exit 0; it is now an argument error (the API: a ValueError)."""
+    with pytest.raises(SystemExit) as e:
+        main(["a.json", "b.json", flag, value, "--out", "x.json"])
+    assert e.value.code == 2 and says in capsys.readouterr().err
+    g = SceneGraph(ids=["0"], names=["chair"], pos=np.zeros((1, 3)))
+    key = flag[2:].replace("-", "_")
+    with pytest.raises(ValueError, match=key):
+        align(g, g, **{key: int(value) if key == "topk" else float(value)})

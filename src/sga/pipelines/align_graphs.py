@@ -32,6 +32,7 @@ is not the expected one are re-embedded from their names (said in `notes`).
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from typing import Any, Literal
 
@@ -122,6 +123,28 @@ class Alignment:
 # the pipeline
 
 
+def check_options(
+    inlier_threshold: float,
+    extent_factor: float,
+    min_similarity: float,
+    keep_score: float,
+    topk: int,
+) -> None:
+    """Refuse verification options that make the tolerances meaningless (a
+    negative or NaN one accepts nothing, and the answer says "not the same
+    place")."""
+    rules = {
+        "inlier_threshold": (inlier_threshold, "finite and > 0", lambda x: x > 0),
+        "extent_factor": (extent_factor, "finite and >= 0", lambda x: x >= 0),
+        "min_similarity": (min_similarity, "finite", lambda x: True),
+        "keep_score": (keep_score, "finite", lambda x: True),
+        "topk": (topk, "at least 1", lambda x: x >= 1),
+    }
+    for name, (value, says, ok) in rules.items():
+        if not (math.isfinite(value) and ok(value)):
+            raise ValueError(f"{name} must be {says}, got {value}")
+
+
 def align(
     graph0: SceneGraph,
     graph1: SceneGraph,
@@ -178,7 +201,11 @@ def align(
 
     Raises:
         DataError: feature dimensions that do not fit the checkpoint or each other.
+        ValueError: a tolerance that is not finite and positive (`inlier_threshold`)
+            or not finite and >= 0 (`extent_factor`), a `min_similarity` or
+            `keep_score` that is not finite, a `topk` below 1.
     """
+    check_options(inlier_threshold, extent_factor, min_similarity, keep_score, topk)
     notes = [] if notes is None else notes
     if (cloud0 is None) != (cloud1 is None):
         raise DataError("give both clouds or none", field="cloud")
