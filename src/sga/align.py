@@ -144,16 +144,11 @@ def main(argv: list[str] | None = None) -> int:
         p.error("--bf16 runs a checkpoint's matcher in bfloat16: it needs --ckpt")
 
     from sga.data.io import read_cloud, write_json
-    from sga.pipelines.align_graphs import TOPK, align, check_options
+    from sga.pipelines.align_graphs import align, option_problem
 
-    topk = TOPK if args.topk is None else args.topk
-    try:  # a flag that makes every tolerance meaningless
-        check_options(
-            args.inlier_threshold, args.extent_factor, args.min_similarity,
-            args.keep_score, topk,
-        )  # fmt: skip
-    except ValueError as e:
-        p.error("--" + str(e).replace("_", "-", 1))
+    options = {k: v for k in _ALIGN_OPTIONS if (v := getattr(args, k)) is not None}
+    if why := option_problem(**options):  # a tolerance that means nothing
+        p.error("--" + why.replace("_", "-", 1))
     from sga.pipelines.align_report import (
         ground_truth,
         read_pairs,
@@ -168,9 +163,8 @@ def main(argv: list[str] | None = None) -> int:
         g1 = read_graph(args.graph_b, args, "b", notes)
         pairs = read_pairs(args.gt) if args.gt else None
         gt0 = ground_truth(g0, g1, pairs, args.gt_by_id, args.gt)
-        clouds = (None, None)
-        if args.cloud_a:
-            clouds = (read_cloud(args.cloud_a), read_cloud(args.cloud_b))
+        given = [c for c in (args.cloud_a, args.cloud_b) if c]  # both or none
+        clouds = [read_cloud(c) for c in given] or [None, None]
         has_gt = args.gt is not None or args.gt_by_id
         aligner = None
         if args.ckpt:
@@ -181,8 +175,6 @@ def main(argv: list[str] | None = None) -> int:
             aligner = Aligner.load(
                 args.ckpt, matcher_dtype=torch.bfloat16 if args.bf16 else None
             )
-        options = {k: getattr(args, k) for k in _ALIGN_OPTIONS}
-        options = {k: v for k, v in options.items() if v is not None}  # None: default
         result = align(
             g0, g1, aligner, notes=notes, cloud0=clouds[0], cloud1=clouds[1], **options
         )

@@ -123,16 +123,17 @@ class Alignment:
 # the pipeline
 
 
-def check_options(
-    inlier_threshold: float,
-    extent_factor: float,
-    min_similarity: float,
-    keep_score: float,
-    topk: int,
-) -> None:
-    """Refuse verification options that make the tolerances meaningless (a
-    negative or NaN one accepts nothing, and the answer says "not the same
-    place")."""
+def option_problem(
+    inlier_threshold: float = INLIER_THRESHOLD,
+    extent_factor: float = EXTENT_FACTOR,
+    min_similarity: float = MIN_SIMILARITY,
+    keep_score: float = KEEP_SCORE,
+    topk: int = TOPK,
+    **others: Any,
+) -> str | None:
+    """What is wrong with :func:`align`'s options, if anything: a tolerance that
+    means nothing (a negative or NaN one accepts nothing, and the answer says
+    "not the same place"); `others` are its other options, not checked here."""
     rules = {
         "inlier_threshold": (inlier_threshold, "finite and > 0", lambda x: x > 0),
         "extent_factor": (extent_factor, "finite and >= 0", lambda x: x >= 0),
@@ -142,7 +143,8 @@ def check_options(
     }
     for name, (value, says, ok) in rules.items():
         if not (math.isfinite(value) and ok(value)):
-            raise ValueError(f"{name} must be {says}, got {value}")
+            return f"{name} must be {says}, got {value}"
+    return None
 
 
 def align(
@@ -205,7 +207,11 @@ def align(
             or not finite and >= 0 (`extent_factor`), a `min_similarity` or
             `keep_score` that is not finite, a `topk` below 1.
     """
-    check_options(inlier_threshold, extent_factor, min_similarity, keep_score, topk)
+    why = option_problem(
+        inlier_threshold, extent_factor, min_similarity, keep_score, topk
+    )
+    if why:
+        raise ValueError(why)
     notes = [] if notes is None else notes
     if (cloud0 is None) != (cloud1 is None):
         raise DataError("give both clouds or none", field="cloud")
