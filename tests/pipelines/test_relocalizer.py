@@ -383,3 +383,5 @@ def test_window_places_zero_aligns_the_submap_to_the_tracks_map_alone():
         assert found[0][0] == 3 and len(found) == 1 + others
     with pytest.raises(ValueError, match="window_places"):
         Relocalizer(maps, names, window_places=-1)
+    with pytest.raises(ValueError, match="align_options: inlier_threshold"):
+        Relocalizer(maps, names, align_options={"inlier_threshold": float("nan")})

@@ -78,7 +78,7 @@ from sga.geometry.node_fusion import Boxes, fuse_boxes
 from sga.geometry.rigid import apply, is_rigid, pose_covariance
 from sga.geometry.verification import INLIER_THRESHOLD
 from sga.pipelines.align_candidates import with_text_dim
-from sga.pipelines.align_graphs import ALLOCATOR, Alignment, align
+from sga.pipelines.align_graphs import ALLOCATOR, Alignment, align, option_problem
 from sga.pipelines.place_maps import CACHE, SHORTLIST, GraphMaps, IndexMaps
 
 #: frames fused into the local submap. Chosen on the calibration rooms (seed 1
@@ -213,6 +213,11 @@ class Relocalizer:
         shortlist: an index's CLS candidates reranked by node matching before
             the `places` best are aligned (0: the CLS order;
             :class:`~sga.pipelines.place_maps.IndexMaps`).
+
+    Raises:
+        ValueError: a window, places or window_places out of range, or an
+            `align_options` tolerance that means nothing
+            (:func:`~sga.pipelines.align_graphs.option_problem`).
     """
 
     def __init__(
@@ -250,6 +255,8 @@ class Relocalizer:
         self.window_places = min(window_places, len(self.maps))
         self.max_jump = (max_jump_m, max_jump_deg)
         self.align_options = dict(align_options or {})
+        if why := option_problem(**self.align_options):
+            raise ValueError(f"align_options: {why}")
         self.reset()
 
     def reset(self) -> None:
