@@ -76,8 +76,12 @@ def greedy_one_walk_at_a_time(ok, w, u, starts):
     return [k for k, _ in sorted(found.items(), key=lambda kv: (-kv[1], kv[0]))]
 
 
-def test_the_compiled_greedy_cliques_equal_the_walks_in_python():
+def test_the_compiled_greedy_cliques_equal_the_walks_in_python(monkeypatch):
+    """Both walks, numpy's (the first COMPILE_AFTER searches) and numba's."""
+    from sga.geometry import consistency as module
     from sga.geometry.consistency import _greedy_cliques, _perron
+
+    assert module._compiled_walks() is not module._numpy_walks  # numba is there
 
     rng = np.random.default_rng(3)
     for k in range(2000):
@@ -86,6 +90,7 @@ def test_the_compiled_greedy_cliques_equal_the_walks_in_python():
         w = np.clip(scores, 1e-6, None)
         u = _perron(ok, w)[0] if k % 3 else rng.integers(0, 3, len(w)) * 1.0  # ties
         starts = int(rng.integers(1, 40))
+        monkeypatch.setattr(module, "COMPILE_AFTER", 0 if k % 2 else 10**9)
         got = [tuple(c.tolist()) for c in _greedy_cliques(ok, w, u, starts)]
         assert got == greedy_one_walk_at_a_time(ok, w, u, starts)
 

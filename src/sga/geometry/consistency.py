@@ -5,14 +5,13 @@ consistent set chance alone gives the same candidates. C: candidates.
 
 from __future__ import annotations
 
+import functools
+import itertools
+from collections.abc import Callable
+
 import numpy as np
 
 from sga.geometry.rigid import kabsch_batch
-
-try:
-    import numba
-except ImportError:  # pragma: no cover - numba is a dependency; kept optional
-    numba = None
 
 GREEDY_STARTS = 32  # greedy cliques tried, from the best-ranked candidates
 CHANCE_ROUNDS = 3  # shuffles of B that measure the chance consistent set ...
@@ -139,7 +138,8 @@ def _perron(ok: np.ndarray, w: np.ndarray) -> np.ndarray:
 def _greedy_walks(ok: np.ndarray, order: np.ndarray, starts: int) -> np.ndarray:
     """`[S, C]` bool: the greedy clique of `ok` `[C, C]` from each of the first
     `starts` candidates of `order`; a walk takes, in `order`, every candidate
-    consistent with all that it has taken (compiled by numba)."""
+    consistent with all that it has taken (plain loops, for numba:
+    :func:`_compiled_walks`)."""
     c = ok.shape[0]
     out = np.zeros((starts, c), dtype=np.bool_)
     member = np.empty(c, dtype=np.bool_)  # consistent with every one taken
@@ -156,8 +156,36 @@ def _greedy_walks(ok: np.ndarray, order: np.ndarray, starts: int) -> np.ndarray:
     return out
 
 
-if numba is not None:
-    _greedy_walks = numba.njit(cache=True, nogil=True)(_greedy_walks)
+def _numpy_walks(ok: np.ndarray, order: np.ndarray, starts: int) -> np.ndarray:
+    """:func:`_greedy_walks` with numpy's row operations (no compilation)."""
+    out = np.zeros((starts, len(ok)), dtype=bool)
+    for a, s in enumerate(order[:starts]):
+        out[a, s] = True
+        member = ok[s].copy()
+        for t in order[member[order]]:
+            if member[t]:
+                out[a, t] = True
+                member &= ok[t]
+    return out
+
+
+#: greedy clique searches walked with numpy before numba compiles the walk: a
+#: one-shot alignment (a few dozen) never pays numba's import and load (0.3 s),
+#: a stream of frames soon runs compiled
+COMPILE_AFTER = 200
+
+
+@functools.cache
+def _compiled_walks() -> Callable[[np.ndarray, np.ndarray, int], np.ndarray]:
+    """:func:`_greedy_walks` compiled by numba (numpy's walk without numba)."""
+    try:
+        import numba
+    except ImportError:  # pragma: no cover - numba is a dependency; kept optional
+        return _numpy_walks
+    return numba.njit(cache=True, nogil=True)(_greedy_walks)
+
+
+_calls = itertools.count()  # clique searches so far (COMPILE_AFTER)
 
 
 def _greedy_cliques(
@@ -167,7 +195,8 @@ def _greedy_cliques(
     candidates by `u` `[C]`, heaviest first (:func:`consistent_sets`)."""
     c = len(ok)
     order = np.lexsort((np.arange(c), -np.round(u, 12)))  # ties by index
-    walks = _greedy_walks(np.ascontiguousarray(ok), order, min(max(1, starts), c))
+    walk = _compiled_walks() if next(_calls) >= COMPILE_AFTER else _numpy_walks
+    walks = walk(np.ascontiguousarray(ok), order, min(max(1, starts), c))
     found: dict[tuple[int, ...], float] = {}
     for taken in walks:
         key = tuple(np.flatnonzero(taken).tolist())
