@@ -61,7 +61,6 @@ def exit_on_data_error(prog: str, notes: Sequence[str] = ()) -> Iterator[None]:
     try:
         yield
     except DataError as e:
-        for n in notes:  # `notes` may be any sequence here
-            print(f"{prog}: {n}", file=sys.stderr)
+        print_notes(prog, list(notes))  # `notes` may be any sequence here
         print(f"{prog}: error: {e}", file=sys.stderr)
         raise SystemExit(2) from None

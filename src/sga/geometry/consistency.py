@@ -219,19 +219,15 @@ def support(
     pairs: np.ndarray,
     tol: np.ndarray,
 ) -> np.ndarray:
-    """How well each pose `[K, 4, 4]` (or one, `[4, 4]`: a scalar) explains the
-    candidates: each node of A scores its best candidate by the truncated
-    quadratic ``max(0, 1 - (r / e)^2)`` (MSAC), summed over the nodes of A."""
-    Ts = np.asarray(T, dtype=np.float64)
-    one = Ts.ndim == 2
-    Ts = Ts.reshape(-1, 4, 4)
-    moved = pos0[pairs[:, 0]] @ Ts[:, :3, :3].transpose(0, 2, 1) + Ts[:, None, :3, 3]
+    """How well each pose `[K, 4, 4]` explains the candidates `[K]`: each node of
+    A scores its best candidate by the truncated quadratic ``max(0, 1 - (r /
+    e)^2)`` (MSAC), summed over the nodes of A."""
+    moved = pos0[pairs[:, 0]] @ T[:, :3, :3].transpose(0, 2, 1) + T[:, None, :3, 3]
     r = np.linalg.norm(moved - pos1[pairs[:, 1]], axis=-1)  # [K, C]
     s = np.clip(1.0 - (r / tol) ** 2, 0.0, None)
-    best = np.zeros((len(Ts), len(pos0)))
-    np.maximum.at(best, (np.arange(len(Ts))[:, None], pairs[:, 0][None]), s)
-    sums = best.sum(axis=1)
-    return float(sums[0]) if one else sums
+    best = np.zeros((len(T), len(pos0)))
+    np.maximum.at(best, (np.arange(len(T))[:, None], pairs[:, 0][None]), s)
+    return best.sum(axis=1)
 
 
 def best_hypothesis(
