@@ -11,7 +11,7 @@ import torch
 from torch_geometric.data import Data
 
 from sga.data.errors import DataError
-from sga.data.graph import to_pyg
+from sga.data.graph import batch_graphs, graph_data, to_pyg
 from sga.data.io import (
     from_networkx,
     read_scene_graph,
@@ -115,6 +115,30 @@ def test_to_pyg_shapes():
     g.edge_index = None
     d = to_pyg(g, k=2, max_dist=None)
     assert d.edge_index.shape == (2, 10)  # kNN built: 2 per node
+
+
+@pytest.mark.parametrize("modality_mask", [False, True])
+def test_one_graph_batches_as_pyg_collates_it(modality_mask):
+    """batch_graphs of one graph (its fast path) gives the fields, values and
+    dtypes of PyG's collate of that graph, a modality mask included."""
+    from torch_geometric.data import Batch
+
+    data = graph_data(_graph(n=5), k=2, max_dist=None)
+    data["pos"] = data["pos"].double()  # made float32 by both paths
+    if modality_mask:
+        data["vl_mask"] = torch.tensor([True, False, True, True, False])
+    fast = batch_graphs([data])
+    kept = Data(
+        edge_index=data["edge_index"],
+        **{k: data[k].float() for k in ("pos", "vl", "text", "size")},
+        **({"vl_mask": data["vl_mask"]} if modality_mask else {}),
+    )
+    ref = Batch.from_data_list([kept])
+    assert sorted(fast.keys()) == sorted(ref.keys())
+    for key in ref.keys():
+        assert fast[key].dtype == ref[key].dtype, key
+        assert torch.equal(fast[key], ref[key]), key
+    assert data["pos"].dtype == torch.float64  # the input is not changed
 
 
 def test_graph_pair_round_trip_and_split():

@@ -244,6 +244,14 @@ def test_a_scene_index_is_a_map_with_the_answers_of_its_graphs(indexed_maps):
     # the track's map stays a candidate, with its stored CLS vector's cosine
     scores = dict(one.maps.candidates(frame, 4))
     assert one.maps.candidates(frame, 1, keep=0) == [(0, pytest.approx(scores[0]))]
+    # the track's map alone (also when it is the top-1): no search is run
+    searched = []
+    search, index.search = index.search, lambda *a: searched.append(a) or search(*a)
+    assert one.maps.candidates(frame, 1, keep=2) == [(2, pytest.approx(scores[2]))]
+    assert not searched
+    one.maps.candidates(frame, 2, keep=2)
+    assert len(searched) == 1
+    index.search = search
     every = Relocalizer(index, aligner=aligner, retrieval=retrieval, places=4)
     ref = Relocalizer(maps, [g.meta["source"] for g in maps], aligner, places=4)
     part = maps[1].subgraph(list(range(6))).transform(M)

@@ -78,7 +78,7 @@ def graph_data(
     return Data(**out)
 
 
-def batch_graphs(graphs: Sequence[Data], device: torch.device | str = "cpu") -> Batch:
+def batch_graphs(graphs: Sequence[Data], device: torch.device | str = "cpu") -> Data:
     """Graphs in one PyG batch (``Batch.from_data_list``: edge indices offset,
     ``batch`` `[sum N]` and ``ptr`` `[B + 1]` added) on `device`.
 
@@ -86,7 +86,10 @@ def batch_graphs(graphs: Sequence[Data], device: torch.device | str = "cpu") -> 
     masks and the edges are kept. Where one graph has a ``vl_mask`` /
     ``text_mask``, every graph gets one (all True where it has the features),
     so that the encoder reads a missing modality as missing, as it does in a
-    pair (:func:`sga.data.pair.to_graph_pair`).
+    pair (:func:`sga.data.pair.to_graph_pair`). One graph becomes a ``Data``
+    with the same fields (``batch`` zeros, ``ptr`` ``[0, N]``), without PyG's
+    collate: a relocaliser's frame is one graph, and the collate took most of
+    the time of encoding a small one.
     """
     masks = [f"{m}_mask" for m in MODALITIES if any(f"{m}_mask" in g for g in graphs)]
     kept = []
@@ -97,6 +100,11 @@ def batch_graphs(graphs: Sequence[Data], device: torch.device | str = "cpu") -> 
             given = g.get(key)
             fields[key] = torch.ones(n, dtype=torch.bool) if given is None else given
         kept.append(Data(edge_index=g["edge_index"].long(), **fields))
+    if len(kept) == 1:
+        one, n = kept[0], graphs[0]["pos"].shape[0]
+        one["batch"] = torch.zeros(n, dtype=torch.long)
+        one["ptr"] = torch.tensor([0, n])
+        return one.to(device)
     return Batch.from_data_list(kept).to(device)
 
 

@@ -198,9 +198,13 @@ def _greedy_cliques(
     walk = _compiled_walks() if next(_calls) >= COMPILE_AFTER else _numpy_walks
     walks = walk(np.ascontiguousarray(ok), order, min(max(1, starts), c))
     found: dict[tuple[int, ...], float] = {}
+    seen: set[bytes] = set()
     for taken in walks:
+        if (row := taken.tobytes()) in seen:  # walks often meet one clique
+            continue
+        seen.add(row)
         key = tuple(np.flatnonzero(taken).tolist())
-        found.setdefault(key, float(w[list(key)].sum()))
+        found[key] = float(w[list(key)].sum())
     ranked = sorted(found.items(), key=lambda kv: (-kv[1], kv[0]))
     return [np.array(k, dtype=np.int64) for k, _ in ranked]
 

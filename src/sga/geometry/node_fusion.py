@@ -103,8 +103,14 @@ def box_iou(
     return np.where(union > 0, inter / np.where(union > 0, union, 1.0), 0.0)
 
 
+def _norm(x: np.ndarray) -> np.ndarray:
+    """Euclidean norm `[..., 1]` over the last axis: ``np.linalg.norm``'s sum
+    of squares, without its checks (hot in a relocaliser's every frame)."""
+    return np.sqrt(np.add.reduce(x * x, axis=-1, keepdims=True))
+
+
 def _unit(x: np.ndarray) -> np.ndarray:
-    return x / np.clip(np.linalg.norm(x, axis=1, keepdims=True), 1e-12, None)
+    return x / np.maximum(_norm(x), 1e-12)
 
 
 def fuse_graphs(
@@ -158,7 +164,7 @@ def fuse_boxes(
         n = len(names)
         if n:
             centres = (lo[:n] + hi[:n]) / 2
-            near = np.linalg.norm(gpos[:, None] - centres[None], axis=-1)
+            near = _norm(gpos[:, None] - centres[None])[..., 0]
             if keep["text"]:
                 if stale:
                     unit[stale] = _unit(feats["text"][stale])
@@ -168,15 +174,18 @@ def fuse_boxes(
                 same = np.equal.outer(np.array(g.names), np.array(names))
             ok = same & (near <= cfg.centre_dist)  # [m, n]
             cols = np.flatnonzero(ok.any(0))  # the IoU only where it can count
-            iou = box_iou(glo, ghi, lo[cols], hi[cols])  # [m, c]
             score = np.full(ok.shape, -1.0)
-            score[:, cols] = np.where(ok[:, cols] & (iou >= cfg.iou_thr), iou, -1.0)
+            if cols.size:
+                iou = box_iou(glo, ghi, lo[cols], hi[cols])  # [m, c]
+                score[:, cols] = np.where(ok[:, cols] & (iou >= cfg.iou_thr), iou, -1.0)
         else:
             score = np.full((g.num_nodes, 0), -1.0)
         taken: set[int] = set()
         for i in np.argsort(-score.max(1, initial=-1.0), kind="stable"):
-            row = score[i].copy()
-            row[list(taken)] = -1.0
+            row = score[i]
+            if taken:
+                row = row.copy()
+                row[list(taken)] = -1.0
             j = int(row.argmax()) if row.size else -1
             if j >= 0 and row[j] >= 0:
                 taken.add(j)

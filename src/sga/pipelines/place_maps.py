@@ -250,7 +250,10 @@ class IndexMaps:
         """The index's Top-`k` `(scene, score)`, best first: by CLS cosine, or
         with a `shortlist` past `k` by the rerank's score; `keep` replaces the
         last when it is not among them (its CLS cosine, from its stored
-        vector)."""
+        vector). With `k` 1 and `keep` the answer is `keep` alone: its CLS
+        cosine, without a search."""
+        if keep is not None and k <= 1:
+            return [(keep, self._cosine(self.cls(graph), keep))]
         if self.shortlist > k:
             from sga.index import rerank
 
@@ -273,10 +276,13 @@ class IndexMaps:
             scores, ids = self.index.search(q, k)
         got = dict(zip(ids[0].tolist(), scores[0].tolist(), strict=True))
         if keep is not None and keep not in got:
-            q = self.cls(graph) if q is None else q
-            v = torch.from_numpy(self.index.vector(keep))
-            got[keep] = float(torch.nn.functional.normalize(q, dim=-1)[0] @ v)
+            got[keep] = self._cosine(self.cls(graph) if q is None else q, keep)
         return _with_kept(ids[0].tolist(), got, keep, k)
+
+    def _cosine(self, q: torch.Tensor, k: int) -> float:
+        """CLS cosine of a graph's descriptor `q` `[1, Dc]` and scene `k`'s."""
+        v = torch.from_numpy(self.index.vector(k))
+        return float(torch.nn.functional.normalize(q, dim=-1)[0] @ v)
 
     def encoded(self, ids: Sequence[int]) -> Any:
         """The candidates' stored descriptors (a :class:`~sga.index.Database`)."""
