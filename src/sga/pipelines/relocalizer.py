@@ -74,6 +74,7 @@ import numpy as np
 
 from sga.data.scene_graph import SceneGraph
 from sga.data.text import TEXT_DIM
+from sga.geometry import node_fusion
 from sga.geometry.node_fusion import Boxes, fuse_boxes
 from sga.geometry.rigid import apply, is_rigid, pose_covariance
 from sga.geometry.verification import INLIER_THRESHOLD
@@ -257,6 +258,8 @@ class Relocalizer:
         self.align_options = dict(align_options or {})
         if why := option_problem(**self.align_options):
             raise ValueError(f"align_options: {why}")
+        if window > 1:  # the window's fusion compiled now, not in a frame
+            node_fusion.prepare()
         self.reset()
 
     def reset(self) -> None:
