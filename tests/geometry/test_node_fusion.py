@@ -192,3 +192,11 @@ def test_the_fold_equals_a_reference_one_node_at_a_time(with_text):
             assert plain.meta["members"] == got.meta["members"]
             torch.testing.assert_close(plain.pos, got.pos, atol=0, rtol=0)
     assert max(len(m) for m in members) > 2  # objects seen in several parts
+
+
+def test_one_pose_per_part_or_a_clear_error():
+    from sga.geometry.node_fusion import Boxes, fuse_boxes
+
+    a = Boxes.of(_graph(["table"], [[0, 0, 0]], [[1.0, 1, 1]]))
+    with pytest.raises(ValueError):
+        fuse_boxes([a, a, a], [np.eye(4)] * 2)

@@ -251,6 +251,12 @@ def test_a_scene_index_is_a_map_with_the_answers_of_its_graphs(indexed_maps):
     assert not searched
     one.maps.candidates(frame, 2, keep=2)
     assert len(searched) == 1
+    reranked = Relocalizer(index, aligner=aligner, retrieval=retrieval, places=1,
+                           shortlist=4).maps.candidates(frame, 1, keep=2)  # fmt: skip
+    assert len(searched) == 2  # a rerank still reranks: its own score
+    order = res["scores"].argsort(descending=True)
+    top = dict(zip(res["candidates"][order].tolist(), res["scores"][order].tolist()))
+    assert reranked == [(2, pytest.approx(top[2], rel=1e-5))]
     index.search = search
     every = Relocalizer(index, aligner=aligner, retrieval=retrieval, places=4)
     ref = Relocalizer(maps, [g.meta["source"] for g in maps], aligner, places=4)

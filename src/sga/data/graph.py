@@ -5,7 +5,8 @@ N: nodes, E: edges, B: graphs, Dv/Dt: visual/text feature widths.
 The one path from a file to a model is ``SceneGraph`` (:mod:`sga.data.scene_graph`)
 -> :func:`graph_data` (one graph) or :func:`sga.data.pair.to_graph_pair` (two
 graphs and their correspondences) -> ``Batch.from_data_list``
-(:func:`batch_graphs`, :func:`sga.data.pair.collate`). A graph's fields:
+(:func:`batch_graphs`, one graph without it; :func:`sga.data.pair.collate`).
+A graph's fields:
 
 - ``pos`` `[N, 3]`, ``size`` `[N, 3]` (box extents), ``vl`` `[N, Dv]`,
   ``text`` `[N, Dt]`, all float32; ``edge_index`` `[2, E]` (source j -> centre i);
@@ -87,9 +88,10 @@ def batch_graphs(graphs: Sequence[Data], device: torch.device | str = "cpu") -> 
     ``text_mask``, every graph gets one (all True where it has the features),
     so that the encoder reads a missing modality as missing, as it does in a
     pair (:func:`sga.data.pair.to_graph_pair`). One graph becomes a ``Data``
-    with the same fields (``batch`` zeros, ``ptr`` ``[0, N]``), without PyG's
-    collate: a relocaliser's frame is one graph, and the collate took most of
-    the time of encoding a small one.
+    with the same fields (``batch`` zeros, ``ptr`` ``[0, N]``; no
+    ``num_graphs``), without PyG's collate: a relocaliser's frame is one graph,
+    and the collate took most of the time of encoding a small one. Its tensors
+    may be the input's own (not copies) where no conversion was needed.
     """
     masks = [f"{m}_mask" for m in MODALITIES if any(f"{m}_mask" in g for g in graphs)]
     kept = []

@@ -11,8 +11,10 @@ merges into the best-overlapping node of the submap (one per graph) or is added.
 A merged node's box is the union of the boxes (a partly seen object grows as
 more of it is seen) and its centre that box's; its features are the
 count-weighted means. The fold runs compiled by numba (:func:`_fold`, 5x
-faster than numpy's row operations on a relocaliser's window of 40 frames,
-with the same submaps: ``tests/geometry/test_node_fusion.py``).
+faster than numpy's row operations on a relocaliser's window of 40 frames;
+tested against a node-by-node reference, ``tests/geometry/test_node_fusion.py``).
+Its text cosines may differ from numpy's in the last bit, which matters only
+for a cosine exactly at the threshold.
 """
 
 from __future__ import annotations
@@ -135,7 +137,8 @@ def fuse_boxes(
     poses = [None] * len(parts) if poses is None else list(poses)
     # a part without nodes (a frame that saw nothing) has no say in the
     # features kept or in whether the submap is upright
-    shown = [(k, g, T) for k, (g, T) in enumerate(zip(parts, poses)) if g.num_nodes]
+    pairs = enumerate(zip(parts, poses, strict=True))
+    shown = [(k, g, T) for k, (g, T) in pairs if g.num_nodes]
     seen = [g for _, g, _ in shown] or list(parts)
     keep = {
         key: all(getattr(g, key) is not None for g in seen)
@@ -151,9 +154,14 @@ def fuse_boxes(
         lo[starts[p] : starts[p + 1]], hi[starts[p] : starts[p + 1]] = g.aabbs(T)
 
     def stacked(key: str, kept: bool) -> np.ndarray:
+        """A feature of every node `[T, D]`, float64 (`[T, 0]` when not kept)."""
         if not kept or not shown:
             return np.zeros((total, 0))
-        return np.concatenate([getattr(g, key) for _, g, _ in shown])
+        rows = [
+            _unit(g.text) if key == "unit" and g.unit is None else getattr(g, key)
+            for _, g, _ in shown
+        ]
+        return np.ascontiguousarray(np.concatenate(rows), dtype=np.float64)
 
     every = [name for _, g, _ in shown for name in g.names]
     code = {name: c for c, name in enumerate(dict.fromkeys(every))}
@@ -213,7 +221,8 @@ def _fold(
     nodes `[T]` of the parts ``starts[p]:starts[p + 1]``, with their boxes
     `lo`, `hi` `[T, 3]`, text `[T, Dt]` (`unit`: of unit norm), `vl` `[T, Dv]`
     and name `code` `[T]`, become the submap's first rows of `lo`, `hi`,
-    `text`, `vl` and `count`; `into` `[T]` gets each node's submap row.
+    `text`, `vl` and `count` (`unit` and `code` are overwritten too); `into`
+    `[T]` gets each node's submap row.
     Returns the submap's nodes. A part's nodes take, best overlap first, the
     untaken node of the submap before it with the highest IoU (ties: the
     first) among those within `centre_dist` of alike text (`by_text`) or

@@ -250,9 +250,10 @@ class IndexMaps:
         """The index's Top-`k` `(scene, score)`, best first: by CLS cosine, or
         with a `shortlist` past `k` by the rerank's score; `keep` replaces the
         last when it is not among them (its CLS cosine, from its stored
-        vector). With `k` 1 and `keep` the answer is `keep` alone: its CLS
-        cosine, without a search."""
-        if keep is not None and k <= 1:
+        vector). With `k` at most 1, `keep` and no rerank, the answer is
+        `keep` alone: its CLS cosine from its stored vector (the search's, to
+        float rounding), without a search."""
+        if keep is not None and k <= 1 and self.shortlist <= k:
             return [(keep, self._cosine(self.cls(graph), keep))]
         if self.shortlist > k:
             from sga.index import rerank
