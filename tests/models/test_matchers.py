@@ -277,6 +277,38 @@ def test_inference_fusion_equals_training_path():
     torch.testing.assert_close(f32["log_assignment"].double(), ref2, atol=1e-4, rtol=0)
 
 
+def test_fp32_inference_on_packed_weights_equals_the_training_path(monkeypatch):
+    """fp32 inference runs the projections on oneDNN's prepacked weights (where
+    oneDNN runs): the autograd path's scores to fp32 rounding, packed again
+    after a weight update (no_grad and inference mode), and the plain products
+    where oneDNN does not run."""
+    from sga.nn import attention
+
+    torch.manual_seed(0)
+    model = LightGlue3D(D, layers=3, heads=2).eval()
+    d0, d1, p0, p1, mask0, mask1 = (t.float() if t.is_floating_point() else t
+                                    for t in batch())  # fmt: skip
+
+    def scores(mode):
+        with mode():
+            return model(d0, d1, p0, p1, mask0, mask1)["log_assignment"]
+
+    ref = scores(torch.enable_grad).detach()  # autograd: plain products
+    fast = scores(torch.no_grad)
+    torch.testing.assert_close(fast, ref, atol=1e-4, rtol=1e-5)
+    packed = model.self_blocks[0].Wqkv._packed_cache is not None
+    assert packed == attention._onednn_linear()
+    with torch.no_grad():  # a weight update: packed again
+        model.cross_blocks[1].to_qkv.weight.add_(0.25)
+        model.self_blocks[2].ffn[0].weight.mul_(1.5)  # the folded first layer
+    ref2 = scores(torch.enable_grad).detach()
+    assert (ref2 - ref).abs().max() > 1e-3
+    for mode in (torch.no_grad, torch.inference_mode):
+        torch.testing.assert_close(scores(mode), ref2, atol=1e-4, rtol=1e-5)
+    monkeypatch.setattr(attention, "_onednn_linear", lambda: False)
+    torch.testing.assert_close(scores(torch.no_grad), ref2, atol=1e-4, rtol=1e-5)
+
+
 @pytest.mark.parametrize("prior", [False, True])
 def test_lightglue3d_bfloat16_inference_keeps_the_contract(prior):
     torch.manual_seed(0)

@@ -3,7 +3,9 @@ D: width, H: heads, Dh: head dim."""
 
 from __future__ import annotations
 
+import functools
 import math
+from collections.abc import Callable
 from typing import NamedTuple
 
 import torch
@@ -75,6 +77,64 @@ def _unchanged(snapshot: tuple | None, *params: Tensor) -> bool:
     )
 
 
+@functools.cache
+def _onednn_linear() -> bool:
+    """Whether oneDNN's prepacked fp32 linear (the kernels of PyTorch's own CPU
+    inference compiler, ``torch.ops.mkldnn``) runs here: tried once."""
+    try:
+        w = torch.ones(2, 3)
+        packed = torch.ops.mkldnn._reorder_linear_weight(w, 1)
+        y = torch.ops.mkldnn._linear_pointwise(
+            torch.ones(1, 3), packed, None, "none", [], ""
+        )
+        return bool(torch.equal(y, torch.full((1, 2), 3.0)))
+    except (AttributeError, RuntimeError, NotImplementedError):
+        return False
+
+
+def _prepacked(x: Tensor, *params: Tensor) -> bool:
+    """Whether a product of `x` with fp32 weights `params` runs on oneDNN's
+    prepacked kernels: CPU inference (no autograd, no autocast) with weights
+    whose values a cache can follow (:func:`_cacheable`)."""
+    return (
+        x.device.type == "cpu"
+        and x.dtype == torch.float32
+        and params[0].dtype == torch.float32
+        and not torch.is_grad_enabled()
+        and not _autocast(x)
+        and _cacheable(*params)
+        and _onednn_linear()
+    )
+
+
+def _cached_packed(
+    owner: nn.Module, outin: Callable[[], Tensor], *params: Tensor
+) -> Tensor:
+    """oneDNN's packed copy of the `[out, in]` weight that `outin` gives from
+    `params`, cached on `owner` until a parameter changes."""
+    cache = owner._packed_cache
+    if cache is None or not _unchanged(cache[0], *params):
+        w = outin().contiguous()
+        cache = (
+            _snapshot(*params),
+            torch.ops.mkldnn._reorder_linear_weight(w, PACK_ROWS),
+        )
+        owner._packed_cache = cache
+    return cache[1]
+
+
+def _packed_linear(x: Tensor, packed: Tensor, bias: Tensor | None) -> Tensor:
+    """``x @ W.T + b`` `[T, in]` -> `[T, out]` with oneDNN's packed weight."""
+    return torch.ops.mkldnn._linear_pointwise(
+        x.contiguous(), packed, bias, "none", [], ""
+    )
+
+
+#: the rows the packed weights are laid out for (a relocaliser's frame and map,
+#: a batch-1 pair); any other number of rows works as well
+PACK_ROWS = 32
+
+
 def _cached_outin(owner: nn.Module, weight: Tensor) -> Tensor:
     """A contiguous `[out, in]` copy of an `[in, out]` weight, cached on `owner`
     until the weight changes."""
@@ -92,7 +152,10 @@ class Linear(nn.Module):
     `[in, out]` weight is up to 2x faster on CPU for the few-row inputs of
     batch-1 matching (MKL packs a transposed weight on every call). bf16/fp16
     inference is the other way round (oneDNN's few-row kernels want `[out, in]`):
-    there a transposed copy is cached until the weight changes.
+    there a transposed copy is cached until the weight changes. fp32 inference
+    on CPU runs on oneDNN's prepacked weight, also cached until the weight
+    changes: 2.3x faster than MKL's products from 5 rows to 1,728 on an AMD
+    EPYC (``bench/bench_models.py``), the same values to fp32 rounding.
 
     Args:
         in_features: input width.
@@ -114,6 +177,7 @@ class Linear(nn.Module):
             nn.init.uniform_(self.bias, -bound, bound)
 
     _outin_cache: tuple | None = None
+    _packed_cache: tuple | None = None
 
     def forward(self, x: Tensor) -> Tensor:
         """`[*, in]` -> `[*, out]`."""
@@ -122,6 +186,11 @@ class Linear(nn.Module):
             # bf16/fp16 inference: oneDNN's few-row kernels prefer `[out, in]`
             return F.linear(x, _cached_outin(self, self.weight), self.bias)
         x2 = x.reshape(-1, self.in_features)
+        if _prepacked(x, w):  # fp32 inference: oneDNN's prepacked weight
+            packed = _cached_packed(self, w.t, w)
+            return _packed_linear(x2, packed, self.bias).view(
+                *x.shape[:-1], self.out_features
+            )
         if self.bias is None:
             y = x2 @ self.weight
         else:
@@ -158,6 +227,7 @@ class _FusedUpdate:
     ffn: nn.Sequential
     _fuse_cache: tuple | None = None
     _outin_cache: tuple | None = None
+    _packed_cache: tuple | None = None
 
     def _update(self, x: Tensor, ctx: Tensor, out: Linear) -> Tensor:
         """`x`, `ctx` `[T, D]` -> updated `x` `[T, D]`."""
@@ -174,6 +244,9 @@ class _FusedUpdate:
         _, w, b = self._fuse_cache
         if w.dtype in _REDUCED:
             h = F.linear(torch.cat([x, ctx], -1), _cached_outin(self, w), b)
+        elif _prepacked(x, *params):  # the folded weight follows the parameters
+            packed = _cached_packed(self, w.t, w)
+            h = _packed_linear(torch.cat([x, ctx], -1), packed, b)
         else:
             d = x.shape[-1]
             h = torch.addmm(b, x, w[:d]).addmm_(ctx, w[d:])  # = [x || ctx] @ w + b
