@@ -309,6 +309,42 @@ def test_fp32_inference_on_packed_weights_equals_the_training_path(monkeypatch):
     torch.testing.assert_close(scores(torch.no_grad), ref2, atol=1e-4, rtol=1e-5)
 
 
+def test_fp32_training_on_onednn_has_the_plain_products_gradients(monkeypatch):
+    """fp32 training runs sga's linear layers on oneDNN in both passes (where
+    oneDNN runs): the loss and every gradient of the plain products, to fp32
+    rounding."""
+    from sga.nn import attention
+
+    torch.manual_seed(0)
+    model = LightGlue3D(D, layers=3, heads=2).train()
+    d0, d1, p0, p1, mask0, mask1 = (t.float() if t.is_floating_point() else t
+                                    for t in batch())  # fmt: skip
+    calls = []
+    apply = attention._OneDNNLinear.apply
+    monkeypatch.setattr(
+        attention._OneDNNLinear, "apply", lambda *a: calls.append(1) or apply(*a)
+    )
+
+    def loss_and_grads():
+        model.zero_grad(set_to_none=True)
+        torch.manual_seed(1)  # the same dropout
+        la = model(d0, d1, p0, p1, mask0, mask1)["log_assignment"]
+        loss = -la.clamp(min=-30).mean()
+        loss.backward()
+        return loss.detach(), [p.grad for p in model.parameters()]
+
+    loss, grads = loss_and_grads()
+    assert bool(calls) == attention._onednn_linear()
+    monkeypatch.setattr(attention, "_onednn_linear", lambda: False)
+    ref, ref_grads = loss_and_grads()
+    torch.testing.assert_close(loss, ref, atol=1e-5, rtol=1e-5)
+    assert sum(g is not None for g in grads) > 20
+    for g, r in zip(grads, ref_grads, strict=True):
+        assert (g is None) == (r is None)
+        if g is not None:
+            torch.testing.assert_close(g, r, atol=1e-4, rtol=1e-4)
+
+
 @pytest.mark.parametrize("prior", [False, True])
 def test_lightglue3d_bfloat16_inference_keeps_the_contract(prior):
     torch.manual_seed(0)

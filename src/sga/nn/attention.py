@@ -130,6 +130,49 @@ def _packed_linear(x: Tensor, packed: Tensor, bias: Tensor | None) -> Tensor:
     )
 
 
+def _onednn_matmul(a: Tensor, b: Tensor) -> Tensor:
+    """``a @ b.T`` of contiguous `[T, K]` and `[N, K]` on oneDNN (`[T, N]`)."""
+    return torch.ops.mkldnn._linear_pointwise(a, b, None, "none", [], "")
+
+
+class _OneDNNLinear(torch.autograd.Function):
+    """``x @ W + b`` (`W` `[in, out]`) with both passes' products on oneDNN:
+    fp32 training on CPU, where MKL's products are the slower (2.5-3x on an AMD
+    EPYC, ``bench/bench_training.py``). The same values to fp32 rounding."""
+
+    @staticmethod
+    def forward(ctx, x: Tensor, w: Tensor, b: Tensor | None) -> Tensor:  # noqa: D102
+        ctx.save_for_backward(x, w)
+        ctx.has_bias = b is not None
+        return torch.ops.mkldnn._linear_pointwise(
+            x, w.t().contiguous(), b, "none", [], ""
+        )
+
+    @staticmethod
+    def backward(ctx, gy: Tensor) -> tuple[Tensor | None, ...]:  # noqa: D102
+        x, w = ctx.saved_tensors
+        gy = gy.contiguous()
+        gx = _onednn_matmul(gy, w) if ctx.needs_input_grad[0] else None  # gy @ W.T
+        gw = None
+        if ctx.needs_input_grad[1]:  # x.T @ gy
+            gw = _onednn_matmul(x.t().contiguous(), gy.t().contiguous())
+        gb = gy.sum(0) if ctx.has_bias and ctx.needs_input_grad[2] else None
+        return gx, gw, gb
+
+
+def _onednn_training(x: Tensor, w: Tensor) -> bool:
+    """Whether a product of `x` with the fp32 weight `w` runs on
+    :class:`_OneDNNLinear`: CPU, autograd on, no autocast."""
+    return (
+        x.device.type == "cpu"
+        and x.dtype == torch.float32
+        and w.dtype == torch.float32
+        and torch.is_grad_enabled()
+        and not _autocast(x)
+        and _onednn_linear()
+    )
+
+
 #: the rows the packed weights are laid out for (a relocaliser's frame and map,
 #: a batch-1 pair); any other number of rows works as well
 PACK_ROWS = 32
@@ -155,7 +198,9 @@ class Linear(nn.Module):
     there a transposed copy is cached until the weight changes. fp32 inference
     on CPU runs on oneDNN's prepacked weight, also cached until the weight
     changes: 2.3x faster than MKL's products from 5 rows to 1,728 on an AMD
-    EPYC (``bench/bench_models.py``), the same values to fp32 rounding.
+    EPYC (``bench/bench_models.py``), the same values to fp32 rounding; fp32
+    training on CPU runs both passes' products on oneDNN
+    (:class:`_OneDNNLinear`).
 
     Args:
         in_features: input width.
@@ -191,6 +236,9 @@ class Linear(nn.Module):
             return _packed_linear(x2, packed, self.bias).view(
                 *x.shape[:-1], self.out_features
             )
+        if _onednn_training(x, w):  # fp32 training on CPU: oneDNN's products
+            y = _OneDNNLinear.apply(x2.contiguous(), w, self.bias)
+            return y.view(*x.shape[:-1], self.out_features)
         if self.bias is None:
             y = x2 @ self.weight
         else:
