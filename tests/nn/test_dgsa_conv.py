@@ -221,3 +221,41 @@ def test_both_neighbour_pair_paths_equal_the_dense_reference(setup, monkeypatch,
     for limit in (10**6, 0):  # shifts everywhere, then the product everywhere
         monkeypatch.setattr(dgsa, "ROLL_MAX_K", limit)
         torch.testing.assert_close(conv(x, pos, ei), want, atol=1e-6, rtol=0)
+
+
+@pytest.mark.parametrize("grad", [True, False])
+def test_fp32_on_onednn_equals_the_dense_reference(setup, monkeypatch, grad):
+    """In fp32 the products run on oneDNN (sga.nn.attention.linear, where it
+    runs): the dense reference's output (float64, the same weights), and with
+    autograd the plain products' gradients, to fp32 rounding."""
+    from sga.nn import attention
+
+    _, conv, x, pos, ei = setup
+    conv, x, pos = conv.float().train(grad), x.float(), pos.float()
+    conv.dropout = 0.0
+    calls = []
+    apply = attention._OneDNNLinear.apply
+    monkeypatch.setattr(
+        attention._OneDNNLinear, "apply", lambda *a: calls.append(1) or apply(*a)
+    )
+
+    def run():
+        conv.zero_grad(set_to_none=True)
+        with torch.set_grad_enabled(grad):
+            y = conv(x, pos, ei)
+            if grad:
+                (y * torch.linspace(-1, 1, y.numel()).view_as(y)).sum().backward()
+        return y.detach(), [p.grad for p in conv.parameters()]
+
+    y, grads = run()
+    assert bool(calls) == (grad and attention._onednn_linear())
+    ref64 = dense_reference(conv.double(), x.double(), pos.double(), ei).float()
+    conv.float()
+    torch.testing.assert_close(y, ref64.detach(), atol=1e-5, rtol=1e-5)
+    monkeypatch.setattr(attention, "_onednn_linear", lambda: False)
+    ref, ref_grads = run()
+    torch.testing.assert_close(y, ref, atol=1e-5, rtol=1e-5)
+    for g, r in zip(grads, ref_grads, strict=True):
+        assert (g is None) == (r is None)
+        if g is not None:
+            torch.testing.assert_close(g, r, atol=1e-4, rtol=1e-4)

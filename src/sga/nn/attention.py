@@ -136,38 +136,54 @@ def _onednn_matmul(a: Tensor, b: Tensor) -> Tensor:
 
 
 class _OneDNNLinear(torch.autograd.Function):
-    """``x @ W + b`` (`W` `[in, out]`) with both passes' products on oneDNN:
-    fp32 training on CPU, where MKL's products are the slower (2.5-3x on an AMD
-    EPYC, ``bench/bench_training.py``). The same values to fp32 rounding."""
+    """``F.linear(x, w, b)`` (`w` `[out, in]`) with both passes' products on
+    oneDNN: fp32 training on CPU, where MKL's products are the slower (2.5-3x
+    on an AMD EPYC, ``bench/bench_training.py``). The same values to fp32
+    rounding."""
 
     @staticmethod
     def forward(ctx, x: Tensor, w: Tensor, b: Tensor | None) -> Tensor:  # noqa: D102
         ctx.save_for_backward(x, w)
         ctx.has_bias = b is not None
-        return torch.ops.mkldnn._linear_pointwise(
-            x, w.t().contiguous(), b, "none", [], ""
-        )
+        return torch.ops.mkldnn._linear_pointwise(x, w.contiguous(), b, "none", [], "")
 
     @staticmethod
     def backward(ctx, gy: Tensor) -> tuple[Tensor | None, ...]:  # noqa: D102
         x, w = ctx.saved_tensors
         gy = gy.contiguous()
-        gx = _onednn_matmul(gy, w) if ctx.needs_input_grad[0] else None  # gy @ W.T
-        gw = None
-        if ctx.needs_input_grad[1]:  # x.T @ gy
-            gw = _onednn_matmul(x.t().contiguous(), gy.t().contiguous())
+        gx = gw = None
+        if ctx.needs_input_grad[0]:  # gy @ w
+            gx = _onednn_matmul(gy, w.t().contiguous())
+        if ctx.needs_input_grad[1]:  # gy.T @ x
+            gw = _onednn_matmul(gy.t().contiguous(), x.t().contiguous())
         gb = gy.sum(0) if ctx.has_bias and ctx.needs_input_grad[2] else None
         return gx, gw, gb
 
 
-def _onednn_training(x: Tensor, w: Tensor) -> bool:
-    """Whether a product of `x` with the fp32 weight `w` runs on
-    :class:`_OneDNNLinear`: CPU, autograd on, no autocast."""
+def linear(x: Tensor, weight: Tensor, bias: Tensor | None = None) -> Tensor:
+    """``F.linear`` (`weight` `[out, in]`, any layout), its products on oneDNN
+    for fp32 on CPU without autocast (:class:`_OneDNNLinear` with autograd,
+    one oneDNN product without)."""
+    if not _onednn_training(x, weight, grad=None):
+        return F.linear(x, weight, bias)
+    x2 = x.reshape(-1, x.shape[-1]).contiguous()
+    if torch.is_grad_enabled():
+        y = _OneDNNLinear.apply(x2, weight, bias)
+    else:
+        y = torch.ops.mkldnn._linear_pointwise(
+            x2, weight.contiguous(), bias, "none", [], ""
+        )
+    return y.view(*x.shape[:-1], weight.shape[0])
+
+
+def _onednn_training(x: Tensor, w: Tensor, grad: bool | None = True) -> bool:
+    """Whether a product of `x` with the fp32 weight `w` runs on oneDNN: CPU,
+    no autocast, and autograd on (`grad` True; None: either)."""
     return (
         x.device.type == "cpu"
         and x.dtype == torch.float32
         and w.dtype == torch.float32
-        and torch.is_grad_enabled()
+        and (grad is None or torch.is_grad_enabled() == grad)
         and not _autocast(x)
         and _onednn_linear()
     )
@@ -237,7 +253,7 @@ class Linear(nn.Module):
                 *x.shape[:-1], self.out_features
             )
         if _onednn_training(x, w):  # fp32 training on CPU: oneDNN's products
-            y = _OneDNNLinear.apply(x2.contiguous(), w, self.bias)
+            y = _OneDNNLinear.apply(x2.contiguous(), w.t(), self.bias)
             return y.view(*x.shape[:-1], self.out_features)
         if self.bias is None:
             y = x2 @ self.weight

@@ -12,6 +12,7 @@ from torch import Tensor, nn
 from torch_geometric.nn import MessagePassing
 from torch_geometric.utils import softmax
 
+from sga.nn.attention import linear
 from sga.nn.positional import sinusoidal_encoding
 
 
@@ -205,15 +206,15 @@ class DGSAConv(MessagePassing):
         # node-side parts of every projection (c_j part of W [PE || c_j]) and
         # per-edge PE parts; separate matmuls keep the backward free of big cats
         def node_part(m: nn.Linear) -> Tensor:
-            return F.linear(x, m.weight[:, p:], m.bias)
+            return linear(x, m.weight[:, p:], m.bias)
 
-        q = self.lin_query(x).view(n, h, dh)
+        q = linear(x, self.lin_query.weight, self.lin_query.bias).view(n, h, dh)
         kc, vc = node_part(self.lin_key).view(n, h, dh), node_part(self.lin_value)
         vc = vc.view(n, h, dh)
         d_ij = (pos[src] - pos[dst]).norm(dim=-1)  # [E]
         pe = sinusoidal_encoding(d_ij, p, self.pe_scale, self.pe_max_period)  # [E, P]
-        pe_k = F.linear(pe, self.lin_key.weight[:, :p]).view(e, h, dh)
-        pe_v = F.linear(pe, self.lin_value.weight[:, :p]).view(e, h, dh)
+        pe_k = linear(pe, self.lin_key.weight[:, :p]).view(e, h, dh)
+        pe_v = linear(pe, self.lin_value.weight[:, :p]).view(e, h, dh)
 
         # centre -> neighbour attention through MessagePassing
         o_cn = self.propagate(
@@ -229,11 +230,11 @@ class DGSAConv(MessagePassing):
         out = o_cn.reshape(n, c)
         if k >= 2:
             hv = [  # W' h_ij = W'^c c_j + W'^pe PE(d_ij), [E, C] each for q, k, v
-                node_part(m).index_select(0, src) + F.linear(pe, m.weight[:, :p])
+                node_part(m).index_select(0, src) + linear(pe, m.weight[:, :p])
                 for m in (self.lin_query_nn, self.lin_key_nn, self.lin_value_nn)
             ]
             out = out + self._neighbour_to_neighbour(hv, pos, src, slot, k)
-        return self.norm(x + self.lin_out(out))
+        return self.norm(x + linear(out, self.lin_out.weight, self.lin_out.bias))
 
     def _neighbour_to_neighbour(
         self, hv: list[Tensor], pos: Tensor, src: Tensor, slot: Tensor, k: int
