@@ -77,6 +77,32 @@ def _unchanged(snapshot: tuple | None, *params: Tensor) -> bool:
     )
 
 
+def _bucket(m: int) -> int:
+    """`m` rows rounded up (to 16 up to 256, then to 128): oneDNN compiles a
+    kernel per shape and keeps it, so a stream of graphs of every size must
+    reach it in few shapes (bounded memory; padding costs at most 127 rows)."""
+    step = 16 if m <= 256 else 128
+    return -(-m // step) * step
+
+
+def _pad_rows(x: Tensor, rows: int) -> Tensor:
+    """`x` `[M, K]` with zero rows appended up to `rows`, contiguous."""
+    x = x.contiguous()
+    if rows == x.shape[0]:
+        return x
+    return torch.cat([x, x.new_zeros(rows - x.shape[0], x.shape[1])])
+
+
+def _onednn(x: Tensor, w: Tensor, b: Tensor | None = None) -> Tensor:
+    """``x @ w.T + b`` of `x` `[M, K]` and `w` `[N, K]` (contiguous, or
+    oneDNN's packed copy) on oneDNN, the rows padded to :func:`_bucket`."""
+    m = x.shape[0]
+    y = torch.ops.mkldnn._linear_pointwise(
+        _pad_rows(x, _bucket(m)), w, b, "none", [], ""
+    )
+    return y[:m]
+
+
 @functools.cache
 def _onednn_linear() -> bool:
     """Whether oneDNN's prepacked fp32 linear (the kernels of PyTorch's own CPU
@@ -125,14 +151,7 @@ def _cached_packed(
 
 def _packed_linear(x: Tensor, packed: Tensor, bias: Tensor | None) -> Tensor:
     """``x @ W.T + b`` `[T, in]` -> `[T, out]` with oneDNN's packed weight."""
-    return torch.ops.mkldnn._linear_pointwise(
-        x.contiguous(), packed, bias, "none", [], ""
-    )
-
-
-def _onednn_matmul(a: Tensor, b: Tensor) -> Tensor:
-    """``a @ b.T`` of contiguous `[T, K]` and `[N, K]` on oneDNN (`[T, N]`)."""
-    return torch.ops.mkldnn._linear_pointwise(a, b, None, "none", [], "")
+    return _onednn(x, packed, bias)
 
 
 class _OneDNNLinear(torch.autograd.Function):
@@ -145,7 +164,7 @@ class _OneDNNLinear(torch.autograd.Function):
     def forward(ctx, x: Tensor, w: Tensor, b: Tensor | None) -> Tensor:  # noqa: D102
         ctx.save_for_backward(x, w)
         ctx.has_bias = b is not None
-        return torch.ops.mkldnn._linear_pointwise(x, w.contiguous(), b, "none", [], "")
+        return _onednn(x, w.contiguous(), b)
 
     @staticmethod
     def backward(ctx, gy: Tensor) -> tuple[Tensor | None, ...]:  # noqa: D102
@@ -153,9 +172,11 @@ class _OneDNNLinear(torch.autograd.Function):
         gy = gy.contiguous()
         gx = gw = None
         if ctx.needs_input_grad[0]:  # gy @ w
-            gx = _onednn_matmul(gy, w.t().contiguous())
-        if ctx.needs_input_grad[1]:  # gy.T @ x
-            gw = _onednn_matmul(gy.t().contiguous(), x.t().contiguous())
+            gx = _onednn(gy, w.t().contiguous())
+        if ctx.needs_input_grad[1]:  # gy.T @ x, summed over rows padded too
+            rows = _bucket(len(x))
+            gyp, xp = _pad_rows(gy, rows), _pad_rows(x, rows)
+            gw = _onednn(gyp.t().contiguous(), xp.t().contiguous())
         gb = gy.sum(0) if ctx.has_bias and ctx.needs_input_grad[2] else None
         return gx, gw, gb
 
@@ -170,9 +191,7 @@ def linear(x: Tensor, weight: Tensor, bias: Tensor | None = None) -> Tensor:
     if torch.is_grad_enabled():
         y = _OneDNNLinear.apply(x2, weight, bias)
     else:
-        y = torch.ops.mkldnn._linear_pointwise(
-            x2, weight.contiguous(), bias, "none", [], ""
-        )
+        y = _onednn(x2, weight.contiguous(), bias)
     return y.view(*x.shape[:-1], weight.shape[0])
 
 
