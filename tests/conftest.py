@@ -280,3 +280,17 @@ def retrieval_checkpoints(tmp_path):
         return _write_retrieval_checkpoints(tmp_path, matcher, shared)
 
     return make
+
+
+@pytest.fixture
+def onednn_calls(monkeypatch):
+    """The calls of oneDNN's training products
+    (``sga.nn.attention._OneDNNLinear``), recorded in a list."""
+    from sga.nn import attention
+
+    calls: list[int] = []
+    apply = attention._OneDNNLinear.apply
+    monkeypatch.setattr(
+        attention._OneDNNLinear, "apply", lambda *a: calls.append(1) or apply(*a)
+    )
+    return calls

@@ -309,7 +309,9 @@ def test_fp32_inference_on_packed_weights_equals_the_training_path(monkeypatch):
     torch.testing.assert_close(scores(torch.no_grad), ref2, atol=1e-4, rtol=1e-5)
 
 
-def test_fp32_training_on_onednn_has_the_plain_products_gradients(monkeypatch):
+def test_fp32_training_on_onednn_has_the_plain_products_gradients(
+    monkeypatch, onednn_calls
+):
     """fp32 training runs sga's linear layers on oneDNN in both passes (where
     oneDNN runs): the loss and every gradient of the plain products, to fp32
     rounding."""
@@ -319,11 +321,6 @@ def test_fp32_training_on_onednn_has_the_plain_products_gradients(monkeypatch):
     model = LightGlue3D(D, layers=3, heads=2).train()
     d0, d1, p0, p1, mask0, mask1 = (t.float() if t.is_floating_point() else t
                                     for t in batch())  # fmt: skip
-    calls = []
-    apply = attention._OneDNNLinear.apply
-    monkeypatch.setattr(
-        attention._OneDNNLinear, "apply", lambda *a: calls.append(1) or apply(*a)
-    )
 
     def loss_and_grads():
         model.zero_grad(set_to_none=True)
@@ -334,7 +331,7 @@ def test_fp32_training_on_onednn_has_the_plain_products_gradients(monkeypatch):
         return loss.detach(), [p.grad for p in model.parameters()]
 
     loss, grads = loss_and_grads()
-    assert bool(calls) == attention._onednn_linear()
+    assert bool(onednn_calls) == attention._onednn_linear()
     monkeypatch.setattr(attention, "_onednn_linear", lambda: False)
     ref, ref_grads = loss_and_grads()
     torch.testing.assert_close(loss, ref, atol=1e-5, rtol=1e-5)

@@ -224,7 +224,9 @@ def test_both_neighbour_pair_paths_equal_the_dense_reference(setup, monkeypatch,
 
 
 @pytest.mark.parametrize("grad", [True, False])
-def test_fp32_on_onednn_equals_the_dense_reference(setup, monkeypatch, grad):
+def test_fp32_on_onednn_equals_the_dense_reference(
+    setup, monkeypatch, onednn_calls, grad
+):
     """In fp32 the products run on oneDNN (sga.nn.attention.linear, where it
     runs): the dense reference's output (float64, the same weights), and with
     autograd the plain products' gradients, to fp32 rounding."""
@@ -233,11 +235,6 @@ def test_fp32_on_onednn_equals_the_dense_reference(setup, monkeypatch, grad):
     _, conv, x, pos, ei = setup
     conv, x, pos = conv.float().train(grad), x.float(), pos.float()
     conv.dropout = 0.0
-    calls = []
-    apply = attention._OneDNNLinear.apply
-    monkeypatch.setattr(
-        attention._OneDNNLinear, "apply", lambda *a: calls.append(1) or apply(*a)
-    )
 
     def run():
         conv.zero_grad(set_to_none=True)
@@ -248,7 +245,7 @@ def test_fp32_on_onednn_equals_the_dense_reference(setup, monkeypatch, grad):
         return y.detach(), [p.grad for p in conv.parameters()]
 
     y, grads = run()
-    assert bool(calls) == (grad and attention._onednn_linear())
+    assert bool(onednn_calls) == (grad and attention._onednn_linear())
     ref64 = dense_reference(conv.double(), x.double(), pos.double(), ei).float()
     conv.float()
     torch.testing.assert_close(y, ref64.detach(), atol=1e-5, rtol=1e-5)
