@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import copy
+import pickle
+
 import pytest
 import torch
 import torch.nn.functional as F
@@ -305,8 +308,47 @@ def test_fp32_inference_on_packed_weights_equals_the_training_path(monkeypatch):
     assert (ref2 - ref).abs().max() > 1e-3
     for mode in (torch.no_grad, torch.inference_mode):
         torch.testing.assert_close(scores(mode), ref2, atol=1e-4, rtol=1e-5)
+    copied = copy.deepcopy(model)  # the packed caches are not copied
+    pickle.loads(pickle.dumps(model))
+    torch.testing.assert_close(copied(d0, d1, p0, p1, mask0, mask1)["log_assignment"]
+                               .detach(), ref2, atol=1e-4, rtol=1e-5)  # fmt: skip
+    model.self_blocks[0].Wqkv.weight.data.mul_(0.5)  # unseen by the version counter
+    ref3 = scores(torch.enable_grad).detach()  # a training forward drops the caches
+    torch.testing.assert_close(scores(torch.no_grad), ref3, atol=1e-4, rtol=1e-5)
+    monkeypatch.setattr(torch.backends.mkldnn, "enabled", False)
+    torch.testing.assert_close(scores(torch.no_grad), ref3, atol=1e-4, rtol=1e-5)
     monkeypatch.setattr(attention, "_onednn_linear", lambda: False)
-    torch.testing.assert_close(scores(torch.no_grad), ref2, atol=1e-4, rtol=1e-5)
+    torch.testing.assert_close(scores(torch.no_grad), ref3, atol=1e-4, rtol=1e-5)
+
+
+def test_onednn_products_at_the_edges():
+    """oneDNN's training products: no rows, an in-place op on the output, and a
+    second derivative refused (not silently zero)."""
+    from sga.nn.attention import Linear, linear
+
+    torch.manual_seed(0)
+    lin = Linear(8, 5)
+    for rows in (0, 1, 16, 17, 257):
+        x = torch.randn(rows, 8, requires_grad=True)
+        w = torch.randn(5, 8, requires_grad=True)
+        y = linear(x, w)
+        y.add_(1.0).relu_().sum().backward()  # in place, as nn.ReLU(inplace=True)
+        ref_x, ref_w = x.detach().requires_grad_(), w.detach().requires_grad_()
+        F.linear(ref_x, ref_w).add(1.0).relu().sum().backward()
+        torch.testing.assert_close(w.grad, ref_w.grad, atol=1e-4, rtol=1e-4)
+        torch.testing.assert_close(x.grad, ref_x.grad, atol=1e-4, rtol=1e-4)
+        assert lin(x).shape == (rows, 5)
+    x = torch.randn(4, 8, requires_grad=True)
+    (g,) = torch.autograd.grad(lin(x).square().sum(), x, create_graph=True)
+    if _onednn_runs():
+        with pytest.raises(RuntimeError):
+            g.square().sum().backward()
+
+
+def _onednn_runs() -> bool:
+    from sga.nn import attention
+
+    return attention._onednn_linear()
 
 
 def test_fp32_training_on_onednn_has_the_plain_products_gradients(

@@ -11,6 +11,7 @@ from typing import NamedTuple
 import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
+from torch.autograd.function import once_differentiable
 
 from sga.nn.positional import apply_rotary
 
@@ -80,9 +81,10 @@ def _unchanged(snapshot: tuple | None, *params: Tensor) -> bool:
 def _bucket(m: int) -> int:
     """`m` rows rounded up (to 16 up to 256, then to 128): oneDNN compiles a
     kernel per shape and keeps it, so a stream of graphs of every size must
-    reach it in few shapes (bounded memory; padding costs at most 127 rows)."""
+    reach it in few shapes (bounded memory; padding costs at most 127 rows).
+    No rows become one step of zero rows (oneDNN has no empty product)."""
     step = 16 if m <= 256 else 128
-    return -(-m // step) * step
+    return max(-(-m // step), 1) * step  # at least one step: no empty product
 
 
 def _pad_rows(x: Tensor, rows: int) -> Tensor:
@@ -97,10 +99,9 @@ def _onednn(x: Tensor, w: Tensor, b: Tensor | None = None) -> Tensor:
     """``x @ w.T + b`` of `x` `[M, K]` and `w` `[N, K]` (contiguous, or
     oneDNN's packed copy) on oneDNN, the rows padded to :func:`_bucket`."""
     m = x.shape[0]
-    y = torch.ops.mkldnn._linear_pointwise(
-        _pad_rows(x, _bucket(m)), w, b, "none", [], ""
-    )
-    return y[:m]
+    rows = _bucket(m)
+    y = torch.ops.mkldnn._linear_pointwise(_pad_rows(x, rows), w, b, "none", [], "")
+    return y if rows == m else y[:m]
 
 
 @functools.cache
@@ -118,18 +119,29 @@ def _onednn_linear() -> bool:
         return False
 
 
+def _onednn_here(x: Tensor) -> bool:
+    """Whether oneDNN may take a product of `x`: fp32 on CPU, no autocast, not
+    inside ``torch.compile`` (inductor cannot lower these kernels), oneDNN on
+    (``torch.backends.mkldnn.enabled``) and working (:func:`_onednn_linear`)."""
+    return (
+        x.device.type == "cpu"
+        and x.dtype == torch.float32
+        and not _autocast(x)
+        and not torch.compiler.is_compiling()
+        and torch.backends.mkldnn.enabled
+        and _onednn_linear()
+    )
+
+
 def _prepacked(x: Tensor, *params: Tensor) -> bool:
     """Whether a product of `x` with fp32 weights `params` runs on oneDNN's
     prepacked kernels: CPU inference (no autograd, no autocast) with weights
     whose values a cache can follow (:func:`_cacheable`)."""
     return (
-        x.device.type == "cpu"
-        and x.dtype == torch.float32
-        and params[0].dtype == torch.float32
+        params[0].dtype == torch.float32
         and not torch.is_grad_enabled()
-        and not _autocast(x)
         and _cacheable(*params)
-        and _onednn_linear()
+        and _onednn_here(x)
     )
 
 
@@ -164,9 +176,11 @@ class _OneDNNLinear(torch.autograd.Function):
     def forward(ctx, x: Tensor, w: Tensor, b: Tensor | None) -> Tensor:  # noqa: D102
         ctx.save_for_backward(x, w)
         ctx.has_bias = b is not None
-        return _onednn(x, w.contiguous(), b)
+        y = _onednn(x, w.contiguous(), b)
+        return y if y._base is None else y.clone()  # not a view: in-place ops work
 
     @staticmethod
+    @once_differentiable  # oneDNN's products have no derivative of their own
     def backward(ctx, gy: Tensor) -> tuple[Tensor | None, ...]:  # noqa: D102
         x, w = ctx.saved_tensors
         gy = gy.contiguous()
@@ -199,18 +213,28 @@ def _onednn_training(x: Tensor, w: Tensor, grad: bool | None = True) -> bool:
     """Whether a product of `x` with the fp32 weight `w` runs on oneDNN: CPU,
     no autocast, and autograd on (`grad` True; None: either)."""
     return (
-        x.device.type == "cpu"
-        and x.dtype == torch.float32
-        and w.dtype == torch.float32
+        w.dtype == torch.float32
         and (grad is None or torch.is_grad_enabled() == grad)
-        and not _autocast(x)
-        and _onednn_linear()
+        and _onednn_here(x)
     )
 
 
 #: the rows the packed weights are laid out for (a relocaliser's frame and map,
 #: a batch-1 pair); any other number of rows works as well
 PACK_ROWS = 32
+
+
+_CACHES = ("_packed_cache", "_outin_cache", "_fuse_cache")
+
+
+def _state_without_caches(module: nn.Module) -> dict:
+    """A module's ``__dict__`` without the weights derived from its parameters
+    (made again when needed; oneDNN's packed copies cannot be copied or
+    pickled)."""
+    state = dict(module.__dict__)
+    for key in _CACHES:
+        state.pop(key, None)
+    return state
 
 
 def _cached_outin(owner: nn.Module, weight: Tensor) -> Tensor:
@@ -235,7 +259,10 @@ class Linear(nn.Module):
     changes: 2.3x faster than MKL's products from 5 rows to 1,728 on an AMD
     EPYC (``bench/bench_models.py``), the same values to fp32 rounding; fp32
     training on CPU runs both passes' products on oneDNN
-    (:class:`_OneDNNLinear`).
+    (:class:`_OneDNNLinear`). The caches follow the version counter; an
+    update it does not see (``.data``, a fused optimizer's step) is seen after
+    a forward with autograd on, which drops them. They are not copied or
+    pickled.
 
     Args:
         in_features: input width.
@@ -259,6 +286,9 @@ class Linear(nn.Module):
     _outin_cache: tuple | None = None
     _packed_cache: tuple | None = None
 
+    def __getstate__(self) -> dict:
+        return _state_without_caches(self)
+
     def forward(self, x: Tensor) -> Tensor:
         """`[*, in]` -> `[*, out]`."""
         w = self.weight
@@ -271,6 +301,8 @@ class Linear(nn.Module):
             return _packed_linear(x2, packed, self.bias).view(
                 *x.shape[:-1], self.out_features
             )
+        if torch.is_grad_enabled():  # a step may follow that no cache can see
+            self._packed_cache = self._outin_cache = None  # (a fused optimizer's)
         if _onednn_training(x, w):  # fp32 training on CPU: oneDNN's products
             y = _OneDNNLinear.apply(x2.contiguous(), w.t(), self.bias)
             return y.view(*x.shape[:-1], self.out_features)
@@ -303,8 +335,8 @@ class _FusedUpdate:
     cached and recomputed whenever a parameter changes (version counter, storage,
     dtype). Parameters created under `torch.inference_mode` keep no version
     counter: for them nothing is cached and the unfused update runs. Updates
-    through ``param.data`` bypass the version counter: after one, run a forward
-    with autograd on or rebuild the module.
+    through ``param.data`` and fused optimizers' steps bypass the version
+    counter: a forward with autograd on (a training step) drops the caches.
     """
 
     ffn: nn.Sequential
@@ -312,10 +344,15 @@ class _FusedUpdate:
     _outin_cache: tuple | None = None
     _packed_cache: tuple | None = None
 
+    def __getstate__(self) -> dict:
+        return _state_without_caches(self)
+
     def _update(self, x: Tensor, ctx: Tensor, out: Linear) -> Tensor:
         """`x`, `ctx` `[T, D]` -> updated `x` `[T, D]`."""
         first = self.ffn[0]
         params = (first.weight, first.bias, out.weight, out.bias)
+        if torch.is_grad_enabled():  # a step may follow that no cache can see
+            self._fuse_cache = self._outin_cache = self._packed_cache = None
         if torch.is_grad_enabled() or _autocast(x) or not _cacheable(*params):
             return x + self.ffn(torch.cat([x, out(ctx)], -1))
         if self._fuse_cache is None or not _unchanged(self._fuse_cache[0], *params):
