@@ -285,12 +285,12 @@ def retrieval_checkpoints(tmp_path):
 @pytest.fixture
 def onednn_calls(monkeypatch):
     """The calls of oneDNN's training products
-    (``sga.nn.attention._OneDNNLinear``), recorded in a list."""
-    from sga.nn import attention
+    (``sga.nn.onednn._OneDNNLinear``), recorded in a list."""
+    from sga.nn import linear as onednn
 
     calls: list[int] = []
-    apply = attention._OneDNNLinear.apply
+    apply = onednn._OneDNNLinear.apply
     monkeypatch.setattr(
-        attention._OneDNNLinear, "apply", lambda *a: calls.append(1) or apply(*a)
+        onednn._OneDNNLinear, "apply", lambda *a: calls.append(1) or apply(*a)
     )
     return calls

@@ -285,7 +285,7 @@ def test_fp32_inference_on_packed_weights_equals_the_training_path(monkeypatch):
     oneDNN runs): the autograd path's scores to fp32 rounding, packed again
     after a weight update (no_grad and inference mode), and the plain products
     where oneDNN does not run."""
-    from sga.nn import attention
+    from sga.nn import linear as onednn
 
     torch.manual_seed(0)
     model = LightGlue3D(D, layers=3, heads=2).eval()
@@ -300,7 +300,7 @@ def test_fp32_inference_on_packed_weights_equals_the_training_path(monkeypatch):
     fast = scores(torch.no_grad)
     torch.testing.assert_close(fast, ref, atol=1e-4, rtol=1e-5)
     packed = model.self_blocks[0].Wqkv._packed_cache is not None
-    assert packed == attention._onednn_linear()
+    assert packed == onednn._onednn_linear()
     with torch.no_grad():  # a weight update: packed again
         model.cross_blocks[1].to_qkv.weight.add_(0.25)
         model.self_blocks[2].ffn[0].weight.mul_(1.5)  # the folded first layer
@@ -317,14 +317,14 @@ def test_fp32_inference_on_packed_weights_equals_the_training_path(monkeypatch):
     torch.testing.assert_close(scores(torch.no_grad), ref3, atol=1e-4, rtol=1e-5)
     monkeypatch.setattr(torch.backends.mkldnn, "enabled", False)
     torch.testing.assert_close(scores(torch.no_grad), ref3, atol=1e-4, rtol=1e-5)
-    monkeypatch.setattr(attention, "_onednn_linear", lambda: False)
+    monkeypatch.setattr(onednn, "_onednn_linear", lambda: False)
     torch.testing.assert_close(scores(torch.no_grad), ref3, atol=1e-4, rtol=1e-5)
 
 
 def test_onednn_products_at_the_edges():
     """oneDNN's training products: no rows, an in-place op on the output, and a
     second derivative refused (not silently zero)."""
-    from sga.nn.attention import Linear, linear
+    from sga.nn.linear import Linear, linear
 
     torch.manual_seed(0)
     lin = Linear(8, 5)
@@ -346,9 +346,9 @@ def test_onednn_products_at_the_edges():
 
 
 def _onednn_runs() -> bool:
-    from sga.nn import attention
+    from sga.nn import linear as onednn
 
-    return attention._onednn_linear()
+    return onednn._onednn_linear()
 
 
 def test_fp32_training_on_onednn_has_the_plain_products_gradients(
@@ -357,7 +357,7 @@ def test_fp32_training_on_onednn_has_the_plain_products_gradients(
     """fp32 training runs sga's linear layers on oneDNN in both passes (where
     oneDNN runs): the loss and every gradient of the plain products, to fp32
     rounding."""
-    from sga.nn import attention
+    from sga.nn import linear as onednn
 
     torch.manual_seed(0)
     model = LightGlue3D(D, layers=3, heads=2).train()
@@ -373,8 +373,8 @@ def test_fp32_training_on_onednn_has_the_plain_products_gradients(
         return loss.detach(), [p.grad for p in model.parameters()]
 
     loss, grads = loss_and_grads()
-    assert bool(onednn_calls) == attention._onednn_linear()
-    monkeypatch.setattr(attention, "_onednn_linear", lambda: False)
+    assert bool(onednn_calls) == onednn._onednn_linear()
+    monkeypatch.setattr(onednn, "_onednn_linear", lambda: False)
     ref, ref_grads = loss_and_grads()
     torch.testing.assert_close(loss, ref, atol=1e-5, rtol=1e-5)
     assert sum(g is not None for g in grads) > 20

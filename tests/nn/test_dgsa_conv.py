@@ -227,10 +227,10 @@ def test_both_neighbour_pair_paths_equal_the_dense_reference(setup, monkeypatch,
 def test_fp32_on_onednn_equals_the_dense_reference(
     setup, monkeypatch, onednn_calls, grad
 ):
-    """In fp32 the products run on oneDNN (sga.nn.attention.linear, where it
+    """In fp32 the products run on oneDNN (sga.nn.linear.linear, where it
     runs): the dense reference's output (float64, the same weights), and with
     autograd the plain products' gradients, to fp32 rounding."""
-    from sga.nn import attention
+    from sga.nn import linear as onednn
 
     _, conv, x, pos, ei = setup
     conv, x, pos = conv.float().train(grad), x.float(), pos.float()
@@ -245,11 +245,11 @@ def test_fp32_on_onednn_equals_the_dense_reference(
         return y.detach(), [p.grad for p in conv.parameters()]
 
     y, grads = run()
-    assert bool(onednn_calls) == (grad and attention._onednn_linear())
+    assert bool(onednn_calls) == (grad and onednn._onednn_linear())
     ref64 = dense_reference(conv.double(), x.double(), pos.double(), ei).float()
     conv.float()
     torch.testing.assert_close(y, ref64.detach(), atol=1e-5, rtol=1e-5)
-    monkeypatch.setattr(attention, "_onednn_linear", lambda: False)
+    monkeypatch.setattr(onednn, "_onednn_linear", lambda: False)
     ref, ref_grads = run()
     torch.testing.assert_close(y, ref, atol=1e-5, rtol=1e-5)
     for g, r in zip(grads, ref_grads, strict=True):

@@ -12,7 +12,8 @@ import torch.nn.functional as F
 from torch import Tensor, nn
 
 from sga.models.assignment import DUSTBINS, sigmoid_log_double_softmax
-from sga.nn.attention import Linear, Tokens
+from sga.nn.attention import Tokens
+from sga.nn.linear import Linear
 
 
 def normalize_positions(

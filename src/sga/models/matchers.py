@@ -43,7 +43,8 @@ from sga.models.lightglue_heads import (
     TokenConfidence,
     normalize_positions,
 )
-from sga.nn.attention import CrossBlock, Linear, SelfBlock, Tokens, key_mask
+from sga.nn.attention import CrossBlock, SelfBlock, Tokens, key_mask
+from sga.nn.linear import Linear
 from sga.nn.positional import LearnableFourierPositionalEncoding
 
 MAX_PRIOR_SCALE = 100.0  # cap of LightGlue3D's learned zero-shot prior scale

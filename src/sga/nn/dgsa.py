@@ -12,7 +12,7 @@ from torch import Tensor, nn
 from torch_geometric.nn import MessagePassing
 from torch_geometric.utils import softmax
 
-from sga.nn.attention import linear
+from sga.nn.linear import linear
 from sga.nn.positional import sinusoidal_encoding
 
 
