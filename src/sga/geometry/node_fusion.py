@@ -153,9 +153,9 @@ def fuse_boxes(
         starts[p + 1] = starts[p] + g.num_nodes
         lo[starts[p] : starts[p + 1]], hi[starts[p] : starts[p + 1]] = g.aabbs(T)
 
-    def stacked(key: str, kept: bool) -> np.ndarray:
+    def stacked(key: str) -> np.ndarray:
         """A feature of every node `[T, D]`, float64 (`[T, 0]` when not kept)."""
-        if not kept or not shown:
+        if not keep["text" if key == "unit" else key] or not shown:
             return np.zeros((total, 0))
         rows = [
             _unit(g.text) if key == "unit" and g.unit is None else getattr(g, key)
@@ -165,11 +165,11 @@ def fuse_boxes(
 
     every = [name for _, g, _ in shown for name in g.names]
     code = {name: c for c, name in enumerate(dict.fromkeys(every))}
-    text, vl = stacked("text", keep["text"]), stacked("vl", keep["vl"])
+    text, vl = stacked("text"), stacked("vl")
     into = np.zeros(total, dtype=np.int64)  # the submap node of every node
     count = np.zeros(total, dtype=np.int64)
     n = _fold_kernel()(
-        starts, lo, hi, stacked("unit", keep["text"]), text, vl,
+        starts, lo, hi, stacked("unit"), text, vl,
         np.array([code[x] for x in every], dtype=np.int64), keep["text"],
         cfg.text_thr, cfg.centre_dist, cfg.iou_thr, into, count,
     )  # fmt: skip
@@ -183,9 +183,8 @@ def fuse_boxes(
     lo, hi = lo[:n], hi[:n]
     rot = torch.zeros(n, 4, dtype=torch.float64)
     rot[:, 3] = 1.0
-    upright = all(g.stays_upright(T) for _, g, T in shown) if shown else all(
-        g.stays_upright(T) for g, T in zip(parts, poses)
-    )  # fmt: skip
+    moved = [(g, T) for _, g, T in shown] or list(zip(parts, poses))
+    upright = all(g.stays_upright(T) for g, T in moved)
     return SceneGraph(
         ids=[str(k) for k in range(n)],
         names=names,
@@ -300,7 +299,7 @@ def _fold(
     return n
 
 
-def prepare() -> None:
+def compile_fold() -> None:
     """Compile the fold now (numba: about 4 s once, then 0.3 s to load it from
     its cache in each process), not in the first fusion: a relocaliser with a
     window calls it at construction."""

@@ -16,7 +16,7 @@ from sga.nn.linear import (
     cacheable,
     cached_outin,
     cached_packed,
-    packed_linear,
+    onednn_product,
     prepacked,
     snapshot,
     state_without_caches,
@@ -89,7 +89,7 @@ class _FusedUpdate:
             h = F.linear(torch.cat([x, ctx], -1), cached_outin(self, w), b)
         elif prepacked(x, *params):  # the folded weight follows the parameters
             packed = cached_packed(self, w.t, w)
-            h = packed_linear(torch.cat([x, ctx], -1), packed, b)
+            h = onednn_product(torch.cat([x, ctx], -1), packed, b)
         else:
             d = x.shape[-1]
             h = torch.addmm(b, x, w[:d]).addmm_(ctx, w[d:])  # = [x || ctx] @ w + b

@@ -3,11 +3,11 @@ oneDNN on CPU. T: rows, K: input width, N: output width.
 
 On this project's CPUs MKL's fp32 products are the slower (on an AMD EPYC 105
 against oneDNN's 249 GFLOP/s on one core, ``bench/bench_models.py``), so fp32
-products on CPU run on oneDNN: at inference on a prepacked weight cached until
-the weight changes (:func:`cached_packed`), in training in both passes
-(:class:`_OneDNNLinear`); elsewhere (GPU, autocast, float64, no oneDNN) the
-plain products run. The caches follow a parameter's version counter and
-storage (:func:`snapshot`, :func:`unchanged`).
+products on CPU run on oneDNN (:func:`onednn_product`): at inference on a
+prepacked weight cached until the weight changes (:func:`cached_packed`), in
+training in both passes (:class:`_OneDNNLinear`); elsewhere (GPU, autocast,
+float64, no oneDNN) the plain products run. The caches follow a parameter's
+version counter and storage (:func:`snapshot`, :func:`unchanged`).
 """
 
 from __future__ import annotations
@@ -86,7 +86,7 @@ def _pad_rows(x: Tensor, rows: int) -> Tensor:
     return torch.cat([x, x.new_zeros(rows - x.shape[0], x.shape[1])])
 
 
-def _onednn(x: Tensor, w: Tensor, b: Tensor | None = None) -> Tensor:
+def onednn_product(x: Tensor, w: Tensor, b: Tensor | None = None) -> Tensor:
     """``x @ w.T + b`` of `x` `[M, K]` and `w` `[N, K]` (contiguous, or
     oneDNN's packed copy) on oneDNN, the rows padded to :func:`_bucket`."""
     m = x.shape[0]
@@ -110,13 +110,15 @@ def _onednn_linear() -> bool:
         return False
 
 
-def _onednn_here(x: Tensor) -> bool:
-    """Whether oneDNN may take a product of `x`: fp32 on CPU, no autocast, not
-    inside ``torch.compile`` (inductor cannot lower these kernels), oneDNN on
-    (``torch.backends.mkldnn.enabled``) and working (:func:`_onednn_linear`)."""
+def onednn_runs(x: Tensor, w: Tensor) -> bool:
+    """Whether oneDNN takes the product of `x` with the weight `w`: both fp32 on
+    CPU, no autocast, not inside ``torch.compile`` (inductor cannot lower these
+    kernels), oneDNN on (``torch.backends.mkldnn.enabled``) and working
+    (:func:`_onednn_linear`)."""
     return (
         x.device.type == "cpu"
         and x.dtype == torch.float32
+        and w.dtype == torch.float32
         and not autocast_on(x)
         and not torch.compiler.is_compiling()
         and torch.backends.mkldnn.enabled
@@ -129,10 +131,7 @@ def prepacked(x: Tensor, *params: Tensor) -> bool:
     prepacked kernels: CPU inference (no autograd, no autocast) with weights
     whose values a cache can follow (:func:`cacheable`)."""
     return (
-        params[0].dtype == torch.float32
-        and not torch.is_grad_enabled()
-        and cacheable(*params)
-        and _onednn_here(x)
+        not torch.is_grad_enabled() and cacheable(*params) and onednn_runs(x, params[0])
     )
 
 
@@ -152,11 +151,6 @@ def cached_packed(
     return cache[1]
 
 
-def packed_linear(x: Tensor, packed: Tensor, bias: Tensor | None) -> Tensor:
-    """``x @ W.T + b`` `[T, in]` -> `[T, out]` with oneDNN's packed weight."""
-    return _onednn(x, packed, bias)
-
-
 class _OneDNNLinear(torch.autograd.Function):
     """``F.linear(x, w, b)`` (`w` `[out, in]`) with both passes' products on
     oneDNN: fp32 training on CPU, where MKL's products are the slower (2.5-3x
@@ -167,7 +161,7 @@ class _OneDNNLinear(torch.autograd.Function):
     def forward(ctx, x: Tensor, w: Tensor, b: Tensor | None) -> Tensor:  # noqa: D102
         ctx.save_for_backward(x, w)
         ctx.has_bias = b is not None
-        y = _onednn(x, w.contiguous(), b)
+        y = onednn_product(x, w.contiguous(), b)
         return y if y._base is None else y.clone()  # not a view: in-place ops work
 
     @staticmethod
@@ -177,11 +171,11 @@ class _OneDNNLinear(torch.autograd.Function):
         gy = gy.contiguous()
         gx = gw = None
         if ctx.needs_input_grad[0]:  # gy @ w
-            gx = _onednn(gy, w.t().contiguous())
+            gx = onednn_product(gy, w.t().contiguous())
         if ctx.needs_input_grad[1]:  # gy.T @ x, summed over rows padded too
             rows = _bucket(len(x))
             gyp, xp = _pad_rows(gy, rows), _pad_rows(x, rows)
-            gw = _onednn(gyp.t().contiguous(), xp.t().contiguous())
+            gw = onednn_product(gyp.t().contiguous(), xp.t().contiguous())
         gb = gy.sum(0) if ctx.has_bias and ctx.needs_input_grad[2] else None
         return gx, gw, gb
 
@@ -190,24 +184,14 @@ def linear(x: Tensor, weight: Tensor, bias: Tensor | None = None) -> Tensor:
     """``F.linear`` (`weight` `[out, in]`, any layout), its products on oneDNN
     for fp32 on CPU without autocast (:class:`_OneDNNLinear` with autograd,
     one oneDNN product without)."""
-    if not _onednn_training(x, weight, grad=None):
+    if not onednn_runs(x, weight):
         return F.linear(x, weight, bias)
     x2 = x.reshape(-1, x.shape[-1]).contiguous()
     if torch.is_grad_enabled():
         y = _OneDNNLinear.apply(x2, weight, bias)
     else:
-        y = _onednn(x2, weight.contiguous(), bias)
+        y = onednn_product(x2, weight.contiguous(), bias)
     return y.view(*x.shape[:-1], weight.shape[0])
-
-
-def _onednn_training(x: Tensor, w: Tensor, grad: bool | None = True) -> bool:
-    """Whether a product of `x` with the fp32 weight `w` runs on oneDNN: CPU,
-    no autocast, and autograd on (`grad` True; None: either)."""
-    return (
-        w.dtype == torch.float32
-        and (grad is None or torch.is_grad_enabled() == grad)
-        and _onednn_here(x)
-    )
 
 
 #: the rows the packed weights are laid out for (a relocaliser's frame and map,
@@ -289,12 +273,13 @@ class Linear(nn.Module):
         x2 = x.reshape(-1, self.in_features)
         if prepacked(x, w):  # fp32 inference: oneDNN's prepacked weight
             packed = cached_packed(self, w.t, w)
-            return packed_linear(x2, packed, self.bias).view(
+            return onednn_product(x2, packed, self.bias).view(
                 *x.shape[:-1], self.out_features
             )
-        if torch.is_grad_enabled():  # a step may follow that no cache can see
-            self._packed_cache = self._outin_cache = None  # (a fused optimizer's)
-        if _onednn_training(x, w):  # fp32 training on CPU: oneDNN's products
+        grad = torch.is_grad_enabled()
+        if grad:  # a step may follow that no cache can see (a fused optimizer's)
+            self._packed_cache = self._outin_cache = None
+        if grad and onednn_runs(x, w):  # fp32 training on CPU: oneDNN's products
             y = _OneDNNLinear.apply(x2.contiguous(), w.t(), self.bias)
             return y.view(*x.shape[:-1], self.out_features)
         if self.bias is None:

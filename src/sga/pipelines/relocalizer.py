@@ -74,8 +74,7 @@ import numpy as np
 
 from sga.data.scene_graph import SceneGraph
 from sga.data.text import TEXT_DIM
-from sga.geometry import node_fusion
-from sga.geometry.node_fusion import Boxes, fuse_boxes
+from sga.geometry.node_fusion import Boxes, compile_fold, fuse_boxes
 from sga.geometry.rigid import apply, is_rigid, pose_covariance
 from sga.geometry.verification import INLIER_THRESHOLD
 from sga.pipelines.align_candidates import with_text_dim
@@ -259,7 +258,7 @@ class Relocalizer:
         if why := option_problem(**self.align_options):
             raise ValueError(f"align_options: {why}")
         if window > 1:  # the window's fusion compiled now, not in a frame
-            node_fusion.prepare()
+            compile_fold()
         self.reset()
 
     def reset(self) -> None:
